@@ -1,0 +1,50 @@
+//! The CAN frame as every part of the bench sees it (classic CAN, ISO 11898-1).
+
+use serde::{Deserialize, Serialize};
+
+/// Largest standard (11-bit) identifier.
+pub const STANDARD_ID_MAX: u32 = 0x7FF;
+/// Largest extended (29-bit) identifier.
+pub const EXTENDED_ID_MAX: u32 = 0x1FFF_FFFF;
+
+/// One classic CAN frame: identifier, flags and up to 8 data bytes.
+///
+/// Fixed size and `Copy`, so frames move through the 1 kHz tick and the SPSC rings without
+/// allocating.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct CanFrame {
+    /// 11-bit or 29-bit identifier (see `extended`).
+    pub id: u32,
+    /// 29-bit identifier format.
+    pub extended: bool,
+    /// Remote transmission request (no data on the wire).
+    pub rtr: bool,
+    /// Error frame (the data bytes carry the error class, as SocketCAN does).
+    pub error: bool,
+    /// Data length code, 0..=8.
+    pub len: u8,
+    /// Payload; bytes past `len` are zero.
+    pub data: [u8; 8],
+}
+
+impl CanFrame {
+    /// A data frame with a standard identifier. `data` longer than 8 bytes is cut to 8.
+    pub fn standard(id: u32, data: &[u8]) -> Self {
+        let len = data.len().min(8);
+        let mut bytes = [0u8; 8];
+        bytes[..len].copy_from_slice(&data[..len]);
+        CanFrame {
+            id: id & STANDARD_ID_MAX,
+            extended: false,
+            rtr: false,
+            error: false,
+            len: len as u8,
+            data: bytes,
+        }
+    }
+
+    /// The payload bytes that are on the wire.
+    pub fn payload(&self) -> &[u8] {
+        &self.data[..usize::from(self.len.min(8))]
+    }
+}

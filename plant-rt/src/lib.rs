@@ -1,0 +1,1 @@
+//! The minibus plant model and the fixed-step executive.
