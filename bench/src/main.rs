@@ -1,3 +1,43 @@
-fn main() {
-    println!("bench");
+//! The `bench` command: thin wiring over the library crates.
+
+use clap::{Parser, Subcommand};
+
+mod perf;
+mod validate;
+
+#[derive(Parser)]
+#[command(name = "bench", version, about = "Hardware-in-the-loop bench for the hybrid minibus")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the paper's design checks (top speed, 0-60 km/h, gradeability, NEDC fuel).
+    Validate(validate::Args),
+    /// Measure the executive: lockstep NEDC speed and real-time timing statistics.
+    Perf(perf::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Validate(args) => validate::run(args),
+        Command::Perf(args) => perf::run(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
 }

@@ -1,1 +1,4 @@
-//! The minibus plant model and the fixed-step executive.
+//! The minibus plant model and the fixed-step executive. No I/O: no sockets, files, tokio or
+//! iceoryx2.
+
+pub mod executive;

@@ -1,0 +1,14 @@
+//! `bench perf`: executive timing figures (owned by the executive work).
+
+use std::process::ExitCode;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
+    anyhow::bail!("bench perf is not built yet")
+}

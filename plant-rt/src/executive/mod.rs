@@ -1,0 +1,1 @@
+//! The fixed-step executive: tasks, clocks, timing statistics.
