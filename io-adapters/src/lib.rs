@@ -3,5 +3,6 @@
 pub mod bus;
 pub mod dbc;
 pub mod frame;
+pub mod hcu;
 
 pub use frame::CanFrame;

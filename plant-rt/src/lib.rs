@@ -1,4 +1,22 @@
 //! The minibus plant model and the fixed-step executive. No I/O: no sockets, files, tokio or
 //! iceoryx2.
+//!
+//! One module per component, each citing the paper section or textbook equation it implements:
+//! [`road_load`] (4.1), [`planetary`] and [`driveline`] (4.2), [`gearbox`], [`battery`] (4.3),
+//! [`motor`] (4.4), [`engine`] (4.5), [`driver`]; the assembled plants [`hybrid`] and
+//! [`conventional`]; [`energy`] bookkeeping.
 
+pub mod battery;
+pub mod conventional;
+pub mod driveline;
+pub mod driver;
+pub mod energy;
+pub mod engine;
 pub mod executive;
+pub mod gearbox;
+pub mod hybrid;
+pub mod motor;
+pub mod params;
+pub mod planetary;
+pub mod road_load;
+pub mod units;

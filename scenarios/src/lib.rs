@@ -1,1 +1,1 @@
-//! Scenarios, drive cycles and the design checks.
+pub mod cycles;

@@ -1,0 +1,496 @@
+//! The reference control strategy of the hybrid control unit (paper section 5.1), as a pure
+//! function: `(state, inputs) -> (state, outputs)`. The HCU node on the CAN bus wraps this same
+//! function; in the direct loop the bench calls it with the plant's values.
+//!
+//! The paper's strategy: pure electric below 17 km/h; hybrid from 17 to 80 km/h in gearbox ratio
+//! 0.352 and from 80 to 100 km/h in 0.26, the engine kept in its efficient area through the ring
+//! speed (the motor); cruising at 100 km/h the ring is braked and the engine drives alone; on a big
+//! grade ratio 1.26 and the engine alone; regenerative braking within the battery's charge limit
+//! and friction brakes for the rest; SOC kept in 0.5-0.8. The paper keeps its control parameters
+//! secret; ours are in [`StrategyParams`] and docs/model.md.
+
+use plant_rt::driver::{PedalMap, Pedals};
+use plant_rt::engine::{EngineCommand, EngineParams};
+use plant_rt::hybrid::HybridCommand;
+use plant_rt::params::HybridParams;
+use plant_rt::units::{kmh_to_m_s, rpm_to_rad_s};
+
+/// Gear numbers of the three-speed gearbox (Table 1 order).
+pub mod gear {
+    /// 1.26, for climbing a big grade.
+    pub const CLIMB: u8 = 1;
+    /// 0.352, for 0-80 km/h.
+    pub const URBAN: u8 = 2;
+    /// 0.26, for 80-100 km/h.
+    pub const CRUISE: u8 = 3;
+}
+
+/// Operating mode of the hybrid drive.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum Mode {
+    /// Pure electric: sun braked, clutch open, engine off.
+    #[default]
+    Electric,
+    /// Electric drive while the engine is cranked and comes to idle.
+    EngineStart,
+    /// Sun brake releasing, clutch engaging (the engine takes up the sun).
+    Couple,
+    /// Hybrid: clutch locked, both brakes open; the motor sets the engine speed.
+    Hybrid,
+    /// Hybrid, bringing the ring to rest before the ring brake engages.
+    RingSync,
+    /// Pure engine: ring braked, clutch locked, motor idle.
+    EngineOnly,
+    /// Clutch opening, sun brake engaging, engine stopping (to electric).
+    Decouple,
+    /// On a big grade: ratio 1.26, ring braked, engine launching through the slipping clutch.
+    ClimbLaunch,
+}
+
+/// Tuning of the reference strategy (the paper's secret control parameters, ours documented).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StrategyParams {
+    /// Pure electric below this speed (paper: 17 km/h).
+    pub electric_max_speed_kmh: f64,
+    /// Back to electric below this speed (hysteresis).
+    pub electric_return_speed_kmh: f64,
+    /// Ratio 0.26 above this speed (paper: 80 km/h).
+    pub cruise_gear_speed_kmh: f64,
+    /// Back to 0.352 below this speed.
+    pub urban_gear_return_kmh: f64,
+    /// Ring braked (engine alone) above this speed (paper: at the 100 km/h cruise).
+    pub engine_only_speed_kmh: f64,
+    /// Leave engine-only below this speed.
+    pub engine_only_return_kmh: f64,
+    /// Climbing mode above this grade (percent) at low speed.
+    pub climb_grade_pct: f64,
+    /// SOC window (paper: 0.5-0.8).
+    pub soc_min: f64,
+    /// SOC window upper bound.
+    pub soc_max: f64,
+    /// SOC the battery-power controller aims for.
+    pub soc_target: f64,
+    /// Battery power per unit SOC error in hybrid operation.
+    pub soc_gain_w: f64,
+    /// Largest battery power the SOC controller asks for.
+    pub soc_power_max_w: f64,
+    /// Lowest engine speed in hybrid operation.
+    pub engine_speed_min_rpm: f64,
+    /// Highest engine speed in hybrid operation.
+    pub engine_speed_max_rpm: f64,
+    /// Engine speed while the clutch slips on a climbing launch (maximum torque speed).
+    pub climb_launch_speed_rpm: f64,
+    /// Engine speed controller (through the motor) proportional gain, Nm per rad/s at the sun.
+    pub speed_kp_nm_s: f64,
+    /// Engine speed controller integral gain, Nm per rad at the sun.
+    pub speed_ki_nm: f64,
+    /// Regeneration fades out below this speed.
+    pub regen_fade_speed_kmh: f64,
+    /// The meaning of the pedals.
+    pub pedal_map: PedalMap,
+}
+
+impl Default for StrategyParams {
+    fn default() -> Self {
+        StrategyParams {
+            electric_max_speed_kmh: 17.0,
+            electric_return_speed_kmh: 14.0,
+            cruise_gear_speed_kmh: 80.0,
+            urban_gear_return_kmh: 76.0,
+            engine_only_speed_kmh: 97.0,
+            engine_only_return_kmh: 92.0,
+            climb_grade_pct: 12.0,
+            soc_min: 0.5,
+            soc_max: 0.8,
+            soc_target: 0.65,
+            soc_gain_w: 300_000.0,
+            soc_power_max_w: 20_000.0,
+            engine_speed_min_rpm: 1100.0,
+            engine_speed_max_rpm: 3600.0,
+            climb_launch_speed_rpm: 1900.0,
+            speed_kp_nm_s: 2.0,
+            speed_ki_nm: 3.0,
+            regen_fade_speed_kmh: 4.0,
+            pedal_map: PedalMap::default(),
+        }
+    }
+}
+
+/// The drivetrain facts the strategy needs (ratios, efficiencies, limits), from the vehicle
+/// parameter file: the HCU is calibrated for its vehicle.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Calibration {
+    /// Planetary ratio kp.
+    pub kp: f64,
+    /// Motor reducer ratio.
+    pub motor_reducer_ratio: f64,
+    /// Gearbox ratios times main reducer, per gear (index gear - 1).
+    pub overall_ratio: [f64; 3],
+    /// Gear and main reducer efficiency, per gear.
+    pub overall_efficiency: [f64; 3],
+    /// Wheel radius.
+    pub wheel_radius_m: f64,
+    /// Vehicle mass (for hill-hold).
+    pub mass_kg: f64,
+    /// Gravity.
+    pub gravity_m_s2: f64,
+    /// Engine full-load curve and limits.
+    pub engine: EngineParams,
+    /// Motor speed limit.
+    pub motor_max_speed_rad_s: f64,
+    /// Clutch capacity (for hill-hold).
+    pub clutch_capacity_nm: f64,
+}
+
+impl Calibration {
+    /// From the hybrid parameter set (needs exactly three gears).
+    pub fn from_params(p: &HybridParams) -> Self {
+        let g = |i: u8| p.gearbox.overall_ratio(i.min(p.gearbox.gears()));
+        let e = |i: u8| p.gearbox.overall_efficiency(i.min(p.gearbox.gears()));
+        Calibration {
+            kp: p.planetary.kp,
+            motor_reducer_ratio: p.planetary.motor_reducer_ratio,
+            overall_ratio: [g(1), g(2), g(3)],
+            overall_efficiency: [e(1), e(2), e(3)],
+            wheel_radius_m: p.vehicle.wheel_radius_m,
+            mass_kg: p.vehicle.mass_kg,
+            gravity_m_s2: p.vehicle.gravity_m_s2,
+            engine: p.engine.clone(),
+            motor_max_speed_rad_s: rpm_to_rad_s(p.motor.max_speed_rpm),
+            clutch_capacity_nm: p.shift_elements.clutch_capacity_nm,
+        }
+    }
+}
+
+/// What the HCU knows each step (from CAN, or from the plant in the direct loop).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StrategyInputs {
+    /// Driver's pedals.
+    pub pedals: Pedals,
+    /// Vehicle speed.
+    pub vehicle_speed_m_s: f64,
+    /// Road grade (inclination sensor), percent.
+    pub grade_pct: f64,
+    /// Engine speed.
+    pub engine_speed_rad_s: f64,
+    /// Engine actual torque (from the ECU).
+    pub engine_torque_nm: f64,
+    /// Engine is running (fuelled).
+    pub engine_running: bool,
+    /// Ring speed.
+    pub ring_speed_rad_s: f64,
+    /// Carrier speed.
+    pub carrier_speed_rad_s: f64,
+    /// Motor torque limit reported by the motor controller.
+    pub motor_torque_limit_nm: f64,
+    /// Battery SOC (the BMS's estimate), 0..1.
+    pub soc: f64,
+    /// DC bus voltage.
+    pub dc_voltage_v: f64,
+    /// Discharge current limit from the BMS (A).
+    pub discharge_limit_a: f64,
+    /// Charge current limit from the BMS (A, positive number).
+    pub charge_limit_a: f64,
+    /// Gear engaged or being engaged.
+    pub gear: u8,
+    /// A gear is engaged and locked.
+    pub in_gear: bool,
+    /// Clutch is locked.
+    pub clutch_locked: bool,
+    /// Sun brake is locked.
+    pub sun_brake_locked: bool,
+    /// Ring brake is locked.
+    pub ring_brake_locked: bool,
+    /// Ring brake is fully open.
+    pub ring_brake_open: bool,
+    /// Sun brake is fully open.
+    pub sun_brake_open: bool,
+}
+
+/// The strategy's memory between steps.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StrategyState {
+    /// Operating mode.
+    pub mode: Mode,
+    /// Gear chosen.
+    pub gear: u8,
+    /// Integral of the engine speed controller (Nm at the sun).
+    pub speed_integral_nm: f64,
+    /// Time spent in the present mode.
+    pub mode_time_s: f64,
+}
+
+/// What the strategy decides, besides the actuator commands.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StrategyOutputs {
+    /// Actuator commands.
+    pub command: HybridCommand,
+    /// Mode after this step.
+    pub mode: Mode,
+    /// Engine speed target (hybrid modes), rad/s.
+    pub engine_speed_target_rad_s: f64,
+    /// Wheel force the driver asked for.
+    pub demanded_force_n: f64,
+    /// Motor torque limits the strategy applied from the battery limits (Nm, signed bounds).
+    pub motor_torque_min_nm: f64,
+    /// See `motor_torque_min_nm`.
+    pub motor_torque_max_nm: f64,
+}
+
+/// Motor torque bounds that keep the DC current inside the BMS limits:
+/// P_dc = T w + losses, so T <= DCL u / w and T >= -CCL u / w (losses only lower the charge
+/// current, so the bound is conservative on charge).
+pub fn motor_torque_bounds_nm(inputs: &StrategyInputs, motor_speed_rad_s: f64, motor_limit_nm: f64) -> (f64, f64) {
+    let w = motor_speed_rad_s.abs().max(1.0);
+    let u = inputs.dc_voltage_v.max(1.0);
+    // 0.9: allowance for the losses on the discharge side.
+    let max_by_dcl = 0.9 * inputs.discharge_limit_a.max(0.0) * u / w;
+    let max_by_ccl = inputs.charge_limit_a.max(0.0) * u / w;
+    let (max_drive, max_regen) = if motor_speed_rad_s >= 0.0 {
+        (max_by_dcl, max_by_ccl)
+    } else {
+        (max_by_ccl, max_by_dcl)
+    };
+    (-motor_limit_nm.min(max_regen), motor_limit_nm.min(max_drive))
+}
+
+/// One step of the reference strategy: pure, `(state, inputs) -> (state, outputs)`.
+pub fn reference_strategy(
+    params: &StrategyParams,
+    cal: &Calibration,
+    state: &StrategyState,
+    inputs: &StrategyInputs,
+    dt_s: f64,
+) -> (StrategyState, StrategyOutputs) {
+    let mut s = *state;
+    s.mode_time_s += dt_s;
+    let v = inputs.vehicle_speed_m_s;
+    let force = params.pedal_map.demanded_force_n(inputs.pedals, v);
+    let braking = force < -100.0 || inputs.pedals.brake > 0.0;
+    let climbing = inputs.grade_pct >= params.climb_grade_pct && v < kmh_to_m_s(30.0);
+
+    // Gear choice.
+    let wanted_gear = if climbing || (s.gear == gear::CLIMB && inputs.grade_pct > params.climb_grade_pct - 3.0) {
+        gear::CLIMB
+    } else if v >= kmh_to_m_s(params.cruise_gear_speed_kmh)
+        || (s.gear == gear::CRUISE && v > kmh_to_m_s(params.urban_gear_return_kmh))
+    {
+        gear::CRUISE
+    } else {
+        gear::URBAN
+    };
+    if s.gear == 0 {
+        s.gear = inputs.gear.max(gear::URBAN);
+    }
+
+    // Mode transitions.
+    let old_mode = s.mode;
+    let ready_for_engine = v > kmh_to_m_s(params.electric_max_speed_kmh)
+        || (inputs.soc < params.soc_min && v > kmh_to_m_s(5.0));
+    s.mode = match s.mode {
+        Mode::Electric if climbing => Mode::ClimbLaunch,
+        Mode::Electric if ready_for_engine && !braking && force > 0.0 => Mode::EngineStart,
+        Mode::EngineStart if braking => Mode::Decouple,
+        Mode::EngineStart
+            if inputs.engine_running
+                && inputs.engine_speed_rad_s >= 0.95 * rpm_to_rad_s(cal.engine.idle_speed_rpm) =>
+        {
+            Mode::Couple
+        }
+        Mode::Couple if braking => Mode::Decouple,
+        Mode::Couple if inputs.clutch_locked && inputs.sun_brake_open => Mode::Hybrid,
+        Mode::Hybrid | Mode::RingSync | Mode::EngineOnly
+            if braking || v < kmh_to_m_s(params.electric_return_speed_kmh) && !climbing =>
+        {
+            Mode::Decouple
+        }
+        Mode::Hybrid if s.gear == gear::CRUISE && v >= kmh_to_m_s(params.engine_only_speed_kmh) => Mode::RingSync,
+        Mode::Hybrid if climbing => Mode::RingSync,
+        Mode::RingSync if inputs.ring_brake_locked => Mode::EngineOnly,
+        Mode::EngineOnly if s.gear == gear::CLIMB && !climbing && inputs.grade_pct < params.climb_grade_pct - 3.0 => {
+            Mode::Hybrid
+        }
+        Mode::EngineOnly if s.gear != gear::CLIMB && v < kmh_to_m_s(params.engine_only_return_kmh) => Mode::Hybrid,
+        Mode::Decouple if inputs.sun_brake_locked && !inputs.clutch_locked && s.mode_time_s > 0.1 => {
+            if climbing { Mode::ClimbLaunch } else { Mode::Electric }
+        }
+        Mode::ClimbLaunch if inputs.clutch_locked && inputs.ring_brake_locked && inputs.in_gear => Mode::EngineOnly,
+        Mode::ClimbLaunch if !climbing && inputs.grade_pct < params.climb_grade_pct - 3.0 => Mode::Decouple,
+        m => m,
+    };
+    if s.mode != old_mode {
+        s.mode_time_s = 0.0;
+        if matches!(s.mode, Mode::Couple | Mode::Hybrid) && old_mode != Mode::Couple {
+            s.speed_integral_nm = 0.0;
+        }
+    }
+    // Gear changes happen in modes where the torque path allows it.
+    let can_shift = match s.mode {
+        Mode::EngineOnly | Mode::RingSync => wanted_gear == gear::CLIMB || s.gear == gear::CLIMB,
+        _ => true,
+    };
+    if can_shift {
+        s.gear = wanted_gear;
+    }
+    let gi = usize::from(s.gear.clamp(1, 3)) - 1;
+    let ratio = cal.overall_ratio[gi];
+    let eta = cal.overall_efficiency[gi];
+    let shifting = inputs.gear != s.gear || !inputs.in_gear;
+
+    let kp = cal.kp;
+    let r_m = cal.motor_reducer_ratio;
+    let motor_speed = r_m * inputs.ring_speed_rad_s;
+    let (t_min, t_max) = motor_torque_bounds_nm(inputs, motor_speed, inputs.motor_torque_limit_nm);
+    let wheel_torque = force * cal.wheel_radius_m;
+    // Carrier torque for the wheel torque (efficiency against the power flow).
+    let carrier_torque = if shifting {
+        0.0
+    } else if wheel_torque >= 0.0 {
+        wheel_torque / (ratio * eta)
+    } else {
+        wheel_torque * eta / ratio
+    };
+
+    let mut cmd = HybridCommand {
+        gear: s.gear,
+        motor_enable: true,
+        ..HybridCommand::default()
+    };
+    let mut speed_target = 0.0;
+    let w_e = inputs.engine_speed_rad_s;
+    let engine_max = |w: f64| cal.engine.full_load_torque_nm(w);
+
+    // Electric drive through the held sun: wheel torque = T_m r_m (1 + kp)/kp x ratio x eta.
+    let electric_motor_torque = |carrier_nm: f64| {
+        let mut t = carrier_nm * kp / (1.0 + kp) / r_m;
+        if t < 0.0 {
+            // Regeneration fades out at low speed; friction brakes take over.
+            let fade = (v / kmh_to_m_s(params.regen_fade_speed_kmh)).clamp(0.0, 1.0);
+            t *= fade;
+        }
+        t.clamp(t_min, t_max)
+    };
+    let friction_for = |motor_nm: f64| {
+        // Wheel torque the motor delivers; the rest of a braking demand goes to the friction brakes.
+        let motor_wheel = if motor_nm < 0.0 {
+            motor_nm * r_m * (1.0 + kp) / kp * ratio / eta
+        } else {
+            0.0
+        };
+        (-(wheel_torque - motor_wheel)).max(0.0).min(-wheel_torque.min(0.0))
+    };
+
+    match s.mode {
+        Mode::Electric | Mode::EngineStart | Mode::Decouple => {
+            cmd.sun_brake_engage = true;
+            cmd.clutch_engage = false;
+            cmd.ring_brake_engage = false;
+            cmd.engine = EngineCommand {
+                run: s.mode == Mode::EngineStart,
+                torque_nm: 0.0,
+            };
+            cmd.motor_torque_nm = electric_motor_torque(carrier_torque);
+            cmd.friction_brake_nm = friction_for(cmd.motor_torque_nm);
+        }
+        Mode::Couple | Mode::Hybrid | Mode::RingSync => {
+            cmd.sun_brake_engage = false;
+            cmd.clutch_engage = true;
+            cmd.ring_brake_engage = s.mode == Mode::RingSync
+                && inputs.ring_speed_rad_s.abs() < 3.0;
+            // Engine torque from the demand: the carrier takes (1 + kp) times the sun torque.
+            let engine_torque = (carrier_torque / (1.0 + kp)).clamp(0.0, 0.97 * engine_max(w_e));
+            // Engine speed target: battery power P_b = T_e (w_ring_held - w_e); choose w_e so that
+            // P_b follows the SOC controller, within the engine's efficient speed band.
+            let w_ring_held = (1.0 + kp) * inputs.carrier_speed_rad_s;
+            let p_batt = (params.soc_gain_w * (inputs.soc - params.soc_target))
+                .clamp(-params.soc_power_max_w, params.soc_power_max_w);
+            let mut target = w_ring_held - p_batt / engine_torque.max(20.0);
+            if s.mode == Mode::RingSync {
+                target = w_ring_held;
+            }
+            // Keep the motor under its speed limit and the engine where it can give the torque.
+            let w_ring_max = 0.95 * cal.motor_max_speed_rad_s / r_m;
+            let lo_motor = w_ring_held - kp * w_ring_max;
+            let hi_motor = w_ring_held + kp * w_ring_max;
+            let mut lo = rpm_to_rad_s(params.engine_speed_min_rpm).max(lo_motor);
+            while engine_max(lo) < 1.05 * engine_torque && lo < rpm_to_rad_s(params.climb_launch_speed_rpm) {
+                lo += rpm_to_rad_s(50.0);
+            }
+            let hi = rpm_to_rad_s(params.engine_speed_max_rpm).min(hi_motor).max(lo);
+            if s.mode != Mode::RingSync {
+                target = target.clamp(lo, hi);
+            }
+            if s.mode == Mode::Couple {
+                target = target.max(rpm_to_rad_s(cal.engine.idle_speed_rpm));
+            }
+            speed_target = target;
+            let error = target - w_e;
+            let locked = inputs.clutch_locked;
+            if locked {
+                s.speed_integral_nm = (s.speed_integral_nm + params.speed_ki_nm * error * dt_s).clamp(-150.0, 150.0);
+            }
+            let u = params.speed_kp_nm_s * error + s.speed_integral_nm;
+            let sun_torque = if locked { inputs.engine_torque_nm - u } else { engine_torque };
+            cmd.motor_torque_nm = if locked {
+                (kp * sun_torque / r_m).clamp(t_min, t_max)
+            } else {
+                // Coupling: the motor keeps driving; the slipping clutch gives the sun its reaction.
+                electric_motor_torque(carrier_torque)
+            };
+            cmd.engine = EngineCommand {
+                run: true,
+                torque_nm: if locked { engine_torque } else { engine_torque.max(20.0) },
+            };
+            cmd.friction_brake_nm = (-wheel_torque).max(0.0);
+        }
+        Mode::EngineOnly => {
+            cmd.sun_brake_engage = false;
+            cmd.clutch_engage = true;
+            cmd.ring_brake_engage = true;
+            cmd.motor_torque_nm = 0.0;
+            cmd.motor_enable = false;
+            let engine_torque = (carrier_torque / (1.0 + kp)).clamp(0.0, engine_max(w_e));
+            cmd.engine = EngineCommand {
+                run: true,
+                torque_nm: engine_torque,
+            };
+            cmd.friction_brake_nm = (-wheel_torque).max(0.0);
+        }
+        Mode::ClimbLaunch => {
+            cmd.sun_brake_engage = false;
+            cmd.ring_brake_engage = true;
+            cmd.motor_torque_nm = 0.0;
+            cmd.motor_enable = false;
+            let running = inputs.engine_running
+                && w_e >= 0.95 * rpm_to_rad_s(cal.engine.idle_speed_rpm);
+            cmd.clutch_engage = running && inputs.in_gear && inputs.ring_brake_locked && !shifting;
+            speed_target = rpm_to_rad_s(params.climb_launch_speed_rpm);
+            let error = speed_target - w_e;
+            s.speed_integral_nm = (s.speed_integral_nm + 40.0 * error * dt_s).clamp(0.0, 300.0);
+            cmd.engine = EngineCommand {
+                run: true,
+                torque_nm: (2.0 * error + s.speed_integral_nm).clamp(0.0, engine_max(w_e)),
+            };
+            // Hill hold: the friction brake holds the grade until the clutch takes it.
+            let grade_nm = cal.mass_kg * cal.gravity_m_s2 * (inputs.grade_pct / 100.0).atan().sin() * cal.wheel_radius_m;
+            let drive_nm = if cmd.clutch_engage {
+                inputs.engine_torque_nm.max(0.0) * (1.0 + kp) * ratio * eta
+            } else {
+                0.0
+            };
+            let hold = if v < 0.5 { (grade_nm - drive_nm).max(0.0) * 1.2 } else { 0.0 };
+            cmd.friction_brake_nm = hold.max((-wheel_torque).max(0.0));
+        }
+    }
+    (
+        s,
+        StrategyOutputs {
+            command: cmd,
+            mode: s.mode,
+            engine_speed_target_rad_s: speed_target,
+            demanded_force_n: force,
+            motor_torque_min_nm: t_min,
+            motor_torque_max_nm: t_max,
+        },
+    )
+}

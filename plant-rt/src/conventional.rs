@@ -1,0 +1,402 @@
+//! The conventional baseline (paper section 5.5): the same chassis and engine with a clutch and a
+//! five-speed manual gearbox, no motor or battery; and its transmission control, shifted "in the
+//! optimal way in proper time": the gear with the least fuel rate for the demanded wheel force.
+
+use nalgebra::SVector;
+
+use crate::driveline::{Driveline, RowKind, RowState, ShaftVector, ROWS};
+use crate::driver::{PedalMap, Pedals};
+use crate::energy::EnergyLedger;
+use crate::engine::{Engine, EngineCommand, EngineState};
+use crate::gearbox::{Gearbox, ShiftPhase};
+use crate::hybrid::Environment;
+use crate::params::ConventionalParams;
+use crate::road_load;
+use crate::units::rpm_to_rad_s;
+
+const ENGINE: usize = 0;
+const INPUT: usize = 1;
+const WHEEL: usize = 2;
+const CLUTCH: usize = 0;
+const GEAR: usize = 1;
+const WHEEL_HOLD: usize = 2;
+const ENGINE_HOLD: usize = 3;
+
+/// Commands to the conventional plant (from its driver and transmission control).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ConventionalCommand {
+    /// Engine start/stop and torque request.
+    pub engine: EngineCommand,
+    /// Gear request, 0 = neutral.
+    pub gear: u8,
+    /// Clutch engaged.
+    pub clutch_engage: bool,
+    /// Friction brake torque at the wheels.
+    pub friction_brake_nm: f64,
+}
+
+/// Measurements of the conventional plant after a step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ConventionalSensors {
+    /// Simulated time.
+    pub t_s: f64,
+    /// Vehicle speed.
+    pub vehicle_speed_m_s: f64,
+    /// Distance travelled.
+    pub distance_m: f64,
+    /// Engine speed.
+    pub engine_speed_rad_s: f64,
+    /// Gearbox input speed.
+    pub input_speed_rad_s: f64,
+    /// Engine brake torque.
+    pub engine_torque_nm: f64,
+    /// Engine state.
+    pub engine_state: EngineState,
+    /// Fuel rate.
+    pub fuel_rate_kg_s: f64,
+    /// Gear engaged or being engaged.
+    pub gear: u8,
+    /// A gear is engaged and locked.
+    pub in_gear: bool,
+    /// Clutch state.
+    pub clutch: RowState,
+    /// Driveline torque at the wheels.
+    pub wheel_drive_torque_nm: f64,
+}
+
+/// The conventional minibus plant.
+#[derive(Clone)]
+pub struct ConventionalPlant {
+    params: ConventionalParams,
+    dt_s: f64,
+    driveline: Driveline,
+    engine: Engine,
+    gearbox: Gearbox,
+    clutch_x: f64,
+    t_s: f64,
+    distance_m: f64,
+    ledger: EnergyLedger,
+    sensors: ConventionalSensors,
+}
+
+impl ConventionalPlant {
+    /// At rest, engine idling, neutral, clutch open.
+    pub fn new(params: ConventionalParams, dt_s: f64) -> Self {
+        let p = &params;
+        let i0 = p.gearbox.main_reducer_ratio;
+        let inertia = [
+            p.engine.inertia_kg_m2,
+            p.clutch_disc_inertia_kg_m2,
+            p.vehicle.mass_inertia_kg_m2()
+                + p.vehicle.wheel_inertia_kg_m2
+                + p.gearbox.output_inertia_kg_m2 * i0 * i0,
+            1.0,
+            1.0,
+        ];
+        let e = |i: usize| {
+            let mut v = ShaftVector::zeros();
+            v[i] = 1.0;
+            v
+        };
+        let unused = (ShaftVector::zeros(), RowKind::Friction);
+        let rows: [(ShaftVector, RowKind); ROWS] = [
+            (e(ENGINE) - e(INPUT), RowKind::Friction),
+            (ShaftVector::zeros(), RowKind::Friction),
+            (e(WHEEL), RowKind::Friction),
+            (e(ENGINE), RowKind::Friction),
+            unused,
+            unused,
+            unused,
+        ];
+        let mut driveline = Driveline::new(inertia, rows);
+        let idle = rpm_to_rad_s(p.engine.idle_speed_rpm);
+        driveline.set_speeds(SVector::from([idle, 0.0, 0.0, 0.0, 0.0]));
+        ConventionalPlant {
+            engine: Engine::running(p.engine.clone(), dt_s),
+            gearbox: Gearbox::new(p.gearbox.clone(), 0),
+            clutch_x: 0.0,
+            t_s: 0.0,
+            distance_m: 0.0,
+            ledger: EnergyLedger::default(),
+            sensors: ConventionalSensors::default(),
+            driveline,
+            dt_s,
+            params,
+        }
+    }
+
+    /// Parameters.
+    pub fn params(&self) -> &ConventionalParams {
+        &self.params
+    }
+
+    /// The measurements after the last step.
+    pub fn sensors(&self) -> &ConventionalSensors {
+        &self.sensors
+    }
+
+    /// The energy bookkeeping so far.
+    pub fn ledger(&self) -> &EnergyLedger {
+        &self.ledger
+    }
+
+    /// Advances the plant by one step.
+    pub fn step(&mut self, cmd: &ConventionalCommand, env: &Environment) {
+        let dt = self.dt_s;
+        let p = &self.params;
+        let w = *self.driveline.speeds();
+        self.clutch_x = crate::hybrid::ramp(
+            self.clutch_x,
+            cmd.clutch_engage,
+            1.0 / p.shift_elements.engage_time_s,
+            dt,
+        );
+        self.driveline.set_friction(
+            CLUTCH,
+            self.clutch_x > 0.0,
+            self.clutch_x * p.shift_elements.clutch_capacity_nm,
+        );
+        let gear_row = self.gearbox.step(cmd.gear, dt);
+        if gear_row.gear != 0 {
+            let mut a = ShaftVector::zeros();
+            a[INPUT] = 1.0;
+            a[WHEEL] = -p.gearbox.overall_ratio(gear_row.gear);
+            self.driveline.set_row_geometry(GEAR, a);
+        }
+        self.driveline
+            .set_friction(GEAR, gear_row.engaged, gear_row.capacity_nm);
+
+        let engine_out = self.engine.step(cmd.engine, w[ENGINE]);
+        let stopped = self.engine.state() == EngineState::Stopped;
+        self.driveline
+            .set_friction(ENGINE_HOLD, stopped, self.engine.static_friction_nm());
+
+        let radius = p.vehicle.wheel_radius_m;
+        let brake_nm = cmd
+            .friction_brake_nm
+            .clamp(0.0, p.shift_elements.friction_brake_max_nm);
+        let rolling_nm = road_load::rolling_force_n(&p.vehicle, env.grade_pct) * radius;
+        self.driveline
+            .set_friction(WHEEL_HOLD, true, rolling_nm + brake_nm);
+
+        let v = w[WHEEL] * radius;
+        let aero_nm = road_load::aero_force_n(&p.vehicle, v) * radius;
+        let grade_nm = road_load::grade_force_n(&p.vehicle, env.grade_pct) * radius;
+        let (ratio, eff) = if gear_row.gear == 0 {
+            (0.0, 1.0)
+        } else {
+            (
+                p.gearbox.overall_ratio(gear_row.gear),
+                p.gearbox.overall_efficiency(gear_row.gear),
+            )
+        };
+        let gear_wheel_nm = -ratio * self.driveline.row_force(GEAR);
+        let t_gear_loss = -(1.0 - eff) * gear_wheel_nm.abs() * crate::hybrid::smooth_sign(w[WHEEL]);
+        // Auxiliaries are driven by the engine here.
+        let t_aux = if w[ENGINE] > 1.0 {
+            -p.auxiliary.power_w / w[ENGINE]
+        } else {
+            0.0
+        };
+        let mut tau = ShaftVector::zeros();
+        tau[ENGINE] = engine_out.torque_nm + t_aux;
+        tau[WHEEL] = t_gear_loss - aero_nm - grade_nm;
+
+        let ke_before = self.driveline.kinetic_energy_j();
+        let work = self.driveline.step(&tau, dt);
+        let mid = work.mid_rad_s;
+
+        let l = &mut self.ledger;
+        let fuel_j = engine_out.fuel_rate_kg_s * dt * p.engine.fuel_lhv_j_kg;
+        let engine_shaft_j = engine_out.torque_nm * mid[ENGINE] * dt;
+        l.fuel_kg += engine_out.fuel_rate_kg_s * dt;
+        l.fuel_j += fuel_j;
+        l.engine_loss_j += fuel_j - engine_shaft_j;
+        // The starter's energy is not from a traction battery: booked as supplied via the engine.
+        l.engine_loss_j += engine_out.starter_power_w * dt;
+        l.battery_chemical_j += engine_out.starter_power_w * dt;
+        l.auxiliary_j -= t_aux * mid[ENGINE] * dt;
+        l.driveline_loss_j -= t_gear_loss * mid[WHEEL] * dt;
+        l.aero_j += aero_nm * mid[WHEEL] * dt;
+        l.grade_j += grade_nm * mid[WHEEL] * dt;
+        let hold_j = -work.friction_j[WHEEL_HOLD];
+        let hold_cap = rolling_nm + brake_nm;
+        if hold_cap > 0.0 {
+            l.rolling_j += hold_j * rolling_nm / hold_cap;
+            l.friction_brake_j += hold_j * brake_nm / hold_cap;
+        }
+        l.shift_element_loss_j -=
+            work.friction_j[CLUTCH] + work.friction_j[GEAR] + work.friction_j[ENGINE_HOLD];
+        l.lockup_loss_j += work.lockup_loss_j;
+        l.kinetic_j += self.driveline.kinetic_energy_j() - ke_before;
+        let drive_nm = -ratio * self.driveline.row_force(GEAR) + t_gear_loss;
+        let wheel_drive_j = drive_nm * mid[WHEEL] * dt;
+        if wheel_drive_j > 0.0 {
+            l.wheel_positive_j += wheel_drive_j;
+        } else {
+            l.wheel_negative_j -= wheel_drive_j;
+        }
+
+        if self.gearbox.phase() == ShiftPhase::Synchronizing
+            && self.driveline.row_state(GEAR) == RowState::Locked
+        {
+            self.gearbox.synchronized();
+        }
+        self.t_s += dt;
+        self.distance_m += mid[WHEEL] * radius * dt;
+        let s = *self.driveline.speeds();
+        self.sensors = ConventionalSensors {
+            t_s: self.t_s,
+            vehicle_speed_m_s: s[WHEEL] * radius,
+            distance_m: self.distance_m,
+            engine_speed_rad_s: s[ENGINE],
+            input_speed_rad_s: s[INPUT],
+            engine_torque_nm: engine_out.torque_nm,
+            engine_state: self.engine.state(),
+            fuel_rate_kg_s: engine_out.fuel_rate_kg_s,
+            gear: self.gearbox.gear(),
+            in_gear: self.gearbox.in_gear(),
+            clutch: self.driveline.row_state(CLUTCH),
+            wheel_drive_torque_nm: drive_nm,
+        };
+    }
+}
+
+/// The conventional minibus's transmission control and pedal interpretation: what a good driver
+/// of a manual gearbox does. Best-fuel gear choice with hysteresis, clutch-slip launch, clutch
+/// open during shifts and at standstill, friction brakes for braking.
+#[derive(Clone, Debug)]
+pub struct ManualShiftControl {
+    pedal_map: PedalMap,
+    gear: u8,
+    since_shift_s: f64,
+    launch_integral_nm: f64,
+}
+
+/// Engine speed the launch holds while the clutch slips.
+const LAUNCH_SPEED_RPM: f64 = 1300.0;
+/// Lowest engine speed in gear above first (no lugging).
+const MIN_GEAR_SPEED_RPM: f64 = 1050.0;
+/// Highest engine speed the shift logic uses.
+const MAX_GEAR_SPEED_RPM: f64 = 3800.0;
+/// Minimum time between shifts.
+const MIN_TIME_IN_GEAR_S: f64 = 2.0;
+/// Below this speed the clutch opens when not accelerating.
+const DECLUTCH_SPEED_M_S: f64 = 3.0;
+
+impl ManualShiftControl {
+    /// A controller for a vehicle whose pedals mean `pedal_map`.
+    pub fn new(pedal_map: PedalMap) -> Self {
+        ManualShiftControl {
+            pedal_map,
+            gear: 0,
+            since_shift_s: MIN_TIME_IN_GEAR_S,
+            launch_integral_nm: 0.0,
+        }
+    }
+
+    /// The gear with the least fuel rate that can deliver `force_n` at `speed_m_s` (engine speed
+    /// within limits, torque below 95 % of full load), or None.
+    pub fn best_gear(p: &ConventionalParams, force_n: f64, speed_m_s: f64) -> Option<u8> {
+        let wheel = speed_m_s / p.vehicle.wheel_radius_m;
+        let mut best: Option<(u8, f64)> = None;
+        for gear in 1..=p.gearbox.gears() {
+            let w_engine = wheel * p.gearbox.overall_ratio(gear);
+            let min = if gear == 1 { p.engine.idle_speed_rpm } else { MIN_GEAR_SPEED_RPM };
+            if w_engine < rpm_to_rad_s(min) || w_engine > rpm_to_rad_s(MAX_GEAR_SPEED_RPM) {
+                continue;
+            }
+            let torque = force_n.max(0.0) * p.vehicle.wheel_radius_m
+                / (p.gearbox.overall_ratio(gear) * p.gearbox.overall_efficiency(gear))
+                + p.auxiliary.power_w / w_engine;
+            if torque > 0.95 * p.engine.full_load_torque_nm(w_engine) {
+                continue;
+            }
+            let fuel = p.engine.fuel_rate_kg_s(torque, w_engine);
+            if best.is_none_or(|(_, f)| fuel < f) {
+                best = Some((gear, fuel));
+            }
+        }
+        best.map(|(g, _)| g)
+    }
+
+    /// Commands for the pedals and the plant's state.
+    pub fn step(
+        &mut self,
+        p: &ConventionalParams,
+        pedals: Pedals,
+        sensors: &ConventionalSensors,
+        dt_s: f64,
+    ) -> ConventionalCommand {
+        self.since_shift_s += dt_s;
+        let v = sensors.vehicle_speed_m_s;
+        let force = self.pedal_map.demanded_force_n(pedals, v);
+        let brake_nm = (-force).max(0.0) * p.vehicle.wheel_radius_m;
+        let accelerating = pedals.accelerator > 0.0;
+        // Gear choice.
+        let wanted = if v < DECLUTCH_SPEED_M_S && !accelerating {
+            0
+        } else if v < DECLUTCH_SPEED_M_S {
+            1
+        } else {
+            Self::best_gear(p, force, v)
+                .or_else(|| Self::best_gear(p, 0.0, v))
+                .unwrap_or(1)
+        };
+        let must = |g: u8| {
+            if g == 0 {
+                return false;
+            }
+            let w_e = v / p.vehicle.wheel_radius_m * p.gearbox.overall_ratio(g);
+            w_e > rpm_to_rad_s(p.engine.max_speed_rpm * 0.98)
+                || (g > 1 && w_e < rpm_to_rad_s(MIN_GEAR_SPEED_RPM * 0.85))
+        };
+        if wanted != self.gear
+            && (self.since_shift_s >= MIN_TIME_IN_GEAR_S || must(self.gear) || wanted == 0 || self.gear == 0)
+        {
+            self.gear = wanted;
+            self.since_shift_s = 0.0;
+        }
+        let shifting = sensors.gear != self.gear || !sensors.in_gear;
+        let w_e = sensors.engine_speed_rad_s;
+        let (clutch, torque) = if self.gear == 0 || shifting {
+            self.launch_integral_nm = 0.0;
+            (false, 0.0)
+        } else if sensors.clutch != RowState::Locked && self.gear == 1 && accelerating {
+            // Launch: slip the clutch, hold the engine near the launch speed.
+            let error = rpm_to_rad_s(LAUNCH_SPEED_RPM) - w_e;
+            self.launch_integral_nm = (self.launch_integral_nm + 40.0 * error * dt_s).clamp(0.0, 250.0);
+            (true, (1.5 * error + self.launch_integral_nm).max(0.0))
+        } else {
+            let ratio = p.gearbox.overall_ratio(self.gear);
+            let eff = p.gearbox.overall_efficiency(self.gear);
+            let t = force.max(0.0) * p.vehicle.wheel_radius_m / (ratio * eff)
+                + p.auxiliary.power_w / w_e.max(1.0);
+            (true, t)
+        };
+        ConventionalCommand {
+            engine: EngineCommand {
+                run: true,
+                torque_nm: torque,
+            },
+            gear: self.gear,
+            clutch_engage: clutch,
+            friction_brake_nm: brake_nm,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gears_are_picked_within_engine_limits() {
+        let p = ConventionalParams::minibus();
+        // 50 km/h cruise: about 780 N.
+        let g = ManualShiftControl::best_gear(&p, 780.0, 50.0 / 3.6).unwrap();
+        let n = 50.0 / 3.6 / p.vehicle.wheel_radius_m * p.gearbox.overall_ratio(g) * 30.0
+            / std::f64::consts::PI;
+        assert!((MIN_GEAR_SPEED_RPM..MAX_GEAR_SPEED_RPM).contains(&n), "{g} {n}");
+    }
+}

@@ -1,0 +1,474 @@
+//! Rigid-body driveline dynamics with switchable constraints (paper section 4.2, solved as a
+//! constrained system rather than per-mode equations).
+//!
+//! The driveline is a set of shafts with inertias `J`, external torques `tau` and linear velocity
+//! constraints `a_i . w = 0`: the planetary kinematics `w1 + kp w2 - (1 + kp) w3 = 0` is one, and
+//! every clutch, brake, gear and the wheel's rolling-resistance-and-brake hold is a *friction row*
+//! that is either open, slipping (it transmits its capacity against the slip) or locked (it is a
+//! constraint, with the holding force solved for). Each step solves the KKT system
+//!
+//! ```text
+//! [ J  -A^T ] [ dw/dt  ]   [ tau ]
+//! [ A    D  ] [ lambda ] = [  0  ]
+//! ```
+//!
+//! (Featherstone, *Rigid Body Dynamics Algorithms*, section 8.2), where `A` holds the locked rows
+//! and `D` is zero for them and one for the open ones (so their `lambda` is zero). The inverse is
+//! cached per topology (which rows are locked, and their geometry), so a step is one matrix-vector
+//! product. A row that locks while the shafts are moving changes the velocities by the
+//! momentum-conserving projection `w+ = w- - J^-1 A^T (A J^-1 A^T)^-1 A w-` (an inelastic impact:
+//! the constraint holds exactly afterwards and the kinetic energy lost is reported), and a locked
+//! row whose holding force exceeds its capacity breaks into slip; so lock-up and release never
+//! leave the constraints violated. The degrees of freedom are the shafts minus the independent
+//! locked rows: two in hybrid mode, one with a brake locked.
+
+use nalgebra::{SMatrix, SVector};
+
+/// Number of shafts the solver carries.
+pub const SHAFTS: usize = 5;
+/// Number of constraint rows the solver carries.
+pub const ROWS: usize = 7;
+const KKT: usize = SHAFTS + ROWS;
+const CACHE: usize = 8;
+
+/// Shaft velocities or torques.
+pub type ShaftVector = SVector<f64, SHAFTS>;
+type KktMatrix = SMatrix<f64, KKT, KKT>;
+type ShaftMatrix = SMatrix<f64, SHAFTS, SHAFTS>;
+
+/// Slip speed below which an engaged friction row locks.
+const LOCK_SLIP_RAD_S: f64 = 1e-6;
+
+/// The kind of a constraint row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RowKind {
+    /// Always enforced (gear kinematics).
+    Rigid,
+    /// A clutch, brake or hold: open, slipping or locked.
+    Friction,
+}
+
+/// The state of a row as the rest of the plant sees it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum RowState {
+    /// Not engaged: transmits nothing.
+    #[default]
+    Open,
+    /// Engaged and slipping: transmits its capacity against the slip.
+    Slipping,
+    /// Engaged and locked: enforces its constraint.
+    Locked,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Row {
+    a: ShaftVector,
+    kind: RowKind,
+    engaged: bool,
+    capacity: f64,
+    locked: bool,
+    /// Generalised force the row applied last step (holding force when locked).
+    force: f64,
+}
+
+#[derive(Clone, Copy)]
+struct Topology {
+    key: u64,
+    kkt_inverse: KktMatrix,
+    /// J-orthogonal projection onto the velocities that satisfy the locked rows.
+    projection: ShaftMatrix,
+    /// Euclidean projection onto the complement of the locked rows' span (redundancy test).
+    complement: ShaftMatrix,
+}
+
+/// Work done in one step, for the energy bookkeeping (joules, positive into the shafts).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepWork {
+    /// External torque times mid-step speed, per shaft.
+    pub external_j: [f64; SHAFTS],
+    /// Friction-row force times mid-step slip, per row (never positive over a slip phase).
+    pub friction_j: [f64; ROWS],
+    /// Kinetic energy removed by lock-up projections (non-negative).
+    pub lockup_loss_j: f64,
+    /// Mid-step shaft speeds (before the lock-up projection): the speeds to multiply a torque
+    /// by for its work, so that the energy balance closes exactly.
+    pub mid_rad_s: [f64; SHAFTS],
+}
+
+/// The driveline solver.
+#[derive(Clone)]
+pub struct Driveline {
+    inertia: [f64; SHAFTS],
+    rows: [Row; ROWS],
+    speeds: ShaftVector,
+    geometry_version: u64,
+    cache: [Option<Topology>; CACHE],
+    cache_next: usize,
+}
+
+impl Driveline {
+    /// Shafts with `inertia` (kg m^2, each positive) and rows defined by their geometry and kind;
+    /// all friction rows start open, all speeds zero.
+    pub fn new(inertia: [f64; SHAFTS], rows: [(ShaftVector, RowKind); ROWS]) -> Self {
+        let rows = rows.map(|(a, kind)| Row {
+            a,
+            kind,
+            engaged: kind == RowKind::Rigid,
+            capacity: 0.0,
+            locked: kind == RowKind::Rigid,
+            force: 0.0,
+        });
+        Driveline {
+            inertia,
+            rows,
+            speeds: ShaftVector::zeros(),
+            geometry_version: 0,
+            cache: [None; CACHE],
+            cache_next: 0,
+        }
+    }
+
+    /// Shaft speeds, rad/s.
+    pub fn speeds(&self) -> &ShaftVector {
+        &self.speeds
+    }
+
+    /// Sets the speeds, then projects them onto the locked constraints.
+    pub fn set_speeds(&mut self, speeds: ShaftVector) {
+        let topo = self.topology();
+        self.speeds = topo.projection * speeds;
+    }
+
+    /// Shaft inertias.
+    pub fn inertia(&self) -> &[f64; SHAFTS] {
+        &self.inertia
+    }
+
+    /// Kinetic energy of all shafts, 0.5 sum J w^2.
+    pub fn kinetic_energy_j(&self) -> f64 {
+        (0..SHAFTS)
+            .map(|i| 0.5 * self.inertia[i] * self.speeds[i] * self.speeds[i])
+            .sum()
+    }
+
+    /// Changes a row's geometry (a gear row on a ratio change). A locked row is opened.
+    pub fn set_row_geometry(&mut self, row: usize, a: ShaftVector) {
+        if self.rows[row].a != a {
+            self.rows[row].a = a;
+            self.rows[row].locked = self.rows[row].kind == RowKind::Rigid;
+            self.geometry_version += 1;
+        }
+    }
+
+    /// Row geometry.
+    pub fn row_geometry(&self, row: usize) -> &ShaftVector {
+        &self.rows[row].a
+    }
+
+    /// Engages or opens a friction row, with its capacity (generalised force, Nm for a row whose
+    /// geometry has unit entries). Opening releases a lock.
+    pub fn set_friction(&mut self, row: usize, engaged: bool, capacity: f64) {
+        let r = &mut self.rows[row];
+        if r.kind == RowKind::Rigid {
+            return;
+        }
+        r.engaged = engaged && capacity > 0.0;
+        r.capacity = capacity.max(0.0);
+        if !r.engaged {
+            r.locked = false;
+            r.force = 0.0;
+        }
+    }
+
+    /// The row's state.
+    pub fn row_state(&self, row: usize) -> RowState {
+        let r = &self.rows[row];
+        if r.locked {
+            RowState::Locked
+        } else if r.engaged {
+            RowState::Slipping
+        } else {
+            RowState::Open
+        }
+    }
+
+    /// The generalised force the row applied in the last step (holding force when locked).
+    pub fn row_force(&self, row: usize) -> f64 {
+        self.rows[row].force
+    }
+
+    /// The row's slip speed a . w.
+    pub fn row_slip(&self, row: usize) -> f64 {
+        self.rows[row].a.dot(&self.speeds)
+    }
+
+    /// Degrees of freedom left by the locked rows.
+    pub fn degrees_of_freedom(&mut self) -> usize {
+        let topo = self.topology();
+        topo.projection.rank(1e-9)
+    }
+
+    fn locked_mask(&self) -> u64 {
+        self.rows
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.locked)
+            .fold(0u64, |m, (i, _)| m | (1 << i))
+    }
+
+    fn topology(&mut self) -> Topology {
+        let key = self.locked_mask() | (self.geometry_version << ROWS);
+        if let Some(t) = self.cache.iter().flatten().find(|t| t.key == key) {
+            return *t;
+        }
+        let t = self.build_topology(key);
+        self.cache[self.cache_next] = Some(t);
+        self.cache_next = (self.cache_next + 1) % CACHE;
+        t
+    }
+
+    fn build_topology(&self, key: u64) -> Topology {
+        let mut k = KktMatrix::zeros();
+        for i in 0..SHAFTS {
+            k[(i, i)] = self.inertia[i];
+        }
+        // Locked rows, with redundant ones (implied by the others) treated as open so that the
+        // system stays regular; their holding force is then zero.
+        let mut basis: Vec<ShaftVector> = Vec::with_capacity(ROWS);
+        let mut active = [false; ROWS];
+        for (j, row) in self.rows.iter().enumerate() {
+            if !row.locked {
+                continue;
+            }
+            let mut v = row.a;
+            for b in &basis {
+                v -= b * b.dot(&v);
+            }
+            let norm = v.norm();
+            if norm > 1e-9 * row.a.norm().max(1e-300) {
+                basis.push(v / norm);
+                active[j] = true;
+            }
+        }
+        let mut complement = ShaftMatrix::identity();
+        for b in &basis {
+            complement -= b * b.transpose();
+        }
+        for (j, row) in self.rows.iter().enumerate() {
+            let c = SHAFTS + j;
+            if active[j] {
+                for i in 0..SHAFTS {
+                    k[(i, c)] = -row.a[i];
+                    k[(c, i)] = row.a[i];
+                }
+            } else {
+                k[(c, c)] = 1.0;
+            }
+        }
+        let kkt_inverse = k
+            .try_inverse()
+            .expect("KKT matrix with positive inertias and independent rows is regular");
+        // J-orthogonal projection: P = I - J^-1 A^T (A J^-1 A^T)^-1 A, built from the KKT inverse:
+        // applying the impulse form of the same system to a velocity gives the projected velocity.
+        let mut projection = ShaftMatrix::zeros();
+        for col in 0..SHAFTS {
+            // Solve [J -A^T; A D][w+; p] = [J e_col; 0].
+            let mut rhs = SVector::<f64, KKT>::zeros();
+            rhs[col] = self.inertia[col];
+            let x = kkt_inverse * rhs;
+            for i in 0..SHAFTS {
+                projection[(i, col)] = x[i];
+            }
+        }
+        Topology {
+            key,
+            kkt_inverse,
+            projection,
+            complement,
+        }
+    }
+
+    /// One step of `dt_s` with external shaft torques `torque_nm`; returns the work done.
+    pub fn step(&mut self, torque_nm: &ShaftVector, dt_s: f64) -> StepWork {
+        let mut work = StepWork::default();
+        let mut friction = [0.0; ROWS];
+        // Slipping rows push against their slip with their capacity.
+        for (j, row) in self.rows.iter().enumerate() {
+            if row.engaged && !row.locked {
+                let slip = row.a.dot(&self.speeds);
+                if slip.abs() > LOCK_SLIP_RAD_S {
+                    friction[j] = -row.capacity * slip.signum();
+                }
+            }
+        }
+        // Solve; break locks whose holding force exceeds their capacity, one at a time.
+        let mut accel;
+        let mut lambda;
+        loop {
+            let topo = self.topology();
+            let mut tau = *torque_nm;
+            for (j, row) in self.rows.iter().enumerate() {
+                tau += row.a * friction[j];
+            }
+            let mut rhs = SVector::<f64, KKT>::zeros();
+            rhs.fixed_rows_mut::<SHAFTS>(0).copy_from(&tau);
+            let x = topo.kkt_inverse * rhs;
+            accel = x.fixed_rows::<SHAFTS>(0).into_owned();
+            lambda = x.fixed_rows::<ROWS>(SHAFTS).into_owned();
+            let mut worst: Option<(usize, f64)> = None;
+            for (j, row) in self.rows.iter().enumerate() {
+                if row.kind == RowKind::Friction && row.locked {
+                    let excess = lambda[j].abs() / row.capacity.max(1e-12);
+                    if excess > 1.0 + 1e-12 && worst.is_none_or(|(_, e)| excess > e) {
+                        worst = Some((j, excess));
+                    }
+                }
+            }
+            match worst {
+                Some((j, _)) => {
+                    let row = &mut self.rows[j];
+                    row.locked = false;
+                    friction[j] = row.capacity * lambda[j].signum();
+                }
+                None => break,
+            }
+        }
+        let old = self.speeds;
+        let mut new = old + accel * dt_s;
+        let mid = (old + new) * 0.5;
+        for i in 0..SHAFTS {
+            work.external_j[i] = torque_nm[i] * mid[i] * dt_s;
+            work.mid_rad_s[i] = mid[i];
+        }
+        for (j, row) in self.rows.iter_mut().enumerate() {
+            work.friction_j[j] = friction[j] * row.a.dot(&mid) * dt_s;
+            row.force = if row.locked { lambda[j] } else { friction[j] };
+        }
+        // Lock rows whose slip reached zero or changed sign during the step.
+        let mut locked_any = false;
+        let complement = self.topology().complement;
+        for row in self.rows.iter_mut() {
+            if row.engaged && !row.locked {
+                let before = row.a.dot(&old);
+                let after = row.a.dot(&new);
+                let crossed = before * after <= 0.0 || after.abs() <= LOCK_SLIP_RAD_S;
+                let independent = (complement * row.a).norm() > 1e-9 * row.a.norm();
+                if crossed && independent {
+                    row.locked = true;
+                    locked_any = true;
+                }
+            }
+        }
+        let ke_before = self.energy_of(&new);
+        let topo = self.topology();
+        new = topo.projection * new;
+        let ke_after = self.energy_of(&new);
+        if locked_any {
+            work.lockup_loss_j = (ke_before - ke_after).max(0.0);
+        } else {
+            // Pure round-off clean-up; any difference is still booked so energy closes.
+            work.lockup_loss_j = ke_before - ke_after;
+        }
+        self.speeds = new;
+        work
+    }
+
+    fn energy_of(&self, w: &ShaftVector) -> f64 {
+        (0..SHAFTS)
+            .map(|i| 0.5 * self.inertia[i] * w[i] * w[i])
+            .sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unit(i: usize) -> ShaftVector {
+        let mut v = ShaftVector::zeros();
+        v[i] = 1.0;
+        v
+    }
+
+    fn two_shafts_and_a_clutch() -> Driveline {
+        let mut clutch = ShaftVector::zeros();
+        clutch[0] = 1.0;
+        clutch[1] = -1.0;
+        let none = (ShaftVector::zeros(), RowKind::Friction);
+        Driveline::new(
+            [1.0, 2.0, 1.0, 1.0, 1.0],
+            [
+                (clutch, RowKind::Friction),
+                none,
+                none,
+                none,
+                none,
+                none,
+                none,
+            ],
+        )
+    }
+
+    #[test]
+    fn slipping_clutch_locks_and_conserves_momentum() {
+        let mut d = two_shafts_and_a_clutch();
+        d.set_speeds(ShaftVector::from([10.0, 0.0, 0.0, 0.0, 0.0]));
+        d.set_friction(0, true, 5.0);
+        let mut lost = 0.0;
+        for _ in 0..10_000 {
+            let w = d.step(&ShaftVector::zeros(), 1e-3);
+            lost += w.friction_j[0] + w.lockup_loss_j * -1.0;
+        }
+        assert_eq!(d.row_state(0), RowState::Locked);
+        let w = d.speeds();
+        // Momentum 1 * 10 shared by inertia 3.
+        assert!((w[0] - 10.0 / 3.0).abs() < 1e-9, "{}", w[0]);
+        assert!((w[0] - w[1]).abs() < 1e-12);
+        // Energy lost = 50 - 0.5 * 3 * (10/3)^2.
+        let expected = 50.0 - 1.5 * (10.0f64 / 3.0).powi(2);
+        assert!((-lost - expected).abs() < 1e-6, "{lost} vs {expected}");
+    }
+
+    #[test]
+    fn locked_clutch_breaks_when_torque_exceeds_capacity() {
+        let mut d = two_shafts_and_a_clutch();
+        d.set_friction(0, true, 5.0);
+        d.step(&ShaftVector::zeros(), 1e-3);
+        assert_eq!(d.row_state(0), RowState::Locked);
+        // Torque on shaft 0 only: holding force = 2/3 of it.
+        d.step(&ShaftVector::from([6.0, 0.0, 0.0, 0.0, 0.0]), 1e-3);
+        assert_eq!(d.row_state(0), RowState::Locked);
+        assert!((d.row_force(0) + 4.0).abs() < 1e-9, "{}", d.row_force(0));
+        d.step(&ShaftVector::from([9.0, 0.0, 0.0, 0.0, 0.0]), 1e-3);
+        assert_eq!(d.row_state(0), RowState::Slipping);
+        assert!(d.row_slip(0) > 0.0);
+    }
+
+    #[test]
+    fn redundant_locks_stay_regular() {
+        // Shaft 0 held to ground twice over (row 1 and row 2 both e0) plus a clutch.
+        let mut clutch = ShaftVector::zeros();
+        clutch[0] = 1.0;
+        clutch[1] = -1.0;
+        let none = (ShaftVector::zeros(), RowKind::Friction);
+        let mut d = Driveline::new(
+            [1.0; SHAFTS],
+            [
+                (clutch, RowKind::Friction),
+                (unit(0), RowKind::Friction),
+                (unit(1), RowKind::Friction),
+                none,
+                none,
+                none,
+                none,
+            ],
+        );
+        for r in 0..3 {
+            d.set_friction(r, true, 100.0);
+        }
+        for _ in 0..10 {
+            d.step(&ShaftVector::from([1.0, 1.0, 0.0, 0.0, 0.0]), 1e-3);
+        }
+        assert!(d.speeds().iter().all(|w| w.is_finite() && w.abs() < 1e-12));
+    }
+}

@@ -1,0 +1,74 @@
+//! Energy bookkeeping: where the fuel and battery energy went. Every mechanical term is a torque
+//! times the mid-step speed of its shaft, which makes the balance close to round-off with the
+//! driveline's integration scheme (docs/model.md, "Energy bookkeeping").
+
+/// Energy totals of a run, joules unless named otherwise.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct EnergyLedger {
+    /// Fuel burnt.
+    pub fuel_kg: f64,
+    /// Fuel energy (mass x lower heating value).
+    pub fuel_j: f64,
+    /// Chemical energy drawn from the battery, integral of e(k) i dt (negative when charged).
+    pub battery_chemical_j: f64,
+    /// DC power asked of the battery but not delivered (demand above e^2 / 4r).
+    pub battery_shortfall_j: f64,
+    /// Engine: fuel (and starter) energy not delivered at the crankshaft.
+    pub engine_loss_j: f64,
+    /// Battery ohmic heat, i^2 r.
+    pub battery_loss_j: f64,
+    /// Motor and controller losses.
+    pub motor_loss_j: f64,
+    /// Auxiliary loads.
+    pub auxiliary_j: f64,
+    /// Gear meshes, motor reducer and bearing drag.
+    pub driveline_loss_j: f64,
+    /// Slip in clutch, brakes, synchroniser and engine hold.
+    pub shift_element_loss_j: f64,
+    /// Kinetic energy lost when clutches, brakes or gears lock up (inelastic impact).
+    pub lockup_loss_j: f64,
+    /// Aerodynamic drag.
+    pub aero_j: f64,
+    /// Rolling resistance.
+    pub rolling_j: f64,
+    /// Grade (potential energy gained).
+    pub grade_j: f64,
+    /// Heat in the friction brakes.
+    pub friction_brake_j: f64,
+    /// Kinetic energy gained by the vehicle and every rotating part.
+    pub kinetic_j: f64,
+    /// Tractive energy delivered at the wheels by the driveline (positive part).
+    pub wheel_positive_j: f64,
+    /// Energy returned from the wheels into the driveline (braking, coasting).
+    pub wheel_negative_j: f64,
+}
+
+impl EnergyLedger {
+    /// Energy supplied: fuel plus battery chemical energy (plus any shortfall, booked so that the
+    /// balance stays exact when the battery could not deliver).
+    pub fn supplied_j(&self) -> f64 {
+        self.fuel_j + self.battery_chemical_j + self.battery_shortfall_j
+    }
+
+    /// Energy accounted for: every loss, the road loads and the kinetic energy gained.
+    pub fn accounted_j(&self) -> f64 {
+        self.engine_loss_j
+            + self.battery_loss_j
+            + self.motor_loss_j
+            + self.auxiliary_j
+            + self.driveline_loss_j
+            + self.shift_element_loss_j
+            + self.lockup_loss_j
+            + self.aero_j
+            + self.rolling_j
+            + self.grade_j
+            + self.friction_brake_j
+            + self.kinetic_j
+    }
+
+    /// Relative closure error |supplied - accounted| / supplied-scale.
+    pub fn closure_error(&self) -> f64 {
+        let scale = self.fuel_j.abs() + self.battery_chemical_j.abs() + 1.0;
+        (self.supplied_j() - self.accounted_j()).abs() / scale
+    }
+}

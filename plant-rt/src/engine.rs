@@ -1,0 +1,343 @@
+//! Diesel engine, IVECO 2.8 l class (paper section 4.5 and Table 1): full-load torque curve
+//! through the paper's points, a Willans-line fuel model, idle governor, motoring drag, start/stop
+//! and torque lag.
+
+use crate::params::{ParamError, ParamReader};
+use crate::units::{rad_s_to_rpm, rpm_to_rad_s};
+
+/// Engine parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EngineParams {
+    /// Idle speed, section 2.3: 850 rpm (bottom of the range).
+    pub idle_speed_rpm: f64,
+    /// Speed limit, section 2.3: 4000 rpm.
+    pub max_speed_rpm: f64,
+    /// Below this speed a running engine stalls.
+    pub stall_speed_rpm: f64,
+    /// Full-load curve speeds (rpm), increasing.
+    pub full_load_speed_rpm: Vec<f64>,
+    /// Full-load curve torques (Nm): through 269 Nm at 1900 rpm and 87 kW at 3600 rpm.
+    pub full_load_torque_nm: Vec<f64>,
+    /// Willans line: marginal efficiency at its best speed.
+    pub willans_efficiency: f64,
+    /// Speed of the best marginal efficiency.
+    pub willans_best_speed_rpm: f64,
+    /// Fall of the marginal efficiency per (delta speed / 1500 rpm)^2.
+    pub willans_efficiency_drop: f64,
+    /// Loss torque (friction, pumping, auxiliaries) T_loss = a + b n + c n^2, n in krpm.
+    pub loss_torque_a_nm: f64,
+    /// See `loss_torque_a_nm`.
+    pub loss_torque_b_nm_per_krpm: f64,
+    /// See `loss_torque_a_nm`.
+    pub loss_torque_c_nm_per_krpm2: f64,
+    /// Torque build-up time constant (turbo lag).
+    pub torque_time_constant_s: f64,
+    /// Crankshaft and flywheel inertia.
+    pub inertia_kg_m2: f64,
+    /// Starter torque while cranking.
+    pub starter_torque_nm: f64,
+    /// Electrical power the starter draws while cranking.
+    pub starter_power_w: f64,
+    /// The engine fires above this speed when cranked.
+    pub firing_speed_rpm: f64,
+    /// Fuel lower heating value, 43 MJ/kg.
+    pub fuel_lhv_j_kg: f64,
+    /// Fuel density, 0.835 kg/l.
+    pub fuel_density_kg_l: f64,
+}
+
+impl EngineParams {
+    /// Reads the `[engine]` section.
+    pub fn read(r: &mut ParamReader) -> Result<Self, ParamError> {
+        let p = EngineParams {
+            idle_speed_rpm: r.f64("engine", "idle_speed_rpm", 400.0..=1500.0)?,
+            max_speed_rpm: r.f64("engine", "max_speed_rpm", 2000.0..=8000.0)?,
+            stall_speed_rpm: r.f64("engine", "stall_speed_rpm", 100.0..=1000.0)?,
+            full_load_speed_rpm: r.f64_array("engine", "full_load_speed_rpm", 3..=32, 0.0..=8000.0)?,
+            full_load_torque_nm: r.f64_array("engine", "full_load_torque_nm", 3..=32, 0.0..=2000.0)?,
+            willans_efficiency: r.f64("engine", "willans_efficiency", 0.2..=0.6)?,
+            willans_best_speed_rpm: r.f64("engine", "willans_best_speed_rpm", 500.0..=6000.0)?,
+            willans_efficiency_drop: r.f64("engine", "willans_efficiency_drop", 0.0..=0.2)?,
+            loss_torque_a_nm: r.f64("engine", "loss_torque_a_nm", 0.0..=200.0)?,
+            loss_torque_b_nm_per_krpm: r.f64("engine", "loss_torque_b_nm_per_krpm", 0.0..=100.0)?,
+            loss_torque_c_nm_per_krpm2: r.f64("engine", "loss_torque_c_nm_per_krpm2", 0.0..=50.0)?,
+            torque_time_constant_s: r.f64("engine", "torque_time_constant_s", 1e-3..=2.0)?,
+            inertia_kg_m2: r.f64("engine", "inertia_kg_m2", 0.01..=5.0)?,
+            starter_torque_nm: r.f64("engine", "starter_torque_nm", 0.0..=500.0)?,
+            starter_power_w: r.f64("engine", "starter_power_w", 0.0..=10e3)?,
+            firing_speed_rpm: r.f64("engine", "firing_speed_rpm", 50.0..=1000.0)?,
+            fuel_lhv_j_kg: r.f64("engine", "fuel_lhv_j_kg", 30e6..=50e6)?,
+            fuel_density_kg_l: r.f64("engine", "fuel_density_kg_l", 0.6..=1.0)?,
+        };
+        let n = &p.full_load_speed_rpm;
+        if n.len() != p.full_load_torque_nm.len() {
+            return Err(r.inconsistent(
+                "engine.full_load_speed_rpm and engine.full_load_torque_nm must have the same length",
+            ));
+        }
+        if n.windows(2).any(|w| w[1] <= w[0]) {
+            return Err(r.inconsistent("engine.full_load_speed_rpm must be strictly increasing"));
+        }
+        if n[0] > p.idle_speed_rpm || *n.last().unwrap_or(&0.0) < p.max_speed_rpm {
+            return Err(r.inconsistent(
+                "engine.full_load_speed_rpm must span idle_speed_rpm to max_speed_rpm",
+            ));
+        }
+        if p.stall_speed_rpm >= p.idle_speed_rpm || p.firing_speed_rpm >= p.idle_speed_rpm {
+            return Err(r.inconsistent(
+                "engine.stall_speed_rpm and engine.firing_speed_rpm must be below idle_speed_rpm",
+            ));
+        }
+        Ok(p)
+    }
+
+    /// Full-load (maximum brake) torque at a speed, linear between the curve points; zero above
+    /// the speed limit (the governor cuts fuel).
+    pub fn full_load_torque_nm(&self, speed_rad_s: f64) -> f64 {
+        let n = rad_s_to_rpm(speed_rad_s);
+        if n >= self.max_speed_rpm {
+            return 0.0;
+        }
+        interpolate(&self.full_load_speed_rpm, &self.full_load_torque_nm, n)
+    }
+
+    /// Loss torque (friction, pumping, auxiliaries): the brake torque when motored without fuel is
+    /// minus this (a Chen-Flynn-like quadratic in speed).
+    pub fn loss_torque_nm(&self, speed_rad_s: f64) -> f64 {
+        let k = rad_s_to_rpm(speed_rad_s.abs()) / 1000.0;
+        self.loss_torque_a_nm + self.loss_torque_b_nm_per_krpm * k + self.loss_torque_c_nm_per_krpm2 * k * k
+    }
+
+    /// Marginal (Willans) efficiency at a speed: eta_w(n) = eta_best - drop ((n - n_best)/1500)^2.
+    pub fn willans_efficiency_at(&self, speed_rad_s: f64) -> f64 {
+        let x = (rad_s_to_rpm(speed_rad_s) - self.willans_best_speed_rpm) / 1500.0;
+        (self.willans_efficiency - self.willans_efficiency_drop * x * x).max(0.1)
+    }
+
+    /// Fuel mass rate of a running engine, Willans line:
+    /// m_dot = (T_brake + T_loss(n)) w / (eta_w(n) LHV), zero when the indicated torque is not
+    /// positive (fuel cut on overrun).
+    pub fn fuel_rate_kg_s(&self, torque_nm: f64, speed_rad_s: f64) -> f64 {
+        let indicated_nm = torque_nm + self.loss_torque_nm(speed_rad_s);
+        if indicated_nm <= 0.0 || speed_rad_s <= 0.0 {
+            return 0.0;
+        }
+        indicated_nm * speed_rad_s / (self.willans_efficiency_at(speed_rad_s) * self.fuel_lhv_j_kg)
+    }
+
+    /// Brake specific fuel consumption in g/kWh at a running point (infinite at zero power).
+    pub fn bsfc_g_kwh(&self, torque_nm: f64, speed_rad_s: f64) -> f64 {
+        let power_w = torque_nm * speed_rad_s;
+        if power_w <= 0.0 {
+            return f64::INFINITY;
+        }
+        self.fuel_rate_kg_s(torque_nm, speed_rad_s) * 3.6e9 / power_w
+    }
+}
+
+/// Piecewise-linear interpolation, clamped at both ends.
+pub fn interpolate(xs: &[f64], ys: &[f64], x: f64) -> f64 {
+    let n = xs.len();
+    if n == 0 {
+        return 0.0;
+    }
+    if x <= xs[0] {
+        return ys[0];
+    }
+    if x >= xs[n - 1] {
+        return ys[n - 1];
+    }
+    let i = xs.partition_point(|&v| v <= x).max(1) - 1;
+    let f = (x - xs[i]) / (xs[i + 1] - xs[i]);
+    ys[i] + f * (ys[i + 1] - ys[i])
+}
+
+/// What the engine is doing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum EngineState {
+    /// Not fuelled; held by its own friction at rest.
+    #[default]
+    Stopped,
+    /// The starter turns it up to the firing speed.
+    Cranking,
+    /// Fuelled and governed.
+    Running,
+}
+
+/// The engine's command: start or stop, and a brake torque request.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EngineCommand {
+    /// Keep running (start when stopped); false stops it.
+    pub run: bool,
+    /// Brake torque request; the idle governor raises it near idle.
+    pub torque_nm: f64,
+}
+
+/// Engine state: start/stop, actual torque with lag, fuel used.
+#[derive(Clone, Debug)]
+pub struct Engine {
+    params: EngineParams,
+    state: EngineState,
+    /// Combustion torque that lags the request (brake torque plus loss torque, i.e. indicated).
+    indicated_nm: f64,
+    governor_integral_nm: f64,
+    alpha: f64,
+    dt_s: f64,
+}
+
+/// What the engine did in one step.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EngineOutput {
+    /// Brake torque on the crankshaft (negative when motored without fuel).
+    pub torque_nm: f64,
+    /// Fuel mass rate.
+    pub fuel_rate_kg_s: f64,
+    /// Electrical power drawn by the starter.
+    pub starter_power_w: f64,
+}
+
+impl Engine {
+    /// A stopped engine.
+    pub fn new(params: EngineParams, dt_s: f64) -> Self {
+        let alpha = 1.0 - (-dt_s / params.torque_time_constant_s).exp();
+        Engine {
+            params,
+            state: EngineState::Stopped,
+            indicated_nm: 0.0,
+            governor_integral_nm: 0.0,
+            alpha,
+            dt_s,
+        }
+    }
+
+    /// A running engine (for starts in hybrid or conventional operation).
+    pub fn running(params: EngineParams, dt_s: f64) -> Self {
+        let mut e = Engine::new(params, dt_s);
+        e.state = EngineState::Running;
+        e
+    }
+
+    /// Parameters.
+    pub fn params(&self) -> &EngineParams {
+        &self.params
+    }
+
+    /// State.
+    pub fn state(&self) -> EngineState {
+        self.state
+    }
+
+    /// Friction torque that holds a stopped engine, or drags a cranking one.
+    pub fn static_friction_nm(&self) -> f64 {
+        self.params.loss_torque_nm(0.0)
+    }
+
+    /// One step of the torque path: start/stop logic, idle governor (PI below idle speed), first
+    /// order lag on the indicated torque, limits from the full-load curve; returns the brake torque
+    /// and fuel rate for the shaft speed at the start of the step.
+    pub fn step(&mut self, cmd: EngineCommand, speed_rad_s: f64) -> EngineOutput {
+        let p = &self.params;
+        let n_rpm = rad_s_to_rpm(speed_rad_s);
+        match self.state {
+            EngineState::Stopped if cmd.run => self.state = EngineState::Cranking,
+            EngineState::Cranking | EngineState::Running if !cmd.run => {
+                self.state = EngineState::Stopped;
+                self.indicated_nm = 0.0;
+                self.governor_integral_nm = 0.0;
+            }
+            EngineState::Cranking if n_rpm >= p.firing_speed_rpm => {
+                self.state = EngineState::Running
+            }
+            EngineState::Running if n_rpm < p.stall_speed_rpm => {
+                tracing::debug!(speed_rpm = n_rpm, "engine stalled");
+                self.state = EngineState::Stopped;
+                self.indicated_nm = 0.0;
+                self.governor_integral_nm = 0.0;
+            }
+            _ => {}
+        }
+        let loss = p.loss_torque_nm(speed_rad_s);
+        match self.state {
+            EngineState::Stopped => EngineOutput::default(),
+            EngineState::Cranking => EngineOutput {
+                torque_nm: p.starter_torque_nm - loss,
+                fuel_rate_kg_s: 0.0,
+                starter_power_w: p.starter_power_w,
+            },
+            EngineState::Running => {
+                // Idle governor: PI on the speed error below idle, never below the request.
+                let idle = rpm_to_rad_s(p.idle_speed_rpm);
+                let error = idle - speed_rad_s;
+                let governor = if error > 0.0 || self.governor_integral_nm > 0.0 {
+                    self.governor_integral_nm =
+                        (self.governor_integral_nm + 20.0 * error * self.dt_s).clamp(0.0, 150.0);
+                    (2.0 * error + self.governor_integral_nm).max(0.0)
+                } else {
+                    0.0
+                };
+                let max = p.full_load_torque_nm(speed_rad_s);
+                let request = cmd.torque_nm.max(governor).clamp(-loss, max);
+                let target_indicated = request + loss;
+                self.indicated_nm += (target_indicated - self.indicated_nm) * self.alpha;
+                self.indicated_nm = self.indicated_nm.clamp(0.0, max + loss);
+                let torque_nm = self.indicated_nm - loss;
+                EngineOutput {
+                    torque_nm,
+                    fuel_rate_kg_s: p.fuel_rate_kg_s(torque_nm, speed_rad_s),
+                    starter_power_w: 0.0,
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    pub(crate) fn iveco() -> EngineParams {
+        EngineParams {
+            idle_speed_rpm: 850.0,
+            max_speed_rpm: 4000.0,
+            stall_speed_rpm: 450.0,
+            full_load_speed_rpm: vec![800.0, 1200.0, 1900.0, 2600.0, 3600.0, 4000.0],
+            full_load_torque_nm: vec![150.0, 225.0, 269.0, 262.0, 230.8, 190.0],
+            willans_efficiency: 0.46,
+            willans_best_speed_rpm: 2000.0,
+            willans_efficiency_drop: 0.02,
+            loss_torque_a_nm: 24.0,
+            loss_torque_b_nm_per_krpm: 3.5,
+            loss_torque_c_nm_per_krpm2: 1.3,
+            torque_time_constant_s: 0.15,
+            inertia_kg_m2: 0.25,
+            starter_torque_nm: 80.0,
+            starter_power_w: 2500.0,
+            firing_speed_rpm: 300.0,
+            fuel_lhv_j_kg: 43e6,
+            fuel_density_kg_l: 0.835,
+        }
+    }
+
+    #[test]
+    fn full_load_curve_meets_table_1() {
+        let p = iveco();
+        assert!((p.full_load_torque_nm(rpm_to_rad_s(1900.0)) - 269.0).abs() < 1e-9);
+        let p3600 = p.full_load_torque_nm(rpm_to_rad_s(3600.0)) * rpm_to_rad_s(3600.0);
+        assert!((p3600 - 87e3).abs() < 100.0, "{p3600}");
+        for n in (850..4000).step_by(10) {
+            let w = rpm_to_rad_s(f64::from(n));
+            assert!(p.full_load_torque_nm(w) <= 269.0 + 1e-9);
+            assert!(p.full_load_torque_nm(w) * w <= 87.05e3, "power above 87 kW at {n} rpm");
+        }
+    }
+
+    #[test]
+    fn best_bsfc_is_about_205_g_kwh_near_2000_rpm() {
+        let p = iveco();
+        let w = rpm_to_rad_s(2000.0);
+        let bsfc = p.bsfc_g_kwh(p.full_load_torque_nm(w), w);
+        assert!((195.0..215.0).contains(&bsfc), "{bsfc}");
+        // Far worse at low load.
+        assert!(p.bsfc_g_kwh(30.0, w) > 350.0);
+    }
+}

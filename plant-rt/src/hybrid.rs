@@ -1,0 +1,584 @@
+//! The hybrid minibus plant (paper Fig. 1 and Fig. 8): engine -> clutch -> sun; PM motor -> 3.8
+//! reducer -> ring; carrier -> three-speed gearbox -> main reducer -> wheels; brakes on sun and
+//! ring; friction brakes at the wheels; the NiMH pack on the motor's DC side.
+//!
+//! Pure model: no I/O. One call to [`HybridPlant::step`] advances it by the fixed step.
+
+use nalgebra::SVector;
+
+use crate::battery::Battery;
+use crate::driveline::{Driveline, RowKind, RowState, ShaftVector, ROWS};
+use crate::energy::EnergyLedger;
+use crate::engine::{Engine, EngineCommand, EngineState};
+use crate::gearbox::{Gearbox, ShiftPhase};
+use crate::motor::{self, Motor};
+use crate::params::HybridParams;
+use crate::road_load;
+use crate::units::rad_s_to_rpm;
+
+/// Shaft indices of the hybrid driveline.
+pub mod shaft {
+    /// Engine crankshaft.
+    pub const ENGINE: usize = 0;
+    /// Sun gear (clutch output).
+    pub const SUN: usize = 1;
+    /// Ring gear (motor through the reducer).
+    pub const RING: usize = 2;
+    /// Carrier (gearbox input).
+    pub const CARRIER: usize = 3;
+    /// Road wheels (vehicle mass as m r^2).
+    pub const WHEEL: usize = 4;
+}
+
+/// Constraint rows of the hybrid driveline.
+pub mod row {
+    /// Planetary kinematics (always).
+    pub const PLANETARY: usize = 0;
+    /// Engine clutch: engine to sun.
+    pub const CLUTCH: usize = 1;
+    /// Sun brake: sun to ground.
+    pub const SUN_BRAKE: usize = 2;
+    /// Ring brake: ring to ground.
+    pub const RING_BRAKE: usize = 3;
+    /// Gearbox and main reducer: carrier to wheel.
+    pub const GEAR: usize = 4;
+    /// Rolling resistance and friction brakes: wheel to ground.
+    pub const WHEEL_HOLD: usize = 5;
+    /// A stopped engine's own friction: crankshaft to ground.
+    pub const ENGINE_HOLD: usize = 6;
+}
+
+/// Actuator commands to the hybrid plant (what the HCU, MCU and ECU decide).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct HybridCommand {
+    /// Motor shaft torque request (positive drives forward).
+    pub motor_torque_nm: f64,
+    /// Motor controller enabled (inverter switching).
+    pub motor_enable: bool,
+    /// Engine start/stop and torque request.
+    pub engine: EngineCommand,
+    /// Gear request: 0 neutral, 1 = 1.26 (climbing), 2 = 0.352 (0-80 km/h), 3 = 0.26 (80-100).
+    pub gear: u8,
+    /// Engine clutch engaged.
+    pub clutch_engage: bool,
+    /// Sun brake engaged.
+    pub sun_brake_engage: bool,
+    /// Ring brake engaged.
+    pub ring_brake_engage: bool,
+    /// Friction brake torque at the wheels.
+    pub friction_brake_nm: f64,
+}
+
+/// Conditions outside the vehicle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Environment {
+    /// Road grade, percent (positive uphill).
+    pub grade_pct: f64,
+    /// Ambient temperature.
+    pub ambient_c: f64,
+}
+
+impl Default for Environment {
+    fn default() -> Self {
+        Environment {
+            grade_pct: 0.0,
+            ambient_c: 25.0,
+        }
+    }
+}
+
+/// Initial state of a run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HybridInit {
+    /// Battery state of charge, 0..1.
+    pub soc: f64,
+    /// Battery temperature.
+    pub battery_temp_c: f64,
+    /// Vehicle speed (the plant starts in pure electric operation, sun brake locked).
+    pub speed_m_s: f64,
+    /// Gear engaged at the start.
+    pub gear: u8,
+}
+
+impl Default for HybridInit {
+    fn default() -> Self {
+        HybridInit {
+            soc: 0.65,
+            battery_temp_c: 25.0,
+            speed_m_s: 0.0,
+            gear: 2,
+        }
+    }
+}
+
+/// Everything measurable on the hybrid plant after a step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct HybridSensors {
+    /// Simulated time.
+    pub t_s: f64,
+    /// Vehicle speed.
+    pub vehicle_speed_m_s: f64,
+    /// Longitudinal acceleration.
+    pub acceleration_m_s2: f64,
+    /// Distance travelled.
+    pub distance_m: f64,
+    /// Engine speed.
+    pub engine_speed_rad_s: f64,
+    /// Sun speed.
+    pub sun_speed_rad_s: f64,
+    /// Ring speed.
+    pub ring_speed_rad_s: f64,
+    /// Carrier speed.
+    pub carrier_speed_rad_s: f64,
+    /// Motor shaft speed (3.8 x ring).
+    pub motor_speed_rad_s: f64,
+    /// Wheel speed.
+    pub wheel_speed_rad_s: f64,
+    /// Engine brake torque.
+    pub engine_torque_nm: f64,
+    /// Engine state.
+    pub engine_state: EngineState,
+    /// Fuel rate.
+    pub fuel_rate_kg_s: f64,
+    /// Motor shaft torque.
+    pub motor_torque_nm: f64,
+    /// Motor torque limit (envelope, voltage and temperature).
+    pub motor_torque_limit_nm: f64,
+    /// Motor DC power.
+    pub motor_dc_power_w: f64,
+    /// Motor winding temperature.
+    pub motor_winding_temp_c: f64,
+    /// Inverter temperature.
+    pub motor_inverter_temp_c: f64,
+    /// Battery terminal voltage.
+    pub battery_voltage_v: f64,
+    /// Battery current (positive discharging).
+    pub battery_current_a: f64,
+    /// Battery state of charge (truth).
+    pub battery_soc: f64,
+    /// Battery temperature.
+    pub battery_temp_c: f64,
+    /// The battery could not deliver the power asked of it.
+    pub battery_power_clipped: bool,
+    /// Gear engaged or being engaged.
+    pub gear: u8,
+    /// A gear is engaged and locked.
+    pub in_gear: bool,
+    /// Clutch state.
+    pub clutch: RowState,
+    /// Sun brake state.
+    pub sun_brake: RowState,
+    /// Ring brake state.
+    pub ring_brake: RowState,
+    /// Driveline torque at the wheels (after gear losses).
+    pub wheel_drive_torque_nm: f64,
+    /// Friction-brake torque applied at the wheels.
+    pub friction_brake_nm: f64,
+    /// Road grade.
+    pub grade_pct: f64,
+    /// Planetary constraint residual w1 + kp w2 - (1 + kp) w3, rad/s.
+    pub planetary_residual_rad_s: f64,
+}
+
+/// Smooth sign for loss torques: linear within +-0.5 rad/s so that losses vanish smoothly at rest.
+pub(crate) fn smooth_sign(x: f64) -> f64 {
+    (x / 0.5).clamp(-1.0, 1.0)
+}
+
+/// Engagement of a clutch or brake: moves 0 -> 1 over the engage time.
+pub(crate) fn ramp(x: f64, engage: bool, rate_per_s: f64, dt_s: f64) -> f64 {
+    let target = if engage { 1.0 } else { 0.0 };
+    let step = rate_per_s * dt_s;
+    x + (target - x).clamp(-step, step)
+}
+
+/// The hybrid minibus plant.
+#[derive(Clone)]
+pub struct HybridPlant {
+    params: HybridParams,
+    dt_s: f64,
+    driveline: Driveline,
+    engine: Engine,
+    motor: Motor,
+    battery: Battery,
+    gearbox: Gearbox,
+    clutch_x: f64,
+    sun_brake_x: f64,
+    ring_brake_x: f64,
+    battery_voltage_v: f64,
+    t_s: f64,
+    distance_m: f64,
+    ledger: EnergyLedger,
+    sensors: HybridSensors,
+}
+
+impl HybridPlant {
+    /// A plant at rest (or at `init.speed_m_s`), engine stopped, sun brake and `init.gear`
+    /// locked, stepping at `dt_s`.
+    pub fn new(params: HybridParams, init: HybridInit, dt_s: f64) -> Self {
+        let p = &params;
+        let kp = p.planetary.kp;
+        let r_m = p.planetary.motor_reducer_ratio;
+        let inertia = [
+            p.engine.inertia_kg_m2,
+            p.planetary.sun_inertia_kg_m2,
+            p.planetary.ring_inertia_kg_m2 + p.motor.rotor_inertia_kg_m2 * r_m * r_m,
+            p.planetary.carrier_inertia_kg_m2,
+            p.vehicle.mass_inertia_kg_m2()
+                + p.vehicle.wheel_inertia_kg_m2
+                + p.gearbox.output_inertia_kg_m2
+                    * p.gearbox.main_reducer_ratio
+                    * p.gearbox.main_reducer_ratio,
+        ];
+        let e = |i: usize| {
+            let mut v = ShaftVector::zeros();
+            v[i] = 1.0;
+            v
+        };
+        let planetary = SVector::from([0.0, 1.0, kp, -(1.0 + kp), 0.0]);
+        let gearbox = Gearbox::new(p.gearbox.clone(), init.gear);
+        let gear_row = if init.gear == 0 {
+            ShaftVector::zeros()
+        } else {
+            e(shaft::CARRIER) - e(shaft::WHEEL) * p.gearbox.overall_ratio(init.gear)
+        };
+        let rows: [(ShaftVector, RowKind); ROWS] = [
+            (planetary, RowKind::Rigid),
+            (e(shaft::ENGINE) - e(shaft::SUN), RowKind::Friction),
+            (e(shaft::SUN), RowKind::Friction),
+            (e(shaft::RING), RowKind::Friction),
+            (gear_row, RowKind::Friction),
+            (e(shaft::WHEEL), RowKind::Friction),
+            (e(shaft::ENGINE), RowKind::Friction),
+        ];
+        let mut driveline = Driveline::new(inertia, rows);
+        let battery = Battery::new(p.battery.clone(), init.soc, init.battery_temp_c);
+        let battery_voltage_v = battery.emf_v();
+        // Initial motion: pure electric, sun held.
+        let wheel = init.speed_m_s / p.vehicle.wheel_radius_m;
+        let carrier = if init.gear == 0 {
+            0.0
+        } else {
+            wheel * p.gearbox.overall_ratio(init.gear)
+        };
+        let ring = (1.0 + kp) / kp * carrier;
+        driveline.set_friction(row::SUN_BRAKE, true, p.shift_elements.sun_brake_capacity_nm);
+        driveline.set_friction(row::ENGINE_HOLD, true, 1.0);
+        if init.gear != 0 {
+            driveline.set_friction(row::GEAR, true, crate::gearbox::LOCKED_GEAR_CAPACITY_NM);
+        }
+        driveline.set_speeds(SVector::from([0.0, 0.0, ring, carrier, wheel]));
+        HybridPlant {
+            engine: Engine::new(p.engine.clone(), dt_s),
+            motor: Motor::new(p.motor.clone(), dt_s),
+            battery,
+            gearbox,
+            clutch_x: 0.0,
+            sun_brake_x: 1.0,
+            ring_brake_x: 0.0,
+            battery_voltage_v,
+            t_s: 0.0,
+            distance_m: 0.0,
+            ledger: EnergyLedger::default(),
+            sensors: HybridSensors::default(),
+            driveline,
+            dt_s,
+            params,
+        }
+    }
+
+    /// Parameters.
+    pub fn params(&self) -> &HybridParams {
+        &self.params
+    }
+
+    /// Step size.
+    pub fn dt_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    /// The measurements after the last step.
+    pub fn sensors(&self) -> &HybridSensors {
+        &self.sensors
+    }
+
+    /// The energy bookkeeping so far.
+    pub fn ledger(&self) -> &EnergyLedger {
+        &self.ledger
+    }
+
+    /// The battery (for its SOC, EMF and resistance).
+    pub fn battery(&self) -> &Battery {
+        &self.battery
+    }
+
+    /// Mutable battery, for plant-side faults (over-temperature) and scenario set-up.
+    pub fn battery_mut(&mut self) -> &mut Battery {
+        &mut self.battery
+    }
+
+    /// Mutable motor, for plant-side faults (over-temperature).
+    pub fn motor_mut(&mut self) -> &mut Motor {
+        &mut self.motor
+    }
+
+    /// Kinetic energy of every rotating part and the vehicle.
+    pub fn kinetic_energy_j(&self) -> f64 {
+        self.driveline.kinetic_energy_j()
+    }
+
+    /// Degrees of freedom left by the clutch, brakes and gear: 2 in hybrid operation, 1 with a
+    /// brake locked (with the gear engaged and the wheels rolling).
+    pub fn degrees_of_freedom(&mut self) -> usize {
+        self.driveline.degrees_of_freedom()
+    }
+
+    /// Rotating-mass factor delta_b (section 4.1) of the present motion: total kinetic energy over
+    /// the vehicle's translational kinetic energy; computed from the component inertias and the
+    /// engaged ratios, so it changes with gear and mode.
+    pub fn rotating_mass_factor(&self) -> f64 {
+        let v = self.driveline.speeds()[shaft::WHEEL] * self.params.vehicle.wheel_radius_m;
+        let translational = 0.5 * self.params.vehicle.mass_kg * v * v;
+        if translational < 1e-9 {
+            return 1.0;
+        }
+        self.driveline.kinetic_energy_j() / translational
+    }
+
+    /// Shaft speeds (engine, sun, ring, carrier, wheel).
+    pub fn shaft_speeds_rad_s(&self) -> [f64; 5] {
+        let s = self.driveline.speeds();
+        [s[0], s[1], s[2], s[3], s[4]]
+    }
+
+    /// Advances the plant by one step.
+    pub fn step(&mut self, cmd: &HybridCommand, env: &Environment) {
+        let dt = self.dt_s;
+        let p = &self.params;
+        let se = &p.shift_elements;
+        let kp = p.planetary.kp;
+        let r_m = p.planetary.motor_reducer_ratio;
+        let w = *self.driveline.speeds();
+
+        // Clutch and brakes: capacity ramps with engagement.
+        let rate = 1.0 / se.engage_time_s;
+        self.clutch_x = ramp(self.clutch_x, cmd.clutch_engage, rate, dt);
+        self.sun_brake_x = ramp(self.sun_brake_x, cmd.sun_brake_engage, rate, dt);
+        self.ring_brake_x = ramp(self.ring_brake_x, cmd.ring_brake_engage, rate, dt);
+        self.driveline.set_friction(
+            row::CLUTCH,
+            self.clutch_x > 0.0,
+            self.clutch_x * se.clutch_capacity_nm,
+        );
+        self.driveline.set_friction(
+            row::SUN_BRAKE,
+            self.sun_brake_x > 0.0,
+            self.sun_brake_x * se.sun_brake_capacity_nm,
+        );
+        self.driveline.set_friction(
+            row::RING_BRAKE,
+            self.ring_brake_x > 0.0,
+            self.ring_brake_x * se.ring_brake_capacity_nm,
+        );
+
+        // Gearbox.
+        let gear_row = self.gearbox.step(cmd.gear, dt);
+        if gear_row.gear != 0 {
+            let mut a = ShaftVector::zeros();
+            a[shaft::CARRIER] = 1.0;
+            a[shaft::WHEEL] = -p.gearbox.overall_ratio(gear_row.gear);
+            self.driveline.set_row_geometry(row::GEAR, a);
+        }
+        self.driveline
+            .set_friction(row::GEAR, gear_row.engaged, gear_row.capacity_nm);
+
+        // Engine.
+        let engine_out = self.engine.step(cmd.engine, w[shaft::ENGINE]);
+        let stopped = self.engine.state() == EngineState::Stopped;
+        self.driveline.set_friction(
+            row::ENGINE_HOLD,
+            stopped,
+            self.engine.static_friction_nm(),
+        );
+
+        // Motor.
+        let motor_speed = r_m * w[shaft::RING];
+        let motor_cmd = if cmd.motor_enable {
+            cmd.motor_torque_nm
+        } else {
+            0.0
+        };
+        let motor_out = self
+            .motor
+            .step_torque(motor_cmd, motor_speed, self.battery_voltage_v);
+
+        // Wheels: rolling resistance and friction brake as one friction hold.
+        let radius = p.vehicle.wheel_radius_m;
+        let brake_nm = cmd.friction_brake_nm.clamp(0.0, se.friction_brake_max_nm);
+        let rolling_nm = road_load::rolling_force_n(&p.vehicle, env.grade_pct) * radius;
+        self.driveline
+            .set_friction(row::WHEEL_HOLD, true, rolling_nm + brake_nm);
+
+        // External torques, with losses from the last step's transmitted torques.
+        let v = w[shaft::WHEEL] * radius;
+        let aero_nm = road_load::aero_force_n(&p.vehicle, v) * radius;
+        let grade_nm = road_load::grade_force_n(&p.vehicle, env.grade_pct) * radius;
+        let sun_torque = self.driveline.row_force(row::PLANETARY);
+        let mesh_loss = (1.0 - p.planetary.mesh_efficiency) * sun_torque.abs();
+        let mesh_dir = smooth_sign(w[shaft::SUN] - w[shaft::CARRIER]);
+        let ratio = if gear_row.gear == 0 {
+            0.0
+        } else {
+            p.gearbox.overall_ratio(gear_row.gear)
+        };
+        let gear_eff = if gear_row.gear == 0 {
+            1.0
+        } else {
+            p.gearbox.overall_efficiency(gear_row.gear)
+        };
+        let gear_wheel_nm = -ratio * self.driveline.row_force(row::GEAR);
+        let gear_loss = (1.0 - gear_eff) * gear_wheel_nm.abs();
+        let ring_motor_nm = r_m * motor_out.torque_nm;
+        let reducer_loss = (1.0 - p.planetary.motor_reducer_efficiency) * ring_motor_nm.abs();
+        let drag = p.planetary.drag_nm_s_rad;
+
+        let t_engine = engine_out.torque_nm;
+        let t_mesh_sun = -mesh_loss * mesh_dir;
+        let t_mesh_carrier = mesh_loss * mesh_dir;
+        let t_reducer = -reducer_loss * smooth_sign(w[shaft::RING]);
+        let t_gear_loss = -gear_loss * smooth_sign(w[shaft::WHEEL]);
+        let t_drag = [-drag * w[shaft::SUN], -drag * w[shaft::RING], -drag * w[shaft::CARRIER]];
+        let mut tau = ShaftVector::zeros();
+        tau[shaft::ENGINE] = t_engine;
+        tau[shaft::SUN] = t_mesh_sun + t_drag[0];
+        tau[shaft::RING] = ring_motor_nm + t_reducer + t_drag[1];
+        tau[shaft::CARRIER] = t_mesh_carrier + t_drag[2];
+        tau[shaft::WHEEL] = t_gear_loss - aero_nm - grade_nm;
+
+        let ke_before = self.driveline.kinetic_energy_j();
+        let work = self.driveline.step(&tau, dt);
+        let mid = work.mid_rad_s;
+
+        // Electrical side: the motor's DC power at the mid-step speed, starter, auxiliaries.
+        let motor_dc_w = motor::electrical_power_w(
+            &p.motor,
+            motor_out.torque_nm,
+            r_m * mid[shaft::RING],
+            cmd.motor_enable,
+        );
+        let motor_shaft_j = ring_motor_nm * mid[shaft::RING] * dt;
+        let dc_w = motor_dc_w + engine_out.starter_power_w + p.auxiliary.power_w;
+        let emf = self.battery.emf_v();
+        let solution = self.battery.solve_power(dc_w);
+        let battery_heat_w = self.battery.step(solution.current_a, env.ambient_c, dt);
+        self.battery_voltage_v = solution.voltage_v;
+        self.motor.step_thermal(
+            motor::loss_w(
+                &p.motor,
+                motor_out.torque_nm,
+                r_m * mid[shaft::RING],
+                cmd.motor_enable,
+            ),
+            dt,
+        );
+
+        // Energy bookkeeping (every term is a torque times its mid-step speed).
+        let l = &mut self.ledger;
+        let fuel_j = engine_out.fuel_rate_kg_s * dt * p.engine.fuel_lhv_j_kg;
+        let engine_shaft_j = t_engine * mid[shaft::ENGINE] * dt;
+        l.fuel_kg += engine_out.fuel_rate_kg_s * dt;
+        l.fuel_j += fuel_j;
+        l.engine_loss_j += fuel_j + engine_out.starter_power_w * dt - engine_shaft_j;
+        l.battery_chemical_j += emf * solution.current_a * dt;
+        l.battery_shortfall_j += (dc_w - solution.power_w) * dt;
+        l.battery_loss_j += battery_heat_w * dt;
+        l.motor_loss_j += motor_dc_w * dt - motor_shaft_j;
+        l.auxiliary_j += p.auxiliary.power_w * dt;
+        l.driveline_loss_j -= (t_mesh_sun * mid[shaft::SUN]
+            + t_mesh_carrier * mid[shaft::CARRIER]
+            + t_reducer * mid[shaft::RING]
+            + t_gear_loss * mid[shaft::WHEEL]
+            + t_drag[0] * mid[shaft::SUN]
+            + t_drag[1] * mid[shaft::RING]
+            + t_drag[2] * mid[shaft::CARRIER])
+            * dt;
+        l.aero_j += aero_nm * mid[shaft::WHEEL] * dt;
+        l.grade_j += grade_nm * mid[shaft::WHEEL] * dt;
+        let hold_j = -work.friction_j[row::WHEEL_HOLD];
+        let hold_cap = rolling_nm + brake_nm;
+        if hold_cap > 0.0 {
+            l.rolling_j += hold_j * rolling_nm / hold_cap;
+            l.friction_brake_j += hold_j * brake_nm / hold_cap;
+        }
+        l.shift_element_loss_j -= work.friction_j[row::CLUTCH]
+            + work.friction_j[row::SUN_BRAKE]
+            + work.friction_j[row::RING_BRAKE]
+            + work.friction_j[row::GEAR]
+            + work.friction_j[row::ENGINE_HOLD];
+        l.lockup_loss_j += work.lockup_loss_j;
+        l.kinetic_j += self.driveline.kinetic_energy_j() - ke_before;
+        let drive_nm = -ratio * self.driveline.row_force(row::GEAR) + t_gear_loss;
+        let wheel_drive_j = drive_nm * mid[shaft::WHEEL] * dt;
+        if wheel_drive_j > 0.0 {
+            l.wheel_positive_j += wheel_drive_j;
+        } else {
+            l.wheel_negative_j -= wheel_drive_j;
+        }
+
+        if self.gearbox.phase() == ShiftPhase::Synchronizing
+            && self.driveline.row_state(row::GEAR) == RowState::Locked
+        {
+            self.gearbox.synchronized();
+        }
+
+        // Sensors.
+        self.t_s += dt;
+        self.distance_m += mid[shaft::WHEEL] * radius * dt;
+        let s = *self.driveline.speeds();
+        let v_new = s[shaft::WHEEL] * radius;
+        self.sensors = HybridSensors {
+            t_s: self.t_s,
+            vehicle_speed_m_s: v_new,
+            acceleration_m_s2: (v_new - v) / dt,
+            distance_m: self.distance_m,
+            engine_speed_rad_s: s[shaft::ENGINE],
+            sun_speed_rad_s: s[shaft::SUN],
+            ring_speed_rad_s: s[shaft::RING],
+            carrier_speed_rad_s: s[shaft::CARRIER],
+            motor_speed_rad_s: r_m * s[shaft::RING],
+            wheel_speed_rad_s: s[shaft::WHEEL],
+            engine_torque_nm: t_engine,
+            engine_state: self.engine.state(),
+            fuel_rate_kg_s: engine_out.fuel_rate_kg_s,
+            motor_torque_nm: motor_out.torque_nm,
+            motor_torque_limit_nm: motor_out.torque_limit_nm,
+            motor_dc_power_w: motor_dc_w,
+            motor_winding_temp_c: self.motor.winding_temp_c(),
+            motor_inverter_temp_c: self.motor.inverter_temp_c(),
+            battery_voltage_v: solution.voltage_v,
+            battery_current_a: solution.current_a,
+            battery_soc: self.battery.soc(),
+            battery_temp_c: self.battery.temp_c(),
+            battery_power_clipped: solution.clipped,
+            gear: self.gearbox.gear(),
+            in_gear: self.gearbox.in_gear(),
+            clutch: self.driveline.row_state(row::CLUTCH),
+            sun_brake: self.driveline.row_state(row::SUN_BRAKE),
+            ring_brake: self.driveline.row_state(row::RING_BRAKE),
+            wheel_drive_torque_nm: drive_nm,
+            friction_brake_nm: brake_nm,
+            grade_pct: env.grade_pct,
+            planetary_residual_rad_s: crate::planetary::constraint_residual(
+                kp,
+                s[shaft::SUN],
+                s[shaft::RING],
+                s[shaft::CARRIER],
+            ),
+        };
+    }
+
+    /// Engine speed in rpm (convenience for logs and tests).
+    pub fn engine_speed_rpm(&self) -> f64 {
+        rad_s_to_rpm(self.sensors.engine_speed_rad_s)
+    }
+}

@@ -1,0 +1,245 @@
+//! PM motor and its controller, UQM SR218N with PowerPhase 75 class (paper section 4.4).
+//!
+//! The paper gives the dq-axis equations and says a map gives the same result within about 1 %;
+//! at a 1 ms step we use the quasi-static form: a torque envelope (240 Nm, 75 kW peak, speed limit,
+//! DC-voltage derating), a loss model over speed x torque in all four quadrants, a first-order
+//! torque response and a two-node thermal model that derates sustained power to 30 kW.
+
+use crate::params::{ParamError, ParamReader};
+
+/// Motor and controller parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MotorParams {
+    /// Peak torque, Table 1: 240 Nm.
+    pub peak_torque_nm: f64,
+    /// Peak power, Table 1: 75 kW.
+    pub peak_power_w: f64,
+    /// Continuous power, Table 1: 30 kW.
+    pub continuous_power_w: f64,
+    /// Speed limit (not in the paper; assumption).
+    pub max_speed_rpm: f64,
+    /// Full power from this DC voltage (Table 1: 250 V).
+    pub full_power_voltage_min_v: f64,
+    /// Full power up to this DC voltage (Table 1: 400 V).
+    pub full_power_voltage_max_v: f64,
+    /// Under-voltage shut-off.
+    pub cutoff_voltage_min_v: f64,
+    /// Over-voltage shut-off.
+    pub cutoff_voltage_max_v: f64,
+    /// Copper loss coefficient: P_cu = k_cu T^2.
+    pub copper_loss_w_per_nm2: f64,
+    /// Iron loss coefficient: P_fe = k_fe w^1.5.
+    pub iron_loss_coeff: f64,
+    /// Windage and friction: P_w = k_w w^2.
+    pub windage_loss_coeff: f64,
+    /// Controller (inverter) standing loss when enabled.
+    pub inverter_loss_w: f64,
+    /// Rotor inertia.
+    pub rotor_inertia_kg_m2: f64,
+    /// First-order torque response time constant.
+    pub torque_time_constant_s: f64,
+    /// Winding heat capacity.
+    pub heat_capacity_j_k: f64,
+    /// Winding to coolant thermal resistance.
+    pub thermal_resistance_k_w: f64,
+    /// Coolant temperature.
+    pub coolant_temp_c: f64,
+    /// Derating starts at this winding temperature.
+    pub derate_start_temp_c: f64,
+    /// At this temperature the power limit has fallen to the continuous rating.
+    pub derate_full_temp_c: f64,
+}
+
+impl MotorParams {
+    /// Reads the `[motor]` section.
+    pub fn read(r: &mut ParamReader) -> Result<Self, ParamError> {
+        let p = MotorParams {
+            peak_torque_nm: r.f64("motor", "peak_torque_nm", 10.0..=2000.0)?,
+            peak_power_w: r.f64("motor", "peak_power_w", 1e3..=500e3)?,
+            continuous_power_w: r.f64("motor", "continuous_power_w", 1e3..=500e3)?,
+            max_speed_rpm: r.f64("motor", "max_speed_rpm", 1000.0..=20_000.0)?,
+            full_power_voltage_min_v: r.f64("motor", "full_power_voltage_min_v", 50.0..=1000.0)?,
+            full_power_voltage_max_v: r.f64("motor", "full_power_voltage_max_v", 50.0..=1000.0)?,
+            cutoff_voltage_min_v: r.f64("motor", "cutoff_voltage_min_v", 20.0..=1000.0)?,
+            cutoff_voltage_max_v: r.f64("motor", "cutoff_voltage_max_v", 50.0..=1200.0)?,
+            copper_loss_w_per_nm2: r.f64("motor", "copper_loss_w_per_nm2", 0.0..=10.0)?,
+            iron_loss_coeff: r.f64("motor", "iron_loss_coeff", 0.0..=10.0)?,
+            windage_loss_coeff: r.f64("motor", "windage_loss_coeff", 0.0..=1.0)?,
+            inverter_loss_w: r.f64("motor", "inverter_loss_w", 0.0..=5000.0)?,
+            rotor_inertia_kg_m2: r.f64("motor", "rotor_inertia_kg_m2", 1e-4..=10.0)?,
+            torque_time_constant_s: r.f64("motor", "torque_time_constant_s", 1e-4..=1.0)?,
+            heat_capacity_j_k: r.f64("motor", "heat_capacity_j_k", 100.0..=1e6)?,
+            thermal_resistance_k_w: r.f64("motor", "thermal_resistance_k_w", 1e-4..=1.0)?,
+            coolant_temp_c: r.f64("motor", "coolant_temp_c", -40.0..=120.0)?,
+            derate_start_temp_c: r.f64("motor", "derate_start_temp_c", 0.0..=250.0)?,
+            derate_full_temp_c: r.f64("motor", "derate_full_temp_c", 0.0..=250.0)?,
+        };
+        if p.continuous_power_w > p.peak_power_w {
+            return Err(r.inconsistent("motor.continuous_power_w exceeds motor.peak_power_w"));
+        }
+        if !(p.cutoff_voltage_min_v < p.full_power_voltage_min_v
+            && p.full_power_voltage_min_v < p.full_power_voltage_max_v
+            && p.full_power_voltage_max_v < p.cutoff_voltage_max_v)
+        {
+            return Err(r.inconsistent(
+                "motor voltages must satisfy cutoff_voltage_min_v < full_power_voltage_min_v < \
+                 full_power_voltage_max_v < cutoff_voltage_max_v",
+            ));
+        }
+        if p.derate_full_temp_c <= p.derate_start_temp_c {
+            return Err(r.inconsistent("motor.derate_full_temp_c must exceed derate_start_temp_c"));
+        }
+        Ok(p)
+    }
+
+    /// Base speed where the torque limit meets the power limit: P_peak / T_peak.
+    pub fn base_speed_rad_s(&self) -> f64 {
+        self.peak_power_w / self.peak_torque_nm
+    }
+}
+
+/// Electrical-side losses of the motor and controller at a mechanical operating point
+/// (loss model of docs/model.md: copper k_cu T^2, iron k_fe w^1.5, windage k_w w^2, inverter).
+pub fn loss_w(p: &MotorParams, torque_nm: f64, speed_rad_s: f64, enabled: bool) -> f64 {
+    if !enabled {
+        return 0.0;
+    }
+    let w = speed_rad_s.abs();
+    p.copper_loss_w_per_nm2 * torque_nm * torque_nm
+        + p.iron_loss_coeff * w * w.sqrt()
+        + p.windage_loss_coeff * w * w
+        + p.inverter_loss_w
+}
+
+/// DC electrical power for a mechanical operating point, all four quadrants:
+/// P_dc = T w + P_loss (motoring: more than the shaft power; generating: less).
+pub fn electrical_power_w(p: &MotorParams, torque_nm: f64, speed_rad_s: f64, enabled: bool) -> f64 {
+    torque_nm * speed_rad_s + loss_w(p, torque_nm, speed_rad_s, enabled)
+}
+
+/// Efficiency at an operating point: shaft over DC power when motoring, DC over shaft power when
+/// generating; 0 where no power flows.
+pub fn efficiency(p: &MotorParams, torque_nm: f64, speed_rad_s: f64) -> f64 {
+    let mech = torque_nm * speed_rad_s;
+    let elec = electrical_power_w(p, torque_nm, speed_rad_s, true);
+    if mech > 0.0 && elec > 0.0 {
+        mech / elec
+    } else if mech < 0.0 && elec < 0.0 {
+        elec / mech
+    } else {
+        0.0
+    }
+}
+
+/// The envelope: the largest torque magnitude allowed at a speed, DC voltage and winding
+/// temperature (Table 1: 240 Nm, 75 kW at 250-400 V; derating below 250 V and with temperature).
+pub fn torque_limit_nm(p: &MotorParams, speed_rad_s: f64, dc_voltage_v: f64, winding_c: f64) -> f64 {
+    if dc_voltage_v <= p.cutoff_voltage_min_v || dc_voltage_v >= p.cutoff_voltage_max_v {
+        return 0.0;
+    }
+    let w = speed_rad_s.abs();
+    let w_max = p.max_speed_rpm * std::f64::consts::PI / 30.0;
+    if w >= w_max {
+        return 0.0;
+    }
+    // Below the full-power window the available power falls with the DC voltage (the back-EMF
+    // limit moves down); to zero at the cut-off.
+    let voltage_factor = if dc_voltage_v < p.full_power_voltage_min_v {
+        (dc_voltage_v - p.cutoff_voltage_min_v)
+            / (p.full_power_voltage_min_v - p.cutoff_voltage_min_v)
+    } else {
+        1.0
+    };
+    let thermal = ((winding_c - p.derate_start_temp_c)
+        / (p.derate_full_temp_c - p.derate_start_temp_c))
+        .clamp(0.0, 1.0);
+    let power_w = (p.peak_power_w - thermal * (p.peak_power_w - p.continuous_power_w))
+        * voltage_factor;
+    let torque = p.peak_torque_nm * voltage_factor.max(0.0);
+    // Near the speed limit the torque tapers to zero over the last 5 %.
+    let taper = ((w_max - w) / (0.05 * w_max)).clamp(0.0, 1.0);
+    torque.min(power_w / w.max(1.0)) * taper
+}
+
+/// Motor state: actual torque (first-order response), winding and inverter temperatures.
+#[derive(Clone, Debug)]
+pub struct Motor {
+    params: MotorParams,
+    torque_nm: f64,
+    winding_c: f64,
+    inverter_c: f64,
+    alpha: f64,
+}
+
+/// What the motor did in one step.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MotorOutput {
+    /// Shaft torque (positive drives forward).
+    pub torque_nm: f64,
+    /// Torque limit at this step's speed, voltage and temperature.
+    pub torque_limit_nm: f64,
+    /// The command was cut by the envelope.
+    pub limited: bool,
+}
+
+impl Motor {
+    /// A cold motor (coolant temperature) with zero torque.
+    pub fn new(params: MotorParams, dt_s: f64) -> Self {
+        let alpha = 1.0 - (-dt_s / params.torque_time_constant_s).exp();
+        Motor {
+            winding_c: params.coolant_temp_c,
+            inverter_c: params.coolant_temp_c,
+            params,
+            torque_nm: 0.0,
+            alpha,
+        }
+    }
+
+    /// Parameters.
+    pub fn params(&self) -> &MotorParams {
+        &self.params
+    }
+
+    /// Actual shaft torque.
+    pub fn torque_nm(&self) -> f64 {
+        self.torque_nm
+    }
+
+    /// Winding temperature.
+    pub fn winding_temp_c(&self) -> f64 {
+        self.winding_c
+    }
+
+    /// Inverter temperature.
+    pub fn inverter_temp_c(&self) -> f64 {
+        self.inverter_c
+    }
+
+    /// Sets the winding temperature (plant-side over-temperature fault).
+    pub fn set_winding_temp_c(&mut self, temp_c: f64) {
+        self.winding_c = temp_c;
+    }
+
+    /// Torque response: T += (clamp(T_cmd) - T)(1 - exp(-dt/tau)), a first-order lag.
+    pub fn step_torque(&mut self, command_nm: f64, speed_rad_s: f64, dc_voltage_v: f64) -> MotorOutput {
+        let limit = torque_limit_nm(&self.params, speed_rad_s, dc_voltage_v, self.winding_c);
+        let target = command_nm.clamp(-limit, limit);
+        self.torque_nm += (target - self.torque_nm) * self.alpha;
+        self.torque_nm = self.torque_nm.clamp(-limit, limit);
+        MotorOutput {
+            torque_nm: self.torque_nm,
+            torque_limit_nm: limit,
+            limited: (command_nm - target).abs() > 1e-9,
+        }
+    }
+
+    /// Thermal step: C dT/dt = P_loss_share - (T - T_coolant)/R_th; 70 % of the losses heat the
+    /// winding, 30 % the inverter (which has half the heat capacity, same resistance).
+    pub fn step_thermal(&mut self, loss_w: f64, dt_s: f64) {
+        let p = &self.params;
+        let to_coolant = |t: f64| (t - p.coolant_temp_c) / p.thermal_resistance_k_w;
+        self.winding_c += (0.7 * loss_w - to_coolant(self.winding_c)) * dt_s / p.heat_capacity_j_k;
+        self.inverter_c +=
+            (0.3 * loss_w - to_coolant(self.inverter_c)) * dt_s / (0.5 * p.heat_capacity_j_k);
+    }
+}
