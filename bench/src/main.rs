@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod perf;
+mod rt_args;
 mod validate;
 
 #[derive(Parser)]

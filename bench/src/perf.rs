@@ -1,14 +1,327 @@
-//! `bench perf`: executive timing figures (owned by the executive work).
+//! `bench perf`: executive timing figures. A lockstep run the length of the NEDC (1,180,000 ticks
+//! of 1 ms) for speed, then a real-time run of `--rt-seconds` for wake-up latency, execution
+//! time and overruns.
 
 use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context;
+use plant_rt::executive::{
+    Clock, ExecError, ExecutiveBuilder, RunSummary, StopHandle, StopReason, Task,
+};
+use serde::Serialize;
+
+use crate::rt_args::{stop_on_signals, RtArgs};
+
+/// Ticks of the NEDC limited to 100 km/h: 1180 s at 1 ms.
+const NEDC_TICKS: u64 = 1_180_000;
+const TICK_NS: u64 = 1_000_000;
 
 #[derive(clap::Args)]
 pub struct Args {
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// Length of the real-time run, s (0 skips it).
+    #[arg(long, value_name = "N", default_value_t = 30.0)]
+    rt_seconds: f64,
+    #[command(flatten)]
+    rt: RtArgs,
 }
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("bench perf is not built yet")
+// ------------------------------------------------------------------------------------------
+// PLACEHOLDER WORKLOAD. The plant model is not on this branch yet: `closed_loop_tasks` returns a
+// small synthetic world (a nonlinear longitudinal vehicle stepped with RK4 every tick, a 10 ms
+// controller, a 100 ms BMS-like limit). When merging, replace `World` and `closed_loop_tasks`
+// with the real closed loop (plant + emulated devices + virtual bus); nothing else in this file
+// needs to change.
+// ------------------------------------------------------------------------------------------
+
+/// The world the perf tasks share (PLACEHOLDER, see above).
+pub struct World {
+    pos_m: f64,
+    speed_m_s: f64,
+    throttle: f64,
+    integral: f64,
+    current_limit_a: f64,
+    soc: f64,
+}
+
+struct PlaceholderPlant;
+
+fn accel_m_s2(pos_m: f64, v: f64, throttle: f64, limit_a: f64) -> f64 {
+    let mass_kg = 5000.0;
+    let force_n = throttle * 16_000.0 * (1.0 - (-limit_a / 80.0).exp()) / (1.0 + 0.02 * v.abs());
+    let drag_n = 0.5 * 1.2 * 0.6 * 6.0 * v * v.abs() + 0.012 * mass_kg * 9.81 * (v / 0.1).tanh();
+    let grade_n = mass_kg * 9.81 * 0.03 * (pos_m / 150.0).sin();
+    (force_n - drag_n - grade_n) / mass_kg
+}
+
+impl Task<World> for PlaceholderPlant {
+    fn name(&self) -> &str {
+        "placeholder-plant"
+    }
+    fn step(&mut self, _tick: u64, w: &mut World) {
+        let dt_s = TICK_NS as f64 * 1e-9;
+        let (x, v, u, lim) = (w.pos_m, w.speed_m_s, w.throttle, w.current_limit_a);
+        let k1v = accel_m_s2(x, v, u, lim);
+        let k2v = accel_m_s2(x + 0.5 * dt_s * v, v + 0.5 * dt_s * k1v, u, lim);
+        let k3v = accel_m_s2(x + 0.5 * dt_s * v, v + 0.5 * dt_s * k2v, u, lim);
+        let k4v = accel_m_s2(x + dt_s * v, v + dt_s * k3v, u, lim);
+        w.pos_m += dt_s * v;
+        w.speed_m_s += dt_s / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
+        w.soc -= (u.abs().powf(1.3) * 120.0 - 3.0) * dt_s / (15.0 * 3600.0);
+    }
+}
+
+struct PlaceholderController;
+
+impl Task<World> for PlaceholderController {
+    fn name(&self) -> &str {
+        "placeholder-controller"
+    }
+    fn period_ticks(&self) -> u32 {
+        10
+    }
+    fn step(&mut self, tick: u64, w: &mut World) {
+        let t_s = tick as f64 * TICK_NS as f64 * 1e-9;
+        let target_m_s = 14.0 * (1.0 - (std::f64::consts::TAU * t_s / 60.0).cos()).sqrt();
+        let err = target_m_s - w.speed_m_s;
+        w.integral = (w.integral + err * 0.01).clamp(-50.0, 50.0);
+        w.throttle = (0.3 * err + 0.05 * w.integral).clamp(-1.0, 1.0);
+    }
+}
+
+struct PlaceholderBms;
+
+impl Task<World> for PlaceholderBms {
+    fn name(&self) -> &str {
+        "placeholder-bms"
+    }
+    fn period_ticks(&self) -> u32 {
+        100
+    }
+    fn phase_ticks(&self) -> u32 {
+        5
+    }
+    fn step(&mut self, _tick: u64, w: &mut World) {
+        w.current_limit_a = 125.0 * ((w.soc - 0.1) / 0.2).clamp(0.0, 1.0) + 5.0;
+    }
+}
+
+/// The world and the task list of the closed loop, in tick order (PLACEHOLDER, see above).
+fn closed_loop_tasks() -> (World, Vec<Box<dyn Task<World>>>) {
+    let world = World {
+        pos_m: 0.0,
+        speed_m_s: 0.0,
+        throttle: 0.0,
+        integral: 0.0,
+        current_limit_a: 125.0,
+        soc: 0.7,
+    };
+    let tasks: Vec<Box<dyn Task<World>>> = vec![
+        Box::new(PlaceholderController),
+        Box::new(PlaceholderBms),
+        Box::new(PlaceholderPlant),
+    ];
+    (world, tasks)
+}
+
+// ------------------------------------------------------------------------------------------
+// End of the placeholder workload.
+// ------------------------------------------------------------------------------------------
+
+/// The `bench perf` report (`--json` prints it as one object).
+#[derive(Serialize)]
+struct PerfReport {
+    lockstep_ticks: u64,
+    lockstep_nedc_wall_s: f64,
+    lockstep_realtime_factor: f64,
+    tick_ns_p50: u64,
+    tick_ns_p99: u64,
+    rt_seconds: Option<f64>,
+    rt_ticks: Option<u64>,
+    rt_ticks_skipped: Option<u64>,
+    rt_overruns: Option<u64>,
+    rt_wake_latency_us_p50: Option<f64>,
+    rt_wake_latency_us_p99: Option<f64>,
+    rt_wake_latency_us_p999: Option<f64>,
+    rt_wake_latency_us_max: Option<f64>,
+    rt_exec_us_p99: Option<f64>,
+    rt_stop_reason: Option<StopReason>,
+    rt_error: Option<String>,
+    max_rss_mb: f64,
+    lockstep: RunSummary,
+    realtime: Option<RunSummary>,
+}
+
+fn us(ns: u64) -> f64 {
+    ns as f64 * 1e-3
+}
+
+/// Peak resident set size of this process, MB (getrusage; Linux reports KiB).
+fn max_rss_mb() -> f64 {
+    // SAFETY: `usage` is a valid, writable rusage struct.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: as above.
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
+        return f64::NAN;
+    }
+    usage.ru_maxrss as f64 / 1024.0
+}
+
+fn lockstep_run(stop: &StopHandle) -> anyhow::Result<(RunSummary, f64)> {
+    let (world, tasks) = closed_loop_tasks();
+    let mut exec = ExecutiveBuilder::new(world)
+        .tasks(tasks)
+        .tick_ns(TICK_NS)
+        .end_tick(NEDC_TICKS)
+        .stop_handle(stop.clone())
+        .build()
+        .context("building the lockstep executive")?;
+    tracing::info!(ticks = NEDC_TICKS, "lockstep run started");
+    let t0 = Instant::now();
+    let summary = exec.run().context("lockstep run")?;
+    let wall_s = t0.elapsed().as_secs_f64();
+    Ok((summary, wall_s))
+}
+
+fn realtime_run(args: &Args, stop: &StopHandle) -> anyhow::Result<Result<RunSummary, ExecError>> {
+    let (world, tasks) = closed_loop_tasks();
+    let mut exec = ExecutiveBuilder::new(world)
+        .tasks(tasks)
+        .tick_ns(TICK_NS)
+        .clock(Clock::RealTime(args.rt.rt_config()))
+        .overrun_policy(args.rt.overrun)
+        .duration_s(args.rt_seconds)
+        .stop_handle(stop.clone())
+        .build()
+        .context("building the real-time executive")?;
+    tracing::info!(
+        seconds = args.rt_seconds,
+        policy = %args.rt.overrun,
+        "real-time run started"
+    );
+    Ok(exec.run())
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let stop = stop_on_signals()?;
+    let (lockstep, lockstep_wall_s) = lockstep_run(&stop)?;
+    let mut rt_error = None;
+    let realtime = if args.rt_seconds > 0.0 && !stop.is_stop_requested() {
+        match realtime_run(&args, &stop)? {
+            Ok(summary) => Some(summary),
+            Err(err) => {
+                let summary = match &err {
+                    ExecError::OverrunLimit { summary, .. } => Some((**summary).clone()),
+                    _ => None,
+                };
+                rt_error = Some(err.to_string());
+                summary
+            }
+        }
+    } else {
+        None
+    };
+
+    let report = PerfReport {
+        lockstep_ticks: lockstep.ticks_run,
+        lockstep_nedc_wall_s: lockstep_wall_s,
+        lockstep_realtime_factor: lockstep.sim_time_s / lockstep_wall_s,
+        tick_ns_p50: lockstep.exec.p50_ns,
+        tick_ns_p99: lockstep.exec.p99_ns,
+        rt_seconds: realtime.as_ref().map(|s| s.sim_time_s),
+        rt_ticks: realtime.as_ref().map(|s| s.ticks_run),
+        rt_ticks_skipped: realtime.as_ref().map(|s| s.ticks_skipped),
+        rt_overruns: realtime.as_ref().map(|s| s.overruns),
+        rt_wake_latency_us_p50: rt_latency(&realtime, |d| d.p50_ns),
+        rt_wake_latency_us_p99: rt_latency(&realtime, |d| d.p99_ns),
+        rt_wake_latency_us_p999: rt_latency(&realtime, |d| d.p999_ns),
+        rt_wake_latency_us_max: rt_latency(&realtime, |d| d.max_ns),
+        rt_exec_us_p99: realtime.as_ref().map(|s| us(s.exec.p99_ns)),
+        rt_stop_reason: realtime.as_ref().map(|s| s.stop_reason),
+        rt_error: rt_error.clone(),
+        max_rss_mb: max_rss_mb(),
+        lockstep,
+        realtime,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print_table(&report);
+    }
+    match rt_error {
+        Some(err) => anyhow::bail!("real-time run: {err}"),
+        None => Ok(ExitCode::SUCCESS),
+    }
+}
+
+fn rt_latency(
+    realtime: &Option<RunSummary>,
+    pick: impl Fn(&plant_rt::executive::Distribution) -> u64,
+) -> Option<f64> {
+    realtime
+        .as_ref()
+        .and_then(|s| s.wake_latency.as_ref())
+        .map(|d| us(pick(d)))
+}
+
+fn print_table(r: &PerfReport) {
+    let opt = |v: Option<f64>, digits: usize| match v {
+        Some(v) => format!("{v:.digits$}"),
+        None => "-".to_owned(),
+    };
+    println!("bench perf");
+    println!("  lockstep ({} ticks of 1 ms)", r.lockstep_ticks);
+    println!(
+        "    wall time                 {:>12.3} s",
+        r.lockstep_nedc_wall_s
+    );
+    println!(
+        "    real-time factor          {:>12.0} x",
+        r.lockstep_realtime_factor
+    );
+    println!(
+        "    tick time p50 / p99       {:>12} / {} ns",
+        r.tick_ns_p50, r.tick_ns_p99
+    );
+    match &r.realtime {
+        None => println!("  real-time                   not run"),
+        Some(s) => {
+            let rt = s.rt.clone().unwrap_or_default();
+            println!("  real-time ({} policy)", s.policy);
+            println!(
+                "    duration                  {:>12.3} s ({})",
+                s.sim_time_s, s.stop_reason
+            );
+            println!(
+                "    ticks run / skipped       {:>12} / {}",
+                s.ticks_run, s.ticks_skipped
+            );
+            println!("    overruns                  {:>12}", s.overruns);
+            println!(
+                "    wake latency p50/p99/p99.9/max {:>7} / {} / {} / {} us",
+                opt(r.rt_wake_latency_us_p50, 1),
+                opt(r.rt_wake_latency_us_p99, 1),
+                opt(r.rt_wake_latency_us_p999, 1),
+                opt(r.rt_wake_latency_us_max, 1)
+            );
+            println!(
+                "    exec time (TET) p99       {:>12} us",
+                opt(r.rt_exec_us_p99, 1)
+            );
+            println!(
+                "    SCHED_FIFO / CPU / mlock  {:>12} / {} / {}",
+                rt.sched_fifo_priority
+                    .map_or("no".to_owned(), |p| p.to_string()),
+                rt.pinned_cpu.map_or("no".to_owned(), |c| c.to_string()),
+                if rt.memory_locked { "yes" } else { "no" }
+            );
+        }
+    }
+    if let Some(err) = &r.rt_error {
+        println!("  real-time error             {err}");
+    }
+    println!("  max RSS                     {:>12.1} MB", r.max_rss_mb);
 }

@@ -180,6 +180,16 @@ pub enum StopReason {
     OverrunLimit,
 }
 
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            StopReason::EndTick => "end-tick",
+            StopReason::StopRequested => "stop-requested",
+            StopReason::OverrunLimit => "overrun-limit",
+        })
+    }
+}
+
 /// The report of one run, serializable. Produced at the end of every run, including one that
 /// halted on its overrun limit (inside the error).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

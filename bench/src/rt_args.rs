@@ -1,0 +1,54 @@
+//! The real-time flags shared by the commands that run the executive on the wall clock
+//! (`bench perf` now, `bench run` later), and the signal wiring that stops a run.
+
+use anyhow::Context;
+use plant_rt::executive::{OverrunPolicy, RtConfig, StopHandle};
+
+/// Real-time flags. Each setting the process is not permitted to apply is reported once and
+/// the run goes on without it.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RtArgs {
+    /// SCHED_FIFO priority (1-99) for the tick thread; needs CAP_SYS_NICE or an rtprio limit.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub rt_priority: Option<u8>,
+    /// Pin the tick thread to CPU N.
+    #[arg(long, value_name = "N")]
+    pub cpu: Option<usize>,
+    /// Busy-spin the last N microseconds before each deadline (lower wake-up latency, more CPU).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub spin_us: u32,
+    /// What to do when a tick misses its deadline: `skip` (drop missed ticks, keep wall time),
+    /// `catch-up` (run them back to back) or `halt-after=N` (stop with an error after N overruns).
+    #[arg(long, value_name = "POLICY", default_value_t = OverrunPolicy::Skip)]
+    pub overrun: OverrunPolicy,
+    /// Do not lock the process's memory (mlockall) during real-time runs.
+    #[arg(long)]
+    pub no_mlock: bool,
+}
+
+impl RtArgs {
+    /// The executive's real-time settings from these flags.
+    pub fn rt_config(&self) -> RtConfig {
+        RtConfig {
+            priority: self.rt_priority,
+            cpu: self.cpu,
+            spin_us: self.spin_us,
+            lock_memory: !self.no_mlock,
+            ..RtConfig::default()
+        }
+    }
+}
+
+/// A stop handle that SIGINT and SIGTERM set. A second SIGINT or SIGTERM, once the flag is set,
+/// exits the process at once with status 130 (for a run that does not react).
+pub fn stop_on_signals() -> anyhow::Result<StopHandle> {
+    let stop = StopHandle::new();
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        // Order matters: the conditional shutdown sees the flag as it was before this signal.
+        signal_hook::flag::register_conditional_shutdown(signal, 130, stop.flag())
+            .with_context(|| format!("installing the handler for signal {signal}"))?;
+        signal_hook::flag::register(signal, stop.flag())
+            .with_context(|| format!("installing the handler for signal {signal}"))?;
+    }
+    Ok(stop)
+}
