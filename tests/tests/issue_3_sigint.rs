@@ -1,0 +1,90 @@
+//! Issue 3, end to end: SIGINT stops a long real-time `bench perf` run cleanly, and the timing
+//! report still comes out on stdout.
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+/// The `bench` binary of the same profile as this test: target/<profile>/deps/<test> ->
+/// target/<profile>/bench.
+fn bench_binary() -> PathBuf {
+    let exe = std::env::current_exe().expect("current_exe");
+    let profile_dir = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .expect("test binary lives in target/<profile>/deps");
+    let bench = profile_dir.join("bench");
+    assert!(
+        bench.exists(),
+        "{} not found: build it first (`cargo build -p bench` with the same profile, or run the \
+         whole workspace: `cargo nextest run --workspace --release`)",
+        bench.display()
+    );
+    bench
+}
+
+#[test]
+fn sigint_stops_a_realtime_perf_run_with_a_report() {
+    let mut child = Command::new(bench_binary())
+        .args(["perf", "--json", "--rt-seconds", "30"])
+        .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning bench perf");
+
+    // Wait for the real-time phase to begin (the lockstep phase comes first).
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if line.contains("real-time run started") {
+                let _ = tx.send(());
+            }
+        }
+    });
+    if rx.recv_timeout(Duration::from_secs(60)).is_err() {
+        let _ = child.kill();
+        panic!("bench perf never started its real-time run");
+    }
+    std::thread::sleep(Duration::from_secs(1));
+
+    let sent = Instant::now();
+    // SAFETY: kill(2) on our own child's pid.
+    let rc = unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+    assert_eq!(rc, 0, "sending SIGINT");
+
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if sent.elapsed() > Duration::from_secs(5) {
+            let _ = child.kill();
+            panic!("bench perf did not exit within 5 s of SIGINT");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut stdout = String::new();
+    child
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut stdout)
+        .unwrap();
+    assert!(
+        status.success(),
+        "bench perf exited with {status}; stdout: {stdout}"
+    );
+
+    let report: serde_json::Value = serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("stdout is not one JSON report ({e}): {stdout}"));
+    assert_eq!(report["rt_stop_reason"], "stop-requested");
+    let rt_s = report["rt_seconds"].as_f64().expect("rt_seconds");
+    assert!(rt_s > 0.0 && rt_s < 30.0, "rt_seconds = {rt_s}");
+    assert!(report["rt_wake_latency_us_p99"].is_number());
+    assert!(report["rt_overruns"].is_number());
+}
