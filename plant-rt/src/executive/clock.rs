@@ -118,7 +118,7 @@ static WARNED_MLOCK: AtomicBool = AtomicBool::new(false);
 /// Logs a warning the first time in the process only.
 fn warn_once(flag: &AtomicBool, what: &str, err: std::io::Error) {
     if !flag.swap(true, Ordering::Relaxed) {
-        tracing::warn!("real-time: {what} not permitted ({err}); running without it");
+        tracing::warn!("real-time: {what} not applied ({err}); running without it");
     }
 }
 
