@@ -3,10 +3,15 @@
 use clap::{Parser, Subcommand};
 
 mod perf;
+mod rt_args;
 mod validate;
 
 #[derive(Parser)]
-#[command(name = "bench", version, about = "Hardware-in-the-loop bench for the hybrid minibus")]
+#[command(
+    name = "bench",
+    version,
+    about = "Hardware-in-the-loop bench for the hybrid minibus"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
