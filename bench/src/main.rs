@@ -6,7 +6,11 @@ mod perf;
 mod validate;
 
 #[derive(Parser)]
-#[command(name = "bench", version, about = "Hardware-in-the-loop bench for the hybrid minibus")]
+#[command(
+    name = "bench",
+    version,
+    about = "Hardware-in-the-loop bench for the hybrid minibus"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

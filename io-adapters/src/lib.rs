@@ -1,5 +1,7 @@
 //! CAN frames and codec, transports, telemetry types, and the emulated devices.
 
+#![warn(missing_docs)]
+
 pub mod bus;
 pub mod dbc;
 pub mod frame;

@@ -1,0 +1,317 @@
+//! Signal encoding and decoding from precomputed [`SignalHandle`]s: no string look-up and no
+//! allocation, so it runs inside the 1 kHz tick.
+
+/// Byte order of a signal in the payload (`@1` Intel, `@0` Motorola in DBC syntax).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ByteOrder {
+    /// Little endian (Intel, `@1`): the start bit is the least significant bit.
+    Intel,
+    /// Big endian (Motorola, `@0`): the start bit is the most significant bit, in the DBC's
+    /// "sawtooth" bit numbering.
+    Motorola,
+}
+
+/// Everything needed to encode or decode one signal, computed once at set-up.
+///
+/// The payload is viewed as one 64-bit word (little-endian word for Intel signals, big-endian
+/// word for Motorola ones); the signal is the field `(word >> shift) & mask`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SignalHandle {
+    pub(crate) shift: u8,
+    pub(crate) bit_len: u8,
+    pub(crate) byte_order: ByteOrder,
+    pub(crate) signed: bool,
+    pub(crate) factor: f64,
+    pub(crate) offset: f64,
+    /// Smallest raw value allowed (signal range intersected with the field range).
+    pub(crate) raw_lo: f64,
+    /// Largest raw value allowed.
+    pub(crate) raw_hi: f64,
+}
+
+/// What [`encode`] had to do to fit a physical value into the signal.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Clamp {
+    /// The value was inside the range; only rounded to the resolution.
+    None,
+    /// The value was below the signal's minimum; the minimum was sent.
+    Low,
+    /// The value was above the signal's maximum; the maximum was sent.
+    High,
+    /// The value was NaN; zero (clamped into the range) was sent.
+    NotANumber,
+}
+
+impl Clamp {
+    /// Whether the sent value differs from the requested one by more than rounding.
+    pub fn is_clamped(self) -> bool {
+        self != Clamp::None
+    }
+}
+
+impl SignalHandle {
+    /// Builds a handle; `start_bit` in DBC numbering. Checks the field fits in 8 bytes.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn new(
+        start_bit: u32,
+        bit_len: u32,
+        byte_order: ByteOrder,
+        signed: bool,
+        factor: f64,
+        offset: f64,
+        min_physical: f64,
+        max_physical: f64,
+    ) -> Result<Self, &'static str> {
+        if bit_len == 0 || bit_len > 64 {
+            return Err("length must be 1..=64 bits");
+        }
+        if factor == 0.0 || !factor.is_finite() || !offset.is_finite() {
+            return Err("factor must be finite and non-zero, offset finite");
+        }
+        let shift = match byte_order {
+            ByteOrder::Intel => {
+                if start_bit + bit_len > 64 {
+                    return Err("Intel signal runs past byte 7");
+                }
+                start_bit
+            }
+            ByteOrder::Motorola => {
+                if start_bit > 63 {
+                    return Err("start bit past byte 7");
+                }
+                let msb = (7 - start_bit / 8) * 8 + start_bit % 8;
+                if msb + 1 < bit_len {
+                    return Err("Motorola signal runs past byte 7");
+                }
+                msb + 1 - bit_len
+            }
+        };
+        let (field_lo, field_hi) = if signed {
+            (
+                -(2f64.powi(bit_len as i32 - 1)),
+                2f64.powi(bit_len as i32 - 1) - 1.0,
+            )
+        } else {
+            (0.0, 2f64.powi(bit_len as i32) - 1.0)
+        };
+        let (mut raw_lo, mut raw_hi) = (field_lo, field_hi);
+        // DBC convention: [0|0] means "no range given".
+        if !(min_physical == 0.0 && max_physical == 0.0) {
+            let a = (min_physical - offset) / factor;
+            let b = (max_physical - offset) / factor;
+            let (lo, hi) = if a <= b { (a, b) } else { (b, a) };
+            // A tolerance so that 300 / 0.1 = 2999.9999999999995 still admits raw 3000.
+            raw_lo = raw_lo.max((lo - 1e-6).ceil());
+            raw_hi = raw_hi.min((hi + 1e-6).floor());
+        }
+        if raw_lo > raw_hi {
+            return Err("range [min|max] holds no raw value of the field");
+        }
+        Ok(SignalHandle {
+            shift: shift as u8,
+            bit_len: bit_len as u8,
+            byte_order,
+            signed,
+            factor,
+            offset,
+            raw_lo,
+            raw_hi,
+        })
+    }
+
+    fn mask(self) -> u64 {
+        if self.bit_len == 64 {
+            u64::MAX
+        } else {
+            (1u64 << self.bit_len) - 1
+        }
+    }
+
+    /// Physical value of one raw step (the factor's magnitude).
+    pub fn resolution(self) -> f64 {
+        self.factor.abs()
+    }
+
+    /// Smallest physical value the signal can carry (after range and field limits).
+    pub fn min_physical(self) -> f64 {
+        let a = self.raw_lo * self.factor + self.offset;
+        let b = self.raw_hi * self.factor + self.offset;
+        a.min(b)
+    }
+
+    /// Largest physical value the signal can carry (after range and field limits).
+    pub fn max_physical(self) -> f64 {
+        let a = self.raw_lo * self.factor + self.offset;
+        let b = self.raw_hi * self.factor + self.offset;
+        a.max(b)
+    }
+
+    /// Length of the signal in bits.
+    pub fn bit_len(self) -> u8 {
+        self.bit_len
+    }
+
+    /// Byte order of the signal.
+    pub fn byte_order(self) -> ByteOrder {
+        self.byte_order
+    }
+
+    /// Whether the raw value is two's complement.
+    pub fn is_signed(self) -> bool {
+        self.signed
+    }
+
+    fn read_word(self, data: &[u8; 8]) -> u64 {
+        match self.byte_order {
+            ByteOrder::Intel => u64::from_le_bytes(*data),
+            ByteOrder::Motorola => u64::from_be_bytes(*data),
+        }
+    }
+
+    fn write_word(self, data: &mut [u8; 8], word: u64) {
+        *data = match self.byte_order {
+            ByteOrder::Intel => word.to_le_bytes(),
+            ByteOrder::Motorola => word.to_be_bytes(),
+        };
+    }
+}
+
+/// Writes the raw bits of `signal` into `data`, leaving the other bits alone.
+pub fn encode_raw(data: &mut [u8; 8], signal: SignalHandle, raw: u64) {
+    let mask = signal.mask();
+    let shift = u32::from(signal.shift);
+    let word = signal.read_word(data);
+    let word = (word & !(mask << shift)) | ((raw & mask) << shift);
+    signal.write_word(data, word);
+}
+
+/// The raw bits of `signal` in `data` (zero-extended); bytes past `data.len()` read as zero.
+pub fn decode_raw(data: &[u8], signal: SignalHandle) -> u64 {
+    let mut bytes = [0u8; 8];
+    let n = data.len().min(8);
+    bytes[..n].copy_from_slice(&data[..n]);
+    (signal.read_word(&bytes) >> signal.shift) & signal.mask()
+}
+
+/// Encodes `physical` into `data`: `raw = round((physical - offset) / factor)`, clamped to the
+/// signal's `[min|max]` and to what its bits can hold. Returns what clamping was needed.
+pub fn encode(data: &mut [u8; 8], signal: SignalHandle, physical: f64) -> Clamp {
+    let (raw, clamp) = if physical.is_nan() {
+        let zero = (-signal.offset / signal.factor).round();
+        (zero.clamp(signal.raw_lo, signal.raw_hi), Clamp::NotANumber)
+    } else {
+        let raw = ((physical - signal.offset) / signal.factor).round();
+        if raw < signal.raw_lo {
+            let c = if signal.factor > 0.0 {
+                Clamp::Low
+            } else {
+                Clamp::High
+            };
+            (signal.raw_lo, c)
+        } else if raw > signal.raw_hi {
+            let c = if signal.factor > 0.0 {
+                Clamp::High
+            } else {
+                Clamp::Low
+            };
+            (signal.raw_hi, c)
+        } else {
+            (raw, Clamp::None)
+        }
+    };
+    let bits = if signal.signed {
+        (raw as i64) as u64
+    } else {
+        raw as u64
+    };
+    encode_raw(data, signal, bits);
+    clamp
+}
+
+/// Decodes the physical value of `signal` from `data`: `raw * factor + offset`.
+pub fn decode(data: &[u8], signal: SignalHandle) -> f64 {
+    let bits = decode_raw(data, signal);
+    let raw = if signal.signed && signal.bit_len < 64 {
+        let unused = 64 - u32::from(signal.bit_len);
+        (((bits << unused) as i64) >> unused) as f64
+    } else if signal.signed {
+        bits as i64 as f64
+    } else {
+        bits as f64
+    };
+    raw * signal.factor + signal.offset
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sig(start: u32, len: u32, order: ByteOrder, signed: bool) -> SignalHandle {
+        SignalHandle::new(start, len, order, signed, 1.0, 0.0, 0.0, 0.0).unwrap()
+    }
+
+    #[test]
+    fn intel_layout_matches_hand_packing() {
+        let s = sig(4, 12, ByteOrder::Intel, false);
+        let mut d = [0u8; 8];
+        encode(&mut d, s, f64::from(0xABC));
+        assert_eq!(d[..3], [0xC0, 0xAB, 0x00]);
+        assert_eq!(decode(&d, s), f64::from(0xABC));
+    }
+
+    #[test]
+    fn motorola_layout_matches_hand_packing() {
+        // Motorola 12-bit signal, MSB at bit 7 of byte 0: byte 0 = bits 11..4, byte 1 high
+        // nibble = bits 3..0 (start bit 7, as cantools and CANdb++ number it).
+        let s = sig(7, 12, ByteOrder::Motorola, false);
+        let mut d = [0u8; 8];
+        encode(&mut d, s, f64::from(0xABC));
+        assert_eq!(d[..2], [0xAB, 0xC0]);
+        assert_eq!(decode(&d, s), f64::from(0xABC));
+        // Starting mid-byte: MSB at bit 3 of byte 1, 8 bits: low nibble of byte 1, high of byte 2.
+        let s = sig(11, 8, ByteOrder::Motorola, false);
+        let mut d = [0u8; 8];
+        encode(&mut d, s, f64::from(0x5A));
+        assert_eq!(d[..3], [0x00, 0x05, 0xA0]);
+    }
+
+    #[test]
+    fn signed_values_and_64_bit_fields() {
+        let s = sig(3, 7, ByteOrder::Intel, true);
+        let mut d = [0xFFu8; 8];
+        encode(&mut d, s, -5.0);
+        assert_eq!(decode(&d, s), -5.0);
+        assert_eq!(d[0] & 0x07, 0x07, "neighbouring bits untouched");
+        let s = sig(0, 64, ByteOrder::Intel, true);
+        let mut d = [0u8; 8];
+        encode(&mut d, s, -1.0);
+        assert_eq!(d, [0xFF; 8]);
+        assert_eq!(decode(&d, s), -1.0);
+        let s = sig(7, 64, ByteOrder::Motorola, false);
+        let mut d = [0u8; 8];
+        encode_raw(&mut d, s, 0x0102_0304_0506_0708);
+        assert_eq!(d, [1, 2, 3, 4, 5, 6, 7, 8]);
+    }
+
+    #[test]
+    fn clamps_and_reports() {
+        let s = SignalHandle::new(0, 16, ByteOrder::Intel, true, 0.1, 0.0, -300.0, 300.0).unwrap();
+        let mut d = [0u8; 8];
+        assert_eq!(encode(&mut d, s, 12.34), Clamp::None);
+        assert!((decode(&d, s) - 12.3).abs() < 1e-9);
+        assert_eq!(encode(&mut d, s, 400.0), Clamp::High);
+        assert!((decode(&d, s) - 300.0).abs() < 1e-9);
+        assert_eq!(encode(&mut d, s, -1e9), Clamp::Low);
+        assert!((decode(&d, s) + 300.0).abs() < 1e-9);
+        assert_eq!(encode(&mut d, s, f64::NAN), Clamp::NotANumber);
+        assert_eq!(decode(&d, s), 0.0);
+    }
+
+    #[test]
+    fn rejects_fields_outside_the_payload() {
+        assert!(SignalHandle::new(60, 8, ByteOrder::Intel, false, 1.0, 0.0, 0.0, 0.0).is_err());
+        assert!(SignalHandle::new(0, 2, ByteOrder::Motorola, false, 1.0, 0.0, 0.0, 0.0).is_ok());
+        assert!(SignalHandle::new(56, 2, ByteOrder::Motorola, false, 1.0, 0.0, 0.0, 0.0).is_err());
+        assert!(SignalHandle::new(0, 8, ByteOrder::Intel, false, 0.0, 0.0, 0.0, 0.0).is_err());
+    }
+}
