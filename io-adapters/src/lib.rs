@@ -1,9 +1,10 @@
 //! CAN frames and codec, transports, telemetry types, and the emulated devices.
-
 #![warn(missing_docs)]
 
 pub mod bus;
 pub mod dbc;
 pub mod frame;
+pub mod transport;
 
 pub use frame::CanFrame;
+pub use transport::{TimestampedFrame, Transport, TransportError};

@@ -1,1 +1,563 @@
 //! The in-process virtual CAN bus (`virtual://`).
+//!
+//! Classic CAN semantics at the bit rate of the network:
+//! - nodes [`attach`](VirtualBus::attach) at set-up and [`queue`](VirtualBus::queue) frames;
+//! - whenever the bus goes idle, the pending frame with the highest priority wins arbitration
+//!   (lowest identifier; a standard frame beats an extended one with the same base identifier;
+//!   a data frame beats a remote frame with the same identifier), as ISO 11898-1 does bit by bit;
+//! - each frame occupies the bus for its real stuffed length ([`bits::frame_bits`], CRC-15
+//!   computed) at `bitrate_bps`, so a loaded bus delays low-priority frames;
+//! - [`advance`](VirtualBus::advance) moves bus time forward and delivers every frame whose
+//!   transmission ended to every other attached node, stamped with its end time;
+//! - bus load is measured over each whole second of bus time, with a running maximum;
+//! - each node has ISO 11898-1 error counters (TEC, REC) and states (error-active, error-passive
+//!   above 127, bus-off above 255), with bus-off recovery after 128 x 11 recessive bits;
+//! - [`inject_tx_errors`](VirtualBus::inject_tx_errors) makes a node's next transmissions fail.
+//!
+//! Everything is allocated in [`VirtualBus::new`] and `attach`; `queue`, `advance` and
+//! `receive` allocate nothing (checked by `tests/issue_4_bus_alloc.rs`).
+
+pub mod bits;
+mod port;
+
+pub use port::{SharedBus, VirtualPort};
+
+use std::collections::VecDeque;
+
+use crate::frame::{CanFrame, EXTENDED_ID_MAX, STANDARD_ID_MAX};
+use crate::transport::TimestampedFrame;
+
+/// Default transmit queue capacity per node (frames). A device sends at most a few frames per
+/// tick; 32 leaves room for a burst while the bus is busy.
+pub const DEFAULT_TX_CAPACITY: usize = 32;
+/// Default receive queue capacity per node (frames): more than 100 ms of the whole minibus
+/// network, so a node that reads every 10 ms never loses a frame.
+pub const DEFAULT_RX_CAPACITY: usize = 256;
+/// Default largest number of attached nodes.
+pub const DEFAULT_MAX_NODES: usize = 16;
+/// Recessive bits a bus-off node must see before it may rejoin (128 x 11, ISO 11898-1).
+pub const BUS_OFF_RECOVERY_BITS: u64 = 128 * 11;
+/// Bits of an error frame (6-bit flag, up to 6 echoed, 8-bit delimiter) as modelled here.
+pub const ERROR_FRAME_BITS: u64 = 6 + 6 + 8;
+/// Length of a bus-load measurement window.
+pub const LOAD_WINDOW_NS: u64 = 1_000_000_000;
+
+/// Set-up of a [`VirtualBus`]; `Default` is the minibus network (500 kbit/s).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BusConfig {
+    /// Bit rate in bit/s.
+    pub bitrate_bps: u32,
+    /// Transmit queue capacity of each node, in frames.
+    pub tx_capacity: usize,
+    /// Receive queue capacity of each node, in frames.
+    pub rx_capacity: usize,
+    /// Largest number of nodes that may attach.
+    pub max_nodes: usize,
+    /// Whether a bus-off node recovers by itself after 128 x 11 recessive bits.
+    pub auto_bus_off_recovery: bool,
+}
+
+impl Default for BusConfig {
+    fn default() -> Self {
+        BusConfig {
+            bitrate_bps: 500_000,
+            tx_capacity: DEFAULT_TX_CAPACITY,
+            rx_capacity: DEFAULT_RX_CAPACITY,
+            max_nodes: DEFAULT_MAX_NODES,
+            auto_bus_off_recovery: true,
+        }
+    }
+}
+
+/// A node on a [`VirtualBus`], returned by [`VirtualBus::attach`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct NodeId(pub u8);
+
+/// ISO 11898-1 fault confinement state of a node.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ErrorState {
+    /// TEC and REC at most 127: sends active error flags.
+    ErrorActive,
+    /// TEC or REC above 127.
+    ErrorPassive,
+    /// TEC above 255: the node takes no part in bus traffic.
+    BusOff,
+}
+
+/// Errors of the virtual bus. Carry no heap data, so returning one does not allocate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum BusError {
+    /// `attach` beyond `max_nodes`.
+    #[error("bus full: at most {max_nodes} nodes")]
+    TooManyNodes {
+        /// The configured limit.
+        max_nodes: usize,
+    },
+    /// `attach` with a name already on the bus.
+    #[error("a node with that name is already attached")]
+    DuplicateNode,
+    /// A `NodeId` this bus never handed out.
+    #[error("unknown node {0:?}")]
+    UnknownNode(NodeId),
+    /// The node's transmit queue is full; the frame was dropped and counted.
+    #[error("transmit queue of node {0:?} full")]
+    TxQueueFull(NodeId),
+    /// The node is bus-off; the frame was dropped.
+    #[error("node {0:?} is bus-off")]
+    BusOff(NodeId),
+    /// The frame cannot go on a classic CAN bus.
+    #[error("invalid frame: {0}")]
+    InvalidFrame(&'static str),
+}
+
+/// Counters of one node.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct NodeStats {
+    /// Frames transmitted successfully.
+    pub tx_frames: u64,
+    /// Frames received.
+    pub rx_frames: u64,
+    /// Frames refused because the transmit queue was full.
+    pub tx_overflow: u64,
+    /// Frames lost because the receive queue was full.
+    pub rx_overflow: u64,
+    /// Transmission attempts that failed (injected errors).
+    pub tx_errors: u64,
+    /// Pending frames discarded when the node went bus-off, or refused while bus-off.
+    pub tx_aborted: u64,
+    /// Times the node went bus-off.
+    pub bus_off_count: u64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Pending {
+    frame: CanFrame,
+    key: u64,
+    queued_ns: u64,
+}
+
+#[derive(Debug)]
+struct Node {
+    name: String,
+    tx: Vec<Pending>,
+    rx: VecDeque<TimestampedFrame>,
+    tec: u16,
+    rec: u16,
+    bus_off_since_ns: Option<u64>,
+    recovery_requested: bool,
+    inject_errors: u32,
+    stats: NodeStats,
+}
+
+impl Node {
+    fn state(&self) -> ErrorState {
+        if self.bus_off_since_ns.is_some() {
+            ErrorState::BusOff
+        } else if self.tec > 127 || self.rec > 127 {
+            ErrorState::ErrorPassive
+        } else {
+            ErrorState::ErrorActive
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct InFlight {
+    node: usize,
+    frame: CanFrame,
+    end_ns: u64,
+    /// The attempt fails (injected transmit error) and ends with an error frame.
+    fails: bool,
+}
+
+/// The in-process CAN bus. See the module documentation.
+#[derive(Debug)]
+pub struct VirtualBus {
+    config: BusConfig,
+    nodes: Vec<Node>,
+    now_ns: u64,
+    idle_at_ns: u64,
+    in_flight: Option<InFlight>,
+    window_start_ns: u64,
+    busy_this_window_ns: u64,
+    busy_next_window_ns: u64,
+    load_pct: f64,
+    load_max_pct: f64,
+    frames_on_bus: u64,
+}
+
+/// Arbitration priority of a frame: lower wins. Built from the arbitration field as it goes
+/// on the wire, so comparing keys is comparing bit by bit (dominant 0 wins).
+pub fn arbitration_key(frame: &CanFrame) -> u64 {
+    let rtr = u64::from(frame.rtr);
+    if frame.extended {
+        let id = u64::from(frame.id & EXTENDED_ID_MAX);
+        // base(11) SRR=1 IDE=1 ext(18) RTR
+        ((id >> 18) << 21) | (1 << 20) | (1 << 19) | ((id & 0x3FFFF) << 1) | rtr
+    } else {
+        // base(11) RTR IDE=0; the rest is never compared against a differing field.
+        (u64::from(frame.id & STANDARD_ID_MAX) << 21) | (rtr << 20)
+    }
+}
+
+impl VirtualBus {
+    /// A bus with all queues allocated; bus time starts at 0 ns.
+    pub fn new(config: BusConfig) -> Self {
+        assert!(config.bitrate_bps > 0, "bitrate_bps must be positive");
+        VirtualBus {
+            nodes: Vec::with_capacity(config.max_nodes),
+            config,
+            now_ns: 0,
+            idle_at_ns: 0,
+            in_flight: None,
+            window_start_ns: 0,
+            busy_this_window_ns: 0,
+            busy_next_window_ns: 0,
+            load_pct: 0.0,
+            load_max_pct: 0.0,
+            frames_on_bus: 0,
+        }
+    }
+
+    /// The bus's configuration.
+    pub fn config(&self) -> &BusConfig {
+        &self.config
+    }
+
+    /// Attaches a node (set-up only: allocates its queues).
+    pub fn attach(&mut self, name: &str) -> Result<NodeId, BusError> {
+        if self.nodes.iter().any(|n| n.name == name) {
+            return Err(BusError::DuplicateNode);
+        }
+        if self.nodes.len() >= self.config.max_nodes || self.nodes.len() > usize::from(u8::MAX) {
+            return Err(BusError::TooManyNodes {
+                max_nodes: self.config.max_nodes,
+            });
+        }
+        self.nodes.push(Node {
+            name: name.to_string(),
+            tx: Vec::with_capacity(self.config.tx_capacity),
+            rx: VecDeque::with_capacity(self.config.rx_capacity),
+            tec: 0,
+            rec: 0,
+            bus_off_since_ns: None,
+            recovery_requested: false,
+            inject_errors: 0,
+            stats: NodeStats::default(),
+        });
+        let id = NodeId((self.nodes.len() - 1) as u8);
+        tracing::debug!(node = name, ?id, "node attached to the virtual bus");
+        Ok(id)
+    }
+
+    /// The node of that name, if attached.
+    pub fn node(&self, name: &str) -> Option<NodeId> {
+        self.nodes
+            .iter()
+            .position(|n| n.name == name)
+            .map(|i| NodeId(i as u8))
+    }
+
+    /// Name of a node.
+    pub fn node_name(&self, node: NodeId) -> Result<&str, BusError> {
+        Ok(&self.get(node)?.name)
+    }
+
+    fn get(&self, node: NodeId) -> Result<&Node, BusError> {
+        self.nodes
+            .get(usize::from(node.0))
+            .ok_or(BusError::UnknownNode(node))
+    }
+
+    fn get_mut(&mut self, node: NodeId) -> Result<&mut Node, BusError> {
+        self.nodes
+            .get_mut(usize::from(node.0))
+            .ok_or(BusError::UnknownNode(node))
+    }
+
+    /// Bus time in ns (the last `advance` target).
+    pub fn now_ns(&self) -> u64 {
+        self.now_ns
+    }
+
+    /// Duration of one bit in ns (fractional: 2000.0 at 500 kbit/s).
+    pub fn bit_time_ns(&self) -> f64 {
+        1e9 / f64::from(self.config.bitrate_bps)
+    }
+
+    fn bits_to_ns(&self, bits: u64) -> u64 {
+        // Exact for bit rates that divide 1e9 (125k, 250k, 500k, 1M); rounded otherwise.
+        (bits * 1_000_000_000).div_ceil(u64::from(self.config.bitrate_bps))
+    }
+
+    /// Queues `frame` for transmission by `node` at the present bus time. Allocation free.
+    pub fn queue(&mut self, node: NodeId, frame: &CanFrame) -> Result<(), BusError> {
+        if frame.error {
+            return Err(BusError::InvalidFrame("error frames are not queued"));
+        }
+        if frame.len > 8 {
+            return Err(BusError::InvalidFrame("DLC above 8"));
+        }
+        if (!frame.extended && frame.id > STANDARD_ID_MAX) || frame.id > EXTENDED_ID_MAX {
+            return Err(BusError::InvalidFrame("identifier out of range"));
+        }
+        let now_ns = self.now_ns;
+        let capacity = self.config.tx_capacity;
+        let n = self.get_mut(node)?;
+        if n.bus_off_since_ns.is_some() {
+            n.stats.tx_aborted += 1;
+            return Err(BusError::BusOff(node));
+        }
+        if n.tx.len() >= capacity {
+            n.stats.tx_overflow += 1;
+            return Err(BusError::TxQueueFull(node));
+        }
+        n.tx.push(Pending {
+            frame: *frame,
+            key: arbitration_key(frame),
+            queued_ns: now_ns,
+        });
+        Ok(())
+    }
+
+    /// Takes the oldest received frame of `node`. Allocation free.
+    pub fn receive(&mut self, node: NodeId) -> Result<Option<TimestampedFrame>, BusError> {
+        Ok(self.get_mut(node)?.rx.pop_front())
+    }
+
+    /// Frames waiting in the receive queue of `node`.
+    pub fn rx_pending(&self, node: NodeId) -> Result<usize, BusError> {
+        Ok(self.get(node)?.rx.len())
+    }
+
+    /// Frames waiting in the transmit queue of `node`.
+    pub fn tx_pending(&self, node: NodeId) -> Result<usize, BusError> {
+        Ok(self.get(node)?.tx.len())
+    }
+
+    /// Makes the next `count` transmission attempts of `node` fail with a transmit error
+    /// (TEC + 8 each, the frame is retransmitted, receivers' REC + 1). For fault injection.
+    pub fn inject_tx_errors(&mut self, node: NodeId, count: u32) -> Result<(), BusError> {
+        let n = self.get_mut(node)?;
+        n.inject_errors = n.inject_errors.saturating_add(count);
+        Ok(())
+    }
+
+    /// Transmit error counter of `node`.
+    pub fn tec(&self, node: NodeId) -> Result<u16, BusError> {
+        Ok(self.get(node)?.tec)
+    }
+
+    /// Receive error counter of `node`.
+    pub fn rec(&self, node: NodeId) -> Result<u16, BusError> {
+        Ok(self.get(node)?.rec)
+    }
+
+    /// Fault confinement state of `node`.
+    pub fn error_state(&self, node: NodeId) -> Result<ErrorState, BusError> {
+        Ok(self.get(node)?.state())
+    }
+
+    /// Counters of `node`.
+    pub fn stats(&self, node: NodeId) -> Result<NodeStats, BusError> {
+        Ok(self.get(node)?.stats)
+    }
+
+    /// Asks a bus-off node to recover (needed when `auto_bus_off_recovery` is off): it rejoins
+    /// 128 x 11 bit times after this call or after going bus-off, whichever is later.
+    pub fn request_recovery(&mut self, node: NodeId) -> Result<(), BusError> {
+        let now_ns = self.now_ns;
+        let n = self.get_mut(node)?;
+        if let Some(since) = n.bus_off_since_ns.as_mut() {
+            if !n.recovery_requested {
+                *since = (*since).max(now_ns);
+                n.recovery_requested = true;
+            }
+        }
+        Ok(())
+    }
+
+    /// Bus load of the last whole second of bus time, in percent.
+    pub fn load_pct(&self) -> f64 {
+        self.load_pct
+    }
+
+    /// Highest [`load_pct`](Self::load_pct) so far.
+    pub fn load_max_pct(&self) -> f64 {
+        self.load_max_pct
+    }
+
+    /// Frames that completed on the bus (successful transmissions).
+    pub fn frames_on_bus(&self) -> u64 {
+        self.frames_on_bus
+    }
+
+    /// Moves bus time to `t_ns`: runs arbitration and transmissions up to then and delivers
+    /// every frame whose transmission ended at or before `t_ns`. Allocation free.
+    /// A `t_ns` in the past is ignored.
+    pub fn advance(&mut self, t_ns: u64) {
+        if t_ns < self.now_ns {
+            return;
+        }
+        loop {
+            self.recover_nodes(self.idle_at_ns.max(self.now_ns).min(t_ns));
+            if let Some(f) = self.in_flight {
+                if f.end_ns > t_ns {
+                    break;
+                }
+                self.in_flight = None;
+                self.idle_at_ns = f.end_ns;
+                self.finish(f);
+                continue;
+            }
+            let Some((node, index, start_ns)) = self.arbitrate() else {
+                break;
+            };
+            if start_ns > t_ns {
+                break;
+            }
+            let pending = self.nodes[node].tx[index];
+            let fails = self.nodes[node].inject_errors > 0;
+            let bits = if fails {
+                // The error is signalled at the latest in the ACK slot: the frame up to the
+                // ACK delimiter, then an error frame and the interframe space.
+                u64::from(bits::frame_bits(&pending.frame) - (bits::TRAILER_BITS - 2))
+                    + ERROR_FRAME_BITS
+                    + 3
+            } else {
+                u64::from(bits::frame_bits(&pending.frame))
+            };
+            if !fails {
+                self.nodes[node].tx.remove(index);
+            }
+            let end_ns = start_ns + self.bits_to_ns(bits);
+            self.account_busy(start_ns, end_ns);
+            self.in_flight = Some(InFlight {
+                node,
+                frame: pending.frame,
+                end_ns,
+                fails,
+            });
+        }
+        self.recover_nodes(t_ns);
+        self.roll_windows(t_ns);
+        self.now_ns = t_ns;
+    }
+
+    /// The winning pending frame: (node, index in its queue, start time).
+    fn arbitrate(&self) -> Option<(usize, usize, u64)> {
+        // Arbitration starts when the bus is idle and at least one frame is pending.
+        let earliest = self
+            .nodes
+            .iter()
+            .filter(|n| n.bus_off_since_ns.is_none())
+            .flat_map(|n| n.tx.iter().map(|p| p.queued_ns))
+            .min()?;
+        let start_ns = self.idle_at_ns.max(earliest);
+        let mut best: Option<(u64, usize, usize)> = None;
+        for (ni, n) in self.nodes.iter().enumerate() {
+            if n.bus_off_since_ns.is_some() {
+                continue;
+            }
+            for (pi, p) in n.tx.iter().enumerate() {
+                if p.queued_ns <= start_ns && best.is_none_or(|(k, _, _)| p.key < k) {
+                    best = Some((p.key, ni, pi));
+                }
+            }
+        }
+        best.map(|(_, ni, pi)| (ni, pi, start_ns))
+    }
+
+    fn finish(&mut self, f: InFlight) {
+        if f.fails {
+            let tx = &mut self.nodes[f.node];
+            tx.inject_errors -= 1;
+            tx.tec = tx.tec.saturating_add(8);
+            tx.stats.tx_errors += 1;
+            for (i, n) in self.nodes.iter_mut().enumerate() {
+                if i != f.node && n.bus_off_since_ns.is_none() {
+                    n.rec = n.rec.saturating_add(1);
+                }
+            }
+            let tx = &mut self.nodes[f.node];
+            if tx.tec > 255 {
+                tx.bus_off_since_ns = Some(f.end_ns);
+                tx.recovery_requested = self.config.auto_bus_off_recovery;
+                tx.stats.bus_off_count += 1;
+                tx.stats.tx_aborted += tx.tx.len() as u64;
+                tx.tx.clear();
+                tracing::warn!(node = %tx.name, t_ns = f.end_ns, "node went bus-off");
+            }
+            return;
+        }
+        self.frames_on_bus += 1;
+        let tx = &mut self.nodes[f.node];
+        tx.tec = tx.tec.saturating_sub(1);
+        tx.stats.tx_frames += 1;
+        let rx_capacity = self.config.rx_capacity;
+        for (i, n) in self.nodes.iter_mut().enumerate() {
+            if i == f.node || n.bus_off_since_ns.is_some() {
+                continue;
+            }
+            // ISO 11898-1: a successful reception lowers REC by 1, or from above 127 to 127.
+            n.rec = if n.rec > 127 {
+                127
+            } else {
+                n.rec.saturating_sub(1)
+            };
+            if n.rx.len() >= rx_capacity {
+                n.stats.rx_overflow += 1;
+            } else {
+                n.rx.push_back(TimestampedFrame {
+                    t_ns: f.end_ns,
+                    frame: f.frame,
+                });
+                n.stats.rx_frames += 1;
+            }
+        }
+    }
+
+    fn recover_nodes(&mut self, t_ns: u64) {
+        let recovery_ns = self.bits_to_ns(BUS_OFF_RECOVERY_BITS);
+        for n in &mut self.nodes {
+            if let Some(since) = n.bus_off_since_ns {
+                if n.recovery_requested && t_ns >= since + recovery_ns {
+                    n.bus_off_since_ns = None;
+                    n.recovery_requested = false;
+                    n.tec = 0;
+                    n.rec = 0;
+                    tracing::info!(node = %n.name, t_ns, "node recovered from bus-off");
+                }
+            }
+        }
+    }
+
+    /// Adds a busy interval (shorter than a window) to the load windows.
+    fn account_busy(&mut self, start_ns: u64, end_ns: u64) {
+        self.roll_windows(start_ns);
+        let window_end = self.window_start_ns + LOAD_WINDOW_NS;
+        if end_ns <= window_end {
+            self.busy_this_window_ns += end_ns - start_ns;
+        } else {
+            self.busy_this_window_ns += window_end - start_ns;
+            self.busy_next_window_ns += end_ns - window_end;
+        }
+    }
+
+    /// Closes every load window that ended at or before `t_ns`.
+    fn roll_windows(&mut self, t_ns: u64) {
+        while t_ns >= self.window_start_ns + LOAD_WINDOW_NS {
+            self.load_pct = self.busy_this_window_ns as f64 / LOAD_WINDOW_NS as f64 * 100.0;
+            self.load_max_pct = self.load_max_pct.max(self.load_pct);
+            self.busy_this_window_ns = self.busy_next_window_ns;
+            self.busy_next_window_ns = 0;
+            self.window_start_ns += LOAD_WINDOW_NS;
+            if self.busy_this_window_ns == 0 && t_ns >= self.window_start_ns + 2 * LOAD_WINDOW_NS {
+                // Idle for whole windows: jump instead of looping over each.
+                let skip = (t_ns - self.window_start_ns) / LOAD_WINDOW_NS - 1;
+                self.window_start_ns += skip * LOAD_WINDOW_NS;
+                self.load_pct = 0.0;
+            }
+        }
+    }
+}
