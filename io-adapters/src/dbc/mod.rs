@@ -17,6 +17,7 @@
 
 pub mod checksum;
 mod codec;
+pub mod doc;
 
 pub use checksum::checksum;
 pub use codec::{decode, decode_raw, encode, encode_raw, ByteOrder, Clamp, SignalHandle};
