@@ -1,8 +1,11 @@
 //! CAN frames and codec, transports, telemetry types, and the emulated devices.
+#![warn(missing_docs)]
 
 pub mod bus;
 pub mod dbc;
 pub mod frame;
 pub mod hcu;
+pub mod transport;
 
 pub use frame::CanFrame;
+pub use transport::{TimestampedFrame, Transport, TransportError};
