@@ -1,6 +1,8 @@
-//! `bench validate`: the paper's design checks.
+//! `bench validate`: the paper's design checks, as a table or one JSON object.
 
 use std::process::ExitCode;
+
+use scenarios::design_checks::{validate, DesignCase};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -9,6 +11,54 @@ pub struct Args {
     json: bool,
 }
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("bench validate is not built yet")
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let case = DesignCase::default();
+    let report = validate(&case);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "{:<24} {:>10} {:>10}  {:<6} target",
+            "check", "paper", "ours", "result"
+        );
+        for c in &report.checks {
+            println!(
+                "{:<24} {:>10.2} {:>10.2}  {:<6} {}",
+                c.name,
+                c.paper,
+                c.ours,
+                if c.pass { "pass" } else { "FAIL" },
+                c.target
+            );
+        }
+        println!();
+        println!(
+            "battery voltage on NEDC: {:.0} .. {:.0} V (paper {:.0} .. {:.0} V)",
+            report.battery_voltage_min_v,
+            report.battery_voltage_max_v,
+            scenarios::design_checks::paper::BATTERY_VOLTAGE_V.0,
+            scenarios::design_checks::paper::BATTERY_VOLTAGE_V.1
+        );
+        println!(
+            "battery current on NEDC: {:.0} .. {:.0} A (paper {:.0} .. {:.0} A)",
+            report.battery_current_min_a,
+            report.battery_current_max_a,
+            scenarios::design_checks::paper::BATTERY_CURRENT_A.0,
+            scenarios::design_checks::paper::BATTERY_CURRENT_A.1
+        );
+        println!(
+            "NEDC: {:.3} km, SOC {:.3} -> {:.3}, tractive energy {:.2} MJ, raw fuel {:.2} l/100 km",
+            report.nedc_distance_km,
+            report.nedc_soc_start,
+            report.nedc_soc_end,
+            report.wheel_energy_positive_mj,
+            report.nedc_hybrid.fuel_raw_l_per_100km
+        );
+        println!("all pass: {}", report.all_pass);
+    }
+    Ok(if report.all_pass {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }

@@ -304,6 +304,7 @@ impl Driveline {
         // Solve; break locks whose holding force exceeds their capacity, one at a time.
         let mut accel;
         let mut lambda;
+        let mut released = [false; ROWS];
         loop {
             let topo = self.topology();
             let mut tau = *torque_nm;
@@ -328,6 +329,7 @@ impl Driveline {
                 Some((j, _)) => {
                     let row = &mut self.rows[j];
                     row.locked = false;
+                    released[j] = true;
                     friction[j] = row.capacity * lambda[j].signum();
                 }
                 None => break,
@@ -347,8 +349,8 @@ impl Driveline {
         // Lock rows whose slip reached zero or changed sign during the step.
         let mut locked_any = false;
         let complement = self.topology().complement;
-        for row in self.rows.iter_mut() {
-            if row.engaged && !row.locked {
+        for (j, row) in self.rows.iter_mut().enumerate() {
+            if row.engaged && !row.locked && !released[j] {
                 let before = row.a.dot(&old);
                 let after = row.a.dot(&new);
                 let crossed = before * after <= 0.0 || after.abs() <= LOCK_SLIP_RAD_S;

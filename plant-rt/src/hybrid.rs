@@ -61,6 +61,8 @@ pub struct HybridCommand {
     pub gear: u8,
     /// Engine clutch engaged.
     pub clutch_engage: bool,
+    /// Torque the clutch may transmit while it slips (launch control); 0 = its full capacity.
+    pub clutch_torque_limit_nm: f64,
     /// Sun brake engaged.
     pub sun_brake_engage: bool,
     /// Ring brake engaged.
@@ -268,7 +270,9 @@ impl HybridPlant {
             driveline.set_friction(row::GEAR, true, crate::gearbox::LOCKED_GEAR_CAPACITY_NM);
         }
         driveline.set_speeds(SVector::from([0.0, 0.0, ring, carrier, wheel]));
-        HybridPlant {
+        // A zero-length step locks the engaged elements that do not slip.
+        driveline.step(&ShaftVector::zeros(), 0.0);
+        let mut plant = HybridPlant {
             engine: Engine::new(p.engine.clone(), dt_s),
             motor: Motor::new(p.motor.clone(), dt_s),
             battery,
@@ -284,7 +288,9 @@ impl HybridPlant {
             driveline,
             dt_s,
             params,
-        }
+        };
+        plant.sensors = plant.static_sensors(0.0);
+        plant
     }
 
     /// Parameters.
@@ -356,7 +362,6 @@ impl HybridPlant {
         let dt = self.dt_s;
         let p = &self.params;
         let se = &p.shift_elements;
-        let kp = p.planetary.kp;
         let r_m = p.planetary.motor_reducer_ratio;
         let w = *self.driveline.speeds();
 
@@ -365,11 +370,12 @@ impl HybridPlant {
         self.clutch_x = ramp(self.clutch_x, cmd.clutch_engage, rate, dt);
         self.sun_brake_x = ramp(self.sun_brake_x, cmd.sun_brake_engage, rate, dt);
         self.ring_brake_x = ramp(self.ring_brake_x, cmd.ring_brake_engage, rate, dt);
-        self.driveline.set_friction(
-            row::CLUTCH,
-            self.clutch_x > 0.0,
-            self.clutch_x * se.clutch_capacity_nm,
-        );
+        let mut clutch_capacity = self.clutch_x * se.clutch_capacity_nm;
+        if cmd.clutch_torque_limit_nm > 0.0 {
+            clutch_capacity = clutch_capacity.min(cmd.clutch_torque_limit_nm);
+        }
+        self.driveline
+            .set_friction(row::CLUTCH, self.clutch_x > 0.0, clutch_capacity);
         self.driveline.set_friction(
             row::SUN_BRAKE,
             self.sun_brake_x > 0.0,
@@ -395,11 +401,8 @@ impl HybridPlant {
         // Engine.
         let engine_out = self.engine.step(cmd.engine, w[shaft::ENGINE]);
         let stopped = self.engine.state() == EngineState::Stopped;
-        self.driveline.set_friction(
-            row::ENGINE_HOLD,
-            stopped,
-            self.engine.static_friction_nm(),
-        );
+        self.driveline
+            .set_friction(row::ENGINE_HOLD, stopped, self.engine.static_friction_nm());
 
         // Motor.
         let motor_speed = r_m * w[shaft::RING];
@@ -447,7 +450,11 @@ impl HybridPlant {
         let t_mesh_carrier = mesh_loss * mesh_dir;
         let t_reducer = -reducer_loss * smooth_sign(w[shaft::RING]);
         let t_gear_loss = -gear_loss * smooth_sign(w[shaft::WHEEL]);
-        let t_drag = [-drag * w[shaft::SUN], -drag * w[shaft::RING], -drag * w[shaft::CARRIER]];
+        let t_drag = [
+            -drag * w[shaft::SUN],
+            -drag * w[shaft::RING],
+            -drag * w[shaft::CARRIER],
+        ];
         let mut tau = ShaftVector::zeros();
         tau[shaft::ENGINE] = t_engine;
         tau[shaft::SUN] = t_mesh_sun + t_drag[0];
@@ -534,12 +541,30 @@ impl HybridPlant {
         // Sensors.
         self.t_s += dt;
         self.distance_m += mid[shaft::WHEEL] * radius * dt;
+        let mut sensors = self.static_sensors(env.grade_pct);
+        sensors.acceleration_m_s2 = (sensors.vehicle_speed_m_s - v) / dt;
+        sensors.engine_torque_nm = t_engine;
+        sensors.fuel_rate_kg_s = engine_out.fuel_rate_kg_s;
+        sensors.motor_torque_nm = motor_out.torque_nm;
+        sensors.motor_torque_limit_nm = motor_out.torque_limit_nm;
+        sensors.motor_dc_power_w = motor_dc_w;
+        sensors.battery_voltage_v = solution.voltage_v;
+        sensors.battery_current_a = solution.current_a;
+        sensors.battery_power_clipped = solution.clipped;
+        sensors.wheel_drive_torque_nm = drive_nm;
+        sensors.friction_brake_nm = brake_nm;
+        self.sensors = sensors;
+    }
+
+    /// The measurements that follow from the state alone (speeds, temperatures, SOC, the
+    /// open-circuit voltage, element states); the step fills in the rest.
+    fn static_sensors(&self, grade_pct: f64) -> HybridSensors {
+        let p = &self.params;
+        let r_m = p.planetary.motor_reducer_ratio;
         let s = *self.driveline.speeds();
-        let v_new = s[shaft::WHEEL] * radius;
-        self.sensors = HybridSensors {
+        HybridSensors {
             t_s: self.t_s,
-            vehicle_speed_m_s: v_new,
-            acceleration_m_s2: (v_new - v) / dt,
+            vehicle_speed_m_s: s[shaft::WHEEL] * p.vehicle.wheel_radius_m,
             distance_m: self.distance_m,
             engine_speed_rad_s: s[shaft::ENGINE],
             sun_speed_rad_s: s[shaft::SUN],
@@ -547,34 +572,32 @@ impl HybridPlant {
             carrier_speed_rad_s: s[shaft::CARRIER],
             motor_speed_rad_s: r_m * s[shaft::RING],
             wheel_speed_rad_s: s[shaft::WHEEL],
-            engine_torque_nm: t_engine,
             engine_state: self.engine.state(),
-            fuel_rate_kg_s: engine_out.fuel_rate_kg_s,
-            motor_torque_nm: motor_out.torque_nm,
-            motor_torque_limit_nm: motor_out.torque_limit_nm,
-            motor_dc_power_w: motor_dc_w,
+            motor_torque_limit_nm: motor::torque_limit_nm(
+                &p.motor,
+                r_m * s[shaft::RING],
+                self.battery_voltage_v,
+                self.motor.winding_temp_c(),
+            ),
             motor_winding_temp_c: self.motor.winding_temp_c(),
             motor_inverter_temp_c: self.motor.inverter_temp_c(),
-            battery_voltage_v: solution.voltage_v,
-            battery_current_a: solution.current_a,
+            battery_voltage_v: self.battery_voltage_v,
             battery_soc: self.battery.soc(),
             battery_temp_c: self.battery.temp_c(),
-            battery_power_clipped: solution.clipped,
             gear: self.gearbox.gear(),
             in_gear: self.gearbox.in_gear(),
             clutch: self.driveline.row_state(row::CLUTCH),
             sun_brake: self.driveline.row_state(row::SUN_BRAKE),
             ring_brake: self.driveline.row_state(row::RING_BRAKE),
-            wheel_drive_torque_nm: drive_nm,
-            friction_brake_nm: brake_nm,
-            grade_pct: env.grade_pct,
+            grade_pct,
             planetary_residual_rad_s: crate::planetary::constraint_residual(
-                kp,
+                p.planetary.kp,
                 s[shaft::SUN],
                 s[shaft::RING],
                 s[shaft::CARRIER],
             ),
-        };
+            ..HybridSensors::default()
+        }
     }
 
     /// Engine speed in rpm (convenience for logs and tests).

@@ -70,10 +70,13 @@ pub struct StrategyParams {
     pub soc_max: f64,
     /// SOC the battery-power controller aims for.
     pub soc_target: f64,
-    /// Battery power per unit SOC error in hybrid operation.
-    pub soc_gain_w: f64,
-    /// Largest battery power the SOC controller asks for.
-    pub soc_power_max_w: f64,
+    /// ECMS equivalence factor at the SOC target: kg of fuel per kg-equivalent of battery
+    /// energy (1 / marginal fuel-to-battery efficiency, about 1 / 0.39).
+    pub equivalence_factor: f64,
+    /// Change of the equivalence factor per unit SOC below the target (charge-sustaining).
+    pub equivalence_soc_gain: f64,
+    /// Motor-and-inverter efficiency the HCU assumes when it prices battery power.
+    pub motor_efficiency_estimate: f64,
     /// Lowest engine speed in hybrid operation.
     pub engine_speed_min_rpm: f64,
     /// Highest engine speed in hybrid operation.
@@ -99,12 +102,13 @@ impl Default for StrategyParams {
             urban_gear_return_kmh: 76.0,
             engine_only_speed_kmh: 97.0,
             engine_only_return_kmh: 92.0,
-            climb_grade_pct: 12.0,
+            climb_grade_pct: 8.0,
             soc_min: 0.5,
             soc_max: 0.8,
             soc_target: 0.65,
-            soc_gain_w: 300_000.0,
-            soc_power_max_w: 20_000.0,
+            equivalence_factor: 2.56,
+            equivalence_soc_gain: 60.0,
+            motor_efficiency_estimate: 0.9,
             engine_speed_min_rpm: 1100.0,
             engine_speed_max_rpm: 3600.0,
             climb_launch_speed_rpm: 1900.0,
@@ -240,7 +244,11 @@ pub struct StrategyOutputs {
 /// Motor torque bounds that keep the DC current inside the BMS limits:
 /// P_dc = T w + losses, so T <= DCL u / w and T >= -CCL u / w (losses only lower the charge
 /// current, so the bound is conservative on charge).
-pub fn motor_torque_bounds_nm(inputs: &StrategyInputs, motor_speed_rad_s: f64, motor_limit_nm: f64) -> (f64, f64) {
+pub fn motor_torque_bounds_nm(
+    inputs: &StrategyInputs,
+    motor_speed_rad_s: f64,
+    motor_limit_nm: f64,
+) -> (f64, f64) {
     let w = motor_speed_rad_s.abs().max(1.0);
     let u = inputs.dc_voltage_v.max(1.0);
     // 0.9: allowance for the losses on the discharge side.
@@ -251,7 +259,46 @@ pub fn motor_torque_bounds_nm(inputs: &StrategyInputs, motor_speed_rad_s: f64, m
     } else {
         (max_by_ccl, max_by_dcl)
     };
-    (-motor_limit_nm.min(max_regen), motor_limit_nm.min(max_drive))
+    (
+        -motor_limit_nm.min(max_regen),
+        motor_limit_nm.min(max_drive),
+    )
+}
+
+/// The ECMS choice of engine speed in hybrid operation, over a 50 rpm grid in [lo, hi]:
+/// cost(w) = m_fuel(T_e, w) + s(SOC) P_batt(w) / LHV, with P_batt the ring power through the motor
+/// (divided by its efficiency when motoring, times it when generating) and
+/// s(SOC) = s0 + gain (SOC_target - SOC).
+pub fn ecms_engine_speed(
+    params: &StrategyParams,
+    cal: &Calibration,
+    soc: f64,
+    engine_torque_nm: f64,
+    w_ring_held: f64,
+    lo: f64,
+    hi: f64,
+) -> f64 {
+    let s = (params.equivalence_factor + params.equivalence_soc_gain * (params.soc_target - soc))
+        .max(0.0);
+    let eta = params.motor_efficiency_estimate;
+    let step = rpm_to_rad_s(50.0);
+    let mut best = (f64::INFINITY, lo);
+    let mut w = lo;
+    while w <= hi + 1e-9 {
+        let ring_w = engine_torque_nm * (w_ring_held - w);
+        let battery_w = if ring_w > 0.0 {
+            ring_w / eta
+        } else {
+            ring_w * eta
+        };
+        let cost = cal.engine.fuel_rate_kg_s(engine_torque_nm, w)
+            + s * battery_w / cal.engine.fuel_lhv_j_kg;
+        if cost < best.0 {
+            best = (cost, w);
+        }
+        w += step;
+    }
+    best.1
 }
 
 /// One step of the reference strategy: pure, `(state, inputs) -> (state, outputs)`.
@@ -270,15 +317,16 @@ pub fn reference_strategy(
     let climbing = inputs.grade_pct >= params.climb_grade_pct && v < kmh_to_m_s(30.0);
 
     // Gear choice.
-    let wanted_gear = if climbing || (s.gear == gear::CLIMB && inputs.grade_pct > params.climb_grade_pct - 3.0) {
-        gear::CLIMB
-    } else if v >= kmh_to_m_s(params.cruise_gear_speed_kmh)
-        || (s.gear == gear::CRUISE && v > kmh_to_m_s(params.urban_gear_return_kmh))
-    {
-        gear::CRUISE
-    } else {
-        gear::URBAN
-    };
+    let wanted_gear =
+        if climbing || (s.gear == gear::CLIMB && inputs.grade_pct > params.climb_grade_pct - 3.0) {
+            gear::CLIMB
+        } else if v >= kmh_to_m_s(params.cruise_gear_speed_kmh)
+            || (s.gear == gear::CRUISE && v > kmh_to_m_s(params.urban_gear_return_kmh))
+        {
+            gear::CRUISE
+        } else {
+            gear::URBAN
+        };
     if s.gear == 0 {
         s.gear = inputs.gear.max(gear::URBAN);
     }
@@ -304,18 +352,38 @@ pub fn reference_strategy(
         {
             Mode::Decouple
         }
-        Mode::Hybrid if s.gear == gear::CRUISE && v >= kmh_to_m_s(params.engine_only_speed_kmh) => Mode::RingSync,
+        Mode::Hybrid if s.gear == gear::CRUISE && v >= kmh_to_m_s(params.engine_only_speed_kmh) => {
+            Mode::RingSync
+        }
         Mode::Hybrid if climbing => Mode::RingSync,
         Mode::RingSync if inputs.ring_brake_locked => Mode::EngineOnly,
-        Mode::EngineOnly if s.gear == gear::CLIMB && !climbing && inputs.grade_pct < params.climb_grade_pct - 3.0 => {
+        Mode::EngineOnly
+            if s.gear == gear::CLIMB
+                && !climbing
+                && inputs.grade_pct < params.climb_grade_pct - 3.0 =>
+        {
             Mode::Hybrid
         }
-        Mode::EngineOnly if s.gear != gear::CLIMB && v < kmh_to_m_s(params.engine_only_return_kmh) => Mode::Hybrid,
-        Mode::Decouple if inputs.sun_brake_locked && !inputs.clutch_locked && s.mode_time_s > 0.1 => {
-            if climbing { Mode::ClimbLaunch } else { Mode::Electric }
+        Mode::EngineOnly
+            if s.gear != gear::CLIMB && v < kmh_to_m_s(params.engine_only_return_kmh) =>
+        {
+            Mode::Hybrid
         }
-        Mode::ClimbLaunch if inputs.clutch_locked && inputs.ring_brake_locked && inputs.in_gear => Mode::EngineOnly,
-        Mode::ClimbLaunch if !climbing && inputs.grade_pct < params.climb_grade_pct - 3.0 => Mode::Decouple,
+        Mode::Decouple
+            if inputs.sun_brake_locked && !inputs.clutch_locked && s.mode_time_s > 0.1 =>
+        {
+            if climbing {
+                Mode::ClimbLaunch
+            } else {
+                Mode::Electric
+            }
+        }
+        Mode::ClimbLaunch if inputs.clutch_locked && inputs.ring_brake_locked && inputs.in_gear => {
+            Mode::EngineOnly
+        }
+        Mode::ClimbLaunch if !climbing && inputs.grade_pct < params.climb_grade_pct - 3.0 => {
+            Mode::Decouple
+        }
         m => m,
     };
     if s.mode != old_mode {
@@ -377,7 +445,9 @@ pub fn reference_strategy(
         } else {
             0.0
         };
-        (-(wheel_torque - motor_wheel)).max(0.0).min(-wheel_torque.min(0.0))
+        (-(wheel_torque - motor_wheel))
+            .max(0.0)
+            .min(-wheel_torque.min(0.0))
     };
 
     match s.mode {
@@ -395,30 +465,30 @@ pub fn reference_strategy(
         Mode::Couple | Mode::Hybrid | Mode::RingSync => {
             cmd.sun_brake_engage = false;
             cmd.clutch_engage = true;
-            cmd.ring_brake_engage = s.mode == Mode::RingSync
-                && inputs.ring_speed_rad_s.abs() < 3.0;
+            cmd.ring_brake_engage = s.mode == Mode::RingSync && inputs.ring_speed_rad_s.abs() < 3.0;
             // Engine torque from the demand: the carrier takes (1 + kp) times the sun torque.
             let engine_torque = (carrier_torque / (1.0 + kp)).clamp(0.0, 0.97 * engine_max(w_e));
-            // Engine speed target: battery power P_b = T_e (w_ring_held - w_e); choose w_e so that
-            // P_b follows the SOC controller, within the engine's efficient speed band.
+            // Engine speed target by ECMS (Paganelli et al. 2002; Guzzella & Sciarretta, Vehicle
+            // Propulsion Systems, ch. 7): the battery supplies P_b = T_e (w_ring_held - w_e), so
+            // pick the engine speed minimising fuel rate + s(SOC) x battery power / LHV.
             let w_ring_held = (1.0 + kp) * inputs.carrier_speed_rad_s;
-            let p_batt = (params.soc_gain_w * (inputs.soc - params.soc_target))
-                .clamp(-params.soc_power_max_w, params.soc_power_max_w);
-            let mut target = w_ring_held - p_batt / engine_torque.max(20.0);
-            if s.mode == Mode::RingSync {
-                target = w_ring_held;
-            }
+            let mut target = w_ring_held;
             // Keep the motor under its speed limit and the engine where it can give the torque.
             let w_ring_max = 0.95 * cal.motor_max_speed_rad_s / r_m;
             let lo_motor = w_ring_held - kp * w_ring_max;
             let hi_motor = w_ring_held + kp * w_ring_max;
             let mut lo = rpm_to_rad_s(params.engine_speed_min_rpm).max(lo_motor);
-            while engine_max(lo) < 1.05 * engine_torque && lo < rpm_to_rad_s(params.climb_launch_speed_rpm) {
+            while engine_max(lo) < 1.05 * engine_torque
+                && lo < rpm_to_rad_s(params.climb_launch_speed_rpm)
+            {
                 lo += rpm_to_rad_s(50.0);
             }
-            let hi = rpm_to_rad_s(params.engine_speed_max_rpm).min(hi_motor).max(lo);
+            let hi = rpm_to_rad_s(params.engine_speed_max_rpm)
+                .min(hi_motor)
+                .max(lo);
             if s.mode != Mode::RingSync {
-                target = target.clamp(lo, hi);
+                target =
+                    ecms_engine_speed(params, cal, inputs.soc, engine_torque, w_ring_held, lo, hi);
             }
             if s.mode == Mode::Couple {
                 target = target.max(rpm_to_rad_s(cal.engine.idle_speed_rpm));
@@ -427,10 +497,15 @@ pub fn reference_strategy(
             let error = target - w_e;
             let locked = inputs.clutch_locked;
             if locked {
-                s.speed_integral_nm = (s.speed_integral_nm + params.speed_ki_nm * error * dt_s).clamp(-150.0, 150.0);
+                s.speed_integral_nm =
+                    (s.speed_integral_nm + params.speed_ki_nm * error * dt_s).clamp(-150.0, 150.0);
             }
             let u = params.speed_kp_nm_s * error + s.speed_integral_nm;
-            let sun_torque = if locked { inputs.engine_torque_nm - u } else { engine_torque };
+            let sun_torque = if locked {
+                inputs.engine_torque_nm - u
+            } else {
+                engine_torque
+            };
             cmd.motor_torque_nm = if locked {
                 (kp * sun_torque / r_m).clamp(t_min, t_max)
             } else {
@@ -439,7 +514,11 @@ pub fn reference_strategy(
             };
             cmd.engine = EngineCommand {
                 run: true,
-                torque_nm: if locked { engine_torque } else { engine_torque.max(20.0) },
+                torque_nm: if locked {
+                    engine_torque
+                } else {
+                    engine_torque.max(20.0)
+                },
             };
             cmd.friction_brake_nm = (-wheel_torque).max(0.0);
         }
@@ -449,7 +528,12 @@ pub fn reference_strategy(
             cmd.ring_brake_engage = true;
             cmd.motor_torque_nm = 0.0;
             cmd.motor_enable = false;
-            let engine_torque = (carrier_torque / (1.0 + kp)).clamp(0.0, engine_max(w_e));
+            // Climbing: the accelerator is a fraction of full-load torque, as on a diesel.
+            let engine_torque = if s.gear == gear::CLIMB {
+                inputs.pedals.accelerator * engine_max(w_e)
+            } else {
+                (carrier_torque / (1.0 + kp)).clamp(0.0, engine_max(w_e))
+            };
             cmd.engine = EngineCommand {
                 run: true,
                 torque_nm: engine_torque,
@@ -461,9 +545,19 @@ pub fn reference_strategy(
             cmd.ring_brake_engage = true;
             cmd.motor_torque_nm = 0.0;
             cmd.motor_enable = false;
-            let running = inputs.engine_running
-                && w_e >= 0.95 * rpm_to_rad_s(cal.engine.idle_speed_rpm);
+            let running =
+                inputs.engine_running && w_e >= 0.95 * rpm_to_rad_s(cal.engine.idle_speed_rpm);
             cmd.clutch_engage = running && inputs.in_gear && inputs.ring_brake_locked && !shifting;
+            // Launch control: the slipping clutch takes the engine's torque, more when the engine
+            // runs above the launch speed, less below it, so the engine neither stalls nor races.
+            let sun = (1.0 + kp) * inputs.carrier_speed_rad_s - kp * inputs.ring_speed_rad_s;
+            let slipping = (w_e - sun).abs() > rpm_to_rad_s(30.0);
+            let launch_speed = rpm_to_rad_s(params.climb_launch_speed_rpm);
+            cmd.clutch_torque_limit_nm = if slipping {
+                (inputs.engine_torque_nm + 2.0 * (w_e - launch_speed)).max(1.0)
+            } else {
+                0.0
+            };
             speed_target = rpm_to_rad_s(params.climb_launch_speed_rpm);
             let error = speed_target - w_e;
             s.speed_integral_nm = (s.speed_integral_nm + 40.0 * error * dt_s).clamp(0.0, 300.0);
@@ -472,13 +566,20 @@ pub fn reference_strategy(
                 torque_nm: (2.0 * error + s.speed_integral_nm).clamp(0.0, engine_max(w_e)),
             };
             // Hill hold: the friction brake holds the grade until the clutch takes it.
-            let grade_nm = cal.mass_kg * cal.gravity_m_s2 * (inputs.grade_pct / 100.0).atan().sin() * cal.wheel_radius_m;
+            let grade_nm = cal.mass_kg
+                * cal.gravity_m_s2
+                * (inputs.grade_pct / 100.0).atan().sin()
+                * cal.wheel_radius_m;
             let drive_nm = if cmd.clutch_engage {
                 inputs.engine_torque_nm.max(0.0) * (1.0 + kp) * ratio * eta
             } else {
                 0.0
             };
-            let hold = if v < 0.5 { (grade_nm - drive_nm).max(0.0) * 1.2 } else { 0.0 };
+            let hold = if v < 0.5 {
+                (grade_nm - drive_nm).max(0.0) * 1.2
+            } else {
+                0.0
+            };
             cmd.friction_brake_nm = hold.max((-wheel_torque).max(0.0));
         }
     }

@@ -1,0 +1,537 @@
+//! The paper's design checks (section 2.1, Table 1, section 6): top speed, 0-60 km/h,
+//! gradeability, and NEDC fuel of the hybrid against the conventional minibus. `bench validate`
+//! prints these; `bench sweep` runs them for every design.
+
+use io_adapters::hcu::strategy::StrategyParams;
+use plant_rt::driver::{PedalMap, Pedals};
+use plant_rt::energy::EnergyLedger;
+use plant_rt::hybrid::{Environment, HybridInit};
+use plant_rt::params::{ConventionalParams, HybridParams};
+use plant_rt::units::{kmh_to_m_s, m_s_to_kmh};
+use serde::Serialize;
+
+use crate::cycles::DriveCycle;
+use crate::direct::{ConventionalDirectLoop, DriverInput, HybridDirectLoop, TICK_S};
+
+/// Paper figures (Table 1, section 6).
+pub mod paper {
+    /// Top speed, km/h.
+    pub const TOP_SPEED_KMH: f64 = 100.0;
+    /// 0-60 km/h, s (target at most 25 s).
+    pub const ACCEL_0_60_S: f64 = 21.0;
+    /// Gradeability, percent.
+    pub const GRADEABILITY_PCT: f64 = 30.0;
+    /// Hybrid NEDC fuel, l/100 km (pure electric start).
+    pub const NEDC_HYBRID_L_100KM: f64 = 10.54;
+    /// Conventional NEDC fuel, l/100 km.
+    pub const NEDC_CONVENTIONAL_L_100KM: f64 = 15.93;
+    /// Improvement, percent.
+    pub const FUEL_IMPROVEMENT_PCT: f64 = 33.8;
+    /// Battery voltage range on NEDC, V.
+    pub const BATTERY_VOLTAGE_V: (f64, f64) = (275.0, 400.0);
+    /// Battery current range on NEDC, A.
+    pub const BATTERY_CURRENT_A: (f64, f64) = (-165.0, 125.0);
+}
+
+/// Marginal efficiency from fuel to stored battery energy, used to convert a net battery energy
+/// change into fuel: Willans efficiency 0.46 x motor as generator 0.90 x driveline 0.95 = 0.39.
+pub const FUEL_TO_BATTERY_EFFICIENCY: f64 = 0.39;
+
+/// Result of one hybrid NEDC run.
+#[derive(Clone, Debug, Serialize)]
+pub struct HybridCycleResult {
+    /// Cycle name.
+    pub cycle: String,
+    /// Distance driven, m.
+    pub distance_m: f64,
+    /// Fuel burnt, kg.
+    pub fuel_kg: f64,
+    /// Fuel, l/100 km, without SOC correction.
+    pub fuel_raw_l_per_100km: f64,
+    /// Fuel equivalent of the net battery energy, kg (positive when the battery was drawn down).
+    pub soc_correction_kg: f64,
+    /// Fuel, l/100 km, SOC-corrected.
+    pub fuel_l_per_100km: f64,
+    /// SOC at start.
+    pub soc_start: f64,
+    /// SOC at end.
+    pub soc_end: f64,
+    /// Battery terminal voltage range, V.
+    pub battery_voltage_min_v: f64,
+    /// See `battery_voltage_min_v`.
+    pub battery_voltage_max_v: f64,
+    /// Battery current range, A (positive discharging).
+    pub battery_current_min_a: f64,
+    /// See `battery_current_min_a`.
+    pub battery_current_max_a: f64,
+    /// Largest distance of the speed from the trace within +-1 s (the regulation's tolerance
+    /// band is +-2 km/h and +-1 s), km/h, excluding where the accelerator was floored.
+    pub speed_trace_max_error_kmh: f64,
+    /// Largest |v - v_target(t)|, km/h, everywhere.
+    pub speed_trace_max_abs_error_kmh: f64,
+    /// Time with the accelerator floored (the vehicle at its limit), s.
+    pub accelerator_floored_s: f64,
+    /// Largest planetary constraint residual seen, rad/s.
+    pub planetary_residual_max_rad_s: f64,
+    /// Energy bookkeeping.
+    pub ledger: EnergyLedger,
+}
+
+/// Result of one conventional NEDC run.
+#[derive(Clone, Debug, Serialize)]
+pub struct ConventionalCycleResult {
+    /// Distance driven, m.
+    pub distance_m: f64,
+    /// Fuel burnt, kg.
+    pub fuel_kg: f64,
+    /// Fuel, l/100 km.
+    pub fuel_l_per_100km: f64,
+    /// Speed trace error as for the hybrid, km/h.
+    pub speed_trace_max_error_kmh: f64,
+    /// Energy bookkeeping.
+    pub ledger: EnergyLedger,
+}
+
+/// Tracks the speed error with the regulation's +-1 s time tolerance.
+struct TraceError {
+    worst_kmh: f64,
+    worst_abs_kmh: f64,
+}
+
+impl TraceError {
+    fn observe(&mut self, cycle: &DriveCycle, t_s: f64, speed_m_s: f64, floored: bool) {
+        let v = m_s_to_kmh(speed_m_s);
+        let abs = (v - m_s_to_kmh(cycle.speed_m_s(t_s))).abs();
+        self.worst_abs_kmh = self.worst_abs_kmh.max(abs);
+        if floored {
+            return;
+        }
+        // Closest the trace comes to v within t +- 1 s (sampled every 50 ms).
+        let mut best = f64::INFINITY;
+        for k in -20..=20 {
+            let target = m_s_to_kmh(cycle.speed_m_s(t_s + f64::from(k) * 0.05));
+            best = best.min((v - target).abs());
+        }
+        self.worst_kmh = self.worst_kmh.max(best);
+    }
+}
+
+fn track(cycle: &DriveCycle, t_s: f64) -> DriverInput {
+    let preview = plant_rt::driver::DriverParams::default().preview_s;
+    DriverInput::Track {
+        target_m_s: cycle.speed_m_s(t_s),
+        target_ahead_m_s: cycle.speed_m_s(t_s + preview),
+    }
+}
+
+fn ticks(duration_s: f64) -> u64 {
+    (duration_s / TICK_S).round() as u64
+}
+
+/// Drives the hybrid over `cycle` from `init` (pure electric start).
+pub fn run_hybrid_cycle(
+    params: &HybridParams,
+    strategy: &StrategyParams,
+    init: HybridInit,
+    cycle: &DriveCycle,
+) -> HybridCycleResult {
+    let mut sim = HybridDirectLoop::new(params.clone(), init, *strategy);
+    let env = Environment::default();
+    let mut trace = TraceError {
+        worst_kmh: 0.0,
+        worst_abs_kmh: 0.0,
+    };
+    let (mut v_min, mut v_max) = (f64::INFINITY, f64::NEG_INFINITY);
+    let (mut i_min, mut i_max) = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut floored_s = 0.0;
+    let mut residual_max: f64 = 0.0;
+    let soc_start = sim.plant.battery().soc();
+    for k in 0..ticks(cycle.duration_s()) {
+        let t = k as f64 * TICK_S;
+        sim.step(track(cycle, t), &env);
+        let s = sim.plant.sensors();
+        let floored = sim.pedals().accelerator >= 0.999;
+        if floored {
+            floored_s += TICK_S;
+        }
+        trace.observe(cycle, s.t_s, s.vehicle_speed_m_s, floored);
+        v_min = v_min.min(s.battery_voltage_v);
+        v_max = v_max.max(s.battery_voltage_v);
+        i_min = i_min.min(s.battery_current_a);
+        i_max = i_max.max(s.battery_current_a);
+        residual_max = residual_max.max(s.planetary_residual_rad_s.abs());
+    }
+    let s = *sim.plant.sensors();
+    let ledger = *sim.plant.ledger();
+    let density = params.engine.fuel_density_kg_l;
+    let correction_kg =
+        ledger.battery_chemical_j / (FUEL_TO_BATTERY_EFFICIENCY * params.engine.fuel_lhv_j_kg);
+    let per_100km = |kg: f64| kg / density / (s.distance_m / 1e5);
+    HybridCycleResult {
+        cycle: cycle.name.clone(),
+        distance_m: s.distance_m,
+        fuel_kg: ledger.fuel_kg,
+        fuel_raw_l_per_100km: per_100km(ledger.fuel_kg),
+        soc_correction_kg: correction_kg,
+        fuel_l_per_100km: per_100km(ledger.fuel_kg + correction_kg),
+        soc_start,
+        soc_end: s.battery_soc,
+        battery_voltage_min_v: v_min,
+        battery_voltage_max_v: v_max,
+        battery_current_min_a: i_min,
+        battery_current_max_a: i_max,
+        speed_trace_max_error_kmh: trace.worst_kmh,
+        speed_trace_max_abs_error_kmh: trace.worst_abs_kmh,
+        accelerator_floored_s: floored_s,
+        planetary_residual_max_rad_s: residual_max,
+        ledger,
+    }
+}
+
+/// Drives the conventional minibus over `cycle`.
+pub fn run_conventional_cycle(
+    params: &ConventionalParams,
+    pedal_map: PedalMap,
+    cycle: &DriveCycle,
+) -> ConventionalCycleResult {
+    let mut sim = ConventionalDirectLoop::new(params.clone(), pedal_map);
+    let env = Environment::default();
+    let mut trace = TraceError {
+        worst_kmh: 0.0,
+        worst_abs_kmh: 0.0,
+    };
+    for k in 0..ticks(cycle.duration_s()) {
+        let t = k as f64 * TICK_S;
+        sim.step(track(cycle, t), &env);
+        let s = sim.plant.sensors();
+        let floored = sim.pedals().accelerator >= 0.999;
+        trace.observe(cycle, s.t_s, s.vehicle_speed_m_s, floored);
+    }
+    let s = *sim.plant.sensors();
+    let ledger = *sim.plant.ledger();
+    ConventionalCycleResult {
+        distance_m: s.distance_m,
+        fuel_kg: ledger.fuel_kg,
+        fuel_l_per_100km: ledger.fuel_kg / params.engine.fuel_density_kg_l / (s.distance_m / 1e5),
+        speed_trace_max_error_kmh: trace.worst_kmh,
+        ledger,
+    }
+}
+
+const FULL_ACCELERATOR: DriverInput = DriverInput::Pedals(Pedals {
+    accelerator: 1.0,
+    brake: 0.0,
+});
+
+/// Top speed on a flat road: full accelerator for 200 s from rest; the mean speed of the last
+/// 10 s (the speed the minibus settles at), km/h.
+pub fn top_speed_kmh(params: &HybridParams, strategy: &StrategyParams, init: HybridInit) -> f64 {
+    let mut sim = HybridDirectLoop::new(params.clone(), init, *strategy);
+    let env = Environment::default();
+    let n = ticks(200.0);
+    let last = ticks(10.0);
+    let mut sum = 0.0;
+    for k in 0..n {
+        sim.step(FULL_ACCELERATOR, &env);
+        if k >= n - last {
+            sum += sim.plant.sensors().vehicle_speed_m_s;
+        }
+    }
+    m_s_to_kmh(sum / last as f64)
+}
+
+/// 0-60 km/h with full accelerator from rest on a flat road (pure electric start), s; None when
+/// 60 km/h is not reached within 60 s.
+pub fn accel_0_60_s(
+    params: &HybridParams,
+    strategy: &StrategyParams,
+    init: HybridInit,
+) -> Option<f64> {
+    let mut sim = HybridDirectLoop::new(params.clone(), init, *strategy);
+    let env = Environment::default();
+    for _ in 0..ticks(60.0) {
+        sim.step(FULL_ACCELERATOR, &env);
+        let s = sim.plant.sensors();
+        if s.vehicle_speed_m_s >= kmh_to_m_s(60.0) {
+            return Some(s.t_s);
+        }
+    }
+    None
+}
+
+/// Result of a climb on a constant grade.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct ClimbResult {
+    /// Grade, percent.
+    pub grade_pct: f64,
+    /// Mean speed over the last 20 s of the 60 s climb, km/h.
+    pub crawl_speed_kmh: f64,
+    /// Lowest speed seen (negative = rolled back), km/h.
+    pub min_speed_kmh: f64,
+    /// Started from rest and held at least 3 km/h without rolling back more than 0.5 km/h.
+    pub holds: bool,
+}
+
+/// Starts from rest on a constant grade (held by the brake), the driver asking for 10 km/h, and
+/// climbs for 60 s.
+pub fn climb(
+    params: &HybridParams,
+    strategy: &StrategyParams,
+    init: HybridInit,
+    grade_pct: f64,
+) -> ClimbResult {
+    let mut sim = HybridDirectLoop::new(params.clone(), init, *strategy);
+    let env = Environment {
+        grade_pct,
+        ..Environment::default()
+    };
+    let target = |t: f64| kmh_to_m_s((t - 2.0).clamp(0.0, 5.0) * 2.0);
+    let n = ticks(60.0);
+    let mut min: f64 = 0.0;
+    let mut sum = 0.0;
+    let mut count = 0u64;
+    for k in 0..n {
+        let t = k as f64 * TICK_S;
+        sim.step(
+            DriverInput::Track {
+                target_m_s: target(t),
+                target_ahead_m_s: target(t + 0.5),
+            },
+            &env,
+        );
+        let v = sim.plant.sensors().vehicle_speed_m_s;
+        min = min.min(v);
+        if t >= 40.0 {
+            sum += v;
+            count += 1;
+        }
+    }
+    let crawl = m_s_to_kmh(sum / count as f64);
+    ClimbResult {
+        grade_pct,
+        crawl_speed_kmh: crawl,
+        min_speed_kmh: m_s_to_kmh(min),
+        holds: crawl >= 3.0 && m_s_to_kmh(min) > -0.5,
+    }
+}
+
+/// The steepest grade the minibus starts on and climbs (bisection between 5 % and 60 %, to
+/// 0.5 %), percent.
+pub fn gradeability_pct(params: &HybridParams, strategy: &StrategyParams, init: HybridInit) -> f64 {
+    let (mut lo, mut hi) = (5.0, 60.0);
+    if !climb(params, strategy, init, lo).holds {
+        return 0.0;
+    }
+    while hi - lo > 0.5 {
+        let mid = 0.5 * (lo + hi);
+        if climb(params, strategy, init, mid).holds {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
+}
+
+/// One design check: the target, the paper's figure, ours, and the verdict.
+#[derive(Clone, Debug, Serialize)]
+pub struct Check {
+    /// What is checked.
+    pub name: String,
+    /// The requirement, in words.
+    pub target: String,
+    /// The paper's figure.
+    pub paper: f64,
+    /// Ours.
+    pub ours: f64,
+    /// Passed.
+    pub pass: bool,
+}
+
+/// Everything `bench validate` reports.
+#[derive(Clone, Debug, Serialize)]
+pub struct DesignReport {
+    /// Top speed, km/h.
+    pub top_speed_kmh: f64,
+    /// 0-60 km/h, s (NaN when not reached).
+    pub accel_0_60_s: f64,
+    /// Gradeability, percent.
+    pub gradeability_pct: f64,
+    /// Climb on the paper's 30 % grade.
+    pub climb_30_pct: ClimbResult,
+    /// Hybrid NEDC (100 km/h limited), SOC-corrected, l/100 km.
+    pub nedc_hybrid_l_per_100km: f64,
+    /// Conventional NEDC, l/100 km.
+    pub nedc_conventional_l_per_100km: f64,
+    /// (conventional - hybrid) / conventional, percent.
+    pub fuel_improvement_pct: f64,
+    /// SOC at the start of the hybrid NEDC.
+    pub nedc_soc_start: f64,
+    /// SOC at the end.
+    pub nedc_soc_end: f64,
+    /// Battery voltage range on the hybrid NEDC, V.
+    pub battery_voltage_min_v: f64,
+    /// See `battery_voltage_min_v`.
+    pub battery_voltage_max_v: f64,
+    /// Battery current range on the hybrid NEDC, A.
+    pub battery_current_min_a: f64,
+    /// See `battery_current_min_a`.
+    pub battery_current_max_a: f64,
+    /// Distance of the hybrid NEDC, km.
+    pub nedc_distance_km: f64,
+    /// Tractive energy at the wheels over the hybrid NEDC, MJ.
+    pub wheel_energy_positive_mj: f64,
+    /// Speed trace error of the hybrid NEDC (regulation tolerance band), km/h.
+    pub speed_trace_max_error_kmh: f64,
+    /// The hybrid NEDC run in full.
+    pub nedc_hybrid: HybridCycleResult,
+    /// The conventional NEDC run in full.
+    pub nedc_conventional: ConventionalCycleResult,
+    /// Every check with its verdict.
+    pub checks: Vec<Check>,
+    /// All checks passed.
+    pub all_pass: bool,
+}
+
+/// The configuration the design checks run on.
+#[derive(Clone, Debug)]
+pub struct DesignCase {
+    /// The hybrid minibus.
+    pub hybrid: HybridParams,
+    /// The conventional baseline.
+    pub conventional: ConventionalParams,
+    /// Strategy tuning.
+    pub strategy: StrategyParams,
+    /// Start state of the hybrid (SOC, temperature).
+    pub init: HybridInit,
+}
+
+impl Default for DesignCase {
+    /// The paper's minibus with the embedded parameter files, SOC 0.65, 25 degC.
+    fn default() -> Self {
+        DesignCase {
+            hybrid: HybridParams::minibus(),
+            conventional: ConventionalParams::minibus(),
+            strategy: StrategyParams::default(),
+            init: HybridInit::default(),
+        }
+    }
+}
+
+/// Largest SOC change over the NEDC accepted as "balanced" (the paper's SOC is kept in balance;
+/// the remaining difference is converted to fuel).
+pub const SOC_BALANCE_TOLERANCE: f64 = 0.05;
+
+/// Runs every design check (the runs are independent; they run on two threads).
+pub fn validate(case: &DesignCase) -> DesignReport {
+    let nedc = DriveCycle::named("nedc_100").expect("nedc_100 is a named cycle");
+    let (hybrid, (conventional, (top, (accel, (grade, climb30))))) = std::thread::scope(|s| {
+        let h = s.spawn(|| run_hybrid_cycle(&case.hybrid, &case.strategy, case.init, &nedc));
+        let rest = (
+            run_conventional_cycle(&case.conventional, case.strategy.pedal_map, &nedc),
+            (
+                top_speed_kmh(&case.hybrid, &case.strategy, case.init),
+                (
+                    accel_0_60_s(&case.hybrid, &case.strategy, case.init),
+                    (
+                        gradeability_pct(&case.hybrid, &case.strategy, case.init),
+                        climb(&case.hybrid, &case.strategy, case.init, 30.0),
+                    ),
+                ),
+            ),
+        );
+        (h.join().expect("hybrid NEDC run panicked"), rest)
+    });
+    let improvement = (conventional.fuel_l_per_100km - hybrid.fuel_l_per_100km)
+        / conventional.fuel_l_per_100km
+        * 100.0;
+    let accel_s = accel.unwrap_or(f64::NAN);
+    let within = |ours: f64, paper: f64, pct: f64| (ours - paper).abs() <= paper * pct / 100.0;
+    let checks = vec![
+        Check {
+            name: "top_speed".into(),
+            target: ">= 100 km/h on a flat road".into(),
+            paper: paper::TOP_SPEED_KMH,
+            ours: top,
+            pass: top >= 100.0,
+        },
+        Check {
+            name: "accel_0_60".into(),
+            target: "<= 25 s (paper 21 s; ours within 18-24 s)".into(),
+            paper: paper::ACCEL_0_60_S,
+            ours: accel_s,
+            pass: (18.0..=24.0).contains(&accel_s),
+        },
+        Check {
+            name: "gradeability".into(),
+            target: ">= 30 % (start and hold a crawl)".into(),
+            paper: paper::GRADEABILITY_PCT,
+            ours: grade,
+            pass: grade >= 30.0 && climb30.holds,
+        },
+        Check {
+            name: "nedc_hybrid_fuel".into(),
+            target: "within +-10 % of 10.54 l/100 km".into(),
+            paper: paper::NEDC_HYBRID_L_100KM,
+            ours: hybrid.fuel_l_per_100km,
+            pass: within(hybrid.fuel_l_per_100km, paper::NEDC_HYBRID_L_100KM, 10.0),
+        },
+        Check {
+            name: "nedc_conventional_fuel".into(),
+            target: "within +-10 % of 15.93 l/100 km".into(),
+            paper: paper::NEDC_CONVENTIONAL_L_100KM,
+            ours: conventional.fuel_l_per_100km,
+            pass: within(
+                conventional.fuel_l_per_100km,
+                paper::NEDC_CONVENTIONAL_L_100KM,
+                10.0,
+            ),
+        },
+        Check {
+            name: "fuel_improvement".into(),
+            target: ">= 20 % (paper 33.8 %)".into(),
+            paper: paper::FUEL_IMPROVEMENT_PCT,
+            ours: improvement,
+            pass: improvement >= 20.0,
+        },
+        Check {
+            name: "soc_balance".into(),
+            target: format!(
+                "|SOC end - start| <= {SOC_BALANCE_TOLERANCE} (rest converted to fuel)"
+            ),
+            paper: 0.0,
+            ours: hybrid.soc_end - hybrid.soc_start,
+            pass: (hybrid.soc_end - hybrid.soc_start).abs() <= SOC_BALANCE_TOLERANCE,
+        },
+        Check {
+            name: "speed_trace".into(),
+            target: "within +-2 km/h, +-1 s of the NEDC".into(),
+            paper: 2.0,
+            ours: hybrid.speed_trace_max_error_kmh,
+            pass: hybrid.speed_trace_max_error_kmh <= 2.0,
+        },
+    ];
+    let all_pass = checks.iter().all(|c| c.pass);
+    DesignReport {
+        top_speed_kmh: top,
+        accel_0_60_s: accel_s,
+        gradeability_pct: grade,
+        climb_30_pct: climb30,
+        nedc_hybrid_l_per_100km: hybrid.fuel_l_per_100km,
+        nedc_conventional_l_per_100km: conventional.fuel_l_per_100km,
+        fuel_improvement_pct: improvement,
+        nedc_soc_start: hybrid.soc_start,
+        nedc_soc_end: hybrid.soc_end,
+        battery_voltage_min_v: hybrid.battery_voltage_min_v,
+        battery_voltage_max_v: hybrid.battery_voltage_max_v,
+        battery_current_min_a: hybrid.battery_current_min_a,
+        battery_current_max_a: hybrid.battery_current_max_a,
+        nedc_distance_km: hybrid.distance_m / 1000.0,
+        wheel_energy_positive_mj: hybrid.ledger.wheel_positive_j / 1e6,
+        speed_trace_max_error_kmh: hybrid.speed_trace_max_error_kmh,
+        nedc_hybrid: hybrid,
+        nedc_conventional: conventional,
+        checks,
+        all_pass,
+    }
+}
