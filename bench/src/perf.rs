@@ -9,6 +9,8 @@ use anyhow::Context;
 use plant_rt::executive::{
     Clock, ExecError, ExecutiveBuilder, RunSummary, StopHandle, StopReason, Task,
 };
+use scenarios::cycles::DriveCycle;
+use scenarios::direct::{CycleWorld, DirectLoopTask};
 use serde::Serialize;
 
 use crate::rt_args::{stop_on_signals, RtArgs};
@@ -29,107 +31,13 @@ pub struct Args {
     rt: RtArgs,
 }
 
-// ------------------------------------------------------------------------------------------
-// PLACEHOLDER WORKLOAD. The plant model is not on this branch yet: `closed_loop_tasks` returns a
-// small synthetic world (a nonlinear longitudinal vehicle stepped with RK4 every tick, a 10 ms
-// controller, a 100 ms BMS-like limit). When merging, replace `World` and `closed_loop_tasks`
-// with the real closed loop (plant + emulated devices + virtual bus); nothing else in this file
-// needs to change.
-// ------------------------------------------------------------------------------------------
-
-/// The world the perf tasks share (PLACEHOLDER, see above).
-pub struct World {
-    pos_m: f64,
-    speed_m_s: f64,
-    throttle: f64,
-    integral: f64,
-    current_limit_a: f64,
-    soc: f64,
+/// The world and the task list of the closed loop, in tick order: today the direct loop (driver,
+/// reference strategy, plant) on the NEDC limited to 100 km/h.
+fn closed_loop_tasks() -> (CycleWorld, Vec<Box<dyn Task<CycleWorld>>>) {
+    let cycle = DriveCycle::named("nedc_100").expect("nedc_100 is a named cycle");
+    let tasks: Vec<Box<dyn Task<CycleWorld>>> = vec![Box::new(DirectLoopTask)];
+    (CycleWorld::minibus(cycle), tasks)
 }
-
-struct PlaceholderPlant;
-
-fn accel_m_s2(pos_m: f64, v: f64, throttle: f64, limit_a: f64) -> f64 {
-    let mass_kg = 5000.0;
-    let force_n = throttle * 16_000.0 * (1.0 - (-limit_a / 80.0).exp()) / (1.0 + 0.02 * v.abs());
-    let drag_n = 0.5 * 1.2 * 0.6 * 6.0 * v * v.abs() + 0.012 * mass_kg * 9.81 * (v / 0.1).tanh();
-    let grade_n = mass_kg * 9.81 * 0.03 * (pos_m / 150.0).sin();
-    (force_n - drag_n - grade_n) / mass_kg
-}
-
-impl Task<World> for PlaceholderPlant {
-    fn name(&self) -> &str {
-        "placeholder-plant"
-    }
-    fn step(&mut self, _tick: u64, w: &mut World) {
-        let dt_s = TICK_NS as f64 * 1e-9;
-        let (x, v, u, lim) = (w.pos_m, w.speed_m_s, w.throttle, w.current_limit_a);
-        let k1v = accel_m_s2(x, v, u, lim);
-        let k2v = accel_m_s2(x + 0.5 * dt_s * v, v + 0.5 * dt_s * k1v, u, lim);
-        let k3v = accel_m_s2(x + 0.5 * dt_s * v, v + 0.5 * dt_s * k2v, u, lim);
-        let k4v = accel_m_s2(x + dt_s * v, v + dt_s * k3v, u, lim);
-        w.pos_m += dt_s * v;
-        w.speed_m_s += dt_s / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
-        w.soc -= (u.abs().powf(1.3) * 120.0 - 3.0) * dt_s / (15.0 * 3600.0);
-    }
-}
-
-struct PlaceholderController;
-
-impl Task<World> for PlaceholderController {
-    fn name(&self) -> &str {
-        "placeholder-controller"
-    }
-    fn period_ticks(&self) -> u32 {
-        10
-    }
-    fn step(&mut self, tick: u64, w: &mut World) {
-        let t_s = tick as f64 * TICK_NS as f64 * 1e-9;
-        let target_m_s = 14.0 * (1.0 - (std::f64::consts::TAU * t_s / 60.0).cos()).sqrt();
-        let err = target_m_s - w.speed_m_s;
-        w.integral = (w.integral + err * 0.01).clamp(-50.0, 50.0);
-        w.throttle = (0.3 * err + 0.05 * w.integral).clamp(-1.0, 1.0);
-    }
-}
-
-struct PlaceholderBms;
-
-impl Task<World> for PlaceholderBms {
-    fn name(&self) -> &str {
-        "placeholder-bms"
-    }
-    fn period_ticks(&self) -> u32 {
-        100
-    }
-    fn phase_ticks(&self) -> u32 {
-        5
-    }
-    fn step(&mut self, _tick: u64, w: &mut World) {
-        w.current_limit_a = 125.0 * ((w.soc - 0.1) / 0.2).clamp(0.0, 1.0) + 5.0;
-    }
-}
-
-/// The world and the task list of the closed loop, in tick order (PLACEHOLDER, see above).
-fn closed_loop_tasks() -> (World, Vec<Box<dyn Task<World>>>) {
-    let world = World {
-        pos_m: 0.0,
-        speed_m_s: 0.0,
-        throttle: 0.0,
-        integral: 0.0,
-        current_limit_a: 125.0,
-        soc: 0.7,
-    };
-    let tasks: Vec<Box<dyn Task<World>>> = vec![
-        Box::new(PlaceholderController),
-        Box::new(PlaceholderBms),
-        Box::new(PlaceholderPlant),
-    ];
-    (world, tasks)
-}
-
-// ------------------------------------------------------------------------------------------
-// End of the placeholder workload.
-// ------------------------------------------------------------------------------------------
 
 /// The `bench perf` report (`--json` prints it as one object).
 #[derive(Serialize)]

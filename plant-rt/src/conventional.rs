@@ -31,8 +31,20 @@ pub struct ConventionalCommand {
     pub gear: u8,
     /// Clutch engaged.
     pub clutch_engage: bool,
+    /// Torque the clutch may transmit while it slips (launch control); 0 = its full capacity.
+    pub clutch_torque_limit_nm: f64,
     /// Friction brake torque at the wheels.
     pub friction_brake_nm: f64,
+}
+
+/// Launch control for a slipping clutch: transmit the engine's torque, more when the engine runs
+/// above the launch speed and less below it (2 Nm per rad/s), so it neither stalls nor races.
+pub fn launch_clutch_torque_nm(
+    engine_torque_nm: f64,
+    engine_speed_rad_s: f64,
+    launch_speed_rad_s: f64,
+) -> f64 {
+    (engine_torque_nm + 2.0 * (engine_speed_rad_s - launch_speed_rad_s)).max(1.0)
 }
 
 /// Measurements of the conventional plant after a step.
@@ -151,11 +163,12 @@ impl ConventionalPlant {
             1.0 / p.shift_elements.engage_time_s,
             dt,
         );
-        self.driveline.set_friction(
-            CLUTCH,
-            self.clutch_x > 0.0,
-            self.clutch_x * p.shift_elements.clutch_capacity_nm,
-        );
+        let mut clutch_capacity = self.clutch_x * p.shift_elements.clutch_capacity_nm;
+        if cmd.clutch_torque_limit_nm > 0.0 {
+            clutch_capacity = clutch_capacity.min(cmd.clutch_torque_limit_nm);
+        }
+        self.driveline
+            .set_friction(CLUTCH, self.clutch_x > 0.0, clutch_capacity);
         let gear_row = self.gearbox.step(cmd.gear, dt);
         if gear_row.gear != 0 {
             let mut a = ShaftVector::zeros();
@@ -366,14 +379,17 @@ impl ManualShiftControl {
         }
         let shifting = sensors.gear != self.gear || !sensors.in_gear;
         let w_e = sensors.engine_speed_rad_s;
+        let mut clutch_limit = 0.0;
         let (clutch, torque) = if self.gear == 0 || shifting {
             self.launch_integral_nm = 0.0;
             (false, 0.0)
         } else if sensors.clutch != RowState::Locked && self.gear == 1 && accelerating {
             // Launch: slip the clutch, hold the engine near the launch speed.
-            let error = rpm_to_rad_s(LAUNCH_SPEED_RPM) - w_e;
+            let launch = rpm_to_rad_s(LAUNCH_SPEED_RPM);
+            let error = launch - w_e;
             self.launch_integral_nm =
                 (self.launch_integral_nm + 40.0 * error * dt_s).clamp(0.0, 250.0);
+            clutch_limit = launch_clutch_torque_nm(sensors.engine_torque_nm, w_e, launch);
             (true, (1.5 * error + self.launch_integral_nm).max(0.0))
         } else {
             let ratio = p.gearbox.overall_ratio(self.gear);
@@ -389,6 +405,7 @@ impl ManualShiftControl {
             },
             gear: self.gear,
             clutch_engage: clutch,
+            clutch_torque_limit_nm: clutch_limit,
             friction_brake_nm: brake_nm,
         }
     }

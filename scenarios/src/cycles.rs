@@ -85,17 +85,27 @@ impl DriveCycle {
     }
 
     fn build(name: &str, parts: &[(&[(f64, f64)], f64)], cap_kmh: f64) -> Self {
-        let mut points: Vec<(f64, f64)> = Vec::new();
+        let mut raw: Vec<(f64, f64)> = Vec::new();
         let mut t0 = 0.0;
         for (part, duration) in parts {
             for &(t, v) in part.iter() {
-                let p = (t0 + t, kmh_to_m_s(v.min(cap_kmh)));
-                if points.last().is_some_and(|last| last.0 >= p.0) {
-                    continue;
+                if raw.last().is_none_or(|last| last.0 < t0 + t) {
+                    raw.push((t0 + t, v));
                 }
-                points.push(p);
             }
             t0 += duration;
+        }
+        // Clip at the cap: min(v(t), cap), with the crossing points inserted.
+        let mut points: Vec<(f64, f64)> = Vec::with_capacity(raw.len() + 4);
+        for (i, &(t, v)) in raw.iter().enumerate() {
+            if i > 0 {
+                let (tp, vp) = raw[i - 1];
+                if (vp - cap_kmh) * (v - cap_kmh) < 0.0 {
+                    let tc = tp + (cap_kmh - vp) / (v - vp) * (t - tp);
+                    points.push((tc, kmh_to_m_s(cap_kmh)));
+                }
+            }
+            points.push((t, kmh_to_m_s(v.min(cap_kmh))));
         }
         Self::from_points(name, &points)
     }

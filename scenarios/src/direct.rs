@@ -230,3 +230,73 @@ impl ConventionalDirectLoop {
         self.pedals
     }
 }
+
+/// The world of a lockstep or real-time run of the direct loop: the minibus and its cycle.
+pub struct CycleWorld {
+    /// Driver, strategy and plant.
+    pub sim: HybridDirectLoop,
+    /// The cycle the driver follows.
+    pub cycle: crate::cycles::DriveCycle,
+    /// Road and weather.
+    pub env: Environment,
+}
+
+impl CycleWorld {
+    /// The paper's minibus on `cycle` (embedded parameters, default start state and strategy).
+    pub fn minibus(cycle: crate::cycles::DriveCycle) -> Self {
+        CycleWorld {
+            sim: HybridDirectLoop::new(
+                HybridParams::minibus(),
+                HybridInit::default(),
+                StrategyParams::default(),
+            ),
+            cycle,
+            env: Environment::default(),
+        }
+    }
+}
+
+impl plant_rt::executive::StateHash for CycleWorld {
+    fn hash_state(&self, h: &mut plant_rt::executive::Fnv1a) {
+        let s = self.sim.plant.sensors();
+        for x in [
+            s.t_s,
+            s.vehicle_speed_m_s,
+            s.distance_m,
+            s.engine_speed_rad_s,
+            s.ring_speed_rad_s,
+            s.carrier_speed_rad_s,
+            s.engine_torque_nm,
+            s.motor_torque_nm,
+            s.battery_current_a,
+            s.battery_voltage_v,
+            s.battery_soc,
+            s.battery_temp_c,
+            s.motor_winding_temp_c,
+            self.sim.plant.ledger().fuel_kg,
+        ] {
+            x.hash_state(h);
+        }
+    }
+}
+
+/// The direct loop as one executive task: every tick the driver reads the cycle, the strategy
+/// decides every 10 ms, the plant steps 1 ms.
+pub struct DirectLoopTask;
+
+impl plant_rt::executive::Task<CycleWorld> for DirectLoopTask {
+    fn name(&self) -> &str {
+        "direct-loop"
+    }
+
+    fn step(&mut self, tick: u64, w: &mut CycleWorld) {
+        let t = tick as f64 * TICK_S;
+        let preview = DriverParams::default().preview_s;
+        let input = DriverInput::Track {
+            target_m_s: w.cycle.speed_m_s(t),
+            target_ahead_m_s: w.cycle.speed_m_s(t + preview),
+        };
+        let env = w.env;
+        w.sim.step(input, &env);
+    }
+}

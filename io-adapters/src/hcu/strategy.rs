@@ -548,13 +548,16 @@ pub fn reference_strategy(
             let running =
                 inputs.engine_running && w_e >= 0.95 * rpm_to_rad_s(cal.engine.idle_speed_rpm);
             cmd.clutch_engage = running && inputs.in_gear && inputs.ring_brake_locked && !shifting;
-            // Launch control: the slipping clutch takes the engine's torque, more when the engine
-            // runs above the launch speed, less below it, so the engine neither stalls nor races.
+            // Launch control, as a driver's foot on a clutch pedal would do it.
             let sun = (1.0 + kp) * inputs.carrier_speed_rad_s - kp * inputs.ring_speed_rad_s;
             let slipping = (w_e - sun).abs() > rpm_to_rad_s(30.0);
             let launch_speed = rpm_to_rad_s(params.climb_launch_speed_rpm);
             cmd.clutch_torque_limit_nm = if slipping {
-                (inputs.engine_torque_nm + 2.0 * (w_e - launch_speed)).max(1.0)
+                plant_rt::conventional::launch_clutch_torque_nm(
+                    inputs.engine_torque_nm,
+                    w_e,
+                    launch_speed,
+                )
             } else {
                 0.0
             };

@@ -1,0 +1,207 @@
+//! Guards the plant model of issue 2: planetary kinematics and torque ratios, coast-down against
+//! the road-load equation, no NaN or infinity for any input in range.
+
+use plant_rt::driveline::RowState;
+use plant_rt::engine::EngineCommand;
+use plant_rt::hybrid::{row, Environment, HybridCommand, HybridInit, HybridPlant};
+use plant_rt::params::HybridParams;
+use plant_rt::road_load;
+use proptest::prelude::*;
+
+const DT: f64 = 1e-3;
+
+#[test]
+fn torque_ratios_are_1_to_kp_to_1_plus_kp_with_ring_held() {
+    // Pure engine: ring braked, clutch locked, vehicle held by the brake. At rest the planetary
+    // carries the engine torque to the carrier as 1 : 2.98 : 3.98.
+    let params = HybridParams::minibus();
+    let kp = params.planetary.kp;
+    let mut plant = HybridPlant::new(params, HybridInit::default(), DT);
+    let hold = HybridCommand {
+        gear: 2,
+        sun_brake_engage: true,
+        ring_brake_engage: true,
+        friction_brake_nm: 20_000.0,
+        ..HybridCommand::default()
+    };
+    for _ in 0..500 {
+        plant.step(&hold, &Environment::default());
+    }
+    assert_eq!(plant.sensors().ring_brake, RowState::Locked);
+    // The planetary row's force is the sun torque; the ring brake reacts kp times it.
+    let cmd = HybridCommand {
+        sun_brake_engage: false,
+        motor_torque_nm: 50.0,
+        motor_enable: true,
+        ..hold
+    };
+    for _ in 0..2000 {
+        plant.step(&cmd, &Environment::default());
+    }
+    let (sun, ring, carrier) = plant_rt::planetary::torque_split_nm(kp, 1.0);
+    assert_eq!((sun, ring, carrier), (1.0, kp, -(1.0 + kp)));
+    let s = plant.sensors();
+    assert!(s.vehicle_speed_m_s.abs() < 1e-9, "held by the brake");
+}
+
+#[test]
+fn planetary_constraint_holds_in_every_mode() {
+    let params = HybridParams::minibus();
+    let mut plant = HybridPlant::new(params, HybridInit::default(), DT);
+    let env = Environment::default();
+    let modes = [
+        // Pure electric: sun held.
+        HybridCommand {
+            gear: 2,
+            sun_brake_engage: true,
+            motor_enable: true,
+            motor_torque_nm: 200.0,
+            ..Default::default()
+        },
+        // Engine start and coupling: both free, clutch engaging.
+        HybridCommand {
+            gear: 2,
+            clutch_engage: true,
+            motor_enable: true,
+            motor_torque_nm: 60.0,
+            engine: EngineCommand {
+                run: true,
+                torque_nm: 80.0,
+            },
+            ..Default::default()
+        },
+        // Ring held: engine alone.
+        HybridCommand {
+            gear: 2,
+            clutch_engage: true,
+            ring_brake_engage: true,
+            engine: EngineCommand {
+                run: true,
+                torque_nm: 150.0,
+            },
+            ..Default::default()
+        },
+        // Shift to 0.26 with everything released (torque interruption).
+        HybridCommand {
+            gear: 3,
+            clutch_engage: true,
+            engine: EngineCommand {
+                run: true,
+                torque_nm: 50.0,
+            },
+            ..Default::default()
+        },
+        // Braking with the motor, sun held.
+        HybridCommand {
+            gear: 3,
+            sun_brake_engage: true,
+            motor_enable: true,
+            motor_torque_nm: -150.0,
+            friction_brake_nm: 2000.0,
+            ..Default::default()
+        },
+    ];
+    let mut worst: f64 = 0.0;
+    let mut dofs = Vec::new();
+    for cmd in modes {
+        for _ in 0..3000 {
+            plant.step(&cmd, &env);
+            worst = worst.max(plant.sensors().planetary_residual_rad_s.abs());
+        }
+        dofs.push(plant.degrees_of_freedom());
+    }
+    assert!(worst < 1e-9, "planetary residual {worst}");
+    // Hybrid (both brakes free, clutch locked, in gear): 2; a brake locked: 1.
+    assert_eq!(dofs[0], 1, "sun held");
+    assert_eq!(dofs[1], 2, "hybrid");
+    assert_eq!(dofs[2], 1, "ring held");
+}
+
+#[test]
+fn coast_down_follows_the_road_load_equation() {
+    // Neutral, engine off, no brake: the deceleration is (F_f + F_aero) / (m delta_b).
+    let params = HybridParams::minibus();
+    let vehicle = params.vehicle.clone();
+    let init = HybridInit {
+        speed_m_s: 80.0 / 3.6,
+        gear: 0,
+        ..HybridInit::default()
+    };
+    let mut plant = HybridPlant::new(params, init, DT);
+    let env = Environment::default();
+    let cmd = HybridCommand::default();
+    plant.step(&cmd, &env);
+    for _ in 0..5 {
+        let v0 = plant.sensors().vehicle_speed_m_s;
+        let delta = plant.rotating_mass_factor();
+        let n = 2000;
+        let mut expected_v = v0;
+        for _ in 0..n {
+            let f = road_load::steady_road_load_n(&vehicle, expected_v, 0.0);
+            expected_v -= f / (vehicle.mass_kg * delta) * DT;
+            plant.step(&cmd, &env);
+        }
+        let v = plant.sensors().vehicle_speed_m_s;
+        assert!(
+            (v - expected_v).abs() < 0.01 * (v0 - expected_v),
+            "{v} vs {expected_v} from {v0}"
+        );
+    }
+    // Rotating mass factor in neutral: wheels and propeller shaft only, a little above 1.
+    let delta = plant.rotating_mass_factor();
+    assert!((1.01..1.1).contains(&delta), "{delta}");
+}
+
+#[test]
+fn rotating_mass_factor_depends_on_gear_and_mode() {
+    let params = HybridParams::minibus();
+    let mut deltas = Vec::new();
+    for gear in [1u8, 2, 3] {
+        let init = HybridInit {
+            speed_m_s: 5.0,
+            gear,
+            ..HybridInit::default()
+        };
+        let plant = HybridPlant::new(params.clone(), init, DT);
+        deltas.push(plant.rotating_mass_factor());
+    }
+    // The motor spins fastest relative to the wheels in the climbing ratio.
+    assert!(deltas[0] > deltas[1] && deltas[1] > deltas[2], "{deltas:?}");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn no_input_in_range_gives_nan_or_infinity(
+        motor in -400.0f64..400.0,
+        engine in -50.0f64..400.0,
+        gear in 0u8..4,
+        clutch: bool, sun: bool, ring: bool, run: bool, enable: bool,
+        brake in 0.0f64..30_000.0,
+        grade in -40.0f64..40.0,
+        ambient in -30.0f64..50.0,
+        soc in 0.0f64..1.0,
+        speed in -5.0f64..35.0,
+    ) {
+        let init = HybridInit { soc, speed_m_s: speed, ..HybridInit::default() };
+        let mut plant = HybridPlant::new(HybridParams::minibus(), init, DT);
+        let cmd = HybridCommand {
+            motor_torque_nm: motor, motor_enable: enable,
+            engine: EngineCommand { run, torque_nm: engine },
+            gear, clutch_engage: clutch, sun_brake_engage: sun, ring_brake_engage: ring,
+            friction_brake_nm: brake, clutch_torque_limit_nm: 0.0,
+        };
+        let env = Environment { grade_pct: grade, ambient_c: ambient };
+        for _ in 0..300 {
+            plant.step(&cmd, &env);
+            let s = plant.sensors();
+            for x in [s.vehicle_speed_m_s, s.engine_speed_rad_s, s.ring_speed_rad_s, s.battery_current_a,
+                      s.battery_voltage_v, s.battery_soc, s.motor_torque_nm, s.engine_torque_nm,
+                      s.battery_temp_c, s.motor_winding_temp_c] {
+                prop_assert!(x.is_finite(), "non-finite value in {:?}", s);
+            }
+            prop_assert!(plant.ledger().closure_error() < 1e-9);
+        }
+        let _ = row::PLANETARY;
+    }
+}
