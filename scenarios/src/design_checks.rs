@@ -34,7 +34,7 @@ pub mod paper {
 }
 
 /// Marginal efficiency from fuel to stored battery energy, used to convert a net battery energy
-/// change into fuel: Willans efficiency 0.46 x motor as generator 0.90 x driveline 0.95 = 0.39.
+/// change into fuel: Willans efficiency 0.45 x motor as generator 0.90 x driveline 0.95 = 0.39.
 pub const FUEL_TO_BATTERY_EFFICIENCY: f64 = 0.39;
 
 /// Result of one hybrid NEDC run.

@@ -2,32 +2,16 @@
 //! report still comes out on stdout.
 
 use std::io::{BufRead, BufReader, Read};
-use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 /// The `bench` binary of the same profile as this test: target/<profile>/deps/<test> ->
 /// target/<profile>/bench.
-fn bench_binary() -> PathBuf {
-    let exe = std::env::current_exe().expect("current_exe");
-    let profile_dir = exe
-        .parent()
-        .and_then(|deps| deps.parent())
-        .expect("test binary lives in target/<profile>/deps");
-    let bench = profile_dir.join("bench");
-    assert!(
-        bench.exists(),
-        "{} not found: build it first (`cargo build -p bench` with the same profile, or run the \
-         whole workspace: `cargo nextest run --workspace --release`)",
-        bench.display()
-    );
-    bench
-}
 
 #[test]
 fn sigint_stops_a_realtime_perf_run_with_a_report() {
-    let mut child = Command::new(bench_binary())
+    let mut child = Command::new(tests::bench_binary())
         .args(["perf", "--json", "--rt-seconds", "30"])
         .env("RUST_LOG", "info")
         .env("NO_COLOR", "1")
