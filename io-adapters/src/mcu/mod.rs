@@ -1,0 +1,533 @@
+//! The emulated motor controller (MCU): a PowerPhase-75-like inverter as a CAN node.
+//!
+//! Receives `HCU_MotorCmd` (0x110) and sends `MCU_Status` (0x180, 10 ms, counter and checksum),
+//! `MCU_Electrical` (0x181, 10 ms) and `MCU_Thermal` (0x300, 100 ms). The plant is not inside:
+//! the plant wiring feeds the measured shaft speed, DC-link voltage and current and the
+//! temperatures through [`Mcu::set_measurements`] and applies [`Mcu::torque_output_nm`] to the
+//! motor model.
+//!
+//! Behaviour (numbers are the [`McuParams`] defaults):
+//!
+//! - **Command acceptance.** A command is used only when its checksum is right and its rolling
+//!   counter is the previous one + 1 mod 16 ([`crate::device::RxGuard`]: a rejected frame is
+//!   counted; 3 consecutive rejections of one kind set `McuFaultChecksum` / `McuFaultCounter`,
+//!   which clear on the next accepted frame). Rejected frames do not feed the watchdog.
+//! - **Enable and direction.** `MotorEnableCmd = 0` cuts torque at once (gate drive off).
+//!   Direction Neutral gives zero torque; Forward applies the command as sent; Reverse applies
+//!   its negative (a positive command accelerates backwards).
+//! - **Watchdog** ([`McuParams::watchdog_ms`], 50 ms = 5 missed frames). Armed by the first
+//!   accepted command. When the last accepted command is older than 50 ms, `McuFaultWatchdog`
+//!   latches and the torque ramps to zero at peak torque per [`McuParams::ramp_to_zero_s`]
+//!   (0.1 s from 240 Nm, i.e. 2400 Nm/s): zero at most 50 + 100 + 10 (one step) = 160 ms after
+//!   the last valid command. **Re-enable**: the latch clears when an accepted command with the
+//!   enable bit low arrives; torque comes back with the next accepted command with enable high.
+//! - **Envelope**: [`plant_rt::motor::torque_limit_nm`] (240 Nm, 75 kW, speed limit,
+//!   under-voltage derating 250 to 200 V, shut-off at 200 V and 450 V, thermal derating to the
+//!   30 kW continuous rating between 140 and 160 degC winding): the one definition shared with the
+//!   plant. On top, the MCU derates *regeneration* above the full-power window: the generating
+//!   torque falls linearly from 100 % at 400 V to 0 at the 450 V shut-off, so regenerating cannot
+//!   push the DC link further up.
+//! - **DC current limit**: |T w| / V <= I_limit in both directions, with I_limit the smaller of
+//!   the HCU's `McuDischargeCurrentLimit` / `McuChargeCurrentLimit` and the inverter's own
+//!   [`McuParams::hardware_current_limit_a`] (300 A). Before any command the limits are zero.
+//! - **Faults**: under-voltage at or below the 200 V shut-off, over-voltage at or above 450 V,
+//!   over-current when |I_dc| exceeds [`McuParams::overcurrent_a`] (330 A), over-temperature at
+//!   [`McuParams::overtemp_winding_c`] (170 degC) winding or [`McuParams::overtemp_inverter_c`]
+//!   (125 degC) inverter, which also cuts torque. These bits follow the measurement (no latch).
+//! - **State**: Off before the first accepted command; Fault while the watchdog latch, a voltage
+//!   shut-off or an over-temperature holds; Ready when disabled or in Neutral; Derating when
+//!   running with `LimitedTorquePct` below 99.5 %; Running otherwise.
+//! - **LimitedTorquePct**: the torque available now (envelope, voltage, temperature, current
+//!   limit, in the direction of the present command, motoring when there is none) over the
+//!   undegraded envelope at this speed (full-power voltage, cold winding), in percent.
+
+use plant_rt::motor::{torque_limit_nm, MotorParams};
+use plant_rt::units::rad_s_to_rpm;
+
+use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
+use crate::device::{dt_s, ramp_toward, CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage};
+use crate::frame::CanFrame;
+
+/// MCU parameters. [`Default`] is the paper's motor (from the embedded minibus parameter file)
+/// with the documented controller numbers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct McuParams {
+    /// The motor whose envelope the controller enforces.
+    pub motor: MotorParams,
+    /// A command older than this trips the watchdog: 50 ms (5 missed 10 ms frames).
+    pub watchdog_ms: u32,
+    /// After a watchdog trip the torque falls from peak to zero in this time: 0.1 s.
+    pub ramp_to_zero_s: f64,
+    /// The inverter's own DC current limit, both directions: 300 A (75 kW at 250 V).
+    pub hardware_current_limit_a: f64,
+    /// `McuFaultOverCurrent` above this DC current magnitude: 330 A.
+    pub overcurrent_a: f64,
+    /// `McuFaultOverTemperature` (and torque off) at this winding temperature: 170 degC.
+    pub overtemp_winding_c: f64,
+    /// `McuFaultOverTemperature` (and torque off) at this inverter temperature: 125 degC.
+    pub overtemp_inverter_c: f64,
+}
+
+impl Default for McuParams {
+    fn default() -> Self {
+        McuParams {
+            motor: plant_rt::params::HybridParams::minibus().motor,
+            watchdog_ms: 50,
+            ramp_to_zero_s: 0.1,
+            hardware_current_limit_a: 300.0,
+            overcurrent_a: 330.0,
+            overtemp_winding_c: 170.0,
+            overtemp_inverter_c: 125.0,
+        }
+    }
+}
+
+/// Inverter state, as in `MCU_Status.McuState`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum McuState {
+    /// No command accepted yet.
+    #[default]
+    Off = 0,
+    /// Commands accepted, torque off (disabled or Neutral).
+    Ready = 1,
+    /// Producing the commanded torque.
+    Running = 2,
+    /// Watchdog latch, voltage shut-off or over-temperature.
+    Fault = 3,
+    /// Running with less torque available than the undegraded envelope.
+    Derating = 4,
+}
+
+/// The fault bits of `MCU_Status`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct McuFaults {
+    /// Watchdog latch (cleared by enable low, then high).
+    pub watchdog: bool,
+    /// 3 consecutive commands with a wrong checksum.
+    pub checksum: bool,
+    /// 3 consecutive commands with a repeated or skipped counter.
+    pub counter: bool,
+    /// DC link at or above the over-voltage shut-off.
+    pub over_voltage: bool,
+    /// DC link at or below the under-voltage shut-off.
+    pub under_voltage: bool,
+    /// DC current above the over-current threshold.
+    pub over_current: bool,
+    /// Winding or inverter over its temperature limit.
+    pub over_temperature: bool,
+}
+
+/// Commanded direction (`MotorDirectionCmd`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Direction {
+    /// No torque.
+    #[default]
+    Neutral,
+    /// Torque as commanded.
+    Forward,
+    /// Torque negated.
+    Reverse,
+}
+
+/// The last accepted `HCU_MotorCmd`.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct MotorCommand {
+    /// Torque command.
+    pub torque_nm: f64,
+    /// Enable bit.
+    pub enable: bool,
+    /// Direction.
+    pub direction: Direction,
+    /// DC discharge current limit.
+    pub discharge_limit_a: f64,
+    /// DC charge (regeneration) current limit.
+    pub charge_limit_a: f64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct CmdSignals {
+    torque: SignalHandle,
+    enable: SignalHandle,
+    direction: SignalHandle,
+    discharge_limit: SignalHandle,
+    charge_limit: SignalHandle,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct StatusSignals {
+    torque: SignalHandle,
+    speed: SignalHandle,
+    state: SignalHandle,
+    f_watchdog: SignalHandle,
+    f_checksum: SignalHandle,
+    f_counter: SignalHandle,
+    f_over_voltage: SignalHandle,
+    f_under_voltage: SignalHandle,
+    f_over_current: SignalHandle,
+    f_over_temperature: SignalHandle,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct ElectricalSignals {
+    voltage: SignalHandle,
+    current: SignalHandle,
+    limited_pct: SignalHandle,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct ThermalSignals {
+    motor: SignalHandle,
+    inverter: SignalHandle,
+}
+
+/// Measurements the plant feeds in.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Measurements {
+    speed_rad_s: f64,
+    dc_voltage_v: f64,
+    dc_current_a: f64,
+    winding_c: f64,
+    inverter_c: f64,
+}
+
+/// The emulated motor controller. See the [module documentation](self) for its behaviour.
+#[derive(Clone, Debug)]
+pub struct Mcu {
+    params: McuParams,
+    cmd_guard: RxGuard,
+    cmd_sig: CmdSignals,
+    status: TxMessage,
+    status_sig: StatusSignals,
+    electrical: TxMessage,
+    electrical_sig: ElectricalSignals,
+    thermal: TxMessage,
+    thermal_sig: ThermalSignals,
+    watchdog_ns: u64,
+    ramp_nm_per_s: f64,
+    steps: u64,
+    last_step_ns: Option<u64>,
+    last_accepted_ns: Option<u64>,
+    cmd: MotorCommand,
+    watchdog_latched: bool,
+    meas: Measurements,
+    torque_nm: f64,
+    available_nm: f64,
+    limited_pct: f64,
+    state: McuState,
+    faults: McuFaults,
+}
+
+impl Mcu {
+    /// Resolves every handle the MCU needs and checks the parameters (set-up; may allocate).
+    pub fn new(params: McuParams, net: &Network) -> Result<Self, DeviceError> {
+        if params.watchdog_ms == 0 || params.ramp_to_zero_s <= 0.0 {
+            return Err(DeviceError::InvalidParams(
+                "mcu: watchdog_ms and ramp_to_zero_s must be positive".into(),
+            ));
+        }
+        let cmd = net.message("HCU_MotorCmd")?;
+        let st = net.message("MCU_Status")?;
+        let el = net.message("MCU_Electrical")?;
+        let th = net.message("MCU_Thermal")?;
+        let status = TxMessage::new(net, "MCU_Status")?;
+        if status.protection.is_none() {
+            return Err(DeviceError::Unprotected(st.name.clone()));
+        }
+        Ok(Mcu {
+            cmd_guard: RxGuard::new(cmd)?,
+            cmd_sig: CmdSignals {
+                torque: cmd.signal("MotorTorqueCmd")?,
+                enable: cmd.signal("MotorEnableCmd")?,
+                direction: cmd.signal("MotorDirectionCmd")?,
+                discharge_limit: cmd.signal("McuDischargeCurrentLimit")?,
+                charge_limit: cmd.signal("McuChargeCurrentLimit")?,
+            },
+            status,
+            status_sig: StatusSignals {
+                torque: st.signal("MotorTorqueActual")?,
+                speed: st.signal("MotorSpeed")?,
+                state: st.signal("McuState")?,
+                f_watchdog: st.signal("McuFaultWatchdog")?,
+                f_checksum: st.signal("McuFaultChecksum")?,
+                f_counter: st.signal("McuFaultCounter")?,
+                f_over_voltage: st.signal("McuFaultOverVoltage")?,
+                f_under_voltage: st.signal("McuFaultUnderVoltage")?,
+                f_over_current: st.signal("McuFaultOverCurrent")?,
+                f_over_temperature: st.signal("McuFaultOverTemperature")?,
+            },
+            electrical: TxMessage::new(net, "MCU_Electrical")?,
+            electrical_sig: ElectricalSignals {
+                voltage: el.signal("McuDcVoltage")?,
+                current: el.signal("McuDcCurrent")?,
+                limited_pct: el.signal("LimitedTorquePct")?,
+            },
+            thermal: TxMessage::new(net, "MCU_Thermal")?,
+            thermal_sig: ThermalSignals {
+                motor: th.signal("MotorTemp")?,
+                inverter: th.signal("InverterTemp")?,
+            },
+            watchdog_ns: u64::from(params.watchdog_ms) * 1_000_000,
+            ramp_nm_per_s: params.motor.peak_torque_nm / params.ramp_to_zero_s,
+            steps: 0,
+            last_step_ns: None,
+            last_accepted_ns: None,
+            cmd: MotorCommand::default(),
+            watchdog_latched: false,
+            meas: Measurements {
+                winding_c: params.motor.coolant_temp_c,
+                inverter_c: params.motor.coolant_temp_c,
+                ..Measurements::default()
+            },
+            torque_nm: 0.0,
+            available_nm: 0.0,
+            limited_pct: 100.0,
+            state: McuState::Off,
+            faults: McuFaults::default(),
+            params,
+        })
+    }
+
+    /// Parameters.
+    pub fn params(&self) -> &McuParams {
+        &self.params
+    }
+
+    /// The received command message (to route frames to this device).
+    pub fn command_message(&self) -> MessageHandle {
+        self.cmd_guard.handle
+    }
+
+    /// What the plant measures for the controller: motor shaft speed, DC-link voltage and current
+    /// (positive drawn from the pack), winding and inverter temperatures. Call before `step`.
+    pub fn set_measurements(
+        &mut self,
+        speed_rad_s: f64,
+        dc_voltage_v: f64,
+        dc_current_a: f64,
+        winding_c: f64,
+        inverter_c: f64,
+    ) {
+        self.meas = Measurements {
+            speed_rad_s,
+            dc_voltage_v,
+            dc_current_a,
+            winding_c,
+            inverter_c,
+        };
+    }
+
+    /// The shaft torque the inverter applies now (what the plant's motor must be given).
+    pub fn torque_output_nm(&self) -> f64 {
+        self.torque_nm
+    }
+
+    /// Torque magnitude available now in the direction of the command (all limits).
+    pub fn torque_available_nm(&self) -> f64 {
+        self.available_nm
+    }
+
+    /// `LimitedTorquePct` as sent.
+    pub fn limited_torque_pct(&self) -> f64 {
+        self.limited_pct
+    }
+
+    /// Inverter state as sent.
+    pub fn state(&self) -> McuState {
+        self.state
+    }
+
+    /// Fault bits as sent.
+    pub fn faults(&self) -> McuFaults {
+        self.faults
+    }
+
+    /// The last accepted command.
+    pub fn command(&self) -> MotorCommand {
+        self.cmd
+    }
+
+    /// Counter/checksum statistics of the received commands.
+    pub fn command_guard(&self) -> &RxGuard {
+        &self.cmd_guard
+    }
+
+    /// One 10 ms step at `now_ns`: takes the `HCU_MotorCmd` frames in `rx` (others are ignored),
+    /// runs the watchdog and the limits, updates the output torque and sends the messages due.
+    pub fn step(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut impl FnMut(CanFrame)) {
+        for frame in rx {
+            if self.cmd_guard.handle.matches(frame)
+                && self.cmd_guard.check(frame) == RxVerdict::Accepted
+            {
+                self.accept(now_ns, frame);
+            }
+        }
+        if let Some(t) = self.last_accepted_ns {
+            if now_ns.saturating_sub(t) > self.watchdog_ns && !self.watchdog_latched {
+                tracing::debug!(now_ns, "MCU command watchdog tripped");
+                self.watchdog_latched = true;
+            }
+        }
+        let dt = dt_s(self.last_step_ns, now_ns);
+        self.last_step_ns = Some(now_ns);
+        self.update_torque(dt);
+        self.transmit(tx);
+        self.steps += 1;
+    }
+
+    fn accept(&mut self, now_ns: u64, frame: &CanFrame) {
+        let d = frame.payload();
+        let s = self.cmd_sig;
+        let enable = decode(d, s.enable) >= 0.5;
+        self.cmd = MotorCommand {
+            torque_nm: decode(d, s.torque),
+            enable,
+            direction: match decode(d, s.direction) as u8 {
+                1 => Direction::Forward,
+                2 => Direction::Reverse,
+                _ => Direction::Neutral,
+            },
+            discharge_limit_a: decode(d, s.discharge_limit),
+            charge_limit_a: decode(d, s.charge_limit),
+        };
+        self.last_accepted_ns = Some(now_ns);
+        if self.watchdog_latched && !enable {
+            tracing::debug!(now_ns, "MCU watchdog latch cleared by enable low");
+            self.watchdog_latched = false;
+        }
+    }
+
+    fn update_torque(&mut self, dt: f64) {
+        let p = &self.params;
+        let m = &p.motor;
+        let me = self.meas;
+        let w = me.speed_rad_s;
+        let v = me.dc_voltage_v;
+        let over_temp =
+            me.winding_c >= p.overtemp_winding_c || me.inverter_c >= p.overtemp_inverter_c;
+        let faults = McuFaults {
+            watchdog: self.watchdog_latched,
+            checksum: self.cmd_guard.checksum_fault(),
+            counter: self.cmd_guard.counter_fault(),
+            over_voltage: v >= m.cutoff_voltage_max_v,
+            under_voltage: v <= m.cutoff_voltage_min_v,
+            over_current: me.dc_current_a.abs() > p.overcurrent_a,
+            over_temperature: over_temp,
+        };
+        let commanded = self.last_accepted_ns.is_some();
+        let running = commanded
+            && self.cmd.enable
+            && self.cmd.direction != Direction::Neutral
+            && !self.watchdog_latched
+            && !over_temp;
+        let request = if running {
+            match self.cmd.direction {
+                Direction::Reverse => -self.cmd.torque_nm,
+                _ => self.cmd.torque_nm,
+            }
+        } else {
+            0.0
+        };
+        // The direction the limits are evaluated in: the request's, or the torque still applied
+        // while ramping down, motoring when neither.
+        let sense = if request != 0.0 {
+            request
+        } else {
+            self.torque_nm
+        };
+        let generating = sense * w < 0.0;
+        let envelope = torque_limit_nm(m, w, v, me.winding_c);
+        let undegraded = torque_limit_nm(m, w, m.full_power_voltage_max_v, m.derate_start_temp_c);
+        let regen_factor = if generating && v > m.full_power_voltage_max_v {
+            ((m.cutoff_voltage_max_v - v) / (m.cutoff_voltage_max_v - m.full_power_voltage_max_v))
+                .clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        let cmd_limit_a = if generating {
+            self.cmd.charge_limit_a
+        } else {
+            self.cmd.discharge_limit_a
+        };
+        let current_limit_a = cmd_limit_a.min(p.hardware_current_limit_a).max(0.0);
+        // |T w| / V <= I_limit  =>  |T| <= I_limit V / |w| (no limit at standstill).
+        let current_torque = if w.abs() > 1e-3 {
+            current_limit_a * v.max(0.0) / w.abs()
+        } else {
+            f64::INFINITY
+        };
+        let available = if over_temp {
+            0.0
+        } else {
+            (envelope * regen_factor).min(current_torque).max(0.0)
+        };
+        self.available_nm = available;
+        self.limited_pct = if undegraded > 0.0 {
+            (100.0 * available / undegraded).clamp(0.0, 100.0)
+        } else {
+            100.0
+        };
+        self.torque_nm = if self.watchdog_latched {
+            ramp_toward(self.torque_nm, 0.0, self.ramp_nm_per_s * dt).clamp(-available, available)
+        } else {
+            request.clamp(-available, available)
+        };
+        let voltage_cut = faults.over_voltage || faults.under_voltage;
+        self.state = if !commanded {
+            McuState::Off
+        } else if self.watchdog_latched || voltage_cut || over_temp {
+            McuState::Fault
+        } else if !running {
+            McuState::Ready
+        } else if self.limited_pct < 99.5 {
+            McuState::Derating
+        } else {
+            McuState::Running
+        };
+        self.faults = faults;
+    }
+
+    fn transmit(&mut self, tx: &mut impl FnMut(CanFrame)) {
+        let step = self.steps;
+        if self.status.due(step) {
+            let s = self.status_sig;
+            let f = self.faults;
+            let mut d = [0u8; 8];
+            encode(&mut d, s.torque, self.torque_nm);
+            encode(&mut d, s.speed, rad_s_to_rpm(self.meas.speed_rad_s));
+            encode(&mut d, s.state, f64::from(self.state as u8));
+            for (sig, bit) in [
+                (s.f_watchdog, f.watchdog),
+                (s.f_checksum, f.checksum),
+                (s.f_counter, f.counter),
+                (s.f_over_voltage, f.over_voltage),
+                (s.f_under_voltage, f.under_voltage),
+                (s.f_over_current, f.over_current),
+                (s.f_over_temperature, f.over_temperature),
+            ] {
+                encode(&mut d, sig, f64::from(u8::from(bit)));
+            }
+            tx(self.status.frame(&mut d));
+        }
+        if self.electrical.due(step) {
+            let s = self.electrical_sig;
+            let mut d = [0u8; 8];
+            encode(&mut d, s.voltage, self.meas.dc_voltage_v);
+            encode(&mut d, s.current, self.meas.dc_current_a);
+            encode(&mut d, s.limited_pct, self.limited_pct);
+            tx(self.electrical.frame(&mut d));
+        }
+        if self.thermal.due(step) {
+            let s = self.thermal_sig;
+            let mut d = [0u8; 8];
+            encode(&mut d, s.motor, self.meas.winding_c);
+            encode(&mut d, s.inverter, self.meas.inverter_c);
+            tx(self.thermal.frame(&mut d));
+        }
+    }
+}
+
+impl CanDevice for Mcu {
+    fn step_frames(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut dyn FnMut(CanFrame)) {
+        self.step(now_ns, rx, &mut |f| tx(f));
+    }
+}
