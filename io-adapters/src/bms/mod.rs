@@ -16,12 +16,16 @@
 //!   curve is flat between SOC 0.6 and 0.8, where the look-up is coarse).
 //! - **Contactor**: Open until the first step, then Precharge for [`BmsParams::precharge_ms`]
 //!   (300 ms), then Closed. While not Closed both limits are 0.
-//! - **Limits** (see [`BmsParams`] for the tables):
-//!   `DCL = dcl_soc(soc) x dcl_temp(T) x taper`, `taper` falling linearly from 1 at 265 V to 0 at
-//!   250 V (10 V per module); `CCL = ccl_soc(soc) x ccl_temp(T) x taper`, `taper` from 1 at 385 V
-//!   to 0 at 400 V (16 V per module), on the sensed voltage. So regeneration at high SOC, low
-//!   temperature or high voltage is held: the paper's -165 A that drove the pack to 400 V gets a
-//!   CCL of 0 at 400 V.
+//! - **Limits** (see [`BmsParams`] for the tables): `L_dis = dcl_soc(soc) x dcl_temp(T)`,
+//!   `L_chg = ccl_soc(soc) x ccl_temp(T)` (CCL: 100 A up to SOC 0.7, 20 A at 0.85, 0 at 0.95;
+//!   x 1 at 10-40 degC, 0.3 at -10 degC, 0.2 at 55 degC), then a voltage taper: the CCL falls
+//!   linearly from full at 385 V to 0 at 400 V (16 V per module), the DCL from full at 265 V to 0
+//!   at 250 V, evaluated on the voltage the BMS's pack model (EMF from its SOC estimate, r(k)
+//!   resistance) predicts at the limit current ([`BmsParams::limits_a`]). A taper on the
+//!   *sensed* voltage would chase its own I R drop (loop gain L R / band of about 6 with the
+//!   0.46 ohm pack: a limit cycle through 400 V); the predicted one is steady. So regeneration
+//!   at high SOC, low temperature or high voltage is held: the paper's -165 A, which drove the
+//!   pack to 400 V, is cut to what keeps it below 400 V.
 //! - **Faults** (set after the condition holds for its persistence, cleared after it is absent as
 //!   long): over-voltage above 410 V for 100 ms (CCL = 0 while set), under-voltage below 240 V for
 //!   100 ms (DCL = 0), over-current when the discharge current exceeds DCL + 20 A or the charge
@@ -34,7 +38,7 @@
 //!   V / n -/+ half of [`BmsParams::module_voltage_spread_v`] (50 mV), temperature min/max =
 //!   T -/+ half of [`BmsParams::module_temp_spread_c`] (2 K): an assumed, fixed imbalance.
 
-use plant_rt::battery::module_emf_v;
+use plant_rt::battery::{module_emf_v, module_resistance_ohm};
 use plant_rt::engine::interpolate;
 
 use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
@@ -99,14 +103,20 @@ pub struct BmsParams {
     pub dcl_temp_factor: Table,
     /// CCL factor over temperature (degC): 0 at -20, 0.3 at -10, 1 at 10..40, 0.2 at 55, 0 at 60.
     pub ccl_temp_factor: Table,
-    /// DCL is full above this pack voltage: 265 V.
+    /// DCL is full while the predicted pack voltage is above this: 265 V.
     pub dcl_taper_start_v: f64,
-    /// DCL is 0 at this pack voltage: 250 V (10 V per module).
+    /// DCL is 0 at this predicted pack voltage: 250 V (10 V per module).
     pub discharge_voltage_min_v: f64,
-    /// CCL is full below this pack voltage: 385 V.
+    /// CCL is full while the predicted pack voltage is below this: 385 V.
     pub ccl_taper_start_v: f64,
-    /// CCL is 0 at this pack voltage: 400 V (16 V per module).
+    /// CCL is 0 at this predicted pack voltage: 400 V (16 V per module).
     pub charge_voltage_max_v: f64,
+    /// Pack model: resistance scale from the 27 Ah polynomial module to the 15 Ah one: 1.8.
+    pub resistance_scale: f64,
+    /// Pack model: resistance grows as exp(coefficient x (reference - T)) when cold: 0.02 /K.
+    pub resistance_temp_coeff_per_k: f64,
+    /// Pack model: temperature at which r(k) holds: 25 degC.
+    pub reference_temp_c: f64,
     /// Over-voltage fault above: 410 V.
     pub over_voltage_v: f64,
     /// Under-voltage fault below: 240 V.
@@ -161,6 +171,9 @@ impl Default for BmsParams {
             discharge_voltage_min_v: 250.0,
             ccl_taper_start_v: 385.0,
             charge_voltage_max_v: 400.0,
+            resistance_scale: 27.0 / 15.0,
+            resistance_temp_coeff_per_k: 0.02,
+            reference_temp_c: 25.0,
             over_voltage_v: 410.0,
             under_voltage_v: 240.0,
             voltage_fault_ms: 100,
@@ -183,18 +196,47 @@ impl BmsParams {
         self
     }
 
-    /// The limits' table part (no contactor, fault or sensor logic): `(DCL, CCL)` in amperes at
-    /// an SOC, temperature and pack voltage.
-    pub fn limits_a(&self, soc: f64, temp_c: f64, voltage_v: f64) -> (f64, f64) {
-        let dcl_taper = ((voltage_v - self.discharge_voltage_min_v)
-            / (self.dcl_taper_start_v - self.discharge_voltage_min_v))
-            .clamp(0.0, 1.0);
-        let ccl_taper = ((self.charge_voltage_max_v - voltage_v)
-            / (self.charge_voltage_max_v - self.ccl_taper_start_v))
-            .clamp(0.0, 1.0);
+    /// The BMS's pack model: EMF `n e(soc)` and resistance
+    /// `n r(soc) x resistance_scale x exp(resistance_temp_coeff_per_k x (reference_temp_c - T))`
+    /// (paper section 4.3 polynomials, scaled from the 27 Ah to the 15 Ah module, more resistance
+    /// when cold), from the BMS's own SOC estimate.
+    pub fn pack_model(&self, soc: f64, temp_c: f64) -> (f64, f64) {
+        let n = f64::from(self.modules_in_series);
+        let cold =
+            (self.resistance_temp_coeff_per_k * (self.reference_temp_c - temp_c).max(0.0)).exp();
         (
-            self.dcl_soc_a.at(soc) * self.dcl_temp_factor.at(temp_c) * dcl_taper,
-            self.ccl_soc_a.at(soc) * self.ccl_temp_factor.at(temp_c) * ccl_taper,
+            n * module_emf_v(soc),
+            n * module_resistance_ohm(soc) * self.resistance_scale * cold,
+        )
+    }
+
+    /// The limits without contactor, fault or sensor logic: `(DCL, CCL)` in amperes at an SOC
+    /// estimate and temperature.
+    ///
+    /// `L = table(soc) x factor(T)`, then the voltage taper is applied to the voltage the pack
+    /// model predicts *at the limit current* (so the limit does not chase its own voltage drop):
+    /// CCL is the largest `I <= L` with `I <= L (V_max - (E + R I)) / band`, i.e.
+    /// `I = L (V_max - E) / (band + L R)`, clamped to `0..=L`; the same for DCL with
+    /// `E - R I` against `V_min`. The predicted pack voltage at the CCL therefore stays below
+    /// 400 V and at the DCL above 250 V.
+    pub fn limits_a(&self, soc: f64, temp_c: f64) -> (f64, f64) {
+        let (e, r) = self.pack_model(soc, temp_c);
+        let taper = |l: f64, headroom_v: f64, band_v: f64| {
+            (l * headroom_v / (band_v + l * r)).clamp(0.0, l)
+        };
+        let dcl = self.dcl_soc_a.at(soc) * self.dcl_temp_factor.at(temp_c);
+        let ccl = self.ccl_soc_a.at(soc) * self.ccl_temp_factor.at(temp_c);
+        (
+            taper(
+                dcl,
+                e - self.discharge_voltage_min_v,
+                self.dcl_taper_start_v - self.discharge_voltage_min_v,
+            ),
+            taper(
+                ccl,
+                self.charge_voltage_max_v - e,
+                self.charge_voltage_max_v - self.ccl_taper_start_v,
+            ),
         )
     }
 
@@ -210,8 +252,8 @@ impl BmsParams {
 
     fn validate(&self) -> Result<(), DeviceError> {
         let bad = |what: &str| Err(DeviceError::InvalidParams(format!("bms: {what}")));
-        if self.modules_in_series == 0 || self.capacity_ah <= 0.0 {
-            return bad("modules_in_series and capacity_ah must be positive");
+        if self.modules_in_series == 0 || self.capacity_ah <= 0.0 || self.resistance_scale <= 0.0 {
+            return bad("modules_in_series, capacity_ah and resistance_scale must be positive");
         }
         if self.dcl_taper_start_v <= self.discharge_voltage_min_v
             || self.charge_voltage_max_v <= self.ccl_taper_start_v
@@ -518,7 +560,7 @@ impl Bms {
             self.dcl_a = 0.0;
             self.ccl_a = 0.0;
         } else if sensing {
-            let (mut dcl, mut ccl) = p.limits_a(self.soc.unwrap_or(0.0), t, v);
+            let (mut dcl, mut ccl) = p.limits_a(self.soc.unwrap_or(0.0), t);
             if faults.over_voltage {
                 ccl = 0.0;
             }

@@ -1,0 +1,371 @@
+//! Issue 4: the emulated motor controller accepts only enabled, valid and fresh torque commands,
+//! ramps to zero on a watchdog trip and latches until re-enabled, and enforces the envelope, the
+//! DC voltage window and the DC current limit.
+
+use io_adapters::dbc::{checksum, decode, encode, Network};
+use io_adapters::device::STEP_PERIOD_NS;
+use io_adapters::mcu::{Mcu, McuParams, McuState};
+use io_adapters::CanFrame;
+use plant_rt::motor::torque_limit_nm;
+
+const MS: u64 = 1_000_000;
+
+struct Cmd {
+    torque_nm: f64,
+    enable: bool,
+    direction: u8,
+    discharge_a: f64,
+    charge_a: f64,
+}
+
+impl Cmd {
+    fn fwd(torque_nm: f64) -> Self {
+        Cmd {
+            torque_nm,
+            enable: true,
+            direction: 1,
+            discharge_a: 300.0,
+            charge_a: 300.0,
+        }
+    }
+}
+
+struct Hcu {
+    net: Network,
+    counter: u8,
+}
+
+impl Hcu {
+    fn new() -> Self {
+        Hcu {
+            net: Network::minibus().unwrap(),
+            counter: 0,
+        }
+    }
+
+    /// A sealed HCU_MotorCmd with the next counter.
+    fn frame(&mut self, c: &Cmd) -> CanFrame {
+        let f = self.frame_with_counter(c, self.counter);
+        self.counter = checksum::next_counter(self.counter);
+        f
+    }
+
+    fn frame_with_counter(&self, c: &Cmd, counter: u8) -> CanFrame {
+        let m = self.net.message("HCU_MotorCmd").unwrap();
+        let mut d = [0u8; 8];
+        encode(&mut d, m.signal("MotorTorqueCmd").unwrap(), c.torque_nm);
+        encode(
+            &mut d,
+            m.signal("MotorEnableCmd").unwrap(),
+            f64::from(u8::from(c.enable)),
+        );
+        encode(
+            &mut d,
+            m.signal("MotorDirectionCmd").unwrap(),
+            f64::from(c.direction),
+        );
+        encode(
+            &mut d,
+            m.signal("McuDischargeCurrentLimit").unwrap(),
+            c.discharge_a,
+        );
+        encode(
+            &mut d,
+            m.signal("McuChargeCurrentLimit").unwrap(),
+            c.charge_a,
+        );
+        m.protection.unwrap().seal(m.id(), &mut d, counter);
+        m.handle.frame(&d)
+    }
+}
+
+fn mcu(net: &Network) -> Mcu {
+    let mut m = Mcu::new(McuParams::default(), net).unwrap();
+    m.set_measurements(100.0, 320.0, 0.0, 60.0, 60.0);
+    m
+}
+
+fn step(m: &mut Mcu, t_ns: u64, rx: &[CanFrame]) -> Vec<CanFrame> {
+    let mut out = Vec::new();
+    m.step(t_ns, rx, &mut |f| out.push(f));
+    out
+}
+
+fn status_torque(net: &Network, frames: &[CanFrame]) -> f64 {
+    let st = net.message("MCU_Status").unwrap();
+    let f = frames.iter().find(|f| st.handle.matches(f)).unwrap();
+    decode(f.payload(), st.signal("MotorTorqueActual").unwrap())
+}
+
+#[test]
+fn accepts_a_valid_command_and_applies_it() {
+    let mut hcu = Hcu::new();
+    let mut m = mcu(&hcu.net);
+    assert_eq!(m.state(), McuState::Off);
+    let out = step(&mut m, 0, &[hcu.frame(&Cmd::fwd(100.0))]);
+    assert!((m.torque_output_nm() - 100.0).abs() < 0.05);
+    assert_eq!(m.state(), McuState::Running);
+    assert!((status_torque(&hcu.net, &out) - 100.0).abs() < 0.05);
+    // Reverse negates a positive command.
+    let mut c = Cmd::fwd(80.0);
+    c.direction = 2;
+    step(&mut m, 10 * MS, &[hcu.frame(&c)]);
+    assert!((m.torque_output_nm() + 80.0).abs() < 0.05);
+    // Neutral gives no torque.
+    c.direction = 0;
+    step(&mut m, 20 * MS, &[hcu.frame(&c)]);
+    assert_eq!(m.torque_output_nm(), 0.0);
+    assert_eq!(m.state(), McuState::Ready);
+}
+
+#[test]
+fn rejects_bad_checksum_and_sets_the_fault_after_three() {
+    let mut hcu = Hcu::new();
+    let mut m = mcu(&hcu.net);
+    step(&mut m, 0, &[hcu.frame(&Cmd::fwd(50.0))]);
+    for k in 1..=3u64 {
+        let mut bad = hcu.frame(&Cmd::fwd(150.0));
+        bad.data[7] ^= 0x5A;
+        step(&mut m, k * 10 * MS, &[bad]);
+        assert!((m.torque_output_nm() - 50.0).abs() < 0.05, "bad frame used");
+        assert_eq!(m.faults().checksum, k >= 3);
+    }
+    assert_eq!(m.command_guard().rejected_checksum(), 3);
+    // A payload copied under another identifier fails too.
+    let mut other = hcu.frame(&Cmd::fwd(150.0));
+    other.id = 0x111;
+    step(&mut m, 40 * MS, &[other]);
+    assert!((m.torque_output_nm() - 50.0).abs() < 0.05);
+    // The next good frame (counter follows the last good one, 0 -> 1) is accepted and clears it.
+    let good = hcu.frame_with_counter(&Cmd::fwd(150.0), 1);
+    step(&mut m, 50 * MS, &[good]);
+    assert!((m.torque_output_nm() - 150.0).abs() < 0.05);
+    assert!(!m.faults().checksum);
+}
+
+#[test]
+fn rejects_repeated_or_skipped_counter() {
+    let hcu = Hcu::new();
+    let mut m = mcu(&hcu.net);
+    step(&mut m, 0, &[hcu.frame_with_counter(&Cmd::fwd(50.0), 0)]);
+    // Repeated counter 0: rejected.
+    step(
+        &mut m,
+        10 * MS,
+        &[hcu.frame_with_counter(&Cmd::fwd(150.0), 0)],
+    );
+    assert!((m.torque_output_nm() - 50.0).abs() < 0.05);
+    // Skipped (0 -> 2): rejected.
+    step(
+        &mut m,
+        20 * MS,
+        &[hcu.frame_with_counter(&Cmd::fwd(150.0), 2)],
+    );
+    assert!((m.torque_output_nm() - 50.0).abs() < 0.05);
+    assert!(!m.faults().counter);
+    // Third in a row (2 -> 2): the counter fault is set.
+    step(
+        &mut m,
+        30 * MS,
+        &[hcu.frame_with_counter(&Cmd::fwd(150.0), 2)],
+    );
+    assert!(m.faults().counter);
+    assert_eq!(m.command_guard().rejected_counter(), 3);
+    // In sequence again (2 -> 3): accepted.
+    step(
+        &mut m,
+        40 * MS,
+        &[hcu.frame_with_counter(&Cmd::fwd(150.0), 3)],
+    );
+    assert!((m.torque_output_nm() - 150.0).abs() < 0.05);
+    assert!(!m.faults().counter);
+}
+
+#[test]
+fn disabled_command_gives_no_torque() {
+    let mut hcu = Hcu::new();
+    let mut m = mcu(&hcu.net);
+    let mut c = Cmd::fwd(100.0);
+    c.enable = false;
+    step(&mut m, 0, &[hcu.frame(&c)]);
+    assert_eq!(m.torque_output_nm(), 0.0);
+    assert_eq!(m.state(), McuState::Ready);
+    step(&mut m, 10 * MS, &[hcu.frame(&Cmd::fwd(100.0))]);
+    assert!((m.torque_output_nm() - 100.0).abs() < 0.05);
+    step(&mut m, 20 * MS, &[hcu.frame(&c)]);
+    assert_eq!(m.torque_output_nm(), 0.0, "disable cuts torque at once");
+}
+
+#[test]
+fn watchdog_ramps_to_zero_and_latches_until_re_enabled() {
+    let mut hcu = Hcu::new();
+    let mut m = mcu(&hcu.net);
+    m.set_measurements(50.0, 320.0, 40.0, 60.0, 60.0);
+    let mut t = 0;
+    for _ in 0..10 {
+        step(&mut m, t, &[hcu.frame(&Cmd::fwd(240.0))]);
+        t += STEP_PERIOD_NS;
+    }
+    let last_cmd = t - STEP_PERIOD_NS;
+    assert!((m.torque_output_nm() - 240.0).abs() < 0.05);
+    // Commands stop. Up to the 50 ms watchdog time the last command holds.
+    let mut trace = Vec::new();
+    while t <= last_cmd + 200 * MS {
+        step(&mut m, t, &[]);
+        trace.push((t - last_cmd, m.torque_output_nm(), m.faults().watchdog));
+        t += STEP_PERIOD_NS;
+    }
+    for &(age, torque, wd) in &trace {
+        if age <= 50 * MS {
+            assert!((torque - 240.0).abs() < 0.05 && !wd, "{age} {torque}");
+        }
+        if age >= 160 * MS {
+            assert_eq!(torque, 0.0, "still {torque} Nm at {} ms", age / MS);
+            assert!(wd);
+        }
+    }
+    // A ramp, not a cut: some step in between has torque strictly between 0 and 240.
+    assert!(trace
+        .iter()
+        .any(|&(_, tq, wd)| wd && tq > 1.0 && tq < 239.0));
+    // Ramp rate: 240 Nm in 0.1 s -> 24 Nm per 10 ms step.
+    let ramp: Vec<f64> = trace.iter().filter(|s| s.2).map(|s| s.1).collect();
+    assert!((ramp[0] - 216.0).abs() < 0.1, "{ramp:?}");
+    assert_eq!(m.state(), McuState::Fault);
+
+    // Fresh enabled commands do not clear the latch.
+    for _ in 0..5 {
+        step(&mut m, t, &[hcu.frame(&Cmd::fwd(240.0))]);
+        t += STEP_PERIOD_NS;
+        assert_eq!(m.torque_output_nm(), 0.0);
+        assert!(m.faults().watchdog);
+    }
+    // Enable low clears it; enable high brings torque back.
+    let mut off = Cmd::fwd(240.0);
+    off.enable = false;
+    step(&mut m, t, &[hcu.frame(&off)]);
+    t += STEP_PERIOD_NS;
+    assert!(!m.faults().watchdog);
+    assert_eq!(m.torque_output_nm(), 0.0);
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(240.0))]);
+    assert!((m.torque_output_nm() - 240.0).abs() < 0.05);
+    assert_eq!(m.state(), McuState::Running);
+}
+
+#[test]
+fn envelope_and_thermal_derating_from_the_motor_model() {
+    let mut hcu = Hcu::new();
+    let mut m = mcu(&hcu.net);
+    let p = McuParams::default().motor;
+    // Above base speed the 75 kW limit holds: 75000 / 600 = 125 Nm.
+    m.set_measurements(600.0, 320.0, 0.0, 60.0, 60.0);
+    step(&mut m, 0, &[hcu.frame(&Cmd::fwd(240.0))]);
+    assert!((m.torque_output_nm() - 125.0).abs() < 0.05);
+    assert!((m.torque_output_nm() - torque_limit_nm(&p, 600.0, 320.0, 60.0)).abs() < 1e-9);
+    step(&mut m, 10 * MS, &[hcu.frame(&Cmd::fwd(-240.0))]);
+    assert!(
+        (m.torque_output_nm() + 125.0).abs() < 0.05,
+        "both directions"
+    );
+    // Hot winding: derated to the 30 kW continuous rating -> 100 Nm at 300 rad/s.
+    m.set_measurements(300.0, 320.0, 0.0, 160.0, 80.0);
+    step(&mut m, 20 * MS, &[hcu.frame(&Cmd::fwd(240.0))]);
+    assert!((m.torque_output_nm() - 100.0).abs() < 0.05);
+    assert_eq!(m.state(), McuState::Derating);
+    assert!((m.limited_torque_pct() - 100.0 * 100.0 / 240.0).abs() < 0.1);
+    // Over-temperature: torque off and the fault bit.
+    m.set_measurements(300.0, 320.0, 0.0, 175.0, 80.0);
+    step(&mut m, 30 * MS, &[hcu.frame(&Cmd::fwd(240.0))]);
+    assert_eq!(m.torque_output_nm(), 0.0);
+    assert!(m.faults().over_temperature);
+}
+
+#[test]
+fn dc_voltage_window_derates_and_shuts_off() {
+    let mut hcu = Hcu::new();
+    let mut m = mcu(&hcu.net);
+    let mut t = 0;
+    let mut run = |m: &mut Mcu, hcu: &mut Hcu, v: f64, torque: f64| {
+        m.set_measurements(100.0, v, 0.0, 60.0, 60.0);
+        step(m, t, &[hcu.frame(&Cmd::fwd(torque))]);
+        t += STEP_PERIOD_NS;
+        m.torque_output_nm()
+    };
+    assert!((run(&mut m, &mut hcu, 320.0, 240.0) - 240.0).abs() < 0.05);
+    assert!((run(&mut m, &mut hcu, 400.0, -240.0) + 240.0).abs() < 0.05);
+    // 225 V: half way from the 250 V full-power edge to the 200 V cut-off -> 120 Nm.
+    assert!((run(&mut m, &mut hcu, 225.0, 240.0) - 120.0).abs() < 0.05);
+    assert_eq!(m.state(), McuState::Derating);
+    // Below the cut-off: nothing, under-voltage fault.
+    assert_eq!(run(&mut m, &mut hcu, 195.0, 240.0), 0.0);
+    assert!(m.faults().under_voltage);
+    assert_eq!(m.state(), McuState::Fault);
+    // 440 V: regeneration derated to (450 - 440) / 50 = 20 % -> 48 Nm; motoring not.
+    assert!((run(&mut m, &mut hcu, 440.0, -240.0) + 48.0).abs() < 0.05);
+    assert!((run(&mut m, &mut hcu, 440.0, 240.0) - 240.0).abs() < 0.05);
+    assert_eq!(run(&mut m, &mut hcu, 455.0, -240.0), 0.0);
+    assert!(m.faults().over_voltage);
+}
+
+#[test]
+fn dc_current_limit_by_command_in_both_directions() {
+    let mut hcu = Hcu::new();
+    let mut m = mcu(&hcu.net);
+    // 300 rad/s at 300 V: 50 A allows 50 x 300 / 300 = 50 Nm motoring.
+    m.set_measurements(300.0, 300.0, 0.0, 60.0, 60.0);
+    let mut c = Cmd::fwd(200.0);
+    c.discharge_a = 50.0;
+    c.charge_a = 20.0;
+    step(&mut m, 0, &[hcu.frame(&c)]);
+    assert!((m.torque_output_nm() - 50.0).abs() < 0.05);
+    assert_eq!(m.state(), McuState::Derating);
+    assert!(m.limited_torque_pct() < 25.0);
+    let t = m.torque_output_nm();
+    assert!(t * 300.0 / 300.0 <= 50.0 + 1e-6);
+    // Regeneration: 20 A charge limit -> 20 Nm.
+    c.torque_nm = -200.0;
+    step(&mut m, 10 * MS, &[hcu.frame(&c)]);
+    assert!((m.torque_output_nm() + 20.0).abs() < 0.05);
+    // Turning backwards the signs swap: negative torque at negative speed is motoring.
+    m.set_measurements(-300.0, 300.0, 0.0, 60.0, 60.0);
+    step(&mut m, 20 * MS, &[hcu.frame(&c)]);
+    assert!((m.torque_output_nm() + 50.0).abs() < 0.05);
+}
+
+#[test]
+fn sends_its_messages_at_their_rates_with_valid_protection() {
+    let mut hcu = Hcu::new();
+    let net = Network::minibus().unwrap();
+    let mut m = mcu(&net);
+    let st = net.message("MCU_Status").unwrap();
+    let el = net.message("MCU_Electrical").unwrap();
+    let th = net.message("MCU_Thermal").unwrap();
+    let p = st.protection.unwrap();
+    let mut frames = Vec::new();
+    m.set_measurements(100.0, 321.5, 42.0, 75.0, 55.0);
+    for k in 0..100u64 {
+        let rx = [hcu.frame(&Cmd::fwd(60.0))];
+        m.step(k * STEP_PERIOD_NS, &rx, &mut |f| frames.push(f));
+    }
+    let count = |h: io_adapters::dbc::MessageHandle| frames.iter().filter(|f| h.matches(f)).count();
+    assert_eq!(count(st.handle), 100);
+    assert_eq!(count(el.handle), 100);
+    assert_eq!(count(th.handle), 10);
+    let mut expected = 0u8;
+    for f in frames.iter().filter(|f| st.handle.matches(f)) {
+        assert_eq!(p.check(f.id, &f.data), (expected, true));
+        expected = checksum::next_counter(expected);
+    }
+    let e = frames.iter().rev().find(|f| el.handle.matches(f)).unwrap();
+    assert!((decode(e.payload(), el.signal("McuDcVoltage").unwrap()) - 321.5).abs() < 0.01);
+    assert!((decode(e.payload(), el.signal("McuDcCurrent").unwrap()) - 42.0).abs() < 0.05);
+    let s = frames.iter().rev().find(|f| st.handle.matches(f)).unwrap();
+    let rpm = decode(s.payload(), st.signal("MotorSpeed").unwrap());
+    assert!((rpm - 100.0 * 30.0 / std::f64::consts::PI).abs() < 1.0);
+    let h = frames.iter().rev().find(|f| th.handle.matches(f)).unwrap();
+    assert_eq!(decode(h.payload(), th.signal("MotorTemp").unwrap()), 75.0);
+    assert_eq!(
+        decode(h.payload(), th.signal("InverterTemp").unwrap()),
+        55.0
+    );
+}
