@@ -2,6 +2,7 @@
 //! this binary holds only this test so no other thread allocates meanwhile).
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use io_adapters::bus::{BusConfig, VirtualBus};
@@ -12,16 +13,28 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    // Only this thread's allocations count: the test harness's main thread may still allocate
+    // (its own bookkeeping) while the test runs, which made the count flaky under load.
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count_here() {
+    if COUNTING.try_with(Cell::get).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+    }
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count_here();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count_here();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -43,6 +56,7 @@ fn tick_path_allocates_nothing() {
     let bms = bus.attach("BMS").unwrap();
     let flood = CanFrame::standard(0x001, &[0; 8]);
 
+    COUNTING.with(|c| c.set(true));
     let before = ALLOCATIONS.load(Ordering::SeqCst);
     let mut received = 0u64;
     for k in 0..5000u64 {
@@ -70,6 +84,7 @@ fn tick_path_allocates_nothing() {
         while bus.receive(hcu).unwrap().is_some() {}
     }
     let after = ALLOCATIONS.load(Ordering::SeqCst);
+    COUNTING.with(|c| c.set(false));
     assert!(received > 1000);
     assert!(bus.stats(bms).unwrap().tx_overflow > 0);
     assert_eq!(bus.stats(bms).unwrap().bus_off_count, 1);
