@@ -2,10 +2,12 @@
 #![warn(missing_docs)]
 
 pub mod bus;
+pub mod candump;
 pub mod dbc;
 pub mod frame;
 pub mod hcu;
 pub mod transport;
+pub mod uri;
 
 pub use frame::CanFrame;
 pub use transport::{TimestampedFrame, Transport, TransportError};
