@@ -5,6 +5,7 @@ pub mod bus;
 pub mod candump;
 pub mod dbc;
 pub mod frame;
+pub mod socketcan_port;
 pub mod socketcand;
 pub mod hcu;
 pub mod transport;
