@@ -3,6 +3,7 @@
 
 pub mod bus;
 pub mod candump;
+pub mod conformance;
 pub mod dbc;
 pub mod frame;
 pub mod socketcan_port;

@@ -70,6 +70,8 @@ pub struct ServerStats {
     pub clients_accepted: AtomicU64,
     /// Clients connected now.
     pub clients_connected: AtomicU64,
+    /// Clients in raw mode that receive the bus's frames now.
+    pub clients_streaming: AtomicU64,
     /// Clients dropped for protocol errors or because the server was full.
     pub clients_refused: AtomicU64,
     /// Frames delivered into client queues.
@@ -325,7 +327,13 @@ async fn serve(
                 Err(e) => tracing::warn!("socketcand accept: {e}"),
             },
             Some(id) = done_rx.recv() => {
-                if let Ok(mut c) = clients.lock() { c.retain(|(cid, _)| *cid != id); }
+                if let Ok(mut c) = clients.lock() {
+                    let before = c.len();
+                    c.retain(|(cid, _)| *cid != id);
+                    if c.len() < before {
+                        stats.clients_streaming.fetch_sub(1, Ordering::Relaxed);
+                    }
+                }
                 stats.clients_connected.fetch_sub(1, Ordering::Relaxed);
             }
             _ = poll.tick() => {
@@ -425,6 +433,7 @@ async fn client(stream: TcpStream, ctx: &ClientCtx) -> Result<(), std::io::Error
                 let (tx, rx) = mpsc::channel(ctx.config.client_queue_capacity.max(1));
                 if let Ok(mut c) = ctx.clients.lock() {
                     c.push((ctx.id, tx));
+                    ServerStats::inc(&ctx.stats.clients_streaming);
                 }
                 frames_rx = Some(rx);
             }
