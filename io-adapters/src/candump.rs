@@ -277,7 +277,10 @@ pub fn parse_frame(s: &str) -> Result<LogFrame, &'static str> {
         _ => return Err("id must be 3 (standard) or 8 (extended) hex digits"),
     };
     if let Some(fd) = rest.strip_prefix('#') {
-        let flags_c = fd.bytes().next().ok_or("CAN FD frame without flags nibble")?;
+        let flags_c = fd
+            .bytes()
+            .next()
+            .ok_or("CAN FD frame without flags nibble")?;
         let flags = hex_val(flags_c).ok_or("CAN FD flags are not a hex digit")?;
         let mut data = [0u8; FD_MAX_LEN];
         let len = parse_data(&fd[1..], &mut data)?;
@@ -344,7 +347,9 @@ pub fn parse_frame(s: &str) -> Result<LogFrame, &'static str> {
 /// Parses one log line (without its line ending).
 pub fn parse_line(line: &str) -> Result<LogEntry, &'static str> {
     let line = line.trim_end();
-    let rest = line.strip_prefix('(').ok_or("line does not start with '('")?;
+    let rest = line
+        .strip_prefix('(')
+        .ok_or("line does not start with '('")?;
     let close = rest.find(')').ok_or("no ')' after the timestamp")?;
     let t_ns = parse_timestamp_ns(&rest[..close])?;
     let mut fields = rest[close + 1..].split_ascii_whitespace();
@@ -376,7 +381,9 @@ fn parse_timestamp_ns(s: &str) -> Result<u64, &'static str> {
     if frac.is_empty() || frac.len() > 9 || !frac.bytes().all(|c| c.is_ascii_digit()) {
         return Err("timestamp fraction must be 1 to 9 digits");
     }
-    let sec: u64 = sec.parse().map_err(|_| "timestamp seconds are not a number")?;
+    let sec: u64 = sec
+        .parse()
+        .map_err(|_| "timestamp seconds are not a number")?;
     let frac_v: u64 = frac.parse().map_err(|_| "timestamp fraction is bad")?;
     let frac_ns = frac_v * 10u64.pow(9 - frac.len() as u32);
     Ok(sec * 1_000_000_000 + frac_ns)
@@ -450,7 +457,10 @@ mod tests {
         assert!(matches!(e.classic(), Err(CandumpError::FdUnsupported)));
         match e.frame {
             LogFrame::Fd(fd) => {
-                assert_eq!((fd.id, fd.flags, fd.payload()), (0x123, 1, &[0xDE, 0xAD, 0xBE, 0xEF][..]))
+                assert_eq!(
+                    (fd.id, fd.flags, fd.payload()),
+                    (0x123, 1, &[0xDE, 0xAD, 0xBE, 0xEF][..])
+                )
             }
             LogFrame::Classic(_) => panic!("FD frame read as classic"),
         }
@@ -460,7 +470,10 @@ mod tests {
     fn bad_lines_say_what_is_wrong() {
         for (line, what) in [
             ("1.0 can0 123#00", "line does not start with '('"),
-            ("(1.0) can0 12#00", "id must be 3 (standard) or 8 (extended) hex digits"),
+            (
+                "(1.0) can0 12#00",
+                "id must be 3 (standard) or 8 (extended) hex digits",
+            ),
             ("(1.0) can0 800#00", "standard id above 0x7FF"),
             ("(1.0) can0 123#0", "odd number of hex digits in data"),
             ("(1.0) can0 123#000102030405060708", "too many data bytes"),

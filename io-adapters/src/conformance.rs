@@ -152,7 +152,10 @@ fn transfer(h: &mut Harness, from_a: bool, frames: &[CanFrame]) -> Result<(), St
     let got = recv_n(h, from_a, frames.len())?;
     for (i, (want, got)) in frames.iter().zip(&got).enumerate() {
         if *want != got.frame {
-            return Err(format!("frame {i}: sent {want:?}, received {:?}", got.frame));
+            return Err(format!(
+                "frame {i}: sent {want:?}, received {:?}",
+                got.frame
+            ));
         }
     }
     if got.windows(2).any(|w| w[1].t_ns < w[0].t_ns) {
@@ -169,7 +172,11 @@ fn ext(id: u32, data: &[u8]) -> CanFrame {
 }
 
 fn round_trip_both_directions(h: &mut Harness) -> Result<(), String> {
-    transfer(h, true, &[CanFrame::standard(0x123, &[0xDE, 0xAD, 0xBE, 0xEF])])?;
+    transfer(
+        h,
+        true,
+        &[CanFrame::standard(0x123, &[0xDE, 0xAD, 0xBE, 0xEF])],
+    )?;
     if h.caps.b_to_a {
         transfer(h, false, &[CanFrame::standard(0x321, &[1, 2, 3])])?;
     }
@@ -204,7 +211,11 @@ fn standard_and_extended_ids(h: &mut Harness) -> Result<(), String> {
 fn dlc_0_to_8(h: &mut Harness) -> Result<(), String> {
     let payload = [0x11, 0x22, 0x33, 0x44, 0x55, 0x66, 0x77, 0x88];
     for n in 0..=8 {
-        transfer(h, true, &[CanFrame::standard(0x100 + n as u32, &payload[..n])])?;
+        transfer(
+            h,
+            true,
+            &[CanFrame::standard(0x100 + n as u32, &payload[..n])],
+        )?;
     }
     Ok(())
 }
@@ -221,7 +232,9 @@ fn remote_frames(h: &mut Harness) -> Result<(), String> {
     } else {
         match h.a.send(&rtr) {
             Err(TransportError::InvalidFrame(_)) => expect_quiet(h, true),
-            other => Err(format!("remote frame not supported but send gave {other:?}")),
+            other => Err(format!(
+                "remote frame not supported but send gave {other:?}"
+            )),
         }
     }
 }
@@ -235,7 +248,9 @@ fn error_frames(h: &mut Harness) -> Result<(), String> {
     } else {
         match h.a.send(&err) {
             Err(TransportError::InvalidFrame(_)) => expect_quiet(h, true),
-            other => Err(format!("error frames not supported but send gave {other:?}")),
+            other => Err(format!(
+                "error frames not supported but send gave {other:?}"
+            )),
         }
     }
 }

@@ -6,9 +6,9 @@ pub mod candump;
 pub mod conformance;
 pub mod dbc;
 pub mod frame;
+pub mod hcu;
 pub mod socketcan_port;
 pub mod socketcand;
-pub mod hcu;
 pub mod transport;
 pub mod uri;
 

@@ -27,7 +27,9 @@ pub enum SocketCanError {
     #[error("this kernel has no SocketCAN (AF_CAN): {0}; load the 'can' and 'can-raw' modules")]
     NoAfCan(#[source] std::io::Error),
     /// No interface of that name.
-    #[error("CAN interface '{0}' does not exist (for a virtual one: ip link add dev {0} type vcan)")]
+    #[error(
+        "CAN interface '{0}' does not exist (for a virtual one: ip link add dev {0} type vcan)"
+    )]
     NoInterface(String),
     /// The interface exists but is down.
     #[error("CAN interface '{0}' is down (ip link set up {0})")]
@@ -176,7 +178,9 @@ impl Transport for SocketCanPort {
         let raw = socketcan::CanFrame::from(to_raw(frame)?);
         match self.socket.write_frame(&raw) {
             Ok(()) => Ok(()),
-            Err(e) if e.kind() == ErrorKind::WouldBlock || e.raw_os_error() == Some(libc::ENOBUFS) => {
+            Err(e)
+                if e.kind() == ErrorKind::WouldBlock || e.raw_os_error() == Some(libc::ENOBUFS) =>
+            {
                 Err(TransportError::TxQueueFull)
             }
             Err(e) if e.raw_os_error() == Some(libc::ENETDOWN) => Err(TransportError::Closed),
@@ -230,7 +234,10 @@ mod tests {
     #[test]
     fn missing_interface_is_named() {
         let e = SocketCanPort::open("nosuchcan7").unwrap_err();
-        assert!(matches!(e, SocketCanError::NoInterface(ref n) if n == "nosuchcan7"), "{e}");
+        assert!(
+            matches!(e, SocketCanError::NoInterface(ref n) if n == "nosuchcan7"),
+            "{e}"
+        );
         assert!(e.to_string().contains("nosuchcan7"));
     }
 }

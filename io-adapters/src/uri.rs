@@ -235,10 +235,19 @@ mod tests {
         assert_eq!(p("socketcan://"), Err(UriError::MissingInterface));
         assert!(matches!(
             p("socketcan://averyveryverylongname"),
-            Err(UriError::BadName { what: "interface", .. })
+            Err(UriError::BadName {
+                what: "interface",
+                ..
+            })
         ));
-        assert_eq!(p("socketcand://h:0/can0"), Err(UriError::BadPort("0".into())));
-        assert_eq!(p("socketcand://h:x/can0"), Err(UriError::BadPort("x".into())));
+        assert_eq!(
+            p("socketcand://h:0/can0"),
+            Err(UriError::BadPort("0".into()))
+        );
+        assert_eq!(
+            p("socketcand://h:x/can0"),
+            Err(UriError::BadPort("x".into()))
+        );
         assert_eq!(
             p("socketcand://h:1"),
             Err(UriError::MissingBus("h:1".into()))

@@ -64,32 +64,26 @@ fn bad_lines_report_number_and_fault_and_reading_goes_on() {
 }
 
 fn arb_frame() -> impl Strategy<Value = CanFrame> {
-    (
-        any::<u32>(),
-        0u8..4,
-        0u8..=8,
-        any::<[u8; 8]>(),
-    )
-        .prop_map(|(id, kind, len, data)| {
-            let mut f = CanFrame::standard(0, &data[..usize::from(len)]);
-            match kind {
-                0 => f.id = id & 0x7FF,
-                1 => {
-                    f.id = id & 0x1FFF_FFFF;
-                    f.extended = true;
-                }
-                2 => {
-                    f.id = id & 0x7FF;
-                    f.rtr = true;
-                    f.data = [0; 8];
-                }
-                _ => {
-                    f.id = (id & 0x1FFF_FFFF).max(1);
-                    f.error = true;
-                }
+    (any::<u32>(), 0u8..4, 0u8..=8, any::<[u8; 8]>()).prop_map(|(id, kind, len, data)| {
+        let mut f = CanFrame::standard(0, &data[..usize::from(len)]);
+        match kind {
+            0 => f.id = id & 0x7FF,
+            1 => {
+                f.id = id & 0x1FFF_FFFF;
+                f.extended = true;
             }
-            f
-        })
+            2 => {
+                f.id = id & 0x7FF;
+                f.rtr = true;
+                f.data = [0; 8];
+            }
+            _ => {
+                f.id = (id & 0x1FFF_FFFF).max(1);
+                f.error = true;
+            }
+        }
+        f
+    })
 }
 
 proptest! {

@@ -20,7 +20,10 @@ fn arb_command() -> impl Strategy<Value = Vec<u8>> {
             out
         }),
         proptest::collection::vec(any::<u8>(), 0..600),
-        proptest::collection::vec(prop_oneof![Just(b'<'), Just(b'>'), Just(b' '), Just(b'a')], 0..400),
+        proptest::collection::vec(
+            prop_oneof![Just(b'<'), Just(b'>'), Just(b' '), Just(b'a')],
+            0..400
+        ),
     ]
 }
 

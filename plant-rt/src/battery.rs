@@ -213,7 +213,11 @@ mod tests {
     fn pack_at_mid_soc_is_about_323_v_and_0_46_ohm() {
         let b = pack();
         assert!((b.emf_v() - 322.9).abs() < 0.5, "{}", b.emf_v());
-        assert!((b.resistance_ohm() - 0.464).abs() < 0.01, "{}", b.resistance_ohm());
+        assert!(
+            (b.resistance_ohm() - 0.464).abs() < 0.01,
+            "{}",
+            b.resistance_ohm()
+        );
     }
 
     #[test]

@@ -302,7 +302,11 @@ impl ManualShiftControl {
         let mut best: Option<(u8, f64)> = None;
         for gear in 1..=p.gearbox.gears() {
             let w_engine = wheel * p.gearbox.overall_ratio(gear);
-            let min = if gear == 1 { p.engine.idle_speed_rpm } else { MIN_GEAR_SPEED_RPM };
+            let min = if gear == 1 {
+                p.engine.idle_speed_rpm
+            } else {
+                MIN_GEAR_SPEED_RPM
+            };
             if w_engine < rpm_to_rad_s(min) || w_engine > rpm_to_rad_s(MAX_GEAR_SPEED_RPM) {
                 continue;
             }
@@ -352,7 +356,10 @@ impl ManualShiftControl {
                 || (g > 1 && w_e < rpm_to_rad_s(MIN_GEAR_SPEED_RPM * 0.85))
         };
         if wanted != self.gear
-            && (self.since_shift_s >= MIN_TIME_IN_GEAR_S || must(self.gear) || wanted == 0 || self.gear == 0)
+            && (self.since_shift_s >= MIN_TIME_IN_GEAR_S
+                || must(self.gear)
+                || wanted == 0
+                || self.gear == 0)
         {
             self.gear = wanted;
             self.since_shift_s = 0.0;
@@ -365,7 +372,8 @@ impl ManualShiftControl {
         } else if sensors.clutch != RowState::Locked && self.gear == 1 && accelerating {
             // Launch: slip the clutch, hold the engine near the launch speed.
             let error = rpm_to_rad_s(LAUNCH_SPEED_RPM) - w_e;
-            self.launch_integral_nm = (self.launch_integral_nm + 40.0 * error * dt_s).clamp(0.0, 250.0);
+            self.launch_integral_nm =
+                (self.launch_integral_nm + 40.0 * error * dt_s).clamp(0.0, 250.0);
             (true, (1.5 * error + self.launch_integral_nm).max(0.0))
         } else {
             let ratio = p.gearbox.overall_ratio(self.gear);
@@ -397,6 +405,9 @@ mod tests {
         let g = ManualShiftControl::best_gear(&p, 780.0, 50.0 / 3.6).unwrap();
         let n = 50.0 / 3.6 / p.vehicle.wheel_radius_m * p.gearbox.overall_ratio(g) * 30.0
             / std::f64::consts::PI;
-        assert!((MIN_GEAR_SPEED_RPM..MAX_GEAR_SPEED_RPM).contains(&n), "{g} {n}");
+        assert!(
+            (MIN_GEAR_SPEED_RPM..MAX_GEAR_SPEED_RPM).contains(&n),
+            "{g} {n}"
+        );
     }
 }

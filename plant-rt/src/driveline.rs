@@ -417,7 +417,7 @@ mod tests {
         let mut lost = 0.0;
         for _ in 0..10_000 {
             let w = d.step(&ShaftVector::zeros(), 1e-3);
-            lost += w.friction_j[0] + w.lockup_loss_j * -1.0;
+            lost += w.friction_j[0] - w.lockup_loss_j;
         }
         assert_eq!(d.row_state(0), RowState::Locked);
         let w = d.speeds();

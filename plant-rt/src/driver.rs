@@ -128,7 +128,8 @@ impl Driver {
         let unsaturated = feed_forward + p.kp_n_per_m_s * error + self.integral_n;
         let pedals = self.pedals_for(unsaturated, speed_m_s);
         // Anti-windup: integrate only while the pedal is not pinned in the error's direction.
-        let pinned = (pedals.accelerator >= 1.0 && error > 0.0) || (pedals.brake >= 1.0 && error < 0.0);
+        let pinned =
+            (pedals.accelerator >= 1.0 && error > 0.0) || (pedals.brake >= 1.0 && error < 0.0);
         if !pinned {
             self.integral_n += p.ki_n_per_m * error * dt_s;
         }
@@ -139,7 +140,8 @@ impl Driver {
     pub fn pedals_for(&self, force_n: f64, speed_m_s: f64) -> Pedals {
         if force_n >= 0.0 {
             Pedals {
-                accelerator: (force_n / self.pedal_map.full_accelerator_force_n(speed_m_s)).clamp(0.0, 1.0),
+                accelerator: (force_n / self.pedal_map.full_accelerator_force_n(speed_m_s))
+                    .clamp(0.0, 1.0),
                 brake: 0.0,
             }
         } else {

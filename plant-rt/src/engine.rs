@@ -53,14 +53,28 @@ impl EngineParams {
             idle_speed_rpm: r.f64("engine", "idle_speed_rpm", 400.0..=1500.0)?,
             max_speed_rpm: r.f64("engine", "max_speed_rpm", 2000.0..=8000.0)?,
             stall_speed_rpm: r.f64("engine", "stall_speed_rpm", 100.0..=1000.0)?,
-            full_load_speed_rpm: r.f64_array("engine", "full_load_speed_rpm", 3..=32, 0.0..=8000.0)?,
-            full_load_torque_nm: r.f64_array("engine", "full_load_torque_nm", 3..=32, 0.0..=2000.0)?,
+            full_load_speed_rpm: r.f64_array(
+                "engine",
+                "full_load_speed_rpm",
+                3..=32,
+                0.0..=8000.0,
+            )?,
+            full_load_torque_nm: r.f64_array(
+                "engine",
+                "full_load_torque_nm",
+                3..=32,
+                0.0..=2000.0,
+            )?,
             willans_efficiency: r.f64("engine", "willans_efficiency", 0.2..=0.6)?,
             willans_best_speed_rpm: r.f64("engine", "willans_best_speed_rpm", 500.0..=6000.0)?,
             willans_efficiency_drop: r.f64("engine", "willans_efficiency_drop", 0.0..=0.2)?,
             loss_torque_a_nm: r.f64("engine", "loss_torque_a_nm", 0.0..=200.0)?,
             loss_torque_b_nm_per_krpm: r.f64("engine", "loss_torque_b_nm_per_krpm", 0.0..=100.0)?,
-            loss_torque_c_nm_per_krpm2: r.f64("engine", "loss_torque_c_nm_per_krpm2", 0.0..=50.0)?,
+            loss_torque_c_nm_per_krpm2: r.f64(
+                "engine",
+                "loss_torque_c_nm_per_krpm2",
+                0.0..=50.0,
+            )?,
             torque_time_constant_s: r.f64("engine", "torque_time_constant_s", 1e-3..=2.0)?,
             inertia_kg_m2: r.f64("engine", "inertia_kg_m2", 0.01..=5.0)?,
             starter_torque_nm: r.f64("engine", "starter_torque_nm", 0.0..=500.0)?,
@@ -105,7 +119,9 @@ impl EngineParams {
     /// minus this (a Chen-Flynn-like quadratic in speed).
     pub fn loss_torque_nm(&self, speed_rad_s: f64) -> f64 {
         let k = rad_s_to_rpm(speed_rad_s.abs()) / 1000.0;
-        self.loss_torque_a_nm + self.loss_torque_b_nm_per_krpm * k + self.loss_torque_c_nm_per_krpm2 * k * k
+        self.loss_torque_a_nm
+            + self.loss_torque_b_nm_per_krpm * k
+            + self.loss_torque_c_nm_per_krpm2 * k * k
     }
 
     /// Marginal (Willans) efficiency at a speed: eta_w(n) = eta_best - drop ((n - n_best)/1500)^2.
@@ -327,7 +343,10 @@ pub(crate) mod tests {
         for n in (850..4000).step_by(10) {
             let w = rpm_to_rad_s(f64::from(n));
             assert!(p.full_load_torque_nm(w) <= 269.0 + 1e-9);
-            assert!(p.full_load_torque_nm(w) * w <= 87.05e3, "power above 87 kW at {n} rpm");
+            assert!(
+                p.full_load_torque_nm(w) * w <= 87.05e3,
+                "power above 87 kW at {n} rpm"
+            );
         }
     }
 

@@ -29,7 +29,10 @@ pub struct GearboxParams {
 
 impl GearboxParams {
     /// Reads the `[gearbox]` section.
-    pub fn read(r: &mut ParamReader, gears: std::ops::RangeInclusive<usize>) -> Result<Self, ParamError> {
+    pub fn read(
+        r: &mut ParamReader,
+        gears: std::ops::RangeInclusive<usize>,
+    ) -> Result<Self, ParamError> {
         let ratios = r.f64_array("gearbox", "ratios", gears.clone(), 0.05..=20.0)?;
         let efficiencies = r.f64_array("gearbox", "efficiencies", gears, 0.5..=1.0)?;
         if ratios.len() != efficiencies.len() {
@@ -43,7 +46,11 @@ impl GearboxParams {
             main_reducer_ratio: r.f64("gearbox", "main_reducer_ratio", 1.0..=15.0)?,
             main_reducer_efficiency: r.f64("gearbox", "main_reducer_efficiency", 0.5..=1.0)?,
             shift_neutral_s: r.f64("gearbox", "shift_neutral_s", 0.0..=5.0)?,
-            synchronizer_capacity_nm: r.f64("gearbox", "synchronizer_capacity_nm", 1.0..=10_000.0)?,
+            synchronizer_capacity_nm: r.f64(
+                "gearbox",
+                "synchronizer_capacity_nm",
+                1.0..=10_000.0,
+            )?,
             output_inertia_kg_m2: r.f64("gearbox", "output_inertia_kg_m2", 0.0..=10.0)?,
         })
     }
@@ -141,7 +148,10 @@ impl Gearbox {
     /// Advances the shift sequence toward `requested` (0 = neutral; out-of-range requests are
     /// ignored) and says what the driveline row must do.
     pub fn step(&mut self, requested: u8, dt_s: f64) -> GearRow {
-        if requested <= self.params.gears() && requested != self.gear && self.phase != ShiftPhase::Neutral {
+        if requested <= self.params.gears()
+            && requested != self.gear
+            && self.phase != ShiftPhase::Neutral
+        {
             self.gear = requested;
             self.phase = ShiftPhase::Neutral;
             self.neutral_left_s = self.params.shift_neutral_s;

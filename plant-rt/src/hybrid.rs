@@ -395,11 +395,8 @@ impl HybridPlant {
         // Engine.
         let engine_out = self.engine.step(cmd.engine, w[shaft::ENGINE]);
         let stopped = self.engine.state() == EngineState::Stopped;
-        self.driveline.set_friction(
-            row::ENGINE_HOLD,
-            stopped,
-            self.engine.static_friction_nm(),
-        );
+        self.driveline
+            .set_friction(row::ENGINE_HOLD, stopped, self.engine.static_friction_nm());
 
         // Motor.
         let motor_speed = r_m * w[shaft::RING];
@@ -447,7 +444,11 @@ impl HybridPlant {
         let t_mesh_carrier = mesh_loss * mesh_dir;
         let t_reducer = -reducer_loss * smooth_sign(w[shaft::RING]);
         let t_gear_loss = -gear_loss * smooth_sign(w[shaft::WHEEL]);
-        let t_drag = [-drag * w[shaft::SUN], -drag * w[shaft::RING], -drag * w[shaft::CARRIER]];
+        let t_drag = [
+            -drag * w[shaft::SUN],
+            -drag * w[shaft::RING],
+            -drag * w[shaft::CARRIER],
+        ];
         let mut tau = ShaftVector::zeros();
         tau[shaft::ENGINE] = t_engine;
         tau[shaft::SUN] = t_mesh_sun + t_drag[0];

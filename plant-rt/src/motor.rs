@@ -133,7 +133,12 @@ pub fn efficiency(p: &MotorParams, torque_nm: f64, speed_rad_s: f64) -> f64 {
 
 /// The envelope: the largest torque magnitude allowed at a speed, DC voltage and winding
 /// temperature (Table 1: 240 Nm, 75 kW at 250-400 V; derating below 250 V and with temperature).
-pub fn torque_limit_nm(p: &MotorParams, speed_rad_s: f64, dc_voltage_v: f64, winding_c: f64) -> f64 {
+pub fn torque_limit_nm(
+    p: &MotorParams,
+    speed_rad_s: f64,
+    dc_voltage_v: f64,
+    winding_c: f64,
+) -> f64 {
     if dc_voltage_v <= p.cutoff_voltage_min_v || dc_voltage_v >= p.cutoff_voltage_max_v {
         return 0.0;
     }
@@ -153,8 +158,8 @@ pub fn torque_limit_nm(p: &MotorParams, speed_rad_s: f64, dc_voltage_v: f64, win
     let thermal = ((winding_c - p.derate_start_temp_c)
         / (p.derate_full_temp_c - p.derate_start_temp_c))
         .clamp(0.0, 1.0);
-    let power_w = (p.peak_power_w - thermal * (p.peak_power_w - p.continuous_power_w))
-        * voltage_factor;
+    let power_w =
+        (p.peak_power_w - thermal * (p.peak_power_w - p.continuous_power_w)) * voltage_factor;
     let torque = p.peak_torque_nm * voltage_factor.max(0.0);
     // Near the speed limit the torque tapers to zero over the last 5 %.
     let taper = ((w_max - w) / (0.05 * w_max)).clamp(0.0, 1.0);
@@ -221,7 +226,12 @@ impl Motor {
     }
 
     /// Torque response: T += (clamp(T_cmd) - T)(1 - exp(-dt/tau)), a first-order lag.
-    pub fn step_torque(&mut self, command_nm: f64, speed_rad_s: f64, dc_voltage_v: f64) -> MotorOutput {
+    pub fn step_torque(
+        &mut self,
+        command_nm: f64,
+        speed_rad_s: f64,
+        dc_voltage_v: f64,
+    ) -> MotorOutput {
         let limit = torque_limit_nm(&self.params, speed_rad_s, dc_voltage_v, self.winding_c);
         let target = command_nm.clamp(-limit, limit);
         self.torque_nm += (target - self.torque_nm) * self.alpha;

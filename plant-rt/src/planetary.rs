@@ -61,5 +61,9 @@ pub fn ring_speed_rad_s(kp: f64, sun_rad_s: f64, carrier_rad_s: f64) -> f64 {
 /// Static torque split for a sun torque: (sun, ring, carrier) = (1, kp, -(1 + kp)) times it, the
 /// fixed ratio 1 : 2.98 : 3.98 (section 4.2 at zero acceleration, losses aside).
 pub fn torque_split_nm(kp: f64, sun_torque_nm: f64) -> (f64, f64, f64) {
-    (sun_torque_nm, kp * sun_torque_nm, -(1.0 + kp) * sun_torque_nm)
+    (
+        sun_torque_nm,
+        kp * sun_torque_nm,
+        -(1.0 + kp) * sun_torque_nm,
+    )
 }

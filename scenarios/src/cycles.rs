@@ -104,8 +104,7 @@ impl DriveCycle {
     /// `ece15`, `eudc`, `eudc_100`.
     pub fn named(name: &str) -> Option<Self> {
         let ece4: [(&[(f64, f64)], f64); 4] = [(ECE15, 195.0); 4];
-        let nedc: Vec<(&[(f64, f64)], f64)> =
-            ece4.iter().copied().chain([(EUDC, 400.0)]).collect();
+        let nedc: Vec<(&[(f64, f64)], f64)> = ece4.iter().copied().chain([(EUDC, 400.0)]).collect();
         Some(match name {
             "nedc" => Self::build(name, &nedc, f64::INFINITY),
             "nedc_100" => Self::build(name, &nedc, 100.0),
@@ -145,9 +144,17 @@ mod tests {
         let nedc = DriveCycle::named("nedc").unwrap();
         assert_eq!(nedc.duration_s(), 1180.0);
         // R83: ECE-15 1.013 km, EUDC 6.955 km, NEDC 11.007 km.
-        assert!((nedc.distance_m() - 11_007.0).abs() < 15.0, "{}", nedc.distance_m());
+        assert!(
+            (nedc.distance_m() - 11_007.0).abs() < 15.0,
+            "{}",
+            nedc.distance_m()
+        );
         let capped = DriveCycle::named("nedc_100").unwrap();
-        assert!((capped.distance_m() - 10_880.0).abs() < 20.0, "{}", capped.distance_m());
+        assert!(
+            (capped.distance_m() - 10_880.0).abs() < 20.0,
+            "{}",
+            capped.distance_m()
+        );
         assert!((capped.speed_m_s(1120.0) - kmh_to_m_s(100.0)).abs() < 1e-12);
     }
 }

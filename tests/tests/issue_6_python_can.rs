@@ -71,6 +71,16 @@ fn python_can_socketcand_client_exchanges_frames_with_the_bench() {
         "python-can client failed ({status:?}):\n{stdout}\n{stderr}"
     );
     assert!(stdout.contains("received from bench"), "{stdout}");
-    assert_eq!(received, Some(back), "the bench did not receive the client's frame");
-    assert!(server.stats().frames_to_clients.load(std::sync::atomic::Ordering::Relaxed) > 0);
+    assert_eq!(
+        received,
+        Some(back),
+        "the bench did not receive the client's frame"
+    );
+    assert!(
+        server
+            .stats()
+            .frames_to_clients
+            .load(std::sync::atomic::Ordering::Relaxed)
+            > 0
+    );
 }

@@ -240,7 +240,11 @@ pub struct StrategyOutputs {
 /// Motor torque bounds that keep the DC current inside the BMS limits:
 /// P_dc = T w + losses, so T <= DCL u / w and T >= -CCL u / w (losses only lower the charge
 /// current, so the bound is conservative on charge).
-pub fn motor_torque_bounds_nm(inputs: &StrategyInputs, motor_speed_rad_s: f64, motor_limit_nm: f64) -> (f64, f64) {
+pub fn motor_torque_bounds_nm(
+    inputs: &StrategyInputs,
+    motor_speed_rad_s: f64,
+    motor_limit_nm: f64,
+) -> (f64, f64) {
     let w = motor_speed_rad_s.abs().max(1.0);
     let u = inputs.dc_voltage_v.max(1.0);
     // 0.9: allowance for the losses on the discharge side.
@@ -251,7 +255,10 @@ pub fn motor_torque_bounds_nm(inputs: &StrategyInputs, motor_speed_rad_s: f64, m
     } else {
         (max_by_ccl, max_by_dcl)
     };
-    (-motor_limit_nm.min(max_regen), motor_limit_nm.min(max_drive))
+    (
+        -motor_limit_nm.min(max_regen),
+        motor_limit_nm.min(max_drive),
+    )
 }
 
 /// One step of the reference strategy: pure, `(state, inputs) -> (state, outputs)`.
@@ -270,15 +277,16 @@ pub fn reference_strategy(
     let climbing = inputs.grade_pct >= params.climb_grade_pct && v < kmh_to_m_s(30.0);
 
     // Gear choice.
-    let wanted_gear = if climbing || (s.gear == gear::CLIMB && inputs.grade_pct > params.climb_grade_pct - 3.0) {
-        gear::CLIMB
-    } else if v >= kmh_to_m_s(params.cruise_gear_speed_kmh)
-        || (s.gear == gear::CRUISE && v > kmh_to_m_s(params.urban_gear_return_kmh))
-    {
-        gear::CRUISE
-    } else {
-        gear::URBAN
-    };
+    let wanted_gear =
+        if climbing || (s.gear == gear::CLIMB && inputs.grade_pct > params.climb_grade_pct - 3.0) {
+            gear::CLIMB
+        } else if v >= kmh_to_m_s(params.cruise_gear_speed_kmh)
+            || (s.gear == gear::CRUISE && v > kmh_to_m_s(params.urban_gear_return_kmh))
+        {
+            gear::CRUISE
+        } else {
+            gear::URBAN
+        };
     if s.gear == 0 {
         s.gear = inputs.gear.max(gear::URBAN);
     }
@@ -304,18 +312,38 @@ pub fn reference_strategy(
         {
             Mode::Decouple
         }
-        Mode::Hybrid if s.gear == gear::CRUISE && v >= kmh_to_m_s(params.engine_only_speed_kmh) => Mode::RingSync,
+        Mode::Hybrid if s.gear == gear::CRUISE && v >= kmh_to_m_s(params.engine_only_speed_kmh) => {
+            Mode::RingSync
+        }
         Mode::Hybrid if climbing => Mode::RingSync,
         Mode::RingSync if inputs.ring_brake_locked => Mode::EngineOnly,
-        Mode::EngineOnly if s.gear == gear::CLIMB && !climbing && inputs.grade_pct < params.climb_grade_pct - 3.0 => {
+        Mode::EngineOnly
+            if s.gear == gear::CLIMB
+                && !climbing
+                && inputs.grade_pct < params.climb_grade_pct - 3.0 =>
+        {
             Mode::Hybrid
         }
-        Mode::EngineOnly if s.gear != gear::CLIMB && v < kmh_to_m_s(params.engine_only_return_kmh) => Mode::Hybrid,
-        Mode::Decouple if inputs.sun_brake_locked && !inputs.clutch_locked && s.mode_time_s > 0.1 => {
-            if climbing { Mode::ClimbLaunch } else { Mode::Electric }
+        Mode::EngineOnly
+            if s.gear != gear::CLIMB && v < kmh_to_m_s(params.engine_only_return_kmh) =>
+        {
+            Mode::Hybrid
         }
-        Mode::ClimbLaunch if inputs.clutch_locked && inputs.ring_brake_locked && inputs.in_gear => Mode::EngineOnly,
-        Mode::ClimbLaunch if !climbing && inputs.grade_pct < params.climb_grade_pct - 3.0 => Mode::Decouple,
+        Mode::Decouple
+            if inputs.sun_brake_locked && !inputs.clutch_locked && s.mode_time_s > 0.1 =>
+        {
+            if climbing {
+                Mode::ClimbLaunch
+            } else {
+                Mode::Electric
+            }
+        }
+        Mode::ClimbLaunch if inputs.clutch_locked && inputs.ring_brake_locked && inputs.in_gear => {
+            Mode::EngineOnly
+        }
+        Mode::ClimbLaunch if !climbing && inputs.grade_pct < params.climb_grade_pct - 3.0 => {
+            Mode::Decouple
+        }
         m => m,
     };
     if s.mode != old_mode {
@@ -377,7 +405,9 @@ pub fn reference_strategy(
         } else {
             0.0
         };
-        (-(wheel_torque - motor_wheel)).max(0.0).min(-wheel_torque.min(0.0))
+        (-(wheel_torque - motor_wheel))
+            .max(0.0)
+            .min(-wheel_torque.min(0.0))
     };
 
     match s.mode {
@@ -395,8 +425,7 @@ pub fn reference_strategy(
         Mode::Couple | Mode::Hybrid | Mode::RingSync => {
             cmd.sun_brake_engage = false;
             cmd.clutch_engage = true;
-            cmd.ring_brake_engage = s.mode == Mode::RingSync
-                && inputs.ring_speed_rad_s.abs() < 3.0;
+            cmd.ring_brake_engage = s.mode == Mode::RingSync && inputs.ring_speed_rad_s.abs() < 3.0;
             // Engine torque from the demand: the carrier takes (1 + kp) times the sun torque.
             let engine_torque = (carrier_torque / (1.0 + kp)).clamp(0.0, 0.97 * engine_max(w_e));
             // Engine speed target: battery power P_b = T_e (w_ring_held - w_e); choose w_e so that
@@ -413,10 +442,14 @@ pub fn reference_strategy(
             let lo_motor = w_ring_held - kp * w_ring_max;
             let hi_motor = w_ring_held + kp * w_ring_max;
             let mut lo = rpm_to_rad_s(params.engine_speed_min_rpm).max(lo_motor);
-            while engine_max(lo) < 1.05 * engine_torque && lo < rpm_to_rad_s(params.climb_launch_speed_rpm) {
+            while engine_max(lo) < 1.05 * engine_torque
+                && lo < rpm_to_rad_s(params.climb_launch_speed_rpm)
+            {
                 lo += rpm_to_rad_s(50.0);
             }
-            let hi = rpm_to_rad_s(params.engine_speed_max_rpm).min(hi_motor).max(lo);
+            let hi = rpm_to_rad_s(params.engine_speed_max_rpm)
+                .min(hi_motor)
+                .max(lo);
             if s.mode != Mode::RingSync {
                 target = target.clamp(lo, hi);
             }
@@ -427,10 +460,15 @@ pub fn reference_strategy(
             let error = target - w_e;
             let locked = inputs.clutch_locked;
             if locked {
-                s.speed_integral_nm = (s.speed_integral_nm + params.speed_ki_nm * error * dt_s).clamp(-150.0, 150.0);
+                s.speed_integral_nm =
+                    (s.speed_integral_nm + params.speed_ki_nm * error * dt_s).clamp(-150.0, 150.0);
             }
             let u = params.speed_kp_nm_s * error + s.speed_integral_nm;
-            let sun_torque = if locked { inputs.engine_torque_nm - u } else { engine_torque };
+            let sun_torque = if locked {
+                inputs.engine_torque_nm - u
+            } else {
+                engine_torque
+            };
             cmd.motor_torque_nm = if locked {
                 (kp * sun_torque / r_m).clamp(t_min, t_max)
             } else {
@@ -439,7 +477,11 @@ pub fn reference_strategy(
             };
             cmd.engine = EngineCommand {
                 run: true,
-                torque_nm: if locked { engine_torque } else { engine_torque.max(20.0) },
+                torque_nm: if locked {
+                    engine_torque
+                } else {
+                    engine_torque.max(20.0)
+                },
             };
             cmd.friction_brake_nm = (-wheel_torque).max(0.0);
         }
@@ -461,8 +503,8 @@ pub fn reference_strategy(
             cmd.ring_brake_engage = true;
             cmd.motor_torque_nm = 0.0;
             cmd.motor_enable = false;
-            let running = inputs.engine_running
-                && w_e >= 0.95 * rpm_to_rad_s(cal.engine.idle_speed_rpm);
+            let running =
+                inputs.engine_running && w_e >= 0.95 * rpm_to_rad_s(cal.engine.idle_speed_rpm);
             cmd.clutch_engage = running && inputs.in_gear && inputs.ring_brake_locked && !shifting;
             speed_target = rpm_to_rad_s(params.climb_launch_speed_rpm);
             let error = speed_target - w_e;
@@ -472,13 +514,20 @@ pub fn reference_strategy(
                 torque_nm: (2.0 * error + s.speed_integral_nm).clamp(0.0, engine_max(w_e)),
             };
             // Hill hold: the friction brake holds the grade until the clutch takes it.
-            let grade_nm = cal.mass_kg * cal.gravity_m_s2 * (inputs.grade_pct / 100.0).atan().sin() * cal.wheel_radius_m;
+            let grade_nm = cal.mass_kg
+                * cal.gravity_m_s2
+                * (inputs.grade_pct / 100.0).atan().sin()
+                * cal.wheel_radius_m;
             let drive_nm = if cmd.clutch_engage {
                 inputs.engine_torque_nm.max(0.0) * (1.0 + kp) * ratio * eta
             } else {
                 0.0
             };
-            let hold = if v < 0.5 { (grade_nm - drive_nm).max(0.0) * 1.2 } else { 0.0 };
+            let hold = if v < 0.5 {
+                (grade_nm - drive_nm).max(0.0) * 1.2
+            } else {
+                0.0
+            };
             cmd.friction_brake_nm = hold.max((-wheel_torque).max(0.0));
         }
     }

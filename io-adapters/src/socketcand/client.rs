@@ -173,13 +173,34 @@ impl SocketcandClient {
             expected: "a writable connection",
             got: format!("I/O error {e}"),
         };
-        expect(&mut stream, &mut parser, &mut pending, deadline, "< hi >", ServerMessage::Hi)?;
+        expect(
+            &mut stream,
+            &mut parser,
+            &mut pending,
+            deadline,
+            "< hi >",
+            ServerMessage::Hi,
+        )?;
         let mut out = Vec::new();
         protocol::encode_open(&mut out, bus);
         stream.write_all(&out).map_err(io)?;
-        expect(&mut stream, &mut parser, &mut pending, deadline, "< ok > to open", ServerMessage::Ok)?;
+        expect(
+            &mut stream,
+            &mut parser,
+            &mut pending,
+            deadline,
+            "< ok > to open",
+            ServerMessage::Ok,
+        )?;
         stream.write_all(b"< rawmode >").map_err(io)?;
-        expect(&mut stream, &mut parser, &mut pending, deadline, "< ok > to rawmode", ServerMessage::Ok)?;
+        expect(
+            &mut stream,
+            &mut parser,
+            &mut pending,
+            deadline,
+            "< ok > to rawmode",
+            ServerMessage::Ok,
+        )?;
         tracing::info!(addr = %addr_s, bus, "socketcand client in raw mode");
 
         let (tick_tx, mut io_rx) = spsc_ring::<CanFrame>(config.ring_capacity);
@@ -199,7 +220,11 @@ impl SocketcandClient {
         let mut rd = stream.try_clone().map_err(spawn_err)?;
         let mut wr = stream.try_clone().map_err(spawn_err)?;
         let _ = rd.set_read_timeout(Some(Duration::from_millis(100)));
-        let (stop_r, stop_w, dropped) = (Arc::clone(&stop), Arc::clone(&stop), Arc::clone(&rx_dropped));
+        let (stop_r, stop_w, dropped) = (
+            Arc::clone(&stop),
+            Arc::clone(&stop),
+            Arc::clone(&rx_dropped),
+        );
         let reader = std::thread::Builder::new()
             .name("socketcand-client-rx".into())
             .spawn(move || {
@@ -208,7 +233,16 @@ impl SocketcandClient {
                     let n = match rd.read(&mut buf) {
                         Ok(0) => break,
                         Ok(n) => n,
-                        Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted) => continue,
+                        Err(e)
+                            if matches!(
+                                e.kind(),
+                                ErrorKind::WouldBlock
+                                    | ErrorKind::TimedOut
+                                    | ErrorKind::Interrupted
+                            ) =>
+                        {
+                            continue
+                        }
                         Err(e) => {
                             tracing::warn!("socketcand client read: {e}");
                             break;
@@ -216,7 +250,10 @@ impl SocketcandClient {
                     };
                     parser.feed(&buf[..n], |el| match el.map(parse_server_message) {
                         Ok(Ok(ServerMessage::Frame { frame, .. })) => {
-                            let tf = TimestampedFrame { t_ns: monotonic_ns(), frame };
+                            let tf = TimestampedFrame {
+                                t_ns: monotonic_ns(),
+                                frame,
+                            };
                             if io_tx.push(tf).is_err() {
                                 dropped.fetch_add(1, Ordering::Relaxed);
                             }
@@ -225,7 +262,9 @@ impl SocketcandClient {
                             tracing::warn!("socketcand server: error {text}")
                         }
                         Ok(Ok(_)) => {}
-                        Ok(Err(e)) | Err(e) => tracing::warn!("socketcand server sent a bad element: {e}"),
+                        Ok(Err(e)) | Err(e) => {
+                            tracing::warn!("socketcand server sent a bad element: {e}")
+                        }
                     });
                 }
                 // Dropping `io_tx` tells the tick the connection is gone.

@@ -260,11 +260,12 @@ pub fn parse_client_command(text: &str) -> Result<ClientCommand<'_>, ProtocolErr
                     .next()
                     .ok_or(ProtocolError::BadArguments("fewer data bytes than DLC"))?;
                 if b.len() > 2 {
-                    return Err(ProtocolError::BadArguments("data byte is not 1-2 hex digits"));
+                    return Err(ProtocolError::BadArguments(
+                        "data byte is not 1-2 hex digits",
+                    ));
                 }
-                frame.data[i] = parse_hex(b)
-                    .ok_or(ProtocolError::BadArguments("data byte is not hex"))?
-                    as u8;
+                frame.data[i] =
+                    parse_hex(b).ok_or(ProtocolError::BadArguments("data byte is not hex"))? as u8;
             }
             if words.next().is_some() {
                 return Err(ProtocolError::BadArguments("more data bytes than DLC"));
@@ -288,7 +289,7 @@ fn parse_time_ns(s: &str) -> Option<u64> {
 }
 
 fn parse_contiguous_hex(s: &str, out: &mut [u8; 8]) -> Option<u8> {
-    if s.len() % 2 != 0 || s.len() > 16 {
+    if !s.len().is_multiple_of(2) || s.len() > 16 {
         return None;
     }
     for (i, pair) in s.as_bytes().chunks(2).enumerate() {
@@ -386,7 +387,11 @@ fn push_id(out: &mut Vec<u8>, frame: &CanFrame) {
 /// Appends `< frame ID SEC.USEC DATA >` (or `< error ... >` for an error frame) to `out`.
 /// `t_ns` is the time stamp in ns since the Unix epoch.
 pub fn encode_frame(out: &mut Vec<u8>, frame: &CanFrame, t_ns: u64) {
-    out.extend_from_slice(if frame.error { b"< error " } else { b"< frame " });
+    out.extend_from_slice(if frame.error {
+        b"< error "
+    } else {
+        b"< frame "
+    });
     push_id(out, frame);
     let t_us = t_ns / 1_000;
     // Writing into a Vec cannot fail.

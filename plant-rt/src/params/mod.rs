@@ -39,10 +39,22 @@ impl ShiftElementParams {
     pub fn read(r: &mut ParamReader) -> Result<Self, ParamError> {
         Ok(ShiftElementParams {
             clutch_capacity_nm: r.f64("shift_elements", "clutch_capacity_nm", 10.0..=5000.0)?,
-            sun_brake_capacity_nm: r.f64("shift_elements", "sun_brake_capacity_nm", 10.0..=5000.0)?,
-            ring_brake_capacity_nm: r.f64("shift_elements", "ring_brake_capacity_nm", 10.0..=10_000.0)?,
+            sun_brake_capacity_nm: r.f64(
+                "shift_elements",
+                "sun_brake_capacity_nm",
+                10.0..=5000.0,
+            )?,
+            ring_brake_capacity_nm: r.f64(
+                "shift_elements",
+                "ring_brake_capacity_nm",
+                10.0..=10_000.0,
+            )?,
             engage_time_s: r.f64("shift_elements", "engage_time_s", 0.001..=5.0)?,
-            friction_brake_max_nm: r.f64("shift_elements", "friction_brake_max_nm", 100.0..=100_000.0)?,
+            friction_brake_max_nm: r.f64(
+                "shift_elements",
+                "friction_brake_max_nm",
+                100.0..=100_000.0,
+            )?,
         })
     }
 
@@ -53,7 +65,11 @@ impl ShiftElementParams {
             sun_brake_capacity_nm: 0.0,
             ring_brake_capacity_nm: 0.0,
             engage_time_s: r.f64("shift_elements", "engage_time_s", 0.001..=5.0)?,
-            friction_brake_max_nm: r.f64("shift_elements", "friction_brake_max_nm", 100.0..=100_000.0)?,
+            friction_brake_max_nm: r.f64(
+                "shift_elements",
+                "friction_brake_max_nm",
+                100.0..=100_000.0,
+            )?,
         })
     }
 }

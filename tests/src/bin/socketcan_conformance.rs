@@ -61,7 +61,9 @@ fn candump_sees_our_frame() -> Result<(), String> {
     let line = text.lines().next().ok_or("candump printed nothing")?;
     let entry = parse_line(line).map_err(|e| format!("our parser refuses '{line}': {e}"))?;
     if entry.interface != "vcan0" || entry.classic().ok() != Some(f) {
-        return Err(format!("candump saw '{line}', expected vcan0 1BADC0DE#0102"));
+        return Err(format!(
+            "candump saw '{line}', expected vcan0 1BADC0DE#0102"
+        ));
     }
     if !line.ends_with("vcan0 1BADC0DE#0102") {
         return Err(format!("candump line '{line}' is not as expected"));
@@ -100,9 +102,21 @@ fn main() {
         };
         check(&format!("conformance {}", case.name), r, &mut failed);
     }
-    check("cansend frame received by our port", cansend_is_received(), &mut failed);
-    check("our frame seen by candump -L", candump_sees_our_frame(), &mut failed);
-    check("missing and down interfaces", interface_errors(), &mut failed);
+    check(
+        "cansend frame received by our port",
+        cansend_is_received(),
+        &mut failed,
+    );
+    check(
+        "our frame seen by candump -L",
+        candump_sees_our_frame(),
+        &mut failed,
+    );
+    check(
+        "missing and down interfaces",
+        interface_errors(),
+        &mut failed,
+    );
     println!("socketcan_conformance: {failed} failed");
     std::process::exit(if failed == 0 { 0 } else { 1 });
 }
