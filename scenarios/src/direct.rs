@@ -126,7 +126,7 @@ impl HybridDirectLoop {
 
     /// One 1 ms tick: every 10 ms the driver and the strategy decide; the plant steps.
     pub fn step(&mut self, input: DriverInput, env: &Environment) {
-        if self.tick % CONTROL_PERIOD_TICKS == 0 {
+        if self.tick.is_multiple_of(CONTROL_PERIOD_TICKS) {
             let dt = TICK_S * CONTROL_PERIOD_TICKS as f64;
             let v = self.plant.sensors().vehicle_speed_m_s;
             self.pedals = match input {
@@ -203,7 +203,7 @@ impl ConventionalDirectLoop {
 
     /// One 1 ms tick.
     pub fn step(&mut self, input: DriverInput, env: &Environment) {
-        if self.tick % CONTROL_PERIOD_TICKS == 0 {
+        if self.tick.is_multiple_of(CONTROL_PERIOD_TICKS) {
             let dt = TICK_S * CONTROL_PERIOD_TICKS as f64;
             let s = *self.plant.sensors();
             self.pedals = match input {
