@@ -154,6 +154,12 @@ impl RxGuard {
         })
     }
 
+    /// True when `frame` is this guard's message and passes [`RxGuard::check`]; frames of other
+    /// messages are ignored without counting.
+    pub fn accepts(&mut self, frame: &CanFrame) -> bool {
+        self.handle.matches(frame) && self.check(frame) == RxVerdict::Accepted
+    }
+
     /// Checks one frame of the guarded message (the caller has matched its identifier).
     pub fn check(&mut self, frame: &CanFrame) -> RxVerdict {
         let (counter, checksum_ok) = self.protection.check(frame.id, &frame.data);

@@ -2,11 +2,8 @@
 //! port through `step_on_transport` (counting allocator; this binary holds only this test so no
 //! other thread allocates meanwhile).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::cell::RefCell;
 use std::rc::Rc;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use io_adapters::bms::{Bms, BmsParams};
 use io_adapters::bus::{BusConfig, VirtualBus, VirtualPort};
@@ -16,38 +13,7 @@ use io_adapters::ecu::{Ecu, EcuParams};
 use io_adapters::mcu::{Mcu, McuParams};
 use io_adapters::{CanFrame, Transport};
 
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    // Only this thread's allocations count: the test harness's main thread may still allocate
-    // (its own bookkeeping) while the test runs, which made the count flaky under load.
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn count_here() {
-    if COUNTING.try_with(Cell::get).unwrap_or(false) {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count_here();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count_here();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+mod common;
 
 #[test]
 fn device_steps_allocate_nothing() {
@@ -78,53 +44,51 @@ fn device_steps_allocate_nothing() {
     let mut mcu_port = VirtualPort::attach(&bus, "MCU").unwrap();
     let mut sent = 0u64;
 
-    COUNTING.with(|c| c.set(true));
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
-    for k in 0..3000u64 {
-        let now = k * STEP_PERIOD_NS;
-        let counter = (k % 16) as u8;
-        // Commands stop for a while in the middle: watchdog paths run too.
-        let commands = !(1000..1100).contains(&k);
-        let mut d = [0u8; 8];
-        encode(&mut d, torque, (k % 480) as f64 - 240.0);
-        encode(&mut d, enable, if k % 500 < 5 { 0.0 } else { 1.0 });
-        encode(&mut d, direction, 1.0);
-        encode(&mut d, dis, 200.0);
-        mp.seal(motor_cmd.id(), &mut d, counter);
-        if commands {
-            hcu_port.send(&motor_cmd.handle.frame(&d)).unwrap();
+    let ((), allocations) = common::allocations_during(|| {
+        for k in 0..3000u64 {
+            let now = k * STEP_PERIOD_NS;
+            let counter = (k % 16) as u8;
+            // Commands stop for a while in the middle: watchdog paths run too.
+            let commands = !(1000..1100).contains(&k);
+            let mut d = [0u8; 8];
+            encode(&mut d, torque, (k % 480) as f64 - 240.0);
+            encode(&mut d, enable, if k % 500 < 5 { 0.0 } else { 1.0 });
+            encode(&mut d, direction, 1.0);
+            encode(&mut d, dis, 200.0);
+            mp.seal(motor_cmd.id(), &mut d, counter);
+            if commands {
+                hcu_port.send(&motor_cmd.handle.frame(&d)).unwrap();
+            }
+            bus.borrow_mut().advance(now + 1_000_000);
+            mcu.set_measurements((k % 800) as f64, 320.0, 50.0, 90.0, 70.0);
+            let _ = step_on_transport(&mut mcu, now, &mut mcu_port).unwrap();
+            while hcu_port.try_recv().unwrap().is_some() {}
+
+            let mut d = [0u8; 8];
+            encode(&mut d, eng_torque, (k % 250) as f64);
+            ep.seal(engine_cmd.id(), &mut d, counter);
+            let mut corrupt = engine_cmd.handle.frame(&d);
+            corrupt.data[7] ^= 0xFF;
+            let rx = [engine_cmd.handle.frame(&d), corrupt];
+            ecu.step(
+                now,
+                if commands { &rx } else { &[] },
+                &mut |_f: CanFrame| sent += 1,
+            );
+
+            let mut d = [0u8; 8];
+            encode(&mut d, sv, 330.0 - (k % 100) as f64);
+            encode(&mut d, si, (k % 300) as f64 - 150.0);
+            encode(&mut d, st, 25.0);
+            let rx = [sense.handle.frame(&d)];
+            bms.step(
+                now,
+                if commands { &rx } else { &[] },
+                &mut |_f: CanFrame| sent += 1,
+            );
         }
-        bus.borrow_mut().advance(now + 1_000_000);
-        mcu.set_measurements((k % 800) as f64, 320.0, 50.0, 90.0, 70.0);
-        let _ = step_on_transport(&mut mcu, now, &mut mcu_port).unwrap();
-        while hcu_port.try_recv().unwrap().is_some() {}
-
-        let mut d = [0u8; 8];
-        encode(&mut d, eng_torque, (k % 250) as f64);
-        ep.seal(engine_cmd.id(), &mut d, counter);
-        let mut corrupt = engine_cmd.handle.frame(&d);
-        corrupt.data[7] ^= 0xFF;
-        let rx = [engine_cmd.handle.frame(&d), corrupt];
-        ecu.step(
-            now,
-            if commands { &rx } else { &[] },
-            &mut |_f: CanFrame| sent += 1,
-        );
-
-        let mut d = [0u8; 8];
-        encode(&mut d, sv, 330.0 - (k % 100) as f64);
-        encode(&mut d, si, (k % 300) as f64 - 150.0);
-        encode(&mut d, st, 25.0);
-        let rx = [sense.handle.frame(&d)];
-        bms.step(
-            now,
-            if commands { &rx } else { &[] },
-            &mut |_f: CanFrame| sent += 1,
-        );
-    }
-    let after = ALLOCATIONS.load(Ordering::SeqCst);
-    COUNTING.with(|c| c.set(false));
+    });
     assert!(sent > 3000);
     assert!(mcu.command_guard().accepted() > 2000);
-    assert_eq!(after - before, 0, "allocations in the device steps");
+    assert_eq!(allocations, 0, "allocations in the device steps");
 }

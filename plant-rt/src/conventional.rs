@@ -6,7 +6,7 @@ use nalgebra::SVector;
 
 use crate::driveline::{Driveline, RowKind, RowState, ShaftVector, ROWS};
 use crate::driver::{PedalMap, Pedals};
-use crate::energy::EnergyLedger;
+use crate::energy::{ChassisStep, EnergyLedger};
 use crate::engine::{Engine, EngineCommand, EngineState};
 use crate::gearbox::{Gearbox, ShiftPhase};
 use crate::hybrid::Environment;
@@ -219,36 +219,31 @@ impl ConventionalPlant {
         let work = self.driveline.step(&tau, dt);
         let mid = work.mid_rad_s;
 
+        let drive_nm = -ratio * self.driveline.row_force(GEAR) + t_gear_loss;
+        let kinetic_gain_j = self.driveline.kinetic_energy_j() - ke_before;
         let l = &mut self.ledger;
-        let fuel_j = engine_out.fuel_rate_kg_s * dt * p.engine.fuel_lhv_j_kg;
-        let engine_shaft_j = engine_out.torque_nm * mid[ENGINE] * dt;
-        l.fuel_kg += engine_out.fuel_rate_kg_s * dt;
-        l.fuel_j += fuel_j;
-        l.engine_loss_j += fuel_j - engine_shaft_j;
-        // The starter's energy is not from a traction battery: booked as supplied via the engine.
-        l.engine_loss_j += engine_out.starter_power_w * dt;
-        l.battery_chemical_j += engine_out.starter_power_w * dt;
+        // The starter's energy is not from a traction battery: booked as supplied (from the 12 V
+        // battery) and spent in the engine.
+        let starter_j = engine_out.starter_power_w * dt;
+        l.book_engine(
+            engine_out.fuel_rate_kg_s * dt,
+            p.engine.fuel_lhv_j_kg,
+            starter_j,
+            engine_out.torque_nm * mid[ENGINE] * dt,
+        );
+        l.battery_chemical_j += starter_j;
         l.auxiliary_j -= t_aux * mid[ENGINE] * dt;
         l.driveline_loss_j -= t_gear_loss * mid[WHEEL] * dt;
-        l.aero_j += aero_nm * mid[WHEEL] * dt;
-        l.grade_j += grade_nm * mid[WHEEL] * dt;
-        let hold_j = -work.friction_j[WHEEL_HOLD];
-        let hold_cap = rolling_nm + brake_nm;
-        if hold_cap > 0.0 {
-            l.rolling_j += hold_j * rolling_nm / hold_cap;
-            l.friction_brake_j += hold_j * brake_nm / hold_cap;
-        }
-        l.shift_element_loss_j -=
-            work.friction_j[CLUTCH] + work.friction_j[GEAR] + work.friction_j[ENGINE_HOLD];
-        l.lockup_loss_j += work.lockup_loss_j;
-        l.kinetic_j += self.driveline.kinetic_energy_j() - ke_before;
-        let drive_nm = -ratio * self.driveline.row_force(GEAR) + t_gear_loss;
-        let wheel_drive_j = drive_nm * mid[WHEEL] * dt;
-        if wheel_drive_j > 0.0 {
-            l.wheel_positive_j += wheel_drive_j;
-        } else {
-            l.wheel_negative_j -= wheel_drive_j;
-        }
+        l.book_chassis(ChassisStep {
+            work: &work,
+            wheel_hold_row: WHEEL_HOLD,
+            rolling_nm,
+            brake_nm,
+            aero_j: aero_nm * mid[WHEEL] * dt,
+            grade_j: grade_nm * mid[WHEEL] * dt,
+            kinetic_gain_j,
+            wheel_drive_j: drive_nm * mid[WHEEL] * dt,
+        });
 
         if self.gearbox.phase() == ShiftPhase::Synchronizing
             && self.driveline.row_state(GEAR) == RowState::Locked

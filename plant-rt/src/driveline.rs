@@ -84,8 +84,6 @@ struct Topology {
 /// Work done in one step, for the energy bookkeeping (joules, positive into the shafts).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StepWork {
-    /// External torque times mid-step speed, per shaft.
-    pub external_j: [f64; SHAFTS],
     /// Friction-row force times mid-step slip, per row (never positive over a slip phase).
     pub friction_j: [f64; ROWS],
     /// Kinetic energy removed by lock-up projections (non-negative).
@@ -137,11 +135,6 @@ impl Driveline {
     pub fn set_speeds(&mut self, speeds: ShaftVector) {
         let topo = self.topology();
         self.speeds = topo.projection * speeds;
-    }
-
-    /// Shaft inertias.
-    pub fn inertia(&self) -> &[f64; SHAFTS] {
-        &self.inertia
     }
 
     /// Kinetic energy of all shafts, 0.5 sum J w^2.
@@ -339,7 +332,6 @@ impl Driveline {
         let mut new = old + accel * dt_s;
         let mid = (old + new) * 0.5;
         for i in 0..SHAFTS {
-            work.external_j[i] = torque_nm[i] * mid[i] * dt_s;
             work.mid_rad_s[i] = mid[i];
         }
         for (j, row) in self.rows.iter_mut().enumerate() {

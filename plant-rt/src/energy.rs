@@ -2,6 +2,8 @@
 //! times the mid-step speed of its shaft, which makes the balance close to round-off with the
 //! driveline's integration scheme (docs/model.md, "Energy bookkeeping").
 
+use crate::driveline::{StepWork, ROWS};
+
 /// Energy totals of a run, joules unless named otherwise.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct EnergyLedger {
@@ -43,7 +45,63 @@ pub struct EnergyLedger {
     pub wheel_negative_j: f64,
 }
 
+/// What the road and the driveline did in one step, for [`EnergyLedger::book_chassis`].
+#[derive(Clone, Copy, Debug)]
+pub struct ChassisStep<'a> {
+    /// The driveline solver's work report.
+    pub work: &'a StepWork,
+    /// The row that carries rolling resistance and the friction brake.
+    pub wheel_hold_row: usize,
+    /// Rolling-resistance share of that row's capacity, Nm at the wheel.
+    pub rolling_nm: f64,
+    /// Friction-brake share of that row's capacity, Nm at the wheel.
+    pub brake_nm: f64,
+    /// Aerodynamic drag work this step.
+    pub aero_j: f64,
+    /// Grade work this step.
+    pub grade_j: f64,
+    /// Kinetic energy gained this step.
+    pub kinetic_gain_j: f64,
+    /// Driveline work at the wheels this step (positive = traction).
+    pub wheel_drive_j: f64,
+}
+
 impl EnergyLedger {
+    /// Books the engine: fuel burnt, and the fuel and starter energy not delivered at the
+    /// crankshaft (`shaft_j` is the brake torque times the mid-step speed).
+    pub fn book_engine(&mut self, fuel_kg: f64, fuel_lhv_j_kg: f64, starter_j: f64, shaft_j: f64) {
+        let fuel_j = fuel_kg * fuel_lhv_j_kg;
+        self.fuel_kg += fuel_kg;
+        self.fuel_j += fuel_j;
+        self.engine_loss_j += fuel_j + starter_j - shaft_j;
+    }
+
+    /// Books the road loads and the driveline's friction rows: the wheel hold's slip work split
+    /// between rolling resistance and friction brake by their shares of its capacity; every other
+    /// friction row's slip work as shift-element loss; lock-up loss and kinetic energy.
+    pub fn book_chassis(&mut self, c: ChassisStep<'_>) {
+        self.aero_j += c.aero_j;
+        self.grade_j += c.grade_j;
+        let hold_j = -c.work.friction_j[c.wheel_hold_row];
+        let hold_cap = c.rolling_nm + c.brake_nm;
+        if hold_cap > 0.0 {
+            self.rolling_j += hold_j * c.rolling_nm / hold_cap;
+            self.friction_brake_j += hold_j * c.brake_nm / hold_cap;
+        }
+        let others: f64 = (0..ROWS)
+            .filter(|&r| r != c.wheel_hold_row)
+            .map(|r| c.work.friction_j[r])
+            .sum();
+        self.shift_element_loss_j -= others;
+        self.lockup_loss_j += c.work.lockup_loss_j;
+        self.kinetic_j += c.kinetic_gain_j;
+        if c.wheel_drive_j > 0.0 {
+            self.wheel_positive_j += c.wheel_drive_j;
+        } else {
+            self.wheel_negative_j -= c.wheel_drive_j;
+        }
+    }
+
     /// Energy supplied: fuel plus battery chemical energy (plus any shortfall, booked so that the
     /// balance stays exact when the battery could not deliver).
     pub fn supplied_j(&self) -> f64 {

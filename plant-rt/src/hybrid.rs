@@ -8,13 +8,12 @@ use nalgebra::SVector;
 
 use crate::battery::Battery;
 use crate::driveline::{Driveline, RowKind, RowState, ShaftVector, ROWS};
-use crate::energy::EnergyLedger;
+use crate::energy::{ChassisStep, EnergyLedger};
 use crate::engine::{Engine, EngineCommand, EngineState};
 use crate::gearbox::{Gearbox, ShiftPhase};
 use crate::motor::{self, Motor};
 use crate::params::HybridParams;
 use crate::road_load;
-use crate::units::rad_s_to_rpm;
 
 /// Shaft indices of the hybrid driveline.
 pub mod shaft {
@@ -328,6 +327,13 @@ impl HybridPlant {
         &mut self.motor
     }
 
+    /// The generalised force a driveline row applied in the last step ([`row`] indices): the
+    /// sun torque for the planetary row, the holding torque of a locked clutch or brake, the
+    /// carrier torque for the gear row.
+    pub fn row_force_nm(&self, row: usize) -> f64 {
+        self.driveline.row_force(row)
+    }
+
     /// Kinetic energy of every rotating part and the vehicle.
     pub fn kinetic_energy_j(&self) -> f64 {
         self.driveline.kinetic_energy_j()
@@ -349,12 +355,6 @@ impl HybridPlant {
             return 1.0;
         }
         self.driveline.kinetic_energy_j() / translational
-    }
-
-    /// Shaft speeds (engine, sun, ring, carrier, wheel).
-    pub fn shaft_speeds_rad_s(&self) -> [f64; 5] {
-        let s = self.driveline.speeds();
-        [s[0], s[1], s[2], s[3], s[4]]
     }
 
     /// Advances the plant by one step.
@@ -490,12 +490,15 @@ impl HybridPlant {
         );
 
         // Energy bookkeeping (every term is a torque times its mid-step speed).
+        let drive_nm = -ratio * self.driveline.row_force(row::GEAR) + t_gear_loss;
+        let kinetic_gain_j = self.driveline.kinetic_energy_j() - ke_before;
         let l = &mut self.ledger;
-        let fuel_j = engine_out.fuel_rate_kg_s * dt * p.engine.fuel_lhv_j_kg;
-        let engine_shaft_j = t_engine * mid[shaft::ENGINE] * dt;
-        l.fuel_kg += engine_out.fuel_rate_kg_s * dt;
-        l.fuel_j += fuel_j;
-        l.engine_loss_j += fuel_j + engine_out.starter_power_w * dt - engine_shaft_j;
+        l.book_engine(
+            engine_out.fuel_rate_kg_s * dt,
+            p.engine.fuel_lhv_j_kg,
+            engine_out.starter_power_w * dt,
+            t_engine * mid[shaft::ENGINE] * dt,
+        );
         l.battery_chemical_j += emf * solution.current_a * dt;
         l.battery_shortfall_j += (dc_w - solution.power_w) * dt;
         l.battery_loss_j += battery_heat_w * dt;
@@ -509,28 +512,16 @@ impl HybridPlant {
             + t_drag[1] * mid[shaft::RING]
             + t_drag[2] * mid[shaft::CARRIER])
             * dt;
-        l.aero_j += aero_nm * mid[shaft::WHEEL] * dt;
-        l.grade_j += grade_nm * mid[shaft::WHEEL] * dt;
-        let hold_j = -work.friction_j[row::WHEEL_HOLD];
-        let hold_cap = rolling_nm + brake_nm;
-        if hold_cap > 0.0 {
-            l.rolling_j += hold_j * rolling_nm / hold_cap;
-            l.friction_brake_j += hold_j * brake_nm / hold_cap;
-        }
-        l.shift_element_loss_j -= work.friction_j[row::CLUTCH]
-            + work.friction_j[row::SUN_BRAKE]
-            + work.friction_j[row::RING_BRAKE]
-            + work.friction_j[row::GEAR]
-            + work.friction_j[row::ENGINE_HOLD];
-        l.lockup_loss_j += work.lockup_loss_j;
-        l.kinetic_j += self.driveline.kinetic_energy_j() - ke_before;
-        let drive_nm = -ratio * self.driveline.row_force(row::GEAR) + t_gear_loss;
-        let wheel_drive_j = drive_nm * mid[shaft::WHEEL] * dt;
-        if wheel_drive_j > 0.0 {
-            l.wheel_positive_j += wheel_drive_j;
-        } else {
-            l.wheel_negative_j -= wheel_drive_j;
-        }
+        l.book_chassis(ChassisStep {
+            work: &work,
+            wheel_hold_row: row::WHEEL_HOLD,
+            rolling_nm,
+            brake_nm,
+            aero_j: aero_nm * mid[shaft::WHEEL] * dt,
+            grade_j: grade_nm * mid[shaft::WHEEL] * dt,
+            kinetic_gain_j,
+            wheel_drive_j: drive_nm * mid[shaft::WHEEL] * dt,
+        });
 
         if self.gearbox.phase() == ShiftPhase::Synchronizing
             && self.driveline.row_state(row::GEAR) == RowState::Locked
@@ -598,10 +589,5 @@ impl HybridPlant {
             ),
             ..HybridSensors::default()
         }
-    }
-
-    /// Engine speed in rpm (convenience for logs and tests).
-    pub fn engine_speed_rpm(&self) -> f64 {
-        rad_s_to_rpm(self.sensors.engine_speed_rad_s)
     }
 }

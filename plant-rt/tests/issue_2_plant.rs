@@ -11,37 +11,49 @@ use proptest::prelude::*;
 const DT: f64 = 1e-3;
 
 #[test]
-fn torque_ratios_are_1_to_kp_to_1_plus_kp_with_ring_held() {
-    // Pure engine: ring braked, clutch locked, vehicle held by the brake. At rest the planetary
-    // carries the engine torque to the carrier as 1 : 2.98 : 3.98.
+fn torque_ratios_are_1_to_kp_to_1_plus_kp() {
+    // Pure electric at rest: sun braked, vehicle held by the friction brake, motor torque on the
+    // ring. At rest no loss torque acts, so the solved constraint forces must stand in the static
+    // ratio sun : ring : carrier = 1 : kp : (1 + kp) of section 4.2.
     let params = HybridParams::minibus();
     let kp = params.planetary.kp;
+    let ring_nm = 50.0 * params.planetary.motor_reducer_ratio;
     let mut plant = HybridPlant::new(params, HybridInit::default(), DT);
-    let hold = HybridCommand {
+    let cmd = HybridCommand {
         gear: 2,
         sun_brake_engage: true,
-        ring_brake_engage: true,
+        motor_enable: true,
+        motor_torque_nm: 50.0,
         friction_brake_nm: 20_000.0,
         ..HybridCommand::default()
     };
-    for _ in 0..500 {
-        plant.step(&hold, &Environment::default());
-    }
-    assert_eq!(plant.sensors().ring_brake, RowState::Locked);
-    // The planetary row's force is the sun torque; the ring brake reacts kp times it.
-    let cmd = HybridCommand {
-        sun_brake_engage: false,
-        motor_torque_nm: 50.0,
-        motor_enable: true,
-        ..hold
-    };
-    for _ in 0..2000 {
+    for _ in 0..200 {
         plant.step(&cmd, &Environment::default());
     }
-    let (sun, ring, carrier) = plant_rt::planetary::torque_split_nm(kp, 1.0);
-    assert_eq!((sun, ring, carrier), (1.0, kp, -(1.0 + kp)));
     let s = plant.sensors();
+    assert_eq!(s.sun_brake, RowState::Locked);
     assert!(s.vehicle_speed_m_s.abs() < 1e-9, "held by the brake");
+    assert!(
+        (s.motor_torque_nm - 50.0).abs() < 1e-6,
+        "motor settled: {}",
+        s.motor_torque_nm
+    );
+    // The planetary row's force is the torque it puts on the sun (a = [0, 1, kp, -(1+kp), 0]):
+    // the ring sees kp times it and the carrier -(1 + kp) times it.
+    let sun = plant.row_force_nm(row::PLANETARY);
+    assert!(
+        (kp * sun + ring_nm).abs() < 1e-6 * ring_nm,
+        "ring: {} vs {ring_nm}",
+        kp * sun
+    );
+    let carrier = -(1.0 + kp) * sun;
+    assert!(
+        (carrier - (1.0 + kp) / kp * ring_nm).abs() < 1e-6 * ring_nm,
+        "carrier {carrier}"
+    );
+    // The sun brake holds the sun's share, and the gear row passes the carrier torque on.
+    assert!((plant.row_force_nm(row::SUN_BRAKE) + sun).abs() < 1e-6 * ring_nm);
+    assert!((plant.row_force_nm(row::GEAR) + carrier).abs() < 1e-6 * ring_nm);
 }
 
 #[test]

@@ -168,11 +168,6 @@ impl HybridDirectLoop {
     pub fn mode(&self) -> Mode {
         self.state.mode
     }
-
-    /// The driver's pedal map.
-    pub fn pedal_map(&self) -> PedalMap {
-        self.strategy_params.pedal_map
-    }
 }
 
 /// The conventional minibus with its driver and manual-shift control.

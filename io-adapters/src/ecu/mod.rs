@@ -24,7 +24,7 @@ use plant_rt::engine::{EngineCommand, EngineState};
 use plant_rt::units::rad_s_to_rpm;
 
 use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
-use crate::device::{CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage};
+use crate::device::{CanDevice, DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
 
 /// ECU parameters with documented defaults.
@@ -159,9 +159,7 @@ impl Ecu {
     /// and sends `ECU_Status`.
     pub fn step(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut impl FnMut(CanFrame)) {
         for frame in rx {
-            if self.cmd_guard.handle.matches(frame)
-                && self.cmd_guard.check(frame) == RxVerdict::Accepted
-            {
+            if self.cmd_guard.accepts(frame) {
                 let d = frame.payload();
                 self.requested_torque_nm =
                     decode(d, self.torque_sig).clamp(0.0, self.params.max_torque_request_nm);

@@ -45,7 +45,7 @@ use plant_rt::motor::{torque_limit_nm, MotorParams};
 use plant_rt::units::rad_s_to_rpm;
 
 use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
-use crate::device::{dt_s, ramp_toward, CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage};
+use crate::device::{dt_s, ramp_toward, CanDevice, DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
 
 /// MCU parameters. [`Default`] is the paper's motor (from the embedded minibus parameter file)
@@ -355,9 +355,7 @@ impl Mcu {
     /// runs the watchdog and the limits, updates the output torque and sends the messages due.
     pub fn step(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut impl FnMut(CanFrame)) {
         for frame in rx {
-            if self.cmd_guard.handle.matches(frame)
-                && self.cmd_guard.check(frame) == RxVerdict::Accepted
-            {
+            if self.cmd_guard.accepts(frame) {
                 self.accept(now_ns, frame);
             }
         }

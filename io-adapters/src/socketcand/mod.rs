@@ -19,7 +19,8 @@ pub use server::{ServerConfig, ServerStats, SocketcandPort, SocketcandServer};
 use std::net::SocketAddr;
 
 use crate::frame::{CanFrame, EXTENDED_ID_MAX, STANDARD_ID_MAX};
-use crate::transport::TransportError;
+use crate::transport::{TimestampedFrame, TransportError};
+use plant_rt::executive::RingReceiver;
 
 /// Why a socketcand server or client could not start.
 #[derive(Debug, thiserror::Error)]
@@ -83,6 +84,18 @@ pub(crate) fn check_frame(frame: &CanFrame, error_ok: bool) -> Result<(), Transp
 }
 
 /// Wall-clock time in ns since the Unix epoch, as socketcand stamps frames.
+/// The receive half of a port backed by an SPSC ring from an I/O thread: the next frame, none
+/// yet, or `Closed` once the I/O thread has gone.
+pub(crate) fn ring_try_recv(
+    rx: &mut RingReceiver<TimestampedFrame>,
+) -> Result<Option<TimestampedFrame>, TransportError> {
+    match rx.pop() {
+        Some(f) => Ok(Some(f)),
+        None if rx.is_abandoned() => Err(TransportError::Closed),
+        None => Ok(None),
+    }
+}
+
 pub(crate) fn unix_time_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)

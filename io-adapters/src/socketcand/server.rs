@@ -133,11 +133,7 @@ impl Transport for SocketcandPort {
     }
 
     fn try_recv(&mut self) -> Result<Option<TimestampedFrame>, TransportError> {
-        match self.rx.pop() {
-            Some(f) => Ok(Some(f)),
-            None if self.rx.is_abandoned() => Err(TransportError::Closed),
-            None => Ok(None),
-        }
+        super::ring_try_recv(&mut self.rx)
     }
 }
 

@@ -74,11 +74,6 @@ impl ParamReader {
         })
     }
 
-    /// The file name used in errors.
-    pub fn file(&self) -> &str {
-        &self.file
-    }
-
     fn lookup(&mut self, section: &str, key: &str) -> Option<&toml::Value> {
         self.read.insert(format!("{section}.{key}"));
         self.root.get(section)?.as_table()?.get(key)
