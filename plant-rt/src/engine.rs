@@ -272,7 +272,9 @@ impl Engine {
             }
             _ => {}
         }
-        let loss = p.loss_torque_nm(speed_rad_s);
+        // Friction acts against the motion (linear within +-1 rad/s), so a crankshaft dragged
+        // backwards is braked, never driven.
+        let loss = p.loss_torque_nm(speed_rad_s) * speed_rad_s.clamp(-1.0, 1.0);
         match self.state {
             EngineState::Stopped => EngineOutput::default(),
             EngineState::Cranking => EngineOutput {

@@ -181,6 +181,38 @@ fn rotating_mass_factor_depends_on_gear_and_mode() {
     assert!(deltas[0] > deltas[1] && deltas[1] > deltas[2], "{deltas:?}");
 }
 
+#[test]
+fn engine_cranked_against_a_locked_clutch_stays_finite() {
+    // Found by the plant-step benchmark: cranking with the clutch locked drags the crankshaft
+    // backwards; friction that did not follow the direction of motion ran it away to infinity
+    // after 90 s. Friction must brake the motion whichever way it goes.
+    let cmd = HybridCommand {
+        gear: 2,
+        clutch_engage: true,
+        motor_enable: true,
+        motor_torque_nm: 60.0,
+        engine: EngineCommand {
+            run: true,
+            torque_nm: 120.0,
+        },
+        ..HybridCommand::default()
+    };
+    let init = HybridInit {
+        speed_m_s: 10.0,
+        ..HybridInit::default()
+    };
+    let mut plant = HybridPlant::new(HybridParams::minibus(), init, DT);
+    for _ in 0..150_000 {
+        plant.step(&cmd, &Environment::default());
+    }
+    let s = plant.sensors();
+    assert!(
+        s.engine_speed_rad_s.is_finite() && s.vehicle_speed_m_s.is_finite(),
+        "{s:?}"
+    );
+    assert!(plant.ledger().closure_error() < 1e-9);
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
     #[test]
@@ -204,7 +236,7 @@ proptest! {
             friction_brake_nm: brake, clutch_torque_limit_nm: 0.0,
         };
         let env = Environment { grade_pct: grade, ambient_c: ambient };
-        for _ in 0..300 {
+        for _ in 0..2000 {
             plant.step(&cmd, &env);
             let s = plant.sensors();
             for x in [s.vehicle_speed_m_s, s.engine_speed_rad_s, s.ring_speed_rad_s, s.battery_current_a,
