@@ -124,6 +124,37 @@ impl EnergyLedger {
             + self.kinetic_j
     }
 
+    /// Supplied minus accounted energy, joules (zero when the bookkeeping closes).
+    pub fn imbalance_j(&self) -> f64 {
+        self.supplied_j() - self.accounted_j()
+    }
+
+    /// Every energy flow booked, in absolute value: the scale on which round-off in the
+    /// balance should be judged when fuel and battery are not the large terms (a vehicle braking
+    /// its own kinetic energy away, say).
+    pub fn throughput_j(&self) -> f64 {
+        [
+            self.fuel_j,
+            self.battery_chemical_j,
+            self.battery_shortfall_j,
+            self.engine_loss_j,
+            self.battery_loss_j,
+            self.motor_loss_j,
+            self.auxiliary_j,
+            self.driveline_loss_j,
+            self.shift_element_loss_j,
+            self.lockup_loss_j,
+            self.aero_j,
+            self.rolling_j,
+            self.grade_j,
+            self.friction_brake_j,
+            self.kinetic_j,
+        ]
+        .iter()
+        .map(|x| x.abs())
+        .sum()
+    }
+
     /// Relative closure error |supplied - accounted| / supplied-scale.
     pub fn closure_error(&self) -> f64 {
         let scale = self.fuel_j.abs() + self.battery_chemical_j.abs() + 1.0;

@@ -244,7 +244,10 @@ proptest! {
                       s.battery_temp_c, s.motor_winding_temp_c] {
                 prop_assert!(x.is_finite(), "non-finite value in {:?}", s);
             }
-            prop_assert!(plant.ledger().closure_error() < 1e-9);
+            // Judged on all the energy that flowed: in these short runs fuel and battery can both
+            // be near zero while the brakes take the kinetic energy.
+            let l = plant.ledger();
+            prop_assert!(l.imbalance_j().abs() <= 1e-9 * (l.throughput_j() + 1.0), "{:?}", l);
         }
         let _ = row::PLANETARY;
     }

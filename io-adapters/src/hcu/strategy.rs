@@ -222,6 +222,8 @@ pub struct StrategyState {
     pub speed_integral_nm: f64,
     /// Time spent in the present mode.
     pub mode_time_s: f64,
+    /// Engine speed target of the last step (rate-limited), rad/s; 0 outside hybrid operation.
+    pub engine_speed_target_rad_s: f64,
 }
 
 /// What the strategy decides, besides the actuator commands.
@@ -300,6 +302,14 @@ pub fn ecms_engine_speed(
     }
     best.1
 }
+
+/// Fastest change of the hybrid engine-speed target.
+const TARGET_RATE_RPM_S: f64 = 1500.0;
+
+/// Ring-speed gain of the motor's synchronisation during a gear shift, Nm at the ring per rad/s.
+const SYNC_GAIN_NM_S: f64 = 5.0;
+/// Largest motor torque used to synchronise during a shift.
+const SYNC_TORQUE_MAX_NM: f64 = 60.0;
 
 /// One step of the reference strategy: pure, `(state, inputs) -> (state, outputs)`.
 pub fn reference_strategy(
@@ -388,6 +398,9 @@ pub fn reference_strategy(
     };
     if s.mode != old_mode {
         s.mode_time_s = 0.0;
+        if !matches!(s.mode, Mode::Couple | Mode::Hybrid | Mode::RingSync) {
+            s.engine_speed_target_rad_s = 0.0;
+        }
         if matches!(s.mode, Mode::Couple | Mode::Hybrid) && old_mode != Mode::Couple {
             s.speed_integral_nm = 0.0;
         }
@@ -493,6 +506,16 @@ pub fn reference_strategy(
             if s.mode == Mode::Couple {
                 target = target.max(rpm_to_rad_s(cal.engine.idle_speed_rpm));
             }
+            // The target moves at most TARGET_RATE per second (from the measured speed when the
+            // hybrid operation begins), so the motor does not jerk the engine from point to point.
+            let previous = if s.engine_speed_target_rad_s > 0.0 {
+                s.engine_speed_target_rad_s
+            } else {
+                w_e
+            };
+            let max_step = rpm_to_rad_s(TARGET_RATE_RPM_S) * dt_s;
+            target = previous + (target - previous).clamp(-max_step, max_step);
+            s.engine_speed_target_rad_s = target;
             speed_target = target;
             let error = target - w_e;
             let locked = inputs.clutch_locked;
@@ -506,7 +529,16 @@ pub fn reference_strategy(
             } else {
                 engine_torque
             };
-            cmd.motor_torque_nm = if locked {
+            cmd.motor_torque_nm = if locked && shifting {
+                // Gear shift with the carrier out of gear: the motor brings the ring to the speed
+                // at which the carrier matches the new gear (w3 = (w1 + kp w2) / (1 + kp)), gently,
+                // so the synchroniser has little to do and nothing runs away unloaded.
+                let w3_target = v / cal.wheel_radius_m * ratio;
+                let w2_target = ((1.0 + kp) * w3_target - w_e) / kp;
+                (SYNC_GAIN_NM_S * (w2_target - inputs.ring_speed_rad_s) / r_m)
+                    .clamp(-SYNC_TORQUE_MAX_NM, SYNC_TORQUE_MAX_NM)
+                    .clamp(t_min, t_max)
+            } else if locked {
                 (kp * sun_torque / r_m).clamp(t_min, t_max)
             } else {
                 // Coupling: the motor keeps driving; the slipping clutch gives the sun its reaction.
