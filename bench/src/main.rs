@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod perf;
 mod rt_args;
+mod sweep;
 mod validate;
 
 #[derive(Parser)]
@@ -23,6 +24,8 @@ enum Command {
     Validate(validate::Args),
     /// Measure the executive: lockstep NEDC speed and real-time timing statistics.
     Perf(perf::Args),
+    /// Design by simulation: the design checks for every combination of a sweep file.
+    Sweep(sweep::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -37,6 +40,7 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Validate(args) => validate::run(args),
         Command::Perf(args) => perf::run(args),
+        Command::Sweep(args) => sweep::run(args),
     };
     match result {
         Ok(code) => code,

@@ -3,3 +3,4 @@
 pub mod cycles;
 pub mod design_checks;
 pub mod direct;
+pub mod sweep;

@@ -1,0 +1,820 @@
+//! Design by simulation, the paper's own method: run the design checks of `bench validate` for
+//! every combination of the parameters a sweep file names, and say which designs meet the
+//! requirements and which of them uses the least fuel.
+//!
+//! Combinations are numbered in a fixed order (the cartesian product, last parameter fastest);
+//! shard `I/N` runs the combinations whose number is `I mod N`, so shards are disjoint and their
+//! merge is identical to an unsharded run.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::design_checks::{validate, DesignCase, DesignReport};
+
+/// What was wrong with a sweep file or a set of shard results.
+#[derive(Debug, Error)]
+pub enum SweepError {
+    /// The sweep file is not valid (TOML syntax, unknown key, wrong type), with file, line and
+    /// column as the TOML parser reports them.
+    #[error("{file}: {message}")]
+    Parse {
+        /// The file.
+        file: String,
+        /// The parser's message (it names the line, column and key).
+        message: String,
+    },
+    /// A value outside what the model accepts.
+    #[error("{file}: {message}")]
+    Invalid {
+        /// The file.
+        file: String,
+        /// What was wrong.
+        message: String,
+    },
+    /// A shard specification that is not `I/N` with I < N.
+    #[error("shard `{0}` must be I/N with 0 <= I < N (for example 0/4)")]
+    Shard(String),
+    /// Shard results that do not belong together or leave combinations out.
+    #[error("cannot merge: {0}")]
+    Merge(String),
+}
+
+/// The requirement set (paper section 2.1 and 6 by default).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Requirements {
+    /// Top speed at least this, km/h (paper: 100).
+    pub top_speed_kmh_min: f64,
+    /// 0-60 km/h in at most this, s (paper: 25).
+    pub accel_0_60_s_max: f64,
+    /// Gradeability at least this, percent (paper: 30).
+    pub gradeability_pct_min: f64,
+    /// Fuel improvement over the conventional minibus at least this, percent (paper: 20).
+    pub fuel_improvement_pct_min: f64,
+}
+
+impl Default for Requirements {
+    /// The paper's: 100 km/h, 25 s, 30 %, 20 %.
+    fn default() -> Self {
+        Requirements {
+            top_speed_kmh_min: 100.0,
+            accel_0_60_s_max: 25.0,
+            gradeability_pct_min: 30.0,
+            fuel_improvement_pct_min: 20.0,
+        }
+    }
+}
+
+/// The parameters a sweep may vary; each is a list of values, absent = the default design's.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepParameters {
+    /// Main reducer ratio (paper's allowed set: 3.62, 3.91, 4.18, 4.44, 4.56, 4.88, 5.22).
+    pub main_reducer_ratio: Option<Vec<f64>>,
+    /// The three gearbox ratios, each [climbing, 0-80 km/h, 80-100 km/h].
+    pub gearbox_ratios: Option<Vec<[f64; 3]>>,
+    /// Battery modules in series.
+    pub battery_modules: Option<Vec<u32>>,
+    /// Battery module capacity, Ah.
+    pub battery_capacity_ah: Option<Vec<f64>>,
+    /// Pure electric below this speed, km/h (paper: 17).
+    pub electric_max_speed_kmh: Option<Vec<f64>>,
+    /// Gear 0.26 above this speed, km/h (paper: 80).
+    pub cruise_gear_speed_kmh: Option<Vec<f64>>,
+    /// SOC window [min, max] (paper: [0.5, 0.8]); the SOC target is its middle.
+    pub soc_window: Option<Vec<[f64; 2]>>,
+}
+
+/// A sweep file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepFile {
+    /// Name, used in the outputs.
+    pub name: String,
+    /// What the sweep asks.
+    #[serde(default)]
+    pub description: String,
+    /// The parameters and their values.
+    #[serde(default)]
+    pub parameters: SweepParameters,
+    /// The requirement set.
+    #[serde(default)]
+    pub requirements: Requirements,
+}
+
+/// One parameter's value in a combination.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ParamValue {
+    /// A number.
+    Number(f64),
+    /// A list of numbers (gearbox ratios, SOC window).
+    List(Vec<f64>),
+}
+
+/// One design: its number and its parameter values.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Combination {
+    /// Position in the fixed order of the sweep.
+    pub index: usize,
+    /// Parameter name to value, for the parameters the sweep varies.
+    pub values: BTreeMap<String, ParamValue>,
+}
+
+/// The figures of one design and the verdict.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DesignResult {
+    /// The design.
+    pub combination: Combination,
+    /// Top speed, km/h.
+    pub top_speed_kmh: f64,
+    /// 0-60 km/h, s (NaN when not reached, written as null).
+    pub accel_0_60_s: Option<f64>,
+    /// Gradeability, percent.
+    pub gradeability_pct: f64,
+    /// Hybrid NEDC fuel, l/100 km.
+    pub nedc_hybrid_l_per_100km: f64,
+    /// Conventional NEDC fuel, l/100 km (the baseline).
+    pub nedc_conventional_l_per_100km: f64,
+    /// Improvement, percent.
+    pub fuel_improvement_pct: f64,
+    /// SOC at the end of the NEDC (start 0.65 unless the window moves it).
+    pub nedc_soc_end: f64,
+    /// Meets every requirement.
+    pub feasible: bool,
+    /// The requirements it misses, in words.
+    pub reasons: Vec<String>,
+}
+
+/// The result of a sweep (or of one shard of it).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SweepResult {
+    /// The sweep's name.
+    pub name: String,
+    /// Fingerprint of the sweep file's content (shards of one sweep share it).
+    pub fingerprint: String,
+    /// Number of combinations of the whole sweep.
+    pub total: usize,
+    /// The shard this result covers, `I/N` (`0/1` for a whole run).
+    pub shard: String,
+    /// The requirement set.
+    pub requirements: Requirements,
+    /// Every design of this shard, by index.
+    pub designs: Vec<DesignResult>,
+    /// Index of the feasible design with the least hybrid fuel, if any (whole runs only).
+    pub chosen: Option<usize>,
+}
+
+/// FNV-1a over the text: a stable fingerprint for matching shards.
+fn fingerprint(text: &str) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in text.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+impl SweepFile {
+    /// Parses and checks a sweep file; `file` names it in errors.
+    pub fn parse(file: &str, text: &str) -> Result<Self, SweepError> {
+        let sweep: SweepFile = toml::from_str(text).map_err(|e| SweepError::Parse {
+            file: file.to_string(),
+            message: e.to_string().trim().to_string(),
+        })?;
+        let invalid = |message: String| SweepError::Invalid {
+            file: file.to_string(),
+            message,
+        };
+        let p = &sweep.parameters;
+        let check = |key: &str, values: &[f64], lo: f64, hi: f64| {
+            if values.is_empty() {
+                return Err(invalid(format!("parameters.{key} is an empty list")));
+            }
+            match values.iter().find(|v| !(lo..=hi).contains(*v)) {
+                Some(v) => Err(invalid(format!(
+                    "parameters.{key}: {v} is outside {lo} ..= {hi}"
+                ))),
+                None => Ok(()),
+            }
+        };
+        if let Some(v) = &p.main_reducer_ratio {
+            check("main_reducer_ratio", v, 1.0, 15.0)?;
+        }
+        if let Some(v) = &p.gearbox_ratios {
+            let flat: Vec<f64> = v.iter().flatten().copied().collect();
+            check("gearbox_ratios", &flat, 0.05, 20.0)?;
+        }
+        if let Some(v) = &p.battery_modules {
+            let f: Vec<f64> = v.iter().map(|&m| f64::from(m)).collect();
+            check("battery_modules", &f, 1.0, 100.0)?;
+        }
+        if let Some(v) = &p.battery_capacity_ah {
+            check("battery_capacity_ah", v, 1.0, 200.0)?;
+        }
+        if let Some(v) = &p.electric_max_speed_kmh {
+            check("electric_max_speed_kmh", v, 5.0, 60.0)?;
+        }
+        if let Some(v) = &p.cruise_gear_speed_kmh {
+            check("cruise_gear_speed_kmh", v, 20.0, 120.0)?;
+        }
+        if let Some(v) = &p.soc_window {
+            let flat: Vec<f64> = v.iter().flatten().copied().collect();
+            check("soc_window", &flat, 0.05, 0.95)?;
+            if let Some(w) = v.iter().find(|w| w[0] >= w[1]) {
+                return Err(invalid(format!(
+                    "parameters.soc_window: [{}, {}] must have min < max",
+                    w[0], w[1]
+                )));
+            }
+        }
+        Ok(sweep)
+    }
+
+    /// Every combination in the fixed order (last parameter varies fastest).
+    pub fn combinations(&self) -> Vec<Combination> {
+        let p = &self.parameters;
+        let mut axes: Vec<(&str, Vec<ParamValue>)> = Vec::new();
+        let num = |v: &Option<Vec<f64>>| {
+            v.as_ref()
+                .map(|v| v.iter().map(|&x| ParamValue::Number(x)).collect::<Vec<_>>())
+        };
+        if let Some(v) = num(&p.main_reducer_ratio) {
+            axes.push(("main_reducer_ratio", v));
+        }
+        if let Some(v) = &p.gearbox_ratios {
+            axes.push((
+                "gearbox_ratios",
+                v.iter().map(|r| ParamValue::List(r.to_vec())).collect(),
+            ));
+        }
+        if let Some(v) = &p.battery_modules {
+            axes.push((
+                "battery_modules",
+                v.iter()
+                    .map(|&m| ParamValue::Number(f64::from(m)))
+                    .collect(),
+            ));
+        }
+        if let Some(v) = num(&p.battery_capacity_ah) {
+            axes.push(("battery_capacity_ah", v));
+        }
+        if let Some(v) = num(&p.electric_max_speed_kmh) {
+            axes.push(("electric_max_speed_kmh", v));
+        }
+        if let Some(v) = num(&p.cruise_gear_speed_kmh) {
+            axes.push(("cruise_gear_speed_kmh", v));
+        }
+        if let Some(v) = &p.soc_window {
+            axes.push((
+                "soc_window",
+                v.iter().map(|w| ParamValue::List(w.to_vec())).collect(),
+            ));
+        }
+        let total: usize = axes.iter().map(|(_, v)| v.len()).product();
+        (0..total)
+            .map(|index| {
+                let mut rest = index;
+                let mut values = BTreeMap::new();
+                for (name, options) in axes.iter().rev() {
+                    values.insert(name.to_string(), options[rest % options.len()].clone());
+                    rest /= options.len();
+                }
+                Combination { index, values }
+            })
+            .collect()
+    }
+}
+
+/// The design case of one combination: the base case with the combination's values applied.
+pub fn apply(base: &DesignCase, combination: &Combination) -> DesignCase {
+    let mut case = base.clone();
+    for (name, value) in &combination.values {
+        match (name.as_str(), value) {
+            ("main_reducer_ratio", ParamValue::Number(x)) => {
+                case.hybrid.gearbox.main_reducer_ratio = *x
+            }
+            ("gearbox_ratios", ParamValue::List(r)) => case.hybrid.gearbox.ratios = r.clone(),
+            ("battery_modules", ParamValue::Number(x)) => {
+                case.hybrid.battery.modules_in_series = *x as u32
+            }
+            ("battery_capacity_ah", ParamValue::Number(x)) => case.hybrid.battery.capacity_ah = *x,
+            ("electric_max_speed_kmh", ParamValue::Number(x)) => {
+                case.strategy.electric_max_speed_kmh = *x;
+                case.strategy.electric_return_speed_kmh = (*x - 3.0).max(1.0);
+            }
+            ("cruise_gear_speed_kmh", ParamValue::Number(x)) => {
+                case.strategy.cruise_gear_speed_kmh = *x;
+                case.strategy.urban_gear_return_kmh = *x - 4.0;
+            }
+            ("soc_window", ParamValue::List(w)) => {
+                case.strategy.soc_min = w[0];
+                case.strategy.soc_max = w[1];
+                case.strategy.soc_target = 0.5 * (w[0] + w[1]);
+                case.init.soc = case.strategy.soc_target;
+            }
+            _ => unreachable!("combinations() only makes the names matched here"),
+        }
+    }
+    case
+}
+
+/// The verdict of one design against the requirements.
+pub fn judge(combination: Combination, r: &DesignReport, req: &Requirements) -> DesignResult {
+    let mut reasons = Vec::new();
+    if r.top_speed_kmh < req.top_speed_kmh_min {
+        reasons.push(format!(
+            "top speed {:.1} km/h < {} km/h",
+            r.top_speed_kmh, req.top_speed_kmh_min
+        ));
+    }
+    if !(r.accel_0_60_s <= req.accel_0_60_s_max) {
+        reasons.push(format!(
+            "0-60 km/h {:.1} s > {} s",
+            r.accel_0_60_s, req.accel_0_60_s_max
+        ));
+    }
+    if r.gradeability_pct < req.gradeability_pct_min {
+        reasons.push(format!(
+            "gradeability {:.1} % < {} %",
+            r.gradeability_pct, req.gradeability_pct_min
+        ));
+    }
+    if r.fuel_improvement_pct < req.fuel_improvement_pct_min {
+        reasons.push(format!(
+            "fuel improvement {:.1} % < {} %",
+            r.fuel_improvement_pct, req.fuel_improvement_pct_min
+        ));
+    }
+    DesignResult {
+        combination,
+        top_speed_kmh: r.top_speed_kmh,
+        accel_0_60_s: r.accel_0_60_s.is_finite().then_some(r.accel_0_60_s),
+        gradeability_pct: r.gradeability_pct,
+        nedc_hybrid_l_per_100km: r.nedc_hybrid_l_per_100km,
+        nedc_conventional_l_per_100km: r.nedc_conventional_l_per_100km,
+        fuel_improvement_pct: r.fuel_improvement_pct,
+        nedc_soc_end: r.nedc_soc_end,
+        feasible: reasons.is_empty(),
+        reasons,
+    }
+}
+
+/// Parses `I/N`.
+pub fn parse_shard(text: &str) -> Result<(usize, usize), SweepError> {
+    let bad = || SweepError::Shard(text.to_string());
+    let (i, n) = text.split_once('/').ok_or_else(bad)?;
+    let i: usize = i.trim().parse().map_err(|_| bad())?;
+    let n: usize = n.trim().parse().map_err(|_| bad())?;
+    if n == 0 || i >= n {
+        return Err(bad());
+    }
+    Ok((i, n))
+}
+
+/// Runs shard `(i, n)` of a sweep over `threads` worker threads; `progress` is called after each
+/// design with (done, of). The text is the sweep file's, for the fingerprint.
+pub fn run(
+    sweep: &SweepFile,
+    text: &str,
+    base: &DesignCase,
+    (shard_i, shard_n): (usize, usize),
+    threads: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> SweepResult {
+    let all = sweep.combinations();
+    let total = all.len();
+    let mine: Vec<Combination> = all
+        .into_iter()
+        .filter(|c| c.index % shard_n == shard_i)
+        .collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let results = std::sync::Mutex::new(Vec::with_capacity(mine.len()));
+    std::thread::scope(|s| {
+        for _ in 0..threads.max(1) {
+            s.spawn(|| loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                let Some(c) = mine.get(k) else { break };
+                let report = validate(&apply(base, c));
+                let result = judge(c.clone(), &report, &sweep.requirements);
+                results
+                    .lock()
+                    .expect("no worker panics holding the lock")
+                    .push(result);
+                let d = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+                progress(d, mine.len());
+            });
+        }
+    });
+    let mut designs = results.into_inner().expect("workers joined");
+    designs.sort_by_key(|d| d.combination.index);
+    let mut result = SweepResult {
+        name: sweep.name.clone(),
+        fingerprint: fingerprint(text),
+        total,
+        shard: format!("{shard_i}/{shard_n}"),
+        requirements: sweep.requirements,
+        designs,
+        chosen: None,
+    };
+    if shard_n == 1 {
+        result.chosen = choose(&result.designs);
+    }
+    result
+}
+
+/// The feasible design with the least hybrid fuel (ties: lower index).
+pub fn choose(designs: &[DesignResult]) -> Option<usize> {
+    designs
+        .iter()
+        .filter(|d| d.feasible)
+        .min_by(|a, b| {
+            a.nedc_hybrid_l_per_100km
+                .total_cmp(&b.nedc_hybrid_l_per_100km)
+                .then(a.combination.index.cmp(&b.combination.index))
+        })
+        .map(|d| d.combination.index)
+}
+
+/// Joins shard results into the result of the whole sweep; fails when they belong to different
+/// sweeps, overlap, or leave combinations out.
+pub fn merge(shards: Vec<SweepResult>) -> Result<SweepResult, SweepError> {
+    let first = shards
+        .first()
+        .ok_or_else(|| SweepError::Merge("no shard results given".into()))?
+        .clone();
+    let mut designs = Vec::with_capacity(first.total);
+    for s in &shards {
+        if s.fingerprint != first.fingerprint || s.total != first.total {
+            return Err(SweepError::Merge(format!(
+                "shard {} is from another sweep (fingerprint {} vs {})",
+                s.shard, s.fingerprint, first.fingerprint
+            )));
+        }
+        designs.extend(s.designs.iter().cloned());
+    }
+    designs.sort_by_key(|d| d.combination.index);
+    for (k, d) in designs.iter().enumerate() {
+        if d.combination.index != k {
+            return Err(SweepError::Merge(if d.combination.index < k {
+                format!("combination {} appears twice", d.combination.index)
+            } else {
+                format!("combination {k} is missing (run every shard I/N)")
+            }));
+        }
+    }
+    if designs.len() != first.total {
+        return Err(SweepError::Merge(format!(
+            "{} of {} combinations present (run every shard I/N)",
+            designs.len(),
+            first.total
+        )));
+    }
+    let chosen = choose(&designs);
+    Ok(SweepResult {
+        shard: "0/1".into(),
+        designs,
+        chosen,
+        ..first
+    })
+}
+
+fn value_text(v: &ParamValue) -> String {
+    match v {
+        ParamValue::Number(x) => format!("{x}"),
+        ParamValue::List(l) => l
+            .iter()
+            .map(|x| x.to_string())
+            .collect::<Vec<_>>()
+            .join(" / "),
+    }
+}
+
+/// `sweep.csv`: one row per design, every figure, feasible or not and why.
+pub fn to_csv(result: &SweepResult) -> String {
+    let names: Vec<String> = result
+        .designs
+        .first()
+        .map(|d| d.combination.values.keys().cloned().collect())
+        .unwrap_or_default();
+    let mut out = String::from("index");
+    for n in &names {
+        let _ = write!(out, ",{n}");
+    }
+    out.push_str(
+        ",top_speed_kmh,accel_0_60_s,gradeability_pct,nedc_hybrid_l_per_100km,\
+         nedc_conventional_l_per_100km,fuel_improvement_pct,nedc_soc_end,feasible,reasons\n",
+    );
+    for d in &result.designs {
+        let _ = write!(out, "{}", d.combination.index);
+        for n in &names {
+            let _ = write!(out, ",{}", value_text(&d.combination.values[n]));
+        }
+        let accel = d
+            .accel_0_60_s
+            .map(|a| format!("{a:.3}"))
+            .unwrap_or_default();
+        let _ = writeln!(
+            out,
+            ",{:.3},{},{:.2},{:.3},{:.3},{:.2},{:.4},{},\"{}\"",
+            d.top_speed_kmh,
+            accel,
+            d.gradeability_pct,
+            d.nedc_hybrid_l_per_100km,
+            d.nedc_conventional_l_per_100km,
+            d.fuel_improvement_pct,
+            d.nedc_soc_end,
+            d.feasible,
+            d.reasons.join("; ")
+        );
+    }
+    out
+}
+
+/// The designs on the Pareto front of hybrid fuel against 0-60 km/h time (lower is better in
+/// both), by index, in order of 0-60 time.
+pub fn pareto_front(designs: &[DesignResult]) -> Vec<usize> {
+    let mut pts: Vec<(f64, f64, usize)> = designs
+        .iter()
+        .filter_map(|d| {
+            d.accel_0_60_s
+                .map(|a| (a, d.nedc_hybrid_l_per_100km, d.combination.index))
+        })
+        .collect();
+    pts.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    let mut front = Vec::new();
+    let mut best_fuel = f64::INFINITY;
+    for (_, fuel, i) in pts {
+        if fuel < best_fuel {
+            best_fuel = fuel;
+            front.push(i);
+        }
+    }
+    front
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// `sweep.html`: one self-contained page (inline SVG, no network): the designs in the plane of
+/// 0-60 km/h time and hybrid fuel, feasible ones filled, the Pareto front drawn, the chosen design
+/// ringed; and the table of every design.
+pub fn to_html(result: &SweepResult) -> String {
+    let (w, h, m) = (640.0, 400.0, 50.0);
+    let pts: Vec<(&DesignResult, f64)> = result
+        .designs
+        .iter()
+        .filter_map(|d| d.accel_0_60_s.map(|a| (d, a)))
+        .collect();
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for (d, a) in &pts {
+        x0 = x0.min(*a);
+        x1 = x1.max(*a);
+        y0 = y0.min(d.nedc_hybrid_l_per_100km);
+        y1 = y1.max(d.nedc_hybrid_l_per_100km);
+    }
+    if !x0.is_finite() {
+        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+    }
+    let pad = |lo: f64, hi: f64| {
+        let span = (hi - lo).max(1e-6);
+        (lo - 0.1 * span, hi + 0.1 * span)
+    };
+    let (x0, x1) = pad(x0, x1);
+    let (y0, y1) = pad(y0, y1);
+    let sx = |x: f64| m + (x - x0) / (x1 - x0) * (w - 2.0 * m);
+    let sy = |y: f64| h - m - (y - y0) / (y1 - y0) * (h - 2.0 * m);
+    let mut svg = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" \
+         viewBox=\"0 0 {w} {h}\" font-family=\"sans-serif\" font-size=\"12\">\
+         <rect width=\"{w}\" height=\"{h}\" fill=\"white\"/>\
+         <line x1=\"{m}\" y1=\"{}\" x2=\"{}\" y2=\"{}\" stroke=\"black\"/>\
+         <line x1=\"{m}\" y1=\"{m}\" x2=\"{m}\" y2=\"{}\" stroke=\"black\"/>\
+         <text x=\"{}\" y=\"{}\" text-anchor=\"middle\">0-60 km/h time, s</text>\
+         <text x=\"14\" y=\"{}\" transform=\"rotate(-90 14 {})\" text-anchor=\"middle\">\
+         hybrid NEDC fuel, l/100 km</text>",
+        h - m,
+        w - m,
+        h - m,
+        h - m,
+        w / 2.0,
+        h - 12.0,
+        h / 2.0,
+        h / 2.0
+    );
+    for k in 0..=4 {
+        let x = x0 + (x1 - x0) * f64::from(k) / 4.0;
+        let y = y0 + (y1 - y0) * f64::from(k) / 4.0;
+        let _ = write!(
+            svg,
+            "<text x=\"{:.1}\" y=\"{}\" text-anchor=\"middle\">{x:.1}</text>\
+             <text x=\"{}\" y=\"{:.1}\" text-anchor=\"end\">{y:.2}</text>",
+            sx(x),
+            h - m + 16.0,
+            m - 4.0,
+            sy(y) + 4.0
+        );
+    }
+    let front = pareto_front(&result.designs);
+    let line: Vec<String> = front
+        .iter()
+        .filter_map(|i| pts.iter().find(|(d, _)| d.combination.index == *i))
+        .map(|(d, a)| format!("{:.1},{:.1}", sx(*a), sy(d.nedc_hybrid_l_per_100km)))
+        .collect();
+    let _ = write!(
+        svg,
+        "<polyline points=\"{}\" fill=\"none\" stroke=\"#1f77b4\" stroke-dasharray=\"4 3\"/>",
+        line.join(" ")
+    );
+    for (d, a) in &pts {
+        let (cx, cy) = (sx(*a), sy(d.nedc_hybrid_l_per_100km));
+        let fill = if d.feasible { "#2ca02c" } else { "white" };
+        let _ = write!(
+            svg,
+            "<circle cx=\"{cx:.1}\" cy=\"{cy:.1}\" r=\"5\" fill=\"{fill}\" stroke=\"#333\">\
+             <title>design {}</title></circle>\
+             <text x=\"{:.1}\" y=\"{:.1}\">{}</text>",
+            d.combination.index,
+            cx + 7.0,
+            cy - 6.0,
+            d.combination.index
+        );
+        if result.chosen == Some(d.combination.index) {
+            let _ = write!(
+                svg,
+                "<circle cx=\"{cx:.1}\" cy=\"{cy:.1}\" r=\"10\" fill=\"none\" stroke=\"#d62728\" \
+                 stroke-width=\"2\"/>"
+            );
+        }
+    }
+    svg.push_str("</svg>");
+    let mut rows = String::new();
+    for d in &result.designs {
+        let values: Vec<String> = d
+            .combination
+            .values
+            .iter()
+            .map(|(k, v)| format!("{k} = {}", value_text(v)))
+            .collect();
+        let _ = write!(
+            rows,
+            "<tr{}><td>{}</td><td>{}</td><td>{:.1}</td><td>{}</td><td>{:.1}</td><td>{:.2}</td>\
+             <td>{:.1}</td><td>{}</td><td>{}</td></tr>",
+            if result.chosen == Some(d.combination.index) {
+                " class=\"chosen\""
+            } else {
+                ""
+            },
+            d.combination.index,
+            escape(&values.join(", ")),
+            d.top_speed_kmh,
+            d.accel_0_60_s
+                .map(|a| format!("{a:.1}"))
+                .unwrap_or_else(|| "not reached".into()),
+            d.gradeability_pct,
+            d.nedc_hybrid_l_per_100km,
+            d.fuel_improvement_pct,
+            if d.feasible { "yes" } else { "no" },
+            escape(&d.reasons.join("; "))
+        );
+    }
+    let chosen = match result.chosen {
+        Some(i) => format!("Chosen design: {i} (feasible, least hybrid fuel)."),
+        None => "No design meets every requirement.".to_string(),
+    };
+    let r = &result.requirements;
+    format!(
+        "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>sweep {name}</title>\
+         <style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}\
+         td,th{{border:1px solid #ccc;padding:3px 8px}}tr.chosen{{background:#fde0dd}}</style>\
+         </head><body><h1>Sweep: {name}</h1>\
+         <p>Requirements: top speed &ge; {} km/h, 0-60 km/h &le; {} s, gradeability &ge; {} %, \
+         fuel improvement &ge; {} %. {total} designs. {chosen}</p>\
+         <p>Filled: feasible. Dashed: Pareto front of fuel against 0-60 time. Ringed: chosen.</p>\
+         {svg}\
+         <table><tr><th>#</th><th>parameters</th><th>top speed km/h</th><th>0-60 s</th>\
+         <th>grade %</th><th>hybrid l/100 km</th><th>improvement %</th><th>feasible</th>\
+         <th>why not</th></tr>{rows}</table></body></html>\n",
+        r.top_speed_kmh_min,
+        r.accel_0_60_s_max,
+        r.gradeability_pct_min,
+        r.fuel_improvement_pct_min,
+        name = escape(&result.name),
+        total = result.total,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FILE: &str = r#"
+name = "t"
+[parameters]
+main_reducer_ratio = [4.44, 4.88]
+electric_max_speed_kmh = [15.0, 17.0, 20.0]
+"#;
+
+    #[test]
+    fn combinations_are_the_product_in_a_fixed_order() {
+        let s = SweepFile::parse("t.toml", FILE).unwrap();
+        let c = s.combinations();
+        assert_eq!(c.len(), 6);
+        assert_eq!(c[0].values["main_reducer_ratio"], ParamValue::Number(4.44));
+        assert_eq!(
+            c[0].values["electric_max_speed_kmh"],
+            ParamValue::Number(15.0)
+        );
+        assert_eq!(
+            c[1].values["electric_max_speed_kmh"],
+            ParamValue::Number(17.0)
+        );
+        assert_eq!(c[3].values["main_reducer_ratio"], ParamValue::Number(4.88));
+        assert!(c.iter().enumerate().all(|(k, c)| c.index == k));
+    }
+
+    #[test]
+    fn bad_files_say_where_and_what() {
+        let e = SweepFile::parse(
+            "s.toml",
+            "name = \"x\"\n[parameters]\nmain_reducer = [4.0]\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("s.toml") && e.contains("main_reducer") && e.contains("line 3"),
+            "{e}"
+        );
+        let e = SweepFile::parse(
+            "s.toml",
+            "name = \"x\"\n[parameters]\nmain_reducer_ratio = [40.0]\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("main_reducer_ratio: 40"), "{e}");
+        assert!(parse_shard("3/3").is_err() && parse_shard("x").is_err());
+        assert_eq!(parse_shard("1/3").unwrap(), (1, 3));
+    }
+
+    fn design(index: usize, accel: f64, fuel: f64, feasible: bool) -> DesignResult {
+        DesignResult {
+            combination: Combination {
+                index,
+                values: BTreeMap::new(),
+            },
+            top_speed_kmh: 100.0,
+            accel_0_60_s: Some(accel),
+            gradeability_pct: 30.0,
+            nedc_hybrid_l_per_100km: fuel,
+            nedc_conventional_l_per_100km: 14.0,
+            fuel_improvement_pct: 0.0,
+            nedc_soc_end: 0.65,
+            feasible,
+            reasons: vec![],
+        }
+    }
+
+    #[test]
+    fn pareto_front_and_choice() {
+        let d = vec![
+            design(0, 20.0, 12.0, true),
+            design(1, 22.0, 11.0, false),
+            design(2, 21.0, 12.5, true),
+            design(3, 25.0, 10.5, true),
+        ];
+        assert_eq!(pareto_front(&d), vec![0, 1, 3]);
+        assert_eq!(choose(&d), Some(3));
+    }
+
+    #[test]
+    fn merge_refuses_missing_and_foreign_shards() {
+        let r = |shard: &str, idx: &[usize], fp: &str| SweepResult {
+            name: "t".into(),
+            fingerprint: fp.into(),
+            total: 3,
+            shard: shard.into(),
+            requirements: Requirements::default(),
+            designs: idx.iter().map(|&i| design(i, 20.0, 12.0, true)).collect(),
+            chosen: None,
+        };
+        let whole = merge(vec![r("0/2", &[0, 2], "a"), r("1/2", &[1], "a")]).unwrap();
+        assert_eq!(whole.designs.len(), 3);
+        assert_eq!(whole.chosen, Some(0));
+        assert!(merge(vec![r("0/2", &[0, 2], "a")]).is_err());
+        assert!(merge(vec![r("0/2", &[0, 2], "a"), r("1/2", &[1], "b")]).is_err());
+        assert!(merge(vec![r("0/2", &[0, 2], "a"), r("1/2", &[1, 2], "a")]).is_err());
+    }
+}
