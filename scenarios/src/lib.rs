@@ -1,5 +1,8 @@
 //! Scenarios, drive cycles and the design checks.
 
+pub mod checks;
 pub mod cycles;
 pub mod design_checks;
 pub mod direct;
+pub mod drive;
+pub mod scenario;

@@ -1,0 +1,491 @@
+//! Checks evaluated while a scenario runs and at its end. Each keeps its worst value and the
+//! time it occurred. The plant signals a check or an end condition may name are in
+//! [`PLANT_SIGNALS`] (documented in `docs/scenarios.md`).
+
+use plant_rt::hybrid::HybridSensors;
+use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
+
+use crate::cycles::DriveCycle;
+use crate::design_checks::FUEL_TO_BATTERY_EFFICIENCY;
+use crate::direct::CONTROL_PERIOD_TICKS;
+use crate::scenario::{Check, CheckSpec, SignalRef, Window};
+
+/// Everything a check can read after one tick.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Sample {
+    /// The plant's sensors (truth).
+    pub s: HybridSensors,
+    /// Accelerator pedal, 0..1.
+    pub accelerator: f64,
+    /// Brake pedal, 0..1.
+    pub brake: f64,
+    /// Pack current as sensed (after sensor faults), A.
+    pub battery_current_sensed_a: f64,
+    /// Pack temperature as sensed (after sensor faults), degC.
+    pub battery_temp_sensed_c: f64,
+    /// Discharge current limit given to the strategy, A.
+    pub discharge_limit_a: f64,
+    /// Charge current limit given to the strategy, A.
+    pub charge_limit_a: f64,
+    /// The drive's target speed (NaN when none, e.g. accelerator floored).
+    pub target_speed_m_s: f64,
+    /// Fuel burnt so far, kg.
+    pub fuel_kg: f64,
+}
+
+/// A signal by name, with its unit and how to read it from a [`Sample`].
+pub struct PlantSignal {
+    /// Name in scenario files and the telemetry CSV header.
+    pub name: &'static str,
+    /// Unit.
+    pub unit: &'static str,
+    /// Reader.
+    pub get: fn(&Sample) -> f64,
+}
+
+macro_rules! sig {
+    ($name:literal, $unit:literal, $f:expr) => {
+        PlantSignal {
+            name: $name,
+            unit: $unit,
+            get: $f,
+        }
+    };
+}
+
+/// The plant and strategy signals checks, end conditions and the telemetry CSV use.
+pub const PLANT_SIGNALS: &[PlantSignal] = &[
+    sig!("t_s", "s", |x| x.s.t_s),
+    sig!("vehicle_speed_kmh", "km/h", |x| m_s_to_kmh(
+        x.s.vehicle_speed_m_s
+    )),
+    sig!("target_speed_kmh", "km/h", |x| m_s_to_kmh(
+        x.target_speed_m_s
+    )),
+    sig!("acceleration_m_s2", "m/s^2", |x| x.s.acceleration_m_s2),
+    sig!("distance_m", "m", |x| x.s.distance_m),
+    sig!("accelerator", "0..1", |x| x.accelerator),
+    sig!("brake", "0..1", |x| x.brake),
+    sig!("gear", "-", |x| f64::from(x.s.gear)),
+    sig!("grade_pct", "%", |x| x.s.grade_pct),
+    sig!("engine_speed_rpm", "rpm", |x| rad_s_to_rpm(
+        x.s.engine_speed_rad_s
+    )),
+    sig!("engine_torque_nm", "Nm", |x| x.s.engine_torque_nm),
+    sig!("fuel_rate_g_s", "g/s", |x| x.s.fuel_rate_kg_s * 1e3),
+    sig!("fuel_kg", "kg", |x| x.fuel_kg),
+    sig!("motor_speed_rpm", "rpm", |x| rad_s_to_rpm(
+        x.s.motor_speed_rad_s
+    )),
+    sig!("motor_torque_nm", "Nm", |x| x.s.motor_torque_nm),
+    sig!("motor_torque_limit_nm", "Nm", |x| x.s.motor_torque_limit_nm),
+    sig!("motor_winding_temp_c", "degC", |x| x.s.motor_winding_temp_c),
+    sig!("motor_inverter_temp_c", "degC", |x| x
+        .s
+        .motor_inverter_temp_c),
+    sig!("battery_voltage_v", "V", |x| x.s.battery_voltage_v),
+    sig!("battery_current_a", "A", |x| x.s.battery_current_a),
+    sig!("battery_current_sensed_a", "A", |x| x
+        .battery_current_sensed_a),
+    sig!("battery_soc", "0..1", |x| x.s.battery_soc),
+    sig!("battery_temp_c", "degC", |x| x.s.battery_temp_c),
+    sig!("battery_temp_sensed_c", "degC", |x| x.battery_temp_sensed_c),
+    sig!("discharge_limit_a", "A", |x| x.discharge_limit_a),
+    sig!("charge_limit_a", "A", |x| x.charge_limit_a),
+    sig!("friction_brake_nm", "Nm", |x| x.s.friction_brake_nm),
+    sig!("planetary_residual_rad_s", "rad/s", |x| x
+        .s
+        .planetary_residual_rad_s),
+];
+
+/// Index of a plant signal by name.
+pub fn plant_signal(name: &str) -> Option<usize> {
+    PLANT_SIGNALS.iter().position(|s| s.name == name)
+}
+
+/// What the run ended with (for end-of-run checks).
+#[derive(Clone, Copy, Debug)]
+pub struct RunEnd {
+    /// The final sample.
+    pub last: Sample,
+    /// Net chemical energy drawn from the battery, J (positive = drawn down).
+    pub battery_chemical_j: f64,
+    /// Fuel density, kg/l.
+    pub fuel_density_kg_l: f64,
+    /// Fuel lower heating value, J/kg.
+    pub fuel_lhv_j_kg: f64,
+    /// Overruns counted by the clock (0 in lockstep).
+    pub overruns: u64,
+}
+
+/// One check's verdict.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct CheckResult {
+    /// Check name.
+    pub name: String,
+    /// Kind.
+    pub kind: String,
+    /// Passed.
+    pub pass: bool,
+    /// The measured worst value (null when nothing was measured).
+    pub measured: f64,
+    /// Its unit.
+    pub unit: String,
+    /// The requirement, in words.
+    pub limit: String,
+    /// When the worst value occurred (null for end-of-run figures).
+    pub at_s: Option<f64>,
+    /// One line for people: what was measured against what.
+    pub message: String,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Extreme {
+    value: f64,
+    t_s: f64,
+}
+
+impl Extreme {
+    const MIN: Extreme = Extreme {
+        value: f64::INFINITY,
+        t_s: f64::NAN,
+    };
+    const MAX: Extreme = Extreme {
+        value: f64::NEG_INFINITY,
+        t_s: f64::NAN,
+    };
+    fn below(&mut self, v: f64, t: f64) {
+        if v < self.value {
+            *self = Extreme { value: v, t_s: t };
+        }
+    }
+    fn above(&mut self, v: f64, t: f64) {
+        if v > self.value {
+            *self = Extreme { value: v, t_s: t };
+        }
+    }
+}
+
+/// The running state of one check.
+#[derive(Clone, Debug)]
+pub struct Evaluator {
+    check: Check,
+    lo: Extreme,
+    hi: Extreme,
+    last: f64,
+    jerk_sum: f64,
+    jerk_n: u32,
+    jerk_prev: f64,
+    ticks: u64,
+}
+
+/// Ticks averaged for one acceleration sample of `jerk_max` (100 ms).
+pub const JERK_BLOCK_TICKS: u32 = 100;
+
+fn fmt_num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.3}")
+    } else {
+        "none".into()
+    }
+}
+
+impl Evaluator {
+    /// A fresh evaluator; the check must be one the runner executes.
+    pub fn new(check: &Check) -> Self {
+        Evaluator {
+            check: check.clone(),
+            lo: Extreme::MIN,
+            hi: Extreme::MAX,
+            last: f64::NAN,
+            jerk_sum: 0.0,
+            jerk_n: 0,
+            jerk_prev: f64::NAN,
+            ticks: 0,
+        }
+    }
+
+    fn window(&self) -> Window {
+        self.check.window
+    }
+
+    /// Observes one tick (the sample after the plant step). No allocation.
+    pub fn observe(&mut self, x: &Sample, cycle: Option<&DriveCycle>) {
+        let t = x.s.t_s;
+        if !self.window().contains(t) {
+            return;
+        }
+        self.ticks += 1;
+        match &self.check.spec {
+            CheckSpec::BmsCurrentLimit { .. } => {
+                let i = x.s.battery_current_a;
+                let excess = (i - x.discharge_limit_a).max(-x.charge_limit_a - i);
+                if excess > self.hi.value {
+                    self.hi = Extreme {
+                        value: excess,
+                        t_s: t,
+                    };
+                    self.last = i;
+                }
+            }
+            CheckSpec::SpeedTrace {
+                time_tolerance_s, ..
+            } => {
+                // Evaluated at the controller period: the closest the cycle comes to the speed
+                // within t +- time_tolerance_s (sampled every 50 ms), outside floored accelerator.
+                if !self.ticks.is_multiple_of(CONTROL_PERIOD_TICKS) || x.accelerator >= 0.999 {
+                    return;
+                }
+                let Some(c) = cycle else { return };
+                let v = m_s_to_kmh(x.s.vehicle_speed_m_s);
+                let n = (time_tolerance_s / 0.05).round() as i32;
+                let mut best = f64::INFINITY;
+                for k in -n..=n {
+                    let target = m_s_to_kmh(c.speed_m_s(t + f64::from(k) * 0.05));
+                    best = best.min((v - target).abs());
+                }
+                self.hi.above(best, t);
+            }
+            CheckSpec::SignalRange {
+                signal: SignalRef::Plant(i),
+                ..
+            } => {
+                let v = (PLANT_SIGNALS[*i].get)(x);
+                self.observe_value(v, t);
+            }
+            CheckSpec::SocRange { .. } => self.observe_value(x.s.battery_soc, t),
+            CheckSpec::JerkMax { .. } => {
+                self.jerk_sum += x.s.acceleration_m_s2;
+                self.jerk_n += 1;
+                if self.jerk_n == JERK_BLOCK_TICKS {
+                    let mean = self.jerk_sum / f64::from(JERK_BLOCK_TICKS);
+                    if self.jerk_prev.is_finite() {
+                        let block_s = f64::from(JERK_BLOCK_TICKS) * 1e-3;
+                        self.hi.above(((mean - self.jerk_prev) / block_s).abs(), t);
+                    }
+                    self.jerk_prev = mean;
+                    self.jerk_sum = 0.0;
+                    self.jerk_n = 0;
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn observe_value(&mut self, v: f64, t: f64) {
+        if self.check.at_end {
+            self.last = v;
+            self.lo = Extreme { value: v, t_s: t };
+            self.hi = self.lo;
+        } else {
+            self.lo.below(v, t);
+            self.hi.above(v, t);
+        }
+    }
+
+    fn range(&self, min: Option<f64>, max: Option<f64>, unit: &str) -> CheckResult {
+        let name = &self.check.name;
+        if self.ticks == 0 {
+            return self.result(
+                false,
+                f64::NAN,
+                unit,
+                range_text(min, max),
+                None,
+                format!("{name}: no sample inside the check's window"),
+            );
+        }
+        // The worst value: the extreme with the smallest (most negative) margin to its bound.
+        let lo_margin = min.map_or(f64::INFINITY, |m| self.lo.value - m);
+        let hi_margin = max.map_or(f64::INFINITY, |m| m - self.hi.value);
+        let (worst, margin) = if lo_margin <= hi_margin {
+            (self.lo, lo_margin)
+        } else {
+            (self.hi, hi_margin)
+        };
+        let pass = margin >= 0.0;
+        let when = if self.check.at_end {
+            "at the end"
+        } else {
+            "at"
+        };
+        let message = format!(
+            "{name}: {} {unit} {when} {:.3} s ({}; seen {} .. {})",
+            fmt_num(worst.value),
+            worst.t_s,
+            if pass { "within" } else { "outside" }.to_string() + " " + &range_text(min, max),
+            fmt_num(self.lo.value),
+            fmt_num(self.hi.value),
+        );
+        self.result(
+            pass,
+            worst.value,
+            unit,
+            range_text(min, max),
+            Some(worst.t_s),
+            message,
+        )
+    }
+
+    fn result(
+        &self,
+        pass: bool,
+        measured: f64,
+        unit: &str,
+        limit: String,
+        at_s: Option<f64>,
+        message: String,
+    ) -> CheckResult {
+        CheckResult {
+            name: self.check.name.clone(),
+            kind: self.check.spec.kind().to_string(),
+            pass,
+            measured,
+            unit: unit.to_string(),
+            limit,
+            at_s: at_s.filter(|t| t.is_finite()),
+            message,
+        }
+    }
+
+    /// The verdict at the end of the run.
+    pub fn finish(&self, end: &RunEnd) -> CheckResult {
+        let name = &self.check.name;
+        match &self.check.spec {
+            CheckSpec::BmsCurrentLimit { margin_a } => {
+                let worst = self.hi.value;
+                let pass = worst <= *margin_a;
+                self.result(
+                    pass,
+                    worst,
+                    "A",
+                    format!("battery current inside -charge_limit .. discharge_limit + {margin_a} A"),
+                    Some(self.hi.t_s),
+                    format!(
+                        "{name}: worst excess over the limits {} A (current {} A) at {:.3} s, allowed {margin_a} A",
+                        fmt_num(worst),
+                        fmt_num(self.last),
+                        self.hi.t_s
+                    ),
+                )
+            }
+            CheckSpec::SpeedTrace {
+                tolerance_kmh,
+                time_tolerance_s,
+            } => {
+                let worst = self.hi.value.max(0.0);
+                let pass = worst <= *tolerance_kmh;
+                self.result(
+                    pass,
+                    worst,
+                    "km/h",
+                    format!("within +-{tolerance_kmh} km/h, +-{time_tolerance_s} s of the cycle"),
+                    Some(self.hi.t_s),
+                    format!(
+                        "{name}: worst speed error {worst:.3} km/h at {:.3} s, allowed {tolerance_kmh} km/h",
+                        self.hi.t_s
+                    ),
+                )
+            }
+            CheckSpec::SignalRange {
+                signal: SignalRef::Plant(i),
+                min,
+                max,
+            } => self.range(*min, *max, PLANT_SIGNALS[*i].unit),
+            CheckSpec::SocRange { min, max } => self.range(*min, *max, "0..1"),
+            CheckSpec::FuelMax {
+                max_l_per_100km,
+                soc_corrected,
+            } => {
+                let s = &end.last.s;
+                let correction_kg = if *soc_corrected {
+                    end.battery_chemical_j / (FUEL_TO_BATTERY_EFFICIENCY * end.fuel_lhv_j_kg)
+                } else {
+                    0.0
+                };
+                let litres = (end.last.fuel_kg + correction_kg) / end.fuel_density_kg_l;
+                let per_100km = if s.distance_m > 1.0 {
+                    litres / (s.distance_m / 1e5)
+                } else {
+                    f64::NAN
+                };
+                let pass = per_100km <= *max_l_per_100km;
+                self.result(
+                    pass,
+                    per_100km,
+                    "l/100km",
+                    format!(
+                        "<= {max_l_per_100km} l/100km{}",
+                        if *soc_corrected {
+                            " (SOC-corrected)"
+                        } else {
+                            ""
+                        }
+                    ),
+                    None,
+                    format!(
+                        "{name}: {} l/100km over {:.3} km{}, allowed {max_l_per_100km}",
+                        fmt_num(per_100km),
+                        s.distance_m / 1e3,
+                        if *soc_corrected {
+                            format!(" (SOC correction {:+.4} kg)", correction_kg)
+                        } else {
+                            String::new()
+                        }
+                    ),
+                )
+            }
+            CheckSpec::NoOverruns { max } => {
+                let n = end.overruns as f64;
+                self.result(
+                    n <= *max,
+                    n,
+                    "overruns",
+                    format!("<= {max} overruns"),
+                    None,
+                    format!(
+                        "{name}: {n} overruns (lockstep clock: virtual time has no deadline to miss), allowed {max}"
+                    ),
+                )
+            }
+            CheckSpec::JerkMax { max_m_s3 } => {
+                let worst = self.hi.value.max(0.0);
+                self.result(
+                    worst <= *max_m_s3,
+                    worst,
+                    "m/s^3",
+                    format!("|jerk| <= {max_m_s3} m/s^3 (100 ms mean accelerations)"),
+                    Some(self.hi.t_s),
+                    format!(
+                        "{name}: worst |jerk| {worst:.3} m/s^3 at {:.3} s, allowed {max_m_s3}",
+                        self.hi.t_s
+                    ),
+                )
+            }
+            CheckSpec::SafeStateWithin { .. }
+            | CheckSpec::FrameRate { .. }
+            | CheckSpec::SignalRange {
+                signal: SignalRef::Dbc { .. },
+                ..
+            } => self.result(
+                false,
+                f64::NAN,
+                "",
+                String::new(),
+                None,
+                format!(
+                    "{name}: needs the CAN loop (the runner refuses such scenarios before running)"
+                ),
+            ),
+        }
+    }
+}
+
+fn range_text(min: Option<f64>, max: Option<f64>) -> String {
+    match (min, max) {
+        (Some(a), Some(b)) => format!("{a} ..= {b}"),
+        (Some(a), None) => format!(">= {a}"),
+        (None, Some(b)) => format!("<= {b}"),
+        (None, None) => "any".into(),
+    }
+}

@@ -1,0 +1,210 @@
+//! The scenario file as serde reads it: every key optional where the file may leave it out,
+//! every value wrapped in [`Spanned`] where validation may need to point at it.
+//! `deny_unknown_fields` everywhere, so a typo is an error with its position.
+
+use serde::Deserialize;
+use toml::Spanned;
+
+/// A spanned value.
+pub type S<T> = Spanned<T>;
+
+/// The top level of a scenario file.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawScenario {
+    pub name: S<String>,
+    #[serde(default)]
+    pub description: Option<S<String>>,
+    #[serde(default)]
+    pub vehicle: Option<S<String>>,
+    #[serde(default)]
+    pub clock: Option<S<String>>,
+    #[serde(default)]
+    pub seed: Option<S<u64>>,
+    #[serde(default)]
+    pub devices: Option<S<RawDevices>>,
+    #[serde(default)]
+    pub initial: Option<RawInitial>,
+    #[serde(default)]
+    pub end: Option<S<RawEnd>>,
+    pub drive: S<RawDrive>,
+    #[serde(default)]
+    pub output: Option<RawOutput>,
+    #[serde(default)]
+    pub fault: Vec<S<RawFault>>,
+    #[serde(default)]
+    pub check: Vec<S<RawCheck>>,
+}
+
+/// `[devices]`: each `"emulated"` (default) or `"external"`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDevices {
+    #[serde(default)]
+    pub hcu: Option<S<String>>,
+    #[serde(default)]
+    pub mcu: Option<S<String>>,
+    #[serde(default)]
+    pub bms: Option<S<String>>,
+    #[serde(default)]
+    pub ecu: Option<S<String>>,
+}
+
+/// `[initial]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawInitial {
+    #[serde(default)]
+    pub soc: Option<S<f64>>,
+    #[serde(default)]
+    pub battery_temp_c: Option<S<f64>>,
+    #[serde(default)]
+    pub ambient_c: Option<S<f64>>,
+}
+
+/// `[end]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawEnd {
+    #[serde(default)]
+    pub time_s: Option<S<f64>>,
+    #[serde(default)]
+    pub signal: Option<S<String>>,
+    #[serde(default)]
+    pub above: Option<S<f64>>,
+    #[serde(default)]
+    pub below: Option<S<f64>>,
+}
+
+/// `[drive]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDrive {
+    #[serde(default)]
+    pub cycle: Option<S<String>>,
+    #[serde(default)]
+    pub csv: Option<S<String>>,
+    #[serde(default)]
+    pub segment: Vec<S<RawSegment>>,
+    #[serde(default)]
+    pub grade: Option<S<RawGrade>>,
+}
+
+/// `[[drive.segment]]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSegment {
+    pub kind: S<String>,
+    #[serde(default)]
+    pub until_kmh: Option<S<f64>>,
+    #[serde(default)]
+    pub speed_kmh: Option<S<f64>>,
+    #[serde(default)]
+    pub duration_s: Option<S<f64>>,
+    #[serde(default)]
+    pub decel_m_s2: Option<S<f64>>,
+}
+
+/// `[drive.grade]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawGrade {
+    #[serde(default)]
+    pub over: Option<S<String>>,
+    pub points: S<Vec<[f64; 2]>>,
+}
+
+/// `[output]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawOutput {
+    #[serde(default)]
+    pub telemetry_period_ms: Option<S<u64>>,
+}
+
+/// `[[fault]]`: one struct for every kind; which keys a kind takes is checked in validation.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFault {
+    pub kind: S<String>,
+    #[serde(default)]
+    pub at: Option<S<f64>>,
+    #[serde(default)]
+    pub from: Option<S<f64>>,
+    #[serde(default)]
+    pub to: Option<S<f64>>,
+    // Targets.
+    #[serde(default)]
+    pub message: Option<S<String>>,
+    #[serde(default)]
+    pub signal: Option<S<String>>,
+    #[serde(default)]
+    pub node: Option<S<String>>,
+    #[serde(default)]
+    pub port: Option<S<String>>,
+    #[serde(default)]
+    pub sensor: Option<S<String>>,
+    #[serde(default)]
+    pub component: Option<S<String>>,
+    // Parameters.
+    #[serde(default)]
+    pub probability: Option<S<f64>>,
+    #[serde(default)]
+    pub delay_ms: Option<S<f64>>,
+    #[serde(default)]
+    pub dlc: Option<S<i64>>,
+    #[serde(default)]
+    pub count: Option<S<i64>>,
+    #[serde(default)]
+    pub depth: Option<S<i64>>,
+    #[serde(default)]
+    pub id: Option<S<i64>>,
+    #[serde(default)]
+    pub period_ms: Option<S<f64>>,
+    #[serde(default)]
+    pub mode: Option<S<String>>,
+    #[serde(default)]
+    pub value: Option<S<f64>>,
+    #[serde(default)]
+    pub temp_c: Option<S<f64>>,
+}
+
+/// `[[check]]`: one struct for every kind, as for faults.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawCheck {
+    pub name: S<String>,
+    pub kind: S<String>,
+    #[serde(default)]
+    pub from: Option<S<f64>>,
+    #[serde(default)]
+    pub to: Option<S<f64>>,
+    #[serde(default)]
+    pub at_end: Option<S<bool>>,
+    #[serde(default)]
+    pub signal: Option<S<String>>,
+    #[serde(default)]
+    pub message: Option<S<String>>,
+    #[serde(default)]
+    pub min: Option<S<f64>>,
+    #[serde(default)]
+    pub max: Option<S<f64>>,
+    #[serde(default)]
+    pub margin_a: Option<S<f64>>,
+    #[serde(default)]
+    pub within_ms: Option<S<f64>>,
+    #[serde(default)]
+    pub tolerance_kmh: Option<S<f64>>,
+    #[serde(default)]
+    pub time_tolerance_s: Option<S<f64>>,
+    #[serde(default)]
+    pub max_l_per_100km: Option<S<f64>>,
+    #[serde(default)]
+    pub soc_corrected: Option<S<bool>>,
+    #[serde(default)]
+    pub max_m_s3: Option<S<f64>>,
+    #[serde(default)]
+    pub min_hz: Option<S<f64>>,
+    #[serde(default)]
+    pub max_hz: Option<S<f64>>,
+}

@@ -1,0 +1,1067 @@
+//! Raw (serde) scenario -> validated [`Scenario`], collecting every error with its position.
+
+use std::ops::Range;
+use std::path::Path;
+
+use io_adapters::dbc::Network;
+use plant_rt::params::{closest, HybridParams};
+use plant_rt::units::kmh_to_m_s;
+
+use super::raw::{RawCheck, RawFault, RawScenario, S};
+use super::*;
+use crate::checks::{plant_signal, PLANT_SIGNALS};
+use crate::cycles::{DriveCycle, NAMED_CYCLES};
+use crate::drive::{Drive, DriveKind, Grade, GradeOver, Segment};
+
+struct Ctx<'a> {
+    file: &'a str,
+    text: &'a str,
+    errors: Vec<ScenarioError>,
+}
+
+impl Ctx<'_> {
+    fn pos(&self, span: &Range<usize>) -> Pos {
+        Pos::of(self.text, span.start)
+    }
+    fn err(&mut self, span: Range<usize>, message: impl Into<String>, hint: impl Into<String>) {
+        let pos = self.pos(&span);
+        self.errors.push(ScenarioError {
+            file: self.file.to_string(),
+            pos,
+            message: message.into(),
+            hint: hint.into(),
+        });
+    }
+    /// A value that must lie in `range`.
+    fn ranged(&mut self, key: &str, v: &S<f64>, lo: f64, hi: f64) -> f64 {
+        let x = *v.get_ref();
+        if !(lo..=hi).contains(&x) {
+            self.err(
+                v.span(),
+                format!("`{key}` = {x} is outside {lo} ..= {hi}"),
+                format!("give a value between {lo} and {hi}"),
+            );
+        }
+        x
+    }
+    fn choice<T: Copy>(&mut self, key: &str, v: &S<String>, options: &[(&str, T)]) -> Option<T> {
+        let s = v.get_ref().as_str();
+        if let Some((_, t)) = options.iter().find(|(n, _)| *n == s) {
+            return Some(*t);
+        }
+        let names: Vec<String> = options.iter().map(|(n, _)| n.to_string()).collect();
+        self.err(
+            v.span(),
+            format!("`{key}` = \"{s}\" is not one of {}", names.join(", ")),
+            hint_for(s, &names),
+        );
+        None
+    }
+}
+
+fn hint_for(word: &str, known: &[String]) -> String {
+    match closest(word, known) {
+        Some(k) => format!("did you mean `{k}`?"),
+        None => format!("known: {}", known.join(", ")),
+    }
+}
+
+/// Turns serde's message into the project's: unknown keys get the closest known key.
+fn serde_error(file: &str, text: &str, e: &toml::de::Error) -> ScenarioError {
+    let pos = e
+        .span()
+        .map_or(Pos { line: 1, column: 1 }, |s| Pos::of(text, s.start));
+    let msg = e.message().trim().to_string();
+    let (message, hint) = if let Some(rest) = msg.strip_prefix("unknown field `") {
+        let key = rest.split('`').next().unwrap_or("").to_string();
+        let expected: Vec<String> = rest
+            .split_once("expected")
+            .map(|(_, list)| {
+                list.split('`')
+                    .skip(1)
+                    .step_by(2)
+                    .map(str::to_string)
+                    .collect()
+            })
+            .unwrap_or_default();
+        (format!("unknown key `{key}`"), hint_for(&key, &expected))
+    } else if let Some(rest) = msg.strip_prefix("missing field `") {
+        let key = rest.split('`').next().unwrap_or("");
+        (
+            format!("missing key `{key}`"),
+            "add it; docs/scenarios.md lists every key".to_string(),
+        )
+    } else if msg.starts_with("invalid type") || msg.starts_with("invalid value") {
+        (
+            format!("wrong type: {msg}"),
+            "see docs/scenarios.md for the key's type (numbers unquoted, names in quotes)"
+                .to_string(),
+        )
+    } else {
+        (msg, "see docs/scenarios.md".to_string())
+    };
+    ScenarioError {
+        file: file.to_string(),
+        pos,
+        message,
+        hint,
+    }
+}
+
+fn window(
+    c: &mut Ctx,
+    at: Option<&S<f64>>,
+    from: Option<&S<f64>>,
+    to: Option<&S<f64>>,
+    whole: Range<usize>,
+) -> Window {
+    if let (Some(a), Some(_)) = (at, from) {
+        c.err(
+            a.span(),
+            "both `at` and `from` given",
+            "use `at` for a fault that starts at a time and lasts, or `from`/`to` for a window",
+        );
+    }
+    if let (Some(a), Some(_)) = (at, to) {
+        c.err(
+            a.span(),
+            "`at` with `to`",
+            "write the window as `from` and `to`",
+        );
+    }
+    let start = at.or(from);
+    let from_s = start.map_or(0.0, |v| c.ranged("from", v, 0.0, 1e7));
+    let to_s = to.map(|v| *v.get_ref());
+    if let (Some(t), Some(tv)) = (to_s, to) {
+        if t <= from_s {
+            c.err(
+                tv.span(),
+                format!("the window ends at {t} s, before it starts at {from_s} s"),
+                "`to` must be later than `from` (or `at`)",
+            );
+        }
+    }
+    let _ = whole;
+    Window { from_s, to_s }
+}
+
+/// The present optional keys of a fault, with spans.
+fn fault_keys(f: &RawFault) -> Vec<(&'static str, Range<usize>)> {
+    let mut v = Vec::new();
+    macro_rules! k {
+        ($($field:ident),*) => {$(
+            if let Some(x) = &f.$field { v.push((stringify!($field), x.span())); }
+        )*};
+    }
+    k!(
+        message,
+        signal,
+        node,
+        port,
+        sensor,
+        component,
+        probability,
+        delay_ms,
+        dlc,
+        count,
+        depth,
+        id,
+        period_ms,
+        mode,
+        value,
+        temp_c
+    );
+    v
+}
+
+fn check_keys(f: &RawCheck) -> Vec<(&'static str, Range<usize>)> {
+    let mut v = Vec::new();
+    macro_rules! k {
+        ($($field:ident),*) => {$(
+            if let Some(x) = &f.$field { v.push((stringify!($field), x.span())); }
+        )*};
+    }
+    k!(
+        at_end,
+        signal,
+        message,
+        min,
+        max,
+        margin_a,
+        within_ms,
+        tolerance_kmh,
+        time_tolerance_s,
+        max_l_per_100km,
+        soc_corrected,
+        max_m_s3,
+        min_hz,
+        max_hz
+    );
+    v
+}
+
+/// Keys a fault kind takes besides `kind`, `at`, `from`, `to`: (targets, parameters, required).
+fn fault_rules(
+    kind: FaultKind,
+) -> (
+    &'static [&'static str],
+    &'static [&'static str],
+    &'static [&'static str],
+) {
+    use FaultKind::*;
+    const MNP: &[&str] = &["message", "node", "port"];
+    const NP: &[&str] = &["node", "port"];
+    const M: &[&str] = &["message"];
+    match kind {
+        Drop | Corrupt => (MNP, &["probability"], &[]),
+        Delay => (MNP, &["delay_ms", "probability"], &["delay_ms"]),
+        Dlc => (M, &["dlc"], &["dlc"]),
+        Freeze | Checksum => (M, &[], &[]),
+        Duplicate => (MNP, &["count", "probability"], &[]),
+        Reorder => (MNP, &["depth"], &[]),
+        Silence | BusOff => (NP, &[], &[]),
+        Babble => (NP, &["id", "period_ms"], &["id"]),
+        Counter => (M, &["mode"], &[]),
+        SignalOverride => (&["signal"], &["value"], &["value"]),
+        SensorOffset => (&["sensor"], &["value"], &["value"]),
+        SensorStuck => (&["sensor"], &["value"], &[]),
+        OverTemperature => (&["component"], &["temp_c"], &["temp_c"]),
+    }
+}
+
+fn check_rules(kind: &str) -> (&'static [&'static str], &'static [&'static str]) {
+    match kind {
+        "bms_current_limit" => (&["margin_a"], &[]),
+        "safe_state_within" => (&["within_ms"], &["within_ms"]),
+        "speed_trace" => (&["tolerance_kmh", "time_tolerance_s"], &[]),
+        "signal_range" => (&["signal", "min", "max", "at_end"], &["signal"]),
+        "soc_range" => (&["min", "max", "at_end"], &[]),
+        "fuel_max" => (&["max_l_per_100km", "soc_corrected"], &["max_l_per_100km"]),
+        "no_overruns" => (&["max"], &[]),
+        "frame_rate" => (&["message", "min_hz", "max_hz"], &["message"]),
+        "jerk_max" => (&["max_m_s3"], &["max_m_s3"]),
+        _ => (&[], &[]),
+    }
+}
+
+fn dbc_signal(c: &mut Ctx, net: &Network, v: &S<String>) -> Option<(String, String)> {
+    let s = v.get_ref();
+    let Some((m, sig)) = s.split_once('.') else {
+        c.err(
+            v.span(),
+            format!("`{s}` is not a DBC signal name"),
+            "write it as `Message.Signal`, e.g. `BMS_Limits.DischargeCurrentLimit`",
+        );
+        return None;
+    };
+    match net.message(m) {
+        Err(_) => {
+            let names: Vec<String> = net.messages().iter().map(|x| x.name.clone()).collect();
+            c.err(
+                v.span(),
+                format!("unknown DBC message `{m}`"),
+                hint_for(m, &names),
+            );
+            None
+        }
+        Ok(info) => match info.signal_info(sig) {
+            Ok(_) => Some((m.to_string(), sig.to_string())),
+            Err(_) => {
+                let names: Vec<String> = info.signals.iter().map(|x| x.name.clone()).collect();
+                c.err(
+                    v.span(),
+                    format!("message `{m}` has no signal `{sig}`"),
+                    hint_for(sig, &names),
+                );
+                None
+            }
+        },
+    }
+}
+
+fn dbc_message<'n>(
+    c: &mut Ctx,
+    net: &'n Network,
+    v: &S<String>,
+) -> Option<&'n io_adapters::dbc::MessageInfo> {
+    match net.message(v.get_ref()) {
+        Ok(m) => Some(m),
+        Err(_) => {
+            let names: Vec<String> = net.messages().iter().map(|x| x.name.clone()).collect();
+            c.err(
+                v.span(),
+                format!("unknown DBC message `{}`", v.get_ref()),
+                hint_for(v.get_ref(), &names),
+            );
+            None
+        }
+    }
+}
+
+fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
+    let f = sf.get_ref();
+    let kinds: Vec<(&str, FaultKind)> = FaultKind::ALL.to_vec();
+    let kind = c.choice("kind", &f.kind, &kinds)?;
+    let win = window(c, f.at.as_ref(), f.from.as_ref(), f.to.as_ref(), sf.span());
+    let (targets, params, required) = fault_rules(kind);
+    let present = fault_keys(f);
+    for (k, span) in &present {
+        if !targets.contains(k) && !params.contains(k) {
+            let takes: Vec<&str> = targets.iter().chain(params.iter()).copied().collect();
+            c.err(
+                span.clone(),
+                format!("a `{}` fault does not take `{k}`", kind.name()),
+                format!("it takes: {} (and at, from, to)", takes.join(", ")),
+            );
+        }
+    }
+    for r in required {
+        if !present.iter().any(|(k, _)| k == r) {
+            c.err(
+                sf.span(),
+                format!("this `{}` fault needs `{r}`", kind.name()),
+                format!("add `{r} = ...`"),
+            );
+        }
+    }
+    let given: Vec<&(&str, Range<usize>)> = present
+        .iter()
+        .filter(|(k, _)| targets.contains(k))
+        .collect();
+    if given.len() != 1 {
+        let at = given.get(1).map_or(sf.span(), |g| g.1.clone());
+        c.err(
+            at,
+            format!(
+                "a `{}` fault needs exactly one target, found {}",
+                kind.name(),
+                given.len()
+            ),
+            format!("give one of: {}", targets.join(", ")),
+        );
+        return None;
+    }
+    let target = match given[0].0 {
+        "message" => {
+            let m = dbc_message(c, net, f.message.as_ref()?)?;
+            let needs = match kind {
+                FaultKind::Counter => Some("RollingCounter"),
+                FaultKind::Checksum => Some("Checksum"),
+                _ => None,
+            };
+            if let Some(sig) = needs {
+                if m.signal_info(sig).is_err() {
+                    c.err(
+                        f.message.as_ref()?.span(),
+                        format!("message `{}` has no `{sig}` signal", m.name),
+                        "counter and checksum faults need a protected message (HCU_*, BMS_*, MCU_Status)",
+                    );
+                }
+            }
+            FaultTarget::Message(m.name.clone())
+        }
+        "signal" => {
+            let (message, signal) = dbc_signal(c, net, f.signal.as_ref()?)?;
+            if let Some(v) = &f.value {
+                let info = net.message(&message).ok()?.signal_info(&signal).ok()?;
+                let (lo, hi) = (info.min_physical, info.max_physical);
+                if hi > lo {
+                    c.ranged("value", v, lo, hi);
+                }
+            }
+            FaultTarget::Signal { message, signal }
+        }
+        "node" => {
+            let n = f.node.as_ref()?;
+            if !net.nodes().iter().any(|x| x == n.get_ref()) {
+                c.err(
+                    n.span(),
+                    format!("unknown DBC node `{}`", n.get_ref()),
+                    hint_for(n.get_ref(), net.nodes()),
+                );
+            }
+            FaultTarget::Node(n.get_ref().clone())
+        }
+        "port" => {
+            let p = f.port.as_ref()?;
+            let ok = !p.get_ref().is_empty()
+                && p.get_ref()
+                    .chars()
+                    .all(|ch| ch.is_ascii_alphanumeric() || "_-.".contains(ch));
+            if !ok {
+                c.err(
+                    p.span(),
+                    format!("`{}` is not a port name", p.get_ref()),
+                    "a bench port name such as `can0`",
+                );
+            }
+            FaultTarget::Port(p.get_ref().clone())
+        }
+        "sensor" => FaultTarget::Sensor(c.choice(
+            "sensor",
+            f.sensor.as_ref()?,
+            &[
+                ("pack_current", Sensor::PackCurrent),
+                ("pack_temp", Sensor::PackTemp),
+            ],
+        )?),
+        _ => FaultTarget::Component(c.choice(
+            "component",
+            f.component.as_ref()?,
+            &[("motor", Component::Motor), ("battery", Component::Battery)],
+        )?),
+    };
+    let int = |c: &mut Ctx, key: &str, v: &Option<S<i64>>, lo: i64, hi: i64| -> Option<i64> {
+        let v = v.as_ref()?;
+        let x = *v.get_ref();
+        if !(lo..=hi).contains(&x) {
+            c.err(
+                v.span(),
+                format!("`{key}` = {x} is outside {lo} ..= {hi}"),
+                format!("give an integer between {lo} and {hi}"),
+            );
+        }
+        Some(x)
+    };
+    let probability = f
+        .probability
+        .as_ref()
+        .map(|p| c.ranged("probability", p, 0.0, 1.0));
+    let delay_ms = f
+        .delay_ms
+        .as_ref()
+        .map(|p| c.ranged("delay_ms", p, 0.001, 60_000.0));
+    let period_ms = f
+        .period_ms
+        .as_ref()
+        .map(|p| c.ranged("period_ms", p, 0.1, 60_000.0));
+    let temp_c = f
+        .temp_c
+        .as_ref()
+        .map(|p| c.ranged("temp_c", p, -40.0, 300.0));
+    let dlc = int(c, "dlc", &f.dlc, 0, 8).map(|x| x.clamp(0, 8) as u8);
+    let count = int(c, "count", &f.count, 1, 100).map(|x| x.clamp(1, 100) as u32);
+    let depth = int(c, "depth", &f.depth, 2, 64).map(|x| x.clamp(2, 64) as u32);
+    let id = int(c, "id", &f.id, 0, 0x7FF).map(|x| x.clamp(0, 0x7FF) as u32);
+    let mode = f.mode.as_ref().and_then(|m| {
+        c.choice(
+            "mode",
+            m,
+            &[
+                ("freeze", "freeze"),
+                ("skip", "skip"),
+                ("reverse", "reverse"),
+                ("random", "random"),
+            ],
+        )
+        .map(str::to_string)
+    });
+    Some(Fault {
+        kind,
+        window: win,
+        target,
+        probability,
+        delay_ms,
+        dlc,
+        count,
+        depth,
+        id,
+        period_ms,
+        mode,
+        value: f.value.as_ref().map(|v| *v.get_ref()),
+        temp_c,
+        pos: c.pos(&sf.span()),
+    })
+}
+
+fn plant_or_dbc(c: &mut Ctx, net: &Network, v: &S<String>) -> Option<SignalRef> {
+    let s = v.get_ref();
+    if let Some(i) = plant_signal(s) {
+        return Some(SignalRef::Plant(i));
+    }
+    if s.contains('.') {
+        let (message, signal) = dbc_signal(c, net, v)?;
+        return Some(SignalRef::Dbc { message, signal });
+    }
+    let names: Vec<String> = PLANT_SIGNALS.iter().map(|p| p.name.to_string()).collect();
+    c.err(
+        v.span(),
+        format!("unknown signal `{s}`"),
+        format!(
+            "{}; or a DBC signal as `Message.Signal`",
+            hint_for(s, &names)
+        ),
+    );
+    None
+}
+
+fn check(c: &mut Ctx, net: &Network, sc: &S<RawCheck>, has_cycle: bool) -> Option<Check> {
+    let r = sc.get_ref();
+    let kinds: Vec<String> = CheckSpec::KINDS.iter().map(|k| k.to_string()).collect();
+    let kind = r.kind.get_ref().as_str();
+    if !CheckSpec::KINDS.contains(&kind) {
+        c.err(
+            r.kind.span(),
+            format!("unknown check kind `{kind}`"),
+            hint_for(kind, &kinds),
+        );
+        return None;
+    }
+    let win = window(c, None, r.from.as_ref(), r.to.as_ref(), sc.span());
+    let (allowed, required) = check_rules(kind);
+    let present = check_keys(r);
+    for (k, span) in &present {
+        if !allowed.contains(k) {
+            c.err(
+                span.clone(),
+                format!("a `{kind}` check does not take `{k}`"),
+                format!(
+                    "it takes: {} (and name, kind, from, to)",
+                    allowed.join(", ")
+                ),
+            );
+        }
+    }
+    for req in required {
+        if !present.iter().any(|(k, _)| k == req) {
+            c.err(
+                sc.span(),
+                format!("this `{kind}` check needs `{req}`"),
+                format!("add `{req} = ...`"),
+            );
+        }
+    }
+    let num = |v: &Option<S<f64>>| v.as_ref().map(|x| *x.get_ref());
+    let positive = |c: &mut Ctx, key: &str, v: &Option<S<f64>>, default: f64| -> f64 {
+        v.as_ref().map_or(default, |x| c.ranged(key, x, 1e-9, 1e9))
+    };
+    let min_max = |c: &mut Ctx| {
+        let (min, max) = (num(&r.min), num(&r.max));
+        if min.is_none() && max.is_none() {
+            c.err(
+                sc.span(),
+                format!("this `{kind}` check needs `min`, `max` or both"),
+                "add `min = ...` and/or `max = ...`",
+            );
+        }
+        if let (Some(a), Some(b), Some(bs)) = (min, max, &r.max) {
+            if b < a {
+                c.err(
+                    bs.span(),
+                    format!("`max` = {b} is below `min` = {a}"),
+                    "swap them",
+                );
+            }
+        }
+        (min, max)
+    };
+    let spec = match kind {
+        "bms_current_limit" => CheckSpec::BmsCurrentLimit {
+            margin_a: r
+                .margin_a
+                .as_ref()
+                .map_or(0.0, |x| c.ranged("margin_a", x, 0.0, 1000.0)),
+        },
+        "safe_state_within" => CheckSpec::SafeStateWithin {
+            within_ms: positive(c, "within_ms", &r.within_ms, 100.0),
+        },
+        "speed_trace" => {
+            if !has_cycle {
+                c.err(
+                    r.kind.span(),
+                    "a `speed_trace` check needs a cycle to compare with",
+                    "drive a named cycle (`cycle = ...`) or a CSV cycle (`csv = ...`)",
+                );
+            }
+            CheckSpec::SpeedTrace {
+                tolerance_kmh: positive(c, "tolerance_kmh", &r.tolerance_kmh, 2.0),
+                time_tolerance_s: r
+                    .time_tolerance_s
+                    .as_ref()
+                    .map_or(1.0, |x| c.ranged("time_tolerance_s", x, 0.0, 5.0)),
+            }
+        }
+        "signal_range" => {
+            let (min, max) = min_max(c);
+            let signal = plant_or_dbc(c, net, r.signal.as_ref()?)?;
+            CheckSpec::SignalRange { signal, min, max }
+        }
+        "soc_range" => {
+            let (min, max) = min_max(c);
+            for v in [&r.min, &r.max].into_iter().flatten() {
+                c.ranged("min/max", v, 0.0, 1.0);
+            }
+            CheckSpec::SocRange { min, max }
+        }
+        "fuel_max" => CheckSpec::FuelMax {
+            max_l_per_100km: positive(c, "max_l_per_100km", &r.max_l_per_100km, 1.0),
+            soc_corrected: r.soc_corrected.as_ref().is_none_or(|b| *b.get_ref()),
+        },
+        "no_overruns" => CheckSpec::NoOverruns {
+            max: r
+                .max
+                .as_ref()
+                .map_or(0.0, |x| c.ranged("max", x, 0.0, 1e12)),
+        },
+        "frame_rate" => {
+            let m = dbc_message(c, net, r.message.as_ref()?)?.name.clone();
+            let (min_hz, max_hz) = (num(&r.min_hz), num(&r.max_hz));
+            if min_hz.is_none() && max_hz.is_none() {
+                c.err(
+                    sc.span(),
+                    "this `frame_rate` check needs `min_hz`, `max_hz` or both",
+                    "add `min_hz = ...`",
+                );
+            }
+            CheckSpec::FrameRate {
+                message: m,
+                min_hz,
+                max_hz,
+            }
+        }
+        _ => CheckSpec::JerkMax {
+            max_m_s3: positive(c, "max_m_s3", &r.max_m_s3, 1.0),
+        },
+    };
+    Some(Check {
+        name: r.name.get_ref().clone(),
+        spec,
+        window: win,
+        at_end: r.at_end.as_ref().is_some_and(|b| *b.get_ref()),
+        pos: c.pos(&sc.span()),
+    })
+}
+
+fn drive(c: &mut Ctx, raw: &S<super::raw::RawDrive>, dir: &Path) -> Option<Drive> {
+    let d = raw.get_ref();
+    let sources = usize::from(d.cycle.is_some())
+        + usize::from(d.csv.is_some())
+        + usize::from(!d.segment.is_empty());
+    if sources != 1 {
+        c.err(
+            raw.span(),
+            format!(
+                "[drive] needs exactly one of `cycle`, `csv`, `[[drive.segment]]`; found {sources}"
+            ),
+            "e.g. `cycle = \"nedc_100\"`",
+        );
+        return None;
+    }
+    let grade = d.grade.as_ref().and_then(|g| {
+        let over = match &g.get_ref().over {
+            None => GradeOver::Distance,
+            Some(o) => c.choice(
+                "over",
+                o,
+                &[("distance", GradeOver::Distance), ("time", GradeOver::Time)],
+            )?,
+        };
+        let pts = g.get_ref().points.get_ref();
+        if pts.is_empty() {
+            c.err(
+                g.get_ref().points.span(),
+                "`points` is empty",
+                "give [[x, grade_pct], ...]",
+            );
+            return None;
+        }
+        if pts.windows(2).any(|w| w[1][0] <= w[0][0]) {
+            c.err(
+                g.get_ref().points.span(),
+                "grade breakpoints must increase in x",
+                "sort the points by time or distance",
+            );
+        }
+        if pts.iter().any(|p| !(-60.0..=60.0).contains(&p[1])) {
+            c.err(
+                g.get_ref().points.span(),
+                "a grade is outside -60 ..= 60 %",
+                "grades are percent",
+            );
+        }
+        Some(Grade {
+            over,
+            x: pts.iter().map(|p| p[0]).collect(),
+            grade_pct: pts.iter().map(|p| p[1]).collect(),
+        })
+    });
+    let (name, kind) = if let Some(n) = &d.cycle {
+        let names: Vec<String> = NAMED_CYCLES.iter().map(|s| s.to_string()).collect();
+        match DriveCycle::named(n.get_ref()) {
+            Some(cy) => (n.get_ref().clone(), DriveKind::Cycle(cy)),
+            None => {
+                c.err(
+                    n.span(),
+                    format!("unknown cycle `{}`", n.get_ref()),
+                    hint_for(n.get_ref(), &names),
+                );
+                return None;
+            }
+        }
+    } else if let Some(p) = &d.csv {
+        let path = dir.join(p.get_ref());
+        let shown = path.display().to_string();
+        match std::fs::read_to_string(&path) {
+            Err(e) => {
+                c.err(
+                    p.span(),
+                    format!("cannot read the cycle `{shown}`: {e}"),
+                    "the path is relative to the scenario file",
+                );
+                return None;
+            }
+            Ok(text) => match parse_csv_cycle(&shown, p.get_ref(), &text) {
+                Ok(cy) => (p.get_ref().clone(), DriveKind::Cycle(cy)),
+                Err(e) => {
+                    c.errors.push(e);
+                    return None;
+                }
+            },
+        }
+    } else {
+        let mut segs = Vec::new();
+        for s in &d.segment {
+            let r = s.get_ref();
+            let kinds = [
+                ("full_accelerator", 0),
+                ("hold", 1),
+                ("brake", 2),
+                ("idle", 3),
+            ];
+            let Some(k) = c.choice("kind", &r.kind, &kinds) else {
+                continue;
+            };
+            let allowed: &[&str] = match k {
+                0 => &["until_kmh", "duration_s"],
+                1 => &["speed_kmh", "duration_s"],
+                2 => &["decel_m_s2"],
+                _ => &["duration_s"],
+            };
+            for (key, v) in [
+                ("until_kmh", &r.until_kmh),
+                ("speed_kmh", &r.speed_kmh),
+                ("duration_s", &r.duration_s),
+                ("decel_m_s2", &r.decel_m_s2),
+            ] {
+                if let Some(v) = v {
+                    if !allowed.contains(&key) {
+                        c.err(
+                            v.span(),
+                            format!("a `{}` segment does not take `{key}`", r.kind.get_ref()),
+                            format!("it takes: {}", allowed.join(", ")),
+                        );
+                    }
+                }
+            }
+            let dur = r
+                .duration_s
+                .as_ref()
+                .map(|v| c.ranged("duration_s", v, 0.001, 1e6));
+            let need = |c: &mut Ctx, key: &str, v: Option<f64>| {
+                if v.is_none() {
+                    c.err(
+                        s.span(),
+                        format!("a `{}` segment needs `{key}`", r.kind.get_ref()),
+                        format!("add `{key} = ...`"),
+                    );
+                }
+                v.unwrap_or(1.0)
+            };
+            segs.push(match k {
+                0 => {
+                    let until = r
+                        .until_kmh
+                        .as_ref()
+                        .map(|v| kmh_to_m_s(c.ranged("until_kmh", v, 0.1, 300.0)));
+                    if until.is_none() && dur.is_none() {
+                        c.err(
+                            s.span(),
+                            "a `full_accelerator` segment needs `until_kmh`, `duration_s` or both",
+                            "add `until_kmh = 60`",
+                        );
+                    }
+                    Segment::FullAccelerator {
+                        until_m_s: until,
+                        duration_s: dur,
+                    }
+                }
+                1 => {
+                    let v = r
+                        .speed_kmh
+                        .as_ref()
+                        .map(|v| kmh_to_m_s(c.ranged("speed_kmh", v, 0.0, 300.0)));
+                    Segment::Hold {
+                        speed_m_s: need(c, "speed_kmh", v),
+                        duration_s: need(c, "duration_s", dur),
+                    }
+                }
+                2 => Segment::Brake {
+                    decel_m_s2: r
+                        .decel_m_s2
+                        .as_ref()
+                        .map_or(1.5, |v| c.ranged("decel_m_s2", v, 0.1, 10.0)),
+                },
+                _ => Segment::Idle {
+                    duration_s: need(c, "duration_s", dur),
+                },
+            });
+        }
+        ("segments".to_string(), DriveKind::Segments(segs))
+    };
+    Some(Drive { name, kind, grade })
+}
+
+pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, ScenarioErrors> {
+    let raw: RawScenario =
+        toml::from_str(text).map_err(|e| ScenarioErrors(vec![serde_error(file, text, &e)]))?;
+    let mut c = Ctx {
+        file,
+        text,
+        errors: Vec::new(),
+    };
+    let net = Network::minibus().expect("the embedded DBC loads");
+    let name = raw.name.get_ref().clone();
+    if name.is_empty()
+        || !name
+            .chars()
+            .all(|ch| ch.is_ascii_alphanumeric() || "_-".contains(ch))
+    {
+        c.err(
+            raw.name.span(),
+            format!("name `{name}` is not usable as a folder name"),
+            "use letters, digits, `_` and `-`",
+        );
+    }
+    let (vehicle, params) = match &raw.vehicle {
+        None => (VehicleSource::Minibus, HybridParams::minibus()),
+        Some(v) if v.get_ref() == "minibus_hybrid" => {
+            (VehicleSource::Minibus, HybridParams::minibus())
+        }
+        Some(v) => {
+            let path = dir.join(v.get_ref());
+            let read = std::fs::read_to_string(&path)
+                .map_err(|e| format!("cannot read `{}`: {e}", path.display()))
+                .and_then(|t| {
+                    HybridParams::from_toml(&path.display().to_string(), &t)
+                        .map_err(|e| e.to_string())
+                });
+            match read {
+                Ok(p) => (VehicleSource::File(path), p),
+                Err(e) => {
+                    c.err(v.span(), format!("vehicle parameters: {e}"), "`minibus_hybrid` (the default) or a parameter file relative to the scenario");
+                    (VehicleSource::Minibus, HybridParams::minibus())
+                }
+            }
+        }
+    };
+    let clock = raw
+        .clock
+        .as_ref()
+        .and_then(|v| {
+            c.choice(
+                "clock",
+                v,
+                &[("lockstep", Clock::Lockstep), ("realtime", Clock::Realtime)],
+            )
+        })
+        .unwrap_or(Clock::Lockstep);
+    let clock_pos = raw
+        .clock
+        .as_ref()
+        .map_or(Pos { line: 1, column: 1 }, |v| c.pos(&v.span()));
+    let modes = [
+        ("emulated", DeviceMode::Emulated),
+        ("external", DeviceMode::External),
+    ];
+    let mut devices = Devices {
+        hcu: DeviceMode::Emulated,
+        mcu: DeviceMode::Emulated,
+        bms: DeviceMode::Emulated,
+        ecu: DeviceMode::Emulated,
+    };
+    let mut devices_pos = Pos { line: 1, column: 1 };
+    if let Some(d) = &raw.devices {
+        devices_pos = c.pos(&d.span());
+        let r = d.get_ref();
+        for (slot, v) in [
+            (&mut devices.hcu, &r.hcu),
+            (&mut devices.mcu, &r.mcu),
+            (&mut devices.bms, &r.bms),
+            (&mut devices.ecu, &r.ecu),
+        ] {
+            if let Some(v) = v {
+                if let Some(m) = c.choice("device", v, &modes) {
+                    *slot = m;
+                }
+            }
+        }
+        let any_external =
+            [devices.hcu, devices.mcu, devices.bms, devices.ecu].contains(&DeviceMode::External);
+        if any_external && clock == Clock::Lockstep {
+            c.err(
+                d.span(),
+                "an external device cannot take part in a lockstep run (it lives in wall time)",
+                "set `clock = \"realtime\"`",
+            );
+        }
+    }
+    let initial = {
+        let i = raw.initial.as_ref();
+        let get = |c: &mut Ctx, key: &str, v: Option<&S<f64>>, lo: f64, hi: f64, d: f64| {
+            v.map_or(d, |v| c.ranged(key, v, lo, hi))
+        };
+        Initial {
+            soc: get(
+                &mut c,
+                "soc",
+                i.and_then(|i| i.soc.as_ref()),
+                0.0,
+                1.0,
+                0.65,
+            ),
+            battery_temp_c: get(
+                &mut c,
+                "battery_temp_c",
+                i.and_then(|i| i.battery_temp_c.as_ref()),
+                -40.0,
+                80.0,
+                25.0,
+            ),
+            ambient_c: get(
+                &mut c,
+                "ambient_c",
+                i.and_then(|i| i.ambient_c.as_ref()),
+                -40.0,
+                60.0,
+                25.0,
+            ),
+        }
+    };
+    let end = match &raw.end {
+        None => End {
+            time_s: None,
+            condition: None,
+        },
+        Some(e) => {
+            let r = e.get_ref();
+            let time_s = r.time_s.as_ref().map(|v| c.ranged("time_s", v, 0.001, 1e7));
+            let condition = match &r.signal {
+                None => {
+                    for v in [&r.above, &r.below].into_iter().flatten() {
+                        c.err(
+                            v.span(),
+                            "`above`/`below` without `signal`",
+                            "add `signal = \"vehicle_speed_kmh\"`",
+                        );
+                    }
+                    None
+                }
+                Some(s) => {
+                    let names: Vec<String> =
+                        PLANT_SIGNALS.iter().map(|p| p.name.to_string()).collect();
+                    match plant_signal(s.get_ref()) {
+                        None => {
+                            c.err(
+                                s.span(),
+                                format!("unknown signal `{}`", s.get_ref()),
+                                hint_for(s.get_ref(), &names),
+                            );
+                            None
+                        }
+                        Some(i) => {
+                            let (above, below) = (
+                                r.above.as_ref().map(|v| *v.get_ref()),
+                                r.below.as_ref().map(|v| *v.get_ref()),
+                            );
+                            if above.is_none() && below.is_none() {
+                                c.err(
+                                    s.span(),
+                                    "an end condition needs `above` or `below`",
+                                    "e.g. `above = 60`",
+                                );
+                            }
+                            Some(EndCondition {
+                                signal: i,
+                                above,
+                                below,
+                            })
+                        }
+                    }
+                }
+            };
+            End { time_s, condition }
+        }
+    };
+    let drive = drive(&mut c, &raw.drive, dir);
+    let has_cycle = drive.as_ref().is_some_and(|d| d.cycle().is_some());
+    let telemetry_period_ms = raw
+        .output
+        .as_ref()
+        .and_then(|o| o.telemetry_period_ms.as_ref())
+        .map_or(100, |v| {
+            let x = *v.get_ref();
+            if x == 0 || x > 60_000 {
+                c.err(
+                    v.span(),
+                    format!("`telemetry_period_ms` = {x} is outside 1 ..= 60000"),
+                    "100 gives 10 rows a second",
+                );
+            }
+            x.max(1)
+        });
+    let faults: Vec<Fault> = raw
+        .fault
+        .iter()
+        .filter_map(|f| fault(&mut c, &net, f))
+        .collect();
+    let mut checks: Vec<Check> = Vec::new();
+    for rc in &raw.check {
+        if let Some(ch) = check(&mut c, &net, rc, has_cycle) {
+            if checks.iter().any(|x| x.name == ch.name) {
+                c.err(
+                    rc.get_ref().name.span(),
+                    format!("a second check named `{}`", ch.name),
+                    "check names must be unique (they name the JUnit test cases)",
+                );
+            }
+            checks.push(ch);
+        }
+    }
+    let Some(drive) = drive else {
+        return Err(ScenarioErrors(c.errors));
+    };
+    let scenario = Scenario {
+        file: file.to_string(),
+        name,
+        description: raw
+            .description
+            .as_ref()
+            .map(|d| d.get_ref().clone())
+            .unwrap_or_default(),
+        vehicle,
+        params,
+        clock,
+        seed: raw.seed.as_ref().map_or(0, |s| *s.get_ref()),
+        devices,
+        devices_pos,
+        clock_pos,
+        initial,
+        end,
+        drive,
+        telemetry_period_ms,
+        faults,
+        checks,
+    };
+    if scenario.max_duration_s().is_none() {
+        c.err(
+            raw.drive.span(),
+            "the run has no time bound (a `full_accelerator` segment with only `until_kmh`)",
+            "add `[end] time_s = ...` or `duration_s` to the segment",
+        );
+    }
+    if c.errors.is_empty() {
+        Ok(scenario)
+    } else {
+        Err(ScenarioErrors(c.errors))
+    }
+}
