@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod perf;
 mod rt_args;
+mod run;
 mod validate;
 
 #[derive(Parser)]
@@ -23,6 +24,8 @@ enum Command {
     Validate(validate::Args),
     /// Measure the executive: lockstep NEDC speed and real-time timing statistics.
     Perf(perf::Args),
+    /// Run scenario files (lockstep, in parallel): checks, result.json, junit.xml, telemetry.
+    Run(run::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -37,6 +40,7 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Validate(args) => validate::run(args),
         Command::Perf(args) => perf::run(args),
+        Command::Run(args) => run::run(args),
     };
     match result {
         Ok(code) => code,

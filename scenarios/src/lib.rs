@@ -5,4 +5,6 @@ pub mod cycles;
 pub mod design_checks;
 pub mod direct;
 pub mod drive;
+pub mod report;
+pub mod runner;
 pub mod scenario;

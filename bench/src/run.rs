@@ -1,0 +1,202 @@
+//! `bench run FILE...|DIR`: load every scenario (any error: print all, exit 2, run nothing), run
+//! them in lockstep in parallel over the cores with a progress bar on stderr, write the result
+//! files, print the summary table (or `--json`), exit 0 / 1 / 2.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use anyhow::Context;
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use scenarios::report::{self, ScenarioResult};
+use scenarios::runner::{self, RunOutput};
+use scenarios::scenario::{self, Scenario, ScenarioErrors};
+
+/// `bench run` arguments.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Scenario files, or directories of `*.toml` scenario files.
+    #[arg(required = true)]
+    paths: Vec<PathBuf>,
+    /// Output directory (default `runs/<timestamp>-<name>/`); one folder per scenario inside.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the results as JSON on stdout instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Parallel runs (default: the number of cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+}
+
+fn timestamp() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    // UTC, YYYYMMDD-HHMMSS (civil-from-days, H. Hinnant).
+    let days = (secs / 86_400) as i64;
+    let rem = secs % 86_400;
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
+    let mut files = Vec::new();
+    let mut errors = Vec::new();
+    for p in &args.paths {
+        match scenario::collect_files(p) {
+            Ok(f) if f.is_empty() => errors.push(ScenarioErrors(vec![scenario::ScenarioError {
+                file: p.display().to_string(),
+                pos: scenario::Pos { line: 1, column: 1 },
+                message: "no *.toml scenario files in this directory".into(),
+                hint: "give scenario files or a directory holding them".into(),
+            }])),
+            Ok(f) => files.extend(f),
+            Err(e) => errors.push(ScenarioErrors(vec![scenario::ScenarioError {
+                file: p.display().to_string(),
+                pos: scenario::Pos { line: 1, column: 1 },
+                message: format!("cannot read: {e}"),
+                hint: "check the path".into(),
+            }])),
+        }
+    }
+    let mut loaded: Vec<Scenario> = Vec::new();
+    for f in &files {
+        match scenario::load(f) {
+            Ok(s) => {
+                let refused = runner::refusals(&s);
+                if !refused.is_empty() {
+                    errors.push(ScenarioErrors(refused));
+                } else if let Some(other) = loaded.iter().find(|o| o.name == s.name) {
+                    errors.push(ScenarioErrors(vec![scenario::ScenarioError {
+                        file: s.file.clone(),
+                        pos: scenario::Pos { line: 1, column: 1 },
+                        message: format!(
+                            "scenario name `{}` is also used by {}",
+                            s.name, other.file
+                        ),
+                        hint: "names must be unique in one run (they name the output folders)"
+                            .into(),
+                    }]));
+                } else {
+                    loaded.push(s);
+                }
+            }
+            Err(e) => errors.push(e),
+        }
+    }
+    if errors.is_empty() {
+        Ok(loaded)
+    } else {
+        Err(errors)
+    }
+}
+
+/// Runs `bench run`.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let scenarios = match load_all(&args) {
+        Ok(s) => s,
+        Err(errors) => {
+            for e in errors {
+                eprintln!("error: {e}");
+            }
+            eprintln!("nothing was run");
+            return Ok(ExitCode::from(2));
+        }
+    };
+    let out_root = args.out.clone().unwrap_or_else(|| {
+        let name = if scenarios.len() == 1 {
+            scenarios[0].name.clone()
+        } else {
+            "batch".into()
+        };
+        PathBuf::from("runs").join(format!("{}-{name}", timestamp()))
+    });
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .clamp(1, scenarios.len().max(1));
+
+    let multi = MultiProgress::with_draw_target(ProgressDrawTarget::stderr());
+    let style = ProgressStyle::with_template("{prefix:>20} [{bar:30}] {percent:>3}%")
+        .expect("template")
+        .progress_chars("=> ");
+    let bars: Vec<ProgressBar> = scenarios
+        .iter()
+        .map(|s| {
+            let b = multi.add(ProgressBar::new(1000));
+            b.set_style(style.clone());
+            b.set_prefix(s.name.clone());
+            b
+        })
+        .collect();
+    let next = AtomicUsize::new(0);
+    let outputs: Mutex<Vec<Option<Result<RunOutput, ScenarioErrors>>>> =
+        Mutex::new((0..scenarios.len()).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(s) = scenarios.get(i) else { break };
+                let bar = &bars[i];
+                let r = runner::run(s, &|f| bar.set_position((f * 1000.0) as u64));
+                bar.finish();
+                outputs.lock().expect("no panics while holding")[i] = Some(r);
+            });
+        }
+    });
+    let _ = multi.clear();
+    let mut results: Vec<RunOutput> = Vec::new();
+    let mut runtime_error = false;
+    for r in outputs.into_inner().expect("threads joined") {
+        match r.expect("every scenario ran") {
+            Ok(o) => results.push(o),
+            Err(e) => {
+                eprintln!("error: {e}");
+                runtime_error = true;
+            }
+        }
+    }
+    for o in &results {
+        let dir = out_root.join(&o.result.name);
+        report::write_outputs(&dir, o).with_context(|| format!("writing {}", dir.display()))?;
+    }
+    let all: Vec<&ScenarioResult> = results.iter().map(|o| &o.result).collect();
+    std::fs::write(out_root.join("junit.xml"), report::junit(&all))
+        .with_context(|| format!("writing {}", out_root.display()))?;
+    let combined = serde_json::to_string_pretty(&all)? + "\n";
+    std::fs::write(out_root.join("results.json"), &combined)?;
+    if args.json {
+        print!("{combined}");
+    } else {
+        print!("{}", report::summary_table(&all));
+        let failed = all.iter().filter(|r| !r.pass).count();
+        println!(
+            "{} scenario(s), {} failed; results in {}",
+            all.len(),
+            failed,
+            out_root.display()
+        );
+    }
+    Ok(if runtime_error {
+        ExitCode::from(2)
+    } else if all.iter().all(|r| r.pass) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}

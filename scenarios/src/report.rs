@@ -1,0 +1,210 @@
+//! Result files: `result.json` (no wall-clock time in it, so the same scenario gives the same
+//! bytes), `junit.xml` (a testsuite per scenario, a testcase per check), and the summary table.
+
+use std::io;
+use std::path::Path;
+
+use crate::checks::CheckResult;
+use crate::runner::RunOutput;
+use crate::scenario::{Clock, Fault, Scenario};
+
+/// Figures of the whole run.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Summary {
+    /// Why it stopped: `time`, `drive finished`, `end condition`.
+    pub end_reason: String,
+    /// Simulated time at the end, s.
+    pub end_t_s: f64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Distance, m.
+    pub distance_m: f64,
+    /// Highest speed, km/h.
+    pub speed_max_kmh: f64,
+    /// Fuel burnt, kg.
+    pub fuel_kg: f64,
+    /// SOC at the start.
+    pub soc_start: f64,
+    /// SOC at the end.
+    pub soc_end: f64,
+    /// Overruns (0 in lockstep).
+    pub overruns: u64,
+}
+
+/// One scenario's result (`result.json`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct ScenarioResult {
+    /// Scenario name.
+    pub name: String,
+    /// Description.
+    pub description: String,
+    /// The file, as given.
+    pub file: String,
+    /// The loop that ran it (`direct` today).
+    #[serde(rename = "loop")]
+    pub loop_kind: String,
+    /// Clock.
+    pub clock: Clock,
+    /// Seed.
+    pub seed: u64,
+    /// The drive's name.
+    pub drive: String,
+    /// Faults applied.
+    pub faults: Vec<Fault>,
+    /// Figures of the run.
+    pub summary: Summary,
+    /// Every check's verdict.
+    pub checks: Vec<CheckResult>,
+    /// All checks passed.
+    pub pass: bool,
+}
+
+impl ScenarioResult {
+    /// Assembles the result of `s`.
+    pub fn new(s: &Scenario, summary: Summary, checks: Vec<CheckResult>, pass: bool) -> Self {
+        ScenarioResult {
+            name: s.name.clone(),
+            description: s.description.clone(),
+            file: s.file.clone(),
+            loop_kind: "direct".into(),
+            clock: s.clock,
+            seed: s.seed,
+            drive: s.drive.name.clone(),
+            faults: s.faults.clone(),
+            summary,
+            checks,
+            pass,
+        }
+    }
+}
+
+/// Escapes text for an XML attribute or element.
+pub fn xml_escape(s: &str) -> String {
+    let mut o = String::with_capacity(s.len());
+    for ch in s.chars() {
+        match ch {
+            '&' => o.push_str("&amp;"),
+            '<' => o.push_str("&lt;"),
+            '>' => o.push_str("&gt;"),
+            '"' => o.push_str("&quot;"),
+            '\'' => o.push_str("&apos;"),
+            c if (c as u32) < 0x20 && c != '\n' && c != '\t' => {}
+            c => o.push(c),
+        }
+    }
+    o
+}
+
+/// JUnit XML for `results`: one `<testsuite>` per scenario, one `<testcase>` per check, a
+/// `<failure message=...>` with the measured value for each failed check.
+pub fn junit(results: &[&ScenarioResult]) -> String {
+    let tests: usize = results.iter().map(|r| r.checks.len()).sum();
+    let failures: usize = results
+        .iter()
+        .map(|r| r.checks.iter().filter(|c| !c.pass).count())
+        .sum();
+    let mut x = String::new();
+    x.push_str("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
+    x.push_str(&format!(
+        "<testsuites name=\"bench run\" tests=\"{tests}\" failures=\"{failures}\" errors=\"0\">\n"
+    ));
+    for r in results {
+        let f = r.checks.iter().filter(|c| !c.pass).count();
+        x.push_str(&format!(
+            "  <testsuite name=\"{}\" tests=\"{}\" failures=\"{f}\" errors=\"0\" skipped=\"0\">\n",
+            xml_escape(&r.name),
+            r.checks.len()
+        ));
+        for c in &r.checks {
+            x.push_str(&format!(
+                "    <testcase classname=\"{}\" name=\"{}\">\n",
+                xml_escape(&r.name),
+                xml_escape(&c.name)
+            ));
+            if !c.pass {
+                x.push_str(&format!(
+                    "      <failure type=\"{}\" message=\"{}\">{}</failure>\n",
+                    xml_escape(&c.kind),
+                    xml_escape(&format!(
+                        "measured {} {} (limit {})",
+                        num(c.measured),
+                        c.unit,
+                        c.limit
+                    )),
+                    xml_escape(&c.message)
+                ));
+            }
+            x.push_str(&format!(
+                "      <system-out>{}</system-out>\n",
+                xml_escape(&c.message)
+            ));
+            x.push_str("    </testcase>\n");
+        }
+        x.push_str("  </testsuite>\n");
+    }
+    x.push_str("</testsuites>\n");
+    x
+}
+
+fn num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.3}")
+    } else {
+        "none".into()
+    }
+}
+
+/// The summary table: scenario, check, pass/fail, measured worst value.
+pub fn summary_table(results: &[&ScenarioResult]) -> String {
+    let mut rows: Vec<[String; 5]> = vec![[
+        "scenario".into(),
+        "check".into(),
+        "result".into(),
+        "measured".into(),
+        "limit".into(),
+    ]];
+    for r in results {
+        for c in &r.checks {
+            rows.push([
+                r.name.clone(),
+                c.name.clone(),
+                if c.pass { "pass" } else { "FAIL" }.into(),
+                format!("{} {}", num(c.measured), c.unit),
+                c.limit.clone(),
+            ]);
+        }
+    }
+    let mut width = [0usize; 5];
+    for row in &rows {
+        for (w, cell) in width.iter_mut().zip(row) {
+            *w = (*w).max(cell.chars().count());
+        }
+    }
+    let mut out = String::new();
+    for row in &rows {
+        let cells: Vec<String> = row
+            .iter()
+            .zip(width)
+            .map(|(c, w)| format!("{c:<w$}"))
+            .collect();
+        out.push_str(cells.join("  ").trim_end());
+        out.push('\n');
+    }
+    out
+}
+
+/// Writes one scenario's files into `dir`: `result.json`, `junit.xml`, `telemetry.csv` and
+/// `can.log` (candump format; empty on the direct loop).
+pub fn write_outputs(dir: &Path, out: &RunOutput) -> io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    std::fs::write(dir.join("result.json"), result_json(&out.result) + "\n")?;
+    std::fs::write(dir.join("junit.xml"), junit(&[&out.result]))?;
+    std::fs::write(dir.join("telemetry.csv"), &out.telemetry_csv)?;
+    std::fs::write(dir.join("can.log"), &out.can_log)?;
+    Ok(())
+}
+
+/// `result.json` text.
+pub fn result_json(r: &ScenarioResult) -> String {
+    serde_json::to_string_pretty(r).expect("results serialize")
+}

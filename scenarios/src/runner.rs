@@ -1,0 +1,263 @@
+//! Runs a validated scenario on the direct loop ([`HybridDirectLoop`]) in lockstep: the drive
+//! source feeds the driver, plant-side faults act each tick, the checks observe each tick and
+//! judge at the end. CAN-level faults and checks need the CAN loop: [`refusals`] names them, and
+//! [`run`] refuses such a scenario before running anything.
+//!
+//! Plant-side faults in the direct loop:
+//! - `sensor_offset` / `sensor_stuck` on `pack_current` / `pack_temp` change the *sensed* values
+//!   (`battery_current_sensed_a`, `battery_temp_sensed_c`: what PLANT_PackSense carries to a BMS).
+//!   The reference strategy reads neither (its inputs are SOC, DC voltage and the limits), so in
+//!   the direct loop these faults show in telemetry and checks only; in the CAN loop they reach
+//!   the BMS.
+//! - `over_temperature` holds the motor winding or the battery pack at `temp_c` through
+//!   `HybridPlant::motor_mut` / `battery_mut` each tick of its window: the motor derates and the
+//!   strategy sees the lower torque limit.
+
+use io_adapters::hcu::strategy::StrategyParams;
+use plant_rt::hybrid::{Environment, HybridInit};
+
+use crate::checks::{Evaluator, RunEnd, Sample, PLANT_SIGNALS};
+use crate::direct::{HybridDirectLoop, TICK_S};
+use crate::report::{ScenarioResult, Summary};
+use crate::scenario::{
+    Clock, Component, DeviceMode, Fault, FaultKind, FaultTarget, Pos, Scenario, ScenarioError,
+    ScenarioErrors, Sensor,
+};
+
+/// What a run produced.
+#[derive(Clone, Debug)]
+pub struct RunOutput {
+    /// The verdicts and figures (`result.json`).
+    pub result: ScenarioResult,
+    /// Telemetry, one row every `telemetry_period_ms` (`telemetry.csv`).
+    pub telemetry_csv: String,
+    /// CAN frames in candump format (`can.log`): empty on the direct loop, which has no bus.
+    pub can_log: Vec<u8>,
+}
+
+fn refuse(s: &Scenario, pos: Pos, what: String, hint: &str) -> ScenarioError {
+    ScenarioError {
+        file: s.file.clone(),
+        pos,
+        message: what,
+        hint: hint.to_string(),
+    }
+}
+
+const CAN_HINT: &str = "this runner drives the direct loop (no CAN bus); CAN-level faults, CAN \
+                        checks and external devices run once the CAN loop exists (issue 4)";
+
+/// Everything in `s` the direct-loop runner cannot execute (empty = it runs).
+pub fn refusals(s: &Scenario) -> Vec<ScenarioError> {
+    let mut out = Vec::new();
+    if s.clock == Clock::Realtime {
+        out.push(refuse(
+            s,
+            s.clock_pos,
+            "`clock = \"realtime\"` is not supported by `bench run` yet".into(),
+            "run it in lockstep (the default); real-time runs come with the CAN loop",
+        ));
+    }
+    let d = s.devices;
+    if [d.hcu, d.mcu, d.bms, d.ecu].contains(&DeviceMode::External) {
+        out.push(refuse(
+            s,
+            s.devices_pos,
+            "external devices need the CAN loop".into(),
+            CAN_HINT,
+        ));
+    }
+    for f in &s.faults {
+        if f.kind.is_can() {
+            out.push(refuse(
+                s,
+                f.pos,
+                format!("fault `{}` needs the CAN loop", f.kind.name()),
+                CAN_HINT,
+            ));
+        }
+    }
+    for c in &s.checks {
+        if c.spec.needs_can() {
+            out.push(refuse(
+                s,
+                c.pos,
+                format!("check `{}` ({}) needs the CAN loop", c.name, c.spec.kind()),
+                CAN_HINT,
+            ));
+        }
+    }
+    out
+}
+
+/// Telemetry CSV header: every plant signal as `name [unit]`.
+pub fn telemetry_header() -> String {
+    let cols: Vec<String> = PLANT_SIGNALS
+        .iter()
+        .map(|p| format!("{} [{}]", p.name, p.unit))
+        .collect();
+    cols.join(",") + "\n"
+}
+
+fn push_row(out: &mut String, x: &Sample) {
+    use std::fmt::Write;
+    for (i, p) in PLANT_SIGNALS.iter().enumerate() {
+        if i > 0 {
+            out.push(',');
+        }
+        let v = (p.get)(x);
+        if v.is_finite() {
+            let _ = write!(out, "{v}");
+        }
+    }
+    out.push('\n');
+}
+
+/// Runs `s` in lockstep on the direct loop; `progress` gets the fraction done (0..1) now and then.
+/// Refuses (before running) a scenario with anything [`refusals`] lists.
+pub fn run(s: &Scenario, progress: &(dyn Fn(f64) + Sync)) -> Result<RunOutput, ScenarioErrors> {
+    let refused = refusals(s);
+    if !refused.is_empty() {
+        return Err(ScenarioErrors(refused));
+    }
+    let init = HybridInit {
+        soc: s.initial.soc,
+        battery_temp_c: s.initial.battery_temp_c,
+        ..HybridInit::default()
+    };
+    let mut sim = HybridDirectLoop::new(s.params.clone(), init, StrategyParams::default());
+    let mut env = Environment {
+        grade_pct: 0.0,
+        ambient_c: s.initial.ambient_c,
+    };
+    let mut src = s.drive.source();
+    let cycle = s.drive.cycle();
+    let max_s = s
+        .max_duration_s()
+        .expect("validation guarantees a time bound");
+    let max_ticks = (max_s / TICK_S).round() as u64;
+    let faults: Vec<&Fault> = s.faults.iter().collect();
+    let mut stuck: Vec<Option<f64>> = vec![None; faults.len()];
+    let mut evals: Vec<Evaluator> = s.checks.iter().map(Evaluator::new).collect();
+    let period = s.telemetry_period_ms.max(1);
+    let mut csv = telemetry_header();
+    csv.reserve((max_ticks / period + 2) as usize * PLANT_SIGNALS.len() * 10);
+    let soc_start = sim.plant.battery().soc();
+    let mut sample = Sample {
+        s: *sim.plant.sensors(),
+        ..Sample::default()
+    };
+    let mut speed_max: f64 = 0.0;
+    let mut end_reason = "time";
+    let mut ticks = 0u64;
+    let report_every = 20_000u64;
+    for k in 0..max_ticks {
+        let t = k as f64 * TICK_S;
+        let before = *sim.plant.sensors();
+        let d = src.tick(t, before.vehicle_speed_m_s);
+        if d.finished {
+            end_reason = "drive finished";
+            break;
+        }
+        env.grade_pct = src.grade_pct(t, before.distance_m);
+        for f in &faults {
+            if f.kind == FaultKind::OverTemperature && f.window.contains(t) {
+                let temp = f.temp_c.unwrap_or(0.0);
+                match f.target {
+                    FaultTarget::Component(Component::Motor) => {
+                        sim.plant.motor_mut().set_winding_temp_c(temp)
+                    }
+                    FaultTarget::Component(Component::Battery) => {
+                        sim.plant.battery_mut().set_temp_c(temp)
+                    }
+                    _ => {}
+                }
+            }
+        }
+        sim.step(d.input, &env);
+        ticks += 1;
+        let sensors = *sim.plant.sensors();
+        let pedals = sim.pedals();
+        let (mut current, mut temp) = (sensors.battery_current_a, sensors.battery_temp_c);
+        let t_after = sensors.t_s;
+        for (i, f) in faults.iter().enumerate() {
+            let FaultTarget::Sensor(sensor) = f.target else {
+                continue;
+            };
+            let value = match sensor {
+                Sensor::PackCurrent => &mut current,
+                Sensor::PackTemp => &mut temp,
+            };
+            if !f.window.contains(t_after) {
+                stuck[i] = None;
+                continue;
+            }
+            match f.kind {
+                FaultKind::SensorOffset => *value += f.value.unwrap_or(0.0),
+                FaultKind::SensorStuck => {
+                    let held = *stuck[i].get_or_insert(f.value.unwrap_or(*value));
+                    *value = held;
+                }
+                _ => {}
+            }
+        }
+        sample = Sample {
+            s: sensors,
+            accelerator: pedals.accelerator,
+            brake: pedals.brake,
+            battery_current_sensed_a: current,
+            battery_temp_sensed_c: temp,
+            discharge_limit_a: sim.limits.discharge_a,
+            charge_limit_a: sim.limits.charge_a,
+            target_speed_m_s: d.target_m_s,
+            fuel_kg: sim.plant.ledger().fuel_kg,
+        };
+        speed_max = speed_max.max(sensors.vehicle_speed_m_s);
+        for e in &mut evals {
+            e.observe(&sample, cycle);
+        }
+        if k.is_multiple_of(period) {
+            push_row(&mut csv, &sample);
+        }
+        if let Some(c) = s.end.condition {
+            let v = (PLANT_SIGNALS[c.signal].get)(&sample);
+            if c.above.is_some_and(|a| v >= a) || c.below.is_some_and(|b| v <= b) {
+                end_reason = "end condition";
+                break;
+            }
+        }
+        if k % report_every == 0 {
+            progress(k as f64 / max_ticks as f64);
+        }
+    }
+    if ticks > 0 && !(ticks - 1).is_multiple_of(period) {
+        push_row(&mut csv, &sample);
+    }
+    progress(1.0);
+    let ledger = *sim.plant.ledger();
+    let end = RunEnd {
+        last: sample,
+        battery_chemical_j: ledger.battery_chemical_j,
+        fuel_density_kg_l: s.params.engine.fuel_density_kg_l,
+        fuel_lhv_j_kg: s.params.engine.fuel_lhv_j_kg,
+        overruns: 0,
+    };
+    let checks: Vec<_> = evals.iter().map(|e| e.finish(&end)).collect();
+    let pass = checks.iter().all(|c| c.pass);
+    let summary = Summary {
+        end_reason: end_reason.to_string(),
+        end_t_s: sample.s.t_s,
+        ticks,
+        distance_m: sample.s.distance_m,
+        speed_max_kmh: plant_rt::units::m_s_to_kmh(speed_max),
+        fuel_kg: ledger.fuel_kg,
+        soc_start,
+        soc_end: sample.s.battery_soc,
+        overruns: 0,
+    };
+    Ok(RunOutput {
+        result: ScenarioResult::new(s, summary, checks, pass),
+        telemetry_csv: csv,
+        can_log: Vec::new(),
+    })
+}
