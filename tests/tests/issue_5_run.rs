@@ -1,0 +1,156 @@
+//! Guards issue 5 end to end: `bench run` on a library scenario as a user runs it (exit code,
+//! result.json, junit.xml parsed by python's xml.etree, telemetry.csv, can.log), the negative
+//! control (exit 1), and invalid input (exit 2, file:line:column, nothing written).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn library(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios/library")
+        .join(name)
+}
+
+fn out_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("issue5_{tag}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn bench_run(args: &[&str]) -> std::process::Output {
+    Command::new(tests::bench_binary())
+        .arg("run")
+        .args(args)
+        .output()
+        .expect("run bench")
+}
+
+#[test]
+fn library_scenario_runs_and_writes_valid_results() {
+    let out = out_dir("lib");
+    let o = bench_run(&[
+        library("accel_0_60.toml").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        stdout.contains("time_0_60") && stdout.contains("pass"),
+        "{stdout}"
+    );
+    let dir = out.join("accel_0_60");
+    let result: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("result.json")).unwrap()).unwrap();
+    assert_eq!(result["pass"], true);
+    assert_eq!(result["loop"], "direct");
+    let t = result["checks"][1]["measured"].as_f64().unwrap();
+    assert!((18.0..=24.0).contains(&t), "0-60 in {t} s");
+    let junit = dir.join("junit.xml");
+    let py = Command::new("python3")
+        .args([
+            "-c",
+            "import sys, xml.etree.ElementTree as E\n\
+             r = E.parse(sys.argv[1]).getroot()\n\
+             s = r.findall('testsuite')\n\
+             print(len(s), s[0].get('name'), len(s[0].findall('testcase')), sum(1 for _ in r.iter('failure')))",
+            junit.to_str().unwrap(),
+        ])
+        .output()
+        .expect("python3");
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    assert_eq!(
+        String::from_utf8_lossy(&py.stdout).trim(),
+        "1 accel_0_60 3 0"
+    );
+    let csv = std::fs::read_to_string(dir.join("telemetry.csv")).unwrap();
+    assert!(
+        csv.starts_with("t_s [s],vehicle_speed_kmh [km/h]"),
+        "{}",
+        &csv[..80]
+    );
+    assert_eq!(
+        std::fs::read(dir.join("can.log")).unwrap().len(),
+        0,
+        "direct loop: no frames"
+    );
+    // Same scenario, same bytes.
+    let out2 = out_dir("lib2");
+    let o2 = bench_run(&[
+        library("accel_0_60.toml").to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(o2.status.code(), Some(0));
+    let printed: serde_json::Value = serde_json::from_slice(&o2.stdout).unwrap();
+    assert_eq!(printed[0]["name"], "accel_0_60");
+    for f in ["result.json", "junit.xml", "telemetry.csv"] {
+        assert_eq!(
+            std::fs::read(dir.join(f)).unwrap(),
+            std::fs::read(out2.join("accel_0_60").join(f)).unwrap(),
+            "{f} differs between two runs"
+        );
+    }
+    let _ = std::fs::remove_dir_all(out);
+    let _ = std::fs::remove_dir_all(out2);
+}
+
+#[test]
+fn failing_check_exits_1_with_the_measured_value() {
+    let out = out_dir("neg");
+    std::fs::create_dir_all(&out).unwrap();
+    let file = out.join("neg.toml");
+    std::fs::write(
+        &file,
+        "name = \"neg\"\n[drive]\ncycle = \"ece15\"\n[[check]]\nname = \"trace\"\nkind = \"speed_trace\"\ntolerance_kmh = 0.01\n",
+    )
+    .unwrap();
+    let o = bench_run(&[
+        file.to_str().unwrap(),
+        "--out",
+        out.join("r").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let junit = std::fs::read_to_string(out.join("r/neg/junit.xml")).unwrap();
+    assert!(
+        junit.contains("<failure type=\"speed_trace\" message=\"measured "),
+        "{junit}"
+    );
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn invalid_input_exits_2_and_runs_nothing() {
+    let out = out_dir("bad");
+    std::fs::create_dir_all(&out).unwrap();
+    let file = out.join("bad.toml");
+    std::fs::write(&file, "name = \"bad\"\n[drive]\ncycle = \"nedc_10\"\n").unwrap();
+    let o = bench_run(&[
+        file.to_str().unwrap(),
+        "--out",
+        out.join("r").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("bad.toml:3:9: unknown cycle `nedc_10`"),
+        "{err}"
+    );
+    assert!(err.contains("hint: did you mean `nedc_100`?"), "{err}");
+    assert!(!out.join("r").exists(), "nothing may be written");
+    // A scenario needing the CAN loop is refused the same way.
+    let o = bench_run(&[library("needs_can_loop").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("needs the CAN loop"));
+    let _ = std::fs::remove_dir_all(out);
+}
