@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod perf;
 mod rt_args;
+mod run;
 mod sweep;
 mod validate;
 
@@ -26,6 +27,8 @@ enum Command {
     Perf(perf::Args),
     /// Design by simulation: the design checks for every combination of a sweep file.
     Sweep(sweep::Args),
+    /// Run scenario files (lockstep, in parallel): checks, result.json, junit.xml, telemetry.
+    Run(run::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -41,6 +44,7 @@ fn main() -> std::process::ExitCode {
         Command::Validate(args) => validate::run(args),
         Command::Perf(args) => perf::run(args),
         Command::Sweep(args) => sweep::run(args),
+        Command::Run(args) => run::run(args),
     };
     match result {
         Ok(code) => code,

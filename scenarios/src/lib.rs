@@ -1,6 +1,11 @@
 //! Scenarios, drive cycles and the design checks.
 
+pub mod checks;
 pub mod cycles;
 pub mod design_checks;
 pub mod direct;
+pub mod drive;
+pub mod report;
+pub mod runner;
+pub mod scenario;
 pub mod sweep;
