@@ -331,7 +331,7 @@ pub fn judge(combination: Combination, r: &DesignReport, req: &Requirements) -> 
             r.top_speed_kmh, req.top_speed_kmh_min
         ));
     }
-    if !(r.accel_0_60_s <= req.accel_0_60_s_max) {
+    if r.accel_0_60_s.is_nan() || r.accel_0_60_s > req.accel_0_60_s_max {
         reasons.push(format!(
             "0-60 km/h {:.1} s > {} s",
             r.accel_0_60_s, req.accel_0_60_s_max
