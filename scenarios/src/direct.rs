@@ -121,6 +121,7 @@ impl HybridDirectLoop {
             ring_brake_locked: s.ring_brake == RowState::Locked,
             ring_brake_open: s.ring_brake == RowState::Open,
             sun_brake_open: s.sun_brake == RowState::Open,
+            limp_home: false,
         }
     }
 

@@ -209,6 +209,9 @@ pub struct StrategyInputs {
     pub ring_brake_open: bool,
     /// Sun brake is fully open.
     pub sun_brake_open: bool,
+    /// Limp home (battery data invalid, motor torque must stay zero): engine-only operation,
+    /// the ring braked and the engine launching through the slipping clutch.
+    pub limp_home: bool,
 }
 
 /// The strategy's memory between steps.
@@ -337,6 +340,8 @@ pub fn reference_strategy(
         || (inputs.soc < params.soc_min && v > kmh_to_m_s(5.0));
     s.mode = match s.mode {
         Mode::Electric if climbing => Mode::ClimbLaunch,
+        Mode::Electric if inputs.limp_home && !braking && force > 0.0 => Mode::ClimbLaunch,
+        Mode::EngineStart | Mode::Couple if inputs.limp_home => Mode::ClimbLaunch,
         Mode::Electric if ready_for_engine && !braking && force > 0.0 => Mode::EngineStart,
         Mode::EngineStart if braking => Mode::Decouple,
         Mode::EngineStart
@@ -355,17 +360,20 @@ pub fn reference_strategy(
         Mode::Hybrid if s.gear == gear::CRUISE && v >= kmh_to_m_s(params.engine_only_speed_kmh) => {
             Mode::RingSync
         }
-        Mode::Hybrid if climbing => Mode::RingSync,
+        Mode::Hybrid if climbing || inputs.limp_home => Mode::RingSync,
         Mode::RingSync if inputs.ring_brake_locked => Mode::EngineOnly,
         Mode::EngineOnly
             if s.gear == gear::CLIMB
                 && !climbing
+                && !inputs.limp_home
                 && inputs.grade_pct < params.climb_grade_pct - 3.0 =>
         {
             Mode::Hybrid
         }
         Mode::EngineOnly
-            if s.gear != gear::CLIMB && v < kmh_to_m_s(params.engine_only_return_kmh) =>
+            if s.gear != gear::CLIMB
+                && !inputs.limp_home
+                && v < kmh_to_m_s(params.engine_only_return_kmh) =>
         {
             Mode::Hybrid
         }
@@ -381,7 +389,11 @@ pub fn reference_strategy(
         Mode::ClimbLaunch if inputs.clutch_locked && inputs.ring_brake_locked && inputs.in_gear => {
             Mode::EngineOnly
         }
-        Mode::ClimbLaunch if !climbing && inputs.grade_pct < params.climb_grade_pct - 3.0 => {
+        Mode::ClimbLaunch
+            if !climbing
+                && !inputs.limp_home
+                && inputs.grade_pct < params.climb_grade_pct - 3.0 =>
+        {
             Mode::Decouple
         }
         m => m,
@@ -465,7 +477,9 @@ pub fn reference_strategy(
         Mode::Couple | Mode::Hybrid | Mode::RingSync => {
             cmd.sun_brake_engage = false;
             cmd.clutch_engage = true;
-            cmd.ring_brake_engage = s.mode == Mode::RingSync && inputs.ring_speed_rad_s.abs() < 3.0;
+            // In limp home the motor cannot bring the ring to rest: the ring brake does, slipping.
+            cmd.ring_brake_engage = s.mode == Mode::RingSync
+                && (inputs.ring_speed_rad_s.abs() < 3.0 || inputs.limp_home);
             // Engine torque from the demand: the carrier takes (1 + kp) times the sun torque.
             let engine_torque = (carrier_torque / (1.0 + kp)).clamp(0.0, 0.97 * engine_max(w_e));
             // Engine speed target by ECMS (Paganelli et al. 2002; Guzzella & Sciarretta, Vehicle
