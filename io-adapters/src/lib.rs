@@ -11,6 +11,7 @@ pub mod ecu;
 pub mod frame;
 pub mod hcu;
 pub mod mcu;
+pub mod plant_node;
 pub mod socketcan_port;
 pub mod socketcand;
 pub mod transport;

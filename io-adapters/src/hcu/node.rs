@@ -1,0 +1,394 @@
+//! The HCU as a CAN node: the reference controller fed only by frames and writing only frames.
+//!
+//! Receives `PLANT_Vehicle`, `PLANT_Shafts`, `ECU_Status`, `MCU_Status`, `MCU_Electrical`,
+//! `BMS_Limits` and `BMS_State`; every [`crate::device::STEP_PERIOD_MS`] it decodes
+//! the latest values into [`StrategyInputs`], runs the pure [`reference_strategy`] and sends
+//! `HCU_MotorCmd`, `HCU_EngineCmd` and `HCU_DrivelineCmd` (10 ms, rolling counter and checksum
+//! filled).
+//!
+//! Behaviour (numbers are the [`HcuParams`] defaults):
+//!
+//! - **Protected inputs** (`MCU_Status`, `BMS_Limits`, `BMS_State`) pass the counter/checksum rule
+//!   of [`RxGuard`]; rejected frames are ignored.
+//! - **BMS data validity**: BMS data is *invalid* when the last accepted `BMS_Limits` is older
+//!   than [`HcuParams::bms_limits_timeout_ms`] (100 ms = 5 missed 20 ms frames), the last accepted
+//!   `BMS_State` is older than [`HcuParams::bms_state_timeout_ms`] (300 ms = 3 missed 100 ms
+//!   frames), or either guard reports a counter or checksum fault (3 consecutive bad frames: a
+//!   frozen counter). Before the first frames the data is invalid too. A stopped counter is
+//!   rejected frame by frame, so it ends in the same timeout at the latest.
+//! - **Safe state** while invalid: the limits given to the strategy are 0 A (so its motor torque
+//!   bounds are 0), `StrategyInputs::limp_home` forces engine-only operation, and the motor
+//!   command goes out with torque 0, enable 0 and both MCU current limits 0. It ends on the
+//!   first step with valid data again. Motor torque is therefore zero at most
+//!   100 ms + one 10 ms step after the last valid `BMS_Limits`, plus the MCU's next step.
+//! - **Motor limits**: DCL/CCL become motor torque bounds in the strategy (`T <= DCL u / w`,
+//!   `T >= -CCL u / w`, with `u` = `McuDcVoltage` and `w` from the ring speed); the motor
+//!   envelope is `LimitedTorquePct` x the undegraded envelope at the measured speed. The MCU
+//!   current limits sent are the BMS's DCL and CCL.
+
+use plant_rt::driver::Pedals;
+use plant_rt::motor::{torque_limit_nm, MotorParams};
+use plant_rt::params::HybridParams;
+use plant_rt::units::{kmh_to_m_s, rpm_to_rad_s};
+
+use super::strategy::{
+    reference_strategy, Calibration, StrategyInputs, StrategyOutputs, StrategyParams, StrategyState,
+};
+use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
+use crate::device::{CanDevice, DeviceError, RxGuard, TxMessage, STEP_PERIOD_MS};
+use crate::frame::CanFrame;
+
+/// HCU node parameters with documented defaults.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HcuParams {
+    /// BMS data is invalid when the last accepted `BMS_Limits` is older: 100 ms (5 frames).
+    pub bms_limits_timeout_ms: u32,
+    /// BMS data is invalid when the last accepted `BMS_State` is older: 300 ms (3 frames).
+    pub bms_state_timeout_ms: u32,
+}
+
+impl Default for HcuParams {
+    fn default() -> Self {
+        HcuParams {
+            bms_limits_timeout_ms: 100,
+            bms_state_timeout_ms: 300,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct InSignals {
+    speed: SignalHandle,
+    accel: SignalHandle,
+    brake: SignalHandle,
+    gear: SignalHandle,
+    clutch: SignalHandle,
+    sun_brake: SignalHandle,
+    ring_brake: SignalHandle,
+    grade: SignalHandle,
+    ring: SignalHandle,
+    carrier: SignalHandle,
+    engine_speed: SignalHandle,
+    engine_torque: SignalHandle,
+    engine_state: SignalHandle,
+    dc_voltage: SignalHandle,
+    limited_pct: SignalHandle,
+    dcl: SignalHandle,
+    ccl: SignalHandle,
+    soc: SignalHandle,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct OutSignals {
+    m_torque: SignalHandle,
+    m_enable: SignalHandle,
+    m_direction: SignalHandle,
+    m_dcl: SignalHandle,
+    m_ccl: SignalHandle,
+    e_torque: SignalHandle,
+    e_start_stop: SignalHandle,
+    d_gear: SignalHandle,
+    d_clutch: SignalHandle,
+    d_sun: SignalHandle,
+    d_ring: SignalHandle,
+    d_friction: SignalHandle,
+    d_clutch_limit: SignalHandle,
+}
+
+/// The HCU node. See the [module documentation](self).
+#[derive(Clone, Debug)]
+pub struct HcuNode {
+    params: HcuParams,
+    strategy_params: StrategyParams,
+    calibration: Calibration,
+    motor: MotorParams,
+    vehicle: MessageHandle,
+    shafts: MessageHandle,
+    ecu_status: MessageHandle,
+    mcu_electrical: MessageHandle,
+    mcu_status: RxGuard,
+    bms_limits: RxGuard,
+    bms_state: RxGuard,
+    sig: InSignals,
+    out: OutSignals,
+    motor_cmd: TxMessage,
+    engine_cmd: TxMessage,
+    driveline_cmd: TxMessage,
+    inputs: StrategyInputs,
+    limited_pct: f64,
+    bms_dcl_a: f64,
+    bms_ccl_a: f64,
+    last_limits_ns: Option<u64>,
+    last_state_ns: Option<u64>,
+    bms_valid: bool,
+    state: StrategyState,
+    outputs: StrategyOutputs,
+}
+
+impl HcuNode {
+    /// Resolves every handle (set-up; may allocate). The strategy is calibrated for `vehicle`.
+    pub fn new(
+        params: HcuParams,
+        strategy_params: StrategyParams,
+        vehicle: &HybridParams,
+        net: &Network,
+    ) -> Result<Self, DeviceError> {
+        if params.bms_limits_timeout_ms == 0 || params.bms_state_timeout_ms == 0 {
+            return Err(DeviceError::InvalidParams(
+                "hcu: BMS timeouts must be positive".into(),
+            ));
+        }
+        let v = net.message("PLANT_Vehicle")?;
+        let sh = net.message("PLANT_Shafts")?;
+        let ecu = net.message("ECU_Status")?;
+        let st = net.message("MCU_Status")?;
+        let el = net.message("MCU_Electrical")?;
+        let lim = net.message("BMS_Limits")?;
+        let bst = net.message("BMS_State")?;
+        let mc = net.message("HCU_MotorCmd")?;
+        let ec = net.message("HCU_EngineCmd")?;
+        let dc = net.message("HCU_DrivelineCmd")?;
+        let motor_cmd = TxMessage::new(net, "HCU_MotorCmd")?;
+        let engine_cmd = TxMessage::new(net, "HCU_EngineCmd")?;
+        let driveline_cmd = TxMessage::new(net, "HCU_DrivelineCmd")?;
+        for (t, m) in [(&motor_cmd, mc), (&engine_cmd, ec), (&driveline_cmd, dc)] {
+            if t.protection.is_none() {
+                return Err(DeviceError::Unprotected(m.name.clone()));
+            }
+        }
+        Ok(HcuNode {
+            sig: InSignals {
+                speed: v.signal("VehicleSpeed")?,
+                accel: v.signal("AccelPedalPos")?,
+                brake: v.signal("BrakePedalPos")?,
+                gear: v.signal("GearActual")?,
+                clutch: v.signal("ClutchState")?,
+                sun_brake: v.signal("SunBrakeState")?,
+                ring_brake: v.signal("RingBrakeState")?,
+                grade: v.signal("RoadGrade")?,
+                ring: sh.signal("RingSpeed")?,
+                carrier: sh.signal("CarrierSpeed")?,
+                engine_speed: ecu.signal("EngineSpeed")?,
+                engine_torque: ecu.signal("EngineTorqueActual")?,
+                engine_state: ecu.signal("EngineState")?,
+                dc_voltage: el.signal("McuDcVoltage")?,
+                limited_pct: el.signal("LimitedTorquePct")?,
+                dcl: lim.signal("DischargeCurrentLimit")?,
+                ccl: lim.signal("ChargeCurrentLimit")?,
+                soc: bst.signal("Soc")?,
+            },
+            out: OutSignals {
+                m_torque: mc.signal("MotorTorqueCmd")?,
+                m_enable: mc.signal("MotorEnableCmd")?,
+                m_direction: mc.signal("MotorDirectionCmd")?,
+                m_dcl: mc.signal("McuDischargeCurrentLimit")?,
+                m_ccl: mc.signal("McuChargeCurrentLimit")?,
+                e_torque: ec.signal("EngineTorqueReq")?,
+                e_start_stop: ec.signal("EngineStartStopReq")?,
+                d_gear: dc.signal("GearCmd")?,
+                d_clutch: dc.signal("ClutchEngageCmd")?,
+                d_sun: dc.signal("SunBrakeEngageCmd")?,
+                d_ring: dc.signal("RingBrakeEngageCmd")?,
+                d_friction: dc.signal("FrictionBrakeTorqueCmd")?,
+                d_clutch_limit: dc.signal("ClutchTorqueLimitCmd")?,
+            },
+            vehicle: v.handle,
+            shafts: sh.handle,
+            ecu_status: ecu.handle,
+            mcu_electrical: el.handle,
+            mcu_status: RxGuard::new(st)?,
+            bms_limits: RxGuard::new(lim)?,
+            bms_state: RxGuard::new(bst)?,
+            motor_cmd,
+            engine_cmd,
+            driveline_cmd,
+            inputs: StrategyInputs {
+                gear: vehicle_start_gear(),
+                in_gear: true,
+                sun_brake_locked: true,
+                ring_brake_open: true,
+                ..StrategyInputs::default()
+            },
+            limited_pct: 100.0,
+            bms_dcl_a: 0.0,
+            bms_ccl_a: 0.0,
+            last_limits_ns: None,
+            last_state_ns: None,
+            bms_valid: false,
+            state: StrategyState::default(),
+            outputs: StrategyOutputs::default(),
+            calibration: Calibration::from_params(vehicle),
+            motor: vehicle.motor.clone(),
+            strategy_params,
+            params,
+        })
+    }
+
+    /// Parameters.
+    pub fn params(&self) -> &HcuParams {
+        &self.params
+    }
+
+    /// The strategy inputs decoded at the last step (with the safe-state overrides applied).
+    pub fn inputs(&self) -> &StrategyInputs {
+        &self.inputs
+    }
+
+    /// The strategy's last decision.
+    pub fn outputs(&self) -> &StrategyOutputs {
+        &self.outputs
+    }
+
+    /// The strategy's state (mode, gear).
+    pub fn strategy_state(&self) -> &StrategyState {
+        &self.state
+    }
+
+    /// BMS data was valid at the last step (false: safe state, engine-only limp home).
+    pub fn bms_valid(&self) -> bool {
+        self.bms_valid
+    }
+
+    /// DCL and CCL last received from the BMS (A).
+    pub fn bms_limits_a(&self) -> (f64, f64) {
+        (self.bms_dcl_a, self.bms_ccl_a)
+    }
+
+    fn take(&mut self, now_ns: u64, frame: &CanFrame) {
+        let d = frame.payload();
+        let s = self.sig;
+        let row = |x: f64| x.round() as u8;
+        if self.vehicle.matches(frame) && frame.len >= self.vehicle.dlc {
+            let i = &mut self.inputs;
+            i.vehicle_speed_m_s = kmh_to_m_s(decode(d, s.speed));
+            i.pedals = Pedals {
+                accelerator: decode(d, s.accel) / 100.0,
+                brake: decode(d, s.brake) / 100.0,
+            };
+            let gear = decode(d, s.gear) as u8;
+            i.gear = gear;
+            i.in_gear = gear != 0;
+            let (c, sb, rb) = (
+                row(decode(d, s.clutch)),
+                row(decode(d, s.sun_brake)),
+                row(decode(d, s.ring_brake)),
+            );
+            i.clutch_locked = c == 2;
+            i.sun_brake_locked = sb == 2;
+            i.sun_brake_open = sb == 0;
+            i.ring_brake_locked = rb == 2;
+            i.ring_brake_open = rb == 0;
+            i.grade_pct = decode(d, s.grade);
+        } else if self.shafts.matches(frame) && frame.len >= self.shafts.dlc {
+            self.inputs.ring_speed_rad_s = rpm_to_rad_s(decode(d, s.ring));
+            self.inputs.carrier_speed_rad_s = rpm_to_rad_s(decode(d, s.carrier));
+        } else if self.ecu_status.matches(frame) && frame.len >= self.ecu_status.dlc {
+            self.inputs.engine_speed_rad_s = rpm_to_rad_s(decode(d, s.engine_speed));
+            self.inputs.engine_torque_nm = decode(d, s.engine_torque);
+            self.inputs.engine_running = row(decode(d, s.engine_state)) == 2;
+        } else if self.mcu_electrical.matches(frame) && frame.len >= self.mcu_electrical.dlc {
+            self.inputs.dc_voltage_v = decode(d, s.dc_voltage);
+            self.limited_pct = decode(d, s.limited_pct);
+        } else if self.mcu_status.handle.matches(frame) {
+            // Checked for its counter and checksum; the HCU uses the MCU's electrical data.
+            let _ = self.mcu_status.check(frame);
+        } else if self.bms_limits.accepts(frame) {
+            self.bms_dcl_a = decode(d, s.dcl);
+            self.bms_ccl_a = decode(d, s.ccl);
+            self.last_limits_ns = Some(now_ns);
+        } else if self.bms_state.accepts(frame) {
+            self.inputs.soc = decode(d, s.soc) / 100.0;
+            self.last_state_ns = Some(now_ns);
+        }
+    }
+
+    /// One 10 ms step at `now_ns`: takes the frames in `rx`, decides, sends the three commands.
+    pub fn step(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut impl FnMut(CanFrame)) {
+        for frame in rx {
+            self.take(now_ns, frame);
+        }
+        let ms = |v: u32| u64::from(v) * 1_000_000;
+        let fresh = |last: Option<u64>, timeout_ms: u32| {
+            last.is_some_and(|t| now_ns.saturating_sub(t) <= ms(timeout_ms))
+        };
+        let valid = fresh(self.last_limits_ns, self.params.bms_limits_timeout_ms)
+            && fresh(self.last_state_ns, self.params.bms_state_timeout_ms)
+            && !self.bms_limits.counter_fault()
+            && !self.bms_limits.checksum_fault()
+            && !self.bms_state.counter_fault()
+            && !self.bms_state.checksum_fault();
+        if valid != self.bms_valid {
+            tracing::debug!(now_ns, valid, "HCU: BMS data validity changed");
+        }
+        self.bms_valid = valid;
+        let i = &mut self.inputs;
+        let motor_speed = self.calibration.motor_reducer_ratio * i.ring_speed_rad_s;
+        let undegraded = torque_limit_nm(
+            &self.motor,
+            motor_speed,
+            self.motor.full_power_voltage_max_v,
+            self.motor.derate_start_temp_c,
+        );
+        i.motor_torque_limit_nm = undegraded * (self.limited_pct / 100.0).clamp(0.0, 1.0);
+        (i.discharge_limit_a, i.charge_limit_a) = if valid {
+            (self.bms_dcl_a, self.bms_ccl_a)
+        } else {
+            (0.0, 0.0)
+        };
+        i.limp_home = !valid;
+        let dt = f64::from(STEP_PERIOD_MS) * 1e-3;
+        let (state, outputs) = reference_strategy(
+            &self.strategy_params,
+            &self.calibration,
+            &self.state,
+            &self.inputs,
+            dt,
+        );
+        self.state = state;
+        self.outputs = outputs;
+        self.transmit(valid, tx);
+    }
+
+    fn transmit(&mut self, valid: bool, tx: &mut impl FnMut(CanFrame)) {
+        let c = self.outputs.command;
+        let o = self.out;
+        let flag = |b: bool| f64::from(u8::from(b));
+        let mut d = [0u8; 8];
+        let enable = valid && c.motor_enable;
+        encode(
+            &mut d,
+            o.m_torque,
+            if enable { c.motor_torque_nm } else { 0.0 },
+        );
+        encode(&mut d, o.m_enable, flag(enable));
+        encode(&mut d, o.m_direction, 1.0);
+        encode(&mut d, o.m_dcl, self.inputs.discharge_limit_a);
+        encode(&mut d, o.m_ccl, self.inputs.charge_limit_a);
+        tx(self.motor_cmd.frame(&mut d));
+
+        let mut d = [0u8; 8];
+        encode(&mut d, o.e_torque, c.engine.torque_nm);
+        encode(&mut d, o.e_start_stop, if c.engine.run { 1.0 } else { 2.0 });
+        tx(self.engine_cmd.frame(&mut d));
+
+        let mut d = [0u8; 8];
+        encode(&mut d, o.d_gear, f64::from(c.gear));
+        encode(&mut d, o.d_clutch, flag(c.clutch_engage));
+        encode(&mut d, o.d_sun, flag(c.sun_brake_engage));
+        encode(&mut d, o.d_ring, flag(c.ring_brake_engage));
+        encode(&mut d, o.d_friction, c.friction_brake_nm);
+        encode(&mut d, o.d_clutch_limit, c.clutch_torque_limit_nm);
+        tx(self.driveline_cmd.frame(&mut d));
+    }
+}
+
+/// The gear the plant starts in before the first `PLANT_Vehicle` (the strategy's default gear).
+fn vehicle_start_gear() -> u8 {
+    super::strategy::gear::URBAN
+}
+
+impl CanDevice for HcuNode {
+    fn step_frames(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut dyn FnMut(CanFrame)) {
+        self.step(now_ns, rx, &mut |f| tx(f));
+    }
+}

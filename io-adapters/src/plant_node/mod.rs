@@ -1,0 +1,210 @@
+//! The PLANT node: the bench's sensors and actuators on the bus.
+//!
+//! Sends `PLANT_Vehicle` (0x200), `PLANT_Shafts` (0x201) and `PLANT_PackSense` (0x202), all every
+//! 10 ms, from the plant's [`HybridSensors`] and the driver model's pedals; receives
+//! `HCU_DrivelineCmd` (0x112, counter and checksum checked by [`RxGuard`]) and turns it into the
+//! plant's gear, clutch, planetary-brake and friction-brake commands. The motor torque and the
+//! engine command do not come through this node: they are what the MCU applies
+//! ([`crate::mcu::Mcu::torque_output_nm`]) and what the ECU asks of the engine
+//! ([`crate::ecu::Ecu::engine_command`]); [`PlantNode::command`] joins the three.
+//!
+//! - Until the first accepted `HCU_DrivelineCmd` the driveline command is the start state: the
+//!   start gear and the sun brake engaged (pure electric at rest), no friction brake.
+//! - The last accepted command holds when commands stop (the actuators stay where they are; the
+//!   MCU and ECU watchdogs take the torques away).
+//! - `GearActual` is the gear engaged and locked, 0 (Neutral) while shifting.
+
+use plant_rt::driveline::RowState;
+use plant_rt::driver::Pedals;
+use plant_rt::engine::EngineCommand;
+use plant_rt::hybrid::{HybridCommand, HybridSensors};
+use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
+
+use crate::dbc::{decode, encode, Network, SignalHandle};
+use crate::device::{DeviceError, RxGuard, TxMessage};
+use crate::frame::CanFrame;
+
+/// The driveline part of the plant's command, as the HCU sent it.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct DrivelineCommand {
+    /// Gear request (0 neutral, 1..3).
+    pub gear: u8,
+    /// Engine clutch engaged.
+    pub clutch_engage: bool,
+    /// Clutch torque while slipping; 0 = full capacity.
+    pub clutch_torque_limit_nm: f64,
+    /// Sun brake engaged.
+    pub sun_brake_engage: bool,
+    /// Ring brake engaged.
+    pub ring_brake_engage: bool,
+    /// Friction brake torque at the wheels.
+    pub friction_brake_nm: f64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Signals {
+    speed: SignalHandle,
+    accel: SignalHandle,
+    brake: SignalHandle,
+    gear: SignalHandle,
+    clutch: SignalHandle,
+    sun_brake: SignalHandle,
+    ring_brake: SignalHandle,
+    grade: SignalHandle,
+    sun: SignalHandle,
+    ring: SignalHandle,
+    carrier: SignalHandle,
+    pack_v: SignalHandle,
+    pack_i: SignalHandle,
+    pack_t: SignalHandle,
+    c_gear: SignalHandle,
+    c_clutch: SignalHandle,
+    c_sun: SignalHandle,
+    c_ring: SignalHandle,
+    c_friction: SignalHandle,
+    c_clutch_limit: SignalHandle,
+}
+
+/// The PLANT node. See the [module documentation](self).
+#[derive(Clone, Debug)]
+pub struct PlantNode {
+    cmd_guard: RxGuard,
+    sig: Signals,
+    vehicle: TxMessage,
+    shafts: TxMessage,
+    pack: TxMessage,
+    steps: u64,
+    cmd: DrivelineCommand,
+}
+
+fn row_state(r: RowState) -> f64 {
+    match r {
+        RowState::Open => 0.0,
+        RowState::Slipping => 1.0,
+        RowState::Locked => 2.0,
+    }
+}
+
+impl PlantNode {
+    /// Resolves every handle (set-up; may allocate). `start_gear` is the plant's start gear.
+    pub fn new(start_gear: u8, net: &Network) -> Result<Self, DeviceError> {
+        let v = net.message("PLANT_Vehicle")?;
+        let sh = net.message("PLANT_Shafts")?;
+        let p = net.message("PLANT_PackSense")?;
+        let c = net.message("HCU_DrivelineCmd")?;
+        Ok(PlantNode {
+            cmd_guard: RxGuard::new(c)?,
+            sig: Signals {
+                speed: v.signal("VehicleSpeed")?,
+                accel: v.signal("AccelPedalPos")?,
+                brake: v.signal("BrakePedalPos")?,
+                gear: v.signal("GearActual")?,
+                clutch: v.signal("ClutchState")?,
+                sun_brake: v.signal("SunBrakeState")?,
+                ring_brake: v.signal("RingBrakeState")?,
+                grade: v.signal("RoadGrade")?,
+                sun: sh.signal("SunSpeed")?,
+                ring: sh.signal("RingSpeed")?,
+                carrier: sh.signal("CarrierSpeed")?,
+                pack_v: p.signal("PackVoltageSensed")?,
+                pack_i: p.signal("PackCurrentSensed")?,
+                pack_t: p.signal("PackTempSensed")?,
+                c_gear: c.signal("GearCmd")?,
+                c_clutch: c.signal("ClutchEngageCmd")?,
+                c_sun: c.signal("SunBrakeEngageCmd")?,
+                c_ring: c.signal("RingBrakeEngageCmd")?,
+                c_friction: c.signal("FrictionBrakeTorqueCmd")?,
+                c_clutch_limit: c.signal("ClutchTorqueLimitCmd")?,
+            },
+            vehicle: TxMessage::new(net, "PLANT_Vehicle")?,
+            shafts: TxMessage::new(net, "PLANT_Shafts")?,
+            pack: TxMessage::new(net, "PLANT_PackSense")?,
+            steps: 0,
+            cmd: DrivelineCommand {
+                gear: start_gear,
+                sun_brake_engage: true,
+                ..DrivelineCommand::default()
+            },
+        })
+    }
+
+    /// The driveline command in force.
+    pub fn driveline_command(&self) -> DrivelineCommand {
+        self.cmd
+    }
+
+    /// Counter/checksum statistics of the received driveline commands.
+    pub fn command_guard(&self) -> &RxGuard {
+        &self.cmd_guard
+    }
+
+    /// The plant's whole command: the driveline command from the HCU, the motor torque the MCU
+    /// applies and the engine command of the ECU.
+    pub fn command(&self, motor_torque_nm: f64, engine: EngineCommand) -> HybridCommand {
+        let c = self.cmd;
+        HybridCommand {
+            motor_torque_nm,
+            motor_enable: true,
+            engine,
+            gear: c.gear,
+            clutch_engage: c.clutch_engage,
+            clutch_torque_limit_nm: c.clutch_torque_limit_nm,
+            sun_brake_engage: c.sun_brake_engage,
+            ring_brake_engage: c.ring_brake_engage,
+            friction_brake_nm: c.friction_brake_nm,
+        }
+    }
+
+    /// One 10 ms step: takes `HCU_DrivelineCmd` from `rx`, sends the sensor messages due.
+    pub fn step(
+        &mut self,
+        sensors: &HybridSensors,
+        pedals: Pedals,
+        rx: &[CanFrame],
+        tx: &mut impl FnMut(CanFrame),
+    ) {
+        let s = self.sig;
+        for frame in rx {
+            if self.cmd_guard.accepts(frame) {
+                let d = frame.payload();
+                self.cmd = DrivelineCommand {
+                    gear: decode(d, s.c_gear) as u8,
+                    clutch_engage: decode(d, s.c_clutch) >= 0.5,
+                    clutch_torque_limit_nm: decode(d, s.c_clutch_limit),
+                    sun_brake_engage: decode(d, s.c_sun) >= 0.5,
+                    ring_brake_engage: decode(d, s.c_ring) >= 0.5,
+                    friction_brake_nm: decode(d, s.c_friction),
+                };
+            }
+        }
+        let step = self.steps;
+        if self.vehicle.due(step) {
+            let mut d = [0u8; 8];
+            encode(&mut d, s.speed, m_s_to_kmh(sensors.vehicle_speed_m_s));
+            encode(&mut d, s.accel, 100.0 * pedals.accelerator);
+            encode(&mut d, s.brake, 100.0 * pedals.brake);
+            let gear = if sensors.in_gear { sensors.gear } else { 0 };
+            encode(&mut d, s.gear, f64::from(gear));
+            encode(&mut d, s.clutch, row_state(sensors.clutch));
+            encode(&mut d, s.sun_brake, row_state(sensors.sun_brake));
+            encode(&mut d, s.ring_brake, row_state(sensors.ring_brake));
+            encode(&mut d, s.grade, sensors.grade_pct);
+            tx(self.vehicle.frame(&mut d));
+        }
+        if self.shafts.due(step) {
+            let mut d = [0u8; 8];
+            encode(&mut d, s.sun, rad_s_to_rpm(sensors.sun_speed_rad_s));
+            encode(&mut d, s.ring, rad_s_to_rpm(sensors.ring_speed_rad_s));
+            encode(&mut d, s.carrier, rad_s_to_rpm(sensors.carrier_speed_rad_s));
+            tx(self.shafts.frame(&mut d));
+        }
+        if self.pack.due(step) {
+            let mut d = [0u8; 8];
+            encode(&mut d, s.pack_v, sensors.battery_voltage_v);
+            encode(&mut d, s.pack_i, sensors.battery_current_a);
+            encode(&mut d, s.pack_t, sensors.battery_temp_c);
+            tx(self.pack.frame(&mut d));
+        }
+        self.steps += 1;
+    }
+}
