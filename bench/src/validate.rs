@@ -2,17 +2,33 @@
 
 use std::process::ExitCode;
 
-use scenarios::design_checks::{validate, DesignCase};
+use scenarios::design_checks::{validate, DesignCase, LoopKind};
 
 #[derive(clap::Args)]
 pub struct Args {
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// The loop the checks run on: `can` (every signal through frames on the virtual bus) or
+    /// `direct` (function calls). The hybrid NEDC runs on both for the loop agreement.
+    #[arg(long = "loop", value_enum, default_value_t = LoopArg::Can)]
+    loop_kind: LoopArg,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum LoopArg {
+    Direct,
+    Can,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let case = DesignCase::default();
+    let case = DesignCase {
+        loop_kind: match args.loop_kind {
+            LoopArg::Direct => LoopKind::Direct,
+            LoopArg::Can => LoopKind::Can,
+        },
+        ..DesignCase::default()
+    };
     let report = validate(&case);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -54,7 +70,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             report.wheel_energy_positive_mj,
             report.nedc_hybrid.fuel_raw_l_per_100km
         );
-        println!("all pass: {}", report.all_pass);
+        println!(
+            "hybrid NEDC: direct loop {:.2} l/100 km, CAN loop {:.2} l/100 km ({:+.2} %); bus load max {:.1} %",
+            report.nedc_hybrid_direct_l_per_100km,
+            report.nedc_hybrid_can_l_per_100km,
+            report.loop_fuel_difference_pct,
+            report.bus_load_pct_max
+        );
+        println!(
+            "all pass: {} (loop: {:?})",
+            report.all_pass, report.loop_kind
+        );
     }
     Ok(if report.all_pass {
         ExitCode::SUCCESS

@@ -10,8 +10,91 @@ use plant_rt::params::{ConventionalParams, HybridParams};
 use plant_rt::units::{kmh_to_m_s, m_s_to_kmh};
 use serde::Serialize;
 
+use crate::can_loop::CanLoop;
 use crate::cycles::DriveCycle;
 use crate::direct::{ConventionalDirectLoop, DriverInput, HybridDirectLoop, TICK_S};
+
+/// Which loop joins the hybrid's driver, controllers and plant.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LoopKind {
+    /// Function calls: driver, `reference_strategy` and the plant (issue 2).
+    Direct,
+    /// Everything through frames on the virtual bus: PLANT, HCU, MCU, ECU and BMS nodes.
+    #[default]
+    Can,
+}
+
+impl LoopKind {
+    /// The other loop.
+    pub fn other(self) -> LoopKind {
+        match self {
+            LoopKind::Direct => LoopKind::Can,
+            LoopKind::Can => LoopKind::Direct,
+        }
+    }
+}
+
+/// Tolerance on the battery current against the limits the strategy was given (A): the MCU
+/// holds the DC-link current, the pack also feeds the 1 kW auxiliaries and the starter, and the
+/// limits reach the motor one HCU and one MCU step late.
+pub const CURRENT_LIMIT_TOLERANCE_A: f64 = 10.0;
+
+/// The hybrid on one loop or the other.
+enum HybridSim {
+    Direct(Box<HybridDirectLoop>),
+    Can(Box<CanLoop>),
+}
+
+impl HybridSim {
+    fn new(kind: LoopKind, params: &HybridParams, init: HybridInit, s: &StrategyParams) -> Self {
+        match kind {
+            LoopKind::Direct => {
+                HybridSim::Direct(Box::new(HybridDirectLoop::new(params.clone(), init, *s)))
+            }
+            LoopKind::Can => HybridSim::Can(Box::new(
+                CanLoop::new(params.clone(), init, *s)
+                    .expect("the embedded minibus network sets up every node"),
+            )),
+        }
+    }
+
+    fn step(&mut self, input: DriverInput, env: &Environment) {
+        match self {
+            HybridSim::Direct(d) => d.step(input, env),
+            HybridSim::Can(c) => c.step(input, env),
+        }
+    }
+
+    fn plant(&self) -> &plant_rt::hybrid::HybridPlant {
+        match self {
+            HybridSim::Direct(d) => &d.plant,
+            HybridSim::Can(c) => &c.plant,
+        }
+    }
+
+    fn pedals(&self) -> Pedals {
+        match self {
+            HybridSim::Direct(d) => d.pedals(),
+            HybridSim::Can(c) => c.pedals(),
+        }
+    }
+
+    /// (DCL, CCL) in force: the direct loop's, or what the BMS publishes.
+    fn limits_a(&self) -> (f64, f64) {
+        match self {
+            HybridSim::Direct(d) => (d.limits.discharge_a, d.limits.charge_a),
+            HybridSim::Can(c) => (c.bms.dcl_a(), c.bms.ccl_a()),
+        }
+    }
+
+    fn bus_load_max_pct(&self) -> Option<f64> {
+        match self {
+            HybridSim::Direct(_) => None,
+            HybridSim::Can(c) => Some(c.bus.load_max_pct()),
+        }
+    }
+}
 
 /// Paper figures (Table 1, section 6).
 pub mod paper {
@@ -42,6 +125,8 @@ pub const FUEL_TO_BATTERY_EFFICIENCY: f64 = 0.39;
 pub struct HybridCycleResult {
     /// Cycle name.
     pub cycle: String,
+    /// The loop it ran on.
+    pub loop_kind: LoopKind,
     /// Distance driven, m.
     pub distance_m: f64,
     /// Fuel burnt, kg.
@@ -73,6 +158,13 @@ pub struct HybridCycleResult {
     pub accelerator_floored_s: f64,
     /// Largest planetary constraint residual seen, rad/s.
     pub planetary_residual_max_rad_s: f64,
+    /// Largest battery current beyond the limit in force (discharge over DCL or charge over
+    /// CCL), A; negative when always inside.
+    pub current_limit_excess_max_a: f64,
+    /// Time the battery current was more than [`CURRENT_LIMIT_TOLERANCE_A`] beyond its limit, s.
+    pub current_over_limit_s: f64,
+    /// Highest bus load of the run (CAN loop only), percent.
+    pub bus_load_max_pct: Option<f64>,
     /// Energy bookkeeping.
     pub ledger: EnergyLedger,
 }
@@ -128,14 +220,15 @@ fn ticks(duration_s: f64) -> u64 {
     (duration_s / TICK_S).round() as u64
 }
 
-/// Drives the hybrid over `cycle` from `init` (pure electric start).
+/// Drives the hybrid over `cycle` from `init` (pure electric start) on the `kind` loop.
 pub fn run_hybrid_cycle(
+    kind: LoopKind,
     params: &HybridParams,
     strategy: &StrategyParams,
     init: HybridInit,
     cycle: &DriveCycle,
 ) -> HybridCycleResult {
-    let mut sim = HybridDirectLoop::new(params.clone(), init, *strategy);
+    let mut sim = HybridSim::new(kind, params, init, strategy);
     let env = Environment::default();
     let mut trace = TraceError {
         worst_kmh: 0.0,
@@ -145,11 +238,19 @@ pub fn run_hybrid_cycle(
     let (mut i_min, mut i_max) = (f64::INFINITY, f64::NEG_INFINITY);
     let mut floored_s = 0.0;
     let mut residual_max: f64 = 0.0;
-    let soc_start = sim.plant.battery().soc();
+    let mut excess_max = f64::NEG_INFINITY;
+    let mut over_s = 0.0;
+    let soc_start = sim.plant().battery().soc();
     for k in 0..ticks(cycle.duration_s()) {
         let t = k as f64 * TICK_S;
+        let (dcl, ccl) = sim.limits_a();
         sim.step(track(cycle, t), &env);
-        let s = sim.plant.sensors();
+        let s = sim.plant().sensors();
+        let excess = (s.battery_current_a - dcl).max(-s.battery_current_a - ccl);
+        excess_max = excess_max.max(excess);
+        if excess > CURRENT_LIMIT_TOLERANCE_A {
+            over_s += TICK_S;
+        }
         let floored = sim.pedals().accelerator >= 0.999;
         if floored {
             floored_s += TICK_S;
@@ -161,14 +262,15 @@ pub fn run_hybrid_cycle(
         i_max = i_max.max(s.battery_current_a);
         residual_max = residual_max.max(s.planetary_residual_rad_s.abs());
     }
-    let s = *sim.plant.sensors();
-    let ledger = *sim.plant.ledger();
+    let s = *sim.plant().sensors();
+    let ledger = *sim.plant().ledger();
     let density = params.engine.fuel_density_kg_l;
     let correction_kg =
         ledger.battery_chemical_j / (FUEL_TO_BATTERY_EFFICIENCY * params.engine.fuel_lhv_j_kg);
     let per_100km = |kg: f64| kg / density / (s.distance_m / 1e5);
     HybridCycleResult {
         cycle: cycle.name.clone(),
+        loop_kind: kind,
         distance_m: s.distance_m,
         fuel_kg: ledger.fuel_kg,
         fuel_raw_l_per_100km: per_100km(ledger.fuel_kg),
@@ -184,6 +286,9 @@ pub fn run_hybrid_cycle(
         speed_trace_max_abs_error_kmh: trace.worst_abs_kmh,
         accelerator_floored_s: floored_s,
         planetary_residual_max_rad_s: residual_max,
+        current_limit_excess_max_a: excess_max,
+        current_over_limit_s: over_s,
+        bus_load_max_pct: sim.bus_load_max_pct(),
         ledger,
     }
 }
@@ -225,8 +330,13 @@ const FULL_ACCELERATOR: DriverInput = DriverInput::Pedals(Pedals {
 
 /// Top speed on a flat road: full accelerator for 200 s from rest; the mean speed of the last
 /// 10 s (the speed the minibus settles at), km/h.
-pub fn top_speed_kmh(params: &HybridParams, strategy: &StrategyParams, init: HybridInit) -> f64 {
-    let mut sim = HybridDirectLoop::new(params.clone(), init, *strategy);
+pub fn top_speed_kmh(
+    kind: LoopKind,
+    params: &HybridParams,
+    strategy: &StrategyParams,
+    init: HybridInit,
+) -> f64 {
+    let mut sim = HybridSim::new(kind, params, init, strategy);
     let env = Environment::default();
     let n = ticks(200.0);
     let last = ticks(10.0);
@@ -234,7 +344,7 @@ pub fn top_speed_kmh(params: &HybridParams, strategy: &StrategyParams, init: Hyb
     for k in 0..n {
         sim.step(FULL_ACCELERATOR, &env);
         if k >= n - last {
-            sum += sim.plant.sensors().vehicle_speed_m_s;
+            sum += sim.plant().sensors().vehicle_speed_m_s;
         }
     }
     m_s_to_kmh(sum / last as f64)
@@ -243,15 +353,16 @@ pub fn top_speed_kmh(params: &HybridParams, strategy: &StrategyParams, init: Hyb
 /// 0-60 km/h with full accelerator from rest on a flat road (pure electric start), s; None when
 /// 60 km/h is not reached within 60 s.
 pub fn accel_0_60_s(
+    kind: LoopKind,
     params: &HybridParams,
     strategy: &StrategyParams,
     init: HybridInit,
 ) -> Option<f64> {
-    let mut sim = HybridDirectLoop::new(params.clone(), init, *strategy);
+    let mut sim = HybridSim::new(kind, params, init, strategy);
     let env = Environment::default();
     for _ in 0..ticks(60.0) {
         sim.step(FULL_ACCELERATOR, &env);
-        let s = sim.plant.sensors();
+        let s = sim.plant().sensors();
         if s.vehicle_speed_m_s >= kmh_to_m_s(60.0) {
             return Some(s.t_s);
         }
@@ -275,12 +386,13 @@ pub struct ClimbResult {
 /// Starts from rest on a constant grade (held by the brake), the driver asking for 10 km/h, and
 /// climbs for 60 s.
 pub fn climb(
+    kind: LoopKind,
     params: &HybridParams,
     strategy: &StrategyParams,
     init: HybridInit,
     grade_pct: f64,
 ) -> ClimbResult {
-    let mut sim = HybridDirectLoop::new(params.clone(), init, *strategy);
+    let mut sim = HybridSim::new(kind, params, init, strategy);
     let env = Environment {
         grade_pct,
         ..Environment::default()
@@ -299,7 +411,7 @@ pub fn climb(
             },
             &env,
         );
-        let v = sim.plant.sensors().vehicle_speed_m_s;
+        let v = sim.plant().sensors().vehicle_speed_m_s;
         min = min.min(v);
         if t >= 40.0 {
             sum += v;
@@ -317,14 +429,19 @@ pub fn climb(
 
 /// The steepest grade the minibus starts on and climbs (bisection between 5 % and 60 %, to
 /// 0.5 %), percent.
-pub fn gradeability_pct(params: &HybridParams, strategy: &StrategyParams, init: HybridInit) -> f64 {
+pub fn gradeability_pct(
+    kind: LoopKind,
+    params: &HybridParams,
+    strategy: &StrategyParams,
+    init: HybridInit,
+) -> f64 {
     let (mut lo, mut hi) = (5.0, 60.0);
-    if !climb(params, strategy, init, lo).holds {
+    if !climb(kind, params, strategy, init, lo).holds {
         return 0.0;
     }
     while hi - lo > 0.5 {
         let mid = 0.5 * (lo + hi);
-        if climb(params, strategy, init, mid).holds {
+        if climb(kind, params, strategy, init, mid).holds {
             lo = mid;
         } else {
             hi = mid;
@@ -351,6 +468,8 @@ pub struct Check {
 /// Everything `bench validate` reports.
 #[derive(Clone, Debug, Serialize)]
 pub struct DesignReport {
+    /// The loop the checks ran on.
+    pub loop_kind: LoopKind,
     /// Top speed, km/h.
     pub top_speed_kmh: f64,
     /// 0-60 km/h, s (NaN when not reached).
@@ -363,6 +482,14 @@ pub struct DesignReport {
     pub nedc_hybrid_l_per_100km: f64,
     /// Conventional NEDC, l/100 km.
     pub nedc_conventional_l_per_100km: f64,
+    /// Hybrid NEDC on the direct loop, SOC-corrected, l/100 km.
+    pub nedc_hybrid_direct_l_per_100km: f64,
+    /// Hybrid NEDC on the CAN loop, SOC-corrected, l/100 km.
+    pub nedc_hybrid_can_l_per_100km: f64,
+    /// (CAN - direct) / direct, percent.
+    pub loop_fuel_difference_pct: f64,
+    /// Highest bus load of the CAN loop's NEDC, percent.
+    pub bus_load_pct_max: f64,
     /// (conventional - hybrid) / conventional, percent.
     pub fuel_improvement_pct: f64,
     /// SOC at the start of the hybrid NEDC.
@@ -404,6 +531,8 @@ pub struct DesignCase {
     pub strategy: StrategyParams,
     /// Start state of the hybrid (SOC, temperature).
     pub init: HybridInit,
+    /// The loop the checks run on.
+    pub loop_kind: LoopKind,
 }
 
 impl Default for DesignCase {
@@ -414,6 +543,7 @@ impl Default for DesignCase {
             conventional: ConventionalParams::minibus(),
             strategy: StrategyParams::default(),
             init: HybridInit::default(),
+            loop_kind: LoopKind::default(),
         }
     }
 }
@@ -422,26 +552,47 @@ impl Default for DesignCase {
 /// the remaining difference is converted to fuel).
 pub const SOC_BALANCE_TOLERANCE: f64 = 0.05;
 
-/// Runs every design check (the runs are independent; they run on two threads).
+/// Largest difference of the hybrid NEDC fuel between the two loops, percent.
+pub const LOOP_AGREEMENT_PCT: f64 = 2.0;
+
+/// Runs every design check on `case.loop_kind`, and the hybrid NEDC on the other loop too for
+/// the loop agreement (the runs are independent; they run on three threads).
 pub fn validate(case: &DesignCase) -> DesignReport {
     let nedc = DriveCycle::named("nedc_100").expect("nedc_100 is a named cycle");
-    let (hybrid, (conventional, (top, (accel, (grade, climb30))))) = std::thread::scope(|s| {
-        let h = s.spawn(|| run_hybrid_cycle(&case.hybrid, &case.strategy, case.init, &nedc));
-        let rest = (
-            run_conventional_cycle(&case.conventional, case.strategy.pedal_map, &nedc),
-            (
-                top_speed_kmh(&case.hybrid, &case.strategy, case.init),
+    let kind = case.loop_kind;
+    let (hybrid, (other, (conventional, (top, (accel, (grade, climb30)))))) =
+        std::thread::scope(|s| {
+            let h =
+                s.spawn(|| run_hybrid_cycle(kind, &case.hybrid, &case.strategy, case.init, &nedc));
+            let o = s.spawn(|| {
+                run_hybrid_cycle(kind.other(), &case.hybrid, &case.strategy, case.init, &nedc)
+            });
+            let rest = (
+                run_conventional_cycle(&case.conventional, case.strategy.pedal_map, &nedc),
                 (
-                    accel_0_60_s(&case.hybrid, &case.strategy, case.init),
+                    top_speed_kmh(kind, &case.hybrid, &case.strategy, case.init),
                     (
-                        gradeability_pct(&case.hybrid, &case.strategy, case.init),
-                        climb(&case.hybrid, &case.strategy, case.init, 30.0),
+                        accel_0_60_s(kind, &case.hybrid, &case.strategy, case.init),
+                        (
+                            gradeability_pct(kind, &case.hybrid, &case.strategy, case.init),
+                            climb(kind, &case.hybrid, &case.strategy, case.init, 30.0),
+                        ),
                     ),
                 ),
-            ),
-        );
-        (h.join().expect("hybrid NEDC run panicked"), rest)
-    });
+            );
+            (
+                h.join().expect("hybrid NEDC run panicked"),
+                (o.join().expect("hybrid NEDC run panicked"), rest),
+            )
+        });
+    let (direct, can) = match kind {
+        LoopKind::Direct => (&hybrid, &other),
+        LoopKind::Can => (&other, &hybrid),
+    };
+    let loop_diff =
+        (can.fuel_l_per_100km - direct.fuel_l_per_100km) / direct.fuel_l_per_100km * 100.0;
+    let bus_load_pct_max = can.bus_load_max_pct.unwrap_or(f64::NAN);
+    let (direct_fuel, can_fuel) = (direct.fuel_l_per_100km, can.fuel_l_per_100km);
     let improvement = (conventional.fuel_l_per_100km - hybrid.fuel_l_per_100km)
         / conventional.fuel_l_per_100km
         * 100.0;
@@ -510,15 +661,27 @@ pub fn validate(case: &DesignCase) -> DesignReport {
             ours: hybrid.speed_trace_max_error_kmh,
             pass: hybrid.speed_trace_max_error_kmh <= 2.0,
         },
+        Check {
+            name: "loop_agreement".into(),
+            target: format!("hybrid NEDC fuel, CAN vs direct loop, within {LOOP_AGREEMENT_PCT} %"),
+            paper: 0.0,
+            ours: loop_diff,
+            pass: loop_diff.abs() <= LOOP_AGREEMENT_PCT,
+        },
     ];
     let all_pass = checks.iter().all(|c| c.pass);
     DesignReport {
+        loop_kind: kind,
         top_speed_kmh: top,
         accel_0_60_s: accel_s,
         gradeability_pct: grade,
         climb_30_pct: climb30,
         nedc_hybrid_l_per_100km: hybrid.fuel_l_per_100km,
         nedc_conventional_l_per_100km: conventional.fuel_l_per_100km,
+        nedc_hybrid_direct_l_per_100km: direct_fuel,
+        nedc_hybrid_can_l_per_100km: can_fuel,
+        loop_fuel_difference_pct: loop_diff,
+        bus_load_pct_max,
         fuel_improvement_pct: improvement,
         nedc_soc_start: hybrid.soc_start,
         nedc_soc_end: hybrid.soc_end,

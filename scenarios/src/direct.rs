@@ -1,6 +1,7 @@
 //! The direct loop: driver, reference strategy and plant joined by function calls (no CAN), one
 //! 1 ms tick at a time. The controllers run every 10 ms, as they do on the bus.
 
+use io_adapters::bms::BmsParams;
 use io_adapters::hcu::strategy::{
     reference_strategy, Calibration, Mode, StrategyInputs, StrategyOutputs, StrategyParams,
     StrategyState,
@@ -31,7 +32,7 @@ pub enum DriverInput {
     Pedals(Pedals),
 }
 
-/// Battery limits the strategy must obey in the direct loop (no BMS yet: none).
+/// Battery limits the strategy obeys in the direct loop.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BatteryLimits {
     /// Discharge current limit.
@@ -40,14 +41,15 @@ pub struct BatteryLimits {
     pub charge_a: f64,
 }
 
-impl Default for BatteryLimits {
-    /// The HCU's own static calibration before any BMS: discharge at most 150 A (10 C, the NiMH
-    /// pulse rating), charge unlimited (the paper's simulation: its -165 A regeneration is what a
-    /// BMS must limit).
-    fn default() -> Self {
+impl BatteryLimits {
+    /// The BMS's own limits ([`BmsParams::limits_a`]: SOC and temperature tables and the voltage
+    /// taper) at the plant's true SOC and temperature: the one definition the CAN loop's BMS
+    /// publishes too, so both loops give the strategy the same limits.
+    pub fn from_bms(bms: &BmsParams, soc: f64, temp_c: f64) -> Self {
+        let (discharge_a, charge_a) = bms.limits_a(soc, temp_c);
         BatteryLimits {
-            discharge_a: 150.0,
-            charge_a: 1000.0,
+            discharge_a,
+            charge_a,
         }
     }
 }
@@ -65,8 +67,10 @@ pub struct HybridDirectLoop {
     pedals: Pedals,
     command: HybridCommand,
     tick: u64,
-    /// Battery limits given to the strategy.
+    /// Battery limits given to the strategy at its last step.
     pub limits: BatteryLimits,
+    /// The BMS whose limit tables the direct loop applies.
+    pub bms: BmsParams,
 }
 
 impl HybridDirectLoop {
@@ -93,7 +97,8 @@ impl HybridDirectLoop {
                 ..HybridCommand::default()
             },
             tick: 0,
-            limits: BatteryLimits::default(),
+            limits: BatteryLimits::from_bms(&BmsParams::default(), init.soc, init.battery_temp_c),
+            bms: BmsParams::default(),
         }
     }
 
@@ -139,6 +144,8 @@ impl HybridDirectLoop {
                     .step(target_m_s, target_ahead_m_s, v, env.grade_pct, dt),
                 DriverInput::Pedals(p) => p,
             };
+            let s = self.plant.sensors();
+            self.limits = BatteryLimits::from_bms(&self.bms, s.battery_soc, s.battery_temp_c);
             let inputs = self.strategy_inputs();
             let (state, outputs) = reference_strategy(
                 &self.strategy_params,

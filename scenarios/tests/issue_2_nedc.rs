@@ -5,12 +5,13 @@ use io_adapters::hcu::strategy::StrategyParams;
 use plant_rt::hybrid::HybridInit;
 use plant_rt::params::{ConventionalParams, HybridParams};
 use scenarios::cycles::DriveCycle;
-use scenarios::design_checks::{run_conventional_cycle, run_hybrid_cycle};
+use scenarios::design_checks::{run_conventional_cycle, run_hybrid_cycle, LoopKind};
 
 #[test]
 fn hybrid_nedc_energy_closes_and_constraint_holds() {
     let nedc = DriveCycle::named("nedc_100").unwrap();
     let r = run_hybrid_cycle(
+        LoopKind::Direct,
         &HybridParams::minibus(),
         &StrategyParams::default(),
         HybridInit::default(),

@@ -1,0 +1,463 @@
+//! The CAN loop: the plant, the driver, the virtual bus and the five nodes (PLANT, HCU, MCU, ECU,
+//! BMS), joined only by frames. The same tick as the architecture's:
+//!
+//! ```text
+//! every 1 ms (tick k):
+//!   1. frames in:   the bus advances to k ms; each node's received frames go to its inbox
+//!   2. devices due: every 10 ms, with phases so they do not fire on the same tick:
+//!                   PLANT (driver + sensors) at 0, HCU at 2, MCU at 4, ECU at 5, BMS at 6;
+//!                   each reads its inbox and writes its outbox
+//!   3. plant step:  the MCU's torque, the ECU's engine command and the HCU's driveline command
+//!   4. frames out:  every outbox is queued on the bus
+//! ```
+//!
+//! No allocation in the tick: inboxes and outboxes are fixed arrays, the bus queues are
+//! allocated at attach.
+
+use io_adapters::bms::{Bms, BmsParams};
+use io_adapters::bus::{BusConfig, NodeId, VirtualBus};
+use io_adapters::dbc::Network;
+use io_adapters::device::DeviceError;
+use io_adapters::ecu::{Ecu, EcuParams};
+use io_adapters::hcu::node::{HcuNode, HcuParams};
+use io_adapters::hcu::strategy::StrategyParams;
+use io_adapters::mcu::{Mcu, McuParams};
+use io_adapters::plant_node::PlantNode;
+use io_adapters::CanFrame;
+use plant_rt::driver::{Driver, DriverParams, Pedals};
+use plant_rt::executive::{is_due, Task};
+use plant_rt::hybrid::{Environment, HybridInit, HybridPlant};
+use plant_rt::params::HybridParams;
+
+use crate::direct::{DriverInput, CONTROL_PERIOD_TICKS, TICK_S};
+
+/// Node index of the PLANT node (inboxes, outboxes, phases).
+pub const PLANT: usize = 0;
+/// Node index of the HCU.
+pub const HCU: usize = 1;
+/// Node index of the MCU.
+pub const MCU: usize = 2;
+/// Node index of the ECU.
+pub const ECU: usize = 3;
+/// Node index of the BMS.
+pub const BMS: usize = 4;
+/// Node names on the bus, by index.
+pub const NODE_NAMES: [&str; 5] = ["PLANT", "HCU", "MCU", "ECU", "BMS"];
+/// Phase (tick within the 10 ms period) of each node, by index.
+pub const PHASE_TICKS: [u32; 5] = [0, 2, 4, 5, 6];
+/// Frames an inbox or outbox holds (more than 10 ms of the whole network).
+pub const BOX_FRAMES: usize = 64;
+
+const TICK_NS: u64 = 1_000_000;
+
+/// A fixed-size frame buffer.
+#[derive(Clone, Copy, Debug)]
+struct FrameBox {
+    frames: [CanFrame; BOX_FRAMES],
+    len: usize,
+    overflow: u64,
+}
+
+impl FrameBox {
+    fn new() -> Self {
+        FrameBox {
+            frames: [CanFrame::standard(0, &[]); BOX_FRAMES],
+            len: 0,
+            overflow: 0,
+        }
+    }
+
+    fn push(&mut self, f: CanFrame) {
+        if self.len < BOX_FRAMES {
+            self.frames[self.len] = f;
+            self.len += 1;
+        } else {
+            self.overflow += 1;
+        }
+    }
+
+    fn slice(&self) -> &[CanFrame] {
+        &self.frames[..self.len]
+    }
+}
+
+/// The hybrid minibus with its driver and the five nodes on one virtual bus.
+pub struct CanLoop {
+    /// The plant.
+    pub plant: HybridPlant,
+    driver: Driver,
+    pedals: Pedals,
+    /// The bus (500 kbit/s).
+    pub bus: VirtualBus,
+    ids: [NodeId; 5],
+    inbox: [FrameBox; 5],
+    outbox: [FrameBox; 5],
+    /// The PLANT node.
+    pub plant_node: PlantNode,
+    /// The HCU node.
+    pub hcu: HcuNode,
+    /// The motor controller.
+    pub mcu: Mcu,
+    /// The engine ECU.
+    pub ecu: Ecu,
+    /// The BMS.
+    pub bms: Bms,
+    tick: u64,
+    /// Fault for tests: from this time on the BMS's frames are dropped before the bus.
+    pub drop_bms_from_ns: Option<u64>,
+    tx_refused: u64,
+}
+
+impl CanLoop {
+    /// The loop over the given vehicle, start state and strategy tuning. The BMS starts from the
+    /// plant's start SOC (a BMS remembers its estimate over key-off).
+    pub fn new(
+        params: HybridParams,
+        init: HybridInit,
+        strategy: StrategyParams,
+    ) -> Result<Self, DeviceError> {
+        let net = Network::minibus()?;
+        let mut bus = VirtualBus::new(BusConfig::default());
+        let mut ids = [NodeId(0); 5];
+        for (id, name) in ids.iter_mut().zip(NODE_NAMES) {
+            *id = bus
+                .attach(name)
+                .map_err(|e| DeviceError::InvalidParams(format!("bus: {e}")))?;
+        }
+        let driver = Driver::new(
+            DriverParams::default(),
+            params.vehicle.clone(),
+            strategy.pedal_map,
+        );
+        let mcu_params = McuParams {
+            motor: params.motor.clone(),
+            ..McuParams::default()
+        };
+        Ok(CanLoop {
+            plant_node: PlantNode::new(init.gear, &net)?,
+            hcu: HcuNode::new(HcuParams::default(), strategy, &params, &net)?,
+            mcu: Mcu::new(mcu_params, &net)?,
+            ecu: Ecu::new(EcuParams::default(), &net)?,
+            bms: Bms::new(BmsParams::default().with_initial_soc(init.soc), &net)?,
+            plant: HybridPlant::new(params, init, TICK_S),
+            driver,
+            pedals: Pedals::default(),
+            bus,
+            ids,
+            inbox: [FrameBox::new(); 5],
+            outbox: [FrameBox::new(); 5],
+            tick: 0,
+            drop_bms_from_ns: None,
+            tx_refused: 0,
+        })
+    }
+
+    /// The pedals the driver is pressing.
+    pub fn pedals(&self) -> Pedals {
+        self.pedals
+    }
+
+    /// Frames lost: inbox or outbox full, or refused by the bus.
+    pub fn frames_lost(&self) -> u64 {
+        self.tx_refused
+            + self
+                .inbox
+                .iter()
+                .chain(self.outbox.iter())
+                .map(|b| b.overflow)
+                .sum::<u64>()
+    }
+
+    /// Tick order 1: the bus advances to `tick`; received frames go to the inboxes.
+    pub fn frames_in(&mut self, tick: u64) {
+        self.bus.advance(tick * TICK_NS);
+        for (i, id) in self.ids.iter().enumerate() {
+            while let Ok(Some(f)) = self.bus.receive(*id) {
+                self.inbox[i].push(f.frame);
+            }
+        }
+    }
+
+    /// Tick order 2, PLANT: the driver decides, the PLANT node sends the sensors.
+    pub fn step_plant_node(&mut self, input: DriverInput, env: &Environment) {
+        let dt = TICK_S * CONTROL_PERIOD_TICKS as f64;
+        let s = *self.plant.sensors();
+        self.pedals = match input {
+            DriverInput::Track {
+                target_m_s,
+                target_ahead_m_s,
+            } => self.driver.step(
+                target_m_s,
+                target_ahead_m_s,
+                s.vehicle_speed_m_s,
+                env.grade_pct,
+                dt,
+            ),
+            DriverInput::Pedals(p) => p,
+        };
+        let out = &mut self.outbox[PLANT];
+        self.plant_node
+            .step(&s, self.pedals, self.inbox[PLANT].slice(), &mut |f| {
+                out.push(f)
+            });
+        self.inbox[PLANT].len = 0;
+    }
+
+    /// Tick order 2, HCU.
+    pub fn step_hcu(&mut self, tick: u64) {
+        let out = &mut self.outbox[HCU];
+        self.hcu
+            .step(tick * TICK_NS, self.inbox[HCU].slice(), &mut |f| {
+                out.push(f)
+            });
+        self.inbox[HCU].len = 0;
+    }
+
+    /// Tick order 2, MCU (measurements from the plant first).
+    pub fn step_mcu(&mut self, tick: u64) {
+        let s = self.plant.sensors();
+        let v = s.battery_voltage_v;
+        let i_dc = if v > 1.0 { s.motor_dc_power_w / v } else { 0.0 };
+        self.mcu.set_measurements(
+            s.motor_speed_rad_s,
+            v,
+            i_dc,
+            s.motor_winding_temp_c,
+            s.motor_inverter_temp_c,
+        );
+        let out = &mut self.outbox[MCU];
+        self.mcu
+            .step(tick * TICK_NS, self.inbox[MCU].slice(), &mut |f| {
+                out.push(f)
+            });
+        self.inbox[MCU].len = 0;
+    }
+
+    /// Tick order 2, ECU (measurements from the plant first).
+    pub fn step_ecu(&mut self, tick: u64) {
+        let s = self.plant.sensors();
+        self.ecu.set_measurements(
+            s.engine_speed_rad_s,
+            s.engine_torque_nm,
+            s.fuel_rate_kg_s,
+            s.engine_state,
+        );
+        let out = &mut self.outbox[ECU];
+        self.ecu
+            .step(tick * TICK_NS, self.inbox[ECU].slice(), &mut |f| {
+                out.push(f)
+            });
+        self.inbox[ECU].len = 0;
+    }
+
+    /// Tick order 2, BMS.
+    pub fn step_bms(&mut self, tick: u64) {
+        let out = &mut self.outbox[BMS];
+        self.bms
+            .step(tick * TICK_NS, self.inbox[BMS].slice(), &mut |f| {
+                out.push(f)
+            });
+        self.inbox[BMS].len = 0;
+    }
+
+    /// Tick order 3: the plant steps 1 ms on the MCU's torque, the ECU's engine command and the
+    /// HCU's driveline command.
+    pub fn step_plant(&mut self, env: &Environment) {
+        let cmd = self
+            .plant_node
+            .command(self.mcu.torque_output_nm(), self.ecu.engine_command());
+        self.plant.step(&cmd, env);
+    }
+
+    /// Tick order 4: every outbox goes on the bus (the BMS's dropped while the fault is set).
+    pub fn frames_out(&mut self, tick: u64) {
+        let drop_bms = self.drop_bms_from_ns.is_some_and(|t| tick * TICK_NS >= t);
+        for (i, id) in self.ids.iter().enumerate() {
+            let b = &mut self.outbox[i];
+            if !(i == BMS && drop_bms) {
+                for f in &b.frames[..b.len] {
+                    if self.bus.queue(*id, f).is_err() {
+                        self.tx_refused += 1;
+                    }
+                }
+            }
+            b.len = 0;
+        }
+    }
+
+    /// One whole 1 ms tick in the order above (what the executive tasks do one by one).
+    pub fn step(&mut self, input: DriverInput, env: &Environment) {
+        let k = self.tick;
+        self.frames_in(k);
+        let due = |node: usize| is_due(CONTROL_PERIOD_TICKS as u32, PHASE_TICKS[node], k);
+        if due(PLANT) {
+            self.step_plant_node(input, env);
+        }
+        if due(HCU) {
+            self.step_hcu(k);
+        }
+        if due(MCU) {
+            self.step_mcu(k);
+        }
+        if due(ECU) {
+            self.step_ecu(k);
+        }
+        if due(BMS) {
+            self.step_bms(k);
+        }
+        self.step_plant(env);
+        self.frames_out(k);
+        self.tick += 1;
+    }
+}
+
+/// The world of a lockstep or real-time run of the CAN loop: the minibus, its bus and its cycle.
+pub struct CanCycleWorld {
+    /// Plant, driver, bus and nodes.
+    pub sim: CanLoop,
+    /// The cycle the driver follows.
+    pub cycle: crate::cycles::DriveCycle,
+    /// Road and weather.
+    pub env: Environment,
+}
+
+impl CanCycleWorld {
+    /// The paper's minibus on `cycle` (embedded parameters, default start state and strategy).
+    pub fn minibus(cycle: crate::cycles::DriveCycle) -> Self {
+        CanCycleWorld {
+            sim: CanLoop::new(
+                HybridParams::minibus(),
+                HybridInit::default(),
+                StrategyParams::default(),
+            )
+            .expect("the embedded minibus network sets up every node"),
+            cycle,
+            env: Environment::default(),
+        }
+    }
+}
+
+impl plant_rt::executive::StateHash for CanCycleWorld {
+    fn hash_state(&self, h: &mut plant_rt::executive::Fnv1a) {
+        let s = self.sim.plant.sensors();
+        for x in [
+            s.t_s,
+            s.vehicle_speed_m_s,
+            s.distance_m,
+            s.engine_speed_rad_s,
+            s.ring_speed_rad_s,
+            s.carrier_speed_rad_s,
+            s.engine_torque_nm,
+            s.motor_torque_nm,
+            s.battery_current_a,
+            s.battery_voltage_v,
+            s.battery_soc,
+            s.battery_temp_c,
+            s.motor_winding_temp_c,
+            self.sim.plant.ledger().fuel_kg,
+            self.sim.mcu.torque_output_nm(),
+            self.sim.bms.dcl_a(),
+            self.sim.bms.ccl_a(),
+            self.sim.bus.frames_on_bus() as f64,
+        ] {
+            x.hash_state(h);
+        }
+    }
+}
+
+/// One step of the CAN loop's tick as an executive task.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CanLoopStage {
+    /// Frames from the bus into the inboxes (every tick).
+    FramesIn,
+    /// The driver and the PLANT node (10 ms, phase 0).
+    Plant,
+    /// The HCU (10 ms, phase 2).
+    Hcu,
+    /// The MCU (10 ms, phase 4).
+    Mcu,
+    /// The ECU (10 ms, phase 5).
+    Ecu,
+    /// The BMS (10 ms, phase 6).
+    Bms,
+    /// The plant step (every tick).
+    PlantStep,
+    /// Outboxes onto the bus (every tick).
+    FramesOut,
+}
+
+/// A stage of the CAN loop as an executive task.
+pub struct CanLoopTask(pub CanLoopStage);
+
+impl CanLoopTask {
+    /// The whole CAN loop, in tick order.
+    pub fn all() -> Vec<Box<dyn Task<CanCycleWorld>>> {
+        use CanLoopStage::*;
+        [FramesIn, Plant, Hcu, Mcu, Ecu, Bms, PlantStep, FramesOut]
+            .into_iter()
+            .map(|s| Box::new(CanLoopTask(s)) as Box<dyn Task<CanCycleWorld>>)
+            .collect()
+    }
+
+    fn node(&self) -> Option<usize> {
+        match self.0 {
+            CanLoopStage::Plant => Some(PLANT),
+            CanLoopStage::Hcu => Some(HCU),
+            CanLoopStage::Mcu => Some(MCU),
+            CanLoopStage::Ecu => Some(ECU),
+            CanLoopStage::Bms => Some(BMS),
+            _ => None,
+        }
+    }
+}
+
+impl Task<CanCycleWorld> for CanLoopTask {
+    fn name(&self) -> &str {
+        match self.0 {
+            CanLoopStage::FramesIn => "can-frames-in",
+            CanLoopStage::Plant => "can-plant-node",
+            CanLoopStage::Hcu => "can-hcu",
+            CanLoopStage::Mcu => "can-mcu",
+            CanLoopStage::Ecu => "can-ecu",
+            CanLoopStage::Bms => "can-bms",
+            CanLoopStage::PlantStep => "can-plant-step",
+            CanLoopStage::FramesOut => "can-frames-out",
+        }
+    }
+
+    fn period_ticks(&self) -> u32 {
+        match self.node() {
+            Some(_) => CONTROL_PERIOD_TICKS as u32,
+            None => 1,
+        }
+    }
+
+    fn phase_ticks(&self) -> u32 {
+        self.node().map_or(0, |n| PHASE_TICKS[n])
+    }
+
+    fn step(&mut self, tick: u64, w: &mut CanCycleWorld) {
+        match self.0 {
+            CanLoopStage::FramesIn => w.sim.frames_in(tick),
+            CanLoopStage::Plant => {
+                let t = tick as f64 * TICK_S;
+                let preview = DriverParams::default().preview_s;
+                let input = DriverInput::Track {
+                    target_m_s: w.cycle.speed_m_s(t),
+                    target_ahead_m_s: w.cycle.speed_m_s(t + preview),
+                };
+                let env = w.env;
+                w.sim.step_plant_node(input, &env);
+            }
+            CanLoopStage::Hcu => w.sim.step_hcu(tick),
+            CanLoopStage::Mcu => w.sim.step_mcu(tick),
+            CanLoopStage::Ecu => w.sim.step_ecu(tick),
+            CanLoopStage::Bms => w.sim.step_bms(tick),
+            CanLoopStage::PlantStep => {
+                let env = w.env;
+                w.sim.step_plant(&env);
+            }
+            CanLoopStage::FramesOut => w.sim.frames_out(tick),
+        }
+    }
+}
