@@ -9,8 +9,8 @@ use anyhow::Context;
 use plant_rt::executive::{
     Clock, ExecError, ExecutiveBuilder, RunSummary, StopHandle, StopReason, Task,
 };
+use scenarios::can_loop::{CanCycleWorld, CanLoopTask};
 use scenarios::cycles::DriveCycle;
-use scenarios::direct::{CycleWorld, DirectLoopTask};
 use serde::Serialize;
 
 use crate::rt_args::{stop_on_signals, RtArgs};
@@ -31,12 +31,12 @@ pub struct Args {
     rt: RtArgs,
 }
 
-/// The world and the task list of the closed loop, in tick order: today the direct loop (driver,
-/// reference strategy, plant) on the NEDC limited to 100 km/h.
-fn closed_loop_tasks() -> (CycleWorld, Vec<Box<dyn Task<CycleWorld>>>) {
+/// The world and the task list of the closed loop, in tick order: the CAN loop (frames in; the
+/// driver and PLANT node, HCU, MCU, ECU and BMS at their phases; plant step; frames out) on the
+/// NEDC limited to 100 km/h.
+fn closed_loop_tasks() -> (CanCycleWorld, Vec<Box<dyn Task<CanCycleWorld>>>) {
     let cycle = DriveCycle::named("nedc_100").expect("nedc_100 is a named cycle");
-    let tasks: Vec<Box<dyn Task<CycleWorld>>> = vec![Box::new(DirectLoopTask)];
-    (CycleWorld::minibus(cycle), tasks)
+    (CanCycleWorld::minibus(cycle), CanLoopTask::all())
 }
 
 /// The `bench perf` report (`--json` prints it as one object).

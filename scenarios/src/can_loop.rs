@@ -5,7 +5,7 @@
 //! every 1 ms (tick k):
 //!   1. frames in:   the bus advances to k ms; each node's received frames go to its inbox
 //!   2. devices due: every 10 ms, with phases so they do not fire on the same tick:
-//!                   PLANT (driver + sensors) at 0, HCU at 2, MCU at 4, ECU at 5, BMS at 6;
+//!                   PLANT (driver + sensors) at 0, HCU at 1, MCU at 2, ECU at 3, BMS at 5;
 //!                   each reads its inbox and writes its outbox
 //!   3. plant step:  the MCU's torque, the ECU's engine command and the HCU's driveline command
 //!   4. frames out:  every outbox is queued on the bus
@@ -44,7 +44,7 @@ pub const BMS: usize = 4;
 /// Node names on the bus, by index.
 pub const NODE_NAMES: [&str; 5] = ["PLANT", "HCU", "MCU", "ECU", "BMS"];
 /// Phase (tick within the 10 ms period) of each node, by index.
-pub const PHASE_TICKS: [u32; 5] = [0, 2, 4, 5, 6];
+pub const PHASE_TICKS: [u32; 5] = [0, 1, 2, 3, 5];
 /// Frames an inbox or outbox holds (more than 10 ms of the whole network).
 pub const BOX_FRAMES: usize = 64;
 
@@ -372,13 +372,13 @@ pub enum CanLoopStage {
     FramesIn,
     /// The driver and the PLANT node (10 ms, phase 0).
     Plant,
-    /// The HCU (10 ms, phase 2).
+    /// The HCU (10 ms, phase 1).
     Hcu,
-    /// The MCU (10 ms, phase 4).
+    /// The MCU (10 ms, phase 2).
     Mcu,
-    /// The ECU (10 ms, phase 5).
+    /// The ECU (10 ms, phase 3).
     Ecu,
-    /// The BMS (10 ms, phase 6).
+    /// The BMS (10 ms, phase 5).
     Bms,
     /// The plant step (every tick).
     PlantStep,

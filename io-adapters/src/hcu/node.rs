@@ -1,7 +1,7 @@
 //! The HCU as a CAN node: the reference controller fed only by frames and writing only frames.
 //!
 //! Receives `PLANT_Vehicle`, `PLANT_Shafts`, `ECU_Status`, `MCU_Status`, `MCU_Electrical`,
-//! `BMS_Limits` and `BMS_State`; every [`crate::device::STEP_PERIOD_MS`] it decodes
+//! `MCU_Thermal`, `BMS_Limits` and `BMS_State`; every [`crate::device::STEP_PERIOD_MS`] it decodes
 //! the latest values into [`StrategyInputs`], runs the pure [`reference_strategy`] and sends
 //! `HCU_MotorCmd`, `HCU_EngineCmd` and `HCU_DrivelineCmd` (10 ms, rolling counter and checksum
 //! filled).
@@ -23,7 +23,8 @@
 //!   100 ms + one 10 ms step after the last valid `BMS_Limits`, plus the MCU's next step.
 //! - **Motor limits**: DCL/CCL become motor torque bounds in the strategy (`T <= DCL u / w`,
 //!   `T >= -CCL u / w`, with `u` = `McuDcVoltage` and `w` from the ring speed); the motor
-//!   envelope is `LimitedTorquePct` x the undegraded envelope at the measured speed. The MCU
+//!   envelope is [`torque_limit_nm`] at that speed, voltage and the `MCU_Thermal` winding
+//!   temperature. The MCU
 //!   current limits sent are the BMS's DCL and CCL.
 
 use plant_rt::driver::Pedals;
@@ -72,7 +73,7 @@ struct InSignals {
     engine_torque: SignalHandle,
     engine_state: SignalHandle,
     dc_voltage: SignalHandle,
-    limited_pct: SignalHandle,
+    winding: SignalHandle,
     dcl: SignalHandle,
     ccl: SignalHandle,
     soc: SignalHandle,
@@ -106,6 +107,7 @@ pub struct HcuNode {
     shafts: MessageHandle,
     ecu_status: MessageHandle,
     mcu_electrical: MessageHandle,
+    mcu_thermal: MessageHandle,
     mcu_status: RxGuard,
     bms_limits: RxGuard,
     bms_state: RxGuard,
@@ -115,7 +117,7 @@ pub struct HcuNode {
     engine_cmd: TxMessage,
     driveline_cmd: TxMessage,
     inputs: StrategyInputs,
-    limited_pct: f64,
+    winding_c: f64,
     bms_dcl_a: f64,
     bms_ccl_a: f64,
     last_limits_ns: Option<u64>,
@@ -143,6 +145,7 @@ impl HcuNode {
         let ecu = net.message("ECU_Status")?;
         let st = net.message("MCU_Status")?;
         let el = net.message("MCU_Electrical")?;
+        let th = net.message("MCU_Thermal")?;
         let lim = net.message("BMS_Limits")?;
         let bst = net.message("BMS_State")?;
         let mc = net.message("HCU_MotorCmd")?;
@@ -172,7 +175,7 @@ impl HcuNode {
                 engine_torque: ecu.signal("EngineTorqueActual")?,
                 engine_state: ecu.signal("EngineState")?,
                 dc_voltage: el.signal("McuDcVoltage")?,
-                limited_pct: el.signal("LimitedTorquePct")?,
+                winding: th.signal("MotorTemp")?,
                 dcl: lim.signal("DischargeCurrentLimit")?,
                 ccl: lim.signal("ChargeCurrentLimit")?,
                 soc: bst.signal("Soc")?,
@@ -196,6 +199,7 @@ impl HcuNode {
             shafts: sh.handle,
             ecu_status: ecu.handle,
             mcu_electrical: el.handle,
+            mcu_thermal: th.handle,
             mcu_status: RxGuard::new(st)?,
             bms_limits: RxGuard::new(lim)?,
             bms_state: RxGuard::new(bst)?,
@@ -209,7 +213,7 @@ impl HcuNode {
                 ring_brake_open: true,
                 ..StrategyInputs::default()
             },
-            limited_pct: 100.0,
+            winding_c: vehicle.motor.coolant_temp_c,
             bms_dcl_a: 0.0,
             bms_ccl_a: 0.0,
             last_limits_ns: None,
@@ -288,7 +292,8 @@ impl HcuNode {
             self.inputs.engine_running = row(decode(d, s.engine_state)) == 2;
         } else if self.mcu_electrical.matches(frame) && frame.len >= self.mcu_electrical.dlc {
             self.inputs.dc_voltage_v = decode(d, s.dc_voltage);
-            self.limited_pct = decode(d, s.limited_pct);
+        } else if self.mcu_thermal.matches(frame) && frame.len >= self.mcu_thermal.dlc {
+            self.winding_c = decode(d, s.winding);
         } else if self.mcu_status.handle.matches(frame) {
             // Checked for its counter and checksum; the HCU uses the MCU's electrical data.
             let _ = self.mcu_status.check(frame);
@@ -323,13 +328,12 @@ impl HcuNode {
         self.bms_valid = valid;
         let i = &mut self.inputs;
         let motor_speed = self.calibration.motor_reducer_ratio * i.ring_speed_rad_s;
-        let undegraded = torque_limit_nm(
-            &self.motor,
-            motor_speed,
-            self.motor.full_power_voltage_max_v,
-            self.motor.derate_start_temp_c,
-        );
-        i.motor_torque_limit_nm = undegraded * (self.limited_pct / 100.0).clamp(0.0, 1.0);
+        // The envelope at the measured speed, DC voltage and winding temperature (the MCU's own
+        // definition). Not `LimitedTorquePct`: that includes the current limit in the direction
+        // of the present command, and a symmetric limit from it starves the engine-speed
+        // controller while generating at the CCL (the engine then runs away to 4000 rpm).
+        i.motor_torque_limit_nm =
+            torque_limit_nm(&self.motor, motor_speed, i.dc_voltage_v, self.winding_c);
         (i.discharge_limit_a, i.charge_limit_a) = if valid {
             (self.bms_dcl_a, self.bms_ccl_a)
         } else {
