@@ -27,10 +27,8 @@ fn hybrid_nedc_energy_closes_and_constraint_holds() {
         r.planetary_residual_max_rad_s
     );
     assert!((r.distance_m - nedc.distance_m()).abs() < 0.01 * nedc.distance_m());
-    // 2 km/h before the BMS limit tables (issue 4); with the CCL/DCL taper the strategy misses
-    // the band by about 2.3 km/h (docs/model.md, "Known gaps"): guarded at its present value.
     assert!(
-        r.speed_trace_max_error_kmh <= 4.5,
+        r.speed_trace_max_error_kmh <= 2.0,
         "{}",
         r.speed_trace_max_error_kmh
     );

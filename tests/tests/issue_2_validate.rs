@@ -58,15 +58,12 @@ fn validate_json_reports_the_paper_checks() {
 
     // Acceptance the model meets (paper Table 1 and section 6).
     assert!(num(&v, "top_speed_kmh") >= 100.0);
-    // On the CAN loop (the default) 0-60 km/h takes about 27 s: the engine runs away at the
-    // full-load coupling while the motor is held at the CCL (docs/model.md, "Known gaps").
     let accel = num(&v, "accel_0_60_s");
-    assert!((18.0..=28.0).contains(&accel), "0-60 km/h in {accel} s");
+    assert!((18.0..=24.0).contains(&accel), "0-60 km/h in {accel} s");
     assert!(num(&v, "gradeability_pct") >= 30.0);
     assert!(v["climb_30_pct"]["holds"].as_bool().unwrap());
     assert!((num(&v, "nedc_soc_end") - num(&v, "nedc_soc_start")).abs() <= 0.05);
-    // 4.3 km/h since the BMS limits apply (both loops): docs/model.md, "Known gaps".
-    assert!(num(&v, "speed_trace_max_error_kmh") <= 4.5);
+    assert!(num(&v, "speed_trace_max_error_kmh") <= 2.0);
     // Issue 4: the two loops agree and the CAN loop reports its bus load.
     assert!(num(&v, "loop_fuel_difference_pct").abs() <= 2.0);
     assert!(num(&v, "nedc_hybrid_direct_l_per_100km") > 5.0);

@@ -147,6 +147,7 @@ pub struct Calibration {
 }
 
 impl Calibration {
+
     /// From the hybrid parameter set (needs exactly three gears).
     pub fn from_params(p: &HybridParams) -> Self {
         let g = |i: u8| p.gearbox.overall_ratio(i.min(p.gearbox.gears()));
@@ -270,36 +271,126 @@ pub fn motor_torque_bounds_nm(
     )
 }
 
-/// The ECMS choice of engine speed in hybrid operation, over a 50 rpm grid in [lo, hi]:
-/// cost(w) = m_fuel(T_e, w) + s(SOC) P_batt(w) / LHV, with P_batt the ring power through the motor
-/// (divided by its efficiency when motoring, times it when generating) and
-/// s(SOC) = s0 + gain (SOC_target - SOC).
+/// The battery's power window as the strategy sees it: the largest charging and discharging
+/// power the BMS allows at the present DC voltage (10 % kept for losses on discharge), W.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PowerWindow {
+    /// Largest charging power, W (positive).
+    pub charge_w: f64,
+    /// Largest discharging power, W.
+    pub discharge_w: f64,
+}
+
+/// One ECMS candidate: an engine speed and the engine torque that can be used there.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EcmsChoice {
+    /// Engine speed, rad/s.
+    pub speed_rad_s: f64,
+    /// Engine torque usable at that speed (the demand, or less where the full-load curve or the
+    /// battery's power window does not allow it), Nm.
+    pub torque_nm: f64,
+}
+
+/// Engine torque usable at engine speed `w` in hybrid operation: the demand, cut to 97 % of the
+/// full-load curve and to what the battery window lets the ring pass, `P = T (w_ring_held - w)`.
+pub fn usable_engine_torque_nm(
+    cal: &Calibration,
+    demand_nm: f64,
+    w: f64,
+    w_ring_held: f64,
+    window: PowerWindow,
+) -> f64 {
+    let slip = w_ring_held - w;
+    let by_battery = if slip > 0.0 {
+        window.discharge_w / slip
+    } else if slip < 0.0 {
+        window.charge_w / -slip
+    } else {
+        f64::INFINITY
+    };
+    demand_nm
+        .min(0.97 * cal.engine.full_load_torque_nm(w))
+        .min(by_battery)
+        .max(0.0)
+}
+
+/// The largest engine torque hybrid operation can use at any engine speed in [lo, hi] (50 rpm
+/// grid): what the wheel force is capped at, whatever the driver asks.
+pub fn hybrid_torque_capability_nm(
+    cal: &Calibration,
+    w_ring_held: f64,
+    window: PowerWindow,
+    lo: f64,
+    hi: f64,
+) -> f64 {
+    let step = rpm_to_rad_s(50.0);
+    let mut best: f64 = 0.0;
+    let mut w = lo;
+    while w <= hi + 1e-9 {
+        best = best.max(usable_engine_torque_nm(
+            cal,
+            f64::INFINITY,
+            w,
+            w_ring_held,
+            window,
+        ));
+        w += step;
+    }
+    best
+}
+
+/// Cost of each Nm of engine torque the driver asked for but a candidate cannot give, kg/s per
+/// Nm: large against any fuel difference, so drivability comes first.
+const TORQUE_DEFICIT_COST_KG_S_NM: f64 = 1e-4;
+
+/// The ECMS choice of engine speed in hybrid operation, over a 50 rpm grid in [lo, hi]
+/// (Paganelli et al. 2002; Guzzella & Sciarretta, Vehicle Propulsion Systems, ch. 7):
+/// cost(w) = m_fuel(T, w) + s(SOC) P_batt(w) / LHV + c (T_demand - T), with P_batt = T
+/// (w_ring_held - w) the ring power through the motor (divided by its efficiency when motoring,
+/// times it when generating), s(SOC) = s0 + gain (SOC_target - SOC), and T the demanded torque cut
+/// to what the engine gives at w and to what the battery window lets the ring pass at w.
+#[allow(clippy::too_many_arguments)]
 pub fn ecms_engine_speed(
     params: &StrategyParams,
     cal: &Calibration,
     soc: f64,
-    engine_torque_nm: f64,
+    demand_nm: f64,
     w_ring_held: f64,
+    window: PowerWindow,
     lo: f64,
     hi: f64,
-) -> f64 {
+) -> EcmsChoice {
     let s = (params.equivalence_factor + params.equivalence_soc_gain * (params.soc_target - soc))
         .max(0.0);
     let eta = params.motor_efficiency_estimate;
     let step = rpm_to_rad_s(50.0);
-    let mut best = (f64::INFINITY, lo);
+    let mut best = (
+        f64::INFINITY,
+        EcmsChoice {
+            speed_rad_s: lo,
+            torque_nm: 0.0,
+        },
+    );
     let mut w = lo;
     while w <= hi + 1e-9 {
-        let ring_w = engine_torque_nm * (w_ring_held - w);
+        let torque = usable_engine_torque_nm(cal, demand_nm, w, w_ring_held, window);
+        let ring_w = torque * (w_ring_held - w);
         let battery_w = if ring_w > 0.0 {
             ring_w / eta
         } else {
             ring_w * eta
         };
-        let cost = cal.engine.fuel_rate_kg_s(engine_torque_nm, w)
-            + s * battery_w / cal.engine.fuel_lhv_j_kg;
+        let cost = cal.engine.fuel_rate_kg_s(torque, w)
+            + s * battery_w / cal.engine.fuel_lhv_j_kg
+            + TORQUE_DEFICIT_COST_KG_S_NM * (demand_nm - torque);
         if cost < best.0 {
-            best = (cost, w);
+            best = (
+                cost,
+                EcmsChoice {
+                    speed_rad_s: w,
+                    torque_nm: torque,
+                },
+            );
         }
         w += step;
     }
@@ -308,6 +399,8 @@ pub fn ecms_engine_speed(
 
 /// Fastest change of the hybrid engine-speed target.
 const TARGET_RATE_RPM_S: f64 = 1500.0;
+/// Fastest change of the target while the engine torque falls short of the demand.
+const TARGET_RATE_LIMITED_RPM_S: f64 = 600.0;
 
 /// Ring-speed gain of the motor's synchronisation during a gear shift, Nm at the ring per rad/s.
 const SYNC_GAIN_NM_S: f64 = 5.0;
@@ -346,7 +439,35 @@ pub fn reference_strategy(
 
     // Mode transitions.
     let old_mode = s.mode;
-    let ready_for_engine = v > kmh_to_m_s(params.electric_max_speed_kmh)
+    // Above the electric speed the engine starts, except while the driver asks for more than
+    // hybrid operation can give and the electric drive gives more (a hard acceleration through
+    // 17 km/h): in this topology the hybrid wheel force is set by the engine torque alone.
+    let urban = usize::from(gear::URBAN) - 1;
+    let wheel_per_carrier =
+        cal.overall_ratio[urban] * cal.overall_efficiency[urban] / cal.wheel_radius_m;
+    let window = PowerWindow {
+        charge_w: inputs.charge_limit_a.max(0.0) * inputs.dc_voltage_v.max(1.0),
+        discharge_w: 0.9 * inputs.discharge_limit_a.max(0.0) * inputs.dc_voltage_v.max(1.0),
+    };
+    let w_carrier_urban = v / cal.wheel_radius_m * cal.overall_ratio[urban];
+    let hybrid_force_max = (1.0 + cal.kp)
+        * hybrid_torque_capability_nm(
+            cal,
+            (1.0 + cal.kp) * w_carrier_urban,
+            window,
+            rpm_to_rad_s(params.engine_speed_min_rpm),
+            rpm_to_rad_s(params.engine_speed_max_rpm),
+        )
+        * wheel_per_carrier;
+    let electric_power_w = window.discharge_w;
+    let electric_force_max =
+        (inputs.motor_torque_limit_nm * cal.motor_reducer_ratio * (1.0 + cal.kp) / cal.kp
+            * wheel_per_carrier)
+            .min(electric_power_w / v.max(0.1));
+    let electric_stronger = force > hybrid_force_max
+        && electric_force_max > hybrid_force_max
+        && inputs.soc > params.soc_min;
+    let ready_for_engine = (v > kmh_to_m_s(params.electric_max_speed_kmh) && !electric_stronger)
         || (inputs.soc < params.soc_min && v > kmh_to_m_s(5.0));
     s.mode = match s.mode {
         Mode::Electric if climbing => Mode::ClimbLaunch,
@@ -494,7 +615,8 @@ pub fn reference_strategy(
             cmd.ring_brake_engage = s.mode == Mode::RingSync
                 && (inputs.ring_speed_rad_s.abs() < 3.0 || inputs.limp_home);
             // Engine torque from the demand: the carrier takes (1 + kp) times the sun torque.
-            let engine_torque = (carrier_torque / (1.0 + kp)).clamp(0.0, 0.97 * engine_max(w_e));
+            let demanded_engine_torque = (carrier_torque / (1.0 + kp)).max(0.0);
+            let mut engine_torque = demanded_engine_torque.min(0.97 * engine_max(w_e));
             // Engine speed target by ECMS (Paganelli et al. 2002; Guzzella & Sciarretta, Vehicle
             // Propulsion Systems, ch. 7): the battery supplies P_b = T_e (w_ring_held - w_e), so
             // pick the engine speed minimising fuel rate + s(SOC) x battery power / LHV.
@@ -504,19 +626,28 @@ pub fn reference_strategy(
             let w_ring_max = 0.95 * cal.motor_max_speed_rad_s / r_m;
             let lo_motor = w_ring_held - kp * w_ring_max;
             let hi_motor = w_ring_held + kp * w_ring_max;
-            let mut lo = rpm_to_rad_s(params.engine_speed_min_rpm).max(lo_motor);
-            while engine_max(lo) < 1.05 * engine_torque
-                && lo < rpm_to_rad_s(params.climb_launch_speed_rpm)
-            {
-                lo += rpm_to_rad_s(50.0);
-            }
+            let lo = rpm_to_rad_s(params.engine_speed_min_rpm).max(lo_motor);
             let hi = rpm_to_rad_s(params.engine_speed_max_rpm)
                 .min(hi_motor)
                 .max(lo);
             if s.mode != Mode::RingSync {
-                target =
-                    ecms_engine_speed(params, cal, inputs.soc, engine_torque, w_ring_held, lo, hi);
+                let choice = ecms_engine_speed(
+                    params,
+                    cal,
+                    inputs.soc,
+                    engine_torque,
+                    w_ring_held,
+                    window,
+                    lo,
+                    hi,
+                );
+                target = choice.speed_rad_s;
+                engine_torque = choice.torque_nm;
             }
+            // At the present speeds the motor must be able to react the engine torque on the ring
+            // (M2 = kp T_e), with 10 % left for the speed control, or the engine would run away
+            // from the motor while it moves to the target.
+            engine_torque = engine_torque.min(0.9 * t_max.max(0.0) * r_m / kp);
             if s.mode == Mode::Couple {
                 target = target.max(rpm_to_rad_s(cal.engine.idle_speed_rpm));
             }
@@ -527,7 +658,14 @@ pub fn reference_strategy(
             } else {
                 w_e
             };
-            let max_step = rpm_to_rad_s(TARGET_RATE_RPM_S) * dt_s;
+            // Accelerating the engine takes torque from the wheels (J dw/dt at the sun, kp times
+            // that at the ring): when the driver already gets less than asked, move slower.
+            let rate = if engine_torque < 0.98 * demanded_engine_torque {
+                TARGET_RATE_LIMITED_RPM_S
+            } else {
+                TARGET_RATE_RPM_S
+            };
+            let max_step = rpm_to_rad_s(rate) * dt_s;
             target = previous + (target - previous).clamp(-max_step, max_step);
             s.engine_speed_target_rad_s = target;
             speed_target = target;
