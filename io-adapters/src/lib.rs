@@ -13,6 +13,7 @@ pub mod hcu;
 pub mod mcu;
 pub mod socketcan_port;
 pub mod socketcand;
+pub mod telemetry;
 pub mod transport;
 pub mod uri;
 
