@@ -2,8 +2,10 @@
 
 use clap::{Parser, Subcommand};
 
+mod log;
 mod perf;
 mod rt_args;
+mod telemetry_demo;
 mod validate;
 
 #[derive(Parser)]
@@ -23,6 +25,11 @@ enum Command {
     Validate(validate::Args),
     /// Measure the executive: lockstep NEDC speed and real-time timing statistics.
     Perf(perf::Args),
+    /// Subscribe to the telemetry services and write a CSV, candump or MDF4 file.
+    Log(log::Args),
+    /// Publish telemetry from the direct loop on the NEDC (for testing the loggers).
+    #[command(hide = true)]
+    TelemetryDemo(telemetry_demo::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -37,6 +44,8 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Validate(args) => validate::run(args),
         Command::Perf(args) => perf::run(args),
+        Command::Log(args) => log::run(args),
+        Command::TelemetryDemo(args) => telemetry_demo::run(args),
     };
     match result {
         Ok(code) => code,

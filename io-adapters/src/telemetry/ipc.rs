@@ -167,6 +167,22 @@ impl TelemetryNode {
         })
     }
 
+    /// Process ids of the iceoryx2 nodes on this machine that are dead and not yet cleaned up.
+    pub fn dead_node_pids() -> Result<Vec<i32>, TelemetryError> {
+        use iceoryx2::node::NodeView;
+        let mut pids = Vec::new();
+        Node::<ipc::Service>::list(Config::global_config(), |state| {
+            if let NodeState::Dead(view) = state {
+                if let Some(details) = view.details() {
+                    pids.push(details.process_id().value() as i32);
+                }
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| ipc_err("listing iceoryx2 nodes", e))?;
+        Ok(pids)
+    }
+
     /// How many dead nodes the start-up cleanup removed.
     pub fn cleaned_dead_nodes(&self) -> u64 {
         self.cleaned_dead_nodes

@@ -1,0 +1,148 @@
+//! `bench telemetry-demo` (hidden): the direct loop on the NEDC with one telemetry sample
+//! published per tick and run start/stop events, so that the loggers can be tested end to end
+//! before the CAN loop publishes telemetry itself.
+
+use std::process::ExitCode;
+
+use anyhow::Context;
+use io_adapters::telemetry::{
+    fill_sample, wall_ns, EventKind, EventSample, TelemetryConfig, TelemetryInputs,
+    TelemetryPublisher, TickTiming,
+};
+use plant_rt::executive::{monotonic_ns, Clock, ExecutiveBuilder, RtConfig, Task};
+use scenarios::cycles::DriveCycle;
+use scenarios::direct::{BatteryLimits, CycleWorld, DirectLoopTask, TICK_S};
+
+use crate::rt_args::stop_on_signals;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Simulated seconds to run.
+    #[arg(long, value_name = "N", default_value_t = 5.0)]
+    seconds: f64,
+    /// Service name prefix (services PREFIX/telemetry, PREFIX/can, PREFIX/events).
+    #[arg(long, value_name = "P", default_value = "minibus")]
+    prefix: String,
+    /// Run in lockstep (as fast as the CPU allows: a logger may lose samples) instead of at
+    /// wall-clock 1 kHz.
+    #[arg(long)]
+    lockstep: bool,
+}
+
+/// The direct loop and the telemetry publisher as one task: it times the loop's step itself
+/// (the executive keeps its timing statistics to itself).
+struct PublishingLoop {
+    publisher: TelemetryPublisher,
+    first_wake_ns: Option<u64>,
+    last_tick: Option<u64>,
+    overruns: u64,
+    last_exec_us: f64,
+    realtime: bool,
+    published: u64,
+    published_attempts: u64,
+}
+
+impl Task<CycleWorld> for PublishingLoop {
+    fn name(&self) -> &str {
+        "direct-loop+telemetry"
+    }
+
+    fn start(&mut self, _w: &mut CycleWorld) {
+        self.publisher
+            .publish_event(EventSample::new(0, EventKind::RunStart, 0, "telemetry-demo nedc_100"));
+    }
+
+    fn step(&mut self, tick: u64, w: &mut CycleWorld) {
+        let t0 = monotonic_ns();
+        let first = *self.first_wake_ns.get_or_insert(t0);
+        if let Some(last) = self.last_tick {
+            self.overruns += tick.saturating_sub(last + 1);
+        }
+        self.last_tick = Some(tick);
+        DirectLoopTask.step(tick, w);
+        let sim = &w.sim;
+        let timing = TickTiming {
+            // Relative to the first tick's wake-up (the executive's deadlines are its own).
+            wake_latency_us: if self.realtime {
+                (t0 as f64 - (first + tick * 1_000_000) as f64) * 1e-3
+            } else {
+                f64::NAN
+            },
+            exec_time_us: self.last_exec_us,
+            overruns: self.overruns,
+        };
+        let limits = BatteryLimits::default();
+        let sample = fill_sample(&TelemetryInputs {
+            seq: self.published_attempts,
+            wall_ns: wall_ns(),
+            sensors: sim.plant.sensors(),
+            strategy: sim.outputs(),
+            mode: sim.mode(),
+            pedals: sim.pedals(),
+            cycle_target_m_s: w.cycle.speed_m_s(tick as f64 * TICK_S),
+            bms: None,
+            static_limits_a: (limits.discharge_a, limits.charge_a),
+            wheel_radius_m: sim.plant.params().vehicle.wheel_radius_m,
+            timing,
+        });
+        self.published_attempts += 1;
+        self.published += u64::from(self.publisher.publish_telemetry(&sample));
+        self.last_exec_us = (monotonic_ns() - t0) as f64 * 1e-3;
+    }
+
+    fn stop(&mut self, w: &mut CycleWorld) {
+        let t_ns = (w.sim.plant.sensors().t_s * 1e9) as u64;
+        self.publisher
+            .publish_event(EventSample::new(t_ns, EventKind::RunStop, 0, "telemetry-demo"));
+        tracing::info!(
+            published = self.published,
+            failed = self.publisher.failed_sends(),
+            "telemetry-demo stopped"
+        );
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let stop = stop_on_signals()?;
+    let cfg = TelemetryConfig::with_prefix(&args.prefix);
+    let publisher = TelemetryPublisher::create(&cfg).context("setting up telemetry")?;
+    let cleaned = publisher.node().cleaned_dead_nodes();
+    let cycle = DriveCycle::named("nedc_100").expect("nedc_100 is a named cycle");
+    let clock = if args.lockstep {
+        Clock::Lockstep
+    } else {
+        Clock::RealTime(RtConfig {
+            lock_memory: false,
+            ..RtConfig::default()
+        })
+    };
+    let mut exec = ExecutiveBuilder::new(CycleWorld::minibus(cycle))
+        .task(PublishingLoop {
+            publisher,
+            first_wake_ns: None,
+            last_tick: None,
+            overruns: 0,
+            last_exec_us: f64::NAN,
+            realtime: !args.lockstep,
+            published: 0,
+            published_attempts: 0,
+        })
+        .clock(clock)
+        .duration_s(args.seconds)
+        .stop_handle(stop)
+        .build()
+        .context("building the executive")?;
+    tracing::info!(prefix = %args.prefix, seconds = args.seconds, "telemetry-demo publishing");
+    let summary = exec.run().context("telemetry-demo run")?;
+    println!(
+        "{}",
+        serde_json::json!({
+            "ticks_run": summary.ticks_run,
+            "ticks_skipped": summary.ticks_skipped,
+            "overruns": summary.overruns,
+            "cleaned_dead_nodes": cleaned,
+            "stop_reason": summary.stop_reason,
+        })
+    );
+    Ok(ExitCode::SUCCESS)
+}
