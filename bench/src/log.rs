@@ -65,7 +65,11 @@ impl Writer {
         match self {
             Writer::Candump(w) => {
                 let t_ns = if c.wall_ns != 0 { c.wall_ns } else { c.t_ns };
-                w.write_frame(t_ns, &format!("can{}", c.port), &LogFrame::Classic(c.frame()))?
+                w.write_frame(
+                    t_ns,
+                    &format!("can{}", c.port),
+                    &LogFrame::Classic(c.frame()),
+                )?
             }
             Writer::Mf4(w) => w.write_can(c),
             Writer::Csv(_) => {}
@@ -126,8 +130,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .then(|| TelemetrySubscriber::<EventSample>::create(&node, &cfg))
         .transpose()?;
 
-    let file = File::create(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    let file =
+        File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let out = BufWriter::with_capacity(1 << 16, file);
     let mut writer = match args.format {
         Format::Csv => Writer::Csv(CsvWriter::new(out)?),

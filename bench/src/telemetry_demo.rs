@@ -5,9 +5,10 @@
 use std::process::ExitCode;
 
 use anyhow::Context;
+use io_adapters::dbc::{encode, MessageHandle, Network, SignalHandle};
 use io_adapters::telemetry::{
-    fill_sample, wall_ns, EventKind, EventSample, TelemetryConfig, TelemetryInputs,
-    TelemetryPublisher, TickTiming,
+    direction, fill_sample, wall_ns, CanSample, EventKind, EventSample, TelemetryConfig,
+    TelemetryInputs, TelemetryPublisher, TickTiming,
 };
 use plant_rt::executive::{monotonic_ns, Clock, ExecutiveBuilder, RtConfig, Task};
 use scenarios::cycles::DriveCycle;
@@ -40,6 +41,8 @@ struct PublishingLoop {
     realtime: bool,
     published: u64,
     published_attempts: u64,
+    motor_cmd: MessageHandle,
+    motor_torque: SignalHandle,
 }
 
 impl Task<CycleWorld> for PublishingLoop {
@@ -48,8 +51,12 @@ impl Task<CycleWorld> for PublishingLoop {
     }
 
     fn start(&mut self, _w: &mut CycleWorld) {
-        self.publisher
-            .publish_event(EventSample::new(0, EventKind::RunStart, 0, "telemetry-demo nedc_100"));
+        self.publisher.publish_event(EventSample::new(
+            0,
+            EventKind::RunStart,
+            0,
+            "telemetry-demo nedc_100",
+        ));
     }
 
     fn step(&mut self, tick: u64, w: &mut CycleWorld) {
@@ -87,13 +94,31 @@ impl Task<CycleWorld> for PublishingLoop {
         });
         self.published_attempts += 1;
         self.published += u64::from(self.publisher.publish_telemetry(&sample));
+        // Every 10 ms, the motor torque command as the HCU would send it (no protection bytes:
+        // a sample frame for the CAN loggers, not a frame a device would accept).
+        if tick.is_multiple_of(10) {
+            let mut data = [0u8; 8];
+            encode(
+                &mut data,
+                self.motor_torque,
+                sim.outputs().command.motor_torque_nm,
+            );
+            let frame = self.motor_cmd.frame(&data);
+            let mut c = CanSample::from_frame(tick * 1_000_000, 0, direction::TX, &frame);
+            c.wall_ns = sample.wall_ns;
+            self.publisher.publish_can(c);
+        }
         self.last_exec_us = (monotonic_ns() - t0) as f64 * 1e-3;
     }
 
     fn stop(&mut self, w: &mut CycleWorld) {
         let t_ns = (w.sim.plant.sensors().t_s * 1e9) as u64;
-        self.publisher
-            .publish_event(EventSample::new(t_ns, EventKind::RunStop, 0, "telemetry-demo"));
+        self.publisher.publish_event(EventSample::new(
+            t_ns,
+            EventKind::RunStop,
+            0,
+            "telemetry-demo",
+        ));
         tracing::info!(
             published = self.published,
             failed = self.publisher.failed_sends(),
@@ -107,6 +132,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = TelemetryConfig::with_prefix(&args.prefix);
     let publisher = TelemetryPublisher::create(&cfg).context("setting up telemetry")?;
     let cleaned = publisher.node().cleaned_dead_nodes();
+    let net = Network::minibus().context("loading the DBC")?;
+    let cmd = net.message("HCU_MotorCmd").context("HCU_MotorCmd")?;
+    let motor_torque = cmd.signal("MotorTorqueCmd").context("MotorTorqueCmd")?;
     let cycle = DriveCycle::named("nedc_100").expect("nedc_100 is a named cycle");
     let clock = if args.lockstep {
         Clock::Lockstep
@@ -126,6 +154,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             realtime: !args.lockstep,
             published: 0,
             published_attempts: 0,
+            motor_cmd: cmd.handle,
+            motor_torque,
         })
         .clock(clock)
         .duration_s(args.seconds)
