@@ -151,8 +151,10 @@ fn the_signal_list_and_the_csv_header_agree() {
         std::mem::size_of::<TelemetrySample>(),
         8 * (3 + SIGNALS.len())
     );
-    let mut s = TelemetrySample::default();
-    s.battery_soc = 0.625;
+    let s = TelemetrySample {
+        battery_soc: 0.625,
+        ..TelemetrySample::default()
+    };
     let idx = SIGNALS
         .iter()
         .position(|x| x.name == "battery_soc")

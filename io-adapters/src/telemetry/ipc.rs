@@ -174,7 +174,7 @@ impl TelemetryNode {
         Node::<ipc::Service>::list(Config::global_config(), |state| {
             if let NodeState::Dead(view) = state {
                 if let Some(details) = view.details() {
-                    pids.push(details.process_id().value() as i32);
+                    pids.push(details.process_id().value());
                 }
             }
             CallbackProgression::Continue
