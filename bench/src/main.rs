@@ -2,10 +2,12 @@
 
 use clap::{Parser, Subcommand};
 
+mod log;
 mod perf;
 mod rt_args;
 mod run;
 mod sweep;
+mod telemetry_demo;
 mod validate;
 
 #[derive(Parser)]
@@ -29,6 +31,11 @@ enum Command {
     Sweep(sweep::Args),
     /// Run scenario files (lockstep, in parallel): checks, result.json, junit.xml, telemetry.
     Run(run::Args),
+    /// Subscribe to the telemetry services and write a CSV, candump or MDF4 file.
+    Log(log::Args),
+    /// Publish telemetry from the direct loop on the NEDC (for testing the loggers).
+    #[command(hide = true)]
+    TelemetryDemo(telemetry_demo::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -45,6 +52,8 @@ fn main() -> std::process::ExitCode {
         Command::Perf(args) => perf::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Run(args) => run::run(args),
+        Command::Log(args) => log::run(args),
+        Command::TelemetryDemo(args) => telemetry_demo::run(args),
     };
     match result {
         Ok(code) => code,

@@ -14,6 +14,7 @@ pub mod mcu;
 pub mod plant_node;
 pub mod socketcan_port;
 pub mod socketcand;
+pub mod telemetry;
 pub mod transport;
 pub mod uri;
 

@@ -147,7 +147,6 @@ pub struct Calibration {
 }
 
 impl Calibration {
-
     /// From the hybrid parameter set (needs exactly three gears).
     pub fn from_params(p: &HybridParams) -> Self {
         let g = |i: u8| p.gearbox.overall_ratio(i.min(p.gearbox.gears()));
