@@ -7,8 +7,8 @@ use std::process::ExitCode;
 use anyhow::Context;
 use io_adapters::dbc::{encode, MessageHandle, Network, SignalHandle};
 use io_adapters::telemetry::{
-    direction, fill_sample, wall_ns, CanSample, EventKind, EventSample, TelemetryConfig,
-    TelemetryInputs, TelemetryPublisher, TickTiming,
+    direction, fill_sample, wall_ns, BridgeCapacity, CanSample, EventKind, EventSample,
+    TelemetryBridge, TelemetryConfig, TelemetryInputs, TickTiming,
 };
 use plant_rt::executive::{monotonic_ns, Clock, ExecutiveBuilder, RtConfig, Task};
 use scenarios::cycles::DriveCycle;
@@ -33,7 +33,7 @@ pub struct Args {
 /// The direct loop and the telemetry publisher as one task: it times the loop's step itself
 /// (the executive keeps its timing statistics to itself).
 struct PublishingLoop {
-    publisher: TelemetryPublisher,
+    publisher: TelemetryBridge,
     first_wake_ns: Option<u64>,
     last_tick: Option<u64>,
     overruns: u64,
@@ -121,7 +121,7 @@ impl Task<CycleWorld> for PublishingLoop {
         ));
         tracing::info!(
             published = self.published,
-            failed = self.publisher.failed_sends(),
+            dropped = self.publisher.dropped(),
             "telemetry-demo stopped"
         );
     }
@@ -130,8 +130,11 @@ impl Task<CycleWorld> for PublishingLoop {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let stop = stop_on_signals()?;
     let cfg = TelemetryConfig::with_prefix(&args.prefix);
-    let publisher = TelemetryPublisher::create(&cfg).context("setting up telemetry")?;
-    let cleaned = publisher.node().cleaned_dead_nodes();
+    // The tick queues samples; the bridge's I/O thread publishes them (iceoryx2 allocates per
+    // loan, which must not happen in the tick).
+    let publisher =
+        TelemetryBridge::spawn(&cfg, BridgeCapacity::default()).context("setting up telemetry")?;
+    let cleaned = publisher.cleaned_dead_nodes();
     let net = Network::minibus().context("loading the DBC")?;
     let cmd = net.message("HCU_MotorCmd").context("HCU_MotorCmd")?;
     let motor_torque = cmd.signal("MotorTorqueCmd").context("MotorTorqueCmd")?;

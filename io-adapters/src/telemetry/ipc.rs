@@ -26,6 +26,9 @@ use super::signals::TelemetrySample;
 /// Errors of setting up or using the telemetry services.
 #[derive(Debug, thiserror::Error)]
 pub enum TelemetryError {
+    /// The telemetry I/O thread could not be started.
+    #[error("cannot start the telemetry I/O thread: {0}")]
+    Thread(String),
     /// A service name (prefix + stream) that iceoryx2 does not accept.
     #[error("`{name}` is not a valid iceoryx2 service name: {reason}")]
     ServiceName {

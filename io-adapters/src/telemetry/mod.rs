@@ -3,12 +3,14 @@
 //!
 //! See `docs/telemetry.md` for the services, the sample layout and how to log.
 
+pub mod bridge;
 pub mod csv;
 pub mod ipc;
 pub mod mdf4;
 pub mod samples;
 pub mod signals;
 
+pub use bridge::{BridgeCapacity, BridgeStats, TelemetryBridge};
 pub use ipc::{
     wall_ns, LossCounter, Sequenced, Stream, TelemetryConfig, TelemetryError, TelemetryNode,
     TelemetryPublisher, TelemetrySubscriber,

@@ -1,0 +1,169 @@
+//! The tick's side of the telemetry: samples go into preallocated lock-free SPSC rings, and an
+//! I/O thread publishes them on iceoryx2. iceoryx2 0.10 allocates a small block per loan, so the
+//! publisher must not run in the 1 kHz tick; through the bridge the tick only copies a sample into
+//! a ring (no allocation, no lock, no system call).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use plant_rt::executive::{spsc_ring, RingReceiver, RingSender};
+
+use super::ipc::{TelemetryConfig, TelemetryError, TelemetryPublisher};
+use super::samples::{CanSample, EventSample};
+use super::signals::TelemetrySample;
+
+/// Ring sizes of the bridge: two seconds of telemetry at 1 kHz, and room for a saturated bus.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BridgeCapacity {
+    /// Telemetry samples (default 2000).
+    pub telemetry: usize,
+    /// CAN samples (default 8192).
+    pub can: usize,
+    /// Events (default 256).
+    pub events: usize,
+}
+
+impl Default for BridgeCapacity {
+    fn default() -> Self {
+        BridgeCapacity {
+            telemetry: 2000,
+            can: 8192,
+            events: 256,
+        }
+    }
+}
+
+/// What the I/O thread did, reported when the bridge is closed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct BridgeStats {
+    /// Samples of all three services published.
+    pub published: u64,
+    /// Publishes iceoryx2 refused.
+    pub failed_sends: u64,
+    /// Samples the tick could not queue because a ring was full (also a sequence gap for the
+    /// subscribers).
+    pub dropped_in_ring: u64,
+}
+
+/// The tick's handle: non-blocking, allocation-free queueing of samples for the I/O thread.
+pub struct TelemetryBridge {
+    telemetry: RingSender<TelemetrySample>,
+    can: RingSender<CanSample>,
+    events: RingSender<EventSample>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<BridgeStats>>,
+    cleaned_dead_nodes: u64,
+}
+
+/// How long the I/O thread sleeps when the rings are empty.
+const IDLE_SLEEP: Duration = Duration::from_micros(200);
+
+impl TelemetryBridge {
+    /// Creates the services (cleaning up dead nodes first) and starts the I/O thread.
+    pub fn spawn(cfg: &TelemetryConfig, capacity: BridgeCapacity) -> Result<Self, TelemetryError> {
+        let mut publisher = TelemetryPublisher::create(cfg)?;
+        let cleaned_dead_nodes = publisher.node().cleaned_dead_nodes();
+        let (telemetry, mut telemetry_rx) = spsc_ring::<TelemetrySample>(capacity.telemetry);
+        let (can, mut can_rx) = spsc_ring::<CanSample>(capacity.can);
+        let (events, mut events_rx) = spsc_ring::<EventSample>(capacity.events);
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop_io = stop.clone();
+        let thread = std::thread::Builder::new()
+            .name("telemetry-io".into())
+            .spawn(move || {
+                let mut stats = BridgeStats::default();
+                loop {
+                    // Read the stop flag first: everything queued before it was set is sent.
+                    let stopping = stop_io.load(Ordering::Acquire);
+                    let n = drain(&mut telemetry_rx, &mut stats, |s| {
+                        publisher.publish_telemetry(s)
+                    }) + drain(&mut can_rx, &mut stats, |s| publisher.publish_can(*s))
+                        + drain(&mut events_rx, &mut stats, |s| publisher.publish_event(*s));
+                    if stopping && n == 0 {
+                        break;
+                    }
+                    if n == 0 {
+                        std::thread::sleep(IDLE_SLEEP);
+                    }
+                }
+                stats.failed_sends = publisher.failed_sends();
+                stats
+            })
+            .map_err(|e| TelemetryError::Thread(e.to_string()))?;
+        Ok(TelemetryBridge {
+            telemetry,
+            can,
+            events,
+            stop,
+            thread: Some(thread),
+            cleaned_dead_nodes,
+        })
+    }
+
+    /// Queues a telemetry sample; false when the ring was full (the sample is dropped, counted).
+    #[inline]
+    pub fn publish_telemetry(&mut self, sample: &TelemetrySample) -> bool {
+        self.telemetry.push_or_drop(*sample)
+    }
+
+    /// Queues a CAN sample; false when the ring was full.
+    #[inline]
+    pub fn publish_can(&mut self, sample: CanSample) -> bool {
+        self.can.push_or_drop(sample)
+    }
+
+    /// Queues an event; false when the ring was full.
+    #[inline]
+    pub fn publish_event(&mut self, event: EventSample) -> bool {
+        self.events.push_or_drop(event)
+    }
+
+    /// Stale resources of dead nodes removed when the services were created.
+    pub fn cleaned_dead_nodes(&self) -> u64 {
+        self.cleaned_dead_nodes
+    }
+
+    /// Samples dropped because a ring was full.
+    pub fn dropped(&self) -> u64 {
+        self.telemetry.dropped() + self.can.dropped() + self.events.dropped()
+    }
+
+    /// Publishes what is still queued, stops the I/O thread and reports.
+    pub fn close(mut self) -> BridgeStats {
+        self.finish()
+    }
+
+    fn finish(&mut self) -> BridgeStats {
+        self.stop.store(true, Ordering::Release);
+        let dropped = self.dropped();
+        let mut stats = self
+            .thread
+            .take()
+            .map(|t| t.join().unwrap_or_default())
+            .unwrap_or_default();
+        stats.dropped_in_ring = dropped;
+        stats
+    }
+}
+
+impl Drop for TelemetryBridge {
+    fn drop(&mut self) {
+        if self.thread.is_some() {
+            self.finish();
+        }
+    }
+}
+
+fn drain<T>(
+    rx: &mut RingReceiver<T>,
+    stats: &mut BridgeStats,
+    mut publish: impl FnMut(&T) -> bool,
+) -> usize {
+    rx.drain_into(usize::MAX, |s| {
+        if publish(&s) {
+            stats.published += 1;
+        }
+    })
+}
