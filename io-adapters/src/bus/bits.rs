@@ -9,105 +9,104 @@ pub const CRC15_POLY: u16 = 0x4599;
 /// end of frame 7, interframe space 3.
 pub const TRAILER_BITS: u32 = 1 + 1 + 1 + 7 + 3;
 
-/// Largest number of bits an unstuffed region of a frame can have (extended, 8 bytes, CRC).
-const MAX_STUFFED_REGION: usize = 1 + 11 + 1 + 1 + 18 + 1 + 2 + 4 + 64 + 15;
-
-/// A frame's bit stream from SOF to the end of the CRC sequence, before stuffing.
-struct RawBits {
-    bits: [bool; MAX_STUFFED_REGION],
-    len: usize,
+/// One pass over a frame's bits from SOF to the end of the CRC sequence: the CRC is computed as
+/// the bits go by, and the stuff bits are counted on the same stream (no bit buffer).
+#[derive(Default)]
+struct Scan {
+    crc: u16,
+    len: u32,
+    stuff: u32,
+    run: u32,
+    last: Option<bool>,
 }
 
-impl RawBits {
-    fn new() -> Self {
-        RawBits {
-            bits: [false; MAX_STUFFED_REGION],
-            len: 0,
+impl Scan {
+    fn bit(&mut self, bit: bool, into_crc: bool) {
+        self.len += 1;
+        if into_crc {
+            let top = (self.crc >> 14) & 1 == 1;
+            self.crc = (self.crc << 1) & 0x7FFF;
+            if bit ^ top {
+                self.crc ^= CRC15_POLY;
+            }
+        }
+        // One stuff bit after every five equal consecutive bits; it starts a new run.
+        if Some(bit) == self.last {
+            self.run += 1;
+        } else {
+            self.last = Some(bit);
+            self.run = 1;
+        }
+        if self.run == 5 {
+            self.stuff += 1;
+            self.last = Some(!bit);
+            self.run = 1;
         }
     }
 
-    fn push(&mut self, value: u64, width: u32) {
+    fn field(&mut self, value: u64, width: u32) {
         for i in (0..width).rev() {
-            self.bits[self.len] = (value >> i) & 1 == 1;
-            self.len += 1;
+            self.bit((value >> i) & 1 == 1, true);
         }
+    }
+
+    fn of(frame: &CanFrame) -> Scan {
+        let mut b = Scan::default();
+        let dlc = u64::from(frame.len.min(8));
+        let data_bytes = if frame.rtr { 0 } else { frame.len.min(8) };
+        b.field(0, 1); // SOF, dominant
+        if frame.extended {
+            let id = u64::from(frame.id & EXTENDED_ID_MAX);
+            b.field(id >> 18, 11); // base identifier
+            b.field(1, 1); // SRR, recessive
+            b.field(1, 1); // IDE, recessive
+            b.field(id & 0x3FFFF, 18); // identifier extension
+            b.field(u64::from(frame.rtr), 1);
+            b.field(0, 2); // r1, r0
+        } else {
+            b.field(u64::from(frame.id & STANDARD_ID_MAX), 11);
+            b.field(u64::from(frame.rtr), 1);
+            b.field(0, 1); // IDE, dominant
+            b.field(0, 1); // r0
+        }
+        b.field(dlc, 4);
+        for &byte in &frame.data[..usize::from(data_bytes)] {
+            b.field(u64::from(byte), 8);
+        }
+        let crc = b.crc;
+        for i in (0..15).rev() {
+            b.bit((crc >> i) & 1 == 1, false);
+        }
+        b
     }
 }
 
 /// CRC-15/CAN over a sequence of bits (initial value 0, as ISO 11898-1 section 10.4.2.6).
 pub fn crc15(bits: impl IntoIterator<Item = bool>) -> u16 {
-    let mut crc: u16 = 0;
+    let mut scan = Scan::default();
     for bit in bits {
-        let top = (crc >> 14) & 1 == 1;
-        crc = (crc << 1) & 0x7FFF;
-        if bit ^ top {
-            crc ^= CRC15_POLY;
-        }
+        scan.bit(bit, true);
     }
-    crc
-}
-
-fn raw_bits(frame: &CanFrame) -> RawBits {
-    let mut b = RawBits::new();
-    let dlc = u64::from(frame.len.min(8));
-    let data_bytes = if frame.rtr { 0 } else { frame.len.min(8) };
-    b.push(0, 1); // SOF, dominant
-    if frame.extended {
-        let id = u64::from(frame.id & EXTENDED_ID_MAX);
-        b.push(id >> 18, 11); // base identifier
-        b.push(1, 1); // SRR, recessive
-        b.push(1, 1); // IDE, recessive
-        b.push(id & 0x3FFFF, 18); // identifier extension
-        b.push(u64::from(frame.rtr), 1);
-        b.push(0, 2); // r1, r0
-    } else {
-        b.push(u64::from(frame.id & STANDARD_ID_MAX), 11);
-        b.push(u64::from(frame.rtr), 1);
-        b.push(0, 1); // IDE, dominant
-        b.push(0, 1); // r0
-    }
-    b.push(dlc, 4);
-    for &byte in &frame.data[..usize::from(data_bytes)] {
-        b.push(u64::from(byte), 8);
-    }
-    let crc = crc15(b.bits[..b.len].iter().copied());
-    b.push(u64::from(crc), 15);
-    b
+    scan.crc
 }
 
 /// Bits of the frame before stuffing, SOF to interframe space (111 for an 8-byte standard data
 /// frame, 131 for an 8-byte extended one).
 pub fn unstuffed_bits(frame: &CanFrame) -> u32 {
-    raw_bits(frame).len as u32 + TRAILER_BITS
+    Scan::of(frame).len + TRAILER_BITS
 }
 
 /// Stuff bits the transmitter inserts: one after every five equal consecutive bits from SOF to
 /// the end of the CRC sequence (a stuff bit counts towards the next run).
 pub fn stuff_bits(frame: &CanFrame) -> u32 {
-    let raw = raw_bits(frame);
-    let mut count = 0;
-    let mut run = 0;
-    let mut last = None;
-    for &bit in &raw.bits[..raw.len] {
-        if Some(bit) == last {
-            run += 1;
-        } else {
-            last = Some(bit);
-            run = 1;
-        }
-        if run == 5 {
-            count += 1;
-            last = Some(!bit); // the stuff bit starts a new run of length 1
-            run = 1;
-        }
-    }
-    count
+    Scan::of(frame).stuff
 }
 
 /// Bits the frame occupies on the bus: stuffed SOF..CRC plus delimiter, ACK, EOF and
-/// interframe space. Allocation free.
+/// interframe space. Allocation free, one pass.
 pub fn frame_bits(frame: &CanFrame) -> u32 {
-    unstuffed_bits(frame) + stuff_bits(frame)
+    let scan = Scan::of(frame);
+    scan.len + scan.stuff + TRAILER_BITS
 }
 
 /// Upper bound of [`frame_bits`] for `data_len` bytes: `n + floor((n - 1) / 4)` over the
