@@ -255,6 +255,13 @@ pub fn frame_bits(frame: &CanFrame) -> u32 {
     n + count_stuff(v, n) + TRAILER_BITS
 }
 
+/// Upper bound of [`frame_bits`] for `data_len` bytes: `n + floor((n - 1) / 4)` over the
+/// stuffed region of `n` bits (Davis et al. 2007, "CAN schedulability analysis refuted").
+pub fn worst_case_frame_bits(extended: bool, data_len: u8) -> u32 {
+    let n = if extended { 54 } else { 34 } + 8 * u32::from(data_len.min(8));
+    n + (n - 1) / 4 + TRAILER_BITS
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -299,11 +306,4 @@ mod tests {
             assert_eq!(stuff_bits(&frame), reference.stuff);
         }
     }
-}
-
-/// Upper bound of [`frame_bits`] for `data_len` bytes: `n + floor((n - 1) / 4)` over the
-/// stuffed region of `n` bits (Davis et al. 2007, "CAN schedulability analysis refuted").
-pub fn worst_case_frame_bits(extended: bool, data_len: u8) -> u32 {
-    let n = if extended { 54 } else { 34 } + 8 * u32::from(data_len.min(8));
-    n + (n - 1) / 4 + TRAILER_BITS
 }
