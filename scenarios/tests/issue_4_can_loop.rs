@@ -37,8 +37,8 @@ fn can_loop_nedc_closes_tracks_obeys_the_bms_and_agrees_with_the_direct_loop() {
         can.ledger.closure_error()
     );
     assert!((can.distance_m - nedc.distance_m()).abs() < 0.01 * nedc.distance_m());
-    // Both loops miss the regulation's 2 km/h band by the same amount since the BMS limits apply
-    // (docs/model.md, "Known gaps"); the CAN loop must not be worse than the direct loop.
+    // The CAN loop must not follow the trace worse than the direct loop, and both within the
+    // regulation's 2 km/h band.
     assert!(
         can.speed_trace_max_error_kmh <= direct.speed_trace_max_error_kmh + 0.2,
         "{} vs {}",
@@ -46,7 +46,7 @@ fn can_loop_nedc_closes_tracks_obeys_the_bms_and_agrees_with_the_direct_loop() {
         direct.speed_trace_max_error_kmh
     );
     assert!(
-        can.speed_trace_max_error_kmh <= 4.5,
+        can.speed_trace_max_error_kmh <= 2.0,
         "{}",
         can.speed_trace_max_error_kmh
     );
