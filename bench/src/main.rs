@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod log;
 mod perf;
+mod report;
 mod rt_args;
 mod run;
 mod sweep;
@@ -31,6 +32,8 @@ enum Command {
     Sweep(sweep::Args),
     /// Run scenario files (lockstep, in parallel): checks, result.json, junit.xml, telemetry.
     Run(run::Args),
+    /// Rebuild report.html of a run folder from its result.json and telemetry.csv.
+    Report(report::Args),
     /// Subscribe to the telemetry services and write a CSV, candump or MDF4 file.
     Log(log::Args),
     /// Publish telemetry from the direct loop on the NEDC (for testing the loggers).
@@ -52,6 +55,7 @@ fn main() -> std::process::ExitCode {
         Command::Perf(args) => perf::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Run(args) => run::run(args),
+        Command::Report(args) => report::run(args),
         Command::Log(args) => log::run(args),
         Command::TelemetryDemo(args) => telemetry_demo::run(args),
     };

@@ -1,6 +1,6 @@
 //! `bench run FILE...|DIR`: load every scenario (any error: print all, exit 2, run nothing), run
 //! them in lockstep in parallel over the cores with a progress bar on stderr, write the result
-//! files, print the summary table (or `--json`), exit 0 / 1 / 2.
+//! files and report.html, print the summary table (or `--json`), exit 0 / 1 / 2.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -174,6 +174,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     for o in &results {
         let dir = out_root.join(&o.result.name);
         report::write_outputs(&dir, o).with_context(|| format!("writing {}", dir.display()))?;
+        // Built from the files just written, so `bench report` rebuilds the same bytes.
+        crate::report::write_report(&dir)?;
     }
     let all: Vec<&ScenarioResult> = results.iter().map(|o| &o.result).collect();
     std::fs::write(out_root.join("junit.xml"), report::junit(&all))

@@ -7,6 +7,8 @@ pub mod design_checks;
 pub mod direct;
 pub mod drive;
 pub mod report;
+pub mod report_html;
 pub mod runner;
 pub mod scenario;
+pub mod svg_plot;
 pub mod sweep;
