@@ -96,7 +96,9 @@ pub const PLANT_SIGNALS: &[PlantSignal] = &[
     sig!("planetary_residual_rad_s", "rad/s", |x| x
         .s
         .planetary_residual_rad_s),
-    sig!("wheel_speed_rpm", "rpm", |x| rad_s_to_rpm(x.s.wheel_speed_rad_s)),
+    sig!("wheel_speed_rpm", "rpm", |x| rad_s_to_rpm(
+        x.s.wheel_speed_rad_s
+    )),
 ];
 
 /// Index of a plant signal by name.

@@ -256,11 +256,7 @@ pub fn bsfc_map(e: &EngineParams, points: Vec<(f64, f64)>) -> MapPlot {
             let t = y.min + (y.max - y.min) * j as f64 / (ny - 1) as f64;
             let w = rad_s(n);
             let inside = t > 0.0 && t <= e.full_load_torque_nm(w) && n <= e.max_speed_rpm;
-            values.push(if inside {
-                e.bsfc_g_kwh(t, w)
-            } else {
-                f64::NAN
-            });
+            values.push(if inside { e.bsfc_g_kwh(t, w) } else { f64::NAN });
         }
     }
     let boundary: Vec<(f64, f64)> = (0..=200)
@@ -339,9 +335,7 @@ fn min_max(v: Option<&[f64]>) -> (f64, f64) {
     v.unwrap_or(&[])
         .iter()
         .filter(|x| x.is_finite())
-        .fold((f64::NAN, f64::NAN), |(lo, hi), x| {
-            (lo.min(*x), hi.max(*x))
-        })
+        .fold((f64::NAN, f64::NAN), |(lo, hi), x| (lo.min(*x), hi.max(*x)))
 }
 
 /// Rows against the paper (figure, paper, this run, unit) when the scenario is one of the paper's.
@@ -589,7 +583,12 @@ pub fn build(
         .col("charge_limit_a")
         .map(|c| c.iter().map(|v| -v).collect::<Vec<f64>>());
     let mut amps: Vec<Series> = [
-        p.series("discharge_limit_a", "DCL (discharge limit)", "#d62728", true),
+        p.series(
+            "discharge_limit_a",
+            "DCL (discharge limit)",
+            "#d62728",
+            true,
+        ),
         charge
             .as_deref()
             .map(|c| p.series_of(c, "-CCL (charge limit)", "#9467bd", true)),

@@ -392,7 +392,10 @@ impl MapPlot {
         let dx = (f.x.max - f.x.min) / (g.nx - 1) as f64;
         let dy = (f.y.max - f.y.min) / (g.ny - 1) as f64;
         // Filled bands: one rectangle per run of equal band along a row (cell centred on node).
-        let _ = write!(o, "<g clip-path=\"url(#{id})\" shape-rendering=\"crispEdges\">");
+        let _ = write!(
+            o,
+            "<g clip-path=\"url(#{id})\" shape-rendering=\"crispEdges\">"
+        );
         for j in 0..g.ny {
             let mut i = 0;
             while i < g.nx {

@@ -87,7 +87,10 @@ fn bench_run_writes_a_self_contained_report_that_bench_report_rebuilds() {
         String::from_utf8_lossy(&py.stderr)
     );
     let lines = String::from_utf8(py.stdout).unwrap();
-    let plots: Vec<&str> = lines.lines().filter_map(|l| l.strip_prefix("plot ")).collect();
+    let plots: Vec<&str> = lines
+        .lines()
+        .filter_map(|l| l.strip_prefix("plot "))
+        .collect();
     for want in [
         "Vehicle speed",
         "State of charge",
@@ -99,7 +102,10 @@ fn bench_run_writes_a_self_contained_report_that_bench_report_rebuilds() {
     ] {
         assert!(plots.contains(&want), "no `{want}` plot in {plots:?}");
     }
-    let rows: Vec<&str> = lines.lines().filter_map(|l| l.strip_prefix("row ")).collect();
+    let rows: Vec<&str> = lines
+        .lines()
+        .filter_map(|l| l.strip_prefix("row "))
+        .collect();
     // Every check of result.json is in the table with its verdict.
     let result: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run_dir.join("result.json")).unwrap()).unwrap();
@@ -117,8 +123,12 @@ fn bench_run_writes_a_self_contained_report_that_bench_report_rebuilds() {
         );
     }
     // The paper's NEDC figure and the fault window.
-    assert!(rows.iter().any(|r| r.starts_with("NEDC fuel") && r.contains("|10.54|")));
-    assert!(rows.iter().any(|r| r == &"over_temperature|300.00 s|400.00 s"));
+    assert!(rows
+        .iter()
+        .any(|r| r.starts_with("NEDC fuel") && r.contains("|10.54|")));
+    assert!(rows
+        .iter()
+        .any(|r| r == &"over_temperature|300.00 s|400.00 s"));
     assert!(html.contains("fault window"));
 
     // `bench report` rebuilds the same bytes (from the scenario folder and from the batch folder).
