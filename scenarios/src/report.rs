@@ -11,7 +11,7 @@ use crate::scenario::{Clock, Fault, Scenario};
 /// Figures of the whole run.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Summary {
-    /// Why it stopped: `time`, `drive finished`, `end condition`.
+    /// Why it stopped: `time`, `drive finished`, `end condition`, `stopped` (asked to stop).
     pub end_reason: String,
     /// Simulated time at the end, s.
     pub end_t_s: f64,

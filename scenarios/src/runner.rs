@@ -13,6 +13,8 @@
 //!   `HybridPlant::motor_mut` / `battery_mut` each tick of its window: the motor derates and the
 //!   strategy sees the lower torque limit.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use io_adapters::hcu::strategy::StrategyParams;
 use plant_rt::hybrid::{Environment, HybridInit};
 
@@ -116,6 +118,16 @@ fn push_row(out: &mut String, x: &Sample) {
 /// Runs `s` in lockstep on the direct loop; `progress` gets the fraction done (0..1) now and then.
 /// Refuses (before running) a scenario with anything [`refusals`] lists.
 pub fn run(s: &Scenario, progress: &(dyn Fn(f64) + Sync)) -> Result<RunOutput, ScenarioErrors> {
+    run_until(s, progress, &AtomicBool::new(false))
+}
+
+/// [`run`] that also ends (end reason `stopped`, checks judged on what ran) once `stop` is set;
+/// it is looked at every simulated second.
+pub fn run_until(
+    s: &Scenario,
+    progress: &(dyn Fn(f64) + Sync),
+    stop: &AtomicBool,
+) -> Result<RunOutput, ScenarioErrors> {
     let refused = refusals(s);
     if !refused.is_empty() {
         return Err(ScenarioErrors(refused));
@@ -152,6 +164,10 @@ pub fn run(s: &Scenario, progress: &(dyn Fn(f64) + Sync)) -> Result<RunOutput, S
     let mut ticks = 0u64;
     let report_every = 20_000u64;
     for k in 0..max_ticks {
+        if k % 1000 == 0 && stop.load(Ordering::Relaxed) {
+            end_reason = "stopped";
+            break;
+        }
         let t = k as f64 * TICK_S;
         let before = *sim.plant.sensors();
         let d = src.tick(t, before.vehicle_speed_m_s);
