@@ -30,7 +30,8 @@ pub struct Args {
     jobs: Option<usize>,
 }
 
-fn timestamp() -> String {
+/// Now in UTC as `YYYYMMDD-HHMMSS` (run folder names).
+pub(crate) fn timestamp() -> String {
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs());
@@ -52,6 +53,17 @@ fn timestamp() -> String {
         rem % 3600 / 60,
         rem % 60
     )
+}
+
+/// `Ok` if the runner can execute `s`, else what it refuses (with file:line:column); `bench run`
+/// and `bench serve` give the same messages.
+pub(crate) fn runnable(s: &Scenario) -> Result<(), ScenarioErrors> {
+    let refused = runner::refusals(s);
+    if refused.is_empty() {
+        Ok(())
+    } else {
+        Err(ScenarioErrors(refused))
+    }
 }
 
 fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
@@ -78,9 +90,8 @@ fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
     for f in &files {
         match scenario::load(f) {
             Ok(s) => {
-                let refused = runner::refusals(&s);
-                if !refused.is_empty() {
-                    errors.push(ScenarioErrors(refused));
+                if let Err(refused) = runnable(&s) {
+                    errors.push(refused);
                 } else if let Some(other) = loaded.iter().find(|o| o.name == s.name) {
                     errors.push(ScenarioErrors(vec![scenario::ScenarioError {
                         file: s.file.clone(),
