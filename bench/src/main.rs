@@ -6,6 +6,7 @@ mod log;
 mod perf;
 mod rt_args;
 mod run;
+mod serve;
 mod sweep;
 mod telemetry_demo;
 mod validate;
@@ -31,6 +32,8 @@ enum Command {
     Sweep(sweep::Args),
     /// Run scenario files (lockstep, in parallel): checks, result.json, junit.xml, telemetry.
     Run(run::Args),
+    /// Serve the HTTP/JSON control API (docs/api.md): scenarios, runs, results.
+    Serve(serve::Args),
     /// Subscribe to the telemetry services and write a CSV, candump or MDF4 file.
     Log(log::Args),
     /// Publish telemetry from the direct loop on the NEDC (for testing the loggers).
@@ -52,6 +55,7 @@ fn main() -> std::process::ExitCode {
         Command::Perf(args) => perf::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Run(args) => run::run(args),
+        Command::Serve(args) => serve::run(args),
         Command::Log(args) => log::run(args),
         Command::TelemetryDemo(args) => telemetry_demo::run(args),
     };

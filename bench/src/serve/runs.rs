@@ -1,0 +1,267 @@
+//! The run registry: every run the server accepted, its state, progress and result. Runs execute
+//! on a fixed pool of worker threads (lockstep runs queue for a free worker); a real-time run also
+//! takes the single real-time slot, so a second one is refused (409).
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, Sender};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use scenarios::report::{self, ScenarioResult};
+use scenarios::runner;
+use scenarios::scenario::{Clock, Scenario};
+
+/// The files a finished run leaves in its folder (the only names `artifacts/{file}` serves).
+pub const ARTIFACTS: [&str; 4] = ["result.json", "junit.xml", "telemetry.csv", "can.log"];
+
+/// Where a run is in its life.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunState {
+    /// Waiting for a worker.
+    Queued,
+    /// Executing.
+    Running,
+    /// Ran to its end; `result` holds the verdicts.
+    Finished,
+    /// Stopped by `DELETE /runs/{id}` or shutdown; what ran is judged and written.
+    Stopped,
+    /// The runner or writing the files failed; `error` says why.
+    Failed,
+}
+
+/// One run as the API shows it.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RunView {
+    /// Run id (also its folder name under `--out`).
+    pub id: String,
+    /// The scenario's `name`.
+    pub scenario: String,
+    /// `lockstep` or `realtime`.
+    pub clock: Clock,
+    /// Life-cycle state.
+    pub state: RunState,
+    /// Fraction done, 0..1.
+    pub progress: f64,
+    /// The result (`result.json`) once finished or stopped.
+    pub result: Option<ScenarioResult>,
+    /// Why it failed.
+    pub error: Option<String>,
+    /// Artifact file names that can be fetched.
+    pub artifacts: Vec<&'static str>,
+}
+
+struct Entry {
+    view: RunView,
+    stop: Arc<AtomicBool>,
+    progress_bits: Arc<AtomicU64>,
+}
+
+struct Job {
+    id: String,
+    scenario: Scenario,
+    stop: Arc<AtomicBool>,
+    progress_bits: Arc<AtomicU64>,
+}
+
+/// Why a run was not accepted.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Refused {
+    /// A real-time run is already active.
+    RealtimeBusy(String),
+    /// The server is shutting down.
+    ShuttingDown,
+}
+
+/// The registry and its workers.
+pub struct Registry {
+    runs: Mutex<BTreeMap<String, Entry>>,
+    next: AtomicU64,
+    out: PathBuf,
+    queue: Mutex<Option<Sender<Job>>>,
+    workers: Mutex<Vec<JoinHandle<()>>>,
+}
+
+impl Registry {
+    /// A registry writing run folders into `out`, with `jobs` worker threads.
+    pub fn new(out: PathBuf, jobs: usize) -> Arc<Registry> {
+        let (tx, rx) = std::sync::mpsc::channel::<Job>();
+        let reg = Arc::new(Registry {
+            runs: Mutex::new(BTreeMap::new()),
+            next: AtomicU64::new(1),
+            out,
+            queue: Mutex::new(Some(tx)),
+            workers: Mutex::new(Vec::new()),
+        });
+        let rx = Arc::new(Mutex::new(rx));
+        let mut workers = reg.workers.lock().expect("not poisoned");
+        for i in 0..jobs.max(1) {
+            let (reg2, rx) = (Arc::clone(&reg), Arc::clone(&rx));
+            workers.push(
+                std::thread::Builder::new()
+                    .name(format!("serve-run-{i}"))
+                    .spawn(move || worker(&reg2, &rx))
+                    .expect("spawn a run worker"),
+            );
+        }
+        drop(workers);
+        reg
+    }
+
+    /// Accepts `scenario` (already validated and runnable) and queues it; returns the run id.
+    pub fn submit(&self, scenario: Scenario) -> Result<String, Refused> {
+        let queue = self.queue.lock().expect("not poisoned");
+        let Some(tx) = queue.as_ref() else {
+            return Err(Refused::ShuttingDown);
+        };
+        let mut runs = self.runs.lock().expect("not poisoned");
+        if scenario.clock == Clock::Realtime {
+            if let Some(busy) = runs.values().find(|e| {
+                e.view.clock == Clock::Realtime
+                    && matches!(e.view.state, RunState::Queued | RunState::Running)
+            }) {
+                return Err(Refused::RealtimeBusy(busy.view.id.clone()));
+            }
+        }
+        let n = self.next.fetch_add(1, Ordering::Relaxed);
+        let id = format!("{}-{n}", crate::run::timestamp());
+        let stop = Arc::new(AtomicBool::new(false));
+        let progress_bits = Arc::new(AtomicU64::new(0f64.to_bits()));
+        runs.insert(
+            id.clone(),
+            Entry {
+                view: RunView {
+                    id: id.clone(),
+                    scenario: scenario.name.clone(),
+                    clock: scenario.clock,
+                    state: RunState::Queued,
+                    progress: 0.0,
+                    result: None,
+                    error: None,
+                    artifacts: Vec::new(),
+                },
+                stop: Arc::clone(&stop),
+                progress_bits: Arc::clone(&progress_bits),
+            },
+        );
+        tx.send(Job {
+            id: id.clone(),
+            scenario,
+            stop,
+            progress_bits,
+        })
+        .expect("workers live while the queue is open");
+        Ok(id)
+    }
+
+    fn view_of(e: &Entry) -> RunView {
+        let mut v = e.view.clone();
+        if v.state == RunState::Running {
+            v.progress = f64::from_bits(e.progress_bits.load(Ordering::Relaxed));
+        }
+        v
+    }
+
+    /// Every run, oldest first.
+    pub fn list(&self) -> Vec<RunView> {
+        let runs = self.runs.lock().expect("not poisoned");
+        runs.values().map(Self::view_of).collect()
+    }
+
+    /// One run.
+    pub fn get(&self, id: &str) -> Option<RunView> {
+        let runs = self.runs.lock().expect("not poisoned");
+        runs.get(id).map(Self::view_of)
+    }
+
+    /// Asks run `id` to stop (a queued run will not start); `None` if there is no such run.
+    pub fn stop(&self, id: &str) -> Option<RunView> {
+        let runs = self.runs.lock().expect("not poisoned");
+        let e = runs.get(id)?;
+        e.stop.store(true, Ordering::Relaxed);
+        Some(Self::view_of(e))
+    }
+
+    /// The folder of run `id`'s files.
+    pub fn dir(&self, id: &str) -> PathBuf {
+        self.out.join(id)
+    }
+
+    /// Stops every run, refuses new ones and waits for the workers (files written).
+    pub fn shutdown(&self) {
+        self.queue.lock().expect("not poisoned").take();
+        for e in self.runs.lock().expect("not poisoned").values() {
+            e.stop.store(true, Ordering::Relaxed);
+        }
+        let workers = std::mem::take(&mut *self.workers.lock().expect("not poisoned"));
+        for w in workers {
+            let _ = w.join();
+        }
+    }
+
+    fn update(&self, id: &str, f: impl FnOnce(&mut RunView)) {
+        if let Some(e) = self.runs.lock().expect("not poisoned").get_mut(id) {
+            f(&mut e.view);
+        }
+    }
+}
+
+fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
+    loop {
+        let job = match rx.lock().expect("not poisoned").recv() {
+            Ok(job) => job,
+            Err(_) => return,
+        };
+        if job.stop.load(Ordering::Relaxed) {
+            reg.update(&job.id, |v| {
+                v.state = RunState::Stopped;
+                v.error = Some("stopped before it started".into());
+            });
+            continue;
+        }
+        reg.update(&job.id, |v| v.state = RunState::Running);
+        tracing::info!(id = %job.id, scenario = %job.scenario.name, "run started");
+        let bits = &job.progress_bits;
+        let out = runner::run_until(
+            &job.scenario,
+            &|f| bits.store(f.to_bits(), Ordering::Relaxed),
+            &job.stop,
+        );
+        let dir = reg.dir(&job.id);
+        let stopped = job.stop.load(Ordering::Relaxed);
+        match out {
+            Ok(o) => {
+                let written = report::write_outputs(&dir, &o);
+                reg.update(&job.id, |v| {
+                    v.progress = 1.0;
+                    match written {
+                        Ok(()) => {
+                            v.state = if o.result.summary.end_reason == "stopped" {
+                                RunState::Stopped
+                            } else {
+                                RunState::Finished
+                            };
+                            v.artifacts = ARTIFACTS.to_vec();
+                        }
+                        Err(e) => {
+                            v.state = RunState::Failed;
+                            v.error = Some(format!("writing {}: {e}", dir.display()));
+                        }
+                    }
+                    v.result = Some(o.result);
+                });
+            }
+            Err(e) => reg.update(&job.id, |v| {
+                v.state = if stopped {
+                    RunState::Stopped
+                } else {
+                    RunState::Failed
+                };
+                v.error = Some(e.to_string());
+            }),
+        }
+        tracing::info!(id = %job.id, "run ended");
+    }
+}
