@@ -7,6 +7,7 @@ mod perf;
 mod report;
 mod rt_args;
 mod run;
+mod serve;
 mod sweep;
 mod telemetry_demo;
 mod validate;
@@ -34,6 +35,8 @@ enum Command {
     Run(run::Args),
     /// Rebuild report.html of a run folder from its result.json and telemetry.csv.
     Report(report::Args),
+    /// Serve the HTTP/JSON control API (docs/api.md): scenarios, runs, results.
+    Serve(serve::Args),
     /// Subscribe to the telemetry services and write a CSV, candump or MDF4 file.
     Log(log::Args),
     /// Publish telemetry from the direct loop on the NEDC (for testing the loggers).
@@ -56,6 +59,7 @@ fn main() -> std::process::ExitCode {
         Command::Sweep(args) => sweep::run(args),
         Command::Run(args) => run::run(args),
         Command::Report(args) => report::run(args),
+        Command::Serve(args) => serve::run(args),
         Command::Log(args) => log::run(args),
         Command::TelemetryDemo(args) => telemetry_demo::run(args),
     };
