@@ -288,6 +288,10 @@ fn library_run_by_name_to_result_and_artifacts() {
     assert_eq!(art.body, on_disk);
     let junit = s.get(&format!("/runs/{id}/artifacts/junit.xml"));
     assert!(junit.text().contains("<testsuite name=\"accel_0_60\""));
+    // Every run of the server writes its report too (issue 9).
+    let html = s.get(&format!("/runs/{id}/artifacts/report.html"));
+    assert_eq!(html.status, 200);
+    assert!(html.text().contains("<svg"));
     assert_eq!(
         s.get(&format!("/runs/{id}/artifacts/..%2Fresult.json"))
             .status,

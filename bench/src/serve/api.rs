@@ -133,7 +133,8 @@ pub static ROUTES: &[Route] = &[
     Route {
         method: Method::GET,
         path: "/runs/{id}/artifacts/{file}",
-        summary: "A file of an ended run: result.json, junit.xml, telemetry.csv or can.log.",
+        summary:
+            "A file of an ended run: result.json, junit.xml, telemetry.csv, can.log or report.html.",
         body: None,
         responses: &[(200, "the file"), E401, E404],
         handler: || on(MethodFilter::GET, get_artifact),
@@ -500,6 +501,7 @@ async fn get_artifact(
         Some("json") => "application/json",
         Some("xml") => "application/xml",
         Some("csv") => "text/csv",
+        Some("html") => "text/html; charset=utf-8",
         _ => "text/plain; charset=utf-8",
     };
     match std::fs::read(s.registry.dir(&id).join(name)) {

@@ -14,7 +14,13 @@ use scenarios::runner;
 use scenarios::scenario::{Clock, Scenario};
 
 /// The files a finished run leaves in its folder (the only names `artifacts/{file}` serves).
-pub const ARTIFACTS: [&str; 4] = ["result.json", "junit.xml", "telemetry.csv", "can.log"];
+pub const ARTIFACTS: [&str; 5] = [
+    "result.json",
+    "junit.xml",
+    "telemetry.csv",
+    "can.log",
+    "report.html",
+];
 
 /// Where a run is in its life.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -233,7 +239,14 @@ fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
         let stopped = job.stop.load(Ordering::Relaxed);
         match out {
             Ok(o) => {
-                let written = report::write_outputs(&dir, &o);
+                // The same files as `bench run`, report.html included.
+                let written = report::write_outputs(&dir, &o)
+                    .map_err(|e| e.to_string())
+                    .and_then(|()| {
+                        crate::report::write_report(&dir)
+                            .map(|_| ())
+                            .map_err(|e| format!("{e:#}"))
+                    });
                 reg.update(&job.id, |v| {
                     v.progress = 1.0;
                     match written {
