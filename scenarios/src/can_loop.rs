@@ -30,6 +30,7 @@ use plant_rt::hybrid::{Environment, HybridInit, HybridPlant};
 use plant_rt::params::HybridParams;
 
 use crate::direct::{DriverInput, CONTROL_PERIOD_TICKS, TICK_S};
+use crate::faults::FaultEngine;
 
 /// Node index of the PLANT node (inboxes, outboxes, phases).
 pub const PLANT: usize = 0;
@@ -49,6 +50,17 @@ pub const PHASE_TICKS: [u32; 5] = [0, 1, 2, 3, 5];
 pub const BOX_FRAMES: usize = 64;
 
 const TICK_NS: u64 = 1_000_000;
+/// Frames the bus monitor holds between two drains (more than 1 ms of a full bus).
+pub const MONITOR_FRAMES: usize = 256;
+
+/// A frame the bus monitor saw, with its bus time.
+#[derive(Clone, Copy, Debug)]
+pub struct Seen {
+    /// End of its transmission, ns of bus time.
+    pub t_ns: u64,
+    /// The frame.
+    pub frame: CanFrame,
+}
 
 /// A fixed-size frame buffer.
 #[derive(Clone, Copy, Debug)]
@@ -105,6 +117,11 @@ pub struct CanLoop {
     tick: u64,
     /// Fault for tests: from this time on the BMS's frames are dropped before the bus.
     pub drop_bms_from_ns: Option<u64>,
+    /// The scenario's CAN faults, applied between the outboxes and the bus.
+    pub faults: Option<FaultEngine>,
+    monitor: Option<NodeId>,
+    seen: Vec<Seen>,
+    seen_lost: u64,
     tx_refused: u64,
 }
 
@@ -148,8 +165,39 @@ impl CanLoop {
             outbox: [FrameBox::new(); 5],
             tick: 0,
             drop_bms_from_ns: None,
+            faults: None,
+            monitor: None,
+            seen: Vec::new(),
+            seen_lost: 0,
             tx_refused: 0,
         })
+    }
+
+    /// Attaches a listen-only monitor node (`LOG`, it never transmits) whose frames
+    /// [`seen`](Self::seen) returns: what a logger on the bus records. Set-up; allocates.
+    pub fn attach_monitor(&mut self) -> Result<(), DeviceError> {
+        let id = self
+            .bus
+            .attach("LOG")
+            .map_err(|e| DeviceError::InvalidParams(format!("bus: {e}")))?;
+        self.monitor = Some(id);
+        self.seen = Vec::with_capacity(MONITOR_FRAMES);
+        Ok(())
+    }
+
+    /// Frames the monitor received since the last [`clear_seen`](Self::clear_seen).
+    pub fn seen(&self) -> &[Seen] {
+        &self.seen
+    }
+
+    /// Forgets the monitor's frames (after the runner logged them).
+    pub fn clear_seen(&mut self) {
+        self.seen.clear();
+    }
+
+    /// Monitor frames lost (its buffer full between two drains).
+    pub fn seen_lost(&self) -> u64 {
+        self.seen_lost
     }
 
     /// The pedals the driver is pressing.
@@ -174,6 +222,18 @@ impl CanLoop {
         for (i, id) in self.ids.iter().enumerate() {
             while let Ok(Some(f)) = self.bus.receive(*id) {
                 self.inbox[i].push(f.frame);
+            }
+        }
+        if let Some(m) = self.monitor {
+            while let Ok(Some(f)) = self.bus.receive(m) {
+                if self.seen.len() < self.seen.capacity() {
+                    self.seen.push(Seen {
+                        t_ns: f.t_ns,
+                        frame: f.frame,
+                    });
+                } else {
+                    self.seen_lost += 1;
+                }
             }
         }
     }
@@ -269,15 +329,27 @@ impl CanLoop {
         self.plant.step(&cmd, env);
     }
 
-    /// Tick order 4: every outbox goes on the bus (the BMS's dropped while the fault is set).
+    /// Tick order 4: every outbox goes on the bus through the CAN faults (the BMS's dropped
+    /// while the test switch is set).
     pub fn frames_out(&mut self, tick: u64) {
-        let drop_bms = self.drop_bms_from_ns.is_some_and(|t| tick * TICK_NS >= t);
+        let t_ns = tick * TICK_NS;
+        let drop_bms = self.drop_bms_from_ns.is_some_and(|t| t_ns >= t);
+        if let Some(fe) = self.faults.as_mut() {
+            self.tx_refused += fe.before_tx(t_ns, &mut self.bus, &self.ids);
+        }
         for (i, id) in self.ids.iter().enumerate() {
             let b = &mut self.outbox[i];
             if !(i == BMS && drop_bms) {
                 for f in &b.frames[..b.len] {
-                    if self.bus.queue(*id, f).is_err() {
-                        self.tx_refused += 1;
+                    let mut f = *f;
+                    let copies = match self.faults.as_mut() {
+                        Some(fe) => fe.on_tx(t_ns, i, &mut f),
+                        None => 1,
+                    };
+                    for _ in 0..copies {
+                        if self.bus.queue(*id, &f).is_err() {
+                            self.tx_refused += 1;
+                        }
                     }
                 }
             }

@@ -1,11 +1,14 @@
 //! Scenarios, drive cycles and the design checks.
 
+pub mod can_checks;
 pub mod can_loop;
+pub mod can_runner;
 pub mod checks;
 pub mod cycles;
 pub mod design_checks;
 pub mod direct;
 pub mod drive;
+pub mod faults;
 pub mod report;
 pub mod runner;
 pub mod scenario;

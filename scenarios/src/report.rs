@@ -40,7 +40,7 @@ pub struct ScenarioResult {
     pub description: String,
     /// The file, as given.
     pub file: String,
-    /// The loop that ran it (`direct` today).
+    /// The loop that ran it: `direct` or `can`.
     #[serde(rename = "loop")]
     pub loop_kind: String,
     /// Clock.
@@ -194,13 +194,15 @@ pub fn summary_table(results: &[&ScenarioResult]) -> String {
 }
 
 /// Writes one scenario's files into `dir`: `result.json`, `junit.xml`, `telemetry.csv` and
-/// `can.log` (candump format; empty on the direct loop).
+/// `can.log` (candump format; empty on the direct loop) and `faults.log` (the frames CAN faults
+/// touched; empty without CAN faults).
 pub fn write_outputs(dir: &Path, out: &RunOutput) -> io::Result<()> {
     std::fs::create_dir_all(dir)?;
     std::fs::write(dir.join("result.json"), result_json(&out.result) + "\n")?;
     std::fs::write(dir.join("junit.xml"), junit(&[&out.result]))?;
     std::fs::write(dir.join("telemetry.csv"), &out.telemetry_csv)?;
     std::fs::write(dir.join("can.log"), &out.can_log)?;
+    std::fs::write(dir.join("faults.log"), &out.fault_log)?;
     Ok(())
 }
 

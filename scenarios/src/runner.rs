@@ -1,7 +1,9 @@
-//! Runs a validated scenario on the direct loop ([`HybridDirectLoop`]) in lockstep: the drive
-//! source feeds the driver, plant-side faults act each tick, the checks observe each tick and
-//! judge at the end. CAN-level faults and checks need the CAN loop: [`refusals`] names them, and
-//! [`run`] refuses such a scenario before running anything.
+//! Runs a validated scenario in lockstep: on the CAN loop ([`crate::can_runner`]) when it has a
+//! CAN fault or a check that needs the bus ([`uses_can_loop`]), on the direct loop
+//! ([`HybridDirectLoop`]) otherwise. The drive source feeds the driver, faults act each tick,
+//! the checks observe each tick and judge at the end. [`refusals`] names what neither loop runs
+//! (real-time clock, external devices, `reorder`, port targets, sensor faults on the CAN loop),
+//! and [`run`] refuses such a scenario before running anything.
 //!
 //! Plant-side faults in the direct loop:
 //! - `sensor_offset` / `sensor_stuck` on `pack_current` / `pack_temp` change the *sensed* values
@@ -33,6 +35,13 @@ pub struct RunOutput {
     pub telemetry_csv: String,
     /// CAN frames in candump format (`can.log`): empty on the direct loop, which has no bus.
     pub can_log: Vec<u8>,
+    /// Every frame a CAN fault touched (`faults.log`): candump line + fault, kind, action.
+    pub fault_log: String,
+}
+
+/// The scenario runs on the CAN loop: it has a CAN-level fault or a check that needs the bus.
+pub fn uses_can_loop(s: &Scenario) -> bool {
+    s.faults.iter().any(|f| f.kind.is_can()) || s.checks.iter().any(|c| c.spec.needs_can())
 }
 
 fn refuse(s: &Scenario, pos: Pos, what: String, hint: &str) -> ScenarioError {
@@ -44,10 +53,10 @@ fn refuse(s: &Scenario, pos: Pos, what: String, hint: &str) -> ScenarioError {
     }
 }
 
-const CAN_HINT: &str = "this runner drives the direct loop (no CAN bus); CAN-level faults, CAN \
-                        checks and external devices run once the CAN loop exists (issue 4)";
+const CAN_HINT: &str = "the CAN loop runs the emulated nodes in lockstep; external devices and \
+                        real-time runs come with the bench ports";
 
-/// Everything in `s` the direct-loop runner cannot execute (empty = it runs).
+/// Everything in `s` the runner cannot execute (empty = it runs).
 pub fn refusals(s: &Scenario) -> Vec<ScenarioError> {
     let mut out = Vec::new();
     if s.clock == Clock::Realtime {
@@ -55,7 +64,7 @@ pub fn refusals(s: &Scenario) -> Vec<ScenarioError> {
             s,
             s.clock_pos,
             "`clock = \"realtime\"` is not supported by `bench run` yet".into(),
-            "run it in lockstep (the default); real-time runs come with the CAN loop",
+            "run it in lockstep (the default)",
         ));
     }
     let d = s.devices;
@@ -63,27 +72,45 @@ pub fn refusals(s: &Scenario) -> Vec<ScenarioError> {
         out.push(refuse(
             s,
             s.devices_pos,
-            "external devices need the CAN loop".into(),
+            "external devices are not supported by `bench run` yet".into(),
             CAN_HINT,
         ));
     }
+    let can = uses_can_loop(s);
     for f in &s.faults {
-        if f.kind.is_can() {
+        if f.kind.is_can() && !crate::faults::implemented(f.kind) {
             out.push(refuse(
                 s,
                 f.pos,
-                format!("fault `{}` needs the CAN loop", f.kind.name()),
-                CAN_HINT,
+                format!(
+                    "fault `{}` needs the CAN loop, which does not implement it yet",
+                    f.kind.name()
+                ),
+                "implemented on the CAN loop: drop, silence, counter, checksum, corrupt, \
+                 signal_override, bus_off, babble, delay, freeze, duplicate, dlc",
             ));
         }
-    }
-    for c in &s.checks {
-        if c.spec.needs_can() {
+        if let FaultTarget::Port(p) = &f.target {
             out.push(refuse(
                 s,
-                c.pos,
-                format!("check `{}` ({}) needs the CAN loop", c.name, c.spec.kind()),
-                CAN_HINT,
+                f.pos,
+                format!(
+                    "fault `{}` on port `{p}` needs an external device",
+                    f.kind.name()
+                ),
+                "target the DBC node or message instead",
+            ));
+        }
+        if can && matches!(f.kind, FaultKind::SensorOffset | FaultKind::SensorStuck) {
+            out.push(refuse(
+                s,
+                f.pos,
+                format!(
+                    "fault `{}` is not implemented on the CAN loop (this scenario needs it)",
+                    f.kind.name()
+                ),
+                "use `signal_override` on PLANT_PackSense.PackCurrentSensed / PackTempSensed, \
+                 or drop the CAN faults and checks to run on the direct loop",
             ));
         }
     }
@@ -99,7 +126,7 @@ pub fn telemetry_header() -> String {
     cols.join(",") + "\n"
 }
 
-fn push_row(out: &mut String, x: &Sample) {
+pub(crate) fn push_row(out: &mut String, x: &Sample) {
     use std::fmt::Write;
     for (i, p) in PLANT_SIGNALS.iter().enumerate() {
         if i > 0 {
@@ -113,12 +140,16 @@ fn push_row(out: &mut String, x: &Sample) {
     out.push('\n');
 }
 
-/// Runs `s` in lockstep on the direct loop; `progress` gets the fraction done (0..1) now and then.
-/// Refuses (before running) a scenario with anything [`refusals`] lists.
+/// Runs `s` in lockstep, on the CAN loop when [`uses_can_loop`], on the direct loop otherwise;
+/// `progress` gets the fraction done (0..1) now and then. Refuses (before running) a scenario
+/// with anything [`refusals`] lists.
 pub fn run(s: &Scenario, progress: &(dyn Fn(f64) + Sync)) -> Result<RunOutput, ScenarioErrors> {
     let refused = refusals(s);
     if !refused.is_empty() {
         return Err(ScenarioErrors(refused));
+    }
+    if uses_can_loop(s) {
+        return crate::can_runner::run_can(s, crate::can_runner::TestSwitches::default(), progress);
     }
     let init = HybridInit {
         soc: s.initial.soc,
@@ -259,5 +290,6 @@ pub fn run(s: &Scenario, progress: &(dyn Fn(f64) + Sync)) -> Result<RunOutput, S
         result: ScenarioResult::new(s, summary, checks, pass),
         telemetry_csv: csv,
         can_log: Vec::new(),
+        fault_log: String::new(),
     })
 }

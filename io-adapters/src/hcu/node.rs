@@ -57,6 +57,20 @@ impl Default for HcuParams {
     }
 }
 
+/// Deliberate defects for negative-control tests ("a check must be able to fail"). All off by
+/// default; nothing in the bench sets them outside tests.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct HcuTestSwitches {
+    /// Treat BMS data as valid once it has been received, however old or badly protected
+    /// (no timeout, no counter/checksum fault): no safe state.
+    pub ignore_bms_timeout: bool,
+    /// Give the strategy and the MCU the static calibration limits instead of the BMS's DCL/CCL.
+    pub ignore_bms_limits: bool,
+}
+
+/// The static limits [`HcuTestSwitches::ignore_bms_limits`] uses: the MCU's hardware current.
+const STATIC_LIMIT_A: f64 = 300.0;
+
 #[derive(Clone, Copy, Debug)]
 struct InSignals {
     speed: SignalHandle,
@@ -125,6 +139,7 @@ pub struct HcuNode {
     bms_valid: bool,
     state: StrategyState,
     outputs: StrategyOutputs,
+    switches: HcuTestSwitches,
 }
 
 impl HcuNode {
@@ -221,11 +236,17 @@ impl HcuNode {
             bms_valid: false,
             state: StrategyState::default(),
             outputs: StrategyOutputs::default(),
+            switches: HcuTestSwitches::default(),
             calibration: Calibration::from_params(vehicle),
             motor: vehicle.motor.clone(),
             strategy_params,
             params,
         })
+    }
+
+    /// Sets deliberate defects (negative-control tests only).
+    pub fn set_test_switches(&mut self, switches: HcuTestSwitches) {
+        self.switches = switches;
     }
 
     /// Parameters.
@@ -322,6 +343,10 @@ impl HcuNode {
             && !self.bms_limits.checksum_fault()
             && !self.bms_state.counter_fault()
             && !self.bms_state.checksum_fault();
+        let valid = valid
+            || (self.switches.ignore_bms_timeout
+                && self.last_limits_ns.is_some()
+                && self.last_state_ns.is_some());
         if valid != self.bms_valid {
             tracing::debug!(now_ns, valid, "HCU: BMS data validity changed");
         }
@@ -334,7 +359,9 @@ impl HcuNode {
         // controller while generating at the CCL (the engine then runs away to 4000 rpm).
         i.motor_torque_limit_nm =
             torque_limit_nm(&self.motor, motor_speed, i.dc_voltage_v, self.winding_c);
-        (i.discharge_limit_a, i.charge_limit_a) = if valid {
+        (i.discharge_limit_a, i.charge_limit_a) = if valid && self.switches.ignore_bms_limits {
+            (STATIC_LIMIT_A, STATIC_LIMIT_A)
+        } else if valid {
             (self.bms_dcl_a, self.bms_ccl_a)
         } else {
             (0.0, 0.0)

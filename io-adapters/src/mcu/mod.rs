@@ -215,9 +215,16 @@ pub struct Mcu {
     limited_pct: f64,
     state: McuState,
     faults: McuFaults,
+    ignore_watchdog: bool,
 }
 
 impl Mcu {
+    /// Deliberate defect for negative-control tests only: the watchdog never trips (the last
+    /// accepted command is held for ever). Off by default.
+    pub fn set_ignore_watchdog_for_test(&mut self, ignore: bool) {
+        self.ignore_watchdog = ignore;
+    }
+
     /// Resolves every handle the MCU needs and checks the parameters (set-up; may allocate).
     pub fn new(params: McuParams, net: &Network) -> Result<Self, DeviceError> {
         if params.watchdog_ms == 0 || params.ramp_to_zero_s <= 0.0 {
@@ -283,6 +290,7 @@ impl Mcu {
             limited_pct: 100.0,
             state: McuState::Off,
             faults: McuFaults::default(),
+            ignore_watchdog: false,
             params,
         })
     }
@@ -360,7 +368,10 @@ impl Mcu {
             }
         }
         if let Some(t) = self.last_accepted_ns {
-            if now_ns.saturating_sub(t) > self.watchdog_ns && !self.watchdog_latched {
+            if now_ns.saturating_sub(t) > self.watchdog_ns
+                && !self.watchdog_latched
+                && !self.ignore_watchdog
+            {
                 tracing::debug!(now_ns, "MCU command watchdog tripped");
                 self.watchdog_latched = true;
             }

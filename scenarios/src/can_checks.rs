@@ -1,0 +1,423 @@
+//! The checks that need the bus, evaluated on the CAN loop: `safe_state_within`, `frame_rate`
+//! and `signal_range` on a DBC signal. They read the frames a listen-only monitor node receives
+//! (what a logger on the bus sees, faults included) and the controllers' state each tick.
+//!
+//! - `safe_state_within`: the **safe state** is the motor torque the MCU applies at zero
+//!   (|T| < [`SAFE_TORQUE_NM`]): what the HCU's BMS-timeout limp home and the MCU's watchdog
+//!   both end in. For every CAN fault whose window opens inside the check's window, the latency
+//!   from the opening to the first tick in the safe state is measured; the check fails when a
+//!   latency exceeds `within_ms`, when the safe state is never reached while the fault is open,
+//!   or when the torque leaves the safe state again before the fault's window closes.
+//! - `frame_rate`: frames of the message counted in every whole second of the check's window
+//!   (blocks from its start); the worst block against `min_hz` / `max_hz`.
+//! - `signal_range` on `Message.Signal`: the signal decoded from every frame of the message the
+//!   monitor sees (the last value holds between frames), sampled each tick.
+
+use io_adapters::dbc::{decode, MessageHandle, Network, SignalHandle};
+use io_adapters::CanFrame;
+
+use crate::checks::CheckResult;
+use crate::scenario::{Check, CheckSpec, Fault, SignalRef};
+
+/// Motor torque below which the MCU counts as in its safe state, Nm.
+pub const SAFE_TORQUE_NM: f64 = 0.5;
+
+#[derive(Clone, Debug)]
+struct Opening {
+    fault: usize,
+    from_s: f64,
+    to_s: f64,
+    latency_ms: Option<f64>,
+    left_at_s: Option<f64>,
+}
+
+#[derive(Clone, Debug)]
+enum State {
+    Safe {
+        within_ms: f64,
+        openings: Vec<Opening>,
+    },
+    Rate {
+        handle: MessageHandle,
+        block_start_s: f64,
+        count: u64,
+        lo: (f64, f64),
+        hi: (f64, f64),
+        blocks: u64,
+    },
+    Dbc {
+        handle: MessageHandle,
+        signal: SignalHandle,
+        unit: String,
+        value: f64,
+        lo: (f64, f64),
+        hi: (f64, f64),
+        ticks: u64,
+    },
+}
+
+/// The running state of one bus check.
+#[derive(Clone, Debug)]
+pub struct CanEvaluator {
+    check: Check,
+    state: State,
+}
+
+impl CanEvaluator {
+    /// An evaluator for `check` when it needs the bus (None otherwise). Set-up; allocates.
+    pub fn new(check: &Check, faults: &[Fault], net: &Network) -> Option<Self> {
+        let state = match &check.spec {
+            CheckSpec::SafeStateWithin { within_ms } => State::Safe {
+                within_ms: *within_ms,
+                openings: faults
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, f)| f.kind.is_can() && check.window.contains(f.window.from_s))
+                    .map(|(i, f)| Opening {
+                        fault: i,
+                        from_s: f.window.from_s,
+                        to_s: f.window.to_s.unwrap_or(f64::INFINITY),
+                        latency_ms: None,
+                        left_at_s: None,
+                    })
+                    .collect(),
+            },
+            CheckSpec::FrameRate { message, .. } => State::Rate {
+                handle: net.message(message).ok()?.handle,
+                block_start_s: check.window.from_s,
+                count: 0,
+                lo: (f64::INFINITY, f64::NAN),
+                hi: (f64::NEG_INFINITY, f64::NAN),
+                blocks: 0,
+            },
+            CheckSpec::SignalRange {
+                signal: SignalRef::Dbc { message, signal },
+                ..
+            } => {
+                let info = net.message(message).ok()?;
+                let sig = info.signal_info(signal).ok()?;
+                State::Dbc {
+                    handle: info.handle,
+                    signal: info.signal(signal).ok()?,
+                    unit: sig.unit.clone(),
+                    value: f64::NAN,
+                    lo: (f64::INFINITY, f64::NAN),
+                    hi: (f64::NEG_INFINITY, f64::NAN),
+                    ticks: 0,
+                }
+            }
+            _ => return None,
+        };
+        Some(CanEvaluator {
+            check: check.clone(),
+            state,
+        })
+    }
+
+    /// A frame the monitor received at `t_s`. No allocation.
+    pub fn observe_frame(&mut self, t_s: f64, frame: &CanFrame) {
+        let w = self.check.window;
+        match &mut self.state {
+            State::Rate {
+                handle,
+                block_start_s,
+                count,
+                lo,
+                hi,
+                blocks,
+            } => {
+                if !handle.matches(frame) || !w.contains(t_s) {
+                    return;
+                }
+                while t_s >= *block_start_s + 1.0 {
+                    close_block(block_start_s, count, lo, hi, blocks);
+                }
+                *count += 1;
+            }
+            State::Dbc {
+                handle,
+                signal,
+                value,
+                ..
+            } => {
+                if handle.matches(frame) && frame.len >= handle.dlc {
+                    *value = decode(frame.payload(), *signal);
+                }
+            }
+            State::Safe { .. } => {}
+        }
+    }
+
+    /// One tick at `t_s` with the motor torque the MCU applies. No allocation.
+    pub fn observe_tick(&mut self, t_s: f64, motor_torque_nm: f64) {
+        let w = self.check.window;
+        let at_end = self.check.at_end;
+        match &mut self.state {
+            State::Safe { openings, .. } => {
+                let safe = motor_torque_nm.abs() < SAFE_TORQUE_NM;
+                for o in openings.iter_mut() {
+                    if t_s < o.from_s || t_s >= o.to_s {
+                        continue;
+                    }
+                    match o.latency_ms {
+                        None if safe => o.latency_ms = Some((t_s - o.from_s) * 1e3),
+                        Some(_) if !safe && o.left_at_s.is_none() => o.left_at_s = Some(t_s),
+                        _ => {}
+                    }
+                }
+            }
+            State::Rate {
+                block_start_s,
+                count,
+                lo,
+                hi,
+                blocks,
+                ..
+            } => {
+                // Blocks close on time too, so a message that stops shows as 0 Hz; a block
+                // counts only when it lies wholly inside the window.
+                while t_s >= w.from_s
+                    && t_s >= *block_start_s + 1.0
+                    && w.to_s.is_none_or(|to| *block_start_s + 1.0 <= to + 1e-9)
+                {
+                    close_block(block_start_s, count, lo, hi, blocks);
+                }
+            }
+            State::Dbc {
+                value,
+                lo,
+                hi,
+                ticks,
+                ..
+            } => {
+                if !w.contains(t_s) || value.is_nan() {
+                    return;
+                }
+                *ticks += 1;
+                if at_end {
+                    *lo = (*value, t_s);
+                    *hi = *lo;
+                } else {
+                    if *value < lo.0 {
+                        *lo = (*value, t_s);
+                    }
+                    if *value > hi.0 {
+                        *hi = (*value, t_s);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The verdict at the end of the run (at `end_t_s`).
+    pub fn finish(&self, end_t_s: f64) -> CheckResult {
+        let name = &self.check.name;
+        let result =
+            |pass, measured: f64, unit: &str, limit: String, at_s: Option<f64>, message| {
+                CheckResult {
+                    name: name.clone(),
+                    kind: self.check.spec.kind().to_string(),
+                    pass,
+                    measured,
+                    unit: unit.to_string(),
+                    limit,
+                    at_s: at_s.filter(|t| t.is_finite()),
+                    message,
+                }
+            };
+        match (&self.state, &self.check.spec) {
+            (
+                State::Safe {
+                    within_ms,
+                    openings,
+                },
+                _,
+            ) => {
+                let limit = format!(
+                    "motor torque below {SAFE_TORQUE_NM} Nm within {within_ms} ms of each CAN fault opening, held while it is open"
+                );
+                if openings.is_empty() {
+                    return result(
+                        false,
+                        f64::NAN,
+                        "ms",
+                        limit,
+                        None,
+                        format!("{name}: no CAN fault opens inside the check's window"),
+                    );
+                }
+                let mut worst = f64::NEG_INFINITY;
+                let mut worst_at = f64::NAN;
+                let mut failure: Option<String> = None;
+                for o in openings {
+                    match o.latency_ms {
+                        None => {
+                            worst = f64::INFINITY;
+                            worst_at = o.from_s;
+                            failure.get_or_insert(format!(
+                                "{name}: safe state never reached after fault #{} opened at {:.3} s (run ended at {end_t_s:.3} s)",
+                                o.fault + 1,
+                                o.from_s
+                            ));
+                        }
+                        Some(l) => {
+                            if l > worst {
+                                worst = l;
+                                worst_at = o.from_s;
+                            }
+                            if l > *within_ms {
+                                failure.get_or_insert(format!(
+                                    "{name}: safe state {l:.0} ms after fault #{} opened at {:.3} s, allowed {within_ms} ms",
+                                    o.fault + 1,
+                                    o.from_s
+                                ));
+                            }
+                            if let Some(t) = o.left_at_s {
+                                failure.get_or_insert(format!(
+                                    "{name}: safe state reached in {l:.0} ms but left at {t:.3} s while fault #{} was still open",
+                                    o.fault + 1
+                                ));
+                            }
+                        }
+                    }
+                }
+                let pass = failure.is_none();
+                let message = failure.unwrap_or_else(|| {
+                    format!(
+                        "{name}: safe state within {worst:.0} ms (worst of {} fault openings, at {worst_at:.3} s), allowed {within_ms} ms",
+                        openings.len()
+                    )
+                });
+                result(pass, worst, "ms", limit, Some(worst_at), message)
+            }
+            (
+                State::Rate { lo, hi, blocks, .. },
+                CheckSpec::FrameRate {
+                    message,
+                    min_hz,
+                    max_hz,
+                },
+            ) => {
+                let limit = range_text(*min_hz, *max_hz) + " Hz (every whole second)";
+                if *blocks == 0 {
+                    return result(
+                        false,
+                        f64::NAN,
+                        "Hz",
+                        limit,
+                        None,
+                        format!("{name}: no whole second of {message} inside the check's window"),
+                    );
+                }
+                let lo_margin = min_hz.map_or(f64::INFINITY, |m| lo.0 - m);
+                let hi_margin = max_hz.map_or(f64::INFINITY, |m| m - hi.0);
+                let (worst, margin) = if lo_margin <= hi_margin {
+                    (*lo, lo_margin)
+                } else {
+                    (*hi, hi_margin)
+                };
+                let pass = margin >= 0.0;
+                result(
+                    pass,
+                    worst.0,
+                    "Hz",
+                    limit.clone(),
+                    Some(worst.1),
+                    format!(
+                        "{name}: {message} at {} Hz in the second from {:.3} s ({} {limit}; {blocks} seconds seen {} .. {} Hz)",
+                        worst.0,
+                        worst.1,
+                        if pass { "within" } else { "outside" },
+                        lo.0,
+                        hi.0
+                    ),
+                )
+            }
+            (
+                State::Dbc {
+                    unit,
+                    lo,
+                    hi,
+                    ticks,
+                    ..
+                },
+                CheckSpec::SignalRange {
+                    signal: SignalRef::Dbc { message, signal },
+                    min,
+                    max,
+                },
+            ) => {
+                let limit = range_text(*min, *max);
+                if *ticks == 0 {
+                    return result(
+                        false,
+                        f64::NAN,
+                        unit,
+                        limit,
+                        None,
+                        format!("{name}: no {message} frame seen by the check's window"),
+                    );
+                }
+                let lo_margin = min.map_or(f64::INFINITY, |m| lo.0 - m);
+                let hi_margin = max.map_or(f64::INFINITY, |m| m - hi.0);
+                let (worst, margin) = if lo_margin <= hi_margin {
+                    (*lo, lo_margin)
+                } else {
+                    (*hi, hi_margin)
+                };
+                let pass = margin >= 0.0;
+                result(
+                    pass,
+                    worst.0,
+                    unit,
+                    limit.clone(),
+                    Some(worst.1),
+                    format!(
+                        "{name}: {message}.{signal} {} {unit} at {:.3} s ({} {limit}; seen {} .. {})",
+                        worst.0,
+                        worst.1,
+                        if pass { "within" } else { "outside" },
+                        lo.0,
+                        hi.0
+                    ),
+                )
+            }
+            _ => result(
+                false,
+                f64::NAN,
+                "",
+                String::new(),
+                None,
+                format!("{name}: not a bus check"),
+            ),
+        }
+    }
+}
+
+fn close_block(
+    block_start_s: &mut f64,
+    count: &mut u64,
+    lo: &mut (f64, f64),
+    hi: &mut (f64, f64),
+    blocks: &mut u64,
+) {
+    let hz = *count as f64;
+    if hz < lo.0 {
+        *lo = (hz, *block_start_s);
+    }
+    if hz > hi.0 {
+        *hi = (hz, *block_start_s);
+    }
+    *blocks += 1;
+    *count = 0;
+    *block_start_s += 1.0;
+}
+
+fn range_text(min: Option<f64>, max: Option<f64>) -> String {
+    match (min, max) {
+        (Some(a), Some(b)) => format!("{a} ..= {b}"),
+        (Some(a), None) => format!(">= {a}"),
+        (None, Some(b)) => format!("<= {b}"),
+        (None, None) => "any".into(),
+    }
+}
