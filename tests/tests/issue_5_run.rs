@@ -1,6 +1,7 @@
 //! Guards issue 5 end to end: `bench run` on a library scenario as a user runs it (exit code,
-//! result.json, junit.xml parsed by python's xml.etree, telemetry.csv, can.log), the negative
-//! control (exit 1), and invalid input (exit 2, file:line:column, nothing written).
+//! result.json, junit.xml parsed by python's xml.etree, telemetry.csv, can.log), a CAN scenario
+//! on the CAN loop (can.log in candump format, faults.log), the negative control (exit 1), and
+//! invalid input (exit 2, file:line:column, nothing written).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -130,6 +131,55 @@ fn failing_check_exits_1_with_the_measured_value() {
 }
 
 #[test]
+fn can_scenario_runs_on_the_can_loop_and_logs_the_bus() {
+    let out = out_dir("can");
+    let o = bench_run(&[
+        library("mcu_watchdog.toml").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let dir = out.join("mcu_watchdog");
+    let result: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("result.json")).unwrap()).unwrap();
+    assert_eq!(result["loop"], "can");
+    let log = std::fs::read_to_string(dir.join("can.log")).unwrap();
+    let mut motor_cmds_in_fault = 0;
+    let mut lines = 0;
+    for line in log.lines() {
+        let e = io_adapters::candump::parse_line(line).unwrap_or_else(|e| panic!("{line}: {e}"));
+        let f = e.classic().unwrap();
+        let t_s = e.t_ns as f64 * 1e-9;
+        if f.id == 0x110 && (125.0..126.0).contains(&t_s) {
+            motor_cmds_in_fault += 1;
+        }
+        lines += 1;
+    }
+    // About 1000 frames a second on the minibus network for the 195 s of the ECE-15.
+    assert!(lines > 150_000, "{lines} frames logged");
+    assert_eq!(
+        motor_cmds_in_fault, 0,
+        "the dropped HCU_MotorCmd must not be on the bus"
+    );
+    let faults = std::fs::read_to_string(dir.join("faults.log")).unwrap();
+    assert_eq!(
+        faults.lines().count(),
+        100,
+        "1 s of 10 ms HCU_MotorCmd dropped"
+    );
+    assert!(faults
+        .lines()
+        .all(|l| l.contains("110#") && l.ends_with("kind=drop action=dropped")));
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
 fn invalid_input_exits_2_and_runs_nothing() {
     let out = out_dir("bad");
     std::fs::create_dir_all(&out).unwrap();
@@ -148,9 +198,27 @@ fn invalid_input_exits_2_and_runs_nothing() {
     );
     assert!(err.contains("hint: did you mean `nedc_100`?"), "{err}");
     assert!(!out.join("r").exists(), "nothing may be written");
-    // A scenario needing the CAN loop is refused the same way.
-    let o = bench_run(&[library("needs_can_loop").to_str().unwrap()]);
+    // A CAN fault the CAN loop does not implement is refused the same way, never ignored.
+    let reorder = out.join("reorder.toml");
+    std::fs::write(
+        &reorder,
+        "name = \"reorder\"\n[drive]\ncycle = \"ece15\"\n\
+         [[fault]]\nkind = \"reorder\"\nnode = \"BMS\"\nat = 10.0\ndepth = 4\n",
+    )
+    .unwrap();
+    let o = bench_run(&[
+        reorder.to_str().unwrap(),
+        "--out",
+        out.join("r").to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("needs the CAN loop"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(
+            "reorder.toml:4:1: fault `reorder` needs the CAN loop, which does not implement it yet"
+        ),
+        "{err}"
+    );
+    assert!(!out.join("r").exists(), "nothing may be written");
     let _ = std::fs::remove_dir_all(out);
 }

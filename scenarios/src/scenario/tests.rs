@@ -98,11 +98,9 @@ fn bad_csv_line_names_the_csv_file() {
 fn library_files_load() {
     let lib = Path::new(env!("CARGO_MANIFEST_DIR")).join("library");
     let mut n = 0;
-    for dir in [lib.clone(), lib.join("needs_can_loop")] {
-        for f in collect_files(&dir).unwrap() {
-            load(&f).unwrap_or_else(|e| panic!("{e}"));
-            n += 1;
-        }
+    for f in collect_files(&lib).unwrap() {
+        load(&f).unwrap_or_else(|e| panic!("{e}"));
+        n += 1;
     }
-    assert_eq!(n, 6);
+    assert_eq!(n, 12);
 }

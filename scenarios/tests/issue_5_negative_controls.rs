@@ -1,0 +1,187 @@
+//! Issue 5, "checks must be able to fail": every safety check of the CAN library scenarios is
+//! run twice, with the reference controllers as shipped (it passes) and with them deliberately
+//! broken through the CAN loop's test-only switches (it fails, with the message that says why).
+
+use std::path::{Path, PathBuf};
+
+use io_adapters::hcu::node::HcuTestSwitches;
+use scenarios::can_runner::{run_can, TestSwitches};
+use scenarios::checks::CheckResult;
+use scenarios::scenario::{load, parse, Scenario};
+
+fn library(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("library")
+        .join(format!("{name}.toml"))
+}
+
+fn scenario(name: &str) -> Scenario {
+    load(&library(name)).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn checks(s: &Scenario, switches: TestSwitches) -> Vec<CheckResult> {
+    run_can(s, switches, &|_| {})
+        .unwrap_or_else(|e| panic!("{e}"))
+        .result
+        .checks
+}
+
+fn check<'a>(results: &'a [CheckResult], name: &str) -> &'a CheckResult {
+    results
+        .iter()
+        .find(|c| c.name == name)
+        .unwrap_or_else(|| panic!("no check `{name}`"))
+}
+
+/// Runs `name` as shipped and broken: every check passes first; then each check in `failing`
+/// fails with a message containing its text. A safe-state failure reads either "never reached
+/// after fault #1 opened at T s" or "N ms after fault #1 opened at T s, allowed M ms" (the
+/// broken controller may reach zero torque by chance, e.g. standing still, much later).
+fn passes_then_fails(name: &str, broken: TestSwitches, failing: &[(&str, &str)]) {
+    let s = scenario(name);
+    let good = checks(&s, TestSwitches::default());
+    for c in &good {
+        assert!(c.pass, "{name} as shipped: {}", c.message);
+    }
+    let bad = checks(&s, broken);
+    for (check_name, expect) in failing {
+        let c = check(&bad, check_name);
+        assert!(
+            !c.pass,
+            "{name} broken: `{check_name}` still passes: {}",
+            c.message
+        );
+        assert!(
+            c.message.contains(expect),
+            "{name} broken: `{check_name}` fails for another reason: {}",
+            c.message
+        );
+    }
+}
+
+const IGNORE_BMS_TIMEOUT: TestSwitches = TestSwitches {
+    hcu: HcuTestSwitches {
+        ignore_bms_timeout: true,
+        ignore_bms_limits: false,
+    },
+    mcu_ignore_watchdog: false,
+};
+
+const IGNORE_WATCHDOG: TestSwitches = TestSwitches {
+    hcu: HcuTestSwitches {
+        ignore_bms_timeout: false,
+        ignore_bms_limits: false,
+    },
+    mcu_ignore_watchdog: true,
+};
+
+#[test]
+fn bms_timeout_safe_state_fails_when_the_hcu_ignores_the_bms_timeout() {
+    passes_then_fails(
+        "bms_timeout_safe_state",
+        IGNORE_BMS_TIMEOUT,
+        &[
+            ("safe_state", "after fault #1 opened at 322.000 s"),
+            ("motor_disabled", "outside <= 0"),
+        ],
+    );
+}
+
+#[test]
+fn bms_counter_stuck_fails_when_the_hcu_ignores_the_bms_validity() {
+    passes_then_fails(
+        "bms_counter_stuck",
+        IGNORE_BMS_TIMEOUT,
+        &[
+            ("safe_state", "after fault #1 opened at 322.000 s"),
+            ("motor_disabled", "outside <= 0"),
+        ],
+    );
+}
+
+#[test]
+fn can_bus_off_recovery_fails_when_the_hcu_ignores_the_bms_timeout() {
+    passes_then_fails(
+        "can_bus_off_recovery",
+        IGNORE_BMS_TIMEOUT,
+        &[("safe_state", "after fault #1 opened at 125.000 s")],
+    );
+}
+
+#[test]
+fn mcu_watchdog_fails_without_the_watchdog() {
+    passes_then_fails(
+        "mcu_watchdog",
+        IGNORE_WATCHDOG,
+        &[
+            ("safe_state", "after fault #1 opened at 125.000 s"),
+            ("watchdog_trips", "outside >= 1"),
+        ],
+    );
+}
+
+#[test]
+fn mcu_checksum_error_fails_without_the_watchdog() {
+    passes_then_fails(
+        "mcu_checksum_error",
+        IGNORE_WATCHDOG,
+        &[
+            ("safe_state", "after fault #1 opened at 125.000 s"),
+            ("watchdog_trips", "outside >= 1"),
+        ],
+    );
+}
+
+#[test]
+fn bms_regen_ccl_limit_fails_when_the_hcu_ignores_the_bms_limits() {
+    passes_then_fails(
+        "bms_regen_ccl_limit",
+        TestSwitches {
+            hcu: HcuTestSwitches {
+                ignore_bms_limits: true,
+                ignore_bms_timeout: false,
+            },
+            mcu_ignore_watchdog: false,
+        },
+        &[
+            ("bms_limits", "worst excess over the limits"),
+            ("regen_current", "outside >= -40"),
+        ],
+    );
+}
+
+/// The same scenario with its text changed (`from` -> `to`): a fault made worse or removed.
+fn variant(name: &str, from: &str, to: &str) -> Scenario {
+    let path = library(name);
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains(from), "{name} has no `{from}`");
+    let text = text.replace(from, to);
+    parse(&path.display().to_string(), &text, path.parent().unwrap())
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn babbling_node_frame_rates_fail_when_the_babble_floods_the_bus() {
+    // Without `period_ms` the babbler keeps its queue full: 100 % of the bus at identifier 1.
+    let s = variant("babbling_node", "period_ms = 0.29\n", "");
+    let r = checks(&s, TestSwitches::default());
+    for name in ["motor_cmd_rate", "bms_limits_rate", "engine_status_rate"] {
+        let c = check(&r, name);
+        assert!(!c.pass, "{}", c.message);
+        assert!(c.message.contains("outside"), "{}", c.message);
+    }
+}
+
+#[test]
+fn signal_override_pack_current_soc_check_fails_without_the_override() {
+    // The frozen BMS estimate is the fault's doing: with true sensing the estimate moves.
+    let s = variant(
+        "signal_override_pack_current",
+        "kind = \"signal_override\"\nsignal = \"PLANT_PackSense.PackCurrentSensed\"\nvalue = 0.0\n",
+        "kind = \"signal_override\"\nsignal = \"PLANT_PackSense.PackTempSensed\"\nvalue = 25.0\n",
+    );
+    let r = checks(&s, TestSwitches::default());
+    let c = check(&r, "bms_soc_frozen");
+    assert!(!c.pass, "{}", c.message);
+    assert!(c.message.contains("outside 64 ..= 66"), "{}", c.message);
+}
