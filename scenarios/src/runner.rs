@@ -9,8 +9,8 @@
 //! - `sensor_offset` / `sensor_stuck` on `pack_current` / `pack_temp` change the *sensed* values
 //!   (`battery_current_sensed_a`, `battery_temp_sensed_c`: what PLANT_PackSense carries to a BMS).
 //!   The reference strategy reads neither (its inputs are SOC, DC voltage and the limits), so in
-//!   the direct loop these faults show in telemetry and checks only; in the CAN loop they reach
-//!   the BMS.
+//!   the direct loop these faults show in telemetry and checks only. The CAN loop refuses them:
+//!   there a `signal_override` on PLANT_PackSense reaches the BMS.
 //! - `over_temperature` holds the motor winding or the battery pack at `temp_c` through
 //!   `HybridPlant::motor_mut` / `battery_mut` each tick of its window: the motor derates and the
 //!   strategy sees the lower torque limit.
