@@ -98,6 +98,7 @@ pub fn run_can(
     csv.reserve((max_ticks / period + 2) as usize * PLANT_SIGNALS.len() * 10);
     let mut log = CandumpWriter::new(Vec::with_capacity(max_ticks as usize * 40));
     let mut fault_log = String::new();
+    let mut line = Vec::with_capacity(64);
     let soc_start = sim.plant.battery().soc();
     let mut sample = Sample {
         s: *sim.plant.sensors(),
@@ -143,7 +144,7 @@ pub fn run_can(
         if let Some(fe) = sim.faults.as_mut() {
             for touched in fe.touched() {
                 use std::fmt::Write;
-                let mut line = Vec::new();
+                line.clear();
                 let _ = io_adapters::candump::format_frame(
                     &mut line,
                     &LogFrame::Classic(touched.frame),

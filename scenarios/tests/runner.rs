@@ -60,14 +60,36 @@ fn a_check_that_must_fail_fails_with_its_measured_value() {
 }
 
 #[test]
-fn can_level_items_are_refused_not_ignored() {
+fn can_level_items_run_on_the_can_loop_and_unimplemented_ones_are_refused_not_ignored() {
+    // Issue 5: CAN faults and bus checks now run, on the CAN loop.
     let s = scenario(
-        "name = \"can\"\n[drive]\ncycle = \"ece15\"\n[[fault]]\nkind = \"drop\"\nmessage = \"BMS_Limits\"\nat = 5\n[[check]]\nname = \"ss\"\nkind = \"safe_state_within\"\nwithin_ms = 100\n",
+        "name = \"can\"\n[drive]\ncycle = \"ece15\"\n[[fault]]\nkind = \"drop\"\nmessage = \"BMS_Limits\"\nat = 5\n[[check]]\nname = \"ss\"\nkind = \"safe_state_within\"\nwithin_ms = 100\n[end]\ntime_s = 8\n",
+    );
+    assert!(refusals(&s).is_empty(), "{:?}", refusals(&s));
+    let out = run(&s, &|_| {}).unwrap();
+    assert_eq!(out.result.loop_kind, "can");
+    assert!(!out.can_log.is_empty());
+    assert!(out.fault_log.contains("kind=drop action=dropped"));
+    // What the CAN loop does not implement is refused, each with its position.
+    let s = scenario(
+        "name = \"no\"\n[drive]\ncycle = \"ece15\"\n[[fault]]\nkind = \"reorder\"\nnode = \"BMS\"\nat = 5\ndepth = 4\n\
+         [[fault]]\nkind = \"sensor_offset\"\nsensor = \"pack_current\"\nat = 5\nvalue = 3\n",
     );
     let r = refusals(&s);
-    assert_eq!(r.len(), 2);
+    assert_eq!(r.len(), 2, "{r:?}");
     assert_eq!(r[0].pos.line, 4);
-    assert!(r[0].message.contains("needs the CAN loop"), "{}", r[0]);
+    assert!(
+        r[0].message
+            .contains("`reorder` needs the CAN loop, which does not implement it"),
+        "{}",
+        r[0]
+    );
+    assert!(
+        r[1].message
+            .contains("`sensor_offset` is not implemented on the CAN loop"),
+        "{}",
+        r[1]
+    );
     let e = run(&s, &|_| {}).unwrap_err();
     assert_eq!(e.0.len(), 2);
 }
