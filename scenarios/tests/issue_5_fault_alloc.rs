@@ -102,7 +102,7 @@ fn fault_injection_and_the_monitor_allocate_nothing_in_the_tick() {
         target_m_s: nedc.speed_m_s(t),
         target_ahead_m_s: nedc.speed_m_s(t + preview),
     };
-    let mut step = |sim: &mut CanLoop, k: u64| {
+    let step = |sim: &mut CanLoop, k: u64| {
         sim.step(input(k as f64 * 1e-3), &env);
         sim.clear_seen();
         if let Some(f) = sim.faults.as_mut() {
