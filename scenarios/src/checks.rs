@@ -31,6 +31,8 @@ pub struct Sample {
     pub target_speed_m_s: f64,
     /// Fuel burnt so far, kg.
     pub fuel_kg: f64,
+    /// The BMS's own SOC estimate, 0..1 (NaN on the direct loop, which has no BMS).
+    pub bms_soc_estimate: f64,
 }
 
 /// A signal by name, with its unit and how to read it from a [`Sample`].
@@ -99,6 +101,7 @@ pub const PLANT_SIGNALS: &[PlantSignal] = &[
     sig!("wheel_speed_rpm", "rpm", |x| rad_s_to_rpm(
         x.s.wheel_speed_rad_s
     )),
+    sig!("bms_soc_estimate", "0..1", |x| x.bms_soc_estimate),
 ];
 
 /// Index of a plant signal by name.

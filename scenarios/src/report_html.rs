@@ -561,7 +561,10 @@ pub fn build(
         p.series("battery_soc", "plant (truth)", "#1f77b4", false),
         p.series("bms_soc_estimate", "BMS estimate", "#ff7f0e", true),
     ];
-    let soc_note = if t.col("bms_soc_estimate").is_some() {
+    let has_estimate = t
+        .col("bms_soc_estimate")
+        .is_some_and(|c| c.iter().any(|x| x.is_finite()));
+    let soc_note = if has_estimate {
         ""
     } else {
         "The direct loop has no BMS estimator: the strategy reads the plant SOC."

@@ -258,6 +258,7 @@ pub fn run_until(
             charge_limit_a: sim.limits.charge_a,
             target_speed_m_s: d.target_m_s,
             fuel_kg: sim.plant.ledger().fuel_kg,
+            bms_soc_estimate: f64::NAN,
         };
         speed_max = speed_max.max(sensors.vehicle_speed_m_s);
         for e in &mut evals {
