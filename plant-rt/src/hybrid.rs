@@ -591,3 +591,28 @@ impl HybridPlant {
         }
     }
 }
+
+impl crate::executive::StateHash for HybridPlant {
+    /// The measurable state and the fuel burnt, bit for bit (for determinism checks).
+    fn hash_state(&self, h: &mut crate::executive::Fnv1a) {
+        let s = &self.sensors;
+        for x in [
+            s.t_s,
+            s.vehicle_speed_m_s,
+            s.distance_m,
+            s.engine_speed_rad_s,
+            s.ring_speed_rad_s,
+            s.carrier_speed_rad_s,
+            s.engine_torque_nm,
+            s.motor_torque_nm,
+            s.battery_current_a,
+            s.battery_voltage_v,
+            s.battery_soc,
+            s.battery_temp_c,
+            s.motor_winding_temp_c,
+            self.ledger.fuel_kg,
+        ] {
+            x.hash_state(h);
+        }
+    }
+}

@@ -411,22 +411,8 @@ impl CanCycleWorld {
 
 impl plant_rt::executive::StateHash for CanCycleWorld {
     fn hash_state(&self, h: &mut plant_rt::executive::Fnv1a) {
-        let s = self.sim.plant.sensors();
+        self.sim.plant.hash_state(h);
         for x in [
-            s.t_s,
-            s.vehicle_speed_m_s,
-            s.distance_m,
-            s.engine_speed_rad_s,
-            s.ring_speed_rad_s,
-            s.carrier_speed_rad_s,
-            s.engine_torque_nm,
-            s.motor_torque_nm,
-            s.battery_current_a,
-            s.battery_voltage_v,
-            s.battery_soc,
-            s.battery_temp_c,
-            s.motor_winding_temp_c,
-            self.sim.plant.ledger().fuel_kg,
             self.sim.mcu.torque_output_nm(),
             self.sim.bms.dcl_a(),
             self.sim.bms.ccl_a(),
