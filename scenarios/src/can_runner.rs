@@ -23,6 +23,7 @@ use crate::runner::{push_row, telemetry_header, RunOutput};
 use crate::scenario::{
     Component, FaultKind, FaultTarget, Pos, Scenario, ScenarioError, ScenarioErrors,
 };
+use crate::tap::{FaultWindows, RunEvent, RunTap};
 
 /// Deliberate defects of the reference controllers, for negative-control tests only ("a check
 /// must be able to fail"). [`Default`] is the reference controller as shipped.
@@ -52,6 +53,7 @@ pub fn run_can(
     s: &Scenario,
     switches: TestSwitches,
     progress: &(dyn Fn(f64) + Sync),
+    tap: &mut dyn RunTap,
 ) -> Result<RunOutput, ScenarioErrors> {
     let net = Network::minibus().map_err(|e| runtime_error(s, e.to_string()))?;
     let init = HybridInit {
@@ -107,15 +109,29 @@ pub fn run_can(
     let mut speed_max: f64 = 0.0;
     let mut end_reason = "time";
     let mut ticks = 0u64;
+    let mut windows = FaultWindows::new(s.faults.len());
+    tap.event(0.0, RunEvent::Start);
     for k in 0..max_ticks {
+        if k % 1000 == 0 && tap.stop_requested() {
+            end_reason = "stopped";
+            break;
+        }
         let t = k as f64 * TICK_S;
+        windows.update(t, &s.faults, tap);
         let before = *sim.plant.sensors();
         let d = src.tick(t, before.vehicle_speed_m_s);
         if d.finished {
             end_reason = "drive finished";
             break;
         }
-        env.grade_pct = src.grade_pct(t, before.distance_m);
+        let ov = tap.overrides();
+        env.grade_pct = ov
+            .grade_pct
+            .unwrap_or_else(|| src.grade_pct(t, before.distance_m));
+        env.ambient_c = ov.ambient_c.unwrap_or(s.initial.ambient_c);
+        if let Some(temp) = ov.battery_temp_c {
+            sim.plant.battery_mut().set_temp_c(temp);
+        }
         for f in &s.faults {
             if f.kind == FaultKind::OverTemperature && f.window.contains(t) {
                 let temp = f.temp_c.unwrap_or(0.0);
@@ -134,6 +150,7 @@ pub fn run_can(
         ticks += 1;
         for seen in sim.seen() {
             let ts = seen.t_ns as f64 * 1e-9;
+            tap.frame(seen.t_ns, &seen.frame);
             for e in bus_evals.iter_mut().flatten() {
                 e.observe_frame(ts, &seen.frame);
             }
@@ -185,6 +202,7 @@ pub fn run_can(
         for e in bus_evals.iter_mut().flatten() {
             e.observe_tick(sensors.t_s, torque);
         }
+        tap.tick(k, &sample);
         if k.is_multiple_of(period) {
             push_row(&mut csv, &sample);
         }
@@ -203,6 +221,8 @@ pub fn run_can(
         push_row(&mut csv, &sample);
     }
     progress(1.0);
+    windows.close_all(sample.s.t_s, tap);
+    tap.event(sample.s.t_s, RunEvent::Stop { reason: end_reason });
     if sim.seen_lost() > 0 {
         tracing::warn!(
             lost = sim.seen_lost(),

@@ -15,3 +15,4 @@ pub mod runner;
 pub mod scenario;
 pub mod svg_plot;
 pub mod sweep;
+pub mod tap;

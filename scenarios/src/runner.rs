@@ -15,7 +15,7 @@
 //!   `HybridPlant::motor_mut` / `battery_mut` each tick of its window: the motor derates and the
 //!   strategy sees the lower torque limit.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 
 use io_adapters::hcu::strategy::StrategyParams;
 use plant_rt::hybrid::{Environment, HybridInit};
@@ -27,6 +27,7 @@ use crate::scenario::{
     Clock, Component, DeviceMode, Fault, FaultKind, FaultTarget, Pos, Scenario, ScenarioError,
     ScenarioErrors, Sensor,
 };
+use crate::tap::{FaultWindows, RunEvent, RunTap, StopFlag};
 
 /// What a run produced.
 #[derive(Clone, Debug)]
@@ -156,12 +157,27 @@ pub fn run_until(
     progress: &(dyn Fn(f64) + Sync),
     stop: &AtomicBool,
 ) -> Result<RunOutput, ScenarioErrors> {
+    run_tapped(s, progress, &mut StopFlag(stop))
+}
+
+/// [`run`] with a [`RunTap`] that sees every tick, frame and event, writes overrides and may
+/// stop the run (end reason `stopped`, checks judged on what ran).
+pub fn run_tapped(
+    s: &Scenario,
+    progress: &(dyn Fn(f64) + Sync),
+    tap: &mut dyn RunTap,
+) -> Result<RunOutput, ScenarioErrors> {
     let refused = refusals(s);
     if !refused.is_empty() {
         return Err(ScenarioErrors(refused));
     }
     if uses_can_loop(s) {
-        return crate::can_runner::run_can(s, crate::can_runner::TestSwitches::default(), progress);
+        return crate::can_runner::run_can(
+            s,
+            crate::can_runner::TestSwitches::default(),
+            progress,
+            tap,
+        );
     }
     let init = HybridInit {
         soc: s.initial.soc,
@@ -194,19 +210,29 @@ pub fn run_until(
     let mut end_reason = "time";
     let mut ticks = 0u64;
     let report_every = 20_000u64;
+    let mut windows = FaultWindows::new(s.faults.len());
+    tap.event(0.0, RunEvent::Start);
     for k in 0..max_ticks {
-        if k % 1000 == 0 && stop.load(Ordering::Relaxed) {
+        if k % 1000 == 0 && tap.stop_requested() {
             end_reason = "stopped";
             break;
         }
         let t = k as f64 * TICK_S;
+        windows.update(t, &s.faults, tap);
         let before = *sim.plant.sensors();
         let d = src.tick(t, before.vehicle_speed_m_s);
         if d.finished {
             end_reason = "drive finished";
             break;
         }
-        env.grade_pct = src.grade_pct(t, before.distance_m);
+        let ov = tap.overrides();
+        env.grade_pct = ov
+            .grade_pct
+            .unwrap_or_else(|| src.grade_pct(t, before.distance_m));
+        env.ambient_c = ov.ambient_c.unwrap_or(s.initial.ambient_c);
+        if let Some(temp) = ov.battery_temp_c {
+            sim.plant.battery_mut().set_temp_c(temp);
+        }
         for f in &faults {
             if f.kind == FaultKind::OverTemperature && f.window.contains(t) {
                 let temp = f.temp_c.unwrap_or(0.0);
@@ -264,6 +290,7 @@ pub fn run_until(
         for e in &mut evals {
             e.observe(&sample, cycle);
         }
+        tap.tick(k, &sample);
         if k.is_multiple_of(period) {
             push_row(&mut csv, &sample);
         }
@@ -282,6 +309,8 @@ pub fn run_until(
         push_row(&mut csv, &sample);
     }
     progress(1.0);
+    windows.close_all(sample.s.t_s, tap);
+    tap.event(sample.s.t_s, RunEvent::Stop { reason: end_reason });
     let ledger = *sim.plant.ledger();
     let end = RunEnd {
         last: sample,

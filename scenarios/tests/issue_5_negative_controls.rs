@@ -20,7 +20,7 @@ fn scenario(name: &str) -> Scenario {
 }
 
 fn checks(s: &Scenario, switches: TestSwitches) -> Vec<CheckResult> {
-    run_can(s, switches, &|_| {})
+    run_can(s, switches, &|_| {}, &mut scenarios::tap::NoTap)
         .unwrap_or_else(|e| panic!("{e}"))
         .result
         .checks

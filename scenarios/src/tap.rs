@@ -1,0 +1,128 @@
+//! What a running scenario shows to the outside and takes from it, tick by tick: the samples,
+//! the frames on the bus, the run's events (for telemetry publishers, the server's live streams
+//! and loggers), the overrides an operator writes (ASAM XIL "write variable"), and a stop
+//! request.
+//!
+//! Both runners ([`crate::runner`] on the direct loop, [`crate::can_runner`] on the CAN loop)
+//! call a [`RunTap`] from inside the tick. An implementation must therefore not block, lock or
+//! allocate there: it pushes into preallocated rings that an I/O thread drains.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use io_adapters::CanFrame;
+
+use crate::checks::Sample;
+
+/// Something that happened in a run, at a simulated time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RunEvent {
+    /// The first tick is about to run.
+    Start,
+    /// The run ended (after its last tick); `reason` is the summary's end reason.
+    Stop {
+        /// `time`, `drive finished`, `end condition`, `stopped`.
+        reason: &'static str,
+    },
+    /// A fault's window opened (index into the scenario's faults).
+    FaultOpen {
+        /// Index into `Scenario::faults`.
+        fault: usize,
+    },
+    /// A fault's window closed.
+    FaultClose {
+        /// Index into `Scenario::faults`.
+        fault: usize,
+    },
+}
+
+/// Values written into a running plant from outside; `None` leaves the scenario's value.
+/// Applied before each tick's plant step, held until cleared.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Overrides {
+    /// Road grade, % (instead of the scenario's grade profile).
+    pub grade_pct: Option<f64>,
+    /// Ambient temperature, degC.
+    pub ambient_c: Option<f64>,
+    /// Battery pack temperature, degC (held each tick, as `over_temperature` does).
+    pub battery_temp_c: Option<f64>,
+}
+
+/// The hooks a runner calls while it runs. Every method has a do-nothing default.
+pub trait RunTap {
+    /// After tick `k` ran; `sample` is what the plant checks saw.
+    fn tick(&mut self, _k: u64, _sample: &Sample) {}
+    /// A frame on the bus (CAN loop only), `t_ns` of bus time at its end of transmission.
+    fn frame(&mut self, _t_ns: u64, _frame: &CanFrame) {}
+    /// An event at simulated time `t_s`.
+    fn event(&mut self, _t_s: f64, _event: RunEvent) {}
+    /// The overrides for the coming tick.
+    fn overrides(&mut self) -> Overrides {
+        Overrides::default()
+    }
+    /// True once the run should stop (end reason `stopped`); asked every simulated second.
+    fn stop_requested(&mut self) -> bool {
+        false
+    }
+}
+
+/// A tap that sees nothing and never stops the run.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoTap;
+
+impl RunTap for NoTap {}
+
+/// A tap that only stops the run once the flag is set.
+#[derive(Debug)]
+pub struct StopFlag<'a>(pub &'a AtomicBool);
+
+impl RunTap for StopFlag<'_> {
+    fn stop_requested(&mut self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// Tracks which fault windows are open and reports the changes as events.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct FaultWindows {
+    open: Vec<bool>,
+}
+
+impl FaultWindows {
+    /// Set-up: one flag per fault.
+    pub(crate) fn new(faults: usize) -> Self {
+        FaultWindows {
+            open: vec![false; faults],
+        }
+    }
+
+    /// At simulated time `t_s`, reports every window that opened or closed since the last call.
+    pub(crate) fn update(
+        &mut self,
+        t_s: f64,
+        faults: &[crate::scenario::Fault],
+        tap: &mut dyn RunTap,
+    ) {
+        for (i, (f, open)) in faults.iter().zip(self.open.iter_mut()).enumerate() {
+            let now = f.window.contains(t_s);
+            if now != *open {
+                *open = now;
+                let e = if now {
+                    RunEvent::FaultOpen { fault: i }
+                } else {
+                    RunEvent::FaultClose { fault: i }
+                };
+                tap.event(t_s, e);
+            }
+        }
+    }
+
+    /// Closes every window still open (at the end of a run).
+    pub(crate) fn close_all(&mut self, t_s: f64, tap: &mut dyn RunTap) {
+        for (i, open) in self.open.iter_mut().enumerate() {
+            if *open {
+                *open = false;
+                tap.event(t_s, RunEvent::FaultClose { fault: i });
+            }
+        }
+    }
+}
