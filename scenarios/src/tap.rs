@@ -47,10 +47,24 @@ pub struct Overrides {
     pub battery_temp_c: Option<f64>,
 }
 
+/// How one real-time tick went (what the executive's timing statistics count). Lockstep runs
+/// never report it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TickTiming {
+    /// Actual start minus deadline, ns.
+    pub wake_latency_ns: u64,
+    /// Execution time of the tick, ns.
+    pub exec_ns: u64,
+    /// Overruns so far in the run.
+    pub overruns: u64,
+}
+
 /// The hooks a runner calls while it runs. Every method has a do-nothing default.
 pub trait RunTap {
     /// After tick `k` ran; `sample` is what the plant checks saw.
     fn tick(&mut self, _k: u64, _sample: &Sample) {}
+    /// Real-time runs only: the timing of tick `k`, reported before [`tick`](Self::tick).
+    fn tick_timing(&mut self, _k: u64, _timing: TickTiming) {}
     /// A frame on the bus (CAN loop only), `t_ns` of bus time at its end of transmission.
     fn frame(&mut self, _t_ns: u64, _frame: &CanFrame) {}
     /// An event at simulated time `t_s`.
