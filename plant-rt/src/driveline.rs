@@ -30,6 +30,8 @@ pub const SHAFTS: usize = 5;
 pub const ROWS: usize = 7;
 const KKT: usize = SHAFTS + ROWS;
 const CACHE: usize = 8;
+/// The key of an unused cache slot (a real key reaches it only after 2^57 geometry changes).
+const EMPTY_SLOT: u64 = u64::MAX;
 
 /// Shaft velocities or torques.
 pub type ShaftVector = SVector<f64, SHAFTS>;
@@ -81,6 +83,19 @@ struct Topology {
     complement: ShaftMatrix,
 }
 
+impl Topology {
+    const EMPTY: Topology = Topology {
+        key: EMPTY_SLOT,
+        kkt_inverse: KktMatrix::from_array_storage(nalgebra::ArrayStorage([[0.0; KKT]; KKT])),
+        projection: ShaftMatrix::from_array_storage(nalgebra::ArrayStorage(
+            [[0.0; SHAFTS]; SHAFTS],
+        )),
+        complement: ShaftMatrix::from_array_storage(nalgebra::ArrayStorage(
+            [[0.0; SHAFTS]; SHAFTS],
+        )),
+    };
+}
+
 /// Work done in one step, for the energy bookkeeping (joules, positive into the shafts).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StepWork {
@@ -100,7 +115,8 @@ pub struct Driveline {
     rows: [Row; ROWS],
     speeds: ShaftVector,
     geometry_version: u64,
-    cache: [Option<Topology>; CACHE],
+    /// Topologies by key; an unused slot has key [`EMPTY_SLOT`].
+    cache: [Topology; CACHE],
     cache_next: usize,
 }
 
@@ -121,7 +137,7 @@ impl Driveline {
             rows,
             speeds: ShaftVector::zeros(),
             geometry_version: 0,
-            cache: [None; CACHE],
+            cache: [Topology::EMPTY; CACHE],
             cache_next: 0,
         }
     }
@@ -209,15 +225,20 @@ impl Driveline {
             .fold(0u64, |m, (i, _)| m | (1 << i))
     }
 
-    fn topology(&mut self) -> Topology {
+    /// The cached topology of the current locks (built on first use). Borrowed, not copied:
+    /// a copy of the 12 x 12 KKT inverse cost a tenth of the CAN loop's tick.
+    fn topology(&mut self) -> &Topology {
         let key = self.locked_mask() | (self.geometry_version << ROWS);
-        if let Some(t) = self.cache.iter().flatten().find(|t| t.key == key) {
-            return *t;
-        }
-        let t = self.build_topology(key);
-        self.cache[self.cache_next] = Some(t);
-        self.cache_next = (self.cache_next + 1) % CACHE;
-        t
+        let slot = match self.cache.iter().position(|t| t.key == key) {
+            Some(i) => i,
+            None => {
+                let i = self.cache_next;
+                self.cache[i] = self.build_topology(key);
+                self.cache_next = (i + 1) % CACHE;
+                i
+            }
+        };
+        &self.cache[slot]
     }
 
     fn build_topology(&self, key: u64) -> Topology {
@@ -299,14 +320,13 @@ impl Driveline {
         let mut lambda;
         let mut released = [false; ROWS];
         loop {
-            let topo = self.topology();
             let mut tau = *torque_nm;
             for (j, row) in self.rows.iter().enumerate() {
                 tau += row.a * friction[j];
             }
             let mut rhs = SVector::<f64, KKT>::zeros();
             rhs.fixed_rows_mut::<SHAFTS>(0).copy_from(&tau);
-            let x = topo.kkt_inverse * rhs;
+            let x = self.topology().kkt_inverse * rhs;
             accel = x.fixed_rows::<SHAFTS>(0).into_owned();
             lambda = x.fixed_rows::<ROWS>(SHAFTS).into_owned();
             let mut worst: Option<(usize, f64)> = None;
@@ -354,8 +374,7 @@ impl Driveline {
             }
         }
         let ke_before = self.energy_of(&new);
-        let topo = self.topology();
-        new = topo.projection * new;
+        new = self.topology().projection * new;
         let ke_after = self.energy_of(&new);
         if locked_any {
             work.lockup_loss_j = (ke_before - ke_after).max(0.0);
