@@ -227,24 +227,30 @@ impl Driveline {
         }
         // Locked rows, with redundant ones (implied by the others) treated as open so that the
         // system stays regular; their holding force is then zero.
-        let mut basis: Vec<ShaftVector> = Vec::with_capacity(ROWS);
+        // A fixed array, not a Vec: a topology is built in the tick whenever a lock
+        // combination not in the cache appears (e.g. the HCU's limp home), so it must not
+        // allocate.
+        let mut basis = [ShaftVector::zeros(); ROWS];
+        let mut n_basis = 0;
         let mut active = [false; ROWS];
         for (j, row) in self.rows.iter().enumerate() {
             if !row.locked {
                 continue;
             }
             let mut v = row.a;
-            for b in &basis {
+            for b in &basis[..n_basis] {
                 v -= b * b.dot(&v);
             }
             let norm = v.norm();
             if norm > 1e-9 * row.a.norm().max(1e-300) {
-                basis.push(v / norm);
+                basis[n_basis] = v / norm;
+                n_basis += 1;
                 active[j] = true;
             }
         }
+        let basis = &basis[..n_basis];
         let mut complement = ShaftMatrix::identity();
-        for b in &basis {
+        for b in basis {
             complement -= b * b.transpose();
         }
         for (j, row) in self.rows.iter().enumerate() {

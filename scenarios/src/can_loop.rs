@@ -330,7 +330,7 @@ impl CanLoop {
     }
 
     /// Tick order 4: every outbox goes on the bus through the CAN faults (the BMS's dropped
-    /// while the test switch is set).
+    /// while the test switch is set), then what a completed `reorder` group releases.
     pub fn frames_out(&mut self, tick: u64) {
         let t_ns = tick * TICK_NS;
         let drop_bms = self.drop_bms_from_ns.is_some_and(|t| t_ns >= t);
@@ -354,6 +354,9 @@ impl CanLoop {
                 }
             }
             b.len = 0;
+        }
+        if let Some(fe) = self.faults.as_mut() {
+            self.tx_refused += fe.after_tx(t_ns, &mut self.bus, &self.ids);
         }
     }
 

@@ -1,7 +1,8 @@
 //! Runs a validated scenario on the CAN loop ([`CanLoop`]) in lockstep: the drive feeds the
 //! driver of the PLANT node, the scenario's CAN faults act on the frames crossing the virtual
-//! bus ([`FaultEngine`]), `over_temperature` acts on the plant, a listen-only monitor node
-//! records every frame on the bus (`can.log`, candump format) and feeds the bus checks
+//! bus ([`FaultEngine`]), `over_temperature` acts on the plant, pack sensor faults
+//! ([`SensorFaults`]) change what the PLANT node sends in PLANT_PackSense, a listen-only
+//! monitor node records every frame on the bus (`can.log`, candump format) and feeds the bus checks
 //! ([`CanEvaluator`]); the plant checks read the same [`Sample`] as on the direct loop, with
 //! the BMS's own DCL/CCL as the limits.
 //!
@@ -17,7 +18,7 @@ use crate::can_checks::CanEvaluator;
 use crate::can_loop::CanLoop;
 use crate::checks::{Evaluator, RunEnd, Sample, PLANT_SIGNALS};
 use crate::direct::TICK_S;
-use crate::faults::FaultEngine;
+use crate::faults::{FaultEngine, SensorFaults};
 use crate::report::{ScenarioResult, Summary};
 use crate::runner::{push_row, telemetry_header, RunOutput};
 use crate::scenario::{
@@ -67,6 +68,7 @@ pub fn run_can(
         .map_err(|e| runtime_error(s, e.to_string()))?;
     let engine = FaultEngine::new(&s.faults, &net, s.seed).map_err(|e| runtime_error(s, e))?;
     sim.faults = Some(engine);
+    let mut sensor_faults = SensorFaults::new(&s.faults);
     sim.hcu.set_test_switches(switches.hcu);
     sim.mcu
         .set_ignore_watchdog_for_test(switches.mcu_ignore_watchdog);
@@ -146,6 +148,11 @@ pub fn run_can(
                 }
             }
         }
+        if !sensor_faults.is_empty() {
+            // What the PLANT node reads from the pack sensors at this tick.
+            let o = sensor_faults.apply(t, before.battery_current_a, before.battery_temp_c);
+            sim.plant_node.set_sensor_override(o);
+        }
         sim.step(d.input, &env);
         ticks += 1;
         for seen in sim.seen() {
@@ -182,12 +189,17 @@ pub fn run_can(
         }
         let sensors = *sim.plant.sensors();
         let pedals = sim.pedals();
+        let sensed = sensor_faults.apply(
+            sensors.t_s,
+            sensors.battery_current_a,
+            sensors.battery_temp_c,
+        );
         sample = Sample {
             s: sensors,
             accelerator: pedals.accelerator,
             brake: pedals.brake,
-            battery_current_sensed_a: sensors.battery_current_a,
-            battery_temp_sensed_c: sensors.battery_temp_c,
+            battery_current_sensed_a: sensed.pack_current_a.unwrap_or(sensors.battery_current_a),
+            battery_temp_sensed_c: sensed.pack_temp_c.unwrap_or(sensors.battery_temp_c),
             discharge_limit_a: sim.bms.dcl_a(),
             charge_limit_a: sim.bms.ccl_a(),
             target_speed_m_s: d.target_m_s,

@@ -104,6 +104,26 @@ pub const PLANT_SIGNALS: &[PlantSignal] = &[
     sig!("bms_soc_estimate", "0..1", |x| x.bms_soc_estimate),
 ];
 
+/// Plant signals only the hybrid has (motor, battery, BMS, planetary): a conventional scenario
+/// cannot check them, and its telemetry leaves them empty.
+pub const HYBRID_ONLY_SIGNALS: &[&str] = &[
+    "motor_speed_rpm",
+    "motor_torque_nm",
+    "motor_torque_limit_nm",
+    "motor_winding_temp_c",
+    "motor_inverter_temp_c",
+    "battery_voltage_v",
+    "battery_current_a",
+    "battery_current_sensed_a",
+    "battery_soc",
+    "battery_temp_c",
+    "battery_temp_sensed_c",
+    "discharge_limit_a",
+    "charge_limit_a",
+    "planetary_residual_rad_s",
+    "bms_soc_estimate",
+];
+
 /// Index of a plant signal by name.
 pub fn plant_signal(name: &str) -> Option<usize> {
     PLANT_SIGNALS.iter().position(|s| s.name == name)

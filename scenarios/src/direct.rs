@@ -232,6 +232,11 @@ impl ConventionalDirectLoop {
     pub fn pedals(&self) -> Pedals {
         self.pedals
     }
+
+    /// The command the shift control gave last (engine, gear, clutch, friction brake).
+    pub fn command(&self) -> plant_rt::conventional::ConventionalCommand {
+        self.command
+    }
 }
 
 /// The world of a lockstep or real-time run of the direct loop: the minibus and its cycle.

@@ -1,29 +1,34 @@
-//! CAN fault injection for the CAN loop: what a scenario's CAN-level `[[fault]]`s do to the
-//! frames crossing the virtual bus between the nodes.
+//! Fault injection for the CAN loop: what a scenario's CAN-level `[[fault]]`s do to the frames
+//! crossing the virtual bus between the nodes, and what its plant-side sensor faults make the
+//! pack sensors read ([`SensorFaults`], used by both loops).
 //!
 //! Every fault is armed once, before the run ([`FaultEngine::new`]: resolves its DBC target,
 //! preallocates its state); in the tick it only compares, copies and flips bits: no allocation.
 //! Frames go through [`FaultEngine::on_tx`] between a node's outbox and the bus (so every
 //! receiver sees the same faulty frame, as on a real bus); bus-level faults (`bus_off`,
-//! `babble`) and delayed frames act in [`FaultEngine::before_tx`].
+//! `babble`), delayed frames and the end of a `reorder` window act in
+//! [`FaultEngine::before_tx`], frames a `reorder` group releases in [`FaultEngine::after_tx`].
+//! Faults apply in the order of the file; a frame held back (`delay`, `reorder`) or dropped
+//! skips the faults listed after the one that took it.
 //!
-//! Implemented kinds (see [`implemented`]): `drop`, `silence`, `counter`, `checksum`, `corrupt`,
-//! `signal_override`, `bus_off`, `babble`, `delay`, `freeze`, `duplicate`, `dlc`. `reorder` and
-//! `port` targets stay refused by the runner. Probabilistic decisions draw from one SplitMix64
-//! stream seeded with the scenario's `seed` (same seed, same frames).
+//! Every CAN fault kind is implemented (see [`implemented`]); `port` targets stay refused by the
+//! runner. Probabilistic decisions (`probability`, `delay` jitter, `corrupt` bit positions,
+//! `counter` mode random) draw from one SplitMix64 stream seeded with the scenario's `seed`
+//! (same seed, same frames).
 //!
-//! Every frame a fault touches (changed, dropped, delayed, duplicated, injected) is counted per
-//! fault and recorded in a preallocated ring of [`Touched`] events, which the runner drains into
-//! `faults.log` next to `can.log`.
+//! Every frame a fault touches (changed, dropped, delayed, duplicated, injected, reordered) and
+//! every bus-off and recovery it causes is counted per fault and recorded in a preallocated
+//! ring of [`Touched`] events, which the runner drains into `faults.log` next to `can.log`.
 
-use io_adapters::bus::{ErrorState, NodeId, VirtualBus};
+use io_adapters::bus::{bits, ErrorState, NodeId, VirtualBus};
 use io_adapters::dbc::{
     checksum, decode_raw, encode, encode_raw, Network, Protection, SignalHandle,
 };
+use io_adapters::plant_node::SensorOverride;
 use io_adapters::CanFrame;
 
 use crate::can_loop::NODE_NAMES;
-use crate::scenario::{Fault, FaultKind, FaultTarget};
+use crate::scenario::{Fault, FaultKind, FaultTarget, Sensor, Window};
 
 /// Frames a `delay` fault can hold at once (all delay faults together).
 pub const DELAY_SLOTS: usize = 512;
@@ -31,10 +36,13 @@ pub const DELAY_SLOTS: usize = 512;
 pub const TOUCHED_SLOTS: usize = 1024;
 /// Transmit errors injected to take a node bus-off (TEC 8 per error: 32 x 8 = 256).
 pub const BUS_OFF_ERRORS: u32 = 32;
+/// `reorder` group size without `depth`.
+pub const REORDER_DEPTH_DEFAULT: u32 = 2;
 
-/// Whether the CAN loop implements fault `kind` (plant-side kinds are the runner's).
+/// Whether the CAN loop implements fault `kind` (plant-side kinds are the runner's): every CAN
+/// kind.
 pub fn implemented(kind: FaultKind) -> bool {
-    kind.is_can() && kind != FaultKind::Reorder
+    kind.is_can()
 }
 
 /// SplitMix64 (Steele, Lea, Flood 2014, "Fast splittable pseudorandom number generators").
@@ -79,6 +87,11 @@ pub enum Action {
     Injected,
     /// The node was taken bus-off.
     BusOff,
+    /// Sent out of its order (reorder), logged when it goes on the bus.
+    Reordered,
+    /// The bench asked a node it kept bus-off to recover (`bus_off` with `recovery = false`,
+    /// at the window's end).
+    Recovery,
 }
 
 impl Action {
@@ -91,6 +104,8 @@ impl Action {
             Action::Duplicated => "duplicated",
             Action::Injected => "injected",
             Action::BusOff => "bus_off",
+            Action::Reordered => "reordered",
+            Action::Recovery => "recovery",
         }
     }
 }
@@ -104,8 +119,53 @@ pub struct Touched {
     pub fault: usize,
     /// What was done.
     pub action: Action,
-    /// The frame as it went on the bus (or as it was before being dropped).
+    /// The frame as it went on the bus (or as it was before being dropped or delayed; an empty
+    /// frame with identifier 0 for `bus_off` and `recovery`).
     pub frame: CanFrame,
+}
+
+/// A frame held by a `delay` fault.
+#[derive(Clone, Copy, Debug)]
+struct Held {
+    due_ns: u64,
+    /// Order of holding: frames due in the same tick go out in this order.
+    seq: u64,
+    node: usize,
+    frame: CanFrame,
+}
+
+/// The payload bits of a protected message that a corruption may flip and still re-seal into
+/// a different frame: bytes 0..6 without the rolling counter (re-sealing restores the counter
+/// and rewrites the checksum byte).
+fn resealable_bits(id: u32, pr: Protection) -> u64 {
+    let mut base = [0u8; 8];
+    pr.seal(id, &mut base, 0);
+    let mut mask = 0u64;
+    for bit in 0..checksum::COVERED_BYTES * 8 {
+        let mut d = [0u8; 8];
+        d[bit / 8] ^= 1 << (bit % 8);
+        pr.seal(id, &mut d, 0);
+        if d != base {
+            mask |= 1 << bit;
+        }
+    }
+    mask
+}
+
+/// Bits 0 .. 8 len of a payload.
+fn payload_bits(len: u8) -> u64 {
+    match u32::from(len.min(8)) * 8 {
+        64 => u64::MAX,
+        n => (1u64 << n) - 1,
+    }
+}
+
+/// The index of the `n`-th (from 0) set bit of `mask` (which has more than `n` set bits).
+fn nth_set_bit(mut mask: u64, n: u32) -> u32 {
+    for _ in 0..n {
+        mask &= mask - 1;
+    }
+    mask.trailing_zeros()
 }
 
 #[derive(Clone, Debug)]
@@ -123,6 +183,8 @@ struct Armed {
     signal: Option<SignalHandle>,
     value: f64,
     probability: f64,
+    /// Drop every n-th frame (0: not given).
+    every: u32,
     counter_mode: CounterMode,
     frames_in_window: u32,
     held_counter: Option<u8>,
@@ -130,10 +192,21 @@ struct Armed {
     count: u32,
     dlc: u8,
     delay_ns: u64,
+    jitter_ns: f64,
+    valid_checksum: bool,
+    bits: u32,
     babble_id: u32,
     babble_period_ns: f64,
+    babble_load_pct: Option<f64>,
     babble_credit: f64,
     bus_off_armed: bool,
+    /// `bus_off` with ISO automatic recovery (true) or held bus-off to the window's end.
+    recovery: bool,
+    /// `recovery = false`: this fault took the node bus-off and has not released it yet.
+    holding_bus_off: bool,
+    /// `reorder`: group size and the frames held (sender, frame), oldest first.
+    depth: usize,
+    group: Vec<(usize, CanFrame)>,
     touched: u64,
 }
 
@@ -156,7 +229,14 @@ impl Armed {
 pub struct FaultEngine {
     faults: Vec<Armed>,
     rng: SplitMix64,
-    delayed: Vec<(u64, usize, CanFrame)>,
+    delayed: Vec<Held>,
+    delay_seq: u64,
+    /// Frames a completed `reorder` group sends after its last one, this tick (fault, sender,
+    /// frame), in sending order.
+    released: Vec<(usize, usize, CanFrame)>,
+    /// Every protected message: identifier, protection, re-sealable bits (`corrupt` with
+    /// `valid_checksum` on a node target).
+    protected: Vec<(u32, Protection, u64)>,
     touched: Vec<Touched>,
     touched_lost: u64,
     frames_touched: u64,
@@ -220,6 +300,7 @@ impl FaultEngine {
                 Some("random") => CounterMode::Random,
                 _ => CounterMode::Freeze,
             };
+            let depth = f.depth.unwrap_or(REORDER_DEPTH_DEFAULT).max(2) as usize;
             armed.push(Armed {
                 index,
                 kind: f.kind,
@@ -231,6 +312,7 @@ impl FaultEngine {
                 signal,
                 value: f.value.unwrap_or(0.0),
                 probability: f.probability.unwrap_or(1.0),
+                every: f.every.unwrap_or(0),
                 counter_mode,
                 frames_in_window: 0,
                 held_counter: None,
@@ -238,18 +320,47 @@ impl FaultEngine {
                 count: f.count.unwrap_or(1),
                 dlc: f.dlc.unwrap_or(0),
                 delay_ns: s_to_ns(f.delay_ms.unwrap_or(0.0) * 1e-3),
+                jitter_ns: f.jitter_ms.unwrap_or(0.0) * 1e6,
+                valid_checksum: f.valid_checksum.unwrap_or(false),
+                bits: f.bits.unwrap_or(1).clamp(1, 64),
                 babble_id: f.id.unwrap_or(0),
-                // Without `period_ms` a babbling node keeps its transmit queue full.
+                // Without `period_ms` or `load_pct` a babbling node keeps its transmit queue
+                // full.
                 babble_period_ns: f.period_ms.map_or(0.0, |p| p * 1e6),
+                babble_load_pct: f.load_pct,
                 babble_credit: 0.0,
                 bus_off_armed: false,
+                recovery: f.recovery.unwrap_or(true),
+                holding_bus_off: false,
+                depth,
+                group: if f.kind == FaultKind::Reorder {
+                    Vec::with_capacity(depth)
+                } else {
+                    Vec::new()
+                },
                 touched: 0,
             });
         }
+        let released_slots = armed
+            .iter()
+            .filter(|a| a.kind == FaultKind::Reorder)
+            .map(|a| a.depth)
+            .sum();
+        let protected = net
+            .messages()
+            .iter()
+            .filter_map(|m| {
+                m.protection
+                    .map(|p| (m.handle.id, p, resealable_bits(m.handle.id, p)))
+            })
+            .collect();
         Ok(FaultEngine {
             faults: armed,
             rng: SplitMix64(seed),
             delayed: Vec::with_capacity(DELAY_SLOTS),
+            delay_seq: 0,
+            released: Vec::with_capacity(released_slots),
+            protected,
             touched: Vec::with_capacity(TOUCHED_SLOTS),
             touched_lost: 0,
             frames_touched: 0,
@@ -305,67 +416,147 @@ impl FaultEngine {
         }
     }
 
-    /// Bus-level faults at `t_ns`, before the outboxes go out: takes nodes bus-off, lets
-    /// babbling nodes flood, queues delayed frames that are due. Returns frames the bus refused.
-    /// No allocation.
+    /// Bus-level faults at `t_ns`, before the outboxes go out: takes nodes bus-off (and asks
+    /// them to recover at the end of a window without automatic recovery), lets babbling nodes
+    /// flood, queues delayed frames that are due (in the order they were held) and the partial
+    /// group of a `reorder` window that closed. Returns frames the bus refused. No allocation.
     pub fn before_tx(&mut self, t_ns: u64, bus: &mut VirtualBus, ids: &[NodeId]) -> u64 {
         let mut refused = 0;
-        let mut i = 0;
-        while i < self.delayed.len() {
-            let (due, node, frame) = self.delayed[i];
-            if due <= t_ns {
-                if bus.queue(ids[node], &frame).is_err() {
+        if !self.delayed.is_empty() {
+            // Unstable sort: no allocation; (due, seq) is unique, so the order is total.
+            self.delayed.sort_unstable_by_key(|h| (h.due_ns, h.seq));
+            let due = self.delayed.partition_point(|h| h.due_ns <= t_ns);
+            for h in &self.delayed[..due] {
+                if bus.queue(ids[h.node], &h.frame).is_err() {
                     refused += 1;
                 }
-                self.delayed.swap_remove(i);
-            } else {
-                i += 1;
             }
+            self.delayed.drain(..due);
         }
         for k in 0..self.faults.len() {
-            let a = &self.faults[k];
-            if !a.open(t_ns) {
-                continue;
-            }
-            let Some(node) = a.node else { continue };
-            match a.kind {
-                FaultKind::BusOff => {
-                    // Re-armed after each bus-off, so auto-recovery inside the window is undone
-                    // at the node's next transmission; after the window the node recovers.
-                    let state = bus.error_state(ids[node]).unwrap_or(ErrorState::BusOff);
-                    if state == ErrorState::BusOff {
-                        self.faults[k].bus_off_armed = false;
-                    } else if !a.bus_off_armed {
-                        let _ = bus.inject_tx_errors(ids[node], BUS_OFF_ERRORS);
-                        self.faults[k].bus_off_armed = true;
-                        self.flag(k, t_ns, Action::BusOff, CanFrame::standard(0, &[]));
-                    }
-                }
-                FaultKind::Babble => {
-                    let frame = CanFrame::standard(a.babble_id, &[0xA5; 8]);
-                    let n = if a.babble_period_ns > 0.0 {
-                        let credit = a.babble_credit + 1e6 / a.babble_period_ns;
-                        let n = credit.floor();
-                        self.faults[k].babble_credit = credit - n;
-                        n as u32
-                    } else {
-                        u32::MAX
-                    };
-                    for _ in 0..n {
+            let open = self.faults[k].open(t_ns);
+            match self.faults[k].kind {
+                FaultKind::Reorder if !open && !self.faults[k].group.is_empty() => {
+                    // The window closed with a partial group: it goes now, reversed.
+                    while let Some((node, frame)) = self.faults[k].group.pop() {
                         if bus.queue(ids[node], &frame).is_err() {
-                            break;
+                            refused += 1;
                         }
-                        self.flag(k, t_ns, Action::Injected, frame);
+                        self.flag(k, t_ns, Action::Reordered, frame);
                     }
                 }
+                FaultKind::BusOff => refused += self.bus_off(k, t_ns, open, bus, ids),
+                FaultKind::Babble if open => self.babble(k, t_ns, bus, ids),
                 _ => {}
             }
         }
         refused
     }
 
+    fn bus_off(
+        &mut self,
+        k: usize,
+        t_ns: u64,
+        open: bool,
+        bus: &mut VirtualBus,
+        ids: &[NodeId],
+    ) -> u64 {
+        let a = &self.faults[k];
+        let Some(node) = a.node else { return 0 };
+        let id = ids[node];
+        if !a.recovery {
+            // No automatic recovery: bus-off once at the opening, held to the window's end,
+            // then the recovery request a controller's software would make (the node rejoins
+            // 128 x 11 recessive bits later).
+            if open && !a.holding_bus_off {
+                let _ = bus.set_auto_recovery(id, false);
+                let _ = bus.inject_tx_errors(id, BUS_OFF_ERRORS);
+                self.faults[k].holding_bus_off = true;
+                self.flag(k, t_ns, Action::BusOff, CanFrame::standard(0, &[]));
+            } else if !open && a.holding_bus_off {
+                let auto = bus.config().auto_bus_off_recovery;
+                let _ = bus.set_auto_recovery(id, auto);
+                let _ = bus.request_recovery(id);
+                self.faults[k].holding_bus_off = false;
+                self.flag(k, t_ns, Action::Recovery, CanFrame::standard(0, &[]));
+            }
+            return 0;
+        }
+        if !open {
+            return 0;
+        }
+        // ISO 11898-1 automatic recovery after 128 x 11 recessive bits; the cause persists
+        // while the window is open, so it is re-armed after each bus-off and the node's next
+        // transmission after a recovery fails again. After the window the node stays on.
+        let state = bus.error_state(id).unwrap_or(ErrorState::BusOff);
+        if state == ErrorState::BusOff {
+            self.faults[k].bus_off_armed = false;
+        } else if !a.bus_off_armed {
+            let _ = bus.inject_tx_errors(id, BUS_OFF_ERRORS);
+            self.faults[k].bus_off_armed = true;
+            self.flag(k, t_ns, Action::BusOff, CanFrame::standard(0, &[]));
+        }
+        0
+    }
+
+    fn babble(&mut self, k: usize, t_ns: u64, bus: &mut VirtualBus, ids: &[NodeId]) {
+        let a = &self.faults[k];
+        let Some(node) = a.node else { return };
+        let frame = CanFrame::standard(a.babble_id, &[0xA5; 8]);
+        // `load_pct`: one frame (its stuffed length with the interframe space) per
+        // 100 / load_pct frame times.
+        let period_ns = match a.babble_load_pct {
+            Some(load) => f64::from(bits::frame_bits(&frame)) * bus.bit_time_ns() * 100.0 / load,
+            None => a.babble_period_ns,
+        };
+        let n = if period_ns > 0.0 {
+            let credit = a.babble_credit + 1e6 / period_ns;
+            let n = credit.floor();
+            self.faults[k].babble_credit = credit - n;
+            n as u32
+        } else {
+            u32::MAX
+        };
+        for _ in 0..n {
+            if bus.queue(ids[node], &frame).is_err() {
+                break;
+            }
+            self.flag(k, t_ns, Action::Injected, frame);
+        }
+    }
+
+    /// After the outboxes went out at `t_ns`: queues the frames completed `reorder` groups
+    /// release behind their last frame (newest first). Returns frames the bus refused. No
+    /// allocation.
+    pub fn after_tx(&mut self, t_ns: u64, bus: &mut VirtualBus, ids: &[NodeId]) -> u64 {
+        let mut refused = 0;
+        for i in 0..self.released.len() {
+            let (k, node, frame) = self.released[i];
+            if bus.queue(ids[node], &frame).is_err() {
+                refused += 1;
+            }
+            self.flag(k, t_ns, Action::Reordered, frame);
+        }
+        self.released.clear();
+        refused
+    }
+
+    /// Flips `n` distinct bits of `frame` chosen among `mask` (payload bits) from the stream.
+    fn flip_bits(&mut self, frame: &mut CanFrame, mask: u64, n: u32) {
+        let mut left = mask & payload_bits(frame.len);
+        for _ in 0..n {
+            let c = left.count_ones();
+            if c == 0 {
+                break;
+            }
+            let bit = nth_set_bit(left, (self.rng.next_u64() % u64::from(c)) as u32);
+            frame.data[(bit / 8) as usize] ^= 1 << (bit % 8);
+            left &= !(1u64 << bit);
+        }
+    }
+
     /// A frame `node` sends at `t_ns`: the faults change it in place; returns how many times it
-    /// goes on the bus now (0 = dropped or delayed). No allocation.
+    /// goes on the bus now (0 = dropped or held back). No allocation.
     pub fn on_tx(&mut self, t_ns: u64, node: usize, frame: &mut CanFrame) -> u32 {
         let mut copies = 1u32;
         for k in 0..self.faults.len() {
@@ -380,8 +571,12 @@ impl FaultEngine {
                 continue;
             }
             a.frames_in_window = a.frames_in_window.wrapping_add(1);
-            let p = a.probability;
-            let hit = p >= 1.0 || self.rng.unit() < p;
+            let hit = if a.every > 0 {
+                a.frames_in_window.is_multiple_of(a.every)
+            } else {
+                let p = a.probability;
+                p >= 1.0 || self.rng.unit() < p
+            };
             let a = &mut self.faults[k];
             let action = match a.kind {
                 FaultKind::Drop | FaultKind::Silence if hit => {
@@ -406,8 +601,26 @@ impl FaultEngine {
                     Some(Action::Changed)
                 }
                 FaultKind::Corrupt if hit && frame.len > 0 => {
-                    let bit = (self.rng.next_u64() % (u64::from(frame.len) * 8)) as usize;
-                    frame.data[bit / 8] ^= 1 << (bit % 8);
+                    let n = a.bits;
+                    // With `valid_checksum` a protected frame keeps its counter and gets the
+                    // checksum of its corrupted payload: the receiver cannot tell.
+                    let reseal = if a.valid_checksum {
+                        let id = frame.id;
+                        self.protected
+                            .iter()
+                            .find(|(pid, _, _)| *pid == id && !frame.extended)
+                            .map(|(_, pr, mask)| (*pr, *mask))
+                    } else {
+                        None
+                    };
+                    match reseal {
+                        Some((pr, mask)) => {
+                            let c = decode_raw(&frame.data, pr.counter) as u8;
+                            self.flip_bits(frame, mask, n);
+                            pr.seal(frame.id, &mut frame.data, c);
+                        }
+                        None => self.flip_bits(frame, u64::MAX, n),
+                    }
                     Some(Action::Changed)
                 }
                 FaultKind::SignalOverride => {
@@ -438,13 +651,39 @@ impl FaultEngine {
                     Some(Action::Duplicated)
                 }
                 FaultKind::Delay if hit && copies > 0 => {
-                    let due = t_ns + a.delay_ns;
+                    let jitter = if a.jitter_ns > 0.0 {
+                        (self.rng.unit() * a.jitter_ns).round() as u64
+                    } else {
+                        0
+                    };
+                    let due_ns = t_ns + a.delay_ns + jitter;
                     if self.delayed.len() < DELAY_SLOTS {
-                        self.delayed.push((due, node, *frame));
+                        self.delayed.push(Held {
+                            due_ns,
+                            seq: self.delay_seq,
+                            node,
+                            frame: *frame,
+                        });
+                        self.delay_seq += 1;
                     }
                     // A full delay line loses the frame (counted as touched all the same).
                     copies = 0;
                     Some(Action::Delayed)
+                }
+                FaultKind::Reorder if copies > 0 => {
+                    if a.group.len() + 1 < a.depth {
+                        // Held until the group is complete (logged when it goes out).
+                        a.group.push((node, *frame));
+                        copies = 0;
+                        None
+                    } else {
+                        // The group's last frame goes now; the held ones follow it, newest
+                        // first, after the outboxes (after_tx).
+                        while let Some((n, f)) = a.group.pop() {
+                            self.released.push((k, n, f));
+                        }
+                        Some(Action::Reordered)
+                    }
                 }
                 _ => None,
             };
@@ -456,6 +695,67 @@ impl FaultEngine {
             }
         }
         copies
+    }
+}
+
+/// The plant-side sensor faults of a scenario (`sensor_offset`, `sensor_stuck` on
+/// `pack_current` / `pack_temp`): what the pack sensors read instead of the truth. Both loops
+/// use it: the CAN loop hands the readings to the PLANT node, which puts them into
+/// PLANT_PackSense (what the BMS senses); the direct loop, which has no BMS, records them as
+/// `battery_current_sensed_a` / `battery_temp_sensed_c`.
+///
+/// Faults apply in the order of the file, each while its window contains the time: an offset
+/// adds `value` to the reading so far, a stuck sensor reads `value`, or without it the reading
+/// when the window opened (taken again at each opening).
+#[derive(Clone, Debug)]
+pub struct SensorFaults {
+    faults: Vec<(Window, FaultKind, Sensor, Option<f64>)>,
+    stuck: Vec<Option<f64>>,
+}
+
+impl SensorFaults {
+    /// The sensor faults among `faults` (set-up; allocates).
+    pub fn new(faults: &[Fault]) -> Self {
+        let faults: Vec<_> = faults
+            .iter()
+            .filter_map(|f| match (f.kind, &f.target) {
+                (FaultKind::SensorOffset | FaultKind::SensorStuck, FaultTarget::Sensor(s)) => {
+                    Some((f.window, f.kind, *s, f.value))
+                }
+                _ => None,
+            })
+            .collect();
+        SensorFaults {
+            stuck: vec![None; faults.len()],
+            faults,
+        }
+    }
+
+    /// No sensor fault in the scenario.
+    pub fn is_empty(&self) -> bool {
+        self.faults.is_empty()
+    }
+
+    /// The readings at `t_s` of sensors whose truth is `current_a` and `temp_c`: None for a
+    /// sensor no open fault acts on. No allocation.
+    pub fn apply(&mut self, t_s: f64, current_a: f64, temp_c: f64) -> SensorOverride {
+        let mut out = SensorOverride::default();
+        for (i, (window, kind, sensor, value)) in self.faults.iter().enumerate() {
+            if !window.contains(t_s) {
+                self.stuck[i] = None;
+                continue;
+            }
+            let (truth, reading) = match sensor {
+                Sensor::PackCurrent => (current_a, &mut out.pack_current_a),
+                Sensor::PackTemp => (temp_c, &mut out.pack_temp_c),
+            };
+            let so_far = reading.unwrap_or(truth);
+            *reading = Some(match kind {
+                FaultKind::SensorOffset => so_far + value.unwrap_or(0.0),
+                _ => *self.stuck[i].get_or_insert(value.unwrap_or(so_far)),
+            });
+        }
+        out
     }
 }
 
@@ -482,6 +782,12 @@ mod tests {
             mode: None,
             value: None,
             temp_c: None,
+            every: None,
+            jitter_ms: None,
+            valid_checksum: None,
+            bits: None,
+            load_pct: None,
+            recovery: None,
             pos: Default::default(),
         }
     }
@@ -557,5 +863,235 @@ mod tests {
             0,
             "BMS's frame is dropped"
         );
+    }
+
+    fn engine(f: Fault, seed: u64) -> FaultEngine {
+        FaultEngine::new(&[f], &Network::minibus().unwrap(), seed).unwrap()
+    }
+
+    const IN_WINDOW_NS: u64 = 1_000_000_000;
+
+    #[test]
+    fn drop_every_nth_drops_frames_n_2n_3n_of_the_window() {
+        let net = Network::minibus().unwrap();
+        let mut f = fault(FaultKind::Drop, FaultTarget::Message("BMS_Limits".into()));
+        f.every = Some(3);
+        let mut e = engine(f, 0);
+        let copies: Vec<u32> = (0..9u8)
+            .map(|c| e.on_tx(IN_WINDOW_NS + u64::from(c), 4, &mut limits_frame(&net, c)))
+            .collect();
+        assert_eq!(copies, [1, 1, 0, 1, 1, 0, 1, 1, 0]);
+        assert_eq!(e.touched_by(0), 3);
+    }
+
+    #[test]
+    fn corrupt_with_valid_checksum_keeps_the_counter_and_reseals() {
+        let net = Network::minibus().unwrap();
+        let pr = net.message("BMS_Limits").unwrap().protection.unwrap();
+        // Three bits re-sealed; two bits not (CRC-8 with the primitive 0x11D catches every
+        // 2-bit error in up to 255 bits, not every 3-bit one).
+        for (valid, bits) in [(true, 3u32), (false, 2)] {
+            let mut f = fault(
+                FaultKind::Corrupt,
+                FaultTarget::Message("BMS_Limits".into()),
+            );
+            f.valid_checksum = Some(valid);
+            f.bits = Some(bits);
+            let seed = u64::from(bits);
+            let mut e = engine(f, seed);
+            for c in 0..200u8 {
+                let before = limits_frame(&net, c % 16);
+                let mut fr = before;
+                assert_eq!(e.on_tx(IN_WINDOW_NS + u64::from(c), 4, &mut fr), 1);
+                let (counter, ok) = pr.check(fr.id, &fr.data);
+                let flipped: u32 = fr.data[..7]
+                    .iter()
+                    .zip(&before.data[..7])
+                    .map(|(a, b)| (a ^ b).count_ones())
+                    .sum();
+                if valid {
+                    assert!(ok, "re-sealed: the receiver cannot tell");
+                    assert_eq!(counter, c % 16, "counter kept");
+                    assert_eq!(flipped, 3, "three payload bits outside the counter");
+                } else {
+                    // CRC-8 catches every error of up to 3 bits in 8 bytes.
+                    assert!(!ok, "checksum left as it was: detected");
+                    let all: u32 = fr
+                        .data
+                        .iter()
+                        .zip(&before.data)
+                        .map(|(a, b)| (a ^ b).count_ones())
+                        .sum();
+                    assert_eq!(all, 2);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn delay_jitter_follows_the_seed_and_stays_inside_delay_plus_jitter() {
+        let net = Network::minibus().unwrap();
+        let mut f = fault(FaultKind::Delay, FaultTarget::Message("BMS_Limits".into()));
+        f.delay_ms = Some(5.0);
+        f.jitter_ms = Some(10.0);
+        let dues = |seed| {
+            let mut e = engine(f.clone(), seed);
+            for k in 0..50u64 {
+                let t = IN_WINDOW_NS + k * 20_000_000;
+                assert_eq!(e.on_tx(t, 4, &mut limits_frame(&net, 0)), 0);
+            }
+            e.delayed
+                .iter()
+                .enumerate()
+                .map(|(k, h)| h.due_ns - (IN_WINDOW_NS + k as u64 * 20_000_000))
+                .collect::<Vec<_>>()
+        };
+        let a = dues(5);
+        assert_eq!(a, dues(5), "same seed, same delays");
+        assert_ne!(a, dues(6));
+        assert!(
+            a.iter().all(|d| (5_000_000..=15_000_000).contains(d)),
+            "{a:?}"
+        );
+        let spread = a.iter().max().unwrap() - a.iter().min().unwrap();
+        assert!(spread > 6_000_000, "jitter spreads the delays: {a:?}");
+    }
+
+    /// A bus with the five loop nodes and a listen-only logger.
+    fn bus() -> (VirtualBus, Vec<NodeId>, NodeId) {
+        let mut bus = VirtualBus::new(io_adapters::bus::BusConfig::default());
+        let ids = NODE_NAMES.iter().map(|n| bus.attach(n).unwrap()).collect();
+        let log = bus.attach("LOG").unwrap();
+        (bus, ids, log)
+    }
+
+    #[test]
+    fn reorder_sends_each_group_of_depth_frames_newest_first_and_flushes_at_the_close() {
+        let net = Network::minibus().unwrap();
+        let mut f = fault(
+            FaultKind::Reorder,
+            FaultTarget::Message("BMS_Limits".into()),
+        );
+        f.depth = Some(3);
+        let mut e = engine(f, 0);
+        let (mut bus, ids, log) = bus();
+        let pr = net.message("BMS_Limits").unwrap().protection.unwrap();
+        let mut seen = Vec::new();
+        // Eight frames inside the window (1..2 s), one after it.
+        for (k, c) in (0..9u8).enumerate() {
+            let t = if c < 8 {
+                IN_WINDOW_NS + k as u64 * 20_000_000
+            } else {
+                2_000_000_000
+            };
+            bus.advance(t);
+            e.before_tx(t, &mut bus, &ids);
+            let mut fr = limits_frame(&net, c);
+            for _ in 0..e.on_tx(t, 4, &mut fr) {
+                bus.queue(ids[4], &fr).unwrap();
+            }
+            e.after_tx(t, &mut bus, &ids);
+            bus.advance(t + 5_000_000);
+            while let Ok(Some(x)) = bus.receive(log) {
+                seen.push(pr.check(x.frame.id, &x.frame.data).0);
+            }
+        }
+        // Groups [0 1 2] [3 4 5] reversed; [6 7] is partial when the window closes and goes
+        // out reversed at the close, before frame 8, which is past the window.
+        assert_eq!(seen, [2, 1, 0, 5, 4, 3, 7, 6, 8]);
+        assert_eq!(e.touched_by(0), 8, "every frame of the window logged once");
+    }
+
+    #[test]
+    fn bus_off_without_recovery_holds_the_node_off_until_the_window_closes() {
+        for recovery in [false, true] {
+            let mut f = fault(FaultKind::BusOff, FaultTarget::Node("BMS".into()));
+            f.recovery = Some(recovery);
+            let net = Network::minibus().unwrap();
+            let mut e = engine(f, 0);
+            let (mut bus, ids, _) = bus();
+            let mut off_ms = 0;
+            let mut first_back_ms = None;
+            for ms in 900..2100u64 {
+                let t = ms * 1_000_000;
+                bus.advance(t);
+                e.before_tx(t, &mut bus, &ids);
+                let mut fr = limits_frame(&net, 0);
+                if e.on_tx(t, 4, &mut fr) > 0 {
+                    let _ = bus.queue(ids[4], &fr);
+                }
+                let state = bus.error_state(ids[4]).unwrap();
+                if state == ErrorState::BusOff && (1000..2000).contains(&ms) {
+                    off_ms += 1;
+                }
+                if ms >= 2000 && state != ErrorState::BusOff && first_back_ms.is_none() {
+                    first_back_ms = Some(ms);
+                }
+            }
+            let bus_offs = e
+                .touched()
+                .iter()
+                .filter(|x| x.action == Action::BusOff)
+                .count();
+            let recoveries = e
+                .touched()
+                .iter()
+                .filter(|x| x.action == Action::Recovery)
+                .count();
+            if recovery {
+                // Automatic recovery 2.816 ms after each bus-off; taken off again at once.
+                assert!(bus_offs > 50, "{bus_offs}");
+                assert!(off_ms < 990, "{off_ms}");
+                assert_eq!(recoveries, 0);
+            } else {
+                assert_eq!((bus_offs, recoveries), (1, 1));
+                // Off from its 32 failed attempts (a few ms) to the end of the window.
+                assert!(off_ms > 985, "{off_ms}");
+                // Rejoins 128 x 11 bit times (2.816 ms) after the recovery request at 2 s.
+                assert_eq!(first_back_ms, Some(2003));
+            }
+        }
+    }
+
+    #[test]
+    fn babble_at_a_bus_load_queues_that_share_of_frame_times() {
+        let mut f = fault(FaultKind::Babble, FaultTarget::Node("ECU".into()));
+        f.id = Some(1);
+        f.load_pct = Some(40.0);
+        let mut e = engine(f, 0);
+        let (mut bus, ids, _) = bus();
+        for ms in 1000..2000u64 {
+            bus.advance(ms * 1_000_000);
+            e.before_tx(ms * 1_000_000, &mut bus, &ids);
+        }
+        let bits = f64::from(bits::frame_bits(&CanFrame::standard(1, &[0xA5; 8])));
+        let expected = 0.4 * 1e9 / (bits * 2000.0);
+        let n = e.touched_by(0) as f64;
+        assert!(
+            (n - expected).abs() <= 1.0,
+            "{n} frames, {expected} expected"
+        );
+    }
+
+    #[test]
+    fn sensor_faults_apply_in_file_order_within_their_windows() {
+        let mut offset = fault(
+            FaultKind::SensorOffset,
+            FaultTarget::Sensor(Sensor::PackCurrent),
+        );
+        offset.value = Some(10.0);
+        let mut stuck = fault(
+            FaultKind::SensorStuck,
+            FaultTarget::Sensor(Sensor::PackTemp),
+        );
+        stuck.window.from_s = 1.5;
+        let mut sf = SensorFaults::new(&[offset, stuck]);
+        assert_eq!(sf.apply(0.5, 50.0, 30.0), SensorOverride::default());
+        let o = sf.apply(1.2, 50.0, 30.0);
+        assert_eq!((o.pack_current_a, o.pack_temp_c), (Some(60.0), None));
+        // Stuck without a value: the reading when the window opened.
+        assert_eq!(sf.apply(1.5, 40.0, 31.0).pack_temp_c, Some(31.0));
+        assert_eq!(sf.apply(1.9, 40.0, 35.0).pack_temp_c, Some(31.0));
+        assert_eq!(sf.apply(2.0, 40.0, 35.0), SensorOverride::default());
     }
 }

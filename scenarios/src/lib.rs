@@ -4,6 +4,7 @@ pub mod can_checks;
 pub mod can_loop;
 pub mod can_runner;
 pub mod checks;
+pub mod conventional_runner;
 pub mod cycles;
 pub mod design_checks;
 pub mod direct;

@@ -1,16 +1,18 @@
-//! Runs a validated scenario in lockstep: on the CAN loop ([`crate::can_runner`]) when it has a
-//! CAN fault or a check that needs the bus ([`uses_can_loop`]), on the direct loop
+//! Runs a validated scenario in lockstep: a conventional-minibus scenario on its own loop
+//! ([`crate::conventional_runner`]); a hybrid one on the CAN loop ([`crate::can_runner`]) when
+//! it has a CAN fault or a check that needs the bus ([`uses_can_loop`]), on the direct loop
 //! ([`HybridDirectLoop`]) otherwise. The drive source feeds the driver, faults act each tick,
-//! the checks observe each tick and judge at the end. [`refusals`] names what neither loop runs
-//! (real-time clock, external devices, `reorder`, port targets, sensor faults on the CAN loop),
-//! and [`run`] refuses such a scenario before running anything.
+//! the checks observe each tick and judge at the end. [`refusals`] names what no loop runs yet
+//! (real-time clock, external devices, port targets), and [`run`] refuses such a scenario
+//! before running anything.
 //!
 //! Plant-side faults in the direct loop:
 //! - `sensor_offset` / `sensor_stuck` on `pack_current` / `pack_temp` change the *sensed* values
-//!   (`battery_current_sensed_a`, `battery_temp_sensed_c`: what PLANT_PackSense carries to a BMS).
-//!   The reference strategy reads neither (its inputs are SOC, DC voltage and the limits), so in
-//!   the direct loop these faults show in telemetry and checks only. The CAN loop refuses them:
-//!   there a `signal_override` on PLANT_PackSense reaches the BMS.
+//!   ([`crate::faults::SensorFaults`]: `battery_current_sensed_a`, `battery_temp_sensed_c`).
+//!   The reference strategy reads neither (its inputs are SOC, DC voltage and the limits) and
+//!   the direct loop has no BMS, so there these faults show in telemetry and checks only. On the
+//!   CAN loop the PLANT node sends the faulty readings in PLANT_PackSense, so the BMS (and
+//!   through it the HCU) reacts to them.
 //! - `over_temperature` holds the motor winding or the battery pack at `temp_c` through
 //!   `HybridPlant::motor_mut` / `battery_mut` each tick of its window: the motor derates and the
 //!   strategy sees the lower torque limit.
@@ -22,10 +24,11 @@ use plant_rt::hybrid::{Environment, HybridInit};
 
 use crate::checks::{Evaluator, RunEnd, Sample, PLANT_SIGNALS};
 use crate::direct::{HybridDirectLoop, TICK_S};
+use crate::faults::SensorFaults;
 use crate::report::{ScenarioResult, Summary};
 use crate::scenario::{
     Clock, Component, DeviceMode, Fault, FaultKind, FaultTarget, Pos, Scenario, ScenarioError,
-    ScenarioErrors, Sensor,
+    ScenarioErrors,
 };
 use crate::tap::{FaultWindows, RunEvent, RunTap, StopFlag};
 
@@ -79,7 +82,6 @@ pub fn refusals(s: &Scenario) -> Vec<ScenarioError> {
             CAN_HINT,
         ));
     }
-    let can = uses_can_loop(s);
     for f in &s.faults {
         if f.kind.is_can() && !crate::faults::implemented(f.kind) {
             out.push(refuse(
@@ -89,8 +91,7 @@ pub fn refusals(s: &Scenario) -> Vec<ScenarioError> {
                     "fault `{}` needs the CAN loop, which does not implement it yet",
                     f.kind.name()
                 ),
-                "implemented on the CAN loop: drop, silence, counter, checksum, corrupt, \
-                 signal_override, bus_off, babble, delay, freeze, duplicate, dlc",
+                "see docs/scenarios.md for the fault kinds the CAN loop runs",
             ));
         }
         if let FaultTarget::Port(p) = &f.target {
@@ -102,18 +103,6 @@ pub fn refusals(s: &Scenario) -> Vec<ScenarioError> {
                     f.kind.name()
                 ),
                 "target the DBC node or message instead",
-            ));
-        }
-        if can && matches!(f.kind, FaultKind::SensorOffset | FaultKind::SensorStuck) {
-            out.push(refuse(
-                s,
-                f.pos,
-                format!(
-                    "fault `{}` is not implemented on the CAN loop (this scenario needs it)",
-                    f.kind.name()
-                ),
-                "use `signal_override` on PLANT_PackSense.PackCurrentSensed / PackTempSensed, \
-                 or drop the CAN faults and checks to run on the direct loop",
             ));
         }
     }
@@ -171,6 +160,9 @@ pub fn run_tapped(
     if !refused.is_empty() {
         return Err(ScenarioErrors(refused));
     }
+    if s.conventional.is_some() {
+        return crate::conventional_runner::run_conventional(s, progress, tap);
+    }
     if uses_can_loop(s) {
         return crate::can_runner::run_can(
             s,
@@ -196,7 +188,7 @@ pub fn run_tapped(
         .expect("validation guarantees a time bound");
     let max_ticks = (max_s / TICK_S).round() as u64;
     let faults: Vec<&Fault> = s.faults.iter().collect();
-    let mut stuck: Vec<Option<f64>> = vec![None; faults.len()];
+    let mut sensor_faults = SensorFaults::new(&s.faults);
     let mut evals: Vec<Evaluator> = s.checks.iter().map(Evaluator::new).collect();
     let period = s.telemetry_period_ms.max(1);
     let mut csv = telemetry_header();
@@ -251,29 +243,12 @@ pub fn run_tapped(
         ticks += 1;
         let sensors = *sim.plant.sensors();
         let pedals = sim.pedals();
-        let (mut current, mut temp) = (sensors.battery_current_a, sensors.battery_temp_c);
-        let t_after = sensors.t_s;
-        for (i, f) in faults.iter().enumerate() {
-            let FaultTarget::Sensor(sensor) = f.target else {
-                continue;
-            };
-            let value = match sensor {
-                Sensor::PackCurrent => &mut current,
-                Sensor::PackTemp => &mut temp,
-            };
-            if !f.window.contains(t_after) {
-                stuck[i] = None;
-                continue;
-            }
-            match f.kind {
-                FaultKind::SensorOffset => *value += f.value.unwrap_or(0.0),
-                FaultKind::SensorStuck => {
-                    let held = *stuck[i].get_or_insert(f.value.unwrap_or(*value));
-                    *value = held;
-                }
-                _ => {}
-            }
-        }
+        let (current, temp) = (sensors.battery_current_a, sensors.battery_temp_c);
+        let sensed = sensor_faults.apply(sensors.t_s, current, temp);
+        let (current, temp) = (
+            sensed.pack_current_a.unwrap_or(current),
+            sensed.pack_temp_c.unwrap_or(temp),
+        );
         sample = Sample {
             s: sensors,
             accelerator: pedals.accelerator,

@@ -1,11 +1,8 @@
-//! Guards issue 5: CAN fault injection and the bus monitor allocate nothing in the CAN loop's
-//! tick, with every implemented fault kind open at once (counting allocator; this binary holds
-//! only this test).
-//!
-//! Known gap, found by this test: faults that make the HCU's BMS data invalid (a BMS counter,
-//! freeze or bus-off fault toggling limp home) showed allocations (3 to 452 in an ECE cycle) in
-//! the controllers' path, not in the fault engine; those faults are therefore aimed at other
-//! messages and nodes here until that path is made allocation free.
+//! Guards issue 5: CAN fault injection, the pack sensor faults and the bus monitor allocate
+//! nothing in the CAN loop's tick, with every fault kind and option open at once (counting
+//! allocator; this binary holds only this test). Faults on the BMS make the HCU toggle in and
+//! out of limp home, a path that allocated before (a driveline topology built for a new lock
+//! combination; plant-rt's `Driveline::build_topology` now uses a fixed array).
 
 use io_adapters::dbc::Network;
 use io_adapters::hcu::strategy::StrategyParams;
@@ -15,7 +12,7 @@ use plant_rt::params::HybridParams;
 use scenarios::can_loop::CanLoop;
 use scenarios::cycles::DriveCycle;
 use scenarios::direct::DriverInput;
-use scenarios::faults::FaultEngine;
+use scenarios::faults::{FaultEngine, SensorFaults};
 use scenarios::scenario::parse;
 
 mod common;
@@ -31,9 +28,17 @@ message = "MCU_Status"
 probability = 0.5
 from = 200.0
 [[fault]]
+kind = "corrupt"
+node = "BMS"
+valid_checksum = true
+bits = 2
+probability = 0.2
+from = 200.0
+[[fault]]
 kind = "delay"
 message = "ECU_Status"
 delay_ms = 15.0
+jitter_ms = 8.0
 from = 200.0
 [[fault]]
 kind = "duplicate"
@@ -61,6 +66,12 @@ id = 1
 period_ms = 0.5
 from = 200.0
 [[fault]]
+kind = "babble"
+node = "PLANT"
+id = 2
+load_pct = 10.0
+from = 200.0
+[[fault]]
 kind = "counter"
 message = "HCU_EngineCmd"
 mode = "skip"
@@ -70,17 +81,50 @@ kind = "freeze"
 message = "MCU_Electrical"
 from = 200.0
 [[fault]]
+kind = "reorder"
+message = "BMS_Limits"
+depth = 3
+from = 205.0
+to = 230.0
+[[fault]]
+kind = "counter"
+message = "BMS_State"
+mode = "freeze"
+from = 240.0
+to = 260.0
+[[fault]]
 kind = "bus_off"
 node = "ECU"
+recovery = false
 from = 250.0
+to = 300.0
+[[fault]]
+kind = "bus_off"
+node = "BMS"
+from = 270.0
+to = 280.0
 [[fault]]
 kind = "drop"
 node = "PLANT"
 probability = 0.1
 from = 200.0
 [[fault]]
+kind = "drop"
+message = "BMS_Limits"
+every = 3
+from = 290.0
+[[fault]]
 kind = "silence"
 node = "HCU"
+from = 380.0
+[[fault]]
+kind = "sensor_offset"
+sensor = "pack_current"
+value = 5.0
+from = 200.0
+[[fault]]
+kind = "sensor_stuck"
+sensor = "pack_temp"
 from = 300.0
 "#;
 
@@ -102,8 +146,17 @@ fn fault_injection_and_the_monitor_allocate_nothing_in_the_tick() {
         target_m_s: nedc.speed_m_s(t),
         target_ahead_m_s: nedc.speed_m_s(t + preview),
     };
-    let step = |sim: &mut CanLoop, k: u64| {
+    let mut sensor_faults = SensorFaults::new(&s.faults);
+    let mut limp_home_entries = 0u32;
+    let mut step = |sim: &mut CanLoop, k: u64| {
+        let valid = sim.hcu.bms_valid();
+        let now = *sim.plant.sensors();
+        let o = sensor_faults.apply(k as f64 * 1e-3, now.battery_current_a, now.battery_temp_c);
+        sim.plant_node.set_sensor_override(o);
         sim.step(input(k as f64 * 1e-3), &env);
+        if valid && !sim.hcu.bms_valid() && k >= 195_000 {
+            limp_home_entries += 1;
+        }
         sim.clear_seen();
         if let Some(f) = sim.faults.as_mut() {
             f.clear_touched();
@@ -117,8 +170,17 @@ fn fault_injection_and_the_monitor_allocate_nothing_in_the_tick() {
             step(&mut sim, k);
         }
     });
+    assert!(
+        limp_home_entries >= 3,
+        "the BMS faults put the HCU in limp home ({limp_home_entries} times)"
+    );
+    let o = sim.plant_node.sensor_override();
+    assert!(
+        o.pack_current_a.is_some() && o.pack_temp_c.is_some(),
+        "the sensor faults act: {o:?}"
+    );
     let fe = sim.faults.as_ref().unwrap();
-    for (i, f) in s.faults.iter().enumerate() {
+    for (i, f) in s.faults.iter().enumerate().filter(|(_, f)| f.kind.is_can()) {
         assert!(
             fe.touched_by(i) > 0,
             "fault `{}` touched no frame",

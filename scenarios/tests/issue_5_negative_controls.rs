@@ -1,6 +1,8 @@
 //! Issue 5, "checks must be able to fail": every safety check of the CAN library scenarios is
 //! run twice, with the reference controllers as shipped (it passes) and with them deliberately
 //! broken through the CAN loop's test-only switches (it fails, with the message that says why).
+//! The MCU scenarios' recovery checks (the HCU clears the MCU's watchdog latch) are held to the
+//! same pattern.
 
 use std::path::{Path, PathBuf};
 
@@ -63,6 +65,7 @@ const IGNORE_BMS_TIMEOUT: TestSwitches = TestSwitches {
     hcu: HcuTestSwitches {
         ignore_bms_timeout: true,
         ignore_bms_limits: false,
+        skip_mcu_fault_clear: false,
     },
     mcu_ignore_watchdog: false,
 };
@@ -71,6 +74,7 @@ const IGNORE_WATCHDOG: TestSwitches = TestSwitches {
     hcu: HcuTestSwitches {
         ignore_bms_timeout: false,
         ignore_bms_limits: false,
+        skip_mcu_fault_clear: false,
     },
     mcu_ignore_watchdog: true,
 };
@@ -140,6 +144,7 @@ fn bms_regen_ccl_limit_fails_when_the_hcu_ignores_the_bms_limits() {
             hcu: HcuTestSwitches {
                 ignore_bms_limits: true,
                 ignore_bms_timeout: false,
+                skip_mcu_fault_clear: false,
             },
             mcu_ignore_watchdog: false,
         },
@@ -184,4 +189,38 @@ fn signal_override_pack_current_soc_check_fails_without_the_override() {
     let c = check(&r, "bms_soc_frozen");
     assert!(!c.pass, "{}", c.message);
     assert!(c.message.contains("outside 64 ..= 66"), "{}", c.message);
+}
+
+const SKIP_MCU_FAULT_CLEAR: TestSwitches = TestSwitches {
+    hcu: HcuTestSwitches {
+        ignore_bms_timeout: false,
+        ignore_bms_limits: false,
+        skip_mcu_fault_clear: true,
+    },
+    mcu_ignore_watchdog: false,
+};
+
+#[test]
+fn mcu_watchdog_recovery_fails_when_the_hcu_does_not_clear_the_latch() {
+    // Without the enable-low step the MCU stays latched off after the commands return.
+    passes_then_fails(
+        "mcu_watchdog",
+        SKIP_MCU_FAULT_CLEAR,
+        &[
+            ("watchdog_cleared", "outside <= 0"),
+            ("motor_back", "outside >= 50"),
+        ],
+    );
+}
+
+#[test]
+fn mcu_checksum_error_recovery_fails_when_the_hcu_does_not_clear_the_latch() {
+    passes_then_fails(
+        "mcu_checksum_error",
+        SKIP_MCU_FAULT_CLEAR,
+        &[
+            ("watchdog_cleared", "outside <= 0"),
+            ("motor_back", "outside >= 50"),
+        ],
+    );
 }

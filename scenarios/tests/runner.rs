@@ -70,23 +70,21 @@ fn can_level_items_run_on_the_can_loop_and_unimplemented_ones_are_refused_not_ig
     assert_eq!(out.result.loop_kind, "can");
     assert!(!out.can_log.is_empty());
     assert!(out.fault_log.contains("kind=drop action=dropped"));
-    // What the CAN loop does not implement is refused, each with its position.
+    // What no loop runs yet is refused, each with its position: a port target (ports come with
+    // external devices) and the real-time clock. Reorder and sensor faults now run.
     let s = scenario(
-        "name = \"no\"\n[drive]\ncycle = \"ece15\"\n[[fault]]\nkind = \"reorder\"\nnode = \"BMS\"\nat = 5\ndepth = 4\n\
+        "name = \"no\"\nclock = \"realtime\"\n[drive]\ncycle = \"ece15\"\n[[fault]]\nkind = \"reorder\"\nnode = \"BMS\"\nat = 5\ndepth = 4\n\
+         [[fault]]\nkind = \"drop\"\nport = \"can0\"\nat = 5\n\
          [[fault]]\nkind = \"sensor_offset\"\nsensor = \"pack_current\"\nat = 5\nvalue = 3\n",
     );
     let r = refusals(&s);
     assert_eq!(r.len(), 2, "{r:?}");
-    assert_eq!(r[0].pos.line, 4);
-    assert!(
-        r[0].message
-            .contains("`reorder` needs the CAN loop, which does not implement it"),
-        "{}",
-        r[0]
-    );
+    assert_eq!(r[0].pos.line, 2);
+    assert!(r[0].message.contains("`clock = \"realtime\"`"), "{}", r[0]);
+    assert_eq!(r[1].pos.line, 10);
     assert!(
         r[1].message
-            .contains("`sensor_offset` is not implemented on the CAN loop"),
+            .contains("fault `drop` on port `can0` needs an external device"),
         "{}",
         r[1]
     );

@@ -198,27 +198,69 @@ fn invalid_input_exits_2_and_runs_nothing() {
     );
     assert!(err.contains("hint: did you mean `nedc_100`?"), "{err}");
     assert!(!out.join("r").exists(), "nothing may be written");
-    // A CAN fault the CAN loop does not implement is refused the same way, never ignored.
-    let reorder = out.join("reorder.toml");
+    // A fault no loop runs yet (on a bench port: ports come with external devices) is refused
+    // the same way, never ignored.
+    let port = out.join("port.toml");
     std::fs::write(
-        &reorder,
-        "name = \"reorder\"\n[drive]\ncycle = \"ece15\"\n\
-         [[fault]]\nkind = \"reorder\"\nnode = \"BMS\"\nat = 10.0\ndepth = 4\n",
+        &port,
+        "name = \"port\"\n[drive]\ncycle = \"ece15\"\n\
+         [[fault]]\nkind = \"reorder\"\nport = \"can0\"\nat = 10.0\ndepth = 4\n",
     )
     .unwrap();
     let o = bench_run(&[
-        reorder.to_str().unwrap(),
+        port.to_str().unwrap(),
         "--out",
         out.join("r").to_str().unwrap(),
     ]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains(
-            "reorder.toml:4:1: fault `reorder` needs the CAN loop, which does not implement it yet"
-        ),
+        err.contains("port.toml:4:1: fault `reorder` on port `can0` needs an external device"),
         "{err}"
     );
     assert!(!out.join("r").exists(), "nothing may be written");
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn the_conventional_minibus_runs_its_nedc_scenario() {
+    let out = out_dir("conv");
+    let o = bench_run(&[
+        library("nedc_conventional.toml").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let dir = out.join("nedc_conventional");
+    let result: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("result.json")).unwrap()).unwrap();
+    assert_eq!(result["loop"], "conventional");
+    let fuel = result["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "fuel")
+        .unwrap()["measured"]
+        .as_f64()
+        .unwrap();
+    // `bench validate`'s conventional figure (docs/model.md): the same plant and shift control.
+    assert!((13.5..14.0).contains(&fuel), "{fuel} l/100 km");
+    assert!(result["summary"]["soc_start"].is_null(), "no battery");
+    let csv = std::fs::read_to_string(dir.join("telemetry.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let soc = header
+        .iter()
+        .position(|h| h.starts_with("battery_soc "))
+        .unwrap();
+    let row: Vec<&str> = lines.nth(100).unwrap().split(',').collect();
+    assert_eq!(row[soc], "", "hybrid-only columns are empty");
+    assert!(dir.join("report.html").exists());
     let _ = std::fs::remove_dir_all(out);
 }

@@ -145,6 +145,9 @@ struct Node {
     rec: u16,
     bus_off_since_ns: Option<u64>,
     recovery_requested: bool,
+    /// Recovers by itself after bus-off (the bus's `auto_bus_off_recovery`, or
+    /// [`VirtualBus::set_auto_recovery`]).
+    auto_recovery: bool,
     inject_errors: u32,
     stats: NodeStats,
 }
@@ -242,6 +245,7 @@ impl VirtualBus {
             rec: 0,
             bus_off_since_ns: None,
             recovery_requested: false,
+            auto_recovery: self.config.auto_bus_off_recovery,
             inject_errors: 0,
             stats: NodeStats::default(),
         });
@@ -377,6 +381,20 @@ impl VirtualBus {
         Ok(())
     }
 
+    /// Whether `node` recovers from bus-off by itself (128 x 11 recessive bits after going
+    /// bus-off) instead of waiting for [`request_recovery`](Self::request_recovery); the default
+    /// is the bus's `auto_bus_off_recovery`. Turning it off while the node is bus-off cancels a
+    /// pending automatic recovery. For fault injection (a controller without automatic
+    /// recovery). Allocation free.
+    pub fn set_auto_recovery(&mut self, node: NodeId, auto: bool) -> Result<(), BusError> {
+        let n = self.get_mut(node)?;
+        n.auto_recovery = auto;
+        if n.bus_off_since_ns.is_some() && !auto {
+            n.recovery_requested = false;
+        }
+        Ok(())
+    }
+
     /// Bus load of the last whole second of bus time, in percent.
     pub fn load_pct(&self) -> f64 {
         self.load_pct
@@ -482,7 +500,7 @@ impl VirtualBus {
             let tx = &mut self.nodes[f.node];
             if tx.tec > 255 {
                 tx.bus_off_since_ns = Some(f.end_ns);
-                tx.recovery_requested = self.config.auto_bus_off_recovery;
+                tx.recovery_requested = tx.auto_recovery;
                 tx.stats.bus_off_count += 1;
                 tx.stats.tx_aborted += tx.tx.len() as u64;
                 tx.tx.clear();

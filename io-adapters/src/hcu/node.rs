@@ -26,6 +26,12 @@
 //!   envelope is [`torque_limit_nm`] at that speed, voltage and the `MCU_Thermal` winding
 //!   temperature. The MCU
 //!   current limits sent are the BMS's DCL and CCL.
+//! - **MCU fault clear**: the MCU latches `McuFaultWatchdog` when its commands stop and
+//!   produces no torque until it accepts a command with `MotorEnableCmd = 0` (which clears the
+//!   latch) and then one with 1 (as a PowerPhase-type inverter wants the enable toggled to clear
+//!   a fault). While the last accepted `MCU_Status` reports `McuFaultWatchdog`, the HCU
+//!   therefore sends enable 0 and torque 0; once the MCU reports the latch clear, enable follows
+//!   the strategy again. Torque is back about two 10 ms steps after valid commands reach the MCU.
 
 use plant_rt::driver::Pedals;
 use plant_rt::motor::{torque_limit_nm, MotorParams};
@@ -36,7 +42,7 @@ use super::strategy::{
     reference_strategy, Calibration, StrategyInputs, StrategyOutputs, StrategyParams, StrategyState,
 };
 use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
-use crate::device::{CanDevice, DeviceError, RxGuard, TxMessage, STEP_PERIOD_MS};
+use crate::device::{CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage, STEP_PERIOD_MS};
 use crate::frame::CanFrame;
 
 /// HCU node parameters with documented defaults.
@@ -66,6 +72,9 @@ pub struct HcuTestSwitches {
     pub ignore_bms_timeout: bool,
     /// Give the strategy and the MCU the static calibration limits instead of the BMS's DCL/CCL.
     pub ignore_bms_limits: bool,
+    /// Never clear the MCU's watchdog latch (enable stays as the strategy wants while the MCU
+    /// reports `McuFaultWatchdog`): the MCU stays latched off after a watchdog trip.
+    pub skip_mcu_fault_clear: bool,
 }
 
 /// The static limits [`HcuTestSwitches::ignore_bms_limits`] uses: the MCU's hardware current.
@@ -88,6 +97,7 @@ struct InSignals {
     engine_state: SignalHandle,
     dc_voltage: SignalHandle,
     winding: SignalHandle,
+    mcu_watchdog: SignalHandle,
     dcl: SignalHandle,
     ccl: SignalHandle,
     soc: SignalHandle,
@@ -137,6 +147,7 @@ pub struct HcuNode {
     last_limits_ns: Option<u64>,
     last_state_ns: Option<u64>,
     bms_valid: bool,
+    mcu_watchdog_fault: bool,
     state: StrategyState,
     outputs: StrategyOutputs,
     switches: HcuTestSwitches,
@@ -191,6 +202,7 @@ impl HcuNode {
                 engine_state: ecu.signal("EngineState")?,
                 dc_voltage: el.signal("McuDcVoltage")?,
                 winding: th.signal("MotorTemp")?,
+                mcu_watchdog: st.signal("McuFaultWatchdog")?,
                 dcl: lim.signal("DischargeCurrentLimit")?,
                 ccl: lim.signal("ChargeCurrentLimit")?,
                 soc: bst.signal("Soc")?,
@@ -234,6 +246,7 @@ impl HcuNode {
             last_limits_ns: None,
             last_state_ns: None,
             bms_valid: false,
+            mcu_watchdog_fault: false,
             state: StrategyState::default(),
             outputs: StrategyOutputs::default(),
             switches: HcuTestSwitches::default(),
@@ -272,6 +285,12 @@ impl HcuNode {
     /// BMS data was valid at the last step (false: safe state, engine-only limp home).
     pub fn bms_valid(&self) -> bool {
         self.bms_valid
+    }
+
+    /// The last accepted `MCU_Status` reported `McuFaultWatchdog`: the HCU sends enable 0 to
+    /// clear it.
+    pub fn mcu_watchdog_fault(&self) -> bool {
+        self.mcu_watchdog_fault
     }
 
     /// DCL and CCL last received from the BMS (A).
@@ -316,8 +335,11 @@ impl HcuNode {
         } else if self.mcu_thermal.matches(frame) && frame.len >= self.mcu_thermal.dlc {
             self.winding_c = decode(d, s.winding);
         } else if self.mcu_status.handle.matches(frame) {
-            // Checked for its counter and checksum; the HCU uses the MCU's electrical data.
-            let _ = self.mcu_status.check(frame);
+            // Checked for its counter and checksum; the HCU uses the MCU's electrical data and,
+            // from here, only the watchdog latch (to clear it).
+            if self.mcu_status.check(frame) == RxVerdict::Accepted {
+                self.mcu_watchdog_fault = decode(d, s.mcu_watchdog) >= 0.5;
+            }
         } else if self.bms_limits.accepts(frame) {
             self.bms_dcl_a = decode(d, s.dcl);
             self.bms_ccl_a = decode(d, s.ccl);
@@ -385,7 +407,9 @@ impl HcuNode {
         let o = self.out;
         let flag = |b: bool| f64::from(u8::from(b));
         let mut d = [0u8; 8];
-        let enable = valid && c.motor_enable;
+        // Enable low while the MCU reports its watchdog latch: that clears it (module docs).
+        let clearing = self.mcu_watchdog_fault && !self.switches.skip_mcu_fault_clear;
+        let enable = valid && c.motor_enable && !clearing;
         encode(
             &mut d,
             o.m_torque,

@@ -13,6 +13,11 @@
 //! - The last accepted command holds when commands stop (the actuators stay where they are; the
 //!   MCU and ECU watchdogs take the torques away).
 //! - `GearActual` is the gear engaged and locked, 0 (Neutral) while shifting.
+//! - **Sensor faults** ([`PlantNode::set_sensor_override`]): `PLANT_PackSense` carries what the
+//!   pack current and temperature sensors read; by default the plant's truth, under a plant-side
+//!   sensor fault (offset, stuck) the faulty reading the scenario runner computes. The BMS senses
+//!   the pack only through this message, so it (and through its SOC and limits the HCU) reacts
+//!   as to a bad sensor.
 
 use plant_rt::driveline::RowState;
 use plant_rt::driver::Pedals;
@@ -23,6 +28,16 @@ use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 use crate::dbc::{decode, encode, Network, SignalHandle};
 use crate::device::{DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
+
+/// Pack sensor readings that replace the plant's truth in `PLANT_PackSense` (plant-side sensor
+/// faults); `None` sends the truth.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SensorOverride {
+    /// `PackCurrentSensed`, A (positive = discharge).
+    pub pack_current_a: Option<f64>,
+    /// `PackTempSensed`, degC.
+    pub pack_temp_c: Option<f64>,
+}
 
 /// The driveline part of the plant's command, as the HCU sent it.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -75,6 +90,7 @@ pub struct PlantNode {
     pack: TxMessage,
     steps: u64,
     cmd: DrivelineCommand,
+    sensed: SensorOverride,
 }
 
 fn row_state(r: RowState) -> f64 {
@@ -125,7 +141,19 @@ impl PlantNode {
                 sun_brake_engage: true,
                 ..DrivelineCommand::default()
             },
+            sensed: SensorOverride::default(),
         })
+    }
+
+    /// What the pack sensors read from the next step on instead of the truth (a plant-side
+    /// sensor fault); `SensorOverride::default()` restores the truth. No allocation.
+    pub fn set_sensor_override(&mut self, sensed: SensorOverride) {
+        self.sensed = sensed;
+    }
+
+    /// The sensor readings in force.
+    pub fn sensor_override(&self) -> SensorOverride {
+        self.sensed
     }
 
     /// The driveline command in force.
@@ -201,8 +229,17 @@ impl PlantNode {
         if self.pack.due(step) {
             let mut d = [0u8; 8];
             encode(&mut d, s.pack_v, sensors.battery_voltage_v);
-            encode(&mut d, s.pack_i, sensors.battery_current_a);
-            encode(&mut d, s.pack_t, sensors.battery_temp_c);
+            let o = self.sensed;
+            encode(
+                &mut d,
+                s.pack_i,
+                o.pack_current_a.unwrap_or(sensors.battery_current_a),
+            );
+            encode(
+                &mut d,
+                s.pack_t,
+                o.pack_temp_c.unwrap_or(sensors.battery_temp_c),
+            );
             tx(self.pack.frame(&mut d));
         }
         self.steps += 1;

@@ -15,7 +15,7 @@ mod validate;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use plant_rt::params::HybridParams;
+use plant_rt::params::{ConventionalParams, HybridParams};
 
 pub use csv::parse_csv_cycle;
 
@@ -177,11 +177,11 @@ impl Window {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FaultKind {
-    /// Frames are lost (with `probability`).
+    /// Frames are lost (all, `every` n-th, or with `probability`).
     Drop,
-    /// Frames arrive `delay_ms` late.
+    /// Frames arrive `delay_ms` (+ up to `jitter_ms`) late.
     Delay,
-    /// Payload bits flipped (with `probability`).
+    /// Payload bits flipped (with `probability`; `valid_checksum` re-seals the frame).
     Corrupt,
     /// Frames sent with a wrong DLC.
     Dlc,
@@ -189,13 +189,13 @@ pub enum FaultKind {
     Freeze,
     /// Frames sent `count` extra times.
     Duplicate,
-    /// Frames delivered out of order within `depth`.
+    /// Groups of `depth` frames delivered in reverse order.
     Reorder,
     /// A node or port sends nothing.
     Silence,
-    /// A node or port goes bus-off.
+    /// A node or port goes bus-off (with or without automatic `recovery`).
     BusOff,
-    /// A node floods the bus with identifier `id` every `period_ms`.
+    /// A node floods the bus with identifier `id` every `period_ms` or at `load_pct`.
     Babble,
     /// The rolling counter misbehaves (`mode`).
     Counter,
@@ -321,6 +321,19 @@ pub struct Fault {
     pub value: Option<f64>,
     /// Forced temperature (over_temperature).
     pub temp_c: Option<f64>,
+    /// Drop every n-th frame of the target in the window (drop; 1 = all).
+    pub every: Option<u32>,
+    /// Extra delay, uniform in [0, jitter_ms] per frame (delay).
+    pub jitter_ms: Option<f64>,
+    /// Re-seal the checksum (and keep the counter) after flipping bits (corrupt).
+    pub valid_checksum: Option<bool>,
+    /// Bits flipped per frame, distinct (corrupt; default 1).
+    pub bits: Option<u32>,
+    /// The babbler's share of the bus, percent (babble, instead of `period_ms`).
+    pub load_pct: Option<f64>,
+    /// ISO 11898-1 automatic bus-off recovery (bus_off; default true). False: bus-off while
+    /// the window is open, recovery when it closes.
+    pub recovery: Option<bool>,
     /// Where it is in the file.
     #[serde(skip)]
     pub pos: Pos,
@@ -471,8 +484,21 @@ pub struct Check {
 pub enum VehicleSource {
     /// The embedded hybrid minibus (`plant-rt/params/minibus_hybrid.toml`).
     Minibus,
+    /// The embedded conventional minibus (`plant-rt/params/minibus_conventional.toml`).
+    MinibusConventional,
     /// A parameter file.
     File(PathBuf),
+}
+
+/// Which powertrain the scenario drives (`powertrain`, implied by the embedded vehicle names).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Powertrain {
+    /// The hybrid minibus: plant, reference strategy and (on the CAN loop) the five CAN nodes.
+    Hybrid,
+    /// The conventional baseline (paper section 5.5): engine, clutch, five-speed manual gearbox
+    /// and its shift control; no motor, no battery, no CAN nodes.
+    Conventional,
 }
 
 /// A validated scenario, ready to run.
@@ -486,8 +512,13 @@ pub struct Scenario {
     pub description: String,
     /// `vehicle`.
     pub vehicle: VehicleSource,
-    /// The vehicle parameters read from it.
+    /// The powertrain.
+    pub powertrain: Powertrain,
+    /// The hybrid vehicle parameters read from `vehicle` (a conventional scenario: the embedded
+    /// hybrid minibus, not used; its parameters are [`Scenario::conventional`]).
     pub params: HybridParams,
+    /// The conventional vehicle parameters (Some exactly when `powertrain` is conventional).
+    pub conventional: Option<ConventionalParams>,
     /// `clock`.
     pub clock: Clock,
     /// `seed` (default 0) for probabilistic faults.

@@ -18,6 +18,8 @@ pub struct RawScenario {
     #[serde(default)]
     pub vehicle: Option<S<String>>,
     #[serde(default)]
+    pub powertrain: Option<S<String>>,
+    #[serde(default)]
     pub clock: Option<S<String>>,
     #[serde(default)]
     pub seed: Option<S<u64>>,
@@ -167,6 +169,18 @@ pub struct RawFault {
     pub value: Option<S<f64>>,
     #[serde(default)]
     pub temp_c: Option<S<f64>>,
+    #[serde(default)]
+    pub every: Option<S<i64>>,
+    #[serde(default)]
+    pub jitter_ms: Option<S<f64>>,
+    #[serde(default)]
+    pub valid_checksum: Option<S<bool>>,
+    #[serde(default)]
+    pub bits: Option<S<i64>>,
+    #[serde(default)]
+    pub load_pct: Option<S<f64>>,
+    #[serde(default)]
+    pub recovery: Option<S<bool>>,
 }
 
 /// `[[check]]`: one struct for every kind, as for faults.

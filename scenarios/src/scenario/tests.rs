@@ -102,5 +102,127 @@ fn library_files_load() {
         load(&f).unwrap_or_else(|e| panic!("{e}"));
         n += 1;
     }
-    assert_eq!(n, 12);
+    assert_eq!(n, 13);
+}
+
+#[test]
+fn fault_options_load_and_are_checked() {
+    let s = parse(
+        "s.toml",
+        &format!(
+            "{BASE}[[fault]]\nkind = \"drop\"\nmessage = \"BMS_Limits\"\nevery = 3\nat = 1\n\
+             [[fault]]\nkind = \"delay\"\nnode = \"BMS\"\ndelay_ms = 5\njitter_ms = 2.5\nat = 1\n\
+             [[fault]]\nkind = \"corrupt\"\nmessage = \"HCU_MotorCmd\"\nvalid_checksum = true\nbits = 2\nat = 1\n\
+             [[fault]]\nkind = \"babble\"\nnode = \"ECU\"\nid = 1\nload_pct = 80\nat = 1\n\
+             [[fault]]\nkind = \"bus_off\"\nnode = \"BMS\"\nrecovery = false\nfrom = 1\nto = 2\n\
+             [[fault]]\nkind = \"reorder\"\nmessage = \"BMS_Limits\"\ndepth = 3\nat = 1\n"
+        ),
+        Path::new("."),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let f = &s.faults;
+    assert_eq!(f[0].every, Some(3));
+    assert_eq!(f[1].jitter_ms, Some(2.5));
+    assert_eq!((f[2].valid_checksum, f[2].bits), (Some(true), Some(2)));
+    assert_eq!(f[3].load_pct, Some(80.0));
+    assert_eq!(f[4].recovery, Some(false));
+    assert_eq!(f[5].depth, Some(3));
+    // Exclusive keys, a checksum to keep on an unprotected message, keys of other kinds.
+    let e = errors(&format!(
+        "{BASE}[[fault]]\nkind = \"drop\"\nmessage = \"BMS_Limits\"\nprobability = 0.5\nevery = 2\nat = 1\n\
+         [[fault]]\nkind = \"babble\"\nnode = \"ECU\"\nid = 1\nperiod_ms = 1\nload_pct = 50\nat = 1\n\
+         [[fault]]\nkind = \"corrupt\"\nmessage = \"PLANT_PackSense\"\nvalid_checksum = true\nat = 1\n\
+         [[fault]]\nkind = \"silence\"\nnode = \"BMS\"\nrecovery = true\nat = 1\n"
+    ));
+    assert_eq!(e.len(), 4, "{e:?}");
+    assert_eq!(e[0].pos.line, 8);
+    assert!(
+        e[0].message
+            .contains("`probability` and `every` both given"),
+        "{}",
+        e[0]
+    );
+    assert_eq!(e[1].pos.line, 15);
+    assert!(
+        e[1].message
+            .contains("`period_ms` and `load_pct` both given"),
+        "{}",
+        e[1]
+    );
+    assert_eq!(e[2].pos.line, 20);
+    assert!(
+        e[2].message.contains("no checksum to keep valid"),
+        "{}",
+        e[2]
+    );
+    assert_eq!(e[3].pos.line, 25);
+    assert!(
+        e[3].message.contains("does not take `recovery`"),
+        "{}",
+        e[3]
+    );
+}
+
+#[test]
+fn the_conventional_vehicle_is_chosen_by_name_or_powertrain_and_refuses_what_it_lacks() {
+    let conv = "name = \"c\"\nvehicle = \"minibus_conventional\"\n[drive]\ncycle = \"ece15\"\n";
+    let s = parse("s.toml", conv, Path::new(".")).unwrap();
+    assert_eq!(s.powertrain, Powertrain::Conventional);
+    assert_eq!(s.vehicle, VehicleSource::MinibusConventional);
+    assert!(s.conventional.is_some());
+    // A parameter file needs `powertrain` to be read as a conventional one.
+    let params = Path::new(env!("CARGO_MANIFEST_DIR")).join("../plant-rt/params");
+    let file =
+        "name = \"c\"\nvehicle = \"minibus_conventional.toml\"\n[drive]\ncycle = \"ece15\"\n";
+    let e = parse("s.toml", file, &params).unwrap_err().0;
+    assert_eq!(e.len(), 1, "{e:?}");
+    assert_eq!(e[0].pos.line, 2);
+    assert!(
+        e[0].hint.contains("powertrain = \"conventional\""),
+        "{}",
+        e[0]
+    );
+    let s = parse(
+        "s.toml",
+        &file.replace("[drive]", "powertrain = \"conventional\"\n[drive]"),
+        &params,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(s.powertrain, Powertrain::Conventional);
+    assert!(matches!(s.vehicle, VehicleSource::File(_)));
+    let e = one(&conv.replace("[drive]", "powertrain = \"hybrid\"\n[drive]"));
+    assert_eq!(e.pos.line, 3);
+    assert!(e.message.contains("contradicts"), "{e}");
+    // No motor, battery or CAN nodes: each item refused where it is.
+    let e = errors(&format!(
+        "{conv}[end]\nsignal = \"battery_soc\"\nbelow = 0.3\n\
+         [[fault]]\nkind = \"drop\"\nnode = \"BMS\"\nat = 1\n\
+         [[fault]]\nkind = \"over_temperature\"\ncomponent = \"motor\"\ntemp_c = 150\nat = 1\n\
+         [[check]]\nname = \"soc\"\nkind = \"soc_range\"\nmin = 0.5\n\
+         [[check]]\nname = \"rate\"\nkind = \"frame_rate\"\nmessage = \"BMS_Limits\"\nmin_hz = 1\n\
+         [[check]]\nname = \"volts\"\nkind = \"signal_range\"\nsignal = \"battery_voltage_v\"\nmax = 400\n\
+         [[check]]\nname = \"trace\"\nkind = \"speed_trace\"\n"
+    ));
+    let lines: Vec<usize> = e.iter().map(|x| x.pos.line).collect();
+    assert_eq!(lines, [8, 12, 5, 17, 21, 26], "{e:?}");
+    assert!(
+        e[0].message
+            .contains("fault `drop` cannot run on the conventional minibus"),
+        "{}",
+        e[0]
+    );
+    assert!(
+        e[2].message.contains("end condition on `battery_soc`"),
+        "{}",
+        e[2]
+    );
+    assert!(
+        e[5].message
+            .contains("`battery_voltage_v` is a hybrid signal"),
+        "{}",
+        e[5]
+    );
+    assert!(e
+        .iter()
+        .all(|x| x.hint.contains("no motor, no battery and no CAN nodes")));
 }

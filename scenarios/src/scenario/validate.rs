@@ -4,12 +4,12 @@ use std::ops::Range;
 use std::path::Path;
 
 use io_adapters::dbc::Network;
-use plant_rt::params::{closest, HybridParams};
+use plant_rt::params::{closest, ConventionalParams, HybridParams};
 use plant_rt::units::kmh_to_m_s;
 
 use super::raw::{RawCheck, RawFault, RawScenario, S};
 use super::*;
-use crate::checks::{plant_signal, PLANT_SIGNALS};
+use crate::checks::{plant_signal, HYBRID_ONLY_SIGNALS, PLANT_SIGNALS};
 use crate::cycles::{DriveCycle, NAMED_CYCLES};
 use crate::drive::{Drive, DriveKind, Grade, GradeOver, Segment};
 
@@ -25,6 +25,9 @@ impl Ctx<'_> {
     }
     fn err(&mut self, span: Range<usize>, message: impl Into<String>, hint: impl Into<String>) {
         let pos = self.pos(&span);
+        self.err_at(pos, message, hint);
+    }
+    fn err_at(&mut self, pos: Pos, message: impl Into<String>, hint: impl Into<String>) {
         self.errors.push(ScenarioError {
             file: self.file.to_string(),
             pos,
@@ -169,7 +172,13 @@ fn fault_keys(f: &RawFault) -> Vec<(&'static str, Range<usize>)> {
         period_ms,
         mode,
         value,
-        temp_c
+        temp_c,
+        every,
+        jitter_ms,
+        valid_checksum,
+        bits,
+        load_pct,
+        recovery
     );
     v
 }
@@ -213,14 +222,20 @@ fn fault_rules(
     const NP: &[&str] = &["node", "port"];
     const M: &[&str] = &["message"];
     match kind {
-        Drop | Corrupt => (MNP, &["probability"], &[]),
-        Delay => (MNP, &["delay_ms", "probability"], &["delay_ms"]),
+        Drop => (MNP, &["probability", "every"], &[]),
+        Corrupt => (MNP, &["probability", "valid_checksum", "bits"], &[]),
+        Delay => (
+            MNP,
+            &["delay_ms", "jitter_ms", "probability"],
+            &["delay_ms"],
+        ),
         Dlc => (M, &["dlc"], &["dlc"]),
         Freeze | Checksum => (M, &[], &[]),
         Duplicate => (MNP, &["count", "probability"], &[]),
         Reorder => (MNP, &["depth"], &[]),
-        Silence | BusOff => (NP, &[], &[]),
-        Babble => (NP, &["id", "period_ms"], &["id"]),
+        Silence => (NP, &[], &[]),
+        BusOff => (NP, &["recovery"], &[]),
+        Babble => (NP, &["id", "period_ms", "load_pct"], &["id"]),
         Counter => (M, &["mode"], &[]),
         SignalOverride => (&["signal"], &["value"], &["value"]),
         SensorOffset => (&["sensor"], &["value"], &["value"]),
@@ -358,6 +373,18 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
                     );
                 }
             }
+            if let Some(v) = f.valid_checksum.as_ref().filter(|v| *v.get_ref()) {
+                if m.protection.is_none() {
+                    c.err(
+                        v.span(),
+                        format!(
+                            "message `{}` has no checksum to keep valid",
+                            m.name
+                        ),
+                        "`valid_checksum` needs a protected message (HCU_*, BMS_Limits, BMS_State, MCU_Status); leave it out for others",
+                    );
+                }
+            }
             FaultTarget::Message(m.name.clone())
         }
         "signal" => {
@@ -423,10 +450,33 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         }
         Some(x)
     };
+    for (a, b) in [("probability", "every"), ("period_ms", "load_pct")] {
+        let span = |k: &str| {
+            present
+                .iter()
+                .find(|(x, _)| *x == k)
+                .map(|(_, s)| s.clone())
+        };
+        if let (Some(_), Some(second)) = (span(a), span(b)) {
+            c.err(
+                second,
+                format!("`{a}` and `{b}` both given"),
+                format!("give one of them: `{a}` or `{b}`"),
+            );
+        }
+    }
     let probability = f
         .probability
         .as_ref()
         .map(|p| c.ranged("probability", p, 0.0, 1.0));
+    let jitter_ms = f
+        .jitter_ms
+        .as_ref()
+        .map(|p| c.ranged("jitter_ms", p, 0.0, 60_000.0));
+    let load_pct = f
+        .load_pct
+        .as_ref()
+        .map(|p| c.ranged("load_pct", p, 0.1, 100.0));
     let delay_ms = f
         .delay_ms
         .as_ref()
@@ -443,6 +493,8 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
     let count = int(c, "count", &f.count, 1, 100).map(|x| x.clamp(1, 100) as u32);
     let depth = int(c, "depth", &f.depth, 2, 64).map(|x| x.clamp(2, 64) as u32);
     let id = int(c, "id", &f.id, 0, 0x7FF).map(|x| x.clamp(0, 0x7FF) as u32);
+    let every = int(c, "every", &f.every, 1, 1_000_000).map(|x| x.clamp(1, 1_000_000) as u32);
+    let bits = int(c, "bits", &f.bits, 1, 64).map(|x| x.clamp(1, 64) as u32);
     let mode = f.mode.as_ref().and_then(|m| {
         c.choice(
             "mode",
@@ -470,6 +522,12 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         mode,
         value: f.value.as_ref().map(|v| *v.get_ref()),
         temp_c,
+        every,
+        jitter_ms,
+        valid_checksum: f.valid_checksum.as_ref().map(|v| *v.get_ref()),
+        bits,
+        load_pct,
+        recovery: f.recovery.as_ref().map(|v| *v.get_ref()),
         pos: c.pos(&sf.span()),
     })
 }
@@ -811,6 +869,167 @@ fn drive(c: &mut Ctx, raw: &S<super::raw::RawDrive>, dir: &Path) -> Option<Drive
     Some(Drive { name, kind, grade })
 }
 
+/// `vehicle` and `powertrain`: the embedded hybrid (default) or conventional minibus, or a
+/// parameter file of the powertrain `powertrain` names (default hybrid).
+fn vehicle(
+    c: &mut Ctx,
+    raw: &RawScenario,
+    dir: &Path,
+) -> (
+    VehicleSource,
+    Powertrain,
+    HybridParams,
+    Option<ConventionalParams>,
+) {
+    const NAMES_HINT: &str = "`minibus_hybrid` (the default), `minibus_conventional`, or a \
+                              parameter file relative to the scenario";
+    let powertrain = raw.powertrain.as_ref().and_then(|p| {
+        c.choice(
+            "powertrain",
+            p,
+            &[
+                ("hybrid", Powertrain::Hybrid),
+                ("conventional", Powertrain::Conventional),
+            ],
+        )
+    });
+    let embedded = |c: &mut Ctx, implied: Powertrain, name: &str| {
+        if let (Some(given), Some(p)) = (powertrain, raw.powertrain.as_ref()) {
+            if given != implied {
+                c.err(
+                    p.span(),
+                    format!("`powertrain` contradicts `vehicle = \"{name}\"`"),
+                    "leave `powertrain` out with an embedded vehicle (it is implied); it says what a parameter file describes",
+                );
+            }
+        }
+    };
+    let hybrid = HybridParams::minibus;
+    match &raw.vehicle {
+        None if powertrain == Some(Powertrain::Conventional) => (
+            VehicleSource::MinibusConventional,
+            Powertrain::Conventional,
+            hybrid(),
+            Some(ConventionalParams::minibus()),
+        ),
+        None => (VehicleSource::Minibus, Powertrain::Hybrid, hybrid(), None),
+        Some(v) if v.get_ref() == "minibus_hybrid" => {
+            embedded(c, Powertrain::Hybrid, "minibus_hybrid");
+            (VehicleSource::Minibus, Powertrain::Hybrid, hybrid(), None)
+        }
+        Some(v) if v.get_ref() == "minibus_conventional" => {
+            embedded(c, Powertrain::Conventional, "minibus_conventional");
+            (
+                VehicleSource::MinibusConventional,
+                Powertrain::Conventional,
+                hybrid(),
+                Some(ConventionalParams::minibus()),
+            )
+        }
+        Some(v) => {
+            let path = dir.join(v.get_ref());
+            let shown = path.display().to_string();
+            let conventional = powertrain == Some(Powertrain::Conventional);
+            let read =
+                std::fs::read_to_string(&path).map_err(|e| format!("cannot read `{shown}`: {e}"));
+            let parsed = read.and_then(|t| {
+                if conventional {
+                    ConventionalParams::from_toml(&shown, &t)
+                        .map(|p| (hybrid(), Some(p)))
+                        .map_err(|e| e.to_string())
+                } else {
+                    HybridParams::from_toml(&shown, &t)
+                        .map(|p| (p, None))
+                        .map_err(|e| e.to_string())
+                }
+            });
+            match parsed {
+                Ok((h, conv)) => (
+                    VehicleSource::File(path),
+                    if conventional {
+                        Powertrain::Conventional
+                    } else {
+                        Powertrain::Hybrid
+                    },
+                    h,
+                    conv,
+                ),
+                Err(e) => {
+                    let hint = if conventional {
+                        "a conventional parameter file (as plant-rt/params/minibus_conventional.toml)".to_string()
+                    } else {
+                        format!("{NAMES_HINT}; a conventional parameter file needs `powertrain = \"conventional\"`")
+                    };
+                    c.err(v.span(), format!("vehicle parameters: {e}"), hint);
+                    (VehicleSource::Minibus, Powertrain::Hybrid, hybrid(), None)
+                }
+            }
+        }
+    }
+}
+
+/// What the conventional minibus cannot run: it has no motor, no battery and no CAN nodes.
+fn conventional_limits(c: &mut Ctx, end: &End, end_pos: Pos, faults: &[Fault], checks: &[Check]) {
+    const WHY: &str = "the conventional minibus has no motor, no battery and no CAN nodes \
+                       (docs/scenarios.md, \"Vehicle\")";
+    for f in faults {
+        let what = if f.kind.is_can() {
+            Some("CAN faults need the hybrid's CAN loop (HCU, MCU, BMS, ECU and PLANT nodes)")
+        } else if matches!(f.kind, FaultKind::SensorOffset | FaultKind::SensorStuck) {
+            Some("pack sensor faults need the hybrid's battery")
+        } else if f.kind == FaultKind::OverTemperature {
+            Some("over_temperature heats the hybrid's motor or pack")
+        } else {
+            None
+        };
+        if let Some(what) = what {
+            c.err_at(
+                f.pos,
+                format!(
+                    "fault `{}` cannot run on the conventional minibus: {what}",
+                    f.kind.name()
+                ),
+                WHY,
+            );
+        }
+    }
+    if let Some(cond) = end.condition {
+        let name = PLANT_SIGNALS[cond.signal].name;
+        if HYBRID_ONLY_SIGNALS.contains(&name) {
+            c.err_at(
+                end_pos,
+                format!("end condition on `{name}`, a hybrid signal, on the conventional minibus"),
+                WHY,
+            );
+        }
+    }
+    for ch in checks {
+        let what = match &ch.spec {
+            s if s.needs_can() => Some("it reads the CAN bus".to_string()),
+            CheckSpec::BmsCurrentLimit { .. } => Some("it needs a battery and a BMS".into()),
+            CheckSpec::SocRange { .. } => Some("it needs a battery".into()),
+            CheckSpec::SignalRange {
+                signal: SignalRef::Plant(i),
+                ..
+            } if HYBRID_ONLY_SIGNALS.contains(&PLANT_SIGNALS[*i].name) => {
+                Some(format!("`{}` is a hybrid signal", PLANT_SIGNALS[*i].name))
+            }
+            _ => None,
+        };
+        if let Some(what) = what {
+            c.err_at(
+                ch.pos,
+                format!(
+                    "check `{}` ({}) cannot run on the conventional minibus: {what}",
+                    ch.name,
+                    ch.spec.kind()
+                ),
+                WHY,
+            );
+        }
+    }
+}
+
 pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, ScenarioErrors> {
     let raw: RawScenario =
         toml::from_str(text).map_err(|e| ScenarioErrors(vec![serde_error(file, text, &e)]))?;
@@ -832,28 +1051,7 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
             "use letters, digits, `_` and `-`",
         );
     }
-    let (vehicle, params) = match &raw.vehicle {
-        None => (VehicleSource::Minibus, HybridParams::minibus()),
-        Some(v) if v.get_ref() == "minibus_hybrid" => {
-            (VehicleSource::Minibus, HybridParams::minibus())
-        }
-        Some(v) => {
-            let path = dir.join(v.get_ref());
-            let read = std::fs::read_to_string(&path)
-                .map_err(|e| format!("cannot read `{}`: {e}", path.display()))
-                .and_then(|t| {
-                    HybridParams::from_toml(&path.display().to_string(), &t)
-                        .map_err(|e| e.to_string())
-                });
-            match read {
-                Ok(p) => (VehicleSource::File(path), p),
-                Err(e) => {
-                    c.err(v.span(), format!("vehicle parameters: {e}"), "`minibus_hybrid` (the default) or a parameter file relative to the scenario");
-                    (VehicleSource::Minibus, HybridParams::minibus())
-                }
-            }
-        }
-    };
+    let (vehicle, powertrain, params, conventional) = vehicle(&mut c, &raw, dir);
     let clock = raw
         .clock
         .as_ref()
@@ -1027,6 +1225,13 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
             checks.push(ch);
         }
     }
+    if powertrain == Powertrain::Conventional {
+        let end_pos = raw
+            .end
+            .as_ref()
+            .map_or(Pos { line: 1, column: 1 }, |e| c.pos(&e.span()));
+        conventional_limits(&mut c, &end, end_pos, &faults, &checks);
+    }
     let Some(drive) = drive else {
         return Err(ScenarioErrors(c.errors));
     };
@@ -1039,7 +1244,9 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
             .map(|d| d.get_ref().clone())
             .unwrap_or_default(),
         vehicle,
+        powertrain,
         params,
+        conventional,
         clock,
         seed: raw.seed.as_ref().map_or(0, |s| *s.get_ref()),
         devices,
