@@ -332,6 +332,33 @@ impl ManualShiftControl {
         best.map(|(g, _)| g)
     }
 
+    /// The gear that can put the most force on the wheels at `speed_m_s` (engine speed within
+    /// the same limits as [`best_gear`](Self::best_gear)): the kick-down when no gear can deliver
+    /// the demand within 95 % of full load. None when no gear fits the speed.
+    pub fn strongest_gear(p: &ConventionalParams, speed_m_s: f64) -> Option<u8> {
+        let wheel = speed_m_s / p.vehicle.wheel_radius_m;
+        let mut best: Option<(u8, f64)> = None;
+        for gear in 1..=p.gearbox.gears() {
+            let w_engine = wheel * p.gearbox.overall_ratio(gear);
+            let min = if gear == 1 {
+                p.engine.idle_speed_rpm
+            } else {
+                MIN_GEAR_SPEED_RPM
+            };
+            if w_engine < rpm_to_rad_s(min) || w_engine > rpm_to_rad_s(MAX_GEAR_SPEED_RPM) {
+                continue;
+            }
+            let force_n = p.engine.full_load_torque_nm(w_engine)
+                * p.gearbox.overall_ratio(gear)
+                * p.gearbox.overall_efficiency(gear)
+                / p.vehicle.wheel_radius_m;
+            if best.is_none_or(|(_, f)| force_n > f) {
+                best = Some((gear, force_n));
+            }
+        }
+        best.map(|(g, _)| g)
+    }
+
     /// Commands for the pedals and the plant's state.
     pub fn step(
         &mut self,
@@ -352,7 +379,7 @@ impl ManualShiftControl {
             1
         } else {
             Self::best_gear(p, force, v)
-                .or_else(|| Self::best_gear(p, 0.0, v))
+                .or_else(|| Self::strongest_gear(p, v))
                 .unwrap_or(1)
         };
         let must = |g: u8| {

@@ -1,18 +1,17 @@
 //! Runs a validated scenario in lockstep: a conventional-minibus scenario on its own loop
 //! ([`crate::conventional_runner`]); a hybrid one on the CAN loop ([`crate::can_runner`]) when
-//! it has a CAN fault or a check that needs the bus ([`uses_can_loop`]), on the direct loop
-//! ([`HybridDirectLoop`]) otherwise. The drive source feeds the driver, faults act each tick,
+//! it has a CAN fault, a sensor fault or a check that needs the bus ([`uses_can_loop`]), on the
+//! direct loop ([`HybridDirectLoop`]) otherwise. The drive source feeds the driver, faults act each tick,
 //! the checks observe each tick and judge at the end. [`refusals`] names what no loop runs yet
 //! (real-time clock, external devices, port targets), and [`run`] refuses such a scenario
 //! before running anything.
 //!
-//! Plant-side faults in the direct loop:
+//! Plant-side faults:
 //! - `sensor_offset` / `sensor_stuck` on `pack_current` / `pack_temp` change the *sensed* values
 //!   ([`crate::faults::SensorFaults`]: `battery_current_sensed_a`, `battery_temp_sensed_c`).
-//!   The reference strategy reads neither (its inputs are SOC, DC voltage and the limits) and
-//!   the direct loop has no BMS, so there these faults show in telemetry and checks only. On the
-//!   CAN loop the PLANT node sends the faulty readings in PLANT_PackSense, so the BMS (and
-//!   through it the HCU) reacts to them.
+//!   They put a scenario on the CAN loop, where the PLANT node sends the faulty readings in
+//!   PLANT_PackSense, so the BMS (and through it the HCU) reacts to them: the direct loop has no
+//!   BMS, and there they would show in telemetry only.
 //! - `over_temperature` holds the motor winding or the battery pack at `temp_c` through
 //!   `HybridPlant::motor_mut` / `battery_mut` each tick of its window: the motor derates and the
 //!   strategy sees the lower torque limit.
@@ -45,9 +44,13 @@ pub struct RunOutput {
     pub fault_log: String,
 }
 
-/// The scenario runs on the CAN loop: it has a CAN-level fault or a check that needs the bus.
+/// The scenario runs on the CAN loop: it has a CAN-level fault, a sensor fault (only the CAN
+/// loop has a BMS that reads the sensed values) or a check that needs the bus.
 pub fn uses_can_loop(s: &Scenario) -> bool {
-    s.faults.iter().any(|f| f.kind.is_can()) || s.checks.iter().any(|c| c.spec.needs_can())
+    s.faults
+        .iter()
+        .any(|f| f.kind.is_can() || f.kind.is_sensor())
+        || s.checks.iter().any(|c| c.spec.needs_can())
 }
 
 fn refuse(s: &Scenario, pos: Pos, what: String, hint: &str) -> ScenarioError {

@@ -247,6 +247,11 @@ impl FaultKind {
             FaultKind::SensorOffset | FaultKind::SensorStuck | FaultKind::OverTemperature
         )
     }
+
+    /// Changes a sensed value (what the PLANT node sends to the BMS).
+    pub fn is_sensor(self) -> bool {
+        matches!(self, FaultKind::SensorOffset | FaultKind::SensorStuck)
+    }
 }
 
 /// A plant sensor a fault can act on.
