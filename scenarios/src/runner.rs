@@ -233,6 +233,9 @@ pub fn run_tapped(
         if let Some(temp) = ov.battery_temp_c {
             sim.plant.battery_mut().set_temp_c(temp);
         }
+        if let Some(temp) = ov.motor_winding_temp_c {
+            sim.plant.motor_mut().set_winding_temp_c(temp);
+        }
         for f in &faults {
             if f.kind == FaultKind::OverTemperature && f.window.contains(t) {
                 let temp = f.temp_c.unwrap_or(0.0);

@@ -45,6 +45,8 @@ pub struct Overrides {
     pub ambient_c: Option<f64>,
     /// Battery pack temperature, degC (held each tick, as `over_temperature` does).
     pub battery_temp_c: Option<f64>,
+    /// Motor winding temperature, degC (held each tick, as `over_temperature` on the motor does).
+    pub motor_winding_temp_c: Option<f64>,
 }
 
 /// How one real-time tick went (what the executive's timing statistics count). Lockstep runs

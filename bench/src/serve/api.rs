@@ -17,6 +17,7 @@ use scenarios::scenario::{self, Pos, ScenarioError, ScenarioErrors};
 use serde_json::{json, Value};
 
 use super::runs::{Refused, Registry, RunState, ARTIFACTS};
+use super::{dashboard, signals, stream};
 
 /// Largest request body accepted (an inline scenario is a few KiB).
 pub const MAX_BODY_BYTES: usize = 256 * 1024;
@@ -40,6 +41,10 @@ pub struct Route {
     summary: &'static str,
     /// Name of the request body's schema in `components.schemas`.
     body: Option<&'static str>,
+    /// Query parameters: name, JSON schema (as JSON text), description.
+    query: &'static [(&'static str, &'static str, &'static str)],
+    /// Media type of the success responses.
+    media: &'static str,
     /// Status and what it means.
     responses: &'static [(u16, &'static str)],
     handler: fn() -> MethodRouter<Shared>,
@@ -51,6 +56,35 @@ const E400: (u16, &str) = (
 );
 const E401: (u16, &str) = (401, "missing or wrong `Authorization: Bearer` token");
 const E404: (u16, &str) = (404, "no such scenario, run or file");
+const JSON: &str = "application/json";
+const RUN_QUERY: (&str, &str, &str) = (
+    "run",
+    r#"{"type": "string"}"#,
+    "the run (default: the only queued or running one)",
+);
+const E404_SIGNAL: (u16, &str) = (
+    404,
+    "no such signal (`error` names the closest), no such run, or no active run",
+);
+const E409_RUNS: (u16, &str) = (
+    409,
+    "several runs are active (give `?run=ID`), or the run has ended (writes only)",
+);
+const ACCESS_TOKEN: (&str, &str, &str) = (
+    "access_token",
+    r#"{"type": "string"}"#,
+    "the --token, for browsers (which cannot set headers on a WebSocket)",
+);
+const WS_RESPONSES: &[(u16, &str)] = &[
+    (101, "switching to the WebSocket stream"),
+    (
+        400,
+        "bad query, or not a WebSocket upgrade request (`error` says which)",
+    ),
+    E401,
+    (404, "no such run"),
+    (426, "the connection cannot be upgraded"),
+];
 
 /// The API.
 pub static ROUTES: &[Route] = &[
@@ -59,6 +93,8 @@ pub static ROUTES: &[Route] = &[
         path: "/health",
         summary: "Liveness: `{\"status\": \"ok\"}` and the number of active runs.",
         body: None,
+        query: &[],
+        media: JSON,
         responses: &[(200, "alive"), E401],
         handler: || on(MethodFilter::GET, health),
     },
@@ -67,6 +103,8 @@ pub static ROUTES: &[Route] = &[
         path: "/openapi.json",
         summary: "This document (OpenAPI 3.1), generated from the server's route table.",
         body: None,
+        query: &[],
+        media: JSON,
         responses: &[(200, "the document"), E401],
         handler: || on(MethodFilter::GET, openapi),
     },
@@ -76,6 +114,8 @@ pub static ROUTES: &[Route] = &[
         summary: "The scenario library: every `*.toml` in `--scenarios DIR`, whether it loads and \
                   whether the runner can execute it.",
         body: None,
+        query: &[],
+        media: JSON,
         responses: &[(200, "list of scenarios"), E401],
         handler: || on(MethodFilter::GET, list_scenarios),
     },
@@ -84,6 +124,8 @@ pub static ROUTES: &[Route] = &[
         path: "/scenarios/{name}",
         summary: "One library scenario by file stem: its details, errors and TOML text.",
         body: None,
+        query: &[],
+        media: JSON,
         responses: &[(200, "the scenario"), E400, E401, E404],
         handler: || on(MethodFilter::GET, get_scenario),
     },
@@ -93,6 +135,8 @@ pub static ROUTES: &[Route] = &[
         summary: "Start a run of a library scenario (`{\"scenario\": NAME}`) or an inline one \
                   (`{\"toml\": TEXT}`); returns its id.",
         body: Some("RunRequest"),
+        query: &[],
+        media: JSON,
         responses: &[
             (201, "accepted: `{\"id\", \"url\"}`"),
             E400,
@@ -109,6 +153,8 @@ pub static ROUTES: &[Route] = &[
         path: "/runs",
         summary: "Every run since the server started, oldest first.",
         body: None,
+        query: &[],
+        media: JSON,
         responses: &[(200, "list of runs"), E401],
         handler: || on(MethodFilter::GET, list_runs),
     },
@@ -118,6 +164,8 @@ pub static ROUTES: &[Route] = &[
         summary: "A run: state (queued, running, finished, stopped, failed), progress 0..1, \
                   result with every check's verdict once it ended.",
         body: None,
+        query: &[],
+        media: JSON,
         responses: &[(200, "the run"), E401, E404],
         handler: || on(MethodFilter::GET, get_run),
     },
@@ -127,6 +175,8 @@ pub static ROUTES: &[Route] = &[
         summary: "Stop a run: it ends within a simulated second, its checks are judged on what \
                   ran and its files written (end reason `stopped`).",
         body: None,
+        query: &[],
+        media: JSON,
         responses: &[(202, "stop requested; poll the run"), E401, E404],
         handler: || on(MethodFilter::DELETE, delete_run),
     },
@@ -136,8 +186,130 @@ pub static ROUTES: &[Route] = &[
         summary:
             "A file of an ended run: result.json, junit.xml, telemetry.csv, can.log or report.html.",
         body: None,
+        query: &[],
+        media: JSON,
         responses: &[(200, "the file"), E401, E404],
         handler: || on(MethodFilter::GET, get_artifact),
+    },
+    Route {
+        method: Method::GET,
+        path: "/signals",
+        summary: "Every signal of a run: name, unit, current value (the newest 50 Hz sample), \
+                  whether it is writable and its override. Without an active run the values are \
+                  null.",
+        body: None,
+        query: &[RUN_QUERY],
+        media: JSON,
+        responses: &[(200, "the signals"), E400, E401, E404_SIGNAL, E409_RUNS],
+        handler: || on(MethodFilter::GET, signals::list),
+    },
+    Route {
+        method: Method::GET,
+        path: "/signals/{name}",
+        summary: "One signal of a run: its current value, unit, writability and override.",
+        body: None,
+        query: &[RUN_QUERY],
+        media: JSON,
+        responses: &[(200, "the signal"), E400, E401, E404_SIGNAL, E409_RUNS],
+        handler: || on(MethodFilter::GET, signals::get),
+    },
+    Route {
+        method: Method::PUT,
+        path: "/signals/{name}",
+        summary: "Write a plant input of a queued or running run (ASAM XIL \"write variable\"): \
+                  `{\"value\": NUMBER}`; held from the next tick on until the override is \
+                  deleted. Writable: grade_pct, ambient_c, battery_temp_c, motor_winding_temp_c.",
+        body: Some("SignalWrite"),
+        query: &[RUN_QUERY],
+        media: JSON,
+        responses: &[
+            (200, "the signal with its new override"),
+            (400, "bad body or a value out of the signal's range"),
+            E401,
+            E404_SIGNAL,
+            (
+                405,
+                "the signal is read-only (`error` names the writable ones)",
+            ),
+            E409_RUNS,
+            (413, "request body too large"),
+        ],
+        handler: || on(MethodFilter::PUT, signals::put),
+    },
+    Route {
+        method: Method::DELETE,
+        path: "/signals/{name}/override",
+        summary: "Clear a signal's override: the scenario's value applies again from the next \
+                  tick.",
+        body: None,
+        query: &[RUN_QUERY],
+        media: JSON,
+        responses: &[
+            (200, "the signal without override"),
+            E400,
+            E401,
+            E404_SIGNAL,
+            (405, "the signal is read-only"),
+            E409_RUNS,
+        ],
+        handler: || on(MethodFilter::DELETE, signals::clear),
+    },
+    Route {
+        method: Method::GET,
+        path: "/runs/{id}/telemetry",
+        summary: "WebSocket: the run's decimated samples, at most 50 per simulated second \
+                  (`hz`), of the chosen `signals` (comma-separated; default all). Text messages: \
+                  one `header`, then `samples` batches (`columns`: t_s first, then each signal), \
+                  then `end`; an ended run replays what it holds and closes (docs/api.md).",
+        body: None,
+        query: &[
+            (
+                "signals",
+                r#"{"type": "string"}"#,
+                "comma-separated signal names (GET /signals lists them)",
+            ),
+            (
+                "hz",
+                r#"{"type": "integer", "minimum": 1, "maximum": 50}"#,
+                "samples per simulated second, 1..50 (default 50)",
+            ),
+            ACCESS_TOKEN,
+        ],
+        media: JSON,
+        responses: WS_RESPONSES,
+        handler: || on(MethodFilter::GET, stream::telemetry),
+    },
+    Route {
+        method: Method::GET,
+        path: "/runs/{id}/events",
+        summary: "WebSocket: the run's events as JSON text messages (start, fault_open, \
+                  fault_close, override, stop, one `check` per verdict, end); an ended run \
+                  replays them and closes.",
+        body: None,
+        query: &[ACCESS_TOKEN],
+        media: JSON,
+        responses: WS_RESPONSES,
+        handler: || on(MethodFilter::GET, stream::events),
+    },
+    Route {
+        method: Method::GET,
+        path: "/",
+        summary: "The dashboard (HTML): run control, live plots, events, finished runs.",
+        body: None,
+        query: &[],
+        media: "text/html",
+        responses: &[(200, "the page"), E401],
+        handler: || on(MethodFilter::GET, dashboard::index),
+    },
+    Route {
+        method: Method::GET,
+        path: "/static/{file}",
+        summary: "The dashboard's scripts and style sheets (embedded in the binary).",
+        body: None,
+        query: &[],
+        media: "text/javascript,text/css,text/plain",
+        responses: &[(200, "the file"), E401, (404, "no such file")],
+        handler: || on(MethodFilter::GET, dashboard::file),
     },
 ];
 
@@ -158,7 +330,7 @@ pub fn router(state: Shared) -> Router {
     .with_state(state)
 }
 
-fn error(status: StatusCode, message: impl Into<String>) -> Response {
+pub(super) fn error(status: StatusCode, message: impl Into<String>) -> Response {
     (status, Json(json!({ "error": message.into() }))).into_response()
 }
 
@@ -179,13 +351,18 @@ async fn guard(State(s): State<Shared>, req: Request, next: Next) -> Response {
             .get(header::AUTHORIZATION)
             .map(HeaderValue::as_bytes)
             .unwrap_or_default();
-        let same = given.len() == expected.len()
-            && given
-                .iter()
-                .zip(expected.as_bytes())
-                .fold(0u8, |acc, (a, b)| acc | (a ^ b))
-                == 0;
-        if !same {
+        // Browsers cannot put headers on a WebSocket: the two streams also take the token as
+        // `access_token` in the query.
+        let path = req.uri().path();
+        let stream = path.starts_with("/runs/")
+            && (path.ends_with("/telemetry") || path.ends_with("/events"));
+        let in_query = stream
+            && req.uri().query().is_some_and(|q| {
+                q.split('&')
+                    .filter_map(|kv| kv.strip_prefix("access_token="))
+                    .any(|t| same_secret(t.as_bytes(), token.as_bytes()))
+            });
+        if !same_secret(given, expected.as_bytes()) && !in_query {
             let mut r = error(
                 StatusCode::UNAUTHORIZED,
                 "this server needs `Authorization: Bearer TOKEN`",
@@ -206,7 +383,17 @@ async fn guard(State(s): State<Shared>, req: Request, next: Next) -> Response {
     next.run(req).await
 }
 
-fn too_large() -> Response {
+/// Equal, in time that depends only on the lengths.
+fn same_secret(given: &[u8], expected: &[u8]) -> bool {
+    given.len() == expected.len()
+        && given
+            .iter()
+            .zip(expected)
+            .fold(0u8, |acc, (a, b)| acc | (a ^ b))
+            == 0
+}
+
+pub(super) fn too_large() -> Response {
     error(
         StatusCode::PAYLOAD_TOO_LARGE,
         format!("request body larger than {MAX_BODY_BYTES} bytes"),
@@ -305,7 +492,7 @@ async fn list_scenarios(State(s): State<Shared>) -> Response {
     }
 }
 
-fn path_rejection(r: PathRejection) -> Response {
+pub(super) fn path_rejection(r: PathRejection) -> Response {
     error(
         StatusCode::BAD_REQUEST,
         format!("bad path: {}", r.body_text()),
@@ -447,7 +634,7 @@ async fn list_runs(State(s): State<Shared>) -> Response {
     Json(json!({ "runs": s.registry.list() })).into_response()
 }
 
-fn no_run(id: &str) -> Response {
+pub(super) fn no_run(id: &str) -> Response {
     error(StatusCode::NOT_FOUND, format!("no run `{id}`"))
 }
 
@@ -517,20 +704,36 @@ async fn get_artifact(
 pub fn openapi_document() -> Value {
     let mut paths = serde_json::Map::new();
     for r in ROUTES {
-        let params: Vec<Value> = r
+        let mut params: Vec<Value> = r
             .path
             .split('/')
             .filter_map(|seg| seg.strip_prefix('{')?.strip_suffix('}'))
             .map(|p| json!({ "name": p, "in": "path", "required": true, "schema": { "type": "string" } }))
             .collect();
+        for (name, schema, what) in r.query {
+            let schema: Value = serde_json::from_str(schema).expect("query schemas are JSON");
+            params.push(json!({ "name": name, "in": "query", "required": false,
+                                "schema": schema, "description": what }));
+        }
         let mut responses = serde_json::Map::new();
         for (code, what) in r.responses {
-            let schema = if *code >= 400 { "Error" } else { "Any" };
-            responses.insert(
-                code.to_string(),
-                json!({ "description": what, "content": { "application/json": {
-                    "schema": { "$ref": format!("#/components/schemas/{schema}") } } } }),
-            );
+            let (schema, media) = if *code >= 400 {
+                ("Error", JSON)
+            } else {
+                ("Any", r.media)
+            };
+            let mut resp = json!({ "description": what });
+            if *code != 101 {
+                let mut content = serde_json::Map::new();
+                for m in media.split(',') {
+                    content.insert(
+                        m.to_string(),
+                        json!({ "schema": { "$ref": format!("#/components/schemas/{schema}") } }),
+                    );
+                }
+                resp["content"] = content.into();
+            }
+            responses.insert(code.to_string(), resp);
         }
         let mut op = json!({
             "summary": r.summary,
@@ -566,6 +769,14 @@ pub fn openapi_document() -> Value {
                         "errors": { "type": "array", "items": { "type": "object" } },
                     },
                 },
+                "SignalWrite": {
+                    "type": "object",
+                    "additionalProperties": false,
+                    "required": ["value"],
+                    "properties": {
+                        "value": { "type": "number", "description": "the new value, in the signal's unit" },
+                    },
+                },
                 "RunRequest": {
                     "type": "object",
                     "additionalProperties": false,
@@ -593,7 +804,13 @@ mod tests {
             let op = &doc["paths"][r.path][r.method.as_str().to_lowercase()];
             assert!(op.is_object(), "{} {} missing", r.method, r.path);
             let n = r.path.matches('{').count();
-            assert_eq!(op["parameters"].as_array().unwrap().len(), n, "{}", r.path);
+            let in_path = op["parameters"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter(|p| p["in"] == "path")
+                .count();
+            assert_eq!(in_path, n, "{}", r.path);
         }
         assert!(doc["paths"]["/runs"]["post"]["requestBody"].is_object());
     }

@@ -4,7 +4,11 @@
 //! runtime. Loopback by default; any other address needs `--token`.
 
 mod api;
+mod dashboard;
+mod live;
 mod runs;
+mod signals;
+mod stream;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;

@@ -2,7 +2,7 @@
 //! on a fixed pool of worker threads (lockstep runs queue for a free worker); a real-time run also
 //! takes the single real-time slot, so a second one is refused (409).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, Sender};
@@ -12,6 +12,11 @@ use std::thread::JoinHandle;
 use scenarios::report::{self, ScenarioResult};
 use scenarios::runner;
 use scenarios::scenario::{Clock, Scenario};
+
+use super::live::{Live, ServeTap};
+
+/// Ended runs that keep their decimated samples for late streams; older ones free them.
+const ENDED_KEEPING_ROWS: usize = 4;
 
 /// The files a finished run leaves in its folder (the only names `artifacts/{file}` serves).
 pub const ARTIFACTS: [&str; 5] = [
@@ -63,6 +68,7 @@ struct Entry {
     view: RunView,
     stop: Arc<AtomicBool>,
     progress_bits: Arc<AtomicU64>,
+    live: Arc<Live>,
 }
 
 struct Job {
@@ -70,6 +76,8 @@ struct Job {
     scenario: Scenario,
     stop: Arc<AtomicBool>,
     progress_bits: Arc<AtomicU64>,
+    live: Arc<Live>,
+    tap: ServeTap,
 }
 
 /// Why a run was not accepted.
@@ -88,6 +96,9 @@ pub struct Registry {
     out: PathBuf,
     queue: Mutex<Option<Sender<Job>>>,
     workers: Mutex<Vec<JoinHandle<()>>>,
+    /// Ended runs still holding their rows, oldest first.
+    ended: Mutex<VecDeque<Arc<Live>>>,
+    closing: AtomicBool,
 }
 
 impl Registry {
@@ -100,6 +111,8 @@ impl Registry {
             out,
             queue: Mutex::new(Some(tx)),
             workers: Mutex::new(Vec::new()),
+            ended: Mutex::new(VecDeque::new()),
+            closing: AtomicBool::new(false),
         });
         let rx = Arc::new(Mutex::new(rx));
         let mut workers = reg.workers.lock().expect("not poisoned");
@@ -112,6 +125,22 @@ impl Registry {
                     .expect("spawn a run worker"),
             );
         }
+        // The drain: moves what every active run's tick queued into its history every 20 ms,
+        // so the rings never fill while nobody streams.
+        let reg2 = Arc::clone(&reg);
+        workers.push(
+            std::thread::Builder::new()
+                .name("serve-drain".into())
+                .spawn(move || {
+                    while !reg2.closing.load(Ordering::Relaxed) {
+                        for (_, live) in reg2.active() {
+                            live.drain();
+                        }
+                        std::thread::sleep(std::time::Duration::from_millis(20));
+                    }
+                })
+                .expect("spawn the drain thread"),
+        );
         drop(workers);
         reg
     }
@@ -135,6 +164,7 @@ impl Registry {
         let id = format!("{}-{n}", crate::run::timestamp());
         let stop = Arc::new(AtomicBool::new(false));
         let progress_bits = Arc::new(AtomicU64::new(0f64.to_bits()));
+        let (live, tap) = Live::new(&scenario, Arc::clone(&stop));
         runs.insert(
             id.clone(),
             Entry {
@@ -150,6 +180,7 @@ impl Registry {
                 },
                 stop: Arc::clone(&stop),
                 progress_bits: Arc::clone(&progress_bits),
+                live: Arc::clone(&live),
             },
         );
         tx.send(Job {
@@ -157,6 +188,8 @@ impl Registry {
             scenario,
             stop,
             progress_bits,
+            live,
+            tap,
         })
         .expect("workers live while the queue is open");
         Ok(id)
@@ -182,6 +215,22 @@ impl Registry {
         runs.get(id).map(Self::view_of)
     }
 
+    /// One run and its live state.
+    pub fn live(&self, id: &str) -> Option<(RunView, Arc<Live>)> {
+        let runs = self.runs.lock().expect("not poisoned");
+        runs.get(id)
+            .map(|e| (Self::view_of(e), Arc::clone(&e.live)))
+    }
+
+    /// The queued and running runs with their live state, oldest first.
+    pub fn active(&self) -> Vec<(RunView, Arc<Live>)> {
+        let runs = self.runs.lock().expect("not poisoned");
+        runs.values()
+            .filter(|e| matches!(e.view.state, RunState::Queued | RunState::Running))
+            .map(|e| (Self::view_of(e), Arc::clone(&e.live)))
+            .collect()
+    }
+
     /// Asks run `id` to stop (a queued run will not start); `None` if there is no such run.
     pub fn stop(&self, id: &str) -> Option<RunView> {
         let runs = self.runs.lock().expect("not poisoned");
@@ -201,6 +250,7 @@ impl Registry {
         for e in self.runs.lock().expect("not poisoned").values() {
             e.stop.store(true, Ordering::Relaxed);
         }
+        self.closing.store(true, Ordering::Relaxed);
         let workers = std::mem::take(&mut *self.workers.lock().expect("not poisoned"));
         for w in workers {
             let _ = w.join();
@@ -212,6 +262,39 @@ impl Registry {
             f(&mut e.view);
         }
     }
+
+    /// Run `live` ended: it keeps its rows while it is among the last few ended runs.
+    fn ended(&self, live: &Arc<Live>) {
+        let mut ended = self.ended.lock().expect("not poisoned");
+        ended.push_back(Arc::clone(live));
+        while ended.len() > ENDED_KEEPING_ROWS {
+            if let Some(old) = ended.pop_front() {
+                old.forget_rows();
+            }
+        }
+    }
+
+    /// Marks the end of `live`'s streams with the run's state and checks.
+    fn finish(&self, id: &str, live: &Arc<Live>) {
+        let view = self.get(id);
+        let (state, end_t_s, checks) = match &view {
+            Some(v) => (
+                match v.state {
+                    RunState::Finished => "finished",
+                    RunState::Stopped => "stopped",
+                    _ => "failed",
+                },
+                v.result.as_ref().map_or(0.0, |r| r.summary.end_t_s),
+                v.result
+                    .as_ref()
+                    .map(|r| r.checks.as_slice())
+                    .unwrap_or(&[]),
+            ),
+            None => ("failed", 0.0, &[][..]),
+        };
+        live.finish(state, end_t_s, checks);
+        self.ended(live);
+    }
 }
 
 fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
@@ -220,23 +303,38 @@ fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
             Ok(job) => job,
             Err(_) => return,
         };
-        if job.stop.load(Ordering::Relaxed) {
-            reg.update(&job.id, |v| {
+        let Job {
+            id,
+            scenario,
+            stop,
+            progress_bits,
+            live,
+            mut tap,
+        } = job;
+        if stop.load(Ordering::Relaxed) {
+            reg.update(&id, |v| {
                 v.state = RunState::Stopped;
                 v.error = Some("stopped before it started".into());
             });
+            drop(tap);
+            reg.finish(&id, &live);
             continue;
         }
-        reg.update(&job.id, |v| v.state = RunState::Running);
-        tracing::info!(id = %job.id, scenario = %job.scenario.name, "run started");
-        let bits = &job.progress_bits;
-        let out = runner::run_until(
-            &job.scenario,
+        reg.update(&id, |v| v.state = RunState::Running);
+        tracing::info!(id = %id, scenario = %scenario.name, "run started");
+        let bits = &progress_bits;
+        let out = runner::run_tapped(
+            &scenario,
             &|f| bits.store(f.to_bits(), Ordering::Relaxed),
-            &job.stop,
+            &mut tap,
         );
-        let dir = reg.dir(&job.id);
-        let stopped = job.stop.load(Ordering::Relaxed);
+        drop(tap);
+        let dropped = live.rows_dropped();
+        if dropped > 0 {
+            tracing::warn!(id = %id, dropped, "live samples dropped: the I/O side fell behind");
+        }
+        let dir = reg.dir(&id);
+        let stopped = stop.load(Ordering::Relaxed);
         match out {
             Ok(o) => {
                 // The same files as `bench run`, report.html included.
@@ -247,7 +345,7 @@ fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
                             .map(|_| ())
                             .map_err(|e| format!("{e:#}"))
                     });
-                reg.update(&job.id, |v| {
+                reg.update(&id, |v| {
                     v.progress = 1.0;
                     match written {
                         Ok(()) => {
@@ -266,7 +364,7 @@ fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
                     v.result = Some(o.result);
                 });
             }
-            Err(e) => reg.update(&job.id, |v| {
+            Err(e) => reg.update(&id, |v| {
                 v.state = if stopped {
                     RunState::Stopped
                 } else {
@@ -275,6 +373,7 @@ fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
                 v.error = Some(e.to_string());
             }),
         }
-        tracing::info!(id = %job.id, "run ended");
+        reg.finish(&id, &live);
+        tracing::info!(id = %id, "run ended");
     }
 }

@@ -1,0 +1,224 @@
+//! Guards issue 8 (`/signals`): the current values of a running run, writing plant inputs while
+//! it runs (the ASAM XIL "write variable") and seeing the plant follow, clearing them, the run
+//! choice (`?run=ID`, 404 without a run, 409 with several) and the errors for unknown and
+//! read-only names (with the closest name).
+
+mod issue_8_common;
+
+use std::time::{Duration, Instant};
+
+use issue_8_common::{crawl_toml, Server};
+use serde_json::{json, Value};
+
+/// Polls `GET path` until `ok(signal)` holds; returns the signal.
+fn wait_for(s: &Server, path: &str, what: &str, ok: impl Fn(&Value) -> bool) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let r = s.get(path);
+        assert_eq!(r.status, 200, "{path}: {}", r.text());
+        let v = r.json();
+        if ok(&v) {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "{what}: last {v}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn value(v: &Value) -> f64 {
+    v["value"].as_f64().unwrap_or(f64::NAN)
+}
+
+/// Engine plus motor shaft power from one `GET /signals` snapshot, kW.
+fn shaft_power_kw(all: &Value) -> f64 {
+    let get = |n: &str| {
+        all["signals"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["name"] == n)
+            .and_then(|x| x["value"].as_f64())
+            .unwrap_or_else(|| panic!("no value of {n}: {all}"))
+    };
+    let rpm = std::f64::consts::PI / 30.0;
+    (get("engine_torque_nm") * get("engine_speed_rpm")
+        + get("motor_torque_nm") * get("motor_speed_rpm"))
+        * rpm
+        / 1e3
+}
+
+#[test]
+fn write_read_and_clear_plant_inputs_of_a_running_run() {
+    let s = Server::start("signals", &["--jobs", "2"]);
+    // No run yet: the catalogue, without values; a single signal needs a run.
+    let cat = s.get("/signals").json();
+    assert_eq!(cat["run"], Value::Null);
+    let names: Vec<&str> = cat["signals"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x["name"].as_str().unwrap())
+        .collect();
+    for n in [
+        "vehicle_speed_kmh",
+        "battery_temp_c",
+        "grade_pct",
+        "ambient_c",
+        "gear",
+    ] {
+        assert!(names.contains(&n), "{n} missing from {names:?}");
+    }
+    let r = s.get("/signals/battery_temp_c");
+    assert_eq!(r.status, 404, "{}", r.text());
+    assert!(r.text().contains("no active run"), "{}", r.text());
+
+    let id = s.start_inline(&crawl_toml("crawl_a", 36000.0));
+    s.wait_running(&id);
+    // Driving at 10 km/h on the flat.
+    let speed = wait_for(
+        &s,
+        "/signals/vehicle_speed_kmh",
+        "speed up to 10 km/h",
+        |v| value(v) > 9.0,
+    );
+    assert_eq!(speed["run"], id.as_str());
+    assert_eq!(speed["unit"], "km/h");
+    assert_eq!(speed["writable"], false);
+    let all = s.get("/signals").json();
+    assert_eq!(all["run"], id.as_str());
+    assert!(all["t_s"].as_f64().unwrap() > 0.0);
+    let flat_kw = shaft_power_kw(&s.get("/signals").json());
+
+    // Grade: the plant climbs 8 % and the motor works harder to hold 10 km/h.
+    let r = s.send_json("PUT", "/signals/grade_pct", &json!({ "value": 8.0 }));
+    assert_eq!(r.status, 200, "{}", r.text());
+    wait_for(&s, "/signals/grade_pct", "grade 8 %", |v| {
+        (value(v) - 8.0).abs() < 1e-6
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    let hill = wait_for(
+        &s,
+        "/signals/vehicle_speed_kmh",
+        "back at 10 km/h uphill",
+        |v| (value(v) - 10.0).abs() < 1.0,
+    );
+    // m g sin(a) v: about 2 kW a tonne at 8 % and 10 km/h (the strategy may climb on the engine).
+    let hill_kw = shaft_power_kw(&s.get("/signals").json());
+    assert!(
+        hill_kw > flat_kw + 5.0,
+        "8 % at {} km/h: {hill_kw} kW of engine and motor vs {flat_kw} kW flat",
+        value(&hill)
+    );
+
+    // Battery temperature: held at the written value from the next tick on; the battery's
+    // discharge limit derates on it.
+    let dcl_before = value(&s.get("/signals/discharge_limit_a").json());
+    let r = s.send_json("PUT", "/signals/battery_temp_c", &json!({ "value": 55.0 }));
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.json()["override"], 55.0);
+    // (Held before each step; the sample is after one 1 ms step of heating.)
+    wait_for(
+        &s,
+        "/signals/battery_temp_c",
+        "battery held at 55 degC",
+        |v| (value(v) - 55.0).abs() < 0.01,
+    );
+    std::thread::sleep(Duration::from_millis(100));
+    let dcl_hot = value(&s.get("/signals/discharge_limit_a").json());
+    assert!(
+        dcl_hot < dcl_before,
+        "DCL {dcl_before} A at 25 degC, {dcl_hot} A at 55 degC"
+    );
+
+    // Ambient: read back through ambient_c.
+    let r = s.send_json("PUT", "/signals/ambient_c", &json!({ "value": -10.0 }));
+    assert_eq!(r.status, 200, "{}", r.text());
+    wait_for(&s, "/signals/ambient_c", "ambient -10", |v| {
+        (value(v) + 10.0).abs() < 1e-9
+    });
+
+    // Clearing: the scenario's grade (0) comes back.
+    let r = s
+        .request("DELETE", "/signals/grade_pct/override", None)
+        .unwrap();
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.json()["override"], Value::Null);
+    wait_for(&s, "/signals/grade_pct", "flat again", |v| {
+        value(v).abs() < 1e-6
+    });
+    let bt = s.get("/signals/battery_temp_c").json();
+    assert_eq!(bt["override"], 55.0, "{bt}");
+
+    // Errors: unknown names with the closest, read-only, range, bad bodies.
+    let r = s.get("/signals/batery_temp_c");
+    assert_eq!(r.status, 404);
+    assert!(r.text().contains("`battery_temp_c`"), "{}", r.text());
+    let r = s.send_json(
+        "PUT",
+        "/signals/vehicle_speed_kmh",
+        &json!({ "value": 50.0 }),
+    );
+    assert_eq!(r.status, 405, "{}", r.text());
+    assert!(r.text().contains("read-only"), "{}", r.text());
+    assert!(r.text().contains("grade_pct"), "{}", r.text());
+    assert!(r.headers.to_ascii_lowercase().contains("allow: get"));
+    let r = s.send_json("PUT", "/signals/grade_pc", &json!({ "value": 1.0 }));
+    assert_eq!(r.status, 404);
+    assert!(r.text().contains("`grade_pct`"), "{}", r.text());
+    let r = s.send_json("PUT", "/signals/grade_pct", &json!({ "value": 400.0 }));
+    assert_eq!(r.status, 400);
+    assert!(r.text().contains("out of range"), "{}", r.text());
+    for body in [
+        &b"{\"value\": \"hot\"}"[..],
+        b"{}",
+        b"nope",
+        b"{\"value\": 1, \"x\": 2}",
+    ] {
+        let r = s.request("PUT", "/signals/grade_pct", Some(body)).unwrap();
+        assert_eq!(
+            r.status,
+            400,
+            "{}: {}",
+            String::from_utf8_lossy(body),
+            r.text()
+        );
+    }
+    let r = s.request("DELETE", "/signals/gear/override", None).unwrap();
+    assert_eq!(r.status, 405);
+
+    // A second run: the run must be named.
+    let id2 = s.start_inline(&crawl_toml("crawl_b", 36000.0));
+    let r = s.get("/signals/battery_temp_c");
+    assert_eq!(r.status, 409, "{}", r.text());
+    assert!(
+        r.text().contains(&id) && r.text().contains(&id2),
+        "{}",
+        r.text()
+    );
+    let r = s.get(&format!("/signals/battery_temp_c?run={id2}"));
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.json()["override"], Value::Null, "overrides are per run");
+    assert_eq!(s.get("/signals/gear?run=nope").status, 404);
+
+    // An ended run: readable, not writable.
+    for run in [&id, &id2] {
+        assert_eq!(
+            s.request("DELETE", &format!("/runs/{run}"), None)
+                .unwrap()
+                .status,
+            202
+        );
+    }
+    s.wait_until_ended(&id);
+    s.wait_until_ended(&id2);
+    let r = s.get(&format!("/signals/battery_temp_c?run={id}"));
+    assert_eq!(r.status, 200);
+    assert!((value(&r.json()) - 55.0).abs() < 0.01, "{}", r.text());
+    let r = s.send_json(
+        "PUT",
+        &format!("/signals/grade_pct?run={id}"),
+        &json!({ "value": 1.0 }),
+    );
+    assert_eq!(r.status, 409, "{}", r.text());
+    assert_eq!(s.get("/health").status, 200);
+}

@@ -1,0 +1,260 @@
+//! Guards issue 8 (the WebSocket streams), from a Rust WebSocket client (tokio-tungstenite):
+//! `/runs/{id}/telemetry` gives decimated samples of the chosen signals at the asked rate (at
+//! most 50 per simulated second) and ends with the run; `/runs/{id}/events` gives the start, the
+//! fault windows, the stop and the check verdicts, and an ended run replays them and closes;
+//! bad queries are refused before the upgrade.
+
+mod issue_8_common;
+
+use futures_util::StreamExt;
+use issue_8_common::{crawl_toml, raw_request, Server};
+use serde_json::Value;
+use tokio_tungstenite::tungstenite::{self, Message};
+
+/// Reads text messages until the server closes; returns them parsed.
+async fn read_all(url: &str) -> Vec<Value> {
+    let (mut ws, resp) = tokio_tungstenite::connect_async(url)
+        .await
+        .unwrap_or_else(|e| panic!("{url}: {e}"));
+    assert_eq!(resp.status(), 101);
+    let mut out = Vec::new();
+    let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(180);
+    loop {
+        let m = tokio::time::timeout_at(deadline, ws.next())
+            .await
+            .expect("the stream ends with the run");
+        match m {
+            Some(Ok(Message::Text(t))) => out.push(serde_json::from_str(&t).unwrap()),
+            Some(Ok(Message::Close(frame))) => {
+                let frame = frame.expect("a close frame with a reason");
+                assert_eq!(frame.reason.as_str(), "run ended");
+                let _ = ws.close(None).await;
+                break;
+            }
+            Some(Ok(_)) => {}
+            Some(Err(e)) => panic!("{url}: {e}"),
+            None => panic!("{url}: closed without a close frame"),
+        }
+    }
+    out
+}
+
+fn http_status(url: &str) -> u16 {
+    let rt = rt();
+    rt.block_on(async {
+        match tokio_tungstenite::connect_async(url).await {
+            Err(tungstenite::Error::Http(r)) => {
+                let body = String::from_utf8_lossy(r.body().as_deref().unwrap_or_default());
+                assert!(body.contains("\"error\""), "{body}");
+                r.status().as_u16()
+            }
+            Err(e) => panic!("{url}: {e}"),
+            Ok(_) => 101,
+        }
+    })
+}
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+/// The rows of every `samples` message, as (t_s, values...).
+fn rows(msgs: &[Value]) -> Vec<Vec<f64>> {
+    let mut out = Vec::new();
+    for m in msgs.iter().filter(|m| m["type"] == "samples") {
+        let cols = m["columns"].as_array().unwrap();
+        let n = cols[0].as_array().unwrap().len();
+        for i in 0..n {
+            out.push(
+                cols.iter()
+                    .map(|c| c[i].as_f64().unwrap_or(f64::NAN))
+                    .collect(),
+            );
+        }
+    }
+    out
+}
+
+#[test]
+fn telemetry_is_decimated_to_the_asked_rate_and_ends_with_the_run() {
+    let s = Server::start("telemetry", &[]);
+    let id = s.start_inline(&crawl_toml("crawl_60", 60.0));
+    let base = format!("ws://{}/runs/{id}/telemetry", s.base());
+    let rt = rt();
+    // Joined right after the start (or later: a run keeps its samples for late streams).
+    let msgs = rt.block_on(read_all(&format!(
+        "{base}?signals=vehicle_speed_kmh,battery_soc&hz=10"
+    )));
+    let header = &msgs[0];
+    assert_eq!(header["type"], "header");
+    let names: Vec<&str> = header["signals"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["t_s", "vehicle_speed_kmh", "battery_soc"]);
+    let end = msgs.last().unwrap();
+    assert_eq!(end["type"], "end", "{end}");
+    assert_eq!(end["state"], "finished");
+    assert_eq!(end["missed"], 0);
+    let r = rows(&msgs);
+    // 60 s at 10 Hz.
+    assert!((595..=601).contains(&r.len()), "{} rows", r.len());
+    for w in r.windows(2) {
+        let dt = w[1][0] - w[0][0];
+        assert!(dt > 0.099 && dt < 0.101, "dt {dt} at {}", w[0][0]);
+    }
+    let last = r.last().unwrap();
+    assert!(last[0] > 59.0, "{last:?}");
+    assert!((last[1] - 10.0).abs() < 1.0, "speed {}", last[1]);
+    assert!(last[2] > 0.0 && last[2] < 1.0, "soc {}", last[2]);
+
+    // The same run, ended: the default 50 Hz of every signal, replayed, then closed.
+    assert_eq!(s.wait_until_ended(&id)["state"], "finished");
+    let msgs = rt.block_on(read_all(&base));
+    let n_signals = msgs[0]["signals"].as_array().unwrap().len();
+    assert!(n_signals > 30, "{n_signals} signals");
+    let r = rows(&msgs);
+    assert!(
+        (2990..=3001).contains(&r.len()),
+        "{} rows at 50 Hz",
+        r.len()
+    );
+    assert!(r.iter().all(|row| row.len() == n_signals));
+    for w in r.windows(2) {
+        let dt = w[1][0] - w[0][0];
+        assert!(dt > 0.0199 && dt < 0.0201, "dt {dt}");
+    }
+
+    // Refused before the upgrade, with a JSON error.
+    assert_eq!(
+        http_status(&format!("{base}?signals=vehicle_sped_kmh")),
+        400
+    );
+    assert_eq!(http_status(&format!("{base}?hz=51")), 400);
+    assert_eq!(http_status(&format!("{base}?hz=0")), 400);
+    assert_eq!(http_status(&format!("{base}?hz=fast")), 400);
+    assert_eq!(
+        http_status(&format!("ws://{}/runs/nope/telemetry", s.base())),
+        404
+    );
+    // Not a WebSocket request at all.
+    let r = raw_request(s.port, "GET", &format!("/runs/{id}/telemetry"), "", None).unwrap();
+    assert_eq!(r.status, 400, "{}", r.text());
+    assert!(r.json()["error"].as_str().unwrap().contains("WebSocket"));
+    let r = raw_request(
+        s.port,
+        "GET",
+        &format!("/runs/{id}/telemetry?signals=x"),
+        "",
+        None,
+    )
+    .unwrap();
+    assert!(r.text().contains("did you mean"), "{}", r.text());
+}
+
+#[test]
+fn events_stream_faults_stop_and_checks_and_replays_when_ended() {
+    let s = Server::start("events", &[]);
+    let toml = "name = \"bms_gap\"\n[output]\ntelemetry_period_ms = 1000\n[drive]\n\
+                [[drive.segment]]\nkind = \"hold\"\nspeed_kmh = 10.0\nduration_s = 12.0\n\
+                [[fault]]\nkind = \"drop\"\nnode = \"BMS\"\nfrom = 4.0\nto = 6.0\n\
+                [[check]]\nname = \"bms_gone\"\nkind = \"frame_rate\"\nmessage = \"BMS_Limits\"\n\
+                from = 4.2\nto = 5.8\nmax_hz = 0.0\n\
+                [[check]]\nname = \"impossible_speed\"\nkind = \"signal_range\"\n\
+                signal = \"vehicle_speed_kmh\"\nmax = 5.0\n";
+    let id = s.start_inline(toml);
+    let url = format!("ws://{}/runs/{id}/events", s.base());
+    let rt = rt();
+    let live = rt.block_on(read_all(&url));
+    let kinds: Vec<&str> = live.iter().map(|e| e["kind"].as_str().unwrap()).collect();
+    assert_eq!(
+        kinds,
+        [
+            "start",
+            "fault_open",
+            "fault_close",
+            "stop",
+            "check",
+            "check",
+            "end"
+        ],
+        "{live:?}"
+    );
+    assert!(
+        (live[1]["t_s"].as_f64().unwrap() - 4.0).abs() < 1e-9,
+        "{}",
+        live[1]
+    );
+    assert_eq!(live[1]["fault_kind"], "drop");
+    assert_eq!(live[1]["fault"], 0);
+    assert!((live[2]["t_s"].as_f64().unwrap() - 6.0).abs() < 1e-9);
+    assert_eq!(live[3]["reason"], "time");
+    let gone = live.iter().find(|e| e["name"] == "bms_gone").unwrap();
+    assert_eq!(gone["pass"], true, "{gone}");
+    let speed = live
+        .iter()
+        .find(|e| e["name"] == "impossible_speed")
+        .unwrap();
+    assert_eq!(speed["pass"], false, "a check that must fail: {speed}");
+    assert_eq!(live[6]["state"], "finished");
+
+    // Ended: the same events again, then the close.
+    let replay = rt.block_on(read_all(&url));
+    assert_eq!(replay, live);
+    assert_eq!(
+        http_status(&format!("ws://{}/runs/nope/events", s.base())),
+        404
+    );
+}
+
+#[test]
+fn a_stopped_run_ends_its_streams_and_overrides_show_as_events() {
+    let s = Server::start("stopstream", &[]);
+    let id = s.start_inline(&crawl_toml("crawl_long", 36000.0));
+    s.wait_running(&id);
+    let r = s.send_json(
+        "PUT",
+        &format!("/signals/grade_pct?run={id}"),
+        &serde_json::json!({ "value": 3.0 }),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    let rt = rt();
+    let ev_url = format!("ws://{}/runs/{id}/events", s.base());
+    let tel_url = format!(
+        "ws://{}/runs/{id}/telemetry?signals=grade_pct&hz=1",
+        s.base()
+    );
+    let (events, telemetry) = rt.block_on(async {
+        let ev = tokio::spawn(async move { read_all(&ev_url).await });
+        let tel = tokio::spawn(async move { read_all(&tel_url).await });
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+        (ev, tel)
+    });
+    assert_eq!(
+        s.request("DELETE", &format!("/runs/{id}"), None)
+            .unwrap()
+            .status,
+        202
+    );
+    let (events, telemetry) =
+        rt.block_on(async { (events.await.unwrap(), telemetry.await.unwrap()) });
+    let ov = events
+        .iter()
+        .find(|e| e["kind"] == "override")
+        .expect("override event");
+    assert_eq!(ov["signal"], "grade_pct");
+    assert_eq!(ov["value"], 3.0);
+    let stop = events.iter().find(|e| e["kind"] == "stop").unwrap();
+    assert_eq!(stop["reason"], "stopped");
+    assert_eq!(events.last().unwrap()["state"], "stopped");
+    assert_eq!(telemetry.last().unwrap()["state"], "stopped");
+    let r = rows(&telemetry);
+    assert!(!r.is_empty());
+    // The grade written before the streams joined is in the samples after it.
+    assert_eq!(r.last().unwrap()[1], 3.0);
+}
