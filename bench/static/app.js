@@ -319,6 +319,13 @@ $("start").onclick = async () => {
   attach(r.data.id);
   refreshRuns();
 };
+$("start-inline").onclick = async () => {
+  say("");
+  const r = await api("POST", "/runs", { toml: $("toml").value });
+  if (r.status !== 201) { say(r.data ? r.data.error : `HTTP ${r.status}`); return; }
+  attach(r.data.id);
+  refreshRuns();
+};
 $("stop").onclick = async () => {
   if (!state.run) return;
   const r = await api("DELETE", `/runs/${encodeURIComponent(state.run)}`);

@@ -700,6 +700,26 @@ async fn get_artifact(
     }
 }
 
+/// The schema of path parameter `param` of `path`: as precise as the handler's own check, so
+/// a fuzzer's schema-valid values reach the handler's logic.
+fn path_param_schema(path: &str, param: &str) -> Value {
+    match (path, param) {
+        ("/scenarios/{name}", "name") => {
+            json!({ "type": "string", "pattern": SCENARIO_NAME_PATTERN })
+        }
+        (p, "name") if p.starts_with("/signals/") => json!({
+            "type": "string",
+            "enum": super::live::signals().map(|s| s.1).collect::<Vec<_>>(),
+        }),
+        ("/runs/{id}/artifacts/{file}", "file") => json!({ "type": "string", "enum": ARTIFACTS }),
+        ("/static/{file}", "file") => json!({ "type": "string", "enum": dashboard::FILE_NAMES }),
+        _ => json!({ "type": "string" }),
+    }
+}
+
+/// What [`check_name`] accepts.
+const SCENARIO_NAME_PATTERN: &str = "^[A-Za-z0-9_-]{1,128}$";
+
 /// The OpenAPI 3.1 document of [`ROUTES`].
 pub fn openapi_document() -> Value {
     let mut paths = serde_json::Map::new();
@@ -708,7 +728,10 @@ pub fn openapi_document() -> Value {
             .path
             .split('/')
             .filter_map(|seg| seg.strip_prefix('{')?.strip_suffix('}'))
-            .map(|p| json!({ "name": p, "in": "path", "required": true, "schema": { "type": "string" } }))
+            .map(|p| {
+                json!({ "name": p, "in": "path", "required": true,
+                             "schema": path_param_schema(r.path, p) })
+            })
             .collect();
         for (name, schema, what) in r.query {
             let schema: Value = serde_json::from_str(schema).expect("query schemas are JSON");
@@ -781,8 +804,10 @@ pub fn openapi_document() -> Value {
                     "type": "object",
                     "additionalProperties": false,
                     "description": "exactly one of the two",
+                    "oneOf": [{ "required": ["scenario"] }, { "required": ["toml"] }],
                     "properties": {
-                        "scenario": { "type": "string", "description": "a library scenario (file stem)" },
+                        "scenario": { "type": "string", "pattern": SCENARIO_NAME_PATTERN,
+                                      "description": "a library scenario (file stem)" },
                         "toml": { "type": "string", "description": "an inline scenario (docs/scenarios.md)" },
                     },
                 },

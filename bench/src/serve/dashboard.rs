@@ -40,6 +40,15 @@ const FILES: &[(&str, &str, &str)] = &[
     ),
 ];
 
+/// The names `/static/{file}` serves.
+pub const FILE_NAMES: [&str; 5] = [
+    "app.js",
+    "app.css",
+    "uPlot.iife.min.js",
+    "uPlot.min.css",
+    "uPlot.LICENSE",
+];
+
 /// `GET /`.
 pub async fn index() -> Response {
     (
@@ -71,5 +80,14 @@ pub async fn file(name: Result<Path<String>, PathRejection>) -> Response {
             StatusCode::NOT_FOUND,
             format!("no file `{name}` (the dashboard is at /)"),
         ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn file_names_are_the_served_files() {
+        let served: Vec<&str> = super::FILES.iter().map(|f| f.0).collect();
+        assert_eq!(served, super::FILE_NAMES);
     }
 }

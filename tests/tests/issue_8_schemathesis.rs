@@ -1,0 +1,82 @@
+//! Guards issue 8 (bad input): `schemathesis` (pip, installed by `.ci/setup`) fuzzes the API
+//! from its own `/openapi.json` against a server on loopback, bounded in time (`--max-time`),
+//! while a long run is active (so `/signals` reads and writes reach a live run). Every response
+//! must match the document (status codes, content types, schemas, headers), there must be no
+//! 5xx and no crash, and the server must still answer `/health` and stop cleanly afterwards.
+//!
+//! Excluded check: `positive_data_acceptance` ("schema-valid requests are accepted"): a
+//! schema-valid inline scenario is any string, and a schema-valid signal value is any number,
+//! but the server rightly answers 400 to text that is not a scenario and to a value outside the
+//! signal's range; the document cannot say which TOML text is a scenario.
+
+mod issue_8_common;
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use issue_8_common::{crawl_toml, Server};
+
+#[test]
+fn schemathesis_finds_no_5xx_and_no_response_outside_the_document() {
+    let s = Server::start("fuzz", &[]);
+    let id = s.start_inline(&crawl_toml("fuzz_crawl", 360_000.0));
+    s.wait_running(&id);
+    let report = std::env::temp_dir().join(format!("issue8_fuzz_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&report);
+    let mut child = Command::new("schemathesis")
+        .args(["run", &format!("http://{}/openapi.json", s.base())])
+        .args([
+            "--checks",
+            "all",
+            "--exclude-checks",
+            "positive_data_acceptance",
+        ])
+        .args(["--max-time", "25", "--max-examples", "40", "--seed", "8"])
+        .args(["--workers", "1", "--request-timeout", "10"])
+        .args(["--report", "junit", "--report-dir"])
+        .arg(&report)
+        .env("NO_COLOR", "1")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("schemathesis must be installed: run .ci/setup");
+    // --max-time bounds the fuzzing; this bounds everything around it.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("schemathesis still running after 120 s");
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let out = child.wait_with_output().unwrap();
+    let text = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "schemathesis found problems:\n{text}");
+    assert!(
+        text.contains("Tested: 16"),
+        "not every operation was tested:\n{text}"
+    );
+
+    // Still alive, the active run unharmed, and a clean stop.
+    assert_eq!(s.get("/health").status, 200);
+    let v = s.get(&format!("/runs/{id}")).json();
+    assert!(
+        matches!(v["state"].as_str(), Some("running" | "stopped")),
+        "{v}"
+    );
+    let mut s = s;
+    unsafe { libc::kill(s.child.id() as i32, libc::SIGTERM) };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(st) = s.child.try_wait().unwrap() {
+            break st;
+        }
+        assert!(Instant::now() < deadline, "no exit within 30 s of SIGTERM");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(status.code(), Some(0));
+}
