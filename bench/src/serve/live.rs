@@ -546,6 +546,89 @@ impl RunTap for ServeTap {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    /// Counts the allocations of threads that ask for it (the test binary's allocator).
+    struct Counting;
+    static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+    thread_local! {
+        static COUNTING: Cell<bool> = const { Cell::new(false) };
+    }
+    fn count_here() {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        }
+    }
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            count_here();
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            unsafe { System.dealloc(ptr, layout) }
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            count_here();
+            unsafe { System.realloc(ptr, layout, new_size) }
+        }
+    }
+    #[global_allocator]
+    static GLOBAL: Counting = Counting;
+
+    fn scenario() -> Scenario {
+        scenarios::scenario::parse(
+            "x.toml",
+            "name = \"x\"\n[drive]\ncycle = \"nedc\"\n",
+            std::path::Path::new("."),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn the_tap_never_allocates_even_with_a_reader_draining_beside_it() {
+        let (live, mut tap) = Live::new(&scenario(), Arc::new(AtomicBool::new(false)));
+        live.set_override(0, Some(3.0));
+        let done = Arc::new(AtomicBool::new(false));
+        let reader = {
+            let (live, done) = (Arc::clone(&live), Arc::clone(&done));
+            std::thread::spawn(move || {
+                let (mut cur, mut next) = (0, 0.0);
+                while !done.load(Ordering::Relaxed) {
+                    let _ = live.rows_since(&mut cur, &mut next, &[1, 2], 50, 1000);
+                    live.set_override(2, Some(40.0));
+                }
+            })
+        };
+        let frame = io_adapters::CanFrame::standard(0x100, &[1, 2]);
+        let mut x = Sample::default();
+        COUNTING.with(|c| c.set(true));
+        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        tap.event(0.0, RunEvent::Start);
+        for k in 0..200_000u64 {
+            x.s.t_s = (k + 1) as f64 * 1e-3;
+            let ov = tap.overrides();
+            assert_eq!(ov.grade_pct, Some(3.0));
+            if k % 1000 == 0 {
+                assert!(!tap.stop_requested());
+                tap.event(x.s.t_s, RunEvent::FaultOpen { fault: 0 });
+            }
+            tap.frame(0, &frame);
+            tap.tick(k, &x);
+        }
+        let allocations = ALLOCATIONS.load(Ordering::SeqCst) - before;
+        COUNTING.with(|c| c.set(false));
+        done.store(true, Ordering::Relaxed);
+        reader.join().unwrap();
+        assert_eq!(allocations, 0, "the tap allocated in the tick");
+        drop(tap);
+        live.drain();
+        let row = live.latest().unwrap();
+        assert_eq!(row.0[COL_FRAMES], (row.t_s() * 1e3).round());
+        // Every decimated row is either held or counted as dropped (the ring never waits).
+        let (b, _) = live.rows_since(&mut 0, &mut 0.0, &[], 50, usize::MAX);
+        assert_eq!(b.columns[0].len() as u64 + live.rows_dropped(), 10_000);
+    }
 
     #[test]
     fn signal_names_are_unique_and_writable_ones_are_readable() {
@@ -570,12 +653,7 @@ mod tests {
 
     #[test]
     fn decimation_follows_hz_and_marks_completion() {
-        let s = scenarios::scenario::parse(
-            "x.toml",
-            "name = \"x\"\n[drive]\ncycle = \"nedc\"\n",
-            std::path::Path::new("."),
-        )
-        .unwrap();
+        let s = scenario();
         let (live, mut tap) = Live::new(&s, Arc::new(AtomicBool::new(false)));
         let mut x = Sample::default();
         for k in 0..1000u64 {
@@ -598,12 +676,7 @@ mod tests {
 
     #[test]
     fn overrides_reach_the_tap() {
-        let s = scenarios::scenario::parse(
-            "x.toml",
-            "name = \"x\"\n[drive]\ncycle = \"nedc\"\n",
-            std::path::Path::new("."),
-        )
-        .unwrap();
+        let s = scenario();
         let (live, mut tap) = Live::new(&s, Arc::new(AtomicBool::new(false)));
         assert_eq!(tap.overrides(), Overrides::default());
         live.set_override(2, Some(55.0));
