@@ -258,3 +258,36 @@ fn a_stopped_run_ends_its_streams_and_overrides_show_as_events() {
     // The grade written before the streams joined is in the samples after it.
     assert_eq!(r.last().unwrap()[1], 3.0);
 }
+
+#[test]
+fn with_a_token_the_streams_take_it_in_the_query_and_nothing_else_does() {
+    let s = Server::start("wstoken", &["--token", "s3cret"]);
+    let auth = "Authorization: Bearer s3cret\r\n";
+    let toml = crawl_toml("crawl_token", 5.0);
+    let body = serde_json::json!({ "toml": toml }).to_string();
+    let r = raw_request(s.port, "POST", "/runs", auth, Some(body.as_bytes())).unwrap();
+    assert_eq!(r.status, 201, "{}", r.text());
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    let base = format!("ws://{}/runs/{id}", s.base());
+    assert_eq!(http_status(&format!("{base}/events")), 401);
+    assert_eq!(
+        http_status(&format!("{base}/events?access_token=wrong")),
+        401
+    );
+    let rt = rt();
+    let events = rt.block_on(read_all(&format!("{base}/events?access_token=s3cret")));
+    assert_eq!(events.last().unwrap()["kind"], "end");
+    let tel = rt.block_on(read_all(&format!(
+        "{base}/telemetry?hz=1&signals=gear&access_token=s3cret"
+    )));
+    assert_eq!(tel.last().unwrap()["type"], "end");
+    // Only the two streams take it from the query.
+    for path in [
+        format!("/runs/{id}?access_token=s3cret"),
+        "/signals?access_token=s3cret".to_string(),
+        format!("/runs/{id}/artifacts/result.json?access_token=s3cret"),
+    ] {
+        let r = raw_request(s.port, "GET", &path, "", None).unwrap();
+        assert_eq!(r.status, 401, "{path}");
+    }
+}

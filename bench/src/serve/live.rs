@@ -367,6 +367,10 @@ impl Live {
             .push(json!({ "t_s": end_t_s, "kind": "end", "state": state }));
         h.end_state = state;
         h.done = true;
+        // The producers are gone and everything is drained: free the rings' buffers (the run
+        // stays in the registry for as long as the server runs).
+        h.rows_rx = spsc_ring(1).1;
+        h.events_rx = spsc_ring(1).1;
     }
 
     /// Frees the rows of an ended run (its streams then send only the latest values).

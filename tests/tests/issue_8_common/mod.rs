@@ -57,7 +57,8 @@ impl Server {
                 panic!("bench serve exited early: {status}");
             }
             if s.request("GET", "/health", None)
-                .is_ok_and(|r| r.status == 200)
+                // With `--token`, a 401 also says it is up.
+                .is_ok_and(|r| r.status == 200 || r.status == 401)
             {
                 return s;
             }
