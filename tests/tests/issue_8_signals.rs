@@ -29,6 +29,22 @@ fn value(v: &Value) -> f64 {
     v["value"].as_f64().unwrap_or(f64::NAN)
 }
 
+/// One `GET /signals` snapshot once the crawl holds 10 km/h (not accelerating).
+fn steady(s: &Server, what: &str) -> Value {
+    wait_for(s, "/signals", what, |all| {
+        let get = |n: &str| signal_of(all, n).unwrap_or(f64::NAN);
+        (get("vehicle_speed_kmh") - 10.0).abs() < 0.5 && get("acceleration_m_s2").abs() < 0.05
+    })
+}
+
+fn signal_of(all: &Value, name: &str) -> Option<f64> {
+    all["signals"]
+        .as_array()?
+        .iter()
+        .find(|x| x["name"] == name)?["value"]
+        .as_f64()
+}
+
 /// Engine plus motor shaft power from one `GET /signals` snapshot, kW.
 fn shaft_power_kw(all: &Value) -> f64 {
     let get = |n: &str| {
@@ -87,7 +103,7 @@ fn write_read_and_clear_plant_inputs_of_a_running_run() {
     let all = s.get("/signals").json();
     assert_eq!(all["run"], id.as_str());
     assert!(all["t_s"].as_f64().unwrap() > 0.0);
-    let flat_kw = shaft_power_kw(&s.get("/signals").json());
+    let flat_kw = shaft_power_kw(&steady(&s, "steady at 10 km/h on the flat"));
 
     // Grade: the plant climbs 8 % and the motor works harder to hold 10 km/h.
     let r = s.send_json("PUT", "/signals/grade_pct", &json!({ "value": 8.0 }));
@@ -95,19 +111,12 @@ fn write_read_and_clear_plant_inputs_of_a_running_run() {
     wait_for(&s, "/signals/grade_pct", "grade 8 %", |v| {
         (value(v) - 8.0).abs() < 1e-6
     });
-    std::thread::sleep(Duration::from_millis(300));
-    let hill = wait_for(
-        &s,
-        "/signals/vehicle_speed_kmh",
-        "back at 10 km/h uphill",
-        |v| (value(v) - 10.0).abs() < 1.0,
-    );
     // m g sin(a) v: about 2 kW a tonne at 8 % and 10 km/h (the strategy may climb on the engine).
-    let hill_kw = shaft_power_kw(&s.get("/signals").json());
+    let hill = steady(&s, "steady at 10 km/h uphill");
+    let hill_kw = shaft_power_kw(&hill);
     assert!(
         hill_kw > flat_kw + 5.0,
-        "8 % at {} km/h: {hill_kw} kW of engine and motor vs {flat_kw} kW flat",
-        value(&hill)
+        "8 % uphill: {hill_kw} kW of engine and motor vs {flat_kw} kW flat"
     );
 
     // Battery temperature: held at the written value from the next tick on; the battery's
