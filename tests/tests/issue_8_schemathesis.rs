@@ -56,9 +56,33 @@ fn schemathesis_finds_no_5xx_and_no_response_outside_the_document() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(out.status.success(), "schemathesis found problems:\n{text}");
+    let doc = s.get("/openapi.json").json();
+    let operations: usize = doc["paths"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|p| p.as_object().unwrap().len())
+        .sum();
+    // "Selected: a/b" and "Tested: c": every operation it selected was tested, and it selected
+    // all of them (schemathesis 4 leaves out one, the document's own endpoint).
+    let number_after = |key: &str| -> Vec<usize> {
+        let at = text
+            .find(key)
+            .unwrap_or_else(|| panic!("no `{key}` in:\n{text}"))
+            + key.len();
+        text[at..]
+            .split(|c: char| !c.is_ascii_digit() && c != '/')
+            .find(|w| !w.is_empty())
+            .unwrap()
+            .split('/')
+            .map(|n| n.parse().unwrap())
+            .collect()
+    };
+    let selected = number_after("Selected: ");
+    let tested = number_after("Tested: ");
     assert!(
-        text.contains("Tested: 16"),
-        "not every operation was tested:\n{text}"
+        selected[0] == selected[1] && tested[0] == selected[0] && selected[1] + 1 >= operations,
+        "selected {selected:?}, tested {tested:?} of {operations} operations:\n{text}"
     );
 
     // Still alive, the active run unharmed, and a clean stop.
