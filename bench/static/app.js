@@ -56,9 +56,12 @@ function headers(json) {
 }
 
 async function api(method, path, body) {
+  const sent = state.token;
   const r = await fetch(path, { method, headers: headers(body !== undefined),
     body: body === undefined ? undefined : JSON.stringify(body) });
   if (r.status === 401) {
+    // Calls refused together ask once: the others retry with the token the first one got.
+    if (state.token !== sent) return api(method, path, body);
     const t = prompt("This bench needs its access token (bench serve --token):");
     if (t) { state.token = t; sessionStorage.setItem("bench-token", t); return api(method, path, body); }
   }

@@ -52,7 +52,13 @@ def main():
     ap.add_argument("--chromium", default="/usr/bin/chromium")
     ap.add_argument("--scenario", default="bms_timeout_safe_state")
     ap.add_argument("--screenshot", required=True)
+    ap.add_argument(
+        "--token",
+        help="the server's --token: answer the page's prompt, run the scenario, check it streamed",
+    )
     a = ap.parse_args()
+    if a.token:
+        return with_token(a)
     seen = {}
     with sync_playwright() as p:
         browser = p.chromium.launch(
@@ -158,6 +164,41 @@ def main():
             fail(f"the page loaded from elsewhere: {foreign}")
         browser.close()
     print(json.dumps(seen))
+
+
+def with_token(a):
+    """The page asks for the token once; its HTTP calls carry it as a header and its streams as
+    ?access_token (browsers cannot set headers on a WebSocket)."""
+    with sync_playwright() as p:
+        browser = p.chromium.launch(
+            executable_path=a.chromium,
+            headless=True,
+            args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"],
+        )
+        page = browser.new_page(viewport={"width": 1400, "height": 1500})
+        prompts = []
+
+        def answer(d):
+            prompts.append(d.message)
+            d.accept(a.token)
+
+        page.on("dialog", answer)
+        page.goto(a.url)
+        page.wait_for_selector(f"#scenario option[value='{a.scenario}']", state="attached")
+        page.select_option("#scenario", a.scenario)
+        page.click("#start")
+        wait(
+            "the run's result on the page",
+            lambda: "finished" in page.locator("#run-state").inner_text(),
+            timeout_s=120,
+        )
+        wait("streamed samples", lambda: page.evaluate("window.dash.samples") > 50)
+        wait("streamed events", lambda: page.locator("#events tr.ev-end").count() == 1)
+        if len(prompts) != 1:
+            fail(f"expected one token prompt, got {prompts}")
+        page.screenshot(path=a.screenshot, full_page=True)
+        print(json.dumps({"prompts": len(prompts), "samples": page.evaluate("window.dash.samples")}))
+        browser.close()
 
 
 if __name__ == "__main__":

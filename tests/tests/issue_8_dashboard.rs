@@ -49,3 +49,37 @@ fn dashboard_runs_plots_and_stops_in_chromium() {
     let png = std::fs::read(&shot).expect("the screenshot");
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
 }
+
+#[test]
+fn with_a_token_the_page_asks_once_and_streams_with_it() {
+    let chromium = ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
+        .into_iter()
+        .find(|p| Path::new(p).exists())
+        .expect("Debian's chromium must be installed: run .ci/setup");
+    let s = Server::start("dashtoken", &["--token", "s3cret"]);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let shot = std::env::temp_dir().join(format!("issue8_dash_token_{}.png", std::process::id()));
+    let out = Command::new("python3")
+        .arg(root.join("tests/interop/dashboard_check.py"))
+        .args(["--url", &format!("http://{}/", s.base())])
+        .args([
+            "--chromium",
+            chromium,
+            "--scenario",
+            "accel_0_60",
+            "--token",
+            "s3cret",
+        ])
+        .arg("--screenshot")
+        .arg(&shot)
+        .output()
+        .expect("python3 must be installed: run .ci/setup");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "dashboard check with a token failed:\n{stderr}"
+    );
+    let seen: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(seen["prompts"], 1, "{seen}");
+    assert!(seen["samples"].as_u64().unwrap() > 50, "{seen}");
+}

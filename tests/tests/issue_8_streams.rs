@@ -281,6 +281,11 @@ fn with_a_token_the_streams_take_it_in_the_query_and_nothing_else_does() {
         "{base}/telemetry?hz=1&signals=gear&access_token=s3cret"
     )));
     assert_eq!(tel.last().unwrap()["type"], "end");
+    // The page and its files are public (no data in them); the API is not.
+    for (path, status) in [("/", 200), ("/static/app.js", 200), ("/openapi.json", 401)] {
+        let r = raw_request(s.port, "GET", path, "", None).unwrap();
+        assert_eq!(r.status, status, "{path}");
+    }
     // Only the two streams take it from the query.
     for path in [
         format!("/runs/{id}?access_token=s3cret"),

@@ -298,7 +298,7 @@ pub static ROUTES: &[Route] = &[
         body: None,
         query: &[],
         media: "text/html",
-        responses: &[(200, "the page"), E401],
+        responses: &[(200, "the page (served without the token)")],
         handler: || on(MethodFilter::GET, dashboard::index),
     },
     Route {
@@ -308,7 +308,10 @@ pub static ROUTES: &[Route] = &[
         body: None,
         query: &[],
         media: "text/javascript,text/css,text/plain",
-        responses: &[(200, "the file"), E401, (404, "no such file")],
+        responses: &[
+            (200, "the file (served without the token)"),
+            (404, "no such file"),
+        ],
         handler: || on(MethodFilter::GET, dashboard::file),
     },
 ];
@@ -344,7 +347,11 @@ fn scenario_errors(e: &ScenarioErrors) -> Response {
 
 /// Token check (constant time in the token's length) and an early 413 on a declared length.
 async fn guard(State(s): State<Shared>, req: Request, next: Next) -> Response {
-    if let Some(token) = &s.token {
+    // The page and its scripts hold no bench data and a browser cannot add a header to a page
+    // load: they are served without the token; the page then asks for it for every API call.
+    let public = req.method() == Method::GET
+        && (req.uri().path() == "/" || req.uri().path().starts_with("/static/"));
+    if let Some(token) = s.token.as_ref().filter(|_| !public) {
         let expected = format!("Bearer {token}");
         let given = req
             .headers()
