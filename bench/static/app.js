@@ -102,11 +102,11 @@ function makePlots() {
     const axes = [{ label: "t [s]" }];
     const scales = { x: { time: false } };
     if (p.scales) {
-      axes.push({ scale: "V", label: "V" });
-      axes.push({ scale: "A", label: "A", side: 1, grid: { show: false } });
+      axes.push({ scale: "V", label: "V", size: 60 });
+      axes.push({ scale: "A", label: "A", side: 1, size: 60, grid: { show: false } });
       scales.V = { auto: true }; scales.A = { auto: true };
     } else {
-      axes.push({});
+      axes.push({ size: 60 }); // room for "-2,000"
     }
     const opts = { title: p.title, width, height: 210, series, axes, scales,
       legend: { live: true }, cursor: { drag: { x: true, y: false } } };
