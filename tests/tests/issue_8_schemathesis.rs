@@ -23,6 +23,8 @@ fn schemathesis_finds_no_5xx_and_no_response_outside_the_document() {
     s.wait_running(&id);
     let report = std::env::temp_dir().join(format!("issue8_fuzz_{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&report);
+    let work = report.join("cwd");
+    std::fs::create_dir_all(&work).unwrap();
     let mut child = Command::new("schemathesis")
         .args(["run", &format!("http://{}/openapi.json", s.base())])
         .args([
@@ -36,6 +38,8 @@ fn schemathesis_finds_no_5xx_and_no_response_outside_the_document() {
         .args(["--report", "junit", "--report-dir"])
         .arg(&report)
         .env("NO_COLOR", "1")
+        // Its caches (.schemathesis/, .hypothesis/) go there, not into the source tree.
+        .current_dir(&work)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
