@@ -139,6 +139,39 @@ fn write_read_and_clear_plant_inputs_of_a_running_run() {
         "DCL {dcl_before} A at 25 degC, {dcl_hot} A at 55 degC"
     );
 
+    // Motor winding temperature: held while overridden (the motor derates power, which a crawl
+    // does not reach), then cooling again once cleared.
+    let winding = value(&s.get("/signals/motor_winding_temp_c").json());
+    assert!(
+        winding < 150.0,
+        "winding at {winding} degC before the write"
+    );
+    let r = s.send_json(
+        "PUT",
+        "/signals/motor_winding_temp_c",
+        &json!({ "value": 200.0 }),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    wait_for(
+        &s,
+        "/signals/motor_winding_temp_c",
+        "winding at 200 degC",
+        |v| (value(v) - 200.0).abs() < 0.1,
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    let held = value(&s.get("/signals/motor_winding_temp_c").json());
+    assert!((held - 200.0).abs() < 0.1, "not held: {held} degC");
+    let r = s
+        .request("DELETE", "/signals/motor_winding_temp_c/override", None)
+        .unwrap();
+    assert_eq!(r.status, 200, "{}", r.text());
+    wait_for(
+        &s,
+        "/signals/motor_winding_temp_c",
+        "winding cooling",
+        |v| value(v) < 199.0,
+    );
+
     // Ambient: read back through ambient_c.
     let r = s.send_json("PUT", "/signals/ambient_c", &json!({ "value": -10.0 }));
     assert_eq!(r.status, 200, "{}", r.text());
