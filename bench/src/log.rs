@@ -43,11 +43,23 @@ pub struct Args {
     /// Service name prefix.
     #[arg(long, value_name = "P", default_value = "minibus")]
     prefix: String,
+    /// Timestamps of the candump lines: `wall` (Unix time the frame was published, as candump
+    /// prints) or `sim` (simulated time since the run started, as `bench run`'s can.log).
+    #[arg(long, value_enum, default_value_t = TimeBase::Wall)]
+    timestamps: TimeBase,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TimeBase {
+    /// Wall-clock time, s since the Unix epoch.
+    Wall,
+    /// Simulated time, s since the run started.
+    Sim,
 }
 
 enum Writer {
     Csv(CsvWriter<BufWriter<File>>),
-    Candump(CandumpWriter<BufWriter<File>>),
+    Candump(CandumpWriter<BufWriter<File>>, TimeBase),
     Mf4(Box<Mdf4Writer<BufWriter<File>>>),
 }
 
@@ -56,15 +68,19 @@ impl Writer {
         match self {
             Writer::Csv(w) => w.write_sample(s)?,
             Writer::Mf4(w) => w.write_telemetry(s)?,
-            Writer::Candump(_) => {}
+            Writer::Candump(..) => {}
         }
         Ok(())
     }
 
     fn can(&mut self, c: &CanSample) -> anyhow::Result<()> {
         match self {
-            Writer::Candump(w) => {
-                let t_ns = if c.wall_ns != 0 { c.wall_ns } else { c.t_ns };
+            Writer::Candump(w, time) => {
+                let t_ns = if c.wall_ns != 0 && *time == TimeBase::Wall {
+                    c.wall_ns
+                } else {
+                    c.t_ns
+                };
                 w.write_frame(
                     t_ns,
                     &format!("can{}", c.port),
@@ -80,7 +96,7 @@ impl Writer {
     fn finish(self) -> anyhow::Result<()> {
         match self {
             Writer::Csv(w) => drop(w.finish()?),
-            Writer::Candump(mut w) => w.flush()?,
+            Writer::Candump(mut w, _) => w.flush()?,
             Writer::Mf4(w) => drop(w.finish()?),
         }
         Ok(())
@@ -93,7 +109,12 @@ fn report(name: &str, loss: Option<LossCounter>) -> serde_json::Value {
             if l.lost > 0 {
                 tracing::warn!(service = name, lost = l.lost, "samples lost");
             }
-            serde_json::json!({"received": l.received, "lost": l.lost})
+            serde_json::json!({
+                "received": l.received,
+                "lost": l.lost,
+                "first_seq": l.first,
+                "last_seq": l.last(),
+            })
         }
         None => serde_json::Value::Null,
     }
@@ -135,12 +156,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let out = BufWriter::with_capacity(1 << 16, file);
     let mut writer = match args.format {
         Format::Csv => Writer::Csv(CsvWriter::new(out)?),
-        Format::Candump => Writer::Candump(CandumpWriter::new(out)),
+        Format::Candump => Writer::Candump(CandumpWriter::new(out), args.timestamps),
         Format::Mf4 => Writer::Mf4(Box::new(Mdf4Writer::new(out, wall_ns())?)),
     };
     tracing::info!(prefix = %args.prefix, out = %args.out.display(), "bench log subscribed");
 
     let mut run_stopped = false;
+    // Events received, by kind name.
+    let mut event_kinds: std::collections::BTreeMap<&'static str, u64> = Default::default();
     let reason = loop {
         let mut got = 0usize;
         if let Some(sub) = tel.as_mut() {
@@ -163,6 +186,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     text = e.text(),
                     "event"
                 );
+                *event_kinds
+                    .entry(e.kind().map_or("unknown", EventKind::name))
+                    .or_default() += 1;
                 run_stopped |= e.kind() == Some(EventKind::RunStop);
                 got += 1;
             }
@@ -184,6 +210,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "telemetry": report("telemetry", tel.as_ref().map(|s| s.loss())),
         "can": report("can", can.as_ref().map(|s| s.loss())),
         "events": report("events", events.as_ref().map(|s| s.loss())),
+        "event_kinds": event_kinds,
     });
     tracing::info!(%summary, "bench log closed its file");
     println!("{summary}");

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod log;
 mod perf;
+mod publish;
 mod report;
 mod rt_args;
 mod run;

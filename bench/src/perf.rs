@@ -3,16 +3,22 @@
 //! time and overruns.
 
 use std::process::ExitCode;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::Context;
+use io_adapters::telemetry::{Delivery, TelemetryConfig};
 use plant_rt::executive::{
-    Clock, ExecError, ExecutiveBuilder, RunSummary, StopHandle, StopReason, Task,
+    monotonic_ns, Clock, ExecError, ExecutiveBuilder, RunSummary, StopHandle, StopReason, Task,
 };
 use scenarios::can_loop::{CanCycleWorld, CanLoopTask};
+use scenarios::checks::Sample;
 use scenarios::cycles::DriveCycle;
+use scenarios::report::PublishedTelemetry;
+use scenarios::tap::{RunEvent, RunTap, TickTiming};
 use serde::Serialize;
 
+use crate::publish::PublishTap;
 use crate::rt_args::{stop_on_signals, RtArgs};
 
 /// Ticks of the NEDC limited to 100 km/h: 1180 s at 1 ms.
@@ -29,6 +35,106 @@ pub struct Args {
     rt_seconds: f64,
     #[command(flatten)]
     rt: RtArgs,
+    /// Publish the real-time run on the telemetry services (PREFIX/telemetry, /can, /events) as
+    /// a real-time `bench run` does, and measure what publishing costs inside the tick.
+    #[arg(long)]
+    publish: bool,
+    /// Service name prefix for `--publish`.
+    #[arg(long, value_name = "P", default_value = "minibus")]
+    prefix: String,
+}
+
+/// What the publishing task measured and sent (`--publish`).
+#[derive(Clone, Debug, Serialize)]
+struct PublishFigures {
+    /// Cost of one `PublishTap::tick` (fill the sample, queue it, watch checks), ns.
+    tap_tick_ns_p50: u64,
+    tap_tick_ns_p99: u64,
+    tap_tick_ns_p999: u64,
+    tap_tick_ns_max: u64,
+    published: PublishedTelemetry,
+}
+
+/// The last task of a publishing real-time run: gives the tick's frames and its sample to a
+/// [`PublishTap`], like a runner does.
+struct PublishTask {
+    tap: Option<PublishTap<'static>>,
+    out: Arc<Mutex<Option<PublishFigures>>>,
+    first_wake_ns: Option<u64>,
+    last_tick: Option<u64>,
+    overruns: u64,
+}
+
+impl Task<CanCycleWorld> for PublishTask {
+    fn name(&self) -> &str {
+        "publish"
+    }
+
+    fn start(&mut self, _w: &mut CanCycleWorld) {
+        if let Some(tap) = self.tap.as_mut() {
+            RunTap::event(tap, 0.0, RunEvent::Start);
+        }
+    }
+
+    fn step(&mut self, tick: u64, w: &mut CanCycleWorld) {
+        let Some(tap) = self.tap.as_mut() else { return };
+        // This task runs last in the tick: its start is later than the tick's wake-up by the
+        // other tasks' time; the executive keeps the exact figures to itself.
+        let now = monotonic_ns();
+        let first = *self.first_wake_ns.get_or_insert(now);
+        if let Some(last) = self.last_tick {
+            self.overruns += tick.saturating_sub(last + 1);
+        }
+        self.last_tick = Some(tick);
+        tap.tick_timing(
+            tick,
+            TickTiming {
+                wake_latency_ns: now.saturating_sub(first + tick * TICK_NS),
+                exec_ns: 0,
+                overruns: self.overruns,
+            },
+        );
+        for seen in w.sim.seen() {
+            tap.frame(seen.t_ns, &seen.frame);
+        }
+        w.sim.clear_seen();
+        let sim = &w.sim;
+        let sensors = *sim.plant.sensors();
+        let pedals = sim.pedals();
+        let sample = Sample {
+            s: sensors,
+            accelerator: pedals.accelerator,
+            brake: pedals.brake,
+            battery_current_sensed_a: sensors.battery_current_a,
+            battery_temp_sensed_c: sensors.battery_temp_c,
+            discharge_limit_a: sim.bms.dcl_a(),
+            charge_limit_a: sim.bms.ccl_a(),
+            target_speed_m_s: w.cycle.speed_m_s(sensors.t_s),
+            fuel_kg: sim.plant.ledger().fuel_kg,
+            bms_soc_estimate: sim.bms.soc_estimate().unwrap_or(f64::NAN),
+            strategy: *sim.hcu.outputs(),
+        };
+        tap.tick(tick, &sample);
+    }
+
+    fn stop(&mut self, w: &mut CanCycleWorld) {
+        let Some(mut tap) = self.tap.take() else {
+            return;
+        };
+        let t_s = w.sim.plant.sensors().t_s;
+        RunTap::event(&mut tap, t_s, RunEvent::Stop { reason: "time" });
+        let (published, cost) = tap.finish();
+        let q = |h: &Option<hdrhistogram::Histogram<u64>>, p: f64| {
+            h.as_ref().map_or(0, |h| h.value_at_quantile(p))
+        };
+        *self.out.lock().unwrap_or_else(|e| e.into_inner()) = Some(PublishFigures {
+            tap_tick_ns_p50: q(&cost, 0.5),
+            tap_tick_ns_p99: q(&cost, 0.99),
+            tap_tick_ns_p999: q(&cost, 0.999),
+            tap_tick_ns_max: cost.as_ref().map_or(0, |h| h.max()),
+            published,
+        });
+    }
 }
 
 /// The world and the task list of the closed loop, in tick order: the CAN loop (frames in; the
@@ -58,6 +164,7 @@ struct PerfReport {
     rt_exec_us_p99: Option<f64>,
     rt_stop_reason: Option<StopReason>,
     rt_error: Option<String>,
+    rt_publish: Option<PublishFigures>,
     max_rss_mb: f64,
     lockstep: RunSummary,
     realtime: Option<RunSummary>,
@@ -94,8 +201,30 @@ fn lockstep_run(stop: &StopHandle) -> anyhow::Result<(RunSummary, f64)> {
     Ok((summary, wall_s))
 }
 
-fn realtime_run(args: &Args, stop: &StopHandle) -> anyhow::Result<Result<RunSummary, ExecError>> {
-    let (world, tasks) = closed_loop_tasks();
+fn realtime_run(
+    args: &Args,
+    stop: &StopHandle,
+    publish: &Arc<Mutex<Option<PublishFigures>>>,
+) -> anyhow::Result<Result<RunSummary, ExecError>> {
+    let (mut world, mut tasks) = closed_loop_tasks();
+    if args.publish {
+        world
+            .sim
+            .attach_monitor()
+            .context("attaching the bus monitor")?;
+        let cfg = TelemetryConfig::with_prefix(&args.prefix);
+        let tap = PublishTap::bare(&cfg, Delivery::DropWhenFull)
+            .context("setting up telemetry")?
+            .measure_cost();
+        tracing::info!(prefix = %args.prefix, "publishing the real-time run");
+        tasks.push(Box::new(PublishTask {
+            tap: Some(tap),
+            out: publish.clone(),
+            first_wake_ns: None,
+            last_tick: None,
+            overruns: 0,
+        }));
+    }
     let mut exec = ExecutiveBuilder::new(world)
         .tasks(tasks)
         .tick_ns(TICK_NS)
@@ -117,8 +246,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let stop = stop_on_signals()?;
     let (lockstep, lockstep_wall_s) = lockstep_run(&stop)?;
     let mut rt_error = None;
+    let publish = Arc::new(Mutex::new(None));
     let realtime = if args.rt_seconds > 0.0 && !stop.is_stop_requested() {
-        match realtime_run(&args, &stop)? {
+        match realtime_run(&args, &stop, &publish)? {
             Ok(summary) => Some(summary),
             Err(err) => {
                 let summary = match &err {
@@ -150,6 +280,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         rt_exec_us_p99: realtime.as_ref().map(|s| us(s.exec.p99_ns)),
         rt_stop_reason: realtime.as_ref().map(|s| s.stop_reason),
         rt_error: rt_error.clone(),
+        rt_publish: publish.lock().unwrap_or_else(|e| e.into_inner()).take(),
         max_rss_mb: max_rss_mb(),
         lockstep,
         realtime,
@@ -227,6 +358,20 @@ fn print_table(r: &PerfReport) {
                 if rt.memory_locked { "yes" } else { "no" }
             );
         }
+    }
+    if let Some(p) = &r.rt_publish {
+        println!(
+            "  publishing: tap tick p50/p99/p99.9/max {} / {} / {} / {} ns",
+            p.tap_tick_ns_p50, p.tap_tick_ns_p99, p.tap_tick_ns_p999, p.tap_tick_ns_max
+        );
+        println!(
+            "    published {} samples, {} frames, {} events; {} dropped, {} failed sends",
+            p.published.telemetry,
+            p.published.can,
+            p.published.events,
+            p.published.dropped,
+            p.published.failed_sends
+        );
     }
     if let Some(err) = &r.rt_error {
         println!("  real-time error             {err}");

@@ -28,6 +28,14 @@ pub struct Args {
     /// Parallel runs (default: the number of cores).
     #[arg(long)]
     jobs: Option<usize>,
+    /// Publish the run on the telemetry services (PREFIX/telemetry, PREFIX/can, PREFIX/events)
+    /// for `bench log`; in lockstep the run waits for the loggers, so nothing is lost. One
+    /// scenario at a time.
+    #[arg(long)]
+    publish: bool,
+    /// Service name prefix for `--publish`.
+    #[arg(long, value_name = "P", default_value = "minibus")]
+    prefix: String,
 }
 
 /// Now in UTC as `YYYYMMDD-HHMMSS` (run folder names).
@@ -142,6 +150,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .clamp(1, scenarios.len().max(1));
 
+    if args.publish && scenarios.len() != 1 {
+        eprintln!(
+            "error: --publish publishes one run at a time: give one scenario (got {})",
+            scenarios.len()
+        );
+        return Ok(ExitCode::from(2));
+    }
+    // Set up before anything runs, so that a busy prefix is an error, not a failed run.
+    let tap = match args.publish {
+        true => Some(crate::publish::lockstep_tap(&args.prefix, &scenarios[0])?),
+        false => None,
+    };
+    let tap = Mutex::new(tap);
     let multi = MultiProgress::with_draw_target(ProgressDrawTarget::stderr());
     let style = ProgressStyle::with_template("{prefix:>20} [{bar:30}] {percent:>3}%")
         .expect("template")
@@ -164,13 +185,21 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(s) = scenarios.get(i) else { break };
                 let bar = &bars[i];
-                let r = runner::run(s, &|f| bar.set_position((f * 1000.0) as u64));
+                let progress = |f: f64| bar.set_position((f * 1000.0) as u64);
+                let r = match tap.lock().expect("no panics while holding").as_mut() {
+                    Some(tap) => runner::run_tapped(s, &progress, tap),
+                    None => runner::run(s, &progress),
+                };
                 bar.finish();
                 outputs.lock().expect("no panics while holding")[i] = Some(r);
             });
         }
     });
     let _ = multi.clear();
+    let published = tap
+        .into_inner()
+        .expect("threads joined")
+        .map(crate::publish::PublishTap::finish);
     let mut results: Vec<RunOutput> = Vec::new();
     let mut runtime_error = false;
     for r in outputs.into_inner().expect("threads joined") {
@@ -181,6 +210,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 runtime_error = true;
             }
         }
+    }
+    if let (Some((counts, _)), Some(o)) = (published, results.first_mut()) {
+        o.result.telemetry = Some(counts);
     }
     for o in &results {
         let dir = out_root.join(&o.result.name);

@@ -3,6 +3,8 @@
 //! before the CAN loop publishes telemetry itself.
 
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 
 use anyhow::Context;
 use io_adapters::dbc::{encode, MessageHandle, Network, SignalHandle};
@@ -43,6 +45,8 @@ struct PublishingLoop {
     published_attempts: u64,
     motor_cmd: MessageHandle,
     motor_torque: SignalHandle,
+    /// Set at stop: telemetry samples queued, and samples dropped because a ring was full.
+    report: Arc<[AtomicU64; 2]>,
 }
 
 impl Task<CycleWorld> for PublishingLoop {
@@ -119,6 +123,8 @@ impl Task<CycleWorld> for PublishingLoop {
             0,
             "telemetry-demo",
         ));
+        self.report[0].store(self.published, Ordering::Relaxed);
+        self.report[1].store(self.publisher.dropped(), Ordering::Relaxed);
         tracing::info!(
             published = self.published,
             dropped = self.publisher.dropped(),
@@ -147,6 +153,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             ..RtConfig::default()
         })
     };
+    let report: Arc<[AtomicU64; 2]> = Arc::default();
     let mut exec = ExecutiveBuilder::new(CycleWorld::minibus(cycle))
         .task(PublishingLoop {
             publisher,
@@ -159,6 +166,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             published_attempts: 0,
             motor_cmd: cmd.handle,
             motor_torque,
+            report: report.clone(),
         })
         .clock(clock)
         .duration_s(args.seconds)
@@ -174,6 +182,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "ticks_skipped": summary.ticks_skipped,
             "overruns": summary.overruns,
             "cleaned_dead_nodes": cleaned,
+            "published": report[0].load(Ordering::Relaxed),
+            "dropped_in_ring": report[1].load(Ordering::Relaxed),
             "stop_reason": summary.stop_reason,
         })
     );

@@ -68,7 +68,8 @@ fn publishing_allocates_at_most_the_one_iceoryx2_loan_block_per_sample() {
     while sub.receive().unwrap().is_some() {
         n += 1;
     }
-    // 1010 samples into a 1000-sample buffer: the 10 oldest were overwritten, and counted.
+    // 1010 samples into a 1000-sample buffer: the 10 newest found it full and were dropped for
+    // this subscriber (a gap it would count at its next sample).
     assert_eq!(n, 1000);
     assert_eq!(
         sub.loss().lost,

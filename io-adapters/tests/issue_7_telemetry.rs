@@ -113,7 +113,9 @@ fn the_loss_counter_counts_a_gap() {
     }
     assert_eq!((loss.received, loss.lost), (6, 2 + 3));
 
-    // Through iceoryx2: a subscriber whose buffer overflows counts exactly what was overwritten.
+    // Through iceoryx2: a subscriber whose buffer is full misses the samples published
+    // meanwhile (a real-time publisher drops them for it, never waits), and counts exactly those
+    // once a later sample arrives.
     let cfg = TelemetryConfig {
         telemetry_buffer: 200,
         ..TelemetryConfig::with_prefix(&unique_prefix("gap"))
@@ -125,14 +127,19 @@ fn the_loss_counter_counts_a_gap() {
         publisher.publish_telemetry(&sample(k));
     }
     assert_eq!(sub.receive().unwrap().map(|s| s.seq), Some(0));
-    // Injected gap: 1..=9 are still buffered; publish 500 more without reading.
+    // Injected gap: 1..=9 are still buffered; publish 500 more without reading: 10..=200 fit,
+    // 201..=509 find the buffer full.
     for k in 10..510u64 {
-        publisher.publish_telemetry(&sample(k));
+        assert!(publisher.publish_telemetry(&sample(k)), "never refused");
     }
-    let rest = receive_n(&mut sub, 200, Duration::from_secs(2));
-    assert_eq!(rest.len(), 200);
-    assert_eq!(rest.last().unwrap().seq, 509);
-    assert_eq!(sub.loss().received, 201);
+    let held = receive_n(&mut sub, 200, Duration::from_secs(2));
+    assert_eq!(held.len(), 200);
+    assert_eq!(held.last().unwrap().seq, 200);
+    assert_eq!(sub.loss().lost, 0, "no gap seen yet");
+    publisher.publish_telemetry(&sample(510));
+    let next = receive_n(&mut sub, 1, Duration::from_secs(2));
+    assert_eq!(next.iter().map(|s| s.seq).collect::<Vec<_>>(), [510]);
+    assert_eq!(sub.loss().received, 202);
     assert_eq!(sub.loss().lost, 509 - 200);
 }
 
@@ -187,4 +194,90 @@ fn event_text_is_cut_at_a_character_boundary() {
         EventSample::new(0, EventKind::Note, 0, &odd).text().len(),
         EVENT_TEXT_LEN - 1
     );
+}
+
+#[test]
+fn a_lossless_bridge_waits_for_a_slow_subscriber_and_loses_nothing() {
+    use io_adapters::telemetry::{BridgeCapacity, Delivery, TelemetryBridge};
+    let cfg = TelemetryConfig {
+        telemetry_buffer: 50,
+        ..TelemetryConfig::with_prefix(&unique_prefix("lossless"))
+    };
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let sub_cfg = cfg.clone();
+    const N: u64 = 3000;
+    let reader = thread::spawn(move || {
+        let node = TelemetryNode::create("sub").unwrap();
+        let mut sub = TelemetrySubscriber::<TelemetrySample>::create(&node, &sub_cfg).unwrap();
+        ready_tx.send(()).unwrap();
+        let mut got = Vec::new();
+        let t0 = Instant::now();
+        while (got.len() as u64) < N && t0.elapsed() < Duration::from_secs(60) {
+            match sub.receive().unwrap() {
+                Some(s) => got.push(s.seq),
+                // Much slower than the publisher: reads a burst every 2 ms.
+                None => thread::sleep(Duration::from_millis(2)),
+            }
+        }
+        (got, sub.loss())
+    });
+    ready_rx.recv().unwrap();
+    let capacity = BridgeCapacity {
+        telemetry: 64,
+        ..BridgeCapacity::default()
+    };
+    let mut bridge = TelemetryBridge::spawn_with(&cfg, capacity, Delivery::LOSSLESS).unwrap();
+    for k in 0..N {
+        assert!(bridge.publish_telemetry(&sample(k)));
+    }
+    let stats = bridge.close();
+    let (got, loss) = reader.join().unwrap();
+    assert_eq!(got, (0..N).collect::<Vec<_>>());
+    assert_eq!(loss.lost, 0);
+    assert_eq!(stats.dropped_in_ring, 0);
+    assert_eq!(stats.published, N);
+}
+
+#[test]
+fn a_lossless_bridge_gives_up_a_subscriber_that_takes_nothing() {
+    use io_adapters::telemetry::{BridgeCapacity, Delivery, TelemetryBridge};
+    let cfg = TelemetryConfig {
+        telemetry_buffer: 20,
+        ..TelemetryConfig::with_prefix(&unique_prefix("giveup"))
+    };
+    let node = TelemetryNode::create("sub").unwrap();
+    let mut stuck = TelemetrySubscriber::<TelemetrySample>::create(&node, &cfg).unwrap();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let (done_tx, done_rx) = std::sync::mpsc::channel();
+    let sub_cfg = cfg.clone();
+    const N: u64 = 1000;
+    // A logger that keeps up: it gets everything although the other one takes nothing.
+    let reader = thread::spawn(move || {
+        let node = TelemetryNode::create("sub2").unwrap();
+        let mut sub = TelemetrySubscriber::<TelemetrySample>::create(&node, &sub_cfg).unwrap();
+        ready_tx.send(()).unwrap();
+        let got = receive_n(&mut sub, N, Duration::from_secs(30));
+        done_tx.send(()).unwrap();
+        (got.len() as u64, sub.loss())
+    });
+    ready_rx.recv().unwrap();
+    let delivery = Delivery::WaitForSubscribers {
+        give_up_after: Duration::from_millis(100),
+    };
+    let mut bridge =
+        TelemetryBridge::spawn_with(&cfg, BridgeCapacity::default(), delivery).unwrap();
+    for k in 0..N {
+        assert!(bridge.publish_telemetry(&sample(k)));
+    }
+    // Once the fast logger has everything, the publisher is done with every sample: the stuck
+    // subscriber holds the first 20 (its buffer) and was given up for the rest.
+    done_rx.recv_timeout(Duration::from_secs(30)).unwrap();
+    let got: Vec<u64> = std::iter::from_fn(|| stuck.receive().unwrap())
+        .map(|s| s.seq)
+        .collect();
+    assert_eq!(got, (0..20).collect::<Vec<_>>());
+    let stats = bridge.close();
+    assert_eq!(stats.dropped_in_ring, 0);
+    let (n, loss) = reader.join().unwrap();
+    assert_eq!((n, loss.lost), (N, 0));
 }

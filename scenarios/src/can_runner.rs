@@ -193,6 +193,7 @@ pub fn run_can(
             target_speed_m_s: d.target_m_s,
             fuel_kg: sim.plant.ledger().fuel_kg,
             bms_soc_estimate: sim.bms.soc_estimate().unwrap_or(f64::NAN),
+            strategy: *sim.hcu.outputs(),
         };
         speed_max = speed_max.max(sensors.vehicle_speed_m_s);
         let torque = sim.mcu.torque_output_nm();

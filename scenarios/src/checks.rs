@@ -2,6 +2,7 @@
 //! time it occurred. The plant signals a check or an end condition may name are in
 //! [`PLANT_SIGNALS`] (documented in `docs/scenarios.md`).
 
+use io_adapters::hcu::strategy::StrategyOutputs;
 use plant_rt::hybrid::HybridSensors;
 use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 
@@ -33,6 +34,8 @@ pub struct Sample {
     pub fuel_kg: f64,
     /// The BMS's own SOC estimate, 0..1 (NaN on the direct loop, which has no BMS).
     pub bms_soc_estimate: f64,
+    /// The strategy's last decision (mode, commands, demanded force), for telemetry.
+    pub strategy: StrategyOutputs,
 }
 
 /// A signal by name, with its unit and how to read it from a [`Sample`].
@@ -275,6 +278,35 @@ impl Evaluator {
                 }
             }
             _ => {}
+        }
+    }
+
+    /// The check's name.
+    pub fn name(&self) -> &str {
+        &self.check.name
+    }
+
+    /// True once what was observed so far already violates the check (a check judged over the
+    /// run: current limit, speed trace, signal or SOC range, jerk). End-of-run checks (`at_end`,
+    /// fuel, overruns) are never violated before the end. Worst values only grow, so this turns
+    /// true once and stays true: the tick it turns is when the violation started.
+    pub fn violated(&self) -> bool {
+        if self.check.at_end || self.ticks == 0 {
+            return false;
+        }
+        match &self.check.spec {
+            CheckSpec::BmsCurrentLimit { margin_a } => self.hi.value > *margin_a,
+            CheckSpec::SpeedTrace { tolerance_kmh, .. } => self.hi.value > *tolerance_kmh,
+            CheckSpec::JerkMax { max_m_s3 } => self.hi.value > *max_m_s3,
+            CheckSpec::SignalRange {
+                signal: SignalRef::Plant(_),
+                min,
+                max,
+            }
+            | CheckSpec::SocRange { min, max } => {
+                min.is_some_and(|m| self.lo.value < m) || max.is_some_and(|m| self.hi.value > m)
+            }
+            _ => false,
         }
     }
 

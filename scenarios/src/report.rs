@@ -31,6 +31,23 @@ pub struct Summary {
     pub overruns: u64,
 }
 
+/// What a publishing run (`bench run --publish`) sent on the telemetry services. `dropped` and
+/// `failed_sends` are lost for every logger (sequence gaps); what one logger lost on its side
+/// (a full buffer in a real-time run) it reports itself.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct PublishedTelemetry {
+    /// Telemetry samples the run produced (one a tick).
+    pub telemetry: u64,
+    /// CAN samples (one a frame).
+    pub can: u64,
+    /// Events.
+    pub events: u64,
+    /// Samples dropped before publication because a ring was full (real-time runs only).
+    pub dropped: u64,
+    /// Publishes iceoryx2 refused.
+    pub failed_sends: u64,
+}
+
 /// One scenario's result (`result.json`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct ScenarioResult {
@@ -57,6 +74,9 @@ pub struct ScenarioResult {
     pub checks: Vec<CheckResult>,
     /// All checks passed.
     pub pass: bool,
+    /// What the run published (`bench run --publish`); absent when it did not publish.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub telemetry: Option<PublishedTelemetry>,
 }
 
 impl ScenarioResult {
@@ -74,6 +94,7 @@ impl ScenarioResult {
             summary,
             checks,
             pass,
+            telemetry: None,
         }
     }
 }

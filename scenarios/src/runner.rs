@@ -285,6 +285,7 @@ pub fn run_tapped(
             target_speed_m_s: d.target_m_s,
             fuel_kg: sim.plant.ledger().fuel_kg,
             bms_soc_estimate: f64::NAN,
+            strategy: *sim.outputs(),
         };
         speed_max = speed_max.max(sensors.vehicle_speed_m_s);
         for e in &mut evals {

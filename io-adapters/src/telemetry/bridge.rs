@@ -10,8 +10,8 @@ use std::time::Duration;
 
 use plant_rt::executive::{spsc_ring, RingReceiver, RingSender};
 
-use super::ipc::{TelemetryConfig, TelemetryError, TelemetryPublisher};
-use super::samples::{CanSample, EventSample};
+use super::ipc::{Delivery, TelemetryConfig, TelemetryError, TelemetryPublisher};
+use super::samples::{CanSample, EventKind, EventSample};
 use super::signals::TelemetrySample;
 
 /// Ring sizes of the bridge: two seconds of telemetry at 1 kHz, and room for a saturated bus.
@@ -49,6 +49,7 @@ pub struct BridgeStats {
 
 /// The tick's handle: non-blocking, allocation-free queueing of samples for the I/O thread.
 pub struct TelemetryBridge {
+    lossless: bool,
     telemetry: RingSender<TelemetrySample>,
     can: RingSender<CanSample>,
     events: RingSender<EventSample>,
@@ -61,13 +62,39 @@ pub struct TelemetryBridge {
 const IDLE_SLEEP: Duration = Duration::from_micros(200);
 
 impl TelemetryBridge {
-    /// Creates the services (cleaning up dead nodes first) and starts the I/O thread.
+    /// Creates the services (cleaning up dead nodes first) and starts the I/O thread, for a
+    /// real-time run: nothing ever waits, a full ring or subscriber buffer drops the sample.
     pub fn spawn(cfg: &TelemetryConfig, capacity: BridgeCapacity) -> Result<Self, TelemetryError> {
-        let mut publisher = TelemetryPublisher::create(cfg)?;
+        Self::spawn_with(cfg, capacity, Delivery::DropWhenFull)
+    }
+
+    /// [`spawn`](Self::spawn) with the given delivery. With [`Delivery::WaitForSubscribers`]
+    /// (lockstep runs) the `publish_*` calls wait for room in a full ring, and the I/O thread
+    /// waits for room in full subscriber buffers: nothing is lost, the run goes at the pace of
+    /// the slowest logger.
+    pub fn spawn_with(
+        cfg: &TelemetryConfig,
+        capacity: BridgeCapacity,
+        delivery: Delivery,
+    ) -> Result<Self, TelemetryError> {
+        let mut publisher = TelemetryPublisher::create_with(cfg, delivery)?;
         let cleaned_dead_nodes = publisher.node().cleaned_dead_nodes();
-        let (telemetry, mut telemetry_rx) = spsc_ring::<TelemetrySample>(capacity.telemetry);
-        let (can, mut can_rx) = spsc_ring::<CanSample>(capacity.can);
-        let (events, mut events_rx) = spsc_ring::<EventSample>(capacity.events);
+        let (mut telemetry, mut telemetry_rx) = spsc_ring::<TelemetrySample>(capacity.telemetry);
+        let (mut can, mut can_rx) = spsc_ring::<CanSample>(capacity.can);
+        let (mut events, mut events_rx) = spsc_ring::<EventSample>(capacity.events);
+        // Touch every slot once now, so that the tick's first lap through the rings does not
+        // take a page fault every few samples (mlockall does this too, when it is allowed).
+        prefault(
+            &mut telemetry,
+            &mut telemetry_rx,
+            TelemetrySample::default(),
+        );
+        prefault(&mut can, &mut can_rx, CanSample::default());
+        prefault(
+            &mut events,
+            &mut events_rx,
+            EventSample::new(0, EventKind::Note, 0, ""),
+        );
         let stop = Arc::new(AtomicBool::new(false));
         let stop_io = stop.clone();
         let thread = std::thread::Builder::new()
@@ -77,10 +104,17 @@ impl TelemetryBridge {
                 loop {
                     // Read the stop flag first: everything queued before it was set is sent.
                     let stopping = stop_io.load(Ordering::Acquire);
-                    let n = drain(&mut telemetry_rx, &mut stats, |s| {
+                    // Events go out after the samples queued before them: count them first,
+                    // drain the samples, then send only those events (a logger that sees the
+                    // run-stop event has every sample of the run in its buffers).
+                    let events_ready = events_rx.len();
+                    let n = drain(&mut telemetry_rx, usize::MAX, &mut stats, |s| {
                         publisher.publish_telemetry(s)
-                    }) + drain(&mut can_rx, &mut stats, |s| publisher.publish_can(*s))
-                        + drain(&mut events_rx, &mut stats, |s| publisher.publish_event(*s));
+                    }) + drain(&mut can_rx, usize::MAX, &mut stats, |s| {
+                        publisher.publish_can(*s)
+                    }) + drain(&mut events_rx, events_ready, &mut stats, |s| {
+                        publisher.publish_event(*s)
+                    });
                     if stopping && n == 0 {
                         break;
                     }
@@ -93,6 +127,7 @@ impl TelemetryBridge {
             })
             .map_err(|e| TelemetryError::Thread(e.to_string()))?;
         Ok(TelemetryBridge {
+            lossless: matches!(delivery, Delivery::WaitForSubscribers { .. }),
             telemetry,
             can,
             events,
@@ -103,21 +138,30 @@ impl TelemetryBridge {
     }
 
     /// Queues a telemetry sample; false when the ring was full (the sample is dropped, counted).
+    /// A lossless bridge waits for room instead.
     #[inline]
     pub fn publish_telemetry(&mut self, sample: &TelemetrySample) -> bool {
-        self.telemetry.push_or_drop(*sample)
+        let lossless = self.lossless;
+        queue(&mut self.telemetry, *sample, lossless)
     }
 
     /// Queues a CAN sample; false when the ring was full.
     #[inline]
     pub fn publish_can(&mut self, sample: CanSample) -> bool {
-        self.can.push_or_drop(sample)
+        let lossless = self.lossless;
+        queue(&mut self.can, sample, lossless)
     }
 
     /// Queues an event; false when the ring was full.
     #[inline]
     pub fn publish_event(&mut self, event: EventSample) -> bool {
-        self.events.push_or_drop(event)
+        let lossless = self.lossless;
+        queue(&mut self.events, event, lossless)
+    }
+
+    /// True when the `publish_*` calls wait for room ([`Delivery::WaitForSubscribers`]).
+    pub fn is_lossless(&self) -> bool {
+        self.lossless
     }
 
     /// Stale resources of dead nodes removed when the services were created.
@@ -156,12 +200,39 @@ impl Drop for TelemetryBridge {
     }
 }
 
+/// Fills the ring once and empties it again (set-up only).
+fn prefault<T: Copy>(tx: &mut RingSender<T>, rx: &mut RingReceiver<T>, value: T) {
+    while tx.push(value).is_ok() {}
+    rx.drain_into(usize::MAX, |_| {});
+}
+
+/// Pushes `value`; in lossless mode waits (yielding) while the ring is full and the I/O thread
+/// lives, else drops and counts it.
+#[inline]
+fn queue<T>(tx: &mut RingSender<T>, value: T, lossless: bool) -> bool {
+    if !lossless {
+        return tx.push_or_drop(value);
+    }
+    let mut value = value;
+    loop {
+        match tx.push(value) {
+            Ok(()) => return true,
+            Err(back) if tx.is_abandoned() => return tx.push_or_drop(back),
+            Err(back) => {
+                value = back;
+                std::thread::sleep(Duration::from_micros(50));
+            }
+        }
+    }
+}
+
 fn drain<T>(
     rx: &mut RingReceiver<T>,
+    max: usize,
     stats: &mut BridgeStats,
     mut publish: impl FnMut(&T) -> bool,
 ) -> usize {
-    rx.drain_into(usize::MAX, |s| {
+    rx.drain_into(max, |s| {
         if publish(&s) {
             stats.published += 1;
         }

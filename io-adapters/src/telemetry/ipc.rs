@@ -10,11 +10,18 @@
 //! | `P/events` | [`EventSample`] | 256 events | 16 |
 //!
 //! A subscriber that stalls for 100 ms at 1 kHz needs 100 samples of buffer; the telemetry buffer
-//! holds 10 times that. Publishing never blocks: when a subscriber's buffer is full the oldest
-//! sample is overwritten (iceoryx2 "safe overflow"), and the subscriber counts the loss from the
-//! sequence-number gap ([`LossCounter`]).
+//! holds 10 times that. What happens when a subscriber's buffer is full is the publisher's
+//! [`Delivery`]: a real-time publisher drops the sample for that subscriber (never waits), a
+//! lockstep publisher waits until the subscriber has room (nothing lost; the run goes at the
+//! slowest logger's pace). Either way the subscriber counts any loss from the sequence-number gap
+//! ([`LossCounter`]). One publisher per service: a second publishing run on the same prefix is
+//! refused ([`TelemetryError::Busy`]).
 
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
+
+use iceoryx2::port::publisher::PublisherCreateError;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -36,6 +43,15 @@ pub enum TelemetryError {
         name: String,
         /// Why.
         reason: String,
+    },
+    /// Another process already publishes on the service (one publishing run at a time).
+    #[error(
+        "another process already publishes on `{service}`: one publishing run at a time per \
+         prefix (stop it, or publish under another prefix with --prefix)"
+    )]
+    Busy {
+        /// The service name.
+        service: String,
     },
     /// An iceoryx2 call failed.
     #[error("{what}: {reason}")]
@@ -211,8 +227,10 @@ impl TelemetryNode {
             .subscriber_max_buffer_size(buffer)
             .history_size(history)
             .max_subscribers(cfg.max_subscribers)
-            .max_publishers(2)
-            .enable_safe_overflow(true)
+            .max_publishers(1)
+            // No overwriting: a full subscriber buffer is handled by the publisher's
+            // backpressure strategy (see `Delivery`).
+            .enable_safe_overflow(false)
             .open_or_create()
             .map_err(|e| ipc_err(format!("opening service `{name}`"), e))
     }
@@ -240,32 +258,19 @@ pub struct TelemetryPublisher {
 unsafe impl Send for TelemetryPublisher {}
 
 impl TelemetryPublisher {
-    /// Creates a node (cleaning up dead nodes first) and the three services and publishers.
+    /// Creates a node (cleaning up dead nodes first) and the three services and publishers, for a
+    /// real-time run ([`Delivery::DropWhenFull`]).
     pub fn create(cfg: &TelemetryConfig) -> Result<Self, TelemetryError> {
+        Self::create_with(cfg, Delivery::DropWhenFull)
+    }
+
+    /// [`create`](Self::create) with the given behaviour towards full subscriber buffers.
+    pub fn create_with(cfg: &TelemetryConfig, delivery: Delivery) -> Result<Self, TelemetryError> {
         let node = TelemetryNode::create("bench")?;
-        let publisher =
-            |stream: Stream| format!("creating the publisher of `{}`", cfg.service_name(stream));
-        let telemetry = node
-            .service::<TelemetrySample>(cfg, Stream::Telemetry)?
-            .publisher_builder()
-            .max_loaned_samples(1)
-            .backpressure_strategy(BackpressureStrategy::DiscardData)
-            .create()
-            .map_err(|e| ipc_err(publisher(Stream::Telemetry), e))?;
-        let can = node
-            .service::<CanSample>(cfg, Stream::Can)?
-            .publisher_builder()
-            .max_loaned_samples(1)
-            .backpressure_strategy(BackpressureStrategy::DiscardData)
-            .create()
-            .map_err(|e| ipc_err(publisher(Stream::Can), e))?;
-        let events = node
-            .service::<EventSample>(cfg, Stream::Events)?
-            .publisher_builder()
-            .max_loaned_samples(1)
-            .backpressure_strategy(BackpressureStrategy::DiscardData)
-            .create()
-            .map_err(|e| ipc_err(publisher(Stream::Events), e))?;
+        let given_up: Arc<Mutex<Vec<u128>>> = Arc::default();
+        let telemetry = make_publisher::<TelemetrySample>(&node, cfg, delivery, &given_up)?;
+        let can = make_publisher::<CanSample>(&node, cfg, delivery, &given_up)?;
+        let events = make_publisher::<EventSample>(&node, cfg, delivery, &given_up)?;
         Ok(TelemetryPublisher {
             telemetry,
             can,
@@ -329,6 +334,72 @@ impl TelemetryPublisher {
     }
 }
 
+/// What a publisher does when a subscriber's buffer is full.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Delivery {
+    /// Real-time runs: the sample is not delivered to that subscriber (it sees a sequence gap);
+    /// publishing never waits.
+    DropWhenFull,
+    /// Lockstep runs: wait until the subscriber has room, so that nothing is lost and the run
+    /// goes at the pace of the slowest logger. A subscriber whose buffer stays full for
+    /// `give_up_after` (a stopped or killed logger) is given up: from then on it only gets the
+    /// samples it has room for.
+    WaitForSubscribers {
+        /// How long one full subscriber may hold up the publisher.
+        give_up_after: Duration,
+    },
+}
+
+impl Delivery {
+    /// Lockstep delivery with a 2 s give-up time.
+    pub const LOSSLESS: Delivery = Delivery::WaitForSubscribers {
+        give_up_after: Duration::from_secs(2),
+    };
+}
+
+fn make_publisher<T: std::fmt::Debug + ZeroCopySend + Sequenced>(
+    node: &TelemetryNode,
+    cfg: &TelemetryConfig,
+    delivery: Delivery,
+    given_up: &Arc<Mutex<Vec<u128>>>,
+) -> Result<Publisher<ipc::Service, T, ()>, TelemetryError> {
+    let service_name = cfg.service_name(T::STREAM);
+    let service = node.service::<T>(cfg, T::STREAM)?;
+    let builder = service.publisher_builder().max_loaned_samples(1);
+    let builder = match delivery {
+        Delivery::DropWhenFull => builder.backpressure_strategy(BackpressureStrategy::DiscardData),
+        Delivery::WaitForSubscribers { give_up_after } => {
+            let given_up = given_up.clone();
+            let name = service_name.clone();
+            builder
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(move |info: &BackpressureInfo| {
+                    // Called by the publishing (I/O) thread only, while it waits.
+                    let mut g = given_up.lock().unwrap_or_else(|e| e.into_inner());
+                    if g.contains(&info.receiver_port_id) {
+                        return BackpressureAction::DiscardData;
+                    }
+                    if info.elapsed_time >= give_up_after {
+                        tracing::warn!(
+                            service = %name,
+                            waited_ms = info.elapsed_time.as_millis() as u64,
+                            "a subscriber took nothing: giving it up (it will see a gap)"
+                        );
+                        g.push(info.receiver_port_id);
+                        return BackpressureAction::DiscardData;
+                    }
+                    BackpressureAction::Retry
+                })
+        }
+    };
+    builder.create().map_err(|e| match e {
+        PublisherCreateError::ExceedsMaxSupportedPublishers => TelemetryError::Busy {
+            service: service_name.clone(),
+        },
+        e => ipc_err(format!("creating the publisher of `{service_name}`"), e),
+    })
+}
+
 /// Wall time, ns since the Unix epoch (no allocation).
 pub fn wall_ns() -> u64 {
     std::time::SystemTime::now()
@@ -340,6 +411,8 @@ pub fn wall_ns() -> u64 {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct LossCounter {
     next: Option<u64>,
+    /// Sequence number of the first sample received.
+    pub first: Option<u64>,
     /// Samples received.
     pub received: u64,
     /// Samples missing between received ones.
@@ -347,6 +420,11 @@ pub struct LossCounter {
 }
 
 impl LossCounter {
+    /// Sequence number of the last sample received.
+    pub fn last(&self) -> Option<u64> {
+        self.next.map(|n| n - 1)
+    }
+
     /// Counts one received sequence number. A number below the expected one (a publisher that
     /// restarted) starts counting afresh from it.
     pub fn observe(&mut self, seq: u64) {
@@ -356,6 +434,7 @@ impl LossCounter {
             }
         }
         self.received += 1;
+        self.first.get_or_insert(seq);
         self.next = Some(seq + 1);
     }
 }

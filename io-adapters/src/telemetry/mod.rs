@@ -12,8 +12,8 @@ pub mod signals;
 
 pub use bridge::{BridgeCapacity, BridgeStats, TelemetryBridge};
 pub use ipc::{
-    wall_ns, LossCounter, Sequenced, Stream, TelemetryConfig, TelemetryError, TelemetryNode,
-    TelemetryPublisher, TelemetrySubscriber,
+    wall_ns, Delivery, LossCounter, Sequenced, Stream, TelemetryConfig, TelemetryError,
+    TelemetryNode, TelemetryPublisher, TelemetrySubscriber,
 };
 pub use samples::{can_flags, direction, CanSample, EventKind, EventSample, EVENT_TEXT_LEN};
 pub use signals::{

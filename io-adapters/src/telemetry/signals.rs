@@ -10,6 +10,8 @@ use plant_rt::driveline::RowState;
 use plant_rt::driver::Pedals;
 use plant_rt::engine::EngineState;
 use plant_rt::hybrid::HybridSensors;
+// The same conversions as the scenario runner's telemetry.csv, so that both print the same values.
+use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 
 use crate::hcu::strategy::{Mode, StrategyOutputs};
 
@@ -161,10 +163,10 @@ macro_rules! signals {
 
 signals! {
     /// Vehicle speed.
-    vehicle_speed_kmh ["km/h"] "vehicle speed" = |i| i.sensors.vehicle_speed_m_s * 3.6;
+    vehicle_speed_kmh ["km/h"] "vehicle speed" = |i| m_s_to_kmh(i.sensors.vehicle_speed_m_s);
     /// Drive-cycle target speed.
     cycle_target_kmh ["km/h"] "drive-cycle target speed (NaN without a cycle)" =
-        |i| i.cycle_target_m_s * 3.6;
+        |i| m_s_to_kmh(i.cycle_target_m_s);
     /// Longitudinal acceleration.
     acceleration_m_s2 ["m/s^2"] "longitudinal acceleration" = |i| i.sensors.acceleration_m_s2;
     /// Distance travelled.
@@ -192,13 +194,13 @@ signals! {
     engine_state [""] "engine: 0 stopped, 1 cranking, 2 running" =
         |i| engine_state_code(i.sensors.engine_state);
     /// Engine speed.
-    engine_speed_rpm ["rpm"] "engine speed" = |i| i.sensors.engine_speed_rad_s * RPM_PER_RAD_S;
+    engine_speed_rpm ["rpm"] "engine speed" = |i| rad_s_to_rpm(i.sensors.engine_speed_rad_s);
     /// Engine brake torque.
     engine_torque_nm ["Nm"] "engine brake torque" = |i| i.sensors.engine_torque_nm;
     /// Fuel rate.
     fuel_rate_g_s ["g/s"] "engine fuel rate" = |i| i.sensors.fuel_rate_kg_s * 1e3;
     /// Motor shaft speed.
-    motor_speed_rpm ["rpm"] "motor shaft speed" = |i| i.sensors.motor_speed_rad_s * RPM_PER_RAD_S;
+    motor_speed_rpm ["rpm"] "motor shaft speed" = |i| rad_s_to_rpm(i.sensors.motor_speed_rad_s);
     /// Motor shaft torque.
     motor_torque_nm ["Nm"] "motor shaft torque" = |i| i.sensors.motor_torque_nm;
     /// Motor torque command from the strategy.
@@ -244,6 +246,3 @@ signals! {
     /// Overruns so far.
     overruns [""] "overruns counted so far" = |i| i.timing.overruns as f64;
 }
-
-/// rad/s to rpm.
-const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);

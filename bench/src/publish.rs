@@ -1,0 +1,275 @@
+//! The publishing tap: a [`RunTap`] that puts a scenario run on the telemetry services
+//! (`P/telemetry` one sample a tick, `P/can` every frame, `P/events` run start/stop, fault
+//! windows and check violations) through a [`TelemetryBridge`].
+//!
+//! Inside the tick it only computes the sample (a pure function of the runner's [`Sample`] and
+//! the tick's timing) and copies it into the bridge's preallocated rings: no allocation, no lock,
+//! no system call but the vDSO clock. Everything that needs text (fault labels, check names) is
+//! prepared when the tap is made.
+//!
+//! Lockstep runs use [`Delivery::LOSSLESS`] (the run waits for the loggers, nothing is lost);
+//! real-time runs use [`Delivery::DropWhenFull`] (nothing ever waits; a full ring drops the
+//! sample and counts it, a logger sees the gap). Plugging it into a real-time runner:
+//!
+//! ```ignore
+//! let mut tap = PublishTap::new(&cfg, &scenario, Delivery::DropWhenFull, Some(stop.clone()))?;
+//! let out = realtime_runner(&scenario, ..., &mut tap);   // calls tap.tick_timing + tap.tick
+//! let published = tap.finish();                          // -> result.telemetry
+//! ```
+
+use hdrhistogram::Histogram;
+use io_adapters::telemetry::{
+    direction, fill_sample, wall_ns, BmsView, BridgeCapacity, BridgeStats, CanSample, Delivery,
+    EventKind, EventSample, TelemetryBridge, TelemetryConfig, TelemetryError, TelemetryInputs,
+    TickTiming,
+};
+use io_adapters::CanFrame;
+use plant_rt::driver::Pedals;
+use plant_rt::executive::{monotonic_ns, StopHandle};
+use scenarios::checks::{Evaluator, Sample};
+use scenarios::cycles::DriveCycle;
+use scenarios::report::PublishedTelemetry;
+use scenarios::scenario::{FaultTarget, Scenario};
+use scenarios::tap::{self, RunEvent, RunTap};
+
+/// A plant check watched for its first violation (the run's own evaluator judges it).
+struct CheckWatch {
+    index: u32,
+    eval: Evaluator,
+    name: String,
+    announced: bool,
+}
+
+/// A [`RunTap`] that publishes the run. See the module documentation.
+pub struct PublishTap<'a> {
+    bridge: TelemetryBridge,
+    stop: Option<StopHandle>,
+    timing: TickTiming,
+    wheel_radius_m: f64,
+    cycle: Option<&'a DriveCycle>,
+    checks: Vec<CheckWatch>,
+    fault_labels: Vec<String>,
+    run_label: String,
+    seq: u64,
+    counts: PublishedTelemetry,
+    cost_ns: Option<Histogram<u64>>,
+}
+
+/// Text of a fault window event: `fault N KIND on TARGET`.
+fn fault_label(i: usize, s: &Scenario) -> String {
+    let f = &s.faults[i];
+    let target = match &f.target {
+        FaultTarget::Message(m) => m.clone(),
+        FaultTarget::Signal { message, signal } => format!("{message}.{signal}"),
+        FaultTarget::Node(n) => n.clone(),
+        FaultTarget::Port(p) => format!("port {p}"),
+        FaultTarget::Sensor(x) => format!("{x:?}"),
+        #[allow(unreachable_patterns)]
+        other => format!("{other:?}"),
+    };
+    format!("fault {} {} on {target}", i + 1, f.kind.name())
+}
+
+impl<'a> PublishTap<'a> {
+    /// Creates the services for `scenario` (cleaning up what dead nodes left) and starts the
+    /// bridge's I/O thread. `stop`, if given, ends the run (end reason `stopped`) once set.
+    /// Fails with [`TelemetryError::Busy`] when another run already publishes under the prefix.
+    pub fn new(
+        cfg: &TelemetryConfig,
+        scenario: &'a Scenario,
+        delivery: Delivery,
+        stop: Option<StopHandle>,
+    ) -> Result<Self, TelemetryError> {
+        let bridge = TelemetryBridge::spawn_with(cfg, BridgeCapacity::default(), delivery)?;
+        let checks = scenario
+            .checks
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| !c.spec.needs_can())
+            .map(|(i, c)| CheckWatch {
+                index: i as u32,
+                eval: Evaluator::new(c),
+                name: format!("check {} {} violated", i + 1, c.name),
+                announced: false,
+            })
+            .collect();
+        Ok(PublishTap {
+            bridge,
+            stop,
+            timing: TickTiming::default(),
+            wheel_radius_m: scenario.params.vehicle.wheel_radius_m,
+            cycle: scenario.drive.cycle(),
+            checks,
+            fault_labels: (0..scenario.faults.len())
+                .map(|i| fault_label(i, scenario))
+                .collect(),
+            run_label: scenario.name.clone(),
+            seq: 0,
+            counts: PublishedTelemetry::default(),
+            cost_ns: None,
+        })
+    }
+
+    /// Also measures what each [`RunTap::tick`] call costs (a preallocated histogram; two
+    /// clock reads a tick), for `bench perf --publish`.
+    pub fn measure_cost(mut self) -> Self {
+        self.cost_ns = Some(
+            Histogram::new_with_bounds(1, 1_000_000_000, 3).expect("constant histogram bounds"),
+        );
+        self
+    }
+
+    /// A tap for a run without a scenario (`bench perf --publish`): no checks, no faults, the
+    /// minibus's wheel radius.
+    pub fn bare(cfg: &TelemetryConfig, delivery: Delivery) -> Result<Self, TelemetryError> {
+        Ok(PublishTap {
+            bridge: TelemetryBridge::spawn_with(cfg, BridgeCapacity::default(), delivery)?,
+            stop: None,
+            timing: TickTiming::default(),
+            wheel_radius_m: plant_rt::params::HybridParams::minibus()
+                .vehicle
+                .wheel_radius_m,
+            cycle: None,
+            checks: Vec::new(),
+            fault_labels: Vec::new(),
+            run_label: "bench perf".to_owned(),
+            seq: 0,
+            counts: PublishedTelemetry::default(),
+            cost_ns: None,
+        })
+    }
+
+    /// The dead nodes whose stale resources were removed at set-up.
+    pub fn cleaned_dead_nodes(&self) -> u64 {
+        self.bridge.cleaned_dead_nodes()
+    }
+
+    /// Publishes what is still queued, stops the I/O thread and says what was sent and lost.
+    pub fn finish(self) -> (PublishedTelemetry, Option<Histogram<u64>>) {
+        let mut counts = self.counts;
+        let stats: BridgeStats = self.bridge.close();
+        counts.dropped = stats.dropped_in_ring;
+        counts.failed_sends = stats.failed_sends;
+        (counts, self.cost_ns)
+    }
+
+    fn event(&mut self, t_s: f64, kind: EventKind, code: u32, text: &str) {
+        let mut e = EventSample::new(sim_ns(t_s), kind, code, text);
+        e.wall_ns = wall_ns();
+        self.counts.events += 1;
+        self.bridge.publish_event(e);
+    }
+}
+
+fn sim_ns(t_s: f64) -> u64 {
+    (t_s.max(0.0) * 1e9).round() as u64
+}
+
+impl RunTap for PublishTap<'_> {
+    fn tick_timing(&mut self, _k: u64, timing: tap::TickTiming) {
+        self.timing = TickTiming {
+            wake_latency_us: timing.wake_latency_ns as f64 * 1e-3,
+            exec_time_us: timing.exec_ns as f64 * 1e-3,
+            overruns: timing.overruns,
+        };
+    }
+
+    fn tick(&mut self, _k: u64, x: &Sample) {
+        let t0 = if self.cost_ns.is_some() {
+            monotonic_ns()
+        } else {
+            0
+        };
+        let bms = x.bms_soc_estimate.is_finite().then_some(BmsView {
+            soc_estimate: x.bms_soc_estimate,
+            dcl_a: x.discharge_limit_a,
+            ccl_a: x.charge_limit_a,
+        });
+        let sample = fill_sample(&TelemetryInputs {
+            seq: self.seq,
+            wall_ns: wall_ns(),
+            sensors: &x.s,
+            strategy: &x.strategy,
+            mode: x.strategy.mode,
+            pedals: Pedals {
+                accelerator: x.accelerator,
+                brake: x.brake,
+            },
+            cycle_target_m_s: x.target_speed_m_s,
+            bms,
+            static_limits_a: (x.discharge_limit_a, x.charge_limit_a),
+            wheel_radius_m: self.wheel_radius_m,
+            timing: self.timing,
+        });
+        self.seq += 1;
+        self.counts.telemetry += 1;
+        self.bridge.publish_telemetry(&sample);
+        // Check violations: only the checks not yet violated are watched.
+        for w in self.checks.iter_mut().filter(|w| !w.announced) {
+            w.eval.observe(x, self.cycle);
+            if w.eval.violated() {
+                w.announced = true;
+                // The text was formatted at set-up; this copies it into the fixed sample.
+                let mut e =
+                    EventSample::new(sim_ns(x.s.t_s), EventKind::CheckViolation, w.index, &w.name);
+                e.wall_ns = sample.wall_ns;
+                self.counts.events += 1;
+                self.bridge.publish_event(e);
+            }
+        }
+        if let Some(h) = self.cost_ns.as_mut() {
+            h.saturating_record(monotonic_ns().saturating_sub(t0));
+        }
+    }
+
+    fn frame(&mut self, t_ns: u64, frame: &CanFrame) {
+        // The lockstep CAN loop has one bus, port 0, and every frame on it is sent by a node of
+        // the bench.
+        let mut c = CanSample::from_frame(t_ns, 0, direction::TX, frame);
+        c.wall_ns = wall_ns();
+        self.counts.can += 1;
+        self.bridge.publish_can(c);
+    }
+
+    fn event(&mut self, t_s: f64, event: RunEvent) {
+        match event {
+            RunEvent::Start => {
+                let label = std::mem::take(&mut self.run_label);
+                self.event(t_s, EventKind::RunStart, 0, &label);
+                self.run_label = label;
+            }
+            RunEvent::Stop { reason } => self.event(t_s, EventKind::RunStop, 0, reason),
+            RunEvent::FaultOpen { fault } | RunEvent::FaultClose { fault } => {
+                let kind = if matches!(event, RunEvent::FaultOpen { .. }) {
+                    EventKind::FaultOpen
+                } else {
+                    EventKind::FaultClose
+                };
+                let label = std::mem::take(&mut self.fault_labels[fault]);
+                self.event(t_s, kind, fault as u32, &label);
+                self.fault_labels[fault] = label;
+            }
+        }
+    }
+
+    fn stop_requested(&mut self) -> bool {
+        self.stop
+            .as_ref()
+            .is_some_and(StopHandle::is_stop_requested)
+    }
+}
+
+/// The tap of `bench run --publish` in lockstep: lossless delivery, stopped by SIGINT/SIGTERM
+/// (the run ends with reason `stopped`, writes its files, and the loggers get the run-stop event).
+pub fn lockstep_tap<'a>(prefix: &str, scenario: &'a Scenario) -> anyhow::Result<PublishTap<'a>> {
+    let stop = crate::rt_args::stop_on_signals()?;
+    let cfg = TelemetryConfig::with_prefix(prefix);
+    let tap = PublishTap::new(&cfg, scenario, Delivery::LOSSLESS, Some(stop))?;
+    tracing::info!(
+        prefix,
+        scenario = %scenario.name,
+        cleaned_dead_nodes = tap.cleaned_dead_nodes(),
+        "publishing the run"
+    );
+    Ok(tap)
+}

@@ -1,0 +1,331 @@
+//! Issue 7: scenario runs publish their telemetry, frames and events (`bench run --publish`), and
+//! what `bench log` writes from them is the same as the run's own files, with nothing lost.
+//!
+//! "The same" means, precisely:
+//! - CAN: the candump log of `bench log --format candump --timestamps sim` is byte for byte the
+//!   run's `can.log` (same frames, same order, same simulated timestamps).
+//! - Telemetry: the logger's CSV has one row per tick of the run (`seq` 0 .. ticks-1, no gap),
+//!   and at every row of the run's `telemetry.csv` (one every `telemetry_period_ms`, plus the
+//!   last tick) the logger's row with the same `t_s` prints the same decimal text for every
+//!   signal both files carry (a NaN, printed empty by the run and `NaN` by the logger, counts as
+//!   the same).
+
+use std::collections::HashMap;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+fn prefix(test: &str) -> String {
+    format!("e2e_pub_{test}_{}", std::process::id())
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Starts `bench ARGS` and waits until its stderr says `ready`.
+fn spawn_until(args: &[&str], ready: &str) -> Child {
+    let mut child = Command::new(tests::bench_binary())
+        .args(args)
+        .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning bench");
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    let wanted = ready.to_owned();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if line.contains(&wanted) {
+                let _ = tx.send(());
+            }
+        }
+    });
+    if rx.recv_timeout(Duration::from_secs(30)).is_err() {
+        let _ = child.kill();
+        panic!("bench {args:?} never said `{ready}`");
+    }
+    child
+}
+
+fn logger(format: &str, out: &Path, p: &str, extra: &[&str]) -> Child {
+    let mut args = vec![
+        "log",
+        "--format",
+        format,
+        "--out",
+        out.to_str().unwrap(),
+        "--prefix",
+        p,
+    ];
+    args.extend_from_slice(extra);
+    spawn_until(&args, "bench log subscribed")
+}
+
+fn json_stdout(child: Child) -> serde_json::Value {
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "bench exited with {}", out.status);
+    serde_json::from_slice(&out.stdout).expect("one JSON object on stdout")
+}
+
+/// A CSV file as its header and rows of text cells.
+fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(|c| c.split(" [").next().unwrap().to_owned())
+        .collect();
+    let rows = lines
+        .map(|l| l.split(',').map(str::to_owned).collect())
+        .collect();
+    (header, rows)
+}
+
+/// Columns of the run's telemetry.csv and the logger's CSV that carry the same signal.
+const SAME_SIGNALS: &[(&str, &str)] = &[
+    ("t_s", "t_s"),
+    ("vehicle_speed_kmh", "vehicle_speed_kmh"),
+    ("target_speed_kmh", "cycle_target_kmh"),
+    ("acceleration_m_s2", "acceleration_m_s2"),
+    ("distance_m", "distance_m"),
+    ("accelerator", "accelerator_pedal"),
+    ("brake", "brake_pedal"),
+    ("gear", "gear"),
+    ("grade_pct", "grade_pct"),
+    ("engine_speed_rpm", "engine_speed_rpm"),
+    ("engine_torque_nm", "engine_torque_nm"),
+    ("fuel_rate_g_s", "fuel_rate_g_s"),
+    ("motor_speed_rpm", "motor_speed_rpm"),
+    ("motor_torque_nm", "motor_torque_nm"),
+    ("motor_winding_temp_c", "motor_winding_temp_c"),
+    ("battery_voltage_v", "battery_voltage_v"),
+    ("battery_current_a", "battery_current_a"),
+    ("battery_soc", "battery_soc"),
+    ("battery_temp_c", "battery_temp_c"),
+    ("discharge_limit_a", "dcl_a"),
+    ("charge_limit_a", "ccl_a"),
+    ("friction_brake_nm", "friction_brake_nm"),
+    ("bms_soc_estimate", "bms_soc"),
+];
+
+fn col(header: &[String], name: &str) -> usize {
+    header
+        .iter()
+        .position(|h| h == name)
+        .unwrap_or_else(|| panic!("no column `{name}` in {header:?}"))
+}
+
+/// Asserts the logger's CSV is the run's telemetry.csv (see the module comment); returns the
+/// number of rows compared.
+fn assert_same_telemetry(run_csv: &Path, log_csv: &Path, ticks: u64) -> usize {
+    let (rh, rrows) = read_csv(run_csv);
+    let (lh, lrows) = read_csv(log_csv);
+    assert_eq!(lrows.len() as u64, ticks, "one logger row per tick");
+    let seq = col(&lh, "seq");
+    for (i, r) in lrows.iter().enumerate() {
+        assert_eq!(r[seq], i.to_string(), "logger row {i}: sequence gap");
+    }
+    let lt = col(&lh, "t_s");
+    let by_t: HashMap<&str, &Vec<String>> = lrows.iter().map(|r| (r[lt].as_str(), r)).collect();
+    let pairs: Vec<(usize, usize, &str)> = SAME_SIGNALS
+        .iter()
+        .map(|(a, b)| (col(&rh, a), col(&lh, b), *a))
+        .collect();
+    let norm = |s: &str| {
+        if s == "NaN" {
+            String::new()
+        } else {
+            s.to_owned()
+        }
+    };
+    for r in &rrows {
+        let t = &r[col(&rh, "t_s")];
+        let l = by_t
+            .get(t.as_str())
+            .unwrap_or_else(|| panic!("the logger has no row at t_s = {t}"));
+        for &(ri, li, name) in &pairs {
+            assert_eq!(
+                norm(&r[ri]),
+                norm(&l[li]),
+                "{name} at t_s = {t}: run {:?}, logger {:?}",
+                r[ri],
+                l[li]
+            );
+        }
+    }
+    rrows.len()
+}
+
+fn run_published(
+    scenario: &Path,
+    p: &str,
+    out: &Path,
+) -> (std::process::Output, serde_json::Value) {
+    let run = Command::new(tests::bench_binary())
+        .args([
+            "run",
+            scenario.to_str().unwrap(),
+            "--publish",
+            "--prefix",
+            p,
+        ])
+        .args(["--out", out.to_str().unwrap(), "--json"])
+        .env("NO_COLOR", "1")
+        .output()
+        .unwrap();
+    let results: serde_json::Value =
+        serde_json::from_slice(&run.stdout).unwrap_or(serde_json::Value::Null);
+    (run, results)
+}
+
+#[test]
+fn a_published_can_loop_run_logs_the_same_files_as_the_run() {
+    let p = prefix("can");
+    let dir = tmp(&p);
+    let csv = dir.join("log.csv");
+    let can = dir.join("log.candump");
+    let csv_logger = logger("csv", &csv, &p, &[]);
+    let can_logger = logger("candump", &can, &p, &["--timestamps", "sim"]);
+    let scenario = root().join("scenarios/library/bms_timeout_safe_state.toml");
+    let out = dir.join("run");
+    let (run, results) = run_published(&scenario, &p, &out);
+    assert!(
+        run.status.success(),
+        "bench run failed: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let r = &results[0];
+    let ticks = r["summary"]["ticks"].as_u64().unwrap();
+    let published = &r["telemetry"];
+    assert_eq!(published["telemetry"].as_u64(), Some(ticks));
+    assert_eq!(published["dropped"].as_u64(), Some(0));
+    assert_eq!(published["failed_sends"].as_u64(), Some(0));
+
+    let csv_report = json_stdout(csv_logger);
+    let can_report = json_stdout(can_logger);
+    assert_eq!(csv_report["stop_reason"], "run-stop");
+    assert_eq!(csv_report["telemetry"]["received"].as_u64(), Some(ticks));
+    assert_eq!(csv_report["telemetry"]["lost"].as_u64(), Some(0));
+    assert_eq!(can_report["can"]["lost"].as_u64(), Some(0));
+    assert_eq!(can_report["can"]["received"], published["can"]);
+    // Run start, the drop fault's window opening and closing (at the end), run stop.
+    assert_eq!(
+        csv_report["event_kinds"],
+        serde_json::json!({"run-start": 1, "fault-open": 1, "fault-close": 1, "run-stop": 1})
+    );
+
+    let run_dir = out.join("bms_timeout_safe_state");
+    let run_can = std::fs::read(run_dir.join("can.log")).unwrap();
+    assert!(!run_can.is_empty());
+    assert!(
+        std::fs::read(&can).unwrap() == run_can,
+        "the logger's candump differs from the run's can.log"
+    );
+    let rows = assert_same_telemetry(&run_dir.join("telemetry.csv"), &csv, ticks);
+    assert!(rows > 100);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_published_direct_loop_run_logs_the_same_telemetry_and_its_check_violation() {
+    let p = prefix("direct");
+    let dir = tmp(&p);
+    // The direct loop (no CAN fault or bus check), a check violated at about 50 s (the first
+    // ECE-15 reaches 50 km/h only later in the cycle: 15 km/h is passed at 15 s).
+    let scenario = dir.join("violated.toml");
+    std::fs::write(
+        &scenario,
+        r#"name = "violated"
+description = "NEDC for 60 s with a speed limit the cycle exceeds."
+[drive]
+cycle = "nedc_100"
+[end]
+time_s = 60.0
+[[check]]
+name = "slow"
+kind = "signal_range"
+signal = "vehicle_speed_kmh"
+max = 10.0
+"#,
+    )
+    .unwrap();
+    let csv = dir.join("log.csv");
+    let csv_logger = logger("csv", &csv, &p, &[]);
+    let out = dir.join("run");
+    let (run, results) = run_published(&scenario, &p, &out);
+    assert_eq!(
+        run.status.code(),
+        Some(1),
+        "the check fails: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let ticks = results[0]["summary"]["ticks"].as_u64().unwrap();
+    let report = json_stdout(csv_logger);
+    assert_eq!(report["telemetry"]["received"].as_u64(), Some(ticks));
+    assert_eq!(report["telemetry"]["lost"].as_u64(), Some(0));
+    assert_eq!(
+        report["event_kinds"],
+        serde_json::json!({"run-start": 1, "check-violation": 1, "run-stop": 1})
+    );
+    assert_same_telemetry(&out.join("violated/telemetry.csv"), &csv, ticks);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn publishing_is_one_run_at_a_time() {
+    let p = prefix("busy");
+    let dir = tmp(&p);
+    let lib = root().join("scenarios/library");
+    // Two scenarios with --publish: refused before running.
+    let two = Command::new(tests::bench_binary())
+        .args(["run", "--publish", "--prefix", &p, "--out"])
+        .arg(dir.join("two"))
+        .arg(lib.join("top_speed.toml"))
+        .arg(lib.join("accel_0_60.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(two.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&two.stderr);
+    assert!(err.contains("one run at a time"), "{err}");
+    assert!(!dir.join("two").exists(), "nothing was run");
+
+    // Another publisher on the prefix: refused with a message naming the service.
+    let mut demo = spawn_until(
+        &["telemetry-demo", "--seconds", "60", "--prefix", &p],
+        "publishing",
+    );
+    let busy = Command::new(tests::bench_binary())
+        .args(["run", "--publish", "--prefix", &p, "--out"])
+        .arg(dir.join("busy"))
+        .arg(lib.join("top_speed.toml"))
+        .output()
+        .unwrap();
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(demo.id() as libc::pid_t, libc::SIGTERM) };
+    let _ = demo.wait();
+    assert_eq!(busy.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&busy.stderr);
+    assert!(
+        err.contains(&format!("already publishes on `{p}/")),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
