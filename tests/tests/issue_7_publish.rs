@@ -329,3 +329,80 @@ fn publishing_is_one_run_at_a_time() {
     );
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// Runs a python interop check; exit 3 means its packages are missing.
+fn python(args: &[&std::ffi::OsStr]) {
+    let out = Command::new("python3")
+        .args(args)
+        .output()
+        .expect("python3 must be installed: run .ci/setup");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_ne!(
+        out.status.code(),
+        Some(3),
+        "python packages missing: run .ci/setup\n{stderr}"
+    );
+    assert!(out.status.success(), "{args:?} failed:\n{stderr}");
+}
+
+#[test]
+fn the_mf4_of_a_published_run_has_every_channel_and_tick_and_its_frames_decode_with_cantools() {
+    let p = prefix("mf4");
+    let dir = tmp(&p);
+    // 30 s on the CAN loop (a bus check puts it there).
+    let scenario = dir.join("short_can.toml");
+    std::fs::write(
+        &scenario,
+        r#"name = "short_can"
+description = "30 s of the NEDC on the CAN loop."
+[drive]
+cycle = "nedc_100"
+[end]
+time_s = 30.0
+[[check]]
+name = "bms_limits_rate"
+kind = "frame_rate"
+message = "BMS_Limits"
+min_hz = 40.0
+"#,
+    )
+    .unwrap();
+    let mf4 = dir.join("run.mf4");
+    let mf4_logger = logger("mf4", &mf4, &p, &[]);
+    let (run, results) = run_published(&scenario, &p, &dir.join("run"));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let ticks = results[0]["summary"]["ticks"].as_u64().unwrap();
+    let frames = results[0]["telemetry"]["can"].as_u64().unwrap();
+    assert!(frames > 1000);
+    let report = json_stdout(mf4_logger);
+    assert_eq!(report["telemetry"]["lost"].as_u64(), Some(0));
+    assert_eq!(report["can"]["received"].as_u64(), Some(frames));
+    let expected = serde_json::json!({
+        "channels": io_adapters::telemetry::SIGNALS
+            .iter()
+            .map(|s| [s.name, s.unit])
+            .collect::<Vec<_>>(),
+        "samples": ticks,
+        "can_frames": frames,
+    });
+    let exp = dir.join("expected.json");
+    std::fs::write(&exp, expected.to_string()).unwrap();
+    python(&[
+        root().join("tests/interop/mdf_check.py").as_os_str(),
+        mf4.as_os_str(),
+        exp.as_os_str(),
+    ]);
+    python(&[
+        root()
+            .join("tests/interop/mf4_cantools_check.py")
+            .as_os_str(),
+        mf4.as_os_str(),
+        root().join("io-adapters/dbc/minibus.dbc").as_os_str(),
+        std::ffi::OsStr::new(&frames.to_string()),
+    ]);
+    let _ = std::fs::remove_dir_all(dir);
+}
