@@ -257,3 +257,50 @@ fn sigterm_to_loggers_leaves_valid_files() {
         let _ = std::fs::remove_file(f);
     }
 }
+
+#[test]
+fn sigint_to_a_publishing_bench_run_stops_it_with_valid_files_and_tells_the_loggers() {
+    let p = prefix("runint");
+    let out = std::env::temp_dir().join(&p);
+    let _ = std::fs::remove_dir_all(&out);
+    let csv = out.with_extension("csv");
+    let log = logger("csv", &csv, &p);
+    let scenario = root().join("scenarios/library/nedc_hybrid.toml");
+    let run = spawn_until(
+        &[
+            "run",
+            scenario.to_str().unwrap(),
+            "--publish",
+            "--prefix",
+            &p,
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        "publishing the run",
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    signal(&run, libc::SIGINT);
+    let done = run.wait_with_output().unwrap();
+    // 0 or 1: the checks are judged on what ran.
+    assert!(matches!(done.status.code(), Some(0 | 1)), "{}", done.status);
+    let results: serde_json::Value = serde_json::from_slice(&done.stdout).unwrap();
+    let r = &results[0];
+    let ticks = r["summary"]["ticks"].as_u64().unwrap();
+    assert_eq!(r["summary"]["end_reason"], "stopped");
+    assert!(ticks < 1_180_000, "stopped early");
+    let result_json = out.join("nedc_hybrid/result.json");
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(result_json).unwrap()).unwrap();
+    assert_eq!(written["summary"]["ticks"].as_u64(), Some(ticks));
+    assert_eq!(written["telemetry"]["telemetry"].as_u64(), Some(ticks));
+    // The logger saw the run stop, and has every tick.
+    let report = json_stdout(log);
+    assert_eq!(report["stop_reason"], "run-stop");
+    assert_eq!(report["telemetry"]["received"].as_u64(), Some(ticks));
+    assert_eq!(report["telemetry"]["lost"].as_u64(), Some(0));
+    let rows = std::fs::read_to_string(&csv).unwrap().lines().count() as u64;
+    assert_eq!(rows, ticks + 1);
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_file(csv);
+}
