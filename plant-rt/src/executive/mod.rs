@@ -111,6 +111,23 @@ pub struct ExecutiveBuilder<W> {
     observer: Option<Observer<W>>,
     hasher: Option<fn(&W) -> u64>,
     keep_hashes: usize,
+    on_tick_start: Option<fn(&mut W, TickStart)>,
+}
+
+/// When a real-time tick started, handed to the hook set with
+/// [`ExecutiveBuilder::on_tick_start`] just before the tick's tasks run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TickStart {
+    /// The tick about to run.
+    pub tick: u64,
+    /// Its deadline on CLOCK_MONOTONIC, ns.
+    pub due_ns: u64,
+    /// When the executive woke for it, ns (`wake_ns - due_ns` is the wake-up latency).
+    pub wake_ns: u64,
+    /// Overruns so far in the run, this tick's included.
+    pub overruns: u64,
+    /// Ticks the skip policy dropped so far.
+    pub ticks_skipped: u64,
 }
 
 impl<W> ExecutiveBuilder<W> {
@@ -127,6 +144,7 @@ impl<W> ExecutiveBuilder<W> {
             observer: None,
             hasher: None,
             keep_hashes: 0,
+            on_tick_start: None,
         }
     }
 
@@ -204,6 +222,15 @@ impl<W> ExecutiveBuilder<W> {
         self
     }
 
+    /// Real-time runs only: calls `hook(&mut world, start)` right before each tick's tasks, with
+    /// the tick's deadline, wake-up time and the overruns so far, so that the world can hand
+    /// them on (e.g. to a live display). Runs inside the tick: it must not allocate, lock or
+    /// block. Lockstep runs never call it.
+    pub fn on_tick_start(mut self, hook: fn(&mut W, TickStart)) -> Self {
+        self.on_tick_start = Some(hook);
+        self
+    }
+
     /// Checks the configuration and preallocates everything the tick needs.
     pub fn build(self) -> Result<Executive<W>, ExecError> {
         if self.tick_ns == 0 {
@@ -244,6 +271,7 @@ impl<W> ExecutiveBuilder<W> {
             tasks,
             observer: self.observer,
             hasher: self.hasher,
+            on_tick_start: self.on_tick_start,
             hash_chain: hash::Fnv1a::new(),
             tick_hashes: Vec::with_capacity(keep),
             keep_hashes: keep,
@@ -272,6 +300,7 @@ pub struct Executive<W> {
     tasks: Vec<Slot<W>>,
     observer: Option<Observer<W>>,
     hasher: Option<fn(&W) -> u64>,
+    on_tick_start: Option<fn(&mut W, TickStart)>,
     hash_chain: Fnv1a,
     tick_hashes: Vec<u64>,
     keep_hashes: usize,
@@ -505,6 +534,16 @@ impl<W> Executive<W> {
                         }
                     }
                 }
+            }
+            if let Some(hook) = self.on_tick_start {
+                let start = TickStart {
+                    tick: k,
+                    due_ns: t0 + k * tick_ns,
+                    wake_ns,
+                    overruns: self.stats.overruns(),
+                    ticks_skipped: self.stats.ticks_skipped(),
+                };
+                hook(&mut self.world, start);
             }
             self.tick(k);
             let done_ns = monotonic_ns();
