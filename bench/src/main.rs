@@ -7,6 +7,7 @@ mod perf;
 mod report;
 mod rt_args;
 mod run;
+mod run_rt;
 mod serve;
 mod sweep;
 mod telemetry_demo;

@@ -1,6 +1,12 @@
 //! `bench run FILE...|DIR`: load every scenario (any error: print all, exit 2, run nothing), run
-//! them in lockstep in parallel over the cores with a progress bar on stderr, write the result
-//! files and report.html, print the summary table (or `--json`), exit 0 / 1 / 2.
+//! the lockstep ones in parallel over the cores with a progress bar on stderr and the real-time
+//! ones (`clock = "realtime"` or `--realtime`) one after another with a live status line, write
+//! the result files and report.html, print the summary table (or `--json`), exit 0 / 1 / 2.
+//!
+//! Real-time runs may join real controllers: `--external hcu` (several allowed) with the port
+//! they are on (`--socketcand ADDR:PORT` serves the bench's bus, `--port URI` joins a SocketCAN
+//! interface or a remote socketcand); see docs/hil.md. SIGINT/SIGTERM end a real-time run
+//! cleanly: its files are written from what ran.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -12,6 +18,8 @@ use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use scenarios::report::{self, ScenarioResult};
 use scenarios::runner::{self, RunOutput};
 use scenarios::scenario::{self, Scenario, ScenarioErrors};
+
+use crate::rt_args::RtArgs;
 
 /// `bench run` arguments.
 #[derive(clap::Args)]
@@ -28,6 +36,40 @@ pub struct Args {
     /// Parallel runs (default: the number of cores).
     #[arg(long)]
     jobs: Option<usize>,
+    /// Run every scenario in real time (1 kHz on the wall clock), as `clock = "realtime"` does.
+    #[arg(long)]
+    pub(crate) realtime: bool,
+    /// A device a real controller plays instead of the emulation: hcu, mcu, ecu or bms (repeat
+    /// for several). Needs the real-time clock and a port.
+    #[arg(long, value_name = "DEVICE")]
+    pub(crate) external: Vec<String>,
+    /// Serve the bench's bus over socketcand (raw mode) on this address, e.g. 127.0.0.1:29536
+    /// (port 0 picks a free one; the address is printed on stderr). Real-time runs only.
+    #[arg(long, value_name = "ADDR:PORT")]
+    pub(crate) socketcand: Option<std::net::SocketAddr>,
+    /// A bench port joined to the bus: socketcan://IFACE or socketcand://HOST:PORT/BUS (repeat
+    /// for several). Real-time runs only.
+    #[arg(long = "port", value_name = "URI")]
+    pub(crate) ports: Vec<String>,
+    /// Wait up to this long, s, for every external device's first frame before the clock
+    /// starts.
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    pub(crate) wait_external: f64,
+    #[command(flatten)]
+    pub(crate) rt: RtArgs,
+}
+
+impl Args {
+    /// The clock `s` runs on.
+    fn clock_of(&self, s: &Scenario) -> runner::RunClock {
+        if self.realtime || s.clock == scenario::Clock::Realtime {
+            runner::RunClock::Realtime {
+                ports: self.ports.len() + usize::from(self.socketcand.is_some()),
+            }
+        } else {
+            runner::RunClock::Lockstep
+        }
+    }
 }
 
 /// Now in UTC as `YYYYMMDD-HHMMSS` (run folder names).
@@ -66,7 +108,30 @@ pub(crate) fn runnable(s: &Scenario) -> Result<(), ScenarioErrors> {
     }
 }
 
+/// The `--external` devices as node indices, or what is wrong with one.
+fn external_devices(args: &Args) -> Result<Vec<usize>, String> {
+    args.external
+        .iter()
+        .map(|d| {
+            scenarios::realtime_runner::device_node(d).ok_or_else(|| {
+                format!("--external {d}: unknown device; expected hcu, mcu, ecu or bms")
+            })
+        })
+        .collect()
+}
+
 fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
+    let extra = match external_devices(args) {
+        Ok(e) => e,
+        Err(message) => {
+            return Err(vec![ScenarioErrors(vec![scenario::ScenarioError {
+                file: "<command line>".into(),
+                pos: scenario::Pos { line: 1, column: 1 },
+                message,
+                hint: "e.g. --external hcu".into(),
+            }])])
+        }
+    };
     let mut files = Vec::new();
     let mut errors = Vec::new();
     for p in &args.paths {
@@ -90,8 +155,9 @@ fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
     for f in &files {
         match scenario::load(f) {
             Ok(s) => {
-                if let Err(refused) = runnable(&s) {
-                    errors.push(refused);
+                let refused = runner::refusals_for(&s, args.clock_of(&s), &extra);
+                if !refused.is_empty() {
+                    errors.push(ScenarioErrors(refused));
                 } else if let Some(other) = loaded.iter().find(|o| o.name == s.name) {
                     errors.push(ScenarioErrors(vec![scenario::ScenarioError {
                         file: s.file.clone(),
@@ -137,6 +203,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         };
         PathBuf::from("runs").join(format!("{}-{name}", timestamp()))
     });
+    let (rt_scenarios, scenarios): (Vec<Scenario>, Vec<Scenario>) = scenarios
+        .into_iter()
+        .partition(|s| args.clock_of(s) != runner::RunClock::Lockstep);
+    let mut rt_outputs = Vec::new();
+    if !rt_scenarios.is_empty() {
+        let stop = crate::rt_args::stop_on_signals()?;
+        for s in &rt_scenarios {
+            if stop.is_stop_requested() {
+                break;
+            }
+            rt_outputs.push(crate::run_rt::run_one(&args, s, &stop)?);
+        }
+    }
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
@@ -173,6 +252,24 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let _ = multi.clear();
     let mut results: Vec<RunOutput> = Vec::new();
     let mut runtime_error = false;
+    for r in rt_outputs {
+        match r {
+            Ok(o) => {
+                if o.result.summary.end_reason == "overrun limit" {
+                    eprintln!(
+                        "error: {}: the run halted on its overrun limit (--overrun)",
+                        o.result.name
+                    );
+                    runtime_error = true;
+                }
+                results.push(o)
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                runtime_error = true;
+            }
+        }
+    }
     for r in outputs.into_inner().expect("threads joined") {
         match r.expect("every scenario ran") {
             Ok(o) => results.push(o),

@@ -15,8 +15,9 @@
 //! allocated at attach.
 
 use io_adapters::bms::{Bms, BmsParams};
+use io_adapters::bus::gateway::Gateway;
 use io_adapters::bus::{BusConfig, NodeId, VirtualBus};
-use io_adapters::dbc::Network;
+use io_adapters::dbc::{decode, MessageHandle, Network, SignalHandle};
 use io_adapters::device::DeviceError;
 use io_adapters::ecu::{Ecu, EcuParams};
 use io_adapters::hcu::node::{HcuNode, HcuParams};
@@ -25,6 +26,7 @@ use io_adapters::mcu::{Mcu, McuParams};
 use io_adapters::plant_node::PlantNode;
 use io_adapters::CanFrame;
 use plant_rt::driver::{Driver, DriverParams, Pedals};
+use plant_rt::engine::EngineCommand;
 use plant_rt::executive::{is_due, Task};
 use plant_rt::hybrid::{Environment, HybridInit, HybridPlant};
 use plant_rt::params::HybridParams;
@@ -93,6 +95,16 @@ impl FrameBox {
     }
 }
 
+/// Where the plant takes an external MCU's or ECU's output from: their status frames.
+#[derive(Clone, Copy, Debug)]
+struct ExternalDecode {
+    mcu_status: MessageHandle,
+    motor_torque: SignalHandle,
+    ecu_status: MessageHandle,
+    engine_torque: SignalHandle,
+    engine_state: SignalHandle,
+}
+
 /// The hybrid minibus with its driver and the five nodes on one virtual bus.
 pub struct CanLoop {
     /// The plant.
@@ -123,6 +135,19 @@ pub struct CanLoop {
     seen: Vec<Seen>,
     seen_lost: u64,
     tx_refused: u64,
+    /// Nodes a real device plays (by node index; PLANT never): their emulation is not stepped
+    /// and what they receive is discarded. Set with [`set_external`](Self::set_external).
+    external: [bool; 5],
+    /// The gateway to the bench's ports (real-time runs with external devices).
+    pub gateway: Option<Gateway>,
+    /// Bus time of the last frame from the ports sent by each node (by the DBC's senders).
+    ext_last_ns: [Option<u64>; 5],
+    ext_frames: [u64; 5],
+    /// Identifier -> sending node index, from the DBC.
+    senders: Vec<(u32, usize)>,
+    ext: ExternalDecode,
+    ext_motor_torque_nm: f64,
+    ext_engine: EngineCommand,
 }
 
 impl CanLoop {
@@ -146,6 +171,22 @@ impl CanLoop {
             params.vehicle.clone(),
             strategy.pedal_map,
         );
+        let (st, ecu_st) = (net.message("MCU_Status")?, net.message("ECU_Status")?);
+        let ext = ExternalDecode {
+            mcu_status: st.handle,
+            motor_torque: st.signal("MotorTorqueActual")?,
+            ecu_status: ecu_st.handle,
+            engine_torque: ecu_st.signal("EngineTorqueActual")?,
+            engine_state: ecu_st.signal("EngineState")?,
+        };
+        let senders = net
+            .messages()
+            .iter()
+            .filter_map(|m| {
+                let node = NODE_NAMES.iter().position(|n| *n == m.sender)?;
+                Some((m.handle.id, node))
+            })
+            .collect();
         let mcu_params = McuParams {
             motor: params.motor.clone(),
             ..McuParams::default()
@@ -170,7 +211,49 @@ impl CanLoop {
             seen: Vec::new(),
             seen_lost: 0,
             tx_refused: 0,
+            external: [false; 5],
+            gateway: None,
+            ext_last_ns: [None; 5],
+            ext_frames: [0; 5],
+            senders,
+            ext,
+            ext_motor_torque_nm: 0.0,
+            ext_engine: EngineCommand::default(),
         })
+    }
+
+    /// Makes node `node` (HCU, MCU, ECU or BMS; not PLANT) external or emulated again. An
+    /// external node's emulation is not stepped: its frames come from the gateway's ports. With
+    /// the MCU or ECU external, the plant takes the motor torque from `MCU_Status`
+    /// (`MotorTorqueActual`) and the engine's state and torque from `ECU_Status`.
+    pub fn set_external(&mut self, node: usize, external: bool) {
+        if node != PLANT && node < self.external.len() {
+            self.external[node] = external;
+        }
+    }
+
+    /// The node (index) that sends identifier `id` by the DBC, if any.
+    pub fn sender_of(&self, id: u32) -> Option<usize> {
+        self.senders
+            .iter()
+            .find(|(i, _)| *i == id)
+            .map(|&(_, node)| node)
+    }
+
+    /// Frames the ports delivered from node `node` (by the DBC's sender of their identifier).
+    pub fn external_frames(&self, node: usize) -> u64 {
+        self.ext_frames.get(node).copied().unwrap_or(0)
+    }
+
+    /// Whether node `node` is external.
+    pub fn is_external(&self, node: usize) -> bool {
+        self.external.get(node).copied().unwrap_or(false)
+    }
+
+    /// Bus time of the last frame a port delivered from node `node` (by the DBC's sender of
+    /// its identifier), if any.
+    pub fn external_last_ns(&self, node: usize) -> Option<u64> {
+        self.ext_last_ns.get(node).copied().flatten()
     }
 
     /// Attaches a listen-only monitor node (`LOG`, it never transmits) whose frames
@@ -218,11 +301,32 @@ impl CanLoop {
 
     /// Tick order 1: the bus advances to `tick`; received frames go to the inboxes.
     pub fn frames_in(&mut self, tick: u64) {
-        self.bus.advance(tick * TICK_NS);
-        for (i, id) in self.ids.iter().enumerate() {
-            while let Ok(Some(f)) = self.bus.receive(*id) {
-                self.inbox[i].push(f.frame);
+        // Frames that came on the ports during the last tick go on the bus at its present time
+        // (the last tick's end), so that the emulated nodes have them after this advance.
+        let t_ns = tick * TICK_NS;
+        if let Some(gw) = self.gateway.as_mut() {
+            let (senders, last, count) =
+                (&self.senders, &mut self.ext_last_ns, &mut self.ext_frames);
+            gw.ports_to_bus(&mut self.bus, &mut |f: &CanFrame| {
+                if let Some(&(_, node)) = senders.iter().find(|(id, _)| *id == f.id) {
+                    last[node] = Some(t_ns);
+                    count[node] += 1;
+                }
+            });
+        }
+        self.bus.advance(t_ns);
+        for i in 0..self.ids.len() {
+            while let Ok(Some(f)) = self.bus.receive(self.ids[i]) {
+                if !self.external[i] {
+                    self.inbox[i].push(f.frame);
+                }
+                if i == PLANT && (self.external[MCU] || self.external[ECU]) {
+                    self.take_external_status(&f.frame);
+                }
             }
+        }
+        if let Some(gw) = self.gateway.as_mut() {
+            gw.bus_to_ports(&mut self.bus, plant_rt::executive::monotonic_ns());
         }
         if let Some(m) = self.monitor {
             while let Ok(Some(f)) = self.bus.receive(m) {
@@ -235,6 +339,21 @@ impl CanLoop {
                     self.seen_lost += 1;
                 }
             }
+        }
+    }
+
+    fn take_external_status(&mut self, f: &CanFrame) {
+        let x = self.ext;
+        let d = f.payload();
+        if self.external[MCU] && x.mcu_status.matches(f) && f.len >= x.mcu_status.dlc {
+            self.ext_motor_torque_nm = decode(d, x.motor_torque);
+        } else if self.external[ECU] && x.ecu_status.matches(f) && f.len >= x.ecu_status.dlc {
+            let state = decode(d, x.engine_state).round() as u8;
+            self.ext_engine = EngineCommand {
+                // Cranking (1) or running (2).
+                run: state == 1 || state == 2,
+                torque_nm: decode(d, x.engine_torque).max(0.0),
+            };
         }
     }
 
@@ -323,9 +442,17 @@ impl CanLoop {
     /// Tick order 3: the plant steps 1 ms on the MCU's torque, the ECU's engine command and the
     /// HCU's driveline command.
     pub fn step_plant(&mut self, env: &Environment) {
-        let cmd = self
-            .plant_node
-            .command(self.mcu.torque_output_nm(), self.ecu.engine_command());
+        let torque = if self.external[MCU] {
+            self.ext_motor_torque_nm
+        } else {
+            self.mcu.torque_output_nm()
+        };
+        let engine = if self.external[ECU] {
+            self.ext_engine
+        } else {
+            self.ecu.engine_command()
+        };
+        let cmd = self.plant_node.command(torque, engine);
         self.plant.step(&cmd, env);
     }
 
@@ -365,6 +492,8 @@ impl CanLoop {
         if due(PLANT) {
             self.step_plant_node(input, env);
         }
+        let external = self.external;
+        let due = |node: usize| due(node) && !external[node];
         if due(HCU) {
             self.step_hcu(k);
         }

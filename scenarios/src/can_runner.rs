@@ -23,7 +23,7 @@ use crate::runner::{push_row, telemetry_header, RunOutput};
 use crate::scenario::{
     Component, FaultKind, FaultTarget, Pos, Scenario, ScenarioError, ScenarioErrors,
 };
-use crate::tap::{FaultWindows, RunEvent, RunTap};
+use crate::tap::{FaultWindows, RunEvent, RunTap, TickTiming};
 
 /// Deliberate defects of the reference controllers, for negative-control tests only ("a check
 /// must be able to fail"). [`Default`] is the reference controller as shipped.
@@ -47,88 +47,185 @@ fn runtime_error(s: &Scenario, message: String) -> ScenarioErrors {
     }])
 }
 
-/// Runs `s` on the CAN loop with the reference controllers broken as `switches` says
-/// (`TestSwitches::default()` for a real run). The caller has checked [`crate::runner::refusals`].
-pub fn run_can(
-    s: &Scenario,
-    switches: TestSwitches,
-    progress: &(dyn Fn(f64) + Sync),
-    tap: &mut dyn RunTap,
-) -> Result<RunOutput, ScenarioErrors> {
-    let net = Network::minibus().map_err(|e| runtime_error(s, e.to_string()))?;
-    let init = HybridInit {
-        soc: s.initial.soc,
-        battery_temp_c: s.initial.battery_temp_c,
-        ..HybridInit::default()
-    };
-    let mut sim = CanLoop::new(s.params.clone(), init, StrategyParams::default())
-        .map_err(|e| runtime_error(s, e.to_string()))?;
-    sim.attach_monitor()
-        .map_err(|e| runtime_error(s, e.to_string()))?;
-    let engine = FaultEngine::new(&s.faults, &net, s.seed).map_err(|e| runtime_error(s, e))?;
-    sim.faults = Some(engine);
-    sim.hcu.set_test_switches(switches.hcu);
-    sim.mcu
-        .set_ignore_watchdog_for_test(switches.mcu_ignore_watchdog);
+/// Timing of a real-time run, for the result (lockstep runs have none).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RunTiming {
+    /// Ticks whose deadline passed before they could start.
+    pub overruns: u64,
+}
 
-    let mut env = Environment {
-        grade_pct: 0.0,
-        ambient_c: s.initial.ambient_c,
-    };
-    let mut src = s.drive.source();
-    let cycle = s.drive.cycle();
-    let max_s = s
-        .max_duration_s()
-        .expect("validation guarantees a time bound");
-    let max_ticks = (max_s / TICK_S).round() as u64;
-    let mut evals: Vec<Option<Evaluator>> = Vec::new();
-    let mut bus_evals: Vec<Option<CanEvaluator>> = Vec::new();
-    for c in &s.checks {
-        match CanEvaluator::new(c, &s.faults, &net) {
-            Some(e) => {
-                bus_evals.push(Some(e));
-                evals.push(None);
-            }
-            None => {
-                bus_evals.push(None);
-                evals.push(Some(Evaluator::new(c)));
+/// How a real-time tick started (see [`CanRun::tick`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RtTickStart {
+    /// Wake-up minus deadline, ns.
+    pub wake_latency_ns: u64,
+    /// Wake-up time, CLOCK_MONOTONIC ns.
+    pub wake_ns: u64,
+    /// Overruns so far.
+    pub overruns: u64,
+}
+
+/// A scenario on the CAN loop, tick by tick: the state both clocks share. The lockstep runner
+/// ([`run_can`]) calls [`CanRun::tick`] in a plain loop; the real-time runner
+/// ([`crate::realtime_runner`]) calls the same method from an executive task. `tick` does not
+/// allocate beyond the buffers reserved in [`CanRun::new`].
+pub struct CanRun<'s> {
+    s: &'s Scenario,
+    /// The loop.
+    pub sim: CanLoop,
+    env: Environment,
+    src: crate::drive::DriveSource<'s>,
+    cycle: Option<&'s crate::cycles::DriveCycle>,
+    /// Ticks of the scenario's time bound.
+    pub max_ticks: u64,
+    evals: Vec<Option<Evaluator>>,
+    bus_evals: Vec<Option<CanEvaluator>>,
+    period: u64,
+    csv: String,
+    log: CandumpWriter<Vec<u8>>,
+    fault_log: String,
+    line: Vec<u8>,
+    soc_start: f64,
+    /// The last tick's sample.
+    pub sample: Sample,
+    speed_max: f64,
+    /// Ticks run so far.
+    pub ticks: u64,
+    windows: FaultWindows,
+    external: Vec<usize>,
+}
+
+impl<'s> CanRun<'s> {
+    /// Sets up `s` on the CAN loop with the reference controllers broken as `switches` says
+    /// (`TestSwitches::default()` for a real run).
+    pub fn new(s: &'s Scenario, switches: TestSwitches) -> Result<Self, ScenarioErrors> {
+        let net = Network::minibus().map_err(|e| runtime_error(s, e.to_string()))?;
+        let init = HybridInit {
+            soc: s.initial.soc,
+            battery_temp_c: s.initial.battery_temp_c,
+            ..HybridInit::default()
+        };
+        let mut sim = CanLoop::new(s.params.clone(), init, StrategyParams::default())
+            .map_err(|e| runtime_error(s, e.to_string()))?;
+        sim.attach_monitor()
+            .map_err(|e| runtime_error(s, e.to_string()))?;
+        let engine = FaultEngine::new(&s.faults, &net, s.seed).map_err(|e| runtime_error(s, e))?;
+        sim.faults = Some(engine);
+        sim.hcu.set_test_switches(switches.hcu);
+        sim.mcu
+            .set_ignore_watchdog_for_test(switches.mcu_ignore_watchdog);
+
+        let env = Environment {
+            grade_pct: 0.0,
+            ambient_c: s.initial.ambient_c,
+        };
+        let src = s.drive.source();
+        let cycle = s.drive.cycle();
+        let max_s = s
+            .max_duration_s()
+            .expect("validation guarantees a time bound");
+        let max_ticks = (max_s / TICK_S).round() as u64;
+        let mut evals: Vec<Option<Evaluator>> = Vec::new();
+        let mut bus_evals: Vec<Option<CanEvaluator>> = Vec::new();
+        for c in &s.checks {
+            match CanEvaluator::new(c, &s.faults, &net) {
+                Some(e) => {
+                    bus_evals.push(Some(e));
+                    evals.push(None);
+                }
+                None => {
+                    bus_evals.push(None);
+                    evals.push(Some(Evaluator::new(c)));
+                }
             }
         }
+        let period = s.telemetry_period_ms.max(1);
+        let mut csv = telemetry_header();
+        csv.reserve((max_ticks / period + 2) as usize * PLANT_SIGNALS.len() * 10);
+        let log = CandumpWriter::new(Vec::with_capacity(max_ticks as usize * 40));
+        let soc_start = sim.plant.battery().soc();
+        let sample = Sample {
+            s: *sim.plant.sensors(),
+            ..Sample::default()
+        };
+        Ok(CanRun {
+            s,
+            sim,
+            env,
+            src,
+            cycle,
+            max_ticks,
+            evals,
+            bus_evals,
+            period,
+            csv,
+            log,
+            fault_log: String::new(),
+            line: Vec::with_capacity(64),
+            soc_start,
+            sample,
+            speed_max: 0.0,
+            ticks: 0,
+            windows: FaultWindows::new(s.faults.len()),
+            external: Vec::new(),
+        })
     }
-    let period = s.telemetry_period_ms.max(1);
-    let mut csv = telemetry_header();
-    csv.reserve((max_ticks / period + 2) as usize * PLANT_SIGNALS.len() * 10);
-    let mut log = CandumpWriter::new(Vec::with_capacity(max_ticks as usize * 40));
-    let mut fault_log = String::new();
-    let mut line = Vec::with_capacity(64);
-    let soc_start = sim.plant.battery().soc();
-    let mut sample = Sample {
-        s: *sim.plant.sensors(),
-        ..Sample::default()
-    };
-    let mut speed_max: f64 = 0.0;
-    let mut end_reason = "time";
-    let mut ticks = 0u64;
-    let mut windows = FaultWindows::new(s.faults.len());
-    tap.event(0.0, RunEvent::Start);
-    for k in 0..max_ticks {
-        if k % 1000 == 0 && tap.stop_requested() {
-            end_reason = "stopped";
-            break;
+
+    /// Makes the devices `nodes` (indices of [`crate::can_loop::NODE_NAMES`]) external: their
+    /// emulation is not stepped and [`Sample::external_silent_ms`] watches them.
+    pub fn set_external(&mut self, nodes: &[usize]) {
+        for &n in nodes {
+            self.sim.set_external(n, true);
         }
+        self.external = nodes.to_vec();
+    }
+
+    /// The longest any external device has gone without a frame on the ports, ms (from the
+    /// start of the run when it never sent one).
+    pub fn external_silent_ms(&self) -> f64 {
+        let now_ns = self.ticks * 1_000_000;
+        self.external
+            .iter()
+            .map(|&n| {
+                let last = self.sim.external_last_ns(n).unwrap_or(0);
+                now_ns.saturating_sub(last) as f64 * 1e-6
+            })
+            .fold(0.0, f64::max)
+    }
+
+    /// Before the first tick: the start event.
+    pub fn start(&mut self, tap: &mut dyn RunTap) {
+        tap.event(0.0, RunEvent::Start);
+    }
+
+    /// Tick `k` (the `k`-th tick run: simulated time `k` ms). `Some(reason)` when the run ends
+    /// here (`drive finished` before stepping, `end condition` after).
+    ///
+    /// Real-time runs pass `rt`, the tick's wake-up latency, wake-up time (CLOCK_MONOTONIC) and
+    /// overruns so far: the tap gets them with [`RunTap::tick_timing`] just before
+    /// [`RunTap::tick`], the execution time measured from the wake-up to that moment (all of
+    /// the tick's bus, device and plant work).
+    pub fn tick(
+        &mut self,
+        k: u64,
+        tap: &mut dyn RunTap,
+        rt: Option<RtTickStart>,
+    ) -> Option<&'static str> {
+        let s = self.s;
+        let sim = &mut self.sim;
         let t = k as f64 * TICK_S;
-        windows.update(t, &s.faults, tap);
+        self.windows.update(t, &s.faults, tap);
         let before = *sim.plant.sensors();
-        let d = src.tick(t, before.vehicle_speed_m_s);
+        let d = self.src.tick(t, before.vehicle_speed_m_s);
         if d.finished {
-            end_reason = "drive finished";
-            break;
+            return Some("drive finished");
         }
         let ov = tap.overrides();
-        env.grade_pct = ov
+        let src = &self.src;
+        self.env.grade_pct = ov
             .grade_pct
             .unwrap_or_else(|| src.grade_pct(t, before.distance_m));
-        env.ambient_c = ov.ambient_c.unwrap_or(s.initial.ambient_c);
+        self.env.ambient_c = ov.ambient_c.unwrap_or(s.initial.ambient_c);
         if let Some(temp) = ov.battery_temp_c {
             sim.plant.battery_mut().set_temp_c(temp);
         }
@@ -146,33 +243,35 @@ pub fn run_can(
                 }
             }
         }
-        sim.step(d.input, &env);
-        ticks += 1;
+        sim.step(d.input, &self.env);
+        self.ticks += 1;
         for seen in sim.seen() {
             let ts = seen.t_ns as f64 * 1e-9;
             tap.frame(seen.t_ns, &seen.frame);
-            for e in bus_evals.iter_mut().flatten() {
+            for e in self.bus_evals.iter_mut().flatten() {
                 e.observe_frame(ts, &seen.frame);
             }
             // Writing into a Vec cannot fail.
-            let _ = log.write_frame(seen.t_ns, LOG_INTERFACE, &LogFrame::Classic(seen.frame));
+            let _ = self
+                .log
+                .write_frame(seen.t_ns, LOG_INTERFACE, &LogFrame::Classic(seen.frame));
         }
         sim.clear_seen();
         if let Some(fe) = sim.faults.as_mut() {
             for touched in fe.touched() {
                 use std::fmt::Write;
-                line.clear();
+                self.line.clear();
                 let _ = io_adapters::candump::format_frame(
-                    &mut line,
+                    &mut self.line,
                     &LogFrame::Classic(touched.frame),
                 );
                 let f = &s.faults[touched.fault];
                 let _ = writeln!(
-                    fault_log,
+                    self.fault_log,
                     "({}.{:06}) {LOG_INTERFACE} {} fault={} kind={} action={}",
                     touched.t_ns / 1_000_000_000,
                     (touched.t_ns / 1_000) % 1_000_000,
-                    String::from_utf8_lossy(&line),
+                    String::from_utf8_lossy(&self.line),
                     touched.fault + 1,
                     f.kind.name(),
                     touched.action.name()
@@ -180,9 +279,11 @@ pub fn run_can(
             }
             fe.clear_touched();
         }
+        let silent_ms = self.external_silent_ms();
+        let sim = &mut self.sim;
         let sensors = *sim.plant.sensors();
         let pedals = sim.pedals();
-        sample = Sample {
+        self.sample = Sample {
             s: sensors,
             accelerator: pedals.accelerator,
             brake: pedals.brake,
@@ -193,77 +294,128 @@ pub fn run_can(
             target_speed_m_s: d.target_m_s,
             fuel_kg: sim.plant.ledger().fuel_kg,
             bms_soc_estimate: sim.bms.soc_estimate().unwrap_or(f64::NAN),
+            external_silent_ms: silent_ms,
         };
-        speed_max = speed_max.max(sensors.vehicle_speed_m_s);
+        let sample = &self.sample;
+        self.speed_max = self.speed_max.max(sensors.vehicle_speed_m_s);
         let torque = sim.mcu.torque_output_nm();
-        for e in evals.iter_mut().flatten() {
-            e.observe(&sample, cycle);
+        for e in self.evals.iter_mut().flatten() {
+            e.observe(sample, self.cycle);
         }
-        for e in bus_evals.iter_mut().flatten() {
+        for e in self.bus_evals.iter_mut().flatten() {
             e.observe_tick(sensors.t_s, torque);
         }
-        tap.tick(k, &sample);
-        if k.is_multiple_of(period) {
-            push_row(&mut csv, &sample);
+        if let Some(rt) = rt {
+            let exec_ns = plant_rt::executive::monotonic_ns().saturating_sub(rt.wake_ns);
+            tap.tick_timing(
+                k,
+                TickTiming {
+                    wake_latency_ns: rt.wake_latency_ns,
+                    exec_ns,
+                    overruns: rt.overruns,
+                },
+            );
+        }
+        tap.tick(k, sample);
+        if k.is_multiple_of(self.period) {
+            push_row(&mut self.csv, sample);
         }
         if let Some(c) = s.end.condition {
-            let v = (PLANT_SIGNALS[c.signal].get)(&sample);
+            let v = (PLANT_SIGNALS[c.signal].get)(sample);
             if c.above.is_some_and(|a| v >= a) || c.below.is_some_and(|b| v <= b) {
-                end_reason = "end condition";
-                break;
+                return Some("end condition");
             }
+        }
+        None
+    }
+
+    /// After the last tick: the stop event, the checks' verdicts and the output files.
+    pub fn finish(
+        mut self,
+        end_reason: &'static str,
+        timing: RunTiming,
+        tap: &mut dyn RunTap,
+    ) -> RunOutput {
+        let s = self.s;
+        let sample = self.sample;
+        if self.ticks > 0 && !(self.ticks - 1).is_multiple_of(self.period) {
+            push_row(&mut self.csv, &sample);
+        }
+        self.windows.close_all(sample.s.t_s, tap);
+        tap.event(sample.s.t_s, RunEvent::Stop { reason: end_reason });
+        if self.sim.seen_lost() > 0 {
+            tracing::warn!(
+                lost = self.sim.seen_lost(),
+                "bus monitor lost frames: can.log is incomplete"
+            );
+        }
+        let ledger = *self.sim.plant.ledger();
+        let end = RunEnd {
+            last: sample,
+            battery_chemical_j: ledger.battery_chemical_j,
+            fuel_density_kg_l: s.params.engine.fuel_density_kg_l,
+            fuel_lhv_j_kg: s.params.engine.fuel_lhv_j_kg,
+            overruns: timing.overruns,
+        };
+        let checks: Vec<_> = self
+            .evals
+            .iter()
+            .zip(&self.bus_evals)
+            .map(|(e, b)| match (e, b) {
+                (Some(e), _) => e.finish(&end),
+                (None, Some(b)) => b.finish(sample.s.t_s),
+                (None, None) => unreachable!("every check has one evaluator"),
+            })
+            .collect();
+        let pass = checks.iter().all(|c| c.pass);
+        let summary = Summary {
+            end_reason: end_reason.to_string(),
+            end_t_s: sample.s.t_s,
+            ticks: self.ticks,
+            distance_m: sample.s.distance_m,
+            speed_max_kmh: plant_rt::units::m_s_to_kmh(self.speed_max),
+            fuel_kg: ledger.fuel_kg,
+            soc_start: self.soc_start,
+            soc_end: sample.s.battery_soc,
+            overruns: timing.overruns,
+        };
+        let mut result = ScenarioResult::new(s, summary, checks, pass);
+        result.loop_kind = "can".into();
+        RunOutput {
+            result,
+            telemetry_csv: self.csv,
+            can_log: self.log.into_inner(),
+            fault_log: self.fault_log,
+        }
+    }
+}
+
+/// Runs `s` on the CAN loop in lockstep with the reference controllers broken as `switches`
+/// says (`TestSwitches::default()` for a real run). The caller has checked
+/// [`crate::runner::refusals`].
+pub fn run_can(
+    s: &Scenario,
+    switches: TestSwitches,
+    progress: &(dyn Fn(f64) + Sync),
+    tap: &mut dyn RunTap,
+) -> Result<RunOutput, ScenarioErrors> {
+    let mut run = CanRun::new(s, switches)?;
+    let max_ticks = run.max_ticks;
+    let mut end_reason = "time";
+    run.start(tap);
+    for k in 0..max_ticks {
+        if k % 1000 == 0 && tap.stop_requested() {
+            end_reason = "stopped";
+            break;
+        }
+        if let Some(reason) = run.tick(k, tap, None) {
+            end_reason = reason;
+            break;
         }
         if k % 20_000 == 0 {
             progress(k as f64 / max_ticks as f64);
         }
     }
-    if ticks > 0 && !(ticks - 1).is_multiple_of(period) {
-        push_row(&mut csv, &sample);
-    }
     progress(1.0);
-    windows.close_all(sample.s.t_s, tap);
-    tap.event(sample.s.t_s, RunEvent::Stop { reason: end_reason });
-    if sim.seen_lost() > 0 {
-        tracing::warn!(
-            lost = sim.seen_lost(),
-            "bus monitor lost frames: can.log is incomplete"
-        );
-    }
-    let ledger = *sim.plant.ledger();
-    let end = RunEnd {
-        last: sample,
-        battery_chemical_j: ledger.battery_chemical_j,
-        fuel_density_kg_l: s.params.engine.fuel_density_kg_l,
-        fuel_lhv_j_kg: s.params.engine.fuel_lhv_j_kg,
-        overruns: 0,
-    };
-    let checks: Vec<_> = evals
-        .iter()
-        .zip(&bus_evals)
-        .map(|(e, b)| match (e, b) {
-            (Some(e), _) => e.finish(&end),
-            (None, Some(b)) => b.finish(sample.s.t_s),
-            (None, None) => unreachable!("every check has one evaluator"),
-        })
-        .collect();
-    let pass = checks.iter().all(|c| c.pass);
-    let summary = Summary {
-        end_reason: end_reason.to_string(),
-        end_t_s: sample.s.t_s,
-        ticks,
-        distance_m: sample.s.distance_m,
-        speed_max_kmh: plant_rt::units::m_s_to_kmh(speed_max),
-        fuel_kg: ledger.fuel_kg,
-        soc_start,
-        soc_end: sample.s.battery_soc,
-        overruns: 0,
-    };
-    let mut result = ScenarioResult::new(s, summary, checks, pass);
-    result.loop_kind = "can".into();
-    Ok(RunOutput {
-        result,
-        telemetry_csv: csv,
-        can_log: log.into_inner(),
-        fault_log,
-    })
+    Ok(run.finish(end_reason, RunTiming::default(), tap))
 }

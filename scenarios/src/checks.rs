@@ -33,6 +33,9 @@ pub struct Sample {
     pub fuel_kg: f64,
     /// The BMS's own SOC estimate, 0..1 (NaN on the direct loop, which has no BMS).
     pub bms_soc_estimate: f64,
+    /// Real-time runs with external devices: the longest any external device has been silent
+    /// (no frame from it on the bench's ports), ms; 0 without external devices.
+    pub external_silent_ms: f64,
 }
 
 /// A signal by name, with its unit and how to read it from a [`Sample`].
@@ -102,6 +105,7 @@ pub const PLANT_SIGNALS: &[PlantSignal] = &[
         x.s.wheel_speed_rad_s
     )),
     sig!("bms_soc_estimate", "0..1", |x| x.bms_soc_estimate),
+    sig!("external_silent_ms", "ms", |x| x.external_silent_ms),
 ];
 
 /// Index of a plant signal by name.
@@ -450,7 +454,8 @@ impl Evaluator {
                     format!("<= {max} overruns"),
                     None,
                     format!(
-                        "{name}: {n} overruns (lockstep clock: virtual time has no deadline to miss), allowed {max}"
+                        "{name}: {n} overruns, allowed {max} (a lockstep run never overruns: \
+                         virtual time has no deadline to miss)"
                     ),
                 )
             }

@@ -9,6 +9,7 @@ pub mod design_checks;
 pub mod direct;
 pub mod drive;
 pub mod faults;
+pub mod realtime_runner;
 pub mod report;
 pub mod report_html;
 pub mod runner;

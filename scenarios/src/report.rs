@@ -1,5 +1,6 @@
-//! Result files: `result.json` (no wall-clock time in it, so the same scenario gives the same
-//! bytes), `junit.xml` (a testsuite per scenario, a testcase per check), and the summary table.
+//! Result files: `result.json` (no wall-clock time in it for lockstep runs, so the same scenario
+//! gives the same bytes; real-time runs add their timing under `realtime`), `junit.xml` (a
+//! testsuite per scenario, a testcase per check), and the summary table.
 
 use std::io;
 use std::path::Path;
@@ -57,6 +58,10 @@ pub struct ScenarioResult {
     pub checks: Vec<CheckResult>,
     /// All checks passed.
     pub pass: bool,
+    /// Real-time runs only: timing, gateway and external devices (absent in lockstep, so
+    /// lockstep results stay byte-identical).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub realtime: Option<crate::realtime_runner::RealtimeFigures>,
 }
 
 impl ScenarioResult {
@@ -74,6 +79,7 @@ impl ScenarioResult {
             summary,
             checks,
             pass,
+            realtime: None,
         }
     }
 }

@@ -2,8 +2,10 @@
 //! CAN fault or a check that needs the bus ([`uses_can_loop`]), on the direct loop
 //! ([`HybridDirectLoop`]) otherwise. The drive source feeds the driver, faults act each tick,
 //! the checks observe each tick and judge at the end. [`refusals`] names what neither loop runs
-//! (real-time clock, external devices, `reorder`, port targets, sensor faults on the CAN loop),
-//! and [`run`] refuses such a scenario before running anything.
+//! in lockstep (real-time clock, external devices, `reorder`, port targets, sensor faults on the
+//! CAN loop), [`refusals_for`] the same for a real-time run
+//! ([`crate::realtime_runner::run_realtime`]), and [`run`] refuses such a scenario before
+//! running anything.
 //!
 //! Plant-side faults in the direct loop:
 //! - `sensor_offset` / `sensor_stuck` on `pack_current` / `pack_temp` change the *sensed* values
@@ -24,8 +26,8 @@ use crate::checks::{Evaluator, RunEnd, Sample, PLANT_SIGNALS};
 use crate::direct::{HybridDirectLoop, TICK_S};
 use crate::report::{ScenarioResult, Summary};
 use crate::scenario::{
-    Clock, Component, DeviceMode, Fault, FaultKind, FaultTarget, Pos, Scenario, ScenarioError,
-    ScenarioErrors, Sensor,
+    Clock, Component, Fault, FaultKind, FaultTarget, Pos, Scenario, ScenarioError, ScenarioErrors,
+    Sensor,
 };
 use crate::tap::{FaultWindows, RunEvent, RunTap, StopFlag};
 
@@ -56,30 +58,66 @@ fn refuse(s: &Scenario, pos: Pos, what: String, hint: &str) -> ScenarioError {
     }
 }
 
-const CAN_HINT: &str = "the CAN loop runs the emulated nodes in lockstep; external devices and \
-                        real-time runs come with the bench ports";
+/// The clock a run is asked for (the scenario's `clock`, or `bench run --realtime`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunClock {
+    /// Virtual time ([`run`]).
+    Lockstep,
+    /// Wall time ([`crate::realtime_runner::run_realtime`]); `ports` bench ports are open.
+    Realtime {
+        /// Bench ports given (`--socketcand`, `--port`).
+        ports: usize,
+    },
+}
 
-/// Everything in `s` the runner cannot execute (empty = it runs).
+/// Everything in `s` the lockstep runner cannot execute (empty = it runs).
 pub fn refusals(s: &Scenario) -> Vec<ScenarioError> {
+    refusals_for(s, RunClock::Lockstep, &[])
+}
+
+/// Everything in `s` the runner of `clock` cannot execute, with `extra_external` devices (node
+/// indices, `bench run --external`) on top of the scenario's `[devices]` (empty = it runs).
+pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> Vec<ScenarioError> {
     let mut out = Vec::new();
-    if s.clock == Clock::Realtime {
+    if s.clock == Clock::Realtime && clock == RunClock::Lockstep {
         out.push(refuse(
             s,
             s.clock_pos,
-            "`clock = \"realtime\"` is not supported by `bench run` yet".into(),
-            "run it in lockstep (the default)",
+            "`clock = \"realtime\"` runs only with `bench run` (it paces the run by the wall \
+             clock)"
+                .into(),
+            "run it with `bench run`, or set `clock = \"lockstep\"`",
         ));
     }
-    let d = s.devices;
-    if [d.hcu, d.mcu, d.bms, d.ecu].contains(&DeviceMode::External) {
-        out.push(refuse(
-            s,
-            s.devices_pos,
-            "external devices are not supported by `bench run` yet".into(),
-            CAN_HINT,
-        ));
+    let external = crate::realtime_runner::external_nodes(s, extra_external);
+    if !external.is_empty() {
+        let names = external
+            .iter()
+            .map(|&n| crate::realtime_runner::device_name(n))
+            .collect::<Vec<_>>()
+            .join(", ");
+        match clock {
+            RunClock::Lockstep => out.push(refuse(
+                s,
+                s.devices_pos,
+                format!(
+                    "external device(s) {names} need the real-time clock: a real controller runs \
+                     on wall time and cannot follow the lockstep clock's virtual time"
+                ),
+                "run with `bench run --realtime` (or `clock = \"realtime\"`) and give the \
+                 device's port with --socketcand ADDR:PORT or --port URI",
+            )),
+            RunClock::Realtime { ports: 0 } => out.push(refuse(
+                s,
+                s.devices_pos,
+                format!("external device(s) {names} but no bench port for them"),
+                "give the port with --socketcand ADDR:PORT or --port URI",
+            )),
+            RunClock::Realtime { .. } => {}
+        }
     }
-    let can = uses_can_loop(s);
+    // Real-time runs always use the CAN loop.
+    let can = uses_can_loop(s) || clock != RunClock::Lockstep;
     for f in &s.faults {
         if f.kind.is_can() && !crate::faults::implemented(f.kind) {
             out.push(refuse(
@@ -285,6 +323,7 @@ pub fn run_tapped(
             target_speed_m_s: d.target_m_s,
             fuel_kg: sim.plant.ledger().fuel_kg,
             bms_soc_estimate: f64::NAN,
+            external_silent_ms: 0.0,
         };
         speed_max = speed_max.max(sensors.vehicle_speed_m_s);
         for e in &mut evals {

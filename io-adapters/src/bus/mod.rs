@@ -18,6 +18,7 @@
 //! `receive` allocate nothing (checked by `tests/issue_4_bus_alloc.rs`).
 
 pub mod bits;
+pub mod gateway;
 mod port;
 
 pub use port::{SharedBus, VirtualPort};
