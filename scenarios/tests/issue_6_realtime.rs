@@ -1,0 +1,209 @@
+//! Issue 6: the real-time runner. Short runs (about 2 s of wall time each); nothing about wall
+//! time is asserted, only what is logically forced: every tick that ran reported its timing
+//! before its samples, the overruns in the result are the executive's, a stop request ends the
+//! run with its files, a silent external device is reported missing and the check on
+//! `external_silent_ms` judges it, lockstep with an external device is refused with the reason.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use io_adapters::bus::gateway::Gateway;
+use io_adapters::{CanFrame, TimestampedFrame, Transport, TransportError};
+use scenarios::can_runner::TestSwitches;
+use scenarios::checks::Sample;
+use scenarios::realtime_runner::{run_realtime, RealtimeOptions};
+use scenarios::runner::{refusals_for, RunClock};
+use scenarios::scenario::{parse, Scenario};
+use scenarios::tap::{RunEvent, RunTap, TickTiming};
+
+fn scenario(extra: &str, seconds: f64) -> Scenario {
+    let text = format!(
+        "name = \"rt\"\n{extra}\n[end]\ntime_s = {seconds}\n\n\
+         [[drive.segment]]\nkind = \"hold\"\nspeed_kmh = 20.0\nduration_s = 60.0\n\n\
+         [[check]]\nname = \"overruns\"\nkind = \"no_overruns\"\nmax = 1000000\n\n\
+         [[check]]\nname = \"present\"\nkind = \"signal_range\"\nsignal = \"external_silent_ms\"\n\
+         max = 500.0\n"
+    );
+    parse("rt.toml", &text, Path::new(".")).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[derive(Default)]
+struct Recorder {
+    timings: Vec<(u64, TickTiming)>,
+    ticks: Vec<u64>,
+    /// A tick whose timing was not reported just before it.
+    out_of_order: Option<u64>,
+    events: Vec<RunEvent>,
+    stop_after_ticks: Option<u64>,
+}
+
+impl RunTap for Recorder {
+    fn tick_timing(&mut self, k: u64, t: TickTiming) {
+        self.timings.push((k, t));
+    }
+    fn tick(&mut self, k: u64, _s: &Sample) {
+        if self.timings.last().map(|(j, _)| *j) != Some(k) && self.out_of_order.is_none() {
+            self.out_of_order = Some(k);
+        }
+        self.ticks.push(k);
+    }
+    fn event(&mut self, _t: f64, e: RunEvent) {
+        self.events.push(e);
+    }
+    fn stop_requested(&mut self) -> bool {
+        self.stop_after_ticks
+            .is_some_and(|n| self.ticks.len() as u64 >= n)
+    }
+}
+
+#[test]
+fn a_real_time_run_reports_each_ticks_timing_and_the_executives_overruns() {
+    let s = scenario("clock = \"realtime\"", 1.5);
+    assert!(refusals_for(&s, RunClock::Realtime { ports: 0 }, &[]).is_empty());
+    let mut tap = Recorder {
+        timings: Vec::with_capacity(4000),
+        ticks: Vec::with_capacity(4000),
+        ..Recorder::default()
+    };
+    let out = run_realtime(
+        &s,
+        TestSwitches::default(),
+        RealtimeOptions::default(),
+        &mut tap,
+    )
+    .unwrap();
+    let r = &out.result;
+    assert_eq!(r.summary.end_reason, "time");
+    assert_eq!(r.summary.ticks, 1500);
+    assert_eq!(r.loop_kind, "can");
+    assert_eq!(serde_json::to_value(r).unwrap()["clock"], "realtime");
+    let rt = r.realtime.as_ref().expect("a real-time result has timing");
+    assert_eq!(rt.overruns, r.summary.overruns);
+    assert_eq!(rt.wake_latency.count, rt.exec.count);
+    // Every tick reported its timing right before its samples, in order.
+    assert_eq!(tap.out_of_order, None);
+    assert_eq!(tap.ticks.len(), 1500);
+    assert_eq!(tap.timings.len(), 1500);
+    assert!(tap.timings.iter().all(|(_, t)| t.exec_ns > 0));
+    let last = tap.timings.last().unwrap().1;
+    assert!(last.overruns <= rt.overruns);
+    assert_eq!(tap.events.first(), Some(&RunEvent::Start));
+    assert_eq!(tap.events.last(), Some(&RunEvent::Stop { reason: "time" }));
+    // No external device: nothing silent, the check passes.
+    assert!(rt.external.is_empty() && rt.external_ok && rt.gateway.is_none());
+    assert!(r.checks.iter().find(|c| c.name == "present").unwrap().pass);
+    assert!(out.telemetry_csv.lines().count() > 10);
+    assert!(!out.can_log.is_empty());
+}
+
+#[test]
+fn a_stop_request_ends_the_run_with_its_results() {
+    let s = scenario("clock = \"realtime\"", 60.0);
+    // From the tap (asked every simulated second)...
+    let mut tap = Recorder {
+        stop_after_ticks: Some(500),
+        ..Recorder::default()
+    };
+    let out = run_realtime(
+        &s,
+        TestSwitches::default(),
+        RealtimeOptions::default(),
+        &mut tap,
+    )
+    .unwrap();
+    assert_eq!(out.result.summary.end_reason, "stopped");
+    assert_eq!(out.result.summary.ticks, 1000);
+    // ...and from outside (a signal handler's flag), looked at every tick.
+    let opts = RealtimeOptions::default();
+    let stop = opts.stop.clone();
+    let t = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(700));
+        stop.request_stop();
+    });
+    let out = run_realtime(
+        &s,
+        TestSwitches::default(),
+        opts,
+        &mut scenarios::tap::NoTap,
+    )
+    .unwrap();
+    t.join().unwrap();
+    assert_eq!(out.result.summary.end_reason, "stopped");
+    assert!(out.result.summary.ticks > 0 && out.result.summary.ticks < 60_000);
+}
+
+/// A port on which nothing ever arrives; it counts what the bench sends.
+struct SilentPort(Arc<AtomicBool>);
+
+impl Transport for SilentPort {
+    fn send(&mut self, _f: &CanFrame) -> Result<(), TransportError> {
+        self.0.store(true, Ordering::Relaxed);
+        Ok(())
+    }
+    fn try_recv(&mut self) -> Result<Option<TimestampedFrame>, TransportError> {
+        Ok(None)
+    }
+}
+
+#[test]
+fn a_silent_external_device_is_reported_missing_and_its_check_fails() {
+    let s = scenario("clock = \"realtime\"\n[devices]\nhcu = \"external\"", 1.5);
+    // Lockstep refuses it and says why; real time without a port too.
+    let lock = refusals_for(&s, RunClock::Lockstep, &[]);
+    assert!(
+        lock.iter()
+            .any(|e| e.message.contains("need the real-time clock")),
+        "{lock:?}"
+    );
+    let no_port = refusals_for(&s, RunClock::Realtime { ports: 0 }, &[]);
+    assert!(no_port[0].message.contains("no bench port"), "{no_port:?}");
+    assert!(refusals_for(&s, RunClock::Realtime { ports: 1 }, &[]).is_empty());
+
+    let sent = Arc::new(AtomicBool::new(false));
+    let opts = RealtimeOptions {
+        ports: vec![Gateway::port(
+            "silent",
+            Box::new(SilentPort(Arc::clone(&sent))),
+        )],
+        ..RealtimeOptions::default()
+    };
+    let out = run_realtime(
+        &s,
+        TestSwitches::default(),
+        opts,
+        &mut scenarios::tap::NoTap,
+    )
+    .unwrap();
+    let rt = out.result.realtime.as_ref().unwrap();
+    assert_eq!(rt.external.len(), 1);
+    let hcu = &rt.external[0];
+    assert_eq!(hcu.device, "hcu");
+    assert_eq!(hcu.frames, 0);
+    assert_eq!(hcu.first_frame_s, None);
+    // Missing from 0.5 s (no frame since the start) to the end.
+    assert_eq!(hcu.missing.len(), 1, "{hcu:?}");
+    assert!((hcu.missing[0].from_s - 0.5).abs() < 1e-9, "{hcu:?}");
+    assert_eq!(hcu.missing[0].to_s, None);
+    assert!(!rt.external_ok);
+    let present = out
+        .result
+        .checks
+        .iter()
+        .find(|c| c.name == "present")
+        .unwrap();
+    assert!(!present.pass, "{present:?}");
+    assert!(present.measured >= 1400.0, "{present:?}");
+    // The emulated HCU was not stepped: no HCU_MotorCmd (0x110) on the bus.
+    let log = String::from_utf8_lossy(&out.can_log);
+    assert!(!log.contains(" 110#"), "the emulated HCU sent frames");
+    assert!(log.contains(" 180#"), "the MCU still reports");
+    // The bus's frames went out on the port.
+    assert!(sent.load(Ordering::Relaxed));
+    let gw = rt.gateway.as_ref().unwrap();
+    assert!(
+        gw.frames_to_ports > 100 && gw.frames_from_ports == 0,
+        "{gw:?}"
+    );
+}
