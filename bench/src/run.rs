@@ -55,8 +55,22 @@ pub struct Args {
     /// starts.
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     pub(crate) wait_external: f64,
+    /// Replay this candump log (`candump -l` format) onto the bus at its recorded times, the
+    /// first frame at t = 0, in every scenario (which then runs on the CAN loop).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) replay: Option<PathBuf>,
     #[command(flatten)]
     pub(crate) rt: RtArgs,
+}
+
+/// Reads a `--replay` log; an error names the file and line.
+pub(crate) fn read_replay(
+    path: &std::path::Path,
+) -> anyhow::Result<Vec<io_adapters::candump::LogEntry>> {
+    let f = std::fs::File::open(path).with_context(|| format!("--replay {}", path.display()))?;
+    io_adapters::candump::CandumpReader::new(std::io::BufReader::new(f))
+        .collect::<Result<Vec<_>, _>>()
+        .with_context(|| format!("--replay {}", path.display()))
 }
 
 impl Args {
@@ -155,7 +169,15 @@ fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
     for f in &files {
         match scenario::load(f) {
             Ok(s) => {
-                let refused = runner::refusals_for(&s, args.clock_of(&s), &extra);
+                let mut refused = runner::refusals_for(&s, args.clock_of(&s), &extra);
+                if args.replay.is_some() && refused.is_empty() {
+                    // A replay runs on the CAN loop: what it refuses there.
+                    refused =
+                        runner::refusals_for(&s, runner::RunClock::Realtime { ports: 1 }, &extra)
+                            .into_iter()
+                            .filter(|e| !e.message.contains("external"))
+                            .collect();
+                }
                 if !refused.is_empty() {
                     errors.push(ScenarioErrors(refused));
                 } else if let Some(other) = loaded.iter().find(|o| o.name == s.name) {
@@ -203,6 +225,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         };
         PathBuf::from("runs").join(format!("{}-{name}", timestamp()))
     });
+    let replay = match &args.replay {
+        Some(p) => match read_replay(p) {
+            Ok(r) => r,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                eprintln!("nothing was run");
+                return Ok(ExitCode::from(2));
+            }
+        },
+        None => Vec::new(),
+    };
     let (rt_scenarios, scenarios): (Vec<Scenario>, Vec<Scenario>) = scenarios
         .into_iter()
         .partition(|s| args.clock_of(s) != runner::RunClock::Lockstep);
@@ -213,7 +246,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             if stop.is_stop_requested() {
                 break;
             }
-            rt_outputs.push(crate::run_rt::run_one(&args, s, &stop)?);
+            rt_outputs.push(crate::run_rt::run_one(&args, s, &stop, &replay)?);
         }
     }
     let jobs = args
@@ -243,7 +276,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(s) = scenarios.get(i) else { break };
                 let bar = &bars[i];
-                let r = runner::run(s, &|f| bar.set_position((f * 1000.0) as u64));
+                let progress = |f: f64| bar.set_position((f * 1000.0) as u64);
+                let r = if replay.is_empty() {
+                    runner::run(s, &progress)
+                } else {
+                    scenarios::can_runner::run_can_replay(
+                        s,
+                        scenarios::can_runner::TestSwitches::default(),
+                        &replay,
+                        &progress,
+                        &mut scenarios::tap::NoTap,
+                    )
+                };
                 bar.finish();
                 outputs.lock().expect("no panics while holding")[i] = Some(r);
             });

@@ -60,6 +60,7 @@ pub fn run_one(
     args: &Args,
     s: &Scenario,
     stop: &StopHandle,
+    replay: &[io_adapters::candump::LogEntry],
 ) -> anyhow::Result<Result<RunOutput, ScenarioErrors>> {
     let mut ports = Vec::new();
     let mut server = None;
@@ -103,6 +104,7 @@ pub fn run_one(
         stop: stop.clone(),
         ports,
         external,
+        replay: replay.to_vec(),
         wait_external: Duration::from_secs_f64(args.wait_external.max(0.0)),
         status: Some(Box::new(status)),
     };

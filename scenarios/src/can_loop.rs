@@ -8,8 +8,11 @@
 //!                   PLANT (driver + sensors) at 0, HCU at 1, MCU at 2, ECU at 3, BMS at 5;
 //!                   each reads its inbox and writes its outbox
 //!   3. plant step:  the MCU's torque, the ECU's engine command and the HCU's driveline command
-//!   4. frames out:  every outbox is queued on the bus
+//!   4. frames out:  every outbox is queued on the bus (and a replayed log's frames due)
 //! ```
+//!
+//! In real-time runs with bench ports a gateway node joins them to the bus at step 1
+//! (`io_adapters::bus::gateway`, docs/hil.md); external nodes are not stepped.
 //!
 //! No allocation in the tick: inboxes and outboxes are fixed arrays, the bus queues are
 //! allocated at attach.
@@ -95,6 +98,16 @@ impl FrameBox {
     }
 }
 
+/// A recorded bus replayed onto the bus from its own node at the recorded times.
+#[derive(Clone, Debug)]
+struct Replay {
+    node: NodeId,
+    /// (bus time ns, frame), sorted by time.
+    frames: Vec<(u64, CanFrame)>,
+    next: usize,
+    refused: u64,
+}
+
 /// Where the plant takes an external MCU's or ECU's output from: their status frames.
 #[derive(Clone, Copy, Debug)]
 struct ExternalDecode {
@@ -146,6 +159,7 @@ pub struct CanLoop {
     /// Identifier -> sending node index, from the DBC.
     senders: Vec<(u32, usize)>,
     ext: ExternalDecode,
+    replay: Option<Replay>,
     ext_motor_torque_nm: f64,
     ext_engine: EngineCommand,
 }
@@ -217,6 +231,7 @@ impl CanLoop {
             ext_frames: [0; 5],
             senders,
             ext,
+            replay: None,
             ext_motor_torque_nm: 0.0,
             ext_engine: EngineCommand::default(),
         })
@@ -230,6 +245,31 @@ impl CanLoop {
         if node != PLANT && node < self.external.len() {
             self.external[node] = external;
         }
+    }
+
+    /// Attaches a `REPLAY` node that queues `frames` (bus time ns from the start of the run,
+    /// frame; sorted here) on the bus at their times, at the end of the tick they fall in.
+    /// Set-up; allocates.
+    pub fn attach_replay(&mut self, mut frames: Vec<(u64, CanFrame)>) -> Result<(), DeviceError> {
+        let node = self
+            .bus
+            .attach("REPLAY")
+            .map_err(|e| DeviceError::InvalidParams(format!("bus: {e}")))?;
+        frames.sort_by_key(|(t, _)| *t);
+        self.replay = Some(Replay {
+            node,
+            frames,
+            next: 0,
+            refused: 0,
+        });
+        Ok(())
+    }
+
+    /// Replayed frames queued so far and those the bus refused (its queue full, error frames).
+    pub fn replay_counts(&self) -> Option<(u64, u64)> {
+        self.replay
+            .as_ref()
+            .map(|r| (r.next as u64 - r.refused, r.refused))
     }
 
     /// The node (index) that sends identifier `id` by the DBC, if any.
@@ -481,6 +521,17 @@ impl CanLoop {
                 }
             }
             b.len = 0;
+        }
+        if let Some(r) = self.replay.as_mut() {
+            while let Some(&(t, f)) = r.frames.get(r.next) {
+                if t > t_ns {
+                    break;
+                }
+                if self.bus.queue(r.node, &f).is_err() {
+                    r.refused += 1;
+                }
+                r.next += 1;
+            }
         }
     }
 

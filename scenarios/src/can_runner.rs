@@ -193,6 +193,29 @@ impl<'s> CanRun<'s> {
             .fold(0.0, f64::max)
     }
 
+    /// Replays a candump log onto the bus at its recorded times (the first entry at t = 0; CAN
+    /// FD and error frames are skipped). Set-up; returns the frames it will replay.
+    pub fn set_replay(
+        &mut self,
+        entries: &[io_adapters::candump::LogEntry],
+    ) -> Result<usize, ScenarioErrors> {
+        let t0 = entries.iter().map(|e| e.t_ns).min().unwrap_or(0);
+        let frames: Vec<(u64, io_adapters::CanFrame)> = entries
+            .iter()
+            .filter_map(|e| {
+                e.classic()
+                    .ok()
+                    .filter(|f| !f.error)
+                    .map(|f| (e.t_ns - t0, f))
+            })
+            .collect();
+        let n = frames.len();
+        self.sim
+            .attach_replay(frames)
+            .map_err(|e| runtime_error(self.s, e.to_string()))?;
+        Ok(n)
+    }
+
     /// Before the first tick: the start event.
     pub fn start(&mut self, tap: &mut dyn RunTap) {
         tap.event(0.0, RunEvent::Start);
@@ -399,7 +422,22 @@ pub fn run_can(
     progress: &(dyn Fn(f64) + Sync),
     tap: &mut dyn RunTap,
 ) -> Result<RunOutput, ScenarioErrors> {
+    run_can_replay(s, switches, &[], progress, tap)
+}
+
+/// [`run_can`] with a candump log replayed onto the bus at its recorded times (`--replay`;
+/// empty: nothing replayed).
+pub fn run_can_replay(
+    s: &Scenario,
+    switches: TestSwitches,
+    replay: &[io_adapters::candump::LogEntry],
+    progress: &(dyn Fn(f64) + Sync),
+    tap: &mut dyn RunTap,
+) -> Result<RunOutput, ScenarioErrors> {
     let mut run = CanRun::new(s, switches)?;
+    if !replay.is_empty() {
+        run.set_replay(replay)?;
+    }
     let max_ticks = run.max_ticks;
     let mut end_reason = "time";
     run.start(tap);

@@ -61,6 +61,8 @@ pub struct RealtimeOptions {
     /// Nodes a real device plays, by [`NODE_NAMES`] index (HCU, MCU, ECU, BMS), in addition to
     /// the scenario's `[devices]` marked `external`.
     pub external: Vec<usize>,
+    /// A candump log replayed onto the bus at its recorded times (empty: none).
+    pub replay: Vec<io_adapters::candump::LogEntry>,
     /// Before the clock starts, wait up to this long until every external device has sent a
     /// frame (frames before the start are discarded); then start anyway. Zero: start at once.
     pub wait_external: Duration,
@@ -77,6 +79,7 @@ impl Default for RealtimeOptions {
             stop: StopHandle::new(),
             ports: Vec::new(),
             external: Vec::new(),
+            replay: Vec::new(),
             wait_external: Duration::ZERO,
             status: None,
         }
@@ -406,6 +409,9 @@ pub fn run_realtime(
     }
     let mut run = CanRun::new(s, switches)?;
     run.set_external(&external);
+    if !opts.replay.is_empty() {
+        run.set_replay(&opts.replay)?;
+    }
     if !opts.ports.is_empty() {
         let ports = std::mem::take(&mut opts.ports);
         let names: Vec<String> = ports.iter().map(|p| p.name.clone()).collect();

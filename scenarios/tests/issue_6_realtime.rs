@@ -207,3 +207,53 @@ fn a_silent_external_device_is_reported_missing_and_its_check_fails() {
         "{gw:?}"
     );
 }
+
+#[test]
+fn a_replayed_log_goes_on_the_bus_at_its_recorded_times() {
+    use io_adapters::candump::{CandumpReader, LogEntry};
+    let log = "(1609779922.000000) can0 7F0#0102\n\
+               (1609779922.250000) can0 7F1#03\n\
+               (1609779922.500000) can0 7F0#0405\n";
+    let entries: Vec<LogEntry> = CandumpReader::new(log.as_bytes())
+        .collect::<Result<_, _>>()
+        .unwrap();
+    let s = scenario("", 1.0);
+    let out = scenarios::can_runner::run_can_replay(
+        &s,
+        TestSwitches::default(),
+        &entries,
+        &|_| {},
+        &mut scenarios::tap::NoTap,
+    )
+    .unwrap();
+    let can_log = String::from_utf8_lossy(&out.can_log);
+    let times: Vec<(f64, &str)> = can_log
+        .lines()
+        .filter_map(|l| {
+            let frame = l.split_whitespace().nth(2)?;
+            frame.starts_with("7F").then(|| {
+                let t: f64 = l[1..l.find(')').unwrap()].parse().unwrap();
+                (t, frame)
+            })
+        })
+        .collect();
+    assert_eq!(times.len(), 3, "{times:?}");
+    let want = [(0.0, "7F0#0102"), (0.25, "7F1#03"), (0.5, "7F0#0405")];
+    for ((t, f), (wt, wf)) in times.iter().zip(want) {
+        assert_eq!(*f, wf);
+        // Queued at the end of the tick it falls in; on the bus within that millisecond.
+        assert!(
+            *t >= wt && *t < wt + 0.002,
+            "{f} at {t} s, recorded at {wt} s"
+        );
+    }
+    // Without a replay the same scenario has none of them (and is what it was).
+    let plain = scenarios::can_runner::run_can(
+        &s,
+        TestSwitches::default(),
+        &|_| {},
+        &mut scenarios::tap::NoTap,
+    )
+    .unwrap();
+    assert!(!String::from_utf8_lossy(&plain.can_log).contains(" 7F"));
+}
