@@ -200,7 +200,10 @@ pub struct GatewayFigures {
     pub frames_to_ports: u64,
     /// Frames a port could not take (its queue full).
     pub port_tx_errors: u64,
-    /// Arrival on a port to delivery into the emulated devices' inboxes.
+    /// Arrival on a port to being queued on the virtual bus (the bench's own delay).
+    pub queue_latency: LatencyUs,
+    /// Arrival on a port to delivery into the emulated devices' inboxes (adds the bus's
+    /// arbitration and transmission at 500 kbit/s).
     pub delivery_latency: LatencyUs,
 }
 
@@ -511,6 +514,7 @@ pub fn run_realtime(
             frames_refused: st.to_bus_refused,
             frames_to_ports: st.from_bus,
             port_tx_errors: gw.ports().iter().map(|p| p.tx_errors).sum(),
+            queue_latency: (&Distribution::from_histogram(gw.queue_latency_ns())).into(),
             delivery_latency: (&Distribution::from_histogram(gw.delivery_latency_ns())).into(),
         }
     });

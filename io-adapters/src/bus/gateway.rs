@@ -71,6 +71,7 @@ pub struct Gateway {
     in_flight: [u64; LATENCY_FIFO],
     in_flight_len: usize,
     latency: Histogram<u64>,
+    queue_latency: Histogram<u64>,
 }
 
 impl std::fmt::Debug for Gateway {
@@ -98,6 +99,8 @@ impl Gateway {
             in_flight: [0; LATENCY_FIFO],
             in_flight_len: 0,
             latency: Histogram::new_with_bounds(1, 60_000_000_000, 3)
+                .expect("constant histogram bounds are valid"),
+            queue_latency: Histogram::new_with_bounds(1, 60_000_000_000, 3)
                 .expect("constant histogram bounds are valid"),
         })
     }
@@ -152,10 +155,17 @@ impl Gateway {
         }
     }
 
+    /// Arrival on a port to being queued on the bus (the gateway's own delay, without the bus's
+    /// arbitration and transmission), ns.
+    pub fn queue_latency_ns(&self) -> &Histogram<u64> {
+        &self.queue_latency
+    }
+
     /// Port -> bus: every frame waiting on a port is queued on the bus from the gateway node and
     /// copied to the other ports; `seen(frame)` is called for each (e.g. to tell which external
     /// device is alive). Frames are queued at the bus's present time. Never blocks.
     pub fn ports_to_bus(&mut self, bus: &mut VirtualBus, seen: &mut dyn FnMut(&CanFrame)) {
+        let now_ns = plant_rt::executive::monotonic_ns();
         for i in 0..self.ports.len() {
             loop {
                 let p = &mut self.ports[i];
@@ -184,6 +194,8 @@ impl Gateway {
                 match bus.queue(self.node, &f.frame) {
                     Ok(()) => {
                         self.stats.to_bus += 1;
+                        self.queue_latency
+                            .saturating_record(now_ns.saturating_sub(f.t_ns).max(1));
                         if self.in_flight_len < LATENCY_FIFO {
                             self.in_flight[self.in_flight_len] = f.t_ns;
                             self.in_flight_len += 1;
