@@ -240,6 +240,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .into_iter()
         .partition(|s| args.clock_of(s) != runner::RunClock::Lockstep);
     let mut rt_outputs = Vec::new();
+    let mut scenarios = scenarios;
     if !rt_scenarios.is_empty() {
         let stop = crate::rt_args::stop_on_signals()?;
         for s in &rt_scenarios {
@@ -247,6 +248,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 break;
             }
             rt_outputs.push(crate::run_rt::run_one(&args, s, &stop, &replay)?);
+        }
+        if stop.is_stop_requested() && !scenarios.is_empty() {
+            eprintln!("stopped: the lockstep scenarios were not run");
+            scenarios.clear();
         }
     }
     let jobs = args
