@@ -257,3 +257,29 @@ fn a_replayed_log_goes_on_the_bus_at_its_recorded_times() {
     .unwrap();
     assert!(!String::from_utf8_lossy(&plain.can_log).contains(" 7F"));
 }
+
+#[test]
+fn real_time_and_lockstep_share_one_tick_the_same_run_gives_the_same_bytes() {
+    // No external device: nothing from the wall clock reaches the model, so a real-time run
+    // (whatever its overruns: skipped ticks are not simulated) must produce exactly the lockstep
+    // run's telemetry and bus log.
+    let s = scenario("", 1.5);
+    let lock = scenarios::can_runner::run_can(
+        &s,
+        TestSwitches::default(),
+        &|_| {},
+        &mut scenarios::tap::NoTap,
+    )
+    .unwrap();
+    let rt = run_realtime(
+        &s,
+        TestSwitches::default(),
+        RealtimeOptions::default(),
+        &mut scenarios::tap::NoTap,
+    )
+    .unwrap();
+    assert_eq!(lock.telemetry_csv, rt.telemetry_csv);
+    assert_eq!(lock.can_log, rt.can_log);
+    assert_eq!(lock.result.summary.ticks, rt.result.summary.ticks);
+    assert_eq!(lock.result.checks.len(), rt.result.checks.len());
+}
