@@ -8,6 +8,7 @@ mod publish;
 mod report;
 mod rt_args;
 mod run;
+mod run_rt;
 mod serve;
 mod sweep;
 mod telemetry_demo;

@@ -113,6 +113,7 @@ impl Task<CanCycleWorld> for PublishTask {
             fuel_kg: sim.plant.ledger().fuel_kg,
             bms_soc_estimate: sim.bms.soc_estimate().unwrap_or(f64::NAN),
             strategy: *sim.hcu.outputs(),
+            external_silent_ms: 0.0,
         };
         tap.tick(tick, &sample);
     }

@@ -36,6 +36,9 @@ pub struct Sample {
     pub bms_soc_estimate: f64,
     /// The strategy's last decision (mode, commands, demanded force), for telemetry.
     pub strategy: StrategyOutputs,
+    /// Real-time runs with external devices: the longest any external device has been silent
+    /// (no frame from it on the bench's ports), ms; 0 without external devices.
+    pub external_silent_ms: f64,
 }
 
 /// A signal by name, with its unit and how to read it from a [`Sample`].
@@ -105,6 +108,7 @@ pub const PLANT_SIGNALS: &[PlantSignal] = &[
         x.s.wheel_speed_rad_s
     )),
     sig!("bms_soc_estimate", "0..1", |x| x.bms_soc_estimate),
+    sig!("external_silent_ms", "ms", |x| x.external_silent_ms),
 ];
 
 /// Plant signals only the hybrid has (motor, battery, BMS, planetary): a conventional scenario
@@ -502,7 +506,8 @@ impl Evaluator {
                     format!("<= {max} overruns"),
                     None,
                     format!(
-                        "{name}: {n} overruns (lockstep clock: virtual time has no deadline to miss), allowed {max}"
+                        "{name}: {n} overruns, allowed {max} (a lockstep run never overruns: \
+                         virtual time has no deadline to miss)"
                     ),
                 )
             }

@@ -1,5 +1,6 @@
-//! Result files: `result.json` (no wall-clock time in it, so the same scenario gives the same
-//! bytes), `junit.xml` (a testsuite per scenario, a testcase per check), and the summary table.
+//! Result files: `result.json` (no wall-clock time in it for lockstep runs, so the same scenario
+//! gives the same bytes; real-time runs add their timing under `realtime`), `junit.xml` (a
+//! testsuite per scenario, a testcase per check), and the summary table.
 
 use std::io;
 use std::path::Path;
@@ -77,6 +78,10 @@ pub struct ScenarioResult {
     /// What the run published (`bench run --publish`); absent when it did not publish.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub telemetry: Option<PublishedTelemetry>,
+    /// Real-time runs only: timing, gateway and external devices (absent in lockstep, so
+    /// lockstep results stay byte-identical).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub realtime: Option<crate::realtime_runner::RealtimeFigures>,
 }
 
 impl ScenarioResult {
@@ -95,6 +100,7 @@ impl ScenarioResult {
             checks,
             pass,
             telemetry: None,
+            realtime: None,
         }
     }
 }
