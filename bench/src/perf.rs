@@ -15,7 +15,7 @@ use scenarios::can_loop::{CanCycleWorld, CanLoopTask};
 use scenarios::checks::Sample;
 use scenarios::cycles::DriveCycle;
 use scenarios::report::PublishedTelemetry;
-use scenarios::tap::{RunEvent, RunTap, TickTiming};
+use scenarios::tap::{FrameOrigin, RunEvent, RunTap, TickTiming};
 use serde::Serialize;
 
 use crate::publish::PublishTap;
@@ -95,7 +95,7 @@ impl Task<CanCycleWorld> for PublishTask {
             },
         );
         for seen in w.sim.seen() {
-            tap.frame(seen.t_ns, &seen.frame);
+            tap.frame(seen.t_ns, &seen.frame, FrameOrigin::default());
         }
         w.sim.clear_seen();
         let sim = &w.sim;

@@ -30,7 +30,7 @@ use scenarios::checks::{Evaluator, Sample};
 use scenarios::cycles::DriveCycle;
 use scenarios::report::PublishedTelemetry;
 use scenarios::scenario::{FaultTarget, Scenario};
-use scenarios::tap::{self, RunEvent, RunTap};
+use scenarios::tap::{self, FrameOrigin, RunEvent, RunTap};
 
 /// A plant check watched for its first violation (the run's own evaluator judges it).
 struct CheckWatch {
@@ -222,10 +222,16 @@ impl RunTap for PublishTap<'_> {
         }
     }
 
-    fn frame(&mut self, t_ns: u64, frame: &CanFrame) {
-        // The lockstep CAN loop has one bus, port 0, and every frame on it is sent by a node of
-        // the bench.
-        let mut c = CanSample::from_frame(t_ns, 0, direction::TX, frame);
+    fn frame(&mut self, t_ns: u64, frame: &CanFrame, origin: FrameOrigin) {
+        // Port 0 is the virtual bus, where every frame is sent by a node (or the gateway); the
+        // bench's ports have both directions.
+        let dir = if origin.rx {
+            direction::RX
+        } else {
+            direction::TX
+        };
+        let mut c = CanSample::from_frame(t_ns, origin.port, dir, frame);
+        c.fault_injected = u8::from(origin.fault_injected);
         c.wall_ns = wall_ns();
         self.counts.can += 1;
         self.bridge.publish_can(c);

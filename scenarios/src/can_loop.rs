@@ -313,6 +313,11 @@ impl CanLoop {
         &self.seen
     }
 
+    /// [`seen`](Self::seen) with the fault engine beside it, to ask which frames it touched.
+    pub fn seen_with_faults(&mut self) -> (&[Seen], Option<&mut FaultEngine>) {
+        (&self.seen, self.faults.as_mut())
+    }
+
     /// Forgets the monitor's frames (after the runner logged them).
     pub fn clear_seen(&mut self) {
         self.seen.clear();

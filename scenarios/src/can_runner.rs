@@ -24,7 +24,7 @@ use crate::runner::{push_row, telemetry_header, RunOutput};
 use crate::scenario::{
     Component, FaultKind, FaultTarget, Pos, Scenario, ScenarioError, ScenarioErrors,
 };
-use crate::tap::{FaultWindows, RunEvent, RunTap, TickTiming};
+use crate::tap::{FaultWindows, FrameOrigin, RunEvent, RunTap, TickTiming};
 
 /// Deliberate defects of the reference controllers, for negative-control tests only ("a check
 /// must be able to fail"). [`Default`] is the reference controller as shipped.
@@ -281,9 +281,17 @@ impl<'s> CanRun<'s> {
         }
         sim.step(d.input, &self.env);
         self.ticks += 1;
-        for seen in sim.seen() {
+        let (seen_frames, mut faults) = sim.seen_with_faults();
+        for seen in seen_frames {
             let ts = seen.t_ns as f64 * 1e-9;
-            tap.frame(seen.t_ns, &seen.frame);
+            let fault_injected = faults
+                .as_mut()
+                .is_some_and(|fe| fe.take_mark(seen.t_ns, &seen.frame));
+            let origin = FrameOrigin {
+                fault_injected,
+                ..FrameOrigin::default()
+            };
+            tap.frame(seen.t_ns, &seen.frame, origin);
             for e in self.bus_evals.iter_mut().flatten() {
                 e.observe_frame(ts, &seen.frame);
             }
@@ -293,6 +301,18 @@ impl<'s> CanRun<'s> {
                 .write_frame(seen.t_ns, LOG_INTERFACE, &LogFrame::Classic(seen.frame));
         }
         sim.clear_seen();
+        if let Some(gw) = sim.gateway.as_mut() {
+            let t_ns = k * 1_000_000;
+            for p in gw.port_frames() {
+                let origin = FrameOrigin {
+                    port: u8::try_from(p.port + 1).unwrap_or(u8::MAX),
+                    rx: p.rx,
+                    fault_injected: false,
+                };
+                tap.frame(t_ns, &p.frame, origin);
+            }
+            gw.clear_port_frames();
+        }
         if let Some(fe) = sim.faults.as_mut() {
             for touched in fe.touched() {
                 use std::fmt::Write;

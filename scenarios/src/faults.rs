@@ -34,6 +34,12 @@ use crate::scenario::{Fault, FaultKind, FaultTarget, Sensor, Window};
 pub const DELAY_SLOTS: usize = 512;
 /// Touched-frame events kept between two drains.
 pub const TOUCHED_SLOTS: usize = 1024;
+/// Frames a fault changed, delayed, duplicated, reordered or made up that the engine remembers
+/// until the bus monitor sees them ([`FaultEngine::take_mark`]).
+pub const MARK_SLOTS: usize = 2048;
+/// How long, ns of bus time, a mark waits for its frame (one the bus refused or a bus-off node
+/// never sent is forgotten then).
+pub const MARK_TTL_NS: u64 = 1_000_000_000;
 /// Transmit errors injected to take a node bus-off (TEC 8 per error: 32 x 8 = 256).
 pub const BUS_OFF_ERRORS: u32 = 32;
 /// `reorder` group size without `depth`.
@@ -240,6 +246,9 @@ pub struct FaultEngine {
     touched: Vec<Touched>,
     touched_lost: u64,
     frames_touched: u64,
+    /// (queued at ns, frame) of every touched frame queued on the bus, oldest first.
+    marks: Vec<(u64, CanFrame)>,
+    marks_lost: u64,
 }
 
 fn s_to_ns(t_s: f64) -> u64 {
@@ -364,6 +373,8 @@ impl FaultEngine {
             touched: Vec::with_capacity(TOUCHED_SLOTS),
             touched_lost: 0,
             frames_touched: 0,
+            marks: Vec::with_capacity(MARK_SLOTS),
+            marks_lost: 0,
         })
     }
 
@@ -401,6 +412,42 @@ impl FaultEngine {
         self.touched.clear();
     }
 
+    /// Remembers that `frame`, touched by a fault, was queued on the bus at `t_ns`.
+    fn mark(&mut self, t_ns: u64, frame: CanFrame) {
+        if self.marks.len() < MARK_SLOTS {
+            self.marks.push((t_ns, frame));
+        } else {
+            self.marks_lost += 1;
+        }
+    }
+
+    /// Whether `frame`, seen on the bus at `t_ns`, is one a fault touched: takes the oldest
+    /// mark with the same identifier, length and payload (so each touched frame flags one frame
+    /// on the bus), after forgetting marks older than [`MARK_TTL_NS`]. An untouched frame
+    /// identical to a touched one still waiting is taken for it: the telemetry flag is exact
+    /// for every fault that changes the payload, and may shift between identical copies.
+    pub fn take_mark(&mut self, t_ns: u64, frame: &CanFrame) -> bool {
+        if self.marks.is_empty() {
+            return false;
+        }
+        let stale = self
+            .marks
+            .partition_point(|(t, _)| t.saturating_add(MARK_TTL_NS) < t_ns);
+        self.marks.drain(..stale);
+        match self.marks.iter().position(|(_, f)| f == frame) {
+            Some(i) => {
+                self.marks.remove(i);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Touched frames that got no mark because [`MARK_SLOTS`] were in use.
+    pub fn marks_lost(&self) -> u64 {
+        self.marks_lost
+    }
+
     fn flag(&mut self, k: usize, t_ns: u64, action: Action, frame: CanFrame) {
         self.faults[k].touched += 1;
         self.frames_touched += 1;
@@ -426,9 +473,12 @@ impl FaultEngine {
             // Unstable sort: no allocation; (due, seq) is unique, so the order is total.
             self.delayed.sort_unstable_by_key(|h| (h.due_ns, h.seq));
             let due = self.delayed.partition_point(|h| h.due_ns <= t_ns);
-            for h in &self.delayed[..due] {
+            for i in 0..due {
+                let h = self.delayed[i];
                 if bus.queue(ids[h.node], &h.frame).is_err() {
                     refused += 1;
+                } else {
+                    self.mark(t_ns, h.frame);
                 }
             }
             self.delayed.drain(..due);
@@ -441,6 +491,8 @@ impl FaultEngine {
                     while let Some((node, frame)) = self.faults[k].group.pop() {
                         if bus.queue(ids[node], &frame).is_err() {
                             refused += 1;
+                        } else {
+                            self.mark(t_ns, frame);
                         }
                         self.flag(k, t_ns, Action::Reordered, frame);
                     }
@@ -521,6 +573,7 @@ impl FaultEngine {
             if bus.queue(ids[node], &frame).is_err() {
                 break;
             }
+            self.mark(t_ns, frame);
             self.flag(k, t_ns, Action::Injected, frame);
         }
     }
@@ -534,6 +587,8 @@ impl FaultEngine {
             let (k, node, frame) = self.released[i];
             if bus.queue(ids[node], &frame).is_err() {
                 refused += 1;
+            } else {
+                self.mark(t_ns, frame);
             }
             self.flag(k, t_ns, Action::Reordered, frame);
         }
@@ -557,7 +612,21 @@ impl FaultEngine {
 
     /// A frame `node` sends at `t_ns`: the faults change it in place; returns how many times it
     /// goes on the bus now (0 = dropped or held back). No allocation.
+    ///
+    /// A touched frame that goes on the bus gets `copies` marks ([`FaultEngine::take_mark`]);
+    /// the caller queues it.
     pub fn on_tx(&mut self, t_ns: u64, node: usize, frame: &mut CanFrame) -> u32 {
+        let touched_before = self.frames_touched;
+        let copies = self.apply_tx_faults(t_ns, node, frame);
+        if copies > 0 && self.frames_touched > touched_before {
+            for _ in 0..copies {
+                self.mark(t_ns, *frame);
+            }
+        }
+        copies
+    }
+
+    fn apply_tx_faults(&mut self, t_ns: u64, node: usize, frame: &mut CanFrame) -> u32 {
         let mut copies = 1u32;
         for k in 0..self.faults.len() {
             let a = &mut self.faults[k];

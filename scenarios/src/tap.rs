@@ -61,14 +61,27 @@ pub struct TickTiming {
     pub overruns: u64,
 }
 
+/// Where a frame passed to [`RunTap::frame`] was seen, and whether a fault touched it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FrameOrigin {
+    /// 0: the virtual bus; 1, 2, ...: the bench's ports in the order given (real-time runs).
+    pub port: u8,
+    /// The bench received it from the port (false on the bus, where the nodes send).
+    pub rx: bool,
+    /// A CAN fault changed, delayed, duplicated, reordered or made up this frame
+    /// ([`crate::faults::FaultEngine::take_mark`]).
+    pub fault_injected: bool,
+}
+
 /// The hooks a runner calls while it runs. Every method has a do-nothing default.
 pub trait RunTap {
     /// After tick `k` ran; `sample` is what the plant checks saw.
     fn tick(&mut self, _k: u64, _sample: &Sample) {}
     /// Real-time runs only: the timing of tick `k`, reported before [`tick`](Self::tick).
     fn tick_timing(&mut self, _k: u64, _timing: TickTiming) {}
-    /// A frame on the bus (CAN loop only), `t_ns` of bus time at its end of transmission.
-    fn frame(&mut self, _t_ns: u64, _frame: &CanFrame) {}
+    /// A frame on the bus or on a bench port (CAN loop only): `t_ns` of bus time, at its end
+    /// of transmission on the bus, at the tick that moved it on a port.
+    fn frame(&mut self, _t_ns: u64, _frame: &CanFrame, _origin: FrameOrigin) {}
     /// An event at simulated time `t_s`.
     fn event(&mut self, _t_s: f64, _event: RunEvent) {}
     /// The overrides for the coming tick.

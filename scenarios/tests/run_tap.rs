@@ -7,13 +7,14 @@ use io_adapters::CanFrame;
 use scenarios::checks::Sample;
 use scenarios::runner::run_tapped;
 use scenarios::scenario::parse;
-use scenarios::tap::{Overrides, RunEvent, RunTap};
+use scenarios::tap::{FrameOrigin, Overrides, RunEvent, RunTap};
 
 #[derive(Default)]
 struct Recorder {
     events: Vec<(f64, RunEvent)>,
     ticks: u64,
     frames: u64,
+    frames_fault_injected: u64,
     grade_pct: Option<f64>,
     stop_after_ticks: Option<u64>,
     max_speed_m_s: f64,
@@ -24,8 +25,9 @@ impl RunTap for Recorder {
         self.ticks += 1;
         self.max_speed_m_s = self.max_speed_m_s.max(sample.s.vehicle_speed_m_s);
     }
-    fn frame(&mut self, _t_ns: u64, _frame: &CanFrame) {
+    fn frame(&mut self, _t_ns: u64, _frame: &CanFrame, origin: FrameOrigin) {
         self.frames += 1;
+        self.frames_fault_injected += u64::from(origin.fault_injected);
     }
     fn event(&mut self, t_s: f64, event: RunEvent) {
         self.events.push((t_s, event));
@@ -122,4 +124,60 @@ fn a_stop_request_ends_either_loop() {
             Some(RunEvent::Stop { reason: "stopped" })
         );
     }
+}
+
+/// `checksum` changes every HCU_MotorCmd frame for 2 s, `duplicate` sends two extra copies of
+/// MCU_Status for 1 s, `drop` removes BMS_Limits for 2 s: the frames the tap gets flagged as
+/// touched by a fault are exactly the changed ones plus each duplicated frame's three copies;
+/// dropped frames never reach the bus, so they are not there to flag.
+#[test]
+fn frames_a_fault_touched_are_flagged_once_each() {
+    const FAULTED: &str = r#"
+name = "tap_flags"
+[drive]
+cycle = "ece15"
+[end]
+time_s = 20.0
+[[fault]]
+kind = "checksum"
+message = "HCU_MotorCmd"
+from = 5.0
+to = 7.0
+[[fault]]
+kind = "duplicate"
+message = "MCU_Status"
+count = 2
+from = 8.0
+to = 9.0
+[[fault]]
+kind = "drop"
+message = "BMS_Limits"
+from = 10.0
+to = 12.0
+"#;
+    let s = parse("tap_flags.toml", FAULTED, Path::new(".")).expect("valid");
+    let mut tap = Recorder::default();
+    let out = run_tapped(&s, &|_| {}, &mut tap).expect("runs");
+    let count = |action: &str| {
+        out.fault_log
+            .lines()
+            .filter(|l| l.ends_with(&format!("action={action}")))
+            .count() as u64
+    };
+    let (changed, duplicated, dropped) = (count("changed"), count("duplicated"), count("dropped"));
+    // HCU_MotorCmd every 10 ms for 2 s; MCU_Status every 10 ms for 1 s; BMS_Limits every 100 ms.
+    assert!(changed >= 190, "changed {changed}");
+    assert!(duplicated >= 90, "duplicated {duplicated}");
+    assert!(dropped >= 15, "dropped {dropped}");
+    assert_eq!(tap.frames_fault_injected, changed + 3 * duplicated);
+}
+
+/// Without faults nothing is flagged.
+#[test]
+fn no_fault_no_flag() {
+    let s = parse("tap_can.toml", CAN, Path::new(".")).expect("valid");
+    let mut tap = Recorder::default();
+    run_tapped(&s, &|_| {}, &mut tap).expect("runs");
+    // The only fault is a drop: its frames never reach the bus.
+    assert_eq!(tap.frames_fault_injected, 0);
 }

@@ -30,19 +30,36 @@ duration_s = 36000.0
 """
 
 
+# The page under test, for the state `fail` prints (what the page showed when a check failed).
+PAGE = []
+
+
 def fail(msg):
     print(f"dashboard_check: {msg}", file=sys.stderr)
+    for page in PAGE:
+        try:
+            shown = page.evaluate(
+                """() => ({run: window.dash.run, samples: window.dash.samples,
+                    tmax: window.dash.tmax, events: window.dash.events.map((e) => e.kind).join(" "),
+                    state: document.getElementById("run-state").textContent,
+                    message: document.getElementById("message").textContent})"""
+            )
+            print(f"dashboard_check: the page showed {json.dumps(shown)}", file=sys.stderr)
+        except Exception as e:  # the page may be what broke
+            print(f"dashboard_check: cannot read the page: {e}", file=sys.stderr)
     sys.exit(1)
 
 
 def wait(what, pred, timeout_s=60.0):
+    """Polls pred until it is true: the page updates asynchronously (WebSocket messages, its
+    500 ms run poll, redraws in animation frames), all later under load."""
     deadline = time.monotonic() + timeout_s
     while True:
         v = pred()
         if v:
             return v
         if time.monotonic() > deadline:
-            fail(f"timed out waiting for {what}")
+            fail(f"timed out after {timeout_s:.0f} s waiting for {what} (last saw {v!r})")
         time.sleep(0.1)
 
 
@@ -67,6 +84,7 @@ def main():
             args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"],
         )
         page = browser.new_page(viewport={"width": 1400, "height": 1500})
+        PAGE.append(page)
         errors = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.on(
@@ -83,8 +101,7 @@ def main():
         )
         page.goto(a.url)
         page.wait_for_selector(f"#scenario option[value='{a.scenario}']", state="attached")
-        if page.locator(".uplot").count() != 6:
-            fail(f"expected 6 plots, found {page.locator('.uplot').count()}")
+        wait("6 plots", lambda: page.locator(".uplot").count() == 6, timeout_s=30)
 
         # 1. A library scenario to its result.
         page.select_option("#scenario", a.scenario)
@@ -101,7 +118,8 @@ def main():
             fail(f"run state shows {state!r}, expected a pass")
         wait(
             "the telemetry stream to finish",
-            lambda: page.evaluate("window.dash.data.t_s && window.dash.data.t_s.length") > 4000,
+            # t_s exists once the stream's header arrived: it may come after the run finished.
+            lambda: page.evaluate("(window.dash.data.t_s || []).length") > 4000,
         )
         seen["library_samples"] = page.evaluate("window.dash.samples")
         speed_max = page.evaluate(
@@ -114,15 +132,24 @@ def main():
             "check verdicts in the events table",
             lambda: page.locator("#events tr.ev-check").count() == 5,
         )
-        if page.locator("#events tr.ev-fault_open").count() != 1:
-            fail("no fault_open event in the table")
-        if page.locator("#timeline .fault-bar").count() != 1:
-            fail("no fault bar on the timeline")
-        if page.locator("#timeline circle").count() != 5:
-            fail("expected 5 check markers on the timeline")
+        wait(
+            "the fault_open event in the table",
+            lambda: page.locator("#events tr.ev-fault_open").count() == 1,
+        )
+        # The timeline is redrawn in the next animation frame, not with the table's rows.
+        wait(
+            "the fault bar on the timeline",
+            lambda: page.locator("#timeline .fault-bar").count() == 1,
+        )
+        wait(
+            "5 check markers on the timeline",
+            lambda: page.locator("#timeline circle").count() == 5,
+        )
         row = page.locator("#runs tbody tr", has_text=run_id)
         wait("the run in the runs table", lambda: row.count() == 1)
         link = row.locator("a", has_text="result.json")
+        # The table lists the run when it starts, its artifacts after the refresh its end triggers.
+        wait("the run's result.json in the runs table", lambda: link.count() == 1)
         href = link.get_attribute("href")
         resp = page.request.get(a.url.rstrip("/") + href)
         if resp.status != 200 or resp.json()["name"] != a.scenario:
@@ -150,8 +177,11 @@ def main():
             and page.evaluate("window.dash.tmax") > t1,
         )
         seen["live_samples"] = [n1, page.evaluate("window.dash.samples")]
-        if "running" not in page.locator("#run-state").inner_text():
-            fail("the crawl is not running while it streams")
+        # The badge follows the 500 ms poll: the first one may have seen the run still queued.
+        wait(
+            "the crawl to show running while it streams",
+            lambda: "running" in page.locator("#run-state").inner_text(),
+        )
         page.click("#stop")
         wait(
             "the run to stop",
@@ -183,6 +213,7 @@ def with_token(a):
             d.accept(a.token)
 
         page.on("dialog", answer)
+        PAGE.append(page)
         page.goto(a.url)
         page.wait_for_selector(f"#scenario option[value='{a.scenario}']", state="attached")
         page.select_option("#scenario", a.scenario)

@@ -36,9 +36,14 @@ fn dashboard_runs_plots_and_stops_in_chromium() {
         !stderr.contains("No module named 'playwright'"),
         "python playwright is not importable: run .ci/setup\n{stderr}"
     );
-    assert!(out.status.success(), "dashboard check failed:\n{stderr}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "dashboard check failed ({}):\n--- stdout\n{stdout}\n--- stderr\n{stderr}",
+        out.status
+    );
     let seen: serde_json::Value = serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)));
+        .unwrap_or_else(|e| panic!("{e}:\n--- stdout\n{stdout}\n--- stderr\n{stderr}"));
     // What the page saw is what the server holds.
     let live = seen["live_samples"].as_array().unwrap();
     assert!(live[1].as_u64() > live[0].as_u64(), "{seen}");
@@ -75,11 +80,14 @@ fn with_a_token_the_page_asks_once_and_streams_with_it() {
         .output()
         .expect("python3 must be installed: run .ci/setup");
     let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
-        "dashboard check with a token failed:\n{stderr}"
+        "dashboard check with a token failed ({}):\n--- stdout\n{stdout}\n--- stderr\n{stderr}",
+        out.status
     );
-    let seen: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let seen: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}:\n--- stdout\n{stdout}\n--- stderr\n{stderr}"));
     assert_eq!(seen["prompts"], 1, "{seen}");
     assert!(seen["samples"].as_u64().unwrap() > 50, "{seen}");
 }

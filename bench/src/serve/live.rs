@@ -524,8 +524,16 @@ impl RunTap for ServeTap {
         self.rows.push_or_drop(Row(row));
     }
 
-    fn frame(&mut self, _t_ns: u64, _frame: &io_adapters::CanFrame) {
-        self.frames += 1;
+    fn frame(
+        &mut self,
+        _t_ns: u64,
+        _frame: &io_adapters::CanFrame,
+        origin: scenarios::tap::FrameOrigin,
+    ) {
+        // Frames on the bus; the bench's ports carry copies of them.
+        if origin.port == 0 {
+            self.frames += 1;
+        }
     }
 
     fn event(&mut self, t_s: f64, event: RunEvent) {
@@ -617,7 +625,7 @@ mod tests {
                 assert!(!tap.stop_requested());
                 tap.event(x.s.t_s, RunEvent::FaultOpen { fault: 0 });
             }
-            tap.frame(0, &frame);
+            tap.frame(0, &frame, scenarios::tap::FrameOrigin::default());
             tap.tick(k, &x);
         }
         let allocations = ALLOCATIONS.load(Ordering::SeqCst) - before;

@@ -13,6 +13,10 @@
 //! [`Gateway::delivery_latency_ns`] measures "frame arrived on the socket" to "the emulated
 //! devices have it in their inboxes". Nothing here allocates after [`Gateway::attach`]: the
 //! latency FIFO and the histogram are preallocated, the ports are non-blocking.
+//!
+//! Every frame the gateway takes from or puts on a port is also noted in a per-tick port log
+//! ([`Gateway::port_frames`], [`PORT_LOG`] entries, preallocated) for telemetry: the caller
+//! reads it after the tick and clears it; frames past its capacity are counted, not kept.
 
 use hdrhistogram::Histogram;
 
@@ -22,6 +26,21 @@ use crate::transport::{Transport, TransportError};
 
 /// Frames whose arrival times the gateway holds until the bus delivers them.
 pub const LATENCY_FIFO: usize = 1024;
+
+/// Port frames the gateway notes per tick for telemetry ([`Gateway::port_frames`]): a
+/// saturated 1 Mbit/s bus carries about 8 frames per ms, each noted once per port.
+pub const PORT_LOG: usize = 512;
+
+/// A frame the gateway took from a port or sent to one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PortFrame {
+    /// The port's index in [`Gateway::ports`].
+    pub port: usize,
+    /// Received from the port (true) or sent to it (false).
+    pub rx: bool,
+    /// The frame.
+    pub frame: CanFrame,
+}
 
 /// One port of the gateway.
 pub struct GatewayPort {
@@ -72,6 +91,8 @@ pub struct Gateway {
     in_flight_len: usize,
     latency: Histogram<u64>,
     queue_latency: Histogram<u64>,
+    port_log: Vec<PortFrame>,
+    port_log_lost: u64,
 }
 
 impl std::fmt::Debug for Gateway {
@@ -98,6 +119,8 @@ impl Gateway {
             stats: GatewayStats::default(),
             in_flight: [0; LATENCY_FIFO],
             in_flight_len: 0,
+            port_log: Vec::with_capacity(PORT_LOG),
+            port_log_lost: 0,
             latency: Histogram::new_with_bounds(1, 60_000_000_000, 3)
                 .expect("constant histogram bounds are valid"),
             queue_latency: Histogram::new_with_bounds(1, 60_000_000_000, 3)
@@ -135,6 +158,25 @@ impl Gateway {
     /// Arrival on a port to delivery by the bus (the emulated nodes' inboxes), ns.
     pub fn delivery_latency_ns(&self) -> &Histogram<u64> {
         &self.latency
+    }
+
+    /// The port frames noted since the last [`Gateway::clear_port_frames`], in order.
+    pub fn port_frames(&self) -> &[PortFrame] {
+        &self.port_log
+    }
+
+    /// Empties the port log (no deallocation).
+    pub fn clear_port_frames(&mut self) {
+        self.port_log.clear();
+    }
+
+    /// Port frames not noted because the port log was full.
+    pub fn port_frames_lost(&self) -> u64 {
+        self.port_log_lost
+    }
+
+    fn note(&mut self, port: usize, rx: bool, frame: &CanFrame) {
+        note(&mut self.port_log, &mut self.port_log_lost, port, rx, frame);
     }
 
     /// Before a run: takes every frame waiting on the ports and hands it to `seen` without
@@ -191,6 +233,7 @@ impl Gateway {
                     continue;
                 }
                 seen(&f.frame);
+                self.note(i, true, &f.frame);
                 match bus.queue(self.node, &f.frame) {
                     Ok(()) => {
                         self.stats.to_bus += 1;
@@ -204,8 +247,14 @@ impl Gateway {
                     Err(_) => self.stats.to_bus_refused += 1,
                 }
                 for (j, other) in self.ports.iter_mut().enumerate() {
-                    if j != i && !other.closed {
-                        send(other, &f.frame);
+                    if j != i && !other.closed && send(other, &f.frame) {
+                        note(
+                            &mut self.port_log,
+                            &mut self.port_log_lost,
+                            j,
+                            false,
+                            &f.frame,
+                        );
                     }
                 }
             }
@@ -219,8 +268,16 @@ impl Gateway {
     pub fn bus_to_ports(&mut self, bus: &mut VirtualBus, now_ns: u64) {
         while let Ok(Some(f)) = bus.receive(self.node) {
             self.stats.from_bus += 1;
-            for p in self.ports.iter_mut().filter(|p| !p.closed) {
-                send(p, &f.frame);
+            for (j, p) in self.ports.iter_mut().enumerate() {
+                if !p.closed && send(p, &f.frame) {
+                    note(
+                        &mut self.port_log,
+                        &mut self.port_log_lost,
+                        j,
+                        false,
+                        &f.frame,
+                    );
+                }
             }
         }
         // Frames still waiting in the gateway's transmit queue were not delivered yet: the
@@ -238,16 +295,36 @@ impl Gateway {
     }
 }
 
-fn send(p: &mut GatewayPort, frame: &CanFrame) {
+/// Sends `frame` on `p`; true when the port took it.
+fn send(p: &mut GatewayPort, frame: &CanFrame) -> bool {
     match p.port.send(frame) {
-        Ok(()) => p.tx_frames += 1,
+        Ok(()) => {
+            p.tx_frames += 1;
+            true
+        }
         Err(TransportError::Closed) => {
             if !p.closed {
                 tracing::warn!(port = %p.name, "gateway: port closed");
             }
             p.closed = true;
+            false
         }
-        Err(_) => p.tx_errors += 1,
+        Err(_) => {
+            p.tx_errors += 1;
+            false
+        }
+    }
+}
+
+fn note(log: &mut Vec<PortFrame>, lost: &mut u64, port: usize, rx: bool, frame: &CanFrame) {
+    if log.len() < PORT_LOG {
+        log.push(PortFrame {
+            port,
+            rx,
+            frame: *frame,
+        });
+    } else {
+        *lost += 1;
     }
 }
 
@@ -326,5 +403,24 @@ mod tests {
         // 1 ms from arrival (5 ns) to delivery, within the histogram's 0.1 % resolution.
         let max = gw.delivery_latency_ns().max() as f64;
         assert!((max - 1_000_000.0).abs() <= 1_000.0, "{max}");
+        // The port log: in from a, out to b (the copy), then the device's frame out to both.
+        let dev_frame = CanFrame::standard(0x200, &[9]);
+        let log: Vec<(usize, bool, CanFrame)> = gw
+            .port_frames()
+            .iter()
+            .map(|p| (p.port, p.rx, p.frame))
+            .collect();
+        assert_eq!(
+            log,
+            vec![
+                (0, true, from_port),
+                (1, false, from_port),
+                (0, false, dev_frame),
+                (1, false, dev_frame),
+            ]
+        );
+        gw.clear_port_frames();
+        assert!(gw.port_frames().is_empty());
+        assert_eq!(gw.port_frames_lost(), 0);
     }
 }
