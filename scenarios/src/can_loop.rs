@@ -352,12 +352,17 @@ impl CanLoop {
         if let Some(gw) = self.gateway.as_mut() {
             let (senders, last, count) =
                 (&self.senders, &mut self.ext_last_ns, &mut self.ext_frames);
-            gw.ports_to_bus(&mut self.bus, &mut |f: &CanFrame| {
-                if let Some(&(_, node)) = senders.iter().find(|(id, _)| *id == f.id) {
-                    last[node] = Some(t_ns);
-                    count[node] += 1;
-                }
-            });
+            let faults = &mut self.faults;
+            gw.ports_to_bus(
+                &mut self.bus,
+                &mut |f: &CanFrame| {
+                    if let Some(&(_, node)) = senders.iter().find(|(id, _)| *id == f.id) {
+                        last[node] = Some(t_ns);
+                        count[node] += 1;
+                    }
+                },
+                &mut |port, f| faults.as_mut().map_or(1, |fe| fe.on_port_rx(t_ns, port, f)),
+            );
         }
         self.bus.advance(t_ns);
         for i in 0..self.ids.len() {

@@ -11,8 +11,10 @@
 //! Faults apply in the order of the file; a frame held back (`delay`, `reorder`) or dropped
 //! skips the faults listed after the one that took it.
 //!
-//! Every CAN fault kind is implemented (see [`implemented`]); `port` targets stay refused by the
-//! runner. Probabilistic decisions (`probability`, `delay` jitter, `corrupt` bit positions,
+//! Every CAN fault kind is implemented (see [`implemented`]). A `port` target (real-time runs
+//! with bench ports) acts on the frames the bench receives from that port, before the gateway
+//! queues them on the bus ([`FaultEngine::on_port_rx`], after [`FaultEngine::bind_ports`]), for
+//! the kinds in [`PORT_KINDS`]. Probabilistic decisions (`probability`, `delay` jitter, `corrupt` bit positions,
 //! `counter` mode random) draw from one SplitMix64 stream seeded with the scenario's `seed`
 //! (same seed, same frames).
 //!
@@ -29,6 +31,23 @@ use io_adapters::CanFrame;
 
 use crate::can_loop::NODE_NAMES;
 use crate::scenario::{Fault, FaultKind, FaultTarget, Sensor, Window};
+
+/// The fault kinds that act on a bench port's incoming frames: the ones that change, drop or
+/// repeat a frame in place. The others are refused on a port by the runner.
+pub const PORT_KINDS: &[FaultKind] = &[
+    FaultKind::Drop,
+    FaultKind::Silence,
+    FaultKind::Corrupt,
+    FaultKind::Duplicate,
+];
+
+fn port_kind_names() -> String {
+    PORT_KINDS
+        .iter()
+        .map(|k| format!("`{}`", k.name()))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
 
 /// Frames a `delay` fault can hold at once (all delay faults together).
 pub const DELAY_SLOTS: usize = 512;
@@ -185,6 +204,9 @@ struct Armed {
     node: Option<usize>,
     /// Message identifier (message and signal targets).
     id: Option<u32>,
+    /// Bench port: its name in the scenario, and its index once bound ([`FaultEngine::bind_ports`]).
+    port_name: Option<String>,
+    port: Option<usize>,
     protection: Option<Protection>,
     signal: Option<SignalHandle>,
     value: f64,
@@ -221,13 +243,24 @@ impl Armed {
         t_ns >= self.from_ns && t_ns < self.to_ns
     }
 
-    fn targets(&self, node: usize, frame: &CanFrame) -> bool {
-        match (self.id, self.node) {
-            (Some(id), _) => frame.id == id && !frame.extended,
-            (None, Some(n)) => n == node,
-            (None, None) => false,
+    fn targets(&self, from: Sender, frame: &CanFrame) -> bool {
+        match from {
+            Sender::Node(node) => match (self.id, self.node) {
+                (Some(id), _) => frame.id == id && !frame.extended,
+                (None, Some(n)) => n == node,
+                (None, None) => false,
+            },
+            Sender::Port(p) => self.port == Some(p),
         }
     }
+}
+
+/// Who put a frame on the wire: an emulated node (index in [`NODE_NAMES`]) or a bench port
+/// (index in the gateway's ports).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Sender {
+    Node(usize),
+    Port(usize),
 }
 
 /// The armed CAN faults of one run. See the [module documentation](self).
@@ -273,6 +306,7 @@ impl FaultEngine {
                 return Err(format!("fault `{}` is not implemented", f.kind.name()));
             }
             let (mut node, mut id, mut protection, mut signal) = (None, None, None, None);
+            let mut port_name = None;
             match &f.target {
                 FaultTarget::Message(m) => {
                     let info = net.message(m).map_err(|e| e.to_string())?;
@@ -295,9 +329,14 @@ impl FaultEngine {
                     );
                 }
                 FaultTarget::Port(p) => {
-                    return Err(format!(
-                        "port `{p}`: ports exist only with external devices"
-                    ))
+                    if !PORT_KINDS.contains(&f.kind) {
+                        return Err(format!(
+                            "fault `{}` on port `{p}`: on a port only {} act",
+                            f.kind.name(),
+                            port_kind_names()
+                        ));
+                    }
+                    port_name = Some(p.clone());
                 }
                 FaultTarget::Sensor(_) | FaultTarget::Component(_) => {
                     return Err("a CAN fault needs a message, signal or node".into())
@@ -317,6 +356,8 @@ impl FaultEngine {
                 to_ns: f.window.to_s.map_or(u64::MAX, s_to_ns),
                 node,
                 id,
+                port_name,
+                port: None,
                 protection,
                 signal,
                 value: f.value.unwrap_or(0.0),
@@ -617,7 +658,7 @@ impl FaultEngine {
     /// the caller queues it.
     pub fn on_tx(&mut self, t_ns: u64, node: usize, frame: &mut CanFrame) -> u32 {
         let touched_before = self.frames_touched;
-        let copies = self.apply_tx_faults(t_ns, node, frame);
+        let copies = self.apply_tx_faults(t_ns, Sender::Node(node), frame);
         if copies > 0 && self.frames_touched > touched_before {
             for _ in 0..copies {
                 self.mark(t_ns, *frame);
@@ -626,11 +667,62 @@ impl FaultEngine {
         copies
     }
 
-    fn apply_tx_faults(&mut self, t_ns: u64, node: usize, frame: &mut CanFrame) -> u32 {
+    /// Resolves the faults' `port` targets against the run's bench ports: `names[i]` are the
+    /// names port `i` answers to. Before the run; an unknown port name is an error naming the
+    /// ports there are, with the index of the fault in the scenario's list.
+    pub fn bind_ports(&mut self, names: &[Vec<String>]) -> Result<(), (usize, String)> {
+        for a in &mut self.faults {
+            let Some(want) = a.port_name.as_deref() else {
+                continue;
+            };
+            match names.iter().position(|n| n.iter().any(|x| x == want)) {
+                Some(i) => a.port = Some(i),
+                None => {
+                    let there = names
+                        .iter()
+                        .map(|n| n.join(" or "))
+                        .collect::<Vec<_>>()
+                        .join(", ");
+                    return Err((
+                        a.index,
+                        if there.is_empty() {
+                            format!("port `{want}`: this run has no bench ports")
+                        } else {
+                            format!(
+                                "port `{want}` is not a bench port of this run (ports: {there})"
+                            )
+                        },
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A frame the bench received from port `port` at `t_ns` (bus time): the port's faults
+    /// change it in place; returns how many times it goes on the bus (0 = dropped). A touched
+    /// frame that goes on gets its marks ([`FaultEngine::take_mark`]). No allocation.
+    pub fn on_port_rx(&mut self, t_ns: u64, port: usize, frame: &mut CanFrame) -> u32 {
+        let touched_before = self.frames_touched;
+        let copies = self.apply_tx_faults(t_ns, Sender::Port(port), frame);
+        if copies > 0 && self.frames_touched > touched_before {
+            for _ in 0..copies {
+                self.mark(t_ns, *frame);
+            }
+        }
+        copies
+    }
+
+    fn apply_tx_faults(&mut self, t_ns: u64, from: Sender, frame: &mut CanFrame) -> u32 {
         let mut copies = 1u32;
+        // Delay and reorder hold frames for a node; they are never armed on a port.
+        let node = match from {
+            Sender::Node(n) => n,
+            Sender::Port(_) => usize::MAX,
+        };
         for k in 0..self.faults.len() {
             let a = &mut self.faults[k];
-            if !a.targets(node, frame) {
+            if !a.targets(from, frame) {
                 continue;
             }
             if !a.open(t_ns) {

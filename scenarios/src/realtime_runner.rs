@@ -415,6 +415,24 @@ pub fn run_realtime(
     if !opts.replay.is_empty() {
         run.set_replay(&opts.replay)?;
     }
+    let fault_names: Vec<Vec<String>> = opts
+        .ports
+        .iter()
+        .enumerate()
+        .map(|(i, p)| port_fault_names(i, &p.name))
+        .collect();
+    if let Some(fe) = run.sim.faults.as_mut() {
+        fe.bind_ports(&fault_names).map_err(|(index, message)| {
+            ScenarioErrors(vec![ScenarioError {
+                file: s.file.clone(),
+                pos: s.faults[index].pos,
+                message,
+                hint: "name a port `socketcand` (--socketcand), by the interface or bus of its \
+                       --port URI, or `port1`, `port2`, ... in the order given"
+                    .into(),
+            }])
+        })?;
+    }
     if !opts.ports.is_empty() {
         let ports = std::mem::take(&mut opts.ports);
         let names: Vec<String> = ports.iter().map(|p| p.name.clone()).collect();
@@ -589,6 +607,21 @@ fn wait_for_devices(
         .map(|&n| device_name(n))
         .collect();
     tracing::warn!(devices = ?absent, "external devices not heard from before the start; starting anyway");
+}
+
+/// The names a scenario's `port` fault target may give the `i`-th bench port (gateway port
+/// name `name`): `port1`, `port2`, ... by position, `socketcand` for the bench's socketcand
+/// server, the interface of `socketcan://IFACE`, the bus of `socketcand://HOST:PORT/BUS`.
+pub fn port_fault_names(i: usize, name: &str) -> Vec<String> {
+    let mut names = vec![format!("port{}", i + 1)];
+    if name.starts_with("socketcand server") {
+        names.push("socketcand".into());
+    } else if let Some((_, rest)) = name.split_once("://") {
+        if let Some(last) = rest.rsplit('/').next().filter(|x| !x.is_empty()) {
+            names.push(last.to_string());
+        }
+    }
+    names
 }
 
 /// The monitor thread: warnings for missing devices, the caller's status line.

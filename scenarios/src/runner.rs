@@ -143,15 +143,30 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
             ));
         }
         if let FaultTarget::Port(p) = &f.target {
-            out.push(refuse(
-                s,
-                f.pos,
-                format!(
-                    "fault `{}` on port `{p}` needs an external device",
-                    f.kind.name()
-                ),
-                "target the DBC node or message instead",
-            ));
+            if !crate::faults::PORT_KINDS.contains(&f.kind) {
+                out.push(refuse(
+                    s,
+                    f.pos,
+                    format!(
+                        "fault `{}` on port `{p}`: only drop, silence, corrupt and duplicate act \
+                         on a bench port",
+                        f.kind.name()
+                    ),
+                    "target the DBC node or message instead",
+                ));
+            } else if !matches!(clock, RunClock::Realtime { ports } if ports > 0) {
+                out.push(refuse(
+                    s,
+                    f.pos,
+                    format!(
+                        "fault `{}` on port `{p}` needs a real-time run with that bench port",
+                        f.kind.name()
+                    ),
+                    "run with `bench run --realtime --socketcand ADDR:PORT` (port `socketcand`) \
+                     or `--port URI` (port named by its interface or bus, or `port1`, `port2`, \
+                     ...)",
+                ));
+            }
         }
     }
     out

@@ -84,7 +84,7 @@ fn can_level_items_run_on_the_can_loop_and_unimplemented_ones_are_refused_not_ig
     assert_eq!(r[1].pos.line, 10);
     assert!(
         r[1].message
-            .contains("fault `drop` on port `can0` needs an external device"),
+            .contains("fault `drop` on port `can0` needs a real-time run with that bench port"),
         "{}",
         r[1]
     );

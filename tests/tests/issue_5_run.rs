@@ -198,8 +198,8 @@ fn invalid_input_exits_2_and_runs_nothing() {
     );
     assert!(err.contains("hint: did you mean `nedc_100`?"), "{err}");
     assert!(!out.join("r").exists(), "nothing may be written");
-    // A fault no loop runs yet (on a bench port: ports come with external devices) is refused
-    // the same way, never ignored.
+    // A fault no port runs (`reorder` holds frames for a node; on a port only drop, silence,
+    // corrupt and duplicate act) is refused the same way, never ignored.
     let port = out.join("port.toml");
     std::fs::write(
         &port,
@@ -215,7 +215,10 @@ fn invalid_input_exits_2_and_runs_nothing() {
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains("port.toml:4:1: fault `reorder` on port `can0` needs an external device"),
+        err.contains(
+            "port.toml:4:1: fault `reorder` on port `can0`: only drop, silence, corrupt and \
+             duplicate act on a bench port"
+        ),
         "{err}"
     );
     assert!(!out.join("r").exists(), "nothing may be written");

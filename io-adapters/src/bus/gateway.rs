@@ -79,6 +79,8 @@ pub struct GatewayStats {
     pub to_bus_refused: u64,
     /// Bus frames sent out on the ports (counted once per frame, not per port).
     pub from_bus: u64,
+    /// Frames from the ports a fault on the port dropped.
+    pub dropped_by_faults: u64,
 }
 
 /// The gateway node and its ports. See the [module documentation](self).
@@ -205,8 +207,16 @@ impl Gateway {
 
     /// Port -> bus: every frame waiting on a port is queued on the bus from the gateway node and
     /// copied to the other ports; `seen(frame)` is called for each (e.g. to tell which external
-    /// device is alive). Frames are queued at the bus's present time. Never blocks.
-    pub fn ports_to_bus(&mut self, bus: &mut VirtualBus, seen: &mut dyn FnMut(&CanFrame)) {
+    /// device is alive). `faults(port, frame)` may change the frame in place (fault injection on
+    /// the port's wire) and returns how many times it goes on: 0 drops it (neither the bus nor
+    /// the other ports get it), 1 as it is, more duplicates it. Frames are queued at the bus's
+    /// present time. Never blocks.
+    pub fn ports_to_bus(
+        &mut self,
+        bus: &mut VirtualBus,
+        seen: &mut dyn FnMut(&CanFrame),
+        faults: &mut dyn FnMut(usize, &mut CanFrame) -> u32,
+    ) {
         let now_ns = plant_rt::executive::monotonic_ns();
         for i in 0..self.ports.len() {
             loop {
@@ -214,7 +224,7 @@ impl Gateway {
                 if p.closed {
                     break;
                 }
-                let f = match p.port.try_recv() {
+                let mut f = match p.port.try_recv() {
                     Ok(Some(f)) => f,
                     Ok(None) => break,
                     Err(TransportError::Closed) => {
@@ -234,29 +244,45 @@ impl Gateway {
                 }
                 seen(&f.frame);
                 self.note(i, true, &f.frame);
-                match bus.queue(self.node, &f.frame) {
-                    Ok(()) => {
-                        self.stats.to_bus += 1;
-                        self.queue_latency
-                            .saturating_record(now_ns.saturating_sub(f.t_ns).max(1));
-                        if self.in_flight_len < LATENCY_FIFO {
-                            self.in_flight[self.in_flight_len] = f.t_ns;
-                            self.in_flight_len += 1;
-                        }
-                    }
-                    Err(_) => self.stats.to_bus_refused += 1,
+                let copies = faults(i, &mut f.frame);
+                if copies == 0 {
+                    self.stats.dropped_by_faults += 1;
                 }
-                for (j, other) in self.ports.iter_mut().enumerate() {
-                    if j != i && !other.closed && send(other, &f.frame) {
-                        note(
-                            &mut self.port_log,
-                            &mut self.port_log_lost,
-                            j,
-                            false,
-                            &f.frame,
-                        );
-                    }
+                for _ in 0..copies {
+                    self.port_frame_to_bus(bus, i, &f, now_ns);
                 }
+            }
+        }
+    }
+
+    fn port_frame_to_bus(
+        &mut self,
+        bus: &mut VirtualBus,
+        from: usize,
+        f: &crate::transport::TimestampedFrame,
+        now_ns: u64,
+    ) {
+        match bus.queue(self.node, &f.frame) {
+            Ok(()) => {
+                self.stats.to_bus += 1;
+                self.queue_latency
+                    .saturating_record(now_ns.saturating_sub(f.t_ns).max(1));
+                if self.in_flight_len < LATENCY_FIFO {
+                    self.in_flight[self.in_flight_len] = f.t_ns;
+                    self.in_flight_len += 1;
+                }
+            }
+            Err(_) => self.stats.to_bus_refused += 1,
+        }
+        for (j, other) in self.ports.iter_mut().enumerate() {
+            if j != from && !other.closed && send(other, &f.frame) {
+                note(
+                    &mut self.port_log,
+                    &mut self.port_log_lost,
+                    j,
+                    false,
+                    &f.frame,
+                );
             }
         }
     }
@@ -381,7 +407,7 @@ mod tests {
         )
         .unwrap();
         let mut seen = 0;
-        gw.ports_to_bus(&mut bus, &mut |_| seen += 1);
+        gw.ports_to_bus(&mut bus, &mut |_| seen += 1, &mut |_, _| 1);
         assert_eq!(seen, 1);
         // Copied to the other port at once, not back to its own.
         assert_eq!(b_sent.borrow().as_slice(), &[from_port]);
