@@ -1,5 +1,6 @@
 //! The real-time flags shared by the commands that run the executive on the wall clock
-//! (`bench perf` now, `bench run` later), and the signal wiring that stops a run.
+//! (`bench perf`, `bench run`, `bench serve`), the bench's ports and external devices
+//! (`bench run`, `bench serve`), and the signal wiring that stops a run.
 
 use anyhow::Context;
 use plant_rt::executive::{OverrunPolicy, RtConfig, StopHandle};
@@ -24,6 +25,46 @@ pub struct RtArgs {
     /// Do not lock the process's memory (mlockall) during real-time runs.
     #[arg(long)]
     pub no_mlock: bool,
+}
+
+/// The bench's ports and the devices real controllers play, for real-time runs.
+#[derive(clap::Args, Debug, Clone)]
+pub struct HilArgs {
+    /// A device a real controller plays instead of the emulation in real-time runs: hcu, mcu,
+    /// ecu or bms (repeat for several). Needs a port.
+    #[arg(long, value_name = "DEVICE")]
+    pub external: Vec<String>,
+    /// Serve the bench's bus over socketcand (raw mode) on this address, e.g. 127.0.0.1:29536
+    /// (port 0 picks a free one; the address is printed on stderr). Real-time runs only.
+    #[arg(long, value_name = "ADDR:PORT")]
+    pub socketcand: Option<std::net::SocketAddr>,
+    /// A bench port joined to the bus: socketcan://IFACE or socketcand://HOST:PORT/BUS (repeat
+    /// for several). Real-time runs only.
+    #[arg(long = "port", value_name = "URI")]
+    pub ports: Vec<String>,
+    /// Wait up to this long, s, for every external device's first frame before the clock
+    /// starts.
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    pub wait_external: f64,
+}
+
+impl HilArgs {
+    /// Bench ports given (`--socketcand` and each `--port`).
+    pub fn port_count(&self) -> usize {
+        self.ports.len() + usize::from(self.socketcand.is_some())
+    }
+
+    /// The `--external` devices as node indices, or what is wrong with one.
+    pub fn external_devices(&self) -> Result<Vec<usize>, String> {
+        self.external
+            .iter()
+            .map(|d| {
+                scenarios::realtime_runner::device_node(d).ok_or_else(|| {
+                    format!("--external {d}: unknown device; expected hcu, mcu, ecu or bms")
+                })
+            })
+            .collect()
+    }
 }
 
 impl RtArgs {

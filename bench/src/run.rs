@@ -19,7 +19,7 @@ use scenarios::report::{self, ScenarioResult};
 use scenarios::runner::{self, RunOutput};
 use scenarios::scenario::{self, Scenario, ScenarioErrors};
 
-use crate::rt_args::RtArgs;
+use crate::rt_args::{HilArgs, RtArgs};
 
 /// `bench run` arguments.
 #[derive(clap::Args)]
@@ -47,22 +47,8 @@ pub struct Args {
     /// Run every scenario in real time (1 kHz on the wall clock), as `clock = "realtime"` does.
     #[arg(long)]
     pub(crate) realtime: bool,
-    /// A device a real controller plays instead of the emulation: hcu, mcu, ecu or bms (repeat
-    /// for several). Needs the real-time clock and a port.
-    #[arg(long, value_name = "DEVICE")]
-    pub(crate) external: Vec<String>,
-    /// Serve the bench's bus over socketcand (raw mode) on this address, e.g. 127.0.0.1:29536
-    /// (port 0 picks a free one; the address is printed on stderr). Real-time runs only.
-    #[arg(long, value_name = "ADDR:PORT")]
-    pub(crate) socketcand: Option<std::net::SocketAddr>,
-    /// A bench port joined to the bus: socketcan://IFACE or socketcand://HOST:PORT/BUS (repeat
-    /// for several). Real-time runs only.
-    #[arg(long = "port", value_name = "URI")]
-    pub(crate) ports: Vec<String>,
-    /// Wait up to this long, s, for every external device's first frame before the clock
-    /// starts.
-    #[arg(long, value_name = "S", default_value_t = 10.0)]
-    pub(crate) wait_external: f64,
+    #[command(flatten)]
+    pub(crate) hil: HilArgs,
     /// Replay this candump log (`candump -l` format) onto the bus at its recorded times, the
     /// first frame at t = 0, in every scenario (which then runs on the CAN loop).
     #[arg(long, value_name = "FILE")]
@@ -86,7 +72,7 @@ impl Args {
     fn clock_of(&self, s: &Scenario) -> runner::RunClock {
         if self.realtime || s.clock == scenario::Clock::Realtime {
             runner::RunClock::Realtime {
-                ports: self.ports.len() + usize::from(self.socketcand.is_some()),
+                ports: self.hil.port_count(),
             }
         } else {
             runner::RunClock::Lockstep
@@ -130,20 +116,8 @@ pub(crate) fn runnable(s: &Scenario) -> Result<(), ScenarioErrors> {
     }
 }
 
-/// The `--external` devices as node indices, or what is wrong with one.
-fn external_devices(args: &Args) -> Result<Vec<usize>, String> {
-    args.external
-        .iter()
-        .map(|d| {
-            scenarios::realtime_runner::device_node(d).ok_or_else(|| {
-                format!("--external {d}: unknown device; expected hcu, mcu, ecu or bms")
-            })
-        })
-        .collect()
-}
-
 fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
-    let extra = match external_devices(args) {
+    let extra = match args.hil.external_devices() {
         Ok(e) => e,
         Err(message) => {
             return Err(vec![ScenarioErrors(vec![scenario::ScenarioError {
@@ -258,12 +232,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut scenarios = scenarios;
     if !rt_scenarios.is_empty() {
         let stop = crate::rt_args::stop_on_signals()?;
+        // One socketcand server for every real-time scenario: its clients stay connected.
+        let bench = crate::run_rt::RtBench::new(&args.hil, &args.rt)?;
         for s in &rt_scenarios {
             if stop.is_stop_requested() {
                 break;
             }
-            rt_outputs.push(crate::run_rt::run_one(&args, s, &stop, &replay)?);
+            rt_outputs.push(crate::run_rt::run_one(&args, &bench, s, &stop, &replay)?);
         }
+        drop(bench);
         if stop.is_stop_requested() && !scenarios.is_empty() {
             eprintln!("stopped: the lockstep scenarios were not run");
             scenarios.clear();

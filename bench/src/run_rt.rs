@@ -1,41 +1,193 @@
-//! One real-time scenario of `bench run`: the bench ports (`--socketcand`, `--port`), the
-//! external devices, the real-time flags, the live status line on stderr.
+//! Real-time runs on the bench's ports: [`RtBench`] (the ports of `--socketcand` and `--port`,
+//! the external devices, the real-time flags; shared by `bench run` and `bench serve`) and one
+//! real-time scenario of `bench run` with its live status line on stderr ([`run_one`]).
 
 use std::io::{IsTerminal, Write};
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::Context;
 use io_adapters::bus::gateway::{Gateway, GatewayPort};
 use io_adapters::socketcan_port::SocketCanPort;
-use io_adapters::socketcand::{SocketcandClient, SocketcandServer};
+use io_adapters::socketcand::{SocketcandClient, SocketcandPort, SocketcandServer};
 use io_adapters::telemetry::{Delivery, TelemetryConfig};
+use io_adapters::transport::{TimestampedFrame, TransportError};
 use io_adapters::uri::TransportUri;
+use io_adapters::Transport;
 use plant_rt::executive::StopHandle;
 use scenarios::can_runner::TestSwitches;
-use scenarios::realtime_runner::{self, LiveSnapshot, RealtimeOptions};
-use scenarios::runner::RunOutput;
+use scenarios::realtime_runner::{self, LiveSnapshot, RealtimeOptions, StatusFn};
+use scenarios::runner::{RunClock, RunOutput};
 use scenarios::scenario::{Scenario, ScenarioErrors};
 use scenarios::tap::NoTap;
 
 use crate::publish::PublishTap;
+use crate::rt_args::{HilArgs, RtArgs};
 use crate::run::Args;
 
 /// The bus name the socketcand server offers.
 pub const SOCKETCAND_BUS: &str = "can0";
 
-fn open_port(uri: &str) -> anyhow::Result<GatewayPort> {
+/// The socketcand server's tick-side port while no run holds it.
+type PortSlot = Arc<Mutex<Option<SocketcandPort>>>;
+
+/// The bench's side of real-time runs, set up once per command (`bench run`, `bench serve`)
+/// from `--socketcand`, `--port`, `--external` and the real-time flags.
+///
+/// The socketcand server is bound here, so its address is known (and printed) before any run
+/// and a bad address is an error at start; its clients stay connected from run to run. Each
+/// real-time run borrows the server's tick-side port ([`RtBench::options`]) and gives it back
+/// when the run's gateway drops it; frames clients sent between runs are discarded. The
+/// `--port` URIs are checked here and opened for each run (a remote socketcand or a SocketCAN
+/// interface is joined for the run only).
+pub struct RtBench {
+    server: Option<(SocketcandServer, PortSlot)>,
+    uris: Vec<String>,
+    external: Vec<usize>,
+    rt: RtArgs,
+    wait_external: Duration,
+}
+
+impl RtBench {
+    /// Binds the socketcand server (if asked) and checks the ports and devices.
+    pub fn new(hil: &HilArgs, rt: &RtArgs) -> anyhow::Result<RtBench> {
+        let external = hil.external_devices().map_err(anyhow::Error::msg)?;
+        for uri in &hil.ports {
+            port_uri(uri)?;
+        }
+        let server = match hil.socketcand {
+            Some(addr) => {
+                let (srv, port) = SocketcandServer::bind(addr, SOCKETCAND_BUS)
+                    .with_context(|| format!("--socketcand {addr}"))?;
+                eprintln!(
+                    "socketcand server listening on {} (bus {SOCKETCAND_BUS})",
+                    srv.local_addr()
+                );
+                Some((srv, Arc::new(Mutex::new(Some(port)))))
+            }
+            None => None,
+        };
+        Ok(RtBench {
+            server,
+            uris: hil.ports.clone(),
+            external,
+            rt: rt.clone(),
+            wait_external: Duration::from_secs_f64(hil.wait_external.max(0.0)),
+        })
+    }
+
+    /// Where the socketcand server listens, if there is one.
+    pub fn socketcand_addr(&self) -> Option<SocketAddr> {
+        self.server.as_ref().map(|(srv, _)| srv.local_addr())
+    }
+
+    /// The `--external` devices (node indices).
+    pub fn external(&self) -> &[usize] {
+        &self.external
+    }
+
+    /// The clock a real-time run has here (the number of bench ports, for the refusals).
+    pub fn clock(&self) -> RunClock {
+        RunClock::Realtime {
+            ports: self.uris.len() + usize::from(self.server.is_some()),
+        }
+    }
+
+    /// The options of one real-time run: the ports opened (the socketcand server's lent),
+    /// `stop` to end it, a replay and a status callback.
+    pub fn options(
+        &self,
+        stop: &StopHandle,
+        replay: &[io_adapters::candump::LogEntry],
+        status: Option<StatusFn>,
+    ) -> anyhow::Result<RealtimeOptions> {
+        let mut ports = Vec::new();
+        if let Some((srv, slot)) = &self.server {
+            let mut port = slot
+                .lock()
+                .map_err(|_| anyhow::anyhow!("the socketcand port's holder panicked"))?
+                .take()
+                .context("the socketcand server's port is held by another run")?;
+            // What clients sent while no run was on the bus: not this run's.
+            while let Ok(Some(_)) = port.try_recv() {}
+            ports.push(Gateway::port(
+                format!("socketcand server {}", srv.local_addr()),
+                Box::new(LentPort {
+                    port: Some(port),
+                    home: Arc::clone(slot),
+                }),
+            ));
+        }
+        for uri in &self.uris {
+            ports.push(open_port(uri)?);
+        }
+        Ok(RealtimeOptions {
+            rt: self.rt.rt_config(),
+            policy: self.rt.overrun,
+            stop: stop.clone(),
+            ports,
+            external: self.external.clone(),
+            replay: replay.to_vec(),
+            wait_external: self.wait_external,
+            status,
+        })
+    }
+}
+
+/// The socketcand server's port for one run; back in its slot when the run drops it. Nothing
+/// here locks on the tick: the lock is taken once, on drop.
+struct LentPort {
+    port: Option<SocketcandPort>,
+    home: PortSlot,
+}
+
+impl Transport for LentPort {
+    fn send(&mut self, frame: &io_adapters::CanFrame) -> Result<(), TransportError> {
+        match self.port.as_mut() {
+            Some(p) => p.send(frame),
+            None => Err(TransportError::Closed),
+        }
+    }
+
+    fn try_recv(&mut self) -> Result<Option<TimestampedFrame>, TransportError> {
+        match self.port.as_mut() {
+            Some(p) => p.try_recv(),
+            None => Err(TransportError::Closed),
+        }
+    }
+}
+
+impl Drop for LentPort {
+    fn drop(&mut self) {
+        if let (Some(port), Ok(mut slot)) = (self.port.take(), self.home.lock()) {
+            *slot = Some(port);
+        }
+    }
+}
+
+/// `uri` parsed, if it names a port the bench can join.
+fn port_uri(uri: &str) -> anyhow::Result<TransportUri> {
     let parsed: TransportUri = uri.parse().with_context(|| format!("--port {uri}"))?;
-    let port: Box<dyn io_adapters::Transport> = match &parsed {
+    if let TransportUri::Virtual { .. } = parsed {
+        anyhow::bail!(
+            "--port {uri}: the virtual bus is the bench's own; give socketcan://IFACE or \
+             socketcand://HOST:PORT/BUS"
+        );
+    }
+    Ok(parsed)
+}
+
+fn open_port(uri: &str) -> anyhow::Result<GatewayPort> {
+    let parsed = port_uri(uri)?;
+    let port: Box<dyn Transport> = match &parsed {
         TransportUri::SocketCan { .. } => {
             Box::new(SocketCanPort::open_uri(&parsed).with_context(|| format!("--port {uri}"))?)
         }
         TransportUri::Socketcand { .. } => Box::new(
             SocketcandClient::connect_uri(&parsed).with_context(|| format!("--port {uri}"))?,
         ),
-        TransportUri::Virtual { .. } => anyhow::bail!(
-            "--port {uri}: the virtual bus is the bench's own; give socketcan://IFACE or \
-             socketcand://HOST:PORT/BUS"
-        ),
+        TransportUri::Virtual { .. } => unreachable!("refused by port_uri"),
     };
     Ok(Gateway::port(uri, port))
 }
@@ -57,34 +209,14 @@ fn status_line(name: &str, s: &LiveSnapshot) -> String {
     line
 }
 
-/// Runs `s` in real time with the ports and devices of `args`.
+/// Runs `s` in real time on `bench`'s ports, with the flags of `args`.
 pub fn run_one(
     args: &Args,
+    bench: &RtBench,
     s: &Scenario,
     stop: &StopHandle,
     replay: &[io_adapters::candump::LogEntry],
 ) -> anyhow::Result<Result<RunOutput, ScenarioErrors>> {
-    let mut ports = Vec::new();
-    let mut server = None;
-    if let Some(addr) = args.socketcand {
-        let (srv, port) = SocketcandServer::bind(addr, SOCKETCAND_BUS)
-            .with_context(|| format!("--socketcand {addr}"))?;
-        let local = srv.local_addr();
-        eprintln!("socketcand server listening on {local} (bus {SOCKETCAND_BUS})");
-        ports.push(Gateway::port(
-            format!("socketcand server {local}"),
-            Box::new(port),
-        ));
-        server = Some(srv);
-    }
-    for uri in &args.ports {
-        ports.push(open_port(uri)?);
-    }
-    let external = args
-        .external
-        .iter()
-        .filter_map(|d| realtime_runner::device_node(d))
-        .collect();
     let tty = std::io::stderr().is_terminal();
     let name = s.name.clone();
     let mut last_plain = f64::NEG_INFINITY;
@@ -100,16 +232,7 @@ pub fn run_one(
             let _ = writeln!(err, "{line}");
         }
     };
-    let opts = RealtimeOptions {
-        rt: args.rt.rt_config(),
-        policy: args.rt.overrun,
-        stop: stop.clone(),
-        ports,
-        external,
-        replay: replay.to_vec(),
-        wait_external: Duration::from_secs_f64(args.wait_external.max(0.0)),
-        status: Some(Box::new(status)),
-    };
+    let opts = bench.options(stop, replay, Some(Box::new(status)))?;
     // `--publish`: the telemetry services, never waiting for a logger (a real-time run cannot
     // wait; a slow logger sees sequence gaps, counted in the result).
     let out = if args.publish {
@@ -127,9 +250,6 @@ pub fn run_one(
     };
     if tty {
         eprintln!();
-    }
-    if let Some(srv) = server {
-        srv.shutdown();
     }
     Ok(out)
 }
