@@ -13,11 +13,13 @@ use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{on, MethodFilter, MethodRouter};
 use axum::{Json, Router};
-use scenarios::scenario::{self, Pos, ScenarioError, ScenarioErrors};
+use scenarios::runner;
+use scenarios::scenario::{self, Clock, Pos, Scenario, ScenarioError, ScenarioErrors};
 use serde_json::{json, Value};
 
 use super::runs::{Refused, Registry, RunState, ARTIFACTS};
 use super::{dashboard, signals, stream};
+use crate::run_rt::RtBench;
 
 /// Largest request body accepted (an inline scenario is a few KiB).
 pub const MAX_BODY_BYTES: usize = 256 * 1024;
@@ -30,6 +32,28 @@ pub struct AppState {
     pub token: Option<String>,
     /// The runs.
     pub registry: Arc<Registry>,
+    /// The bench's ports and external devices for real-time runs.
+    pub realtime: Arc<RtBench>,
+}
+
+impl AppState {
+    /// `Ok` if `s` can run here on its clock, else what the runner refuses (the same messages
+    /// as `bench run`): a real-time scenario is checked with the bench's ports and
+    /// `--external` devices, a lockstep one as `bench run` checks it (the bench's external
+    /// devices join real-time runs only).
+    fn runnable(&self, s: &Scenario) -> Result<(), ScenarioErrors> {
+        let refused = match s.clock {
+            Clock::Lockstep => return crate::run::runnable(s),
+            Clock::Realtime => {
+                runner::refusals_for(s, self.realtime.clock(), self.realtime.external())
+            }
+        };
+        if refused.is_empty() {
+            Ok(())
+        } else {
+            Err(ScenarioErrors(refused))
+        }
+    }
 }
 
 type Shared = Arc<AppState>;
@@ -91,7 +115,8 @@ pub static ROUTES: &[Route] = &[
     Route {
         method: Method::GET,
         path: "/health",
-        summary: "Liveness: `{\"status\": \"ok\"}` and the number of active runs.",
+        summary: "Liveness: `{\"status\": \"ok\"}`, the number of active runs and the \
+                  socketcand server's address (`socketcand`, null without `--socketcand`).",
         body: None,
         query: &[],
         media: JSON,
@@ -133,7 +158,9 @@ pub static ROUTES: &[Route] = &[
         method: Method::POST,
         path: "/runs",
         summary: "Start a run of a library scenario (`{\"scenario\": NAME}`) or an inline one \
-                  (`{\"toml\": TEXT}`); returns its id.",
+                  (`{\"toml\": TEXT}`), on the scenario's clock or on `clock` (`lockstep`, \
+                  `realtime`); returns its id. A real-time run runs on the wall clock with the \
+                  bench's ports, one at a time.",
         body: Some("RunRequest"),
         query: &[],
         media: JSON,
@@ -142,7 +169,10 @@ pub static ROUTES: &[Route] = &[
             E400,
             E401,
             E404,
-            (409, "a real-time run is already active"),
+            (
+                409,
+                "a real-time run is already queued or running (`error` names it)",
+            ),
             (413, "request body too large"),
             (503, "the server is shutting down"),
         ],
@@ -414,8 +444,13 @@ async fn health(State(s): State<Shared>) -> Response {
         .iter()
         .filter(|r| matches!(r.state, RunState::Queued | RunState::Running))
         .count();
-    Json(json!({ "status": "ok", "version": env!("CARGO_PKG_VERSION"), "active_runs": active }))
-        .into_response()
+    Json(json!({
+        "status": "ok",
+        "version": env!("CARGO_PKG_VERSION"),
+        "active_runs": active,
+        "socketcand": s.realtime.socketcand_addr().map(|a| a.to_string()),
+    }))
+    .into_response()
 }
 
 async fn openapi() -> Response {
@@ -460,17 +495,14 @@ fn library_file(dir: &FsPath, name: &str) -> Result<PathBuf, Response> {
         })
 }
 
-fn describe(path: &FsPath) -> Value {
+fn describe(state: &AppState, path: &FsPath) -> Value {
     let stem = path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default();
     match scenario::load(path) {
         Ok(s) => {
-            let refusals = crate::run::runnable(&s)
-                .err()
-                .map(|e| e.0)
-                .unwrap_or_default();
+            let refusals = state.runnable(&s).err().map(|e| e.0).unwrap_or_default();
             json!({
                 "name": stem,
                 "scenario": s.name,
@@ -489,7 +521,7 @@ fn describe(path: &FsPath) -> Value {
 async fn list_scenarios(State(s): State<Shared>) -> Response {
     match scenario::collect_files(&s.scenarios) {
         Ok(files) => Json(json!({
-            "scenarios": files.iter().map(|f| describe(f)).collect::<Vec<_>>()
+            "scenarios": files.iter().map(|f| describe(&s, f)).collect::<Vec<_>>()
         }))
         .into_response(),
         Err(e) => error(
@@ -518,7 +550,7 @@ async fn get_scenario(
         Ok(f) => f,
         Err(r) => return r,
     };
-    let mut v = describe(&file);
+    let mut v = describe(&s, &file);
     v["toml"] = std::fs::read_to_string(&file).unwrap_or_default().into();
     Json(v).into_response()
 }
@@ -531,6 +563,16 @@ struct RunRequest {
     scenario: Option<String>,
     /// An inline scenario (TOML text).
     toml: Option<String>,
+    /// The clock to run on instead of the scenario's `clock` (as `bench run --realtime`).
+    clock: Option<RequestClock>,
+}
+
+/// `POST /runs`'s `clock`.
+#[derive(serde::Deserialize, Clone, Copy)]
+#[serde(rename_all = "snake_case")]
+enum RequestClock {
+    Lockstep,
+    Realtime,
 }
 
 /// The name inline scenarios get in error messages.
@@ -590,7 +632,8 @@ async fn create_run(State(s): State<Shared>, body: Result<Bytes, BytesRejection>
                 StatusCode::BAD_REQUEST,
                 format!(
                     "the body is not a run request ({e}); send {{\"scenario\": NAME}} or \
-                     {{\"toml\": TEXT}}"
+                     {{\"toml\": TEXT}}, optionally with \"clock\": \"lockstep\" or \
+                     \"realtime\""
                 ),
             )
         }
@@ -609,7 +652,15 @@ async fn create_run(State(s): State<Shared>, body: Result<Bytes, BytesRejection>
             )
         }
     };
-    let sc = match loaded.and_then(|sc| crate::run::runnable(&sc).map(|()| sc)) {
+    let clock = req.clock;
+    let sc = match loaded.and_then(|mut sc| {
+        match clock {
+            Some(RequestClock::Lockstep) => sc.clock = Clock::Lockstep,
+            Some(RequestClock::Realtime) => sc.clock = Clock::Realtime,
+            None => {}
+        }
+        s.runnable(&sc).map(|()| sc)
+    }) {
         Ok(sc) => sc,
         Err(e) => return scenario_errors(&e),
     };
@@ -816,6 +867,8 @@ pub fn openapi_document() -> Value {
                         "scenario": { "type": "string", "pattern": SCENARIO_NAME_PATTERN,
                                       "description": "a library scenario (file stem)" },
                         "toml": { "type": "string", "description": "an inline scenario (docs/scenarios.md)" },
+                        "clock": { "type": "string", "enum": ["lockstep", "realtime"],
+                                   "description": "run on this clock instead of the scenario's `clock`" },
                     },
                 },
             },

@@ -1,7 +1,10 @@
 //! `bench serve`: the HTTP/JSON control API over the scenario library and the runner
 //! (docs/api.md). Thin wiring: the routes and their OpenAPI document come from one table
 //! ([`api::ROUTES`]); runs execute on worker threads ([`runs::Registry`]), never on the I/O
-//! runtime. Loopback by default; any other address needs `--token`.
+//! runtime: lockstep runs on a pool, real-time runs (`clock = "realtime"`, one at a time) on
+//! their own thread with the bench's ports (`--socketcand`, `--port`, `--external`; the
+//! socketcand server is bound at start and serves every real-time run in turn). Loopback by
+//! default; any other address needs `--token`.
 
 mod api;
 mod dashboard;
@@ -17,6 +20,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
+
+use crate::rt_args::{HilArgs, RtArgs};
+use crate::run_rt::RtBench;
 
 /// `bench serve` arguments.
 #[derive(clap::Args)]
@@ -36,6 +42,10 @@ pub struct Args {
     /// Lockstep runs executing at once (default: the number of cores); more queue.
     #[arg(long)]
     jobs: Option<usize>,
+    #[command(flatten)]
+    hil: HilArgs,
+    #[command(flatten)]
+    rt: RtArgs,
 }
 
 /// Runs `bench serve` until SIGINT/SIGTERM.
@@ -57,15 +67,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
+    // The bench's ports before anything else: a bad address is an error at start (exit 2).
+    let bench = Arc::new(RtBench::new(&args.hil, &args.rt)?);
     let stop = crate::rt_args::stop_on_signals()?;
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let registry = runs::Registry::new(args.out.clone(), jobs);
+    let registry = runs::Registry::new(args.out.clone(), jobs, Arc::clone(&bench));
     let state = Arc::new(api::AppState {
         scenarios: args.scenarios.clone(),
         token: args.token.clone().filter(|t| !t.is_empty()),
         registry: Arc::clone(&registry),
+        realtime: bench,
     });
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -81,17 +94,21 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             args.scenarios.display(),
             args.out.display()
         );
+        let registry_for_stop = Arc::clone(&registry);
         let shutdown = async move {
             while !stop.is_stop_requested() {
                 tokio::time::sleep(Duration::from_millis(50)).await;
             }
             tracing::info!("stopping: finishing open requests and runs");
+            // The runs end now (their streams close with them, so open requests can finish).
+            registry_for_stop.stop_all();
         };
         axum::serve(listener, api::router(state))
             .with_graceful_shutdown(shutdown)
             .await
             .context("serving")
     })?;
+    // Joins the real-time thread too, the socketcand server's last holder: it closes here.
     registry.shutdown();
     tracing::info!("stopped");
     Ok(ExitCode::SUCCESS)

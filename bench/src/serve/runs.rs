@@ -1,6 +1,8 @@
-//! The run registry: every run the server accepted, its state, progress and result. Runs execute
-//! on a fixed pool of worker threads (lockstep runs queue for a free worker); a real-time run also
-//! takes the single real-time slot, so a second one is refused (409).
+//! The run registry: every run the server accepted, its state, progress and result. Lockstep runs
+//! execute on a fixed pool of worker threads (they queue for a free worker); real-time runs on
+//! one dedicated thread with the bench's ports ([`RtBench`]), beside the pool. The bench's ports
+//! are exclusive, so there is a single real-time slot: a second real-time run while one is
+//! queued or running is refused (409).
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
@@ -9,9 +11,14 @@ use std::sync::mpsc::{Receiver, Sender};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
+use plant_rt::executive::StopHandle;
+use scenarios::can_runner::TestSwitches;
+use scenarios::realtime_runner::{self, LiveSnapshot};
 use scenarios::report::{self, ScenarioResult};
-use scenarios::runner;
+use scenarios::runner::{self, RunOutput};
 use scenarios::scenario::{Clock, Scenario};
+
+use crate::run_rt::RtBench;
 
 use super::live::{Live, ServeTap};
 
@@ -89,12 +96,18 @@ pub enum Refused {
     ShuttingDown,
 }
 
+/// Where accepted runs wait: the lockstep pool's queue and the real-time thread's.
+struct Queues {
+    lockstep: Sender<Job>,
+    realtime: Sender<Job>,
+}
+
 /// The registry and its workers.
 pub struct Registry {
     runs: Mutex<BTreeMap<String, Entry>>,
     next: AtomicU64,
     out: PathBuf,
-    queue: Mutex<Option<Sender<Job>>>,
+    queue: Mutex<Option<Queues>>,
     workers: Mutex<Vec<JoinHandle<()>>>,
     /// Ended runs still holding their rows, oldest first.
     ended: Mutex<VecDeque<Arc<Live>>>,
@@ -102,14 +115,19 @@ pub struct Registry {
 }
 
 impl Registry {
-    /// A registry writing run folders into `out`, with `jobs` worker threads.
-    pub fn new(out: PathBuf, jobs: usize) -> Arc<Registry> {
+    /// A registry writing run folders into `out`, with `jobs` worker threads for lockstep runs
+    /// and one thread for real-time runs on `bench`'s ports.
+    pub fn new(out: PathBuf, jobs: usize, bench: Arc<RtBench>) -> Arc<Registry> {
         let (tx, rx) = std::sync::mpsc::channel::<Job>();
+        let (rt_tx, rt_rx) = std::sync::mpsc::channel::<Job>();
         let reg = Arc::new(Registry {
             runs: Mutex::new(BTreeMap::new()),
             next: AtomicU64::new(1),
             out,
-            queue: Mutex::new(Some(tx)),
+            queue: Mutex::new(Some(Queues {
+                lockstep: tx,
+                realtime: rt_tx,
+            })),
             workers: Mutex::new(Vec::new()),
             ended: Mutex::new(VecDeque::new()),
             closing: AtomicBool::new(false),
@@ -125,6 +143,13 @@ impl Registry {
                     .expect("spawn a run worker"),
             );
         }
+        let reg2 = Arc::clone(&reg);
+        workers.push(
+            std::thread::Builder::new()
+                .name("serve-realtime".into())
+                .spawn(move || realtime_worker(&reg2, &rt_rx, &bench))
+                .expect("spawn the real-time run thread"),
+        );
         // The drain: moves what every active run's tick queued into its history every 20 ms,
         // so the rings never fill while nobody streams.
         let reg2 = Arc::clone(&reg);
@@ -148,7 +173,7 @@ impl Registry {
     /// Accepts `scenario` (already validated and runnable) and queues it; returns the run id.
     pub fn submit(&self, scenario: Scenario) -> Result<String, Refused> {
         let queue = self.queue.lock().expect("not poisoned");
-        let Some(tx) = queue.as_ref() else {
+        let Some(queues) = queue.as_ref() else {
             return Err(Refused::ShuttingDown);
         };
         let mut runs = self.runs.lock().expect("not poisoned");
@@ -183,6 +208,10 @@ impl Registry {
                 live: Arc::clone(&live),
             },
         );
+        let tx = match scenario.clock {
+            Clock::Lockstep => &queues.lockstep,
+            Clock::Realtime => &queues.realtime,
+        };
         tx.send(Job {
             id: id.clone(),
             scenario,
@@ -244,12 +273,18 @@ impl Registry {
         self.out.join(id)
     }
 
-    /// Stops every run, refuses new ones and waits for the workers (files written).
-    pub fn shutdown(&self) {
+    /// Refuses new runs and asks every run to stop (they end and write their files on their
+    /// threads; their streams then close).
+    pub fn stop_all(&self) {
         self.queue.lock().expect("not poisoned").take();
         for e in self.runs.lock().expect("not poisoned").values() {
             e.stop.store(true, Ordering::Relaxed);
         }
+    }
+
+    /// Stops every run, refuses new ones and waits for the workers (files written).
+    pub fn shutdown(&self) {
+        self.stop_all();
         self.closing.store(true, Ordering::Relaxed);
         let workers = std::mem::take(&mut *self.workers.lock().expect("not poisoned"));
         for w in workers {
@@ -303,77 +338,118 @@ fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
             Ok(job) => job,
             Err(_) => return,
         };
-        let Job {
-            id,
-            scenario,
-            stop,
-            progress_bits,
-            live,
-            mut tap,
-        } = job;
-        if stop.load(Ordering::Relaxed) {
-            reg.update(&id, |v| {
-                v.state = RunState::Stopped;
-                v.error = Some("stopped before it started".into());
-            });
-            drop(tap);
-            reg.finish(&id, &live);
-            continue;
-        }
-        reg.update(&id, |v| v.state = RunState::Running);
-        tracing::info!(id = %id, scenario = %scenario.name, "run started");
-        let bits = &progress_bits;
-        let out = runner::run_tapped(
-            &scenario,
-            &|f| bits.store(f.to_bits(), Ordering::Relaxed),
-            &mut tap,
-        );
-        drop(tap);
-        let dropped = live.rows_dropped();
-        if dropped > 0 {
-            tracing::warn!(id = %id, dropped, "live samples dropped: the I/O side fell behind");
-        }
-        let dir = reg.dir(&id);
-        let stopped = stop.load(Ordering::Relaxed);
-        match out {
-            Ok(o) => {
-                // The same files as `bench run`, report.html included.
-                let written = report::write_outputs(&dir, &o)
-                    .map_err(|e| e.to_string())
-                    .and_then(|()| {
-                        crate::report::write_report(&dir)
-                            .map(|_| ())
-                            .map_err(|e| format!("{e:#}"))
-                    });
-                reg.update(&id, |v| {
-                    v.progress = 1.0;
-                    match written {
-                        Ok(()) => {
-                            v.state = if o.result.summary.end_reason == "stopped" {
-                                RunState::Stopped
-                            } else {
-                                RunState::Finished
-                            };
-                            v.artifacts = ARTIFACTS.to_vec();
-                        }
-                        Err(e) => {
-                            v.state = RunState::Failed;
-                            v.error = Some(format!("writing {}: {e}", dir.display()));
-                        }
-                    }
-                    v.result = Some(o.result);
-                });
-            }
-            Err(e) => reg.update(&id, |v| {
-                v.state = if stopped {
-                    RunState::Stopped
-                } else {
-                    RunState::Failed
-                };
-                v.error = Some(e.to_string());
-            }),
-        }
-        reg.finish(&id, &live);
-        tracing::info!(id = %id, "run ended");
+        execute(reg, job, |scenario, tap, progress_bits, _stop| {
+            runner::run_tapped(
+                scenario,
+                &|f| progress_bits.store(f.to_bits(), Ordering::Relaxed),
+                tap,
+            )
+            .map_err(|e| e.to_string())
+        });
     }
+}
+
+/// The real-time thread: one run at a time on the bench's ports, paced by the wall clock
+/// (the executive applies `--rt-priority` and `--cpu` to this thread for the run).
+fn realtime_worker(reg: &Registry, rx: &Receiver<Job>, bench: &RtBench) {
+    while let Ok(job) = rx.recv() {
+        execute(reg, job, |scenario, tap, progress_bits, stop| {
+            // Progress is simulated time over the scenario's, from the monitor's 4 Hz status.
+            let bits = Arc::clone(progress_bits);
+            let status = move |snap: &LiveSnapshot| {
+                if snap.max_s > 0.0 {
+                    let f = (snap.t_s / snap.max_s).clamp(0.0, 1.0);
+                    bits.store(f.to_bits(), Ordering::Relaxed);
+                }
+            };
+            // DELETE and shutdown set the run's flag: the runner looks at it every tick.
+            let stop = StopHandle::from_flag(Arc::clone(stop));
+            let opts = bench
+                .options(&stop, &[], Some(Box::new(status)))
+                .map_err(|e| format!("{e:#}"))?;
+            realtime_runner::run_realtime(scenario, TestSwitches::default(), opts, tap)
+                .map_err(|e| e.to_string())
+        });
+    }
+}
+
+/// Runs `job` with `run` (scenario, tap, progress, stop flag) and writes its files: the life
+/// cycle every run has, whichever clock it runs on.
+fn execute(
+    reg: &Registry,
+    job: Job,
+    run: impl FnOnce(
+        &Scenario,
+        &mut ServeTap,
+        &Arc<AtomicU64>,
+        &Arc<AtomicBool>,
+    ) -> Result<RunOutput, String>,
+) {
+    let Job {
+        id,
+        scenario,
+        stop,
+        progress_bits,
+        live,
+        mut tap,
+    } = job;
+    if stop.load(Ordering::Relaxed) {
+        reg.update(&id, |v| {
+            v.state = RunState::Stopped;
+            v.error = Some("stopped before it started".into());
+        });
+        drop(tap);
+        reg.finish(&id, &live);
+        return;
+    }
+    reg.update(&id, |v| v.state = RunState::Running);
+    tracing::info!(id = %id, scenario = %scenario.name, clock = ?scenario.clock, "run started");
+    let out = run(&scenario, &mut tap, &progress_bits, &stop);
+    drop(tap);
+    let dropped = live.rows_dropped();
+    if dropped > 0 {
+        tracing::warn!(id = %id, dropped, "live samples dropped: the I/O side fell behind");
+    }
+    let dir = reg.dir(&id);
+    let stopped = stop.load(Ordering::Relaxed);
+    match out {
+        Ok(o) => {
+            // The same files as `bench run`, report.html included.
+            let written = report::write_outputs(&dir, &o)
+                .map_err(|e| e.to_string())
+                .and_then(|()| {
+                    crate::report::write_report(&dir)
+                        .map(|_| ())
+                        .map_err(|e| format!("{e:#}"))
+                });
+            reg.update(&id, |v| {
+                v.progress = 1.0;
+                match written {
+                    Ok(()) => {
+                        v.state = if o.result.summary.end_reason == "stopped" {
+                            RunState::Stopped
+                        } else {
+                            RunState::Finished
+                        };
+                        v.artifacts = ARTIFACTS.to_vec();
+                    }
+                    Err(e) => {
+                        v.state = RunState::Failed;
+                        v.error = Some(format!("writing {}: {e}", dir.display()));
+                    }
+                }
+                v.result = Some(o.result);
+            });
+        }
+        Err(e) => reg.update(&id, |v| {
+            v.state = if stopped {
+                RunState::Stopped
+            } else {
+                RunState::Failed
+            };
+            v.error = Some(e);
+        }),
+    }
+    reg.finish(&id, &live);
+    tracing::info!(id = %id, "run ended");
 }
