@@ -365,12 +365,14 @@ fn bad_input_gets_4xx_with_a_message_never_a_crash() {
         .unwrap()
         .contains("request.toml:1:"));
 
-    // A scenario the runner refuses: the same refusal as `bench run`, with its position.
-    let toml = "name = \"rt\"\nclock = \"realtime\"\n[drive]\ncycle = \"nedc\"\n";
+    // A scenario the runner refuses: the same refusal as `bench run`, with its position (a
+    // real-time run with an external device, on a server without a port for it).
+    let toml = "name = \"rt\"\nclock = \"realtime\"\n[devices]\nhcu = \"external\"\n\
+                [drive]\ncycle = \"nedc\"\n";
     let r = s.post_json("/runs", &serde_json::json!({ "toml": toml }));
     assert_eq!(r.status, 400, "{}", r.text());
-    assert!(r.text().contains("request.toml:2:"), "{}", r.text());
-    assert!(r.text().contains("realtime"), "{}", r.text());
+    assert!(r.text().contains("request.toml:3:"), "{}", r.text());
+    assert!(r.text().contains("no bench port"), "{}", r.text());
     let r = s.post_json("/runs", &serde_json::json!({ "scenario": "nosuch" }));
     assert_eq!(r.status, 404);
 
