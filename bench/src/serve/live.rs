@@ -480,8 +480,9 @@ impl Live {
     }
 }
 
-/// The tap a serve worker hands to [`scenarios::runner::run_tapped`]. Owned by the worker
-/// thread; see the module docs for why nothing here waits.
+/// The tap a serve worker hands to [`scenarios::runner::run_tapped`] (the real-time thread: to
+/// [`scenarios::realtime_runner::run_realtime`]). Owned by the run's thread; see the module docs
+/// for why nothing here waits.
 pub struct ServeTap {
     live: Arc<Live>,
     rows: RingSender<Row>,
