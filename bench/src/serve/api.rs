@@ -34,6 +34,8 @@ pub struct AppState {
     pub registry: Arc<Registry>,
     /// The bench's ports and external devices for real-time runs.
     pub realtime: Arc<RtBench>,
+    /// The WebSocket streams open now.
+    pub streams: Arc<stream::OpenStreams>,
 }
 
 impl AppState {

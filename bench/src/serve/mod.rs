@@ -24,6 +24,9 @@ use anyhow::Context;
 use crate::rt_args::{HilArgs, RtArgs};
 use crate::run_rt::RtBench;
 
+/// How long, on shutdown, the open streams get to send their end once the runs ended.
+const STREAMS_GRACE: Duration = Duration::from_secs(5);
+
 /// `bench serve` arguments.
 #[derive(clap::Args)]
 pub struct Args {
@@ -74,11 +77,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let registry = runs::Registry::new(args.out.clone(), jobs, Arc::clone(&bench));
+    let streams = Arc::new(stream::OpenStreams::default());
     let state = Arc::new(api::AppState {
         scenarios: args.scenarios.clone(),
         token: args.token.clone().filter(|t| !t.is_empty()),
         registry: Arc::clone(&registry),
         realtime: bench,
+        streams: Arc::clone(&streams),
     });
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -106,10 +111,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         axum::serve(listener, api::router(state))
             .with_graceful_shutdown(shutdown)
             .await
-            .context("serving")
+            .context("serving")?;
+        // The runs end and write their files (joining the real-time thread too, the socketcand
+        // server's last holder: it closes here); then the streams send their `end` and close.
+        let reg = Arc::clone(&registry);
+        tokio::task::spawn_blocking(move || reg.shutdown())
+            .await
+            .context("stopping the runs")?;
+        let deadline = tokio::time::Instant::now() + STREAMS_GRACE;
+        while streams.count() > 0 && tokio::time::Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        anyhow::Ok(())
     })?;
-    // Joins the real-time thread too, the socketcand server's last holder: it closes here.
-    registry.shutdown();
     tracing::info!("stopped");
     Ok(ExitCode::SUCCESS)
 }

@@ -2,8 +2,10 @@
 //! and `/runs/{id}/events`. Each stream reads the run's [`Live`] history every 50 ms of wall
 //! time (at most 20 messages a second while live; faster only while catching up), so a
 //! stream joining late first gets what the run still holds. When the run has ended and the
-//! stream has sent everything, it sends its last message and closes.
+//! stream has sent everything, it sends its last message and closes. On shutdown the server
+//! waits (briefly) for the open streams ([`OpenStreams`]) to send their end once the runs ended.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -24,6 +26,32 @@ type Shared = Arc<AppState>;
 const POLL: Duration = Duration::from_millis(50);
 /// Rows in one `samples` message at most.
 const MAX_ROWS_PER_MESSAGE: usize = 2000;
+
+/// The streams open now: axum does not wait for upgraded connections on a graceful shutdown,
+/// so the server waits for these itself after the runs ended (their `end` messages).
+#[derive(Debug, Default)]
+pub struct OpenStreams(AtomicUsize);
+
+/// One open stream, counted while it lives.
+struct StreamGuard(Arc<OpenStreams>);
+
+impl OpenStreams {
+    fn enter(self: &Arc<Self>) -> StreamGuard {
+        self.0.fetch_add(1, Ordering::Relaxed);
+        StreamGuard(Arc::clone(self))
+    }
+
+    /// Streams open now.
+    pub fn count(&self) -> usize {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for StreamGuard {
+    fn drop(&mut self) {
+        self.0 .0.fetch_sub(1, Ordering::Relaxed);
+    }
+}
 
 /// `/runs/{id}/telemetry` query.
 #[derive(serde::Deserialize)]
@@ -112,7 +140,11 @@ pub async fn telemetry(
         Ok(ws) => ws,
         Err(r) => return upgrade_rejection(r),
     };
-    ws.on_upgrade(move |socket| send_telemetry(socket, live, cols, hz))
+    let guard = s.streams.enter();
+    ws.on_upgrade(move |socket| async move {
+        let _open = guard;
+        send_telemetry(socket, live, cols, hz).await;
+    })
 }
 
 async fn send_text(socket: &mut WebSocket, v: &Value) -> bool {
@@ -208,8 +240,12 @@ pub async fn events(
         Ok(ws) => ws,
         Err(r) => return upgrade_rejection(r),
     };
-    ws.on_upgrade(move |socket| send_events(socket, live))
-        .into_response()
+    let guard = s.streams.enter();
+    ws.on_upgrade(move |socket| async move {
+        let _open = guard;
+        send_events(socket, live).await;
+    })
+    .into_response()
 }
 
 async fn send_events(mut socket: WebSocket, live: Arc<Live>) {
