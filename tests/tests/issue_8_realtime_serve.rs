@@ -13,8 +13,10 @@ use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::time::{Duration, Instant};
 
-use issue_8_common::Server;
-use serde_json::json;
+use futures_util::StreamExt;
+use issue_8_common::{read_all, rt, Server};
+use serde_json::{json, Value};
+use tokio_tungstenite::tungstenite::Message;
 
 /// A real-time hold at 20 km/h of `duration_s`.
 fn realtime_toml(name: &str, duration_s: f64) -> String {
@@ -154,11 +156,61 @@ fn a_second_realtime_run_gets_409_while_lockstep_runs_beside_it() {
     assert_eq!(s.wait_until_ended(&next)["state"], "finished");
 }
 
+/// Follows `url` (a telemetry stream) in a thread: sends on the returned channel once the first
+/// samples came; the thread returns every message until the close.
+fn follow(
+    url: String,
+) -> (
+    std::sync::mpsc::Receiver<()>,
+    std::thread::JoinHandle<Vec<Value>>,
+) {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let t = std::thread::spawn(move || {
+        rt().block_on(async move {
+            let (mut ws, _) = tokio_tungstenite::connect_async(&url)
+                .await
+                .unwrap_or_else(|e| panic!("{url}: {e}"));
+            let mut out = Vec::new();
+            let deadline = tokio::time::Instant::now() + Duration::from_secs(180);
+            loop {
+                match tokio::time::timeout_at(deadline, ws.next())
+                    .await
+                    .expect("the stream ends with the run")
+                {
+                    Some(Ok(Message::Text(t))) => {
+                        let v: Value = serde_json::from_str(&t).unwrap();
+                        if v["type"] == "samples" {
+                            let _ = tx.send(());
+                        }
+                        out.push(v);
+                    }
+                    Some(Ok(Message::Close(_))) | None => return out,
+                    Some(Ok(_)) => {}
+                    Some(Err(e)) => panic!("{url}: {e}"),
+                }
+            }
+        })
+    });
+    (rx, t)
+}
+
+/// The `t_s` column of every samples message, in order.
+fn times(msgs: &[Value]) -> Vec<f64> {
+    msgs.iter()
+        .filter(|m| m["type"] == "samples")
+        .flat_map(|m| m["columns"][0].as_array().unwrap().clone())
+        .map(|t| t.as_f64().unwrap())
+        .collect()
+}
+
 #[test]
 fn delete_stops_a_long_realtime_run_with_its_files() {
     let s = start("rt_delete", &[]);
     let id = s.start_inline(&realtime_toml("rt_600s", 600.0));
     wait_progress(&s, &id);
+    // The events stream, live or replayed: the same list either way.
+    let url = format!("ws://{}/runs/{id}/events", s.base());
+    let events = std::thread::spawn(move || rt().block_on(read_all(&url)));
     let r = s.request("DELETE", &format!("/runs/{id}"), None).unwrap();
     assert_eq!(r.status, 202, "{}", r.text());
     let v = s.wait_until_ended(&id);
@@ -169,6 +221,16 @@ fn delete_stops_a_long_realtime_run_with_its_files() {
     assert!(ticks > 0 && ticks < 600_000, "{ticks}");
     assert!(r["realtime"]["wall_time_s"].is_number(), "{r}");
     assert_files(&s, &id);
+    let events = events.join().unwrap();
+    let kinds: Vec<&str> = events.iter().map(|e| e["kind"].as_str().unwrap()).collect();
+    assert_eq!(kinds.first(), Some(&"start"), "{kinds:?}");
+    assert!(
+        events
+            .iter()
+            .any(|e| e["kind"] == "stop" && e["reason"] == "stopped"),
+        "{events:?}"
+    );
+    assert_eq!(events.last().unwrap()["state"], "stopped", "{events:?}");
 }
 
 #[test]
@@ -176,6 +238,14 @@ fn sigterm_stops_a_realtime_run_and_writes_its_files() {
     let mut s = start("rt_sigterm", &[]);
     let id = s.start_inline(&realtime_toml("rt_600s", 600.0));
     wait_progress(&s, &id);
+    // A live telemetry stream: it gets the run's samples, then its end when the server stops.
+    let (first, stream) = follow(format!(
+        "ws://{}/runs/{id}/telemetry?signals=vehicle_speed_kmh&hz=10",
+        s.base()
+    ));
+    first
+        .recv_timeout(Duration::from_secs(60))
+        .expect("samples from the running real-time run");
     // SAFETY: kill(2) on our own child's pid.
     assert_eq!(
         unsafe { libc::kill(s.child.id() as libc::pid_t, libc::SIGTERM) },
@@ -196,6 +266,13 @@ fn sigterm_stops_a_realtime_run_and_writes_its_files() {
             .unwrap();
     assert_eq!(r["summary"]["end_reason"], "stopped", "{r}");
     assert!(r["realtime"].is_object(), "{r}");
+    let msgs = stream.join().unwrap();
+    let t = times(&msgs);
+    assert!(!t.is_empty(), "{msgs:?}");
+    assert!(t.windows(2).all(|w| w[0] < w[1]), "{t:?}");
+    let end = msgs.last().unwrap();
+    assert_eq!(end["type"], "end", "{msgs:?}");
+    assert_eq!(end["state"], "stopped", "{end}");
 }
 
 /// A raw-mode socketcand client of `addr`.

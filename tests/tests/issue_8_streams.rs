@@ -6,38 +6,9 @@
 
 mod issue_8_common;
 
-use futures_util::StreamExt;
-use issue_8_common::{crawl_toml, raw_request, Server};
+use issue_8_common::{crawl_toml, raw_request, read_all, rt, Server};
 use serde_json::Value;
-use tokio_tungstenite::tungstenite::{self, Message};
-
-/// Reads text messages until the server closes; returns them parsed.
-async fn read_all(url: &str) -> Vec<Value> {
-    let (mut ws, resp) = tokio_tungstenite::connect_async(url)
-        .await
-        .unwrap_or_else(|e| panic!("{url}: {e}"));
-    assert_eq!(resp.status(), 101);
-    let mut out = Vec::new();
-    let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(180);
-    loop {
-        let m = tokio::time::timeout_at(deadline, ws.next())
-            .await
-            .expect("the stream ends with the run");
-        match m {
-            Some(Ok(Message::Text(t))) => out.push(serde_json::from_str(&t).unwrap()),
-            Some(Ok(Message::Close(frame))) => {
-                let frame = frame.expect("a close frame with a reason");
-                assert_eq!(frame.reason.as_str(), "run ended");
-                let _ = ws.close(None).await;
-                break;
-            }
-            Some(Ok(_)) => {}
-            Some(Err(e)) => panic!("{url}: {e}"),
-            None => panic!("{url}: closed without a close frame"),
-        }
-    }
-    out
-}
+use tokio_tungstenite::tungstenite;
 
 fn http_status(url: &str) -> u16 {
     let rt = rt();
@@ -52,13 +23,6 @@ fn http_status(url: &str) -> u16 {
             Ok(_) => 101,
         }
     })
-}
-
-fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap()
 }
 
 /// The rows of every `samples` message, as (t_s, values...).

@@ -9,6 +9,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use futures_util::StreamExt;
+use serde_json::Value;
+use tokio_tungstenite::tungstenite::Message;
+
 pub fn library() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/library")
 }
@@ -205,4 +209,40 @@ pub fn crawl_toml(name: &str, duration_s: f64) -> String {
         "name = \"{name}\"\n[output]\ntelemetry_period_ms = 10000\n[drive]\n\
          [[drive.segment]]\nkind = \"hold\"\nspeed_kmh = 10.0\nduration_s = {duration_s:.1}\n"
     )
+}
+
+/// Reads text messages until the server closes; returns them parsed.
+pub async fn read_all(url: &str) -> Vec<Value> {
+    let (mut ws, resp) = tokio_tungstenite::connect_async(url)
+        .await
+        .unwrap_or_else(|e| panic!("{url}: {e}"));
+    assert_eq!(resp.status(), 101);
+    let mut out = Vec::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(180);
+    loop {
+        let m = tokio::time::timeout_at(deadline, ws.next())
+            .await
+            .expect("the stream ends with the run");
+        match m {
+            Some(Ok(Message::Text(t))) => out.push(serde_json::from_str(&t).unwrap()),
+            Some(Ok(Message::Close(frame))) => {
+                let frame = frame.expect("a close frame with a reason");
+                assert_eq!(frame.reason.as_str(), "run ended");
+                let _ = ws.close(None).await;
+                break;
+            }
+            Some(Ok(_)) => {}
+            Some(Err(e)) => panic!("{url}: {e}"),
+            None => panic!("{url}: closed without a close frame"),
+        }
+    }
+    out
+}
+
+/// A runtime for the WebSocket clients.
+pub fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
 }
