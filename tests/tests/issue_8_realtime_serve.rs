@@ -427,3 +427,67 @@ fn a_busy_socketcand_address_is_a_startup_error() {
     assert_eq!(o.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains(&format!("--socketcand {addr}")), "{stderr}");
 }
+
+/// The documented use (docs/api.md, "Real-time runs"): a real controller, the Python HCU of
+/// docs/hil.md, joins `bench serve --socketcand 127.0.0.1:0 --external hcu` and drives a
+/// real-time run started through the API. The scenario file's own `[devices]` is taken out, so
+/// the server's `--external hcu` is what switches the emulated HCU off. Needs python3 with
+/// python-can and cantools (.ci/setup).
+#[test]
+fn a_python_hcu_drives_a_realtime_run_started_through_the_api() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let s = start(
+        "rt_python_hcu",
+        &[
+            "--socketcand",
+            "127.0.0.1:0",
+            "--external",
+            "hcu",
+            "--wait-external",
+            "20",
+        ],
+    );
+    let addr = s.get("/health").json()["socketcand"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let (host, port) = addr.rsplit_once(':').unwrap();
+    let toml = std::fs::read_to_string(root.join("tests/interop/python_hcu_30s.toml")).unwrap();
+    let without_devices = toml.replace("[devices]\nhcu = \"external\"\n", "");
+    assert_ne!(without_devices, toml, "the scenario names its external HCU");
+    let py = std::process::Command::new("python3")
+        .arg(root.join("tests/interop/hcu_controller.py"))
+        .args([host, port])
+        .arg(root.join("io-adapters/dbc/minibus.dbc"))
+        .arg(s.out.join("controller.csv"))
+        .args(["--duration", "60"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("python3 must be installed: run .ci/setup");
+    let id = s.start_inline(&without_devices);
+    let py = py.wait_with_output().unwrap();
+    let controller = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&py.stdout),
+        String::from_utf8_lossy(&py.stderr)
+    );
+    assert_ne!(
+        py.status.code(),
+        Some(3),
+        "python-can or cantools missing: run .ci/setup\n{controller}"
+    );
+    assert!(py.status.success(), "controller failed:\n{controller}");
+    let v = s.wait_until_ended(&id);
+    assert_eq!(v["state"], "finished", "{v}");
+    let r = &v["result"];
+    let hcu = &r["realtime"]["external"][0];
+    assert_eq!(hcu["device"], "hcu", "{r}");
+    assert!(hcu["frames"].as_u64().unwrap() > 1000, "{hcu}");
+    assert_eq!(r["realtime"]["external_ok"], true, "{r}");
+    // The scenario's checks: the HCU was there throughout, the battery inside the BMS limits.
+    assert_eq!(r["pass"], true, "{r}");
+    // Only the controller's torque moves it (the scenario holds 30 km/h).
+    let max_kmh = r["summary"]["speed_max_kmh"].as_f64().unwrap();
+    assert!(max_kmh > 25.0, "{max_kmh}");
+}
