@@ -8,7 +8,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, Sender};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 
 use plant_rt::executive::StopHandle;
@@ -112,6 +112,13 @@ pub struct Registry {
     /// Ended runs still holding their rows, oldest first.
     ended: Mutex<VecDeque<Arc<Live>>>,
     closing: AtomicBool,
+    /// Lockstep runs executing now, and the wake-up for workers waiting for a slot.
+    lockstep_running: Mutex<usize>,
+    slot_freed: Condvar,
+    /// The pool's size.
+    jobs: usize,
+    /// A real-time run is executing: the pool gives up one worker for it.
+    realtime_active: AtomicBool,
 }
 
 impl Registry {
@@ -131,6 +138,10 @@ impl Registry {
             workers: Mutex::new(Vec::new()),
             ended: Mutex::new(VecDeque::new()),
             closing: AtomicBool::new(false),
+            lockstep_running: Mutex::new(0),
+            slot_freed: Condvar::new(),
+            jobs: jobs.max(1),
+            realtime_active: AtomicBool::new(false),
         });
         let rx = Arc::new(Mutex::new(rx));
         let mut workers = reg.workers.lock().expect("not poisoned");
@@ -292,6 +303,39 @@ impl Registry {
         }
     }
 
+    /// Lockstep runs allowed at once now: the pool's size, one fewer while a real-time run
+    /// executes (so that it has a core to itself when the machine has as many as `--jobs`).
+    fn lockstep_limit(&self) -> usize {
+        if self.realtime_active.load(Ordering::Relaxed) {
+            (self.jobs - 1).max(1)
+        } else {
+            self.jobs
+        }
+    }
+
+    /// Waits until a lockstep run may start (or `stop` is set); the slot is held until the
+    /// guard drops.
+    fn lockstep_slot(&self, stop: &AtomicBool) -> LockstepSlot<'_> {
+        let mut running = self.lockstep_running.lock().expect("not poisoned");
+        while *running >= self.lockstep_limit() && !stop.load(Ordering::Relaxed) {
+            // A timeout too: a stop request does not notify.
+            running = self
+                .slot_freed
+                .wait_timeout(running, std::time::Duration::from_millis(50))
+                .expect("not poisoned")
+                .0;
+        }
+        *running += 1;
+        LockstepSlot(self)
+    }
+
+    fn set_realtime_active(&self, active: bool) {
+        // Under the lock, so that a waiting worker cannot miss the change.
+        let _running = self.lockstep_running.lock().expect("not poisoned");
+        self.realtime_active.store(active, Ordering::Relaxed);
+        self.slot_freed.notify_all();
+    }
+
     fn update(&self, id: &str, f: impl FnOnce(&mut RunView)) {
         if let Some(e) = self.runs.lock().expect("not poisoned").get_mut(id) {
             f(&mut e.view);
@@ -332,12 +376,23 @@ impl Registry {
     }
 }
 
+/// A lockstep run's place in the pool ([`Registry::lockstep_slot`]).
+struct LockstepSlot<'r>(&'r Registry);
+
+impl Drop for LockstepSlot<'_> {
+    fn drop(&mut self) {
+        *self.0.lockstep_running.lock().expect("not poisoned") -= 1;
+        self.0.slot_freed.notify_all();
+    }
+}
+
 fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
     loop {
         let job = match rx.lock().expect("not poisoned").recv() {
             Ok(job) => job,
             Err(_) => return,
         };
+        let _slot = reg.lockstep_slot(&job.stop);
         execute(reg, job, |scenario, tap, progress_bits, _stop| {
             runner::run_tapped(
                 scenario,
@@ -353,6 +408,7 @@ fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
 /// (the executive applies `--rt-priority` and `--cpu` to this thread for the run).
 fn realtime_worker(reg: &Registry, rx: &Receiver<Job>, bench: &RtBench) {
     while let Ok(job) = rx.recv() {
+        reg.set_realtime_active(true);
         execute(reg, job, |scenario, tap, progress_bits, stop| {
             // Progress is simulated time over the scenario's, from the monitor's 4 Hz status.
             let bits = Arc::clone(progress_bits);
@@ -370,6 +426,7 @@ fn realtime_worker(reg: &Registry, rx: &Receiver<Job>, bench: &RtBench) {
             realtime_runner::run_realtime(scenario, TestSwitches::default(), opts, tap)
                 .map_err(|e| e.to_string())
         });
+        reg.set_realtime_active(false);
     }
 }
 
@@ -404,7 +461,22 @@ fn execute(
     }
     reg.update(&id, |v| v.state = RunState::Running);
     tracing::info!(id = %id, scenario = %scenario.name, clock = ?scenario.clock, "run started");
-    let out = run(&scenario, &mut tap, &progress_bits, &stop);
+    // A panic in the runner fails this run only: the thread lives on for the next (the
+    // real-time thread is the only one, and a run left `running` would hold its slot forever).
+    let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        run(&scenario, &mut tap, &progress_bits, &stop)
+    }))
+    .unwrap_or_else(|panic| {
+        let what = panic
+            .downcast_ref::<&str>()
+            .map(|s| (*s).to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        tracing::error!(id = %id, "the runner panicked: {what}");
+        Err(format!(
+            "the runner panicked: {what} (a bug in the bench: please report)"
+        ))
+    });
     drop(tap);
     let dropped = live.rows_dropped();
     if dropped > 0 {
