@@ -491,3 +491,37 @@ fn a_python_hcu_drives_a_realtime_run_started_through_the_api() {
     let max_kmh = r["summary"]["speed_max_kmh"].as_f64().unwrap();
     assert!(max_kmh > 25.0, "{max_kmh}");
 }
+
+#[test]
+fn the_pool_gives_up_a_worker_while_a_realtime_run_executes() {
+    let s = start("rt_pool", &["--jobs", "2"]);
+    let rt = s.start_inline(&realtime_toml("rt_long", 300.0));
+    s.wait_running(&rt);
+    // Two long lockstep crawls: one runs, the other waits for the worker the real-time run has.
+    let a = s.start_inline(&issue_8_common::crawl_toml("crawl_a", 400_000.0));
+    s.wait_running(&a);
+    let b = s.start_inline(&issue_8_common::crawl_toml("crawl_b", 400_000.0));
+    for _ in 0..10 {
+        assert_eq!(s.get(&format!("/runs/{b}")).json()["state"], "queued");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // The real-time run ends: the pool has both workers again.
+    assert_eq!(
+        s.request("DELETE", &format!("/runs/{rt}"), None)
+            .unwrap()
+            .status,
+        202
+    );
+    assert_eq!(s.wait_until_ended(&rt)["state"], "stopped");
+    s.wait_running(&b);
+    assert_eq!(s.get(&format!("/runs/{a}")).json()["state"], "running");
+    for id in [&a, &b] {
+        assert_eq!(
+            s.request("DELETE", &format!("/runs/{id}"), None)
+                .unwrap()
+                .status,
+            202
+        );
+        assert_eq!(s.wait_until_ended(id)["state"], "stopped");
+    }
+}
