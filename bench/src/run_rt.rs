@@ -253,3 +253,63 @@ pub fn run_one(
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bench_with_server() -> RtBench {
+        let hil = HilArgs {
+            external: Vec::new(),
+            socketcand: Some("127.0.0.1:0".parse().unwrap()),
+            ports: Vec::new(),
+            wait_external: 0.0,
+        };
+        let rt = RtArgs {
+            rt_priority: None,
+            cpu: None,
+            spin_us: 0,
+            overrun: plant_rt::executive::OverrunPolicy::Skip,
+            no_mlock: true,
+        };
+        RtBench::new(&hil, &rt).unwrap()
+    }
+
+    #[test]
+    fn the_socketcand_port_is_lent_to_one_realtime_run_at_a_time() {
+        let bench = bench_with_server();
+        assert!(bench.socketcand_addr().is_some());
+        assert_eq!(bench.clock(), RunClock::Realtime { ports: 1 });
+        let stop = StopHandle::new();
+        let first = bench.options(&stop, &[], None).unwrap();
+        assert_eq!(first.ports.len(), 1);
+        let busy = bench
+            .options(&stop, &[], None)
+            .err()
+            .expect("held by the first");
+        assert!(
+            format!("{busy:#}").contains("held by another run"),
+            "{busy:#}"
+        );
+        // The first run's gateway drops its ports: the next run has the server's port again.
+        drop(first);
+        let second = bench.options(&stop, &[], None).unwrap();
+        assert_eq!(second.ports.len(), 1);
+    }
+
+    #[test]
+    fn a_port_uri_on_the_virtual_bus_is_refused_before_any_run() {
+        let hil = HilArgs {
+            external: vec!["hcu".into()],
+            socketcand: None,
+            ports: vec!["virtual://vcan".into()],
+            wait_external: 0.0,
+        };
+        let rt = bench_with_server().rt;
+        let e = RtBench::new(&hil, &rt).err().expect("refused");
+        assert!(
+            format!("{e:#}").contains("the virtual bus is the bench's own"),
+            "{e:#}"
+        );
+    }
+}
