@@ -87,10 +87,10 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
         out.push(refuse(
             s,
             s.clock_pos,
-            "`clock = \"realtime\"` runs only with `bench run` (it paces the run by the wall \
-             clock)"
+            "`clock = \"realtime\"` runs only on the real-time runner (it paces the run by the \
+             wall clock)"
                 .into(),
-            "run it with `bench run`, or set `clock = \"lockstep\"`",
+            "run it with `bench run` or `bench serve`, or set `clock = \"lockstep\"`",
         ));
     }
     let external = crate::realtime_runner::external_nodes(s, extra_external);
