@@ -292,6 +292,13 @@ fn library_run_by_name_to_result_and_artifacts() {
     let html = s.get(&format!("/runs/{id}/artifacts/report.html"));
     assert_eq!(html.status, 200);
     assert!(html.text().contains("<svg"));
+    // The fault log too (empty: accel_0_60 has no CAN fault), as written on disk.
+    let faults = s.get(&format!("/runs/{id}/artifacts/faults.log"));
+    assert_eq!(faults.status, 200);
+    assert_eq!(
+        faults.body,
+        std::fs::read(s.out.join(&id).join("faults.log")).unwrap()
+    );
     assert_eq!(
         s.get(&format!("/runs/{id}/artifacts/..%2Fresult.json"))
             .status,

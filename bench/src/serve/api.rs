@@ -216,7 +216,7 @@ pub static ROUTES: &[Route] = &[
         method: Method::GET,
         path: "/runs/{id}/artifacts/{file}",
         summary:
-            "A file of an ended run: result.json, junit.xml, telemetry.csv, can.log or report.html.",
+            "A file of an ended run: result.json, junit.xml, telemetry.csv, can.log, faults.log or report.html.",
         body: None,
         query: &[],
         media: JSON,

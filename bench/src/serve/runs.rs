@@ -26,11 +26,12 @@ use super::live::{Live, ServeTap};
 const ENDED_KEEPING_ROWS: usize = 4;
 
 /// The files a finished run leaves in its folder (the only names `artifacts/{file}` serves).
-pub const ARTIFACTS: [&str; 5] = [
+pub const ARTIFACTS: [&str; 6] = [
     "result.json",
     "junit.xml",
     "telemetry.csv",
     "can.log",
+    "faults.log",
     "report.html",
 ];
 
