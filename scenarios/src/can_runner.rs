@@ -240,13 +240,16 @@ impl<'s> CanRun<'s> {
         let s = self.s;
         let sim = &mut self.sim;
         let t = k as f64 * TICK_S;
-        self.windows.update(t, &s.faults, tap);
+        let ov = tap.overrides();
+        self.windows.update(t, &s.faults, ov.faults, tap);
+        if let Some(fe) = sim.faults.as_mut() {
+            fe.switch(ov.faults);
+        }
         let before = *sim.plant.sensors();
         let d = self.src.tick(t, before.vehicle_speed_m_s);
         if d.finished {
             return Some("drive finished");
         }
-        let ov = tap.overrides();
         let src = &self.src;
         self.env.grade_pct = ov
             .grade_pct
@@ -258,8 +261,8 @@ impl<'s> CanRun<'s> {
         if let Some(temp) = ov.motor_winding_temp_c {
             sim.plant.motor_mut().set_winding_temp_c(temp);
         }
-        for f in &s.faults {
-            if f.kind == FaultKind::OverTemperature && f.window.contains(t) {
+        for (i, f) in s.faults.iter().enumerate() {
+            if f.kind == FaultKind::OverTemperature && ov.faults.is_active(i, &f.window, t) {
                 let temp = f.temp_c.unwrap_or(0.0);
                 match f.target {
                     FaultTarget::Component(Component::Motor) => {
@@ -274,9 +277,12 @@ impl<'s> CanRun<'s> {
         }
         if !self.sensor_faults.is_empty() {
             // What the PLANT node reads from the pack sensors at this tick.
-            let o = self
-                .sensor_faults
-                .apply(t, before.battery_current_a, before.battery_temp_c);
+            let o = self.sensor_faults.apply(
+                t,
+                before.battery_current_a,
+                before.battery_temp_c,
+                ov.faults,
+            );
             sim.plant_node.set_sensor_override(o);
         }
         sim.step(d.input, &self.env);
@@ -343,6 +349,7 @@ impl<'s> CanRun<'s> {
             sensors.t_s,
             sensors.battery_current_a,
             sensors.battery_temp_c,
+            ov.faults,
         );
         self.sample = Sample {
             s: sensors,

@@ -31,6 +31,7 @@ use io_adapters::CanFrame;
 
 use crate::can_loop::NODE_NAMES;
 use crate::scenario::{Fault, FaultKind, FaultTarget, Sensor, Window};
+use crate::tap::FaultSwitches;
 
 /// The fault kinds that act on a bench port's incoming frames: the ones that change, drop or
 /// repeat a frame in place. The others are refused on a port by the runner.
@@ -207,6 +208,8 @@ struct Armed {
     /// Bench port: its name in the scenario, and its index once bound ([`FaultEngine::bind_ports`]).
     port_name: Option<String>,
     port: Option<usize>,
+    /// Switched by hand: held active or inactive whatever the window ([`FaultEngine::switch`]).
+    forced: Option<bool>,
     protection: Option<Protection>,
     signal: Option<SignalHandle>,
     value: f64,
@@ -240,7 +243,8 @@ struct Armed {
 
 impl Armed {
     fn open(&self, t_ns: u64) -> bool {
-        t_ns >= self.from_ns && t_ns < self.to_ns
+        self.forced
+            .unwrap_or(t_ns >= self.from_ns && t_ns < self.to_ns)
     }
 
     fn targets(&self, from: Sender, frame: &CanFrame) -> bool {
@@ -358,6 +362,7 @@ impl FaultEngine {
                 id,
                 port_name,
                 port: None,
+                forced: None,
                 protection,
                 signal,
                 value: f.value.unwrap_or(0.0),
@@ -667,6 +672,13 @@ impl FaultEngine {
         copies
     }
 
+    /// Faults switched by hand for the coming tick (`Overrides::faults`); cheap, every tick.
+    pub fn switch(&mut self, switches: FaultSwitches) {
+        for a in &mut self.faults {
+            a.forced = switches.forced(a.index);
+        }
+    }
+
     /// Resolves the faults' `port` targets against the run's bench ports: `names[i]` are the
     /// names port `i` answers to. Before the run; an unknown port name is an error naming the
     /// ports there are, with the index of the fault in the scenario's list.
@@ -870,7 +882,8 @@ impl FaultEngine {
 /// when the window opened (taken again at each opening).
 #[derive(Clone, Debug)]
 pub struct SensorFaults {
-    faults: Vec<(Window, FaultKind, Sensor, Option<f64>)>,
+    /// (index in the scenario's fault list, window, kind, sensor, value).
+    faults: Vec<(usize, Window, FaultKind, Sensor, Option<f64>)>,
     stuck: Vec<Option<f64>>,
 }
 
@@ -879,9 +892,10 @@ impl SensorFaults {
     pub fn new(faults: &[Fault]) -> Self {
         let faults: Vec<_> = faults
             .iter()
-            .filter_map(|f| match (f.kind, &f.target) {
+            .enumerate()
+            .filter_map(|(i, f)| match (f.kind, &f.target) {
                 (FaultKind::SensorOffset | FaultKind::SensorStuck, FaultTarget::Sensor(s)) => {
-                    Some((f.window, f.kind, *s, f.value))
+                    Some((i, f.window, f.kind, *s, f.value))
                 }
                 _ => None,
             })
@@ -899,10 +913,16 @@ impl SensorFaults {
 
     /// The readings at `t_s` of sensors whose truth is `current_a` and `temp_c`: None for a
     /// sensor no open fault acts on. No allocation.
-    pub fn apply(&mut self, t_s: f64, current_a: f64, temp_c: f64) -> SensorOverride {
+    pub fn apply(
+        &mut self,
+        t_s: f64,
+        current_a: f64,
+        temp_c: f64,
+        switches: FaultSwitches,
+    ) -> SensorOverride {
         let mut out = SensorOverride::default();
-        for (i, (window, kind, sensor, value)) in self.faults.iter().enumerate() {
-            if !window.contains(t_s) {
+        for (i, (index, window, kind, sensor, value)) in self.faults.iter().enumerate() {
+            if !switches.is_active(*index, window, t_s) {
                 self.stuck[i] = None;
                 continue;
             }
@@ -1247,12 +1267,26 @@ mod tests {
         );
         stuck.window.from_s = 1.5;
         let mut sf = SensorFaults::new(&[offset, stuck]);
-        assert_eq!(sf.apply(0.5, 50.0, 30.0), SensorOverride::default());
-        let o = sf.apply(1.2, 50.0, 30.0);
+        assert_eq!(
+            sf.apply(0.5, 50.0, 30.0, FaultSwitches::default()),
+            SensorOverride::default()
+        );
+        let o = sf.apply(1.2, 50.0, 30.0, FaultSwitches::default());
         assert_eq!((o.pack_current_a, o.pack_temp_c), (Some(60.0), None));
         // Stuck without a value: the reading when the window opened.
-        assert_eq!(sf.apply(1.5, 40.0, 31.0).pack_temp_c, Some(31.0));
-        assert_eq!(sf.apply(1.9, 40.0, 35.0).pack_temp_c, Some(31.0));
-        assert_eq!(sf.apply(2.0, 40.0, 35.0), SensorOverride::default());
+        assert_eq!(
+            sf.apply(1.5, 40.0, 31.0, FaultSwitches::default())
+                .pack_temp_c,
+            Some(31.0)
+        );
+        assert_eq!(
+            sf.apply(1.9, 40.0, 35.0, FaultSwitches::default())
+                .pack_temp_c,
+            Some(31.0)
+        );
+        assert_eq!(
+            sf.apply(2.0, 40.0, 35.0, FaultSwitches::default()),
+            SensorOverride::default()
+        );
     }
 }

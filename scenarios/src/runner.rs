@@ -273,14 +273,14 @@ pub fn run_tapped(
             break;
         }
         let t = k as f64 * TICK_S;
-        windows.update(t, &s.faults, tap);
+        let ov = tap.overrides();
+        windows.update(t, &s.faults, ov.faults, tap);
         let before = *sim.plant.sensors();
         let d = src.tick(t, before.vehicle_speed_m_s);
         if d.finished {
             end_reason = "drive finished";
             break;
         }
-        let ov = tap.overrides();
         env.grade_pct = ov
             .grade_pct
             .unwrap_or_else(|| src.grade_pct(t, before.distance_m));
@@ -291,8 +291,8 @@ pub fn run_tapped(
         if let Some(temp) = ov.motor_winding_temp_c {
             sim.plant.motor_mut().set_winding_temp_c(temp);
         }
-        for f in &faults {
-            if f.kind == FaultKind::OverTemperature && f.window.contains(t) {
+        for (i, f) in faults.iter().enumerate() {
+            if f.kind == FaultKind::OverTemperature && ov.faults.is_active(i, &f.window, t) {
                 let temp = f.temp_c.unwrap_or(0.0);
                 match f.target {
                     FaultTarget::Component(Component::Motor) => {
@@ -310,7 +310,7 @@ pub fn run_tapped(
         let sensors = *sim.plant.sensors();
         let pedals = sim.pedals();
         let (current, temp) = (sensors.battery_current_a, sensors.battery_temp_c);
-        let sensed = sensor_faults.apply(sensors.t_s, current, temp);
+        let sensed = sensor_faults.apply(sensors.t_s, current, temp, ov.faults);
         let (current, temp) = (
             sensed.pack_current_a.unwrap_or(current),
             sensed.pack_temp_c.unwrap_or(temp),

@@ -47,6 +47,43 @@ pub struct Overrides {
     pub battery_temp_c: Option<f64>,
     /// Motor winding temperature, degC (held each tick, as `over_temperature` on the motor does).
     pub motor_winding_temp_c: Option<f64>,
+    /// Faults switched on or off by hand, whatever their windows.
+    pub faults: FaultSwitches,
+}
+
+/// Faults switched by hand while a run goes (`PUT /signals/fault_N`): bit i of `on` holds fault
+/// i (the scenario's `[[fault]]` order, from 0) active, bit i of `off` holds it inactive,
+/// whatever its window; neither bit: its window decides. Only the first [`FaultSwitches::MAX`]
+/// faults can be switched.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FaultSwitches {
+    /// Held active.
+    pub on: u64,
+    /// Held inactive (wins over `on`).
+    pub off: u64,
+}
+
+impl FaultSwitches {
+    /// Faults that can be switched.
+    pub const MAX: usize = 64;
+
+    /// Fault `i` held active (`Some(true)`), inactive (`Some(false)`) or left to its window.
+    pub fn forced(self, i: usize) -> Option<bool> {
+        if i >= Self::MAX {
+            None
+        } else if self.off >> i & 1 == 1 {
+            Some(false)
+        } else if self.on >> i & 1 == 1 {
+            Some(true)
+        } else {
+            None
+        }
+    }
+
+    /// Fault `i` with `window` acts at `t_s`.
+    pub fn is_active(self, i: usize, window: &crate::scenario::Window, t_s: f64) -> bool {
+        self.forced(i).unwrap_or_else(|| window.contains(t_s))
+    }
 }
 
 /// How one real-time tick went (what the executive's timing statistics count). Lockstep runs
@@ -124,15 +161,17 @@ impl FaultWindows {
         }
     }
 
-    /// At simulated time `t_s`, reports every window that opened or closed since the last call.
+    /// At simulated time `t_s`, reports every fault that became active or inactive since the
+    /// last call (its window, or `switches`).
     pub(crate) fn update(
         &mut self,
         t_s: f64,
         faults: &[crate::scenario::Fault],
+        switches: FaultSwitches,
         tap: &mut dyn RunTap,
     ) {
         for (i, (f, open)) in faults.iter().zip(self.open.iter_mut()).enumerate() {
-            let now = f.window.contains(t_s);
+            let now = switches.is_active(i, &f.window, t_s);
             if now != *open {
                 *open = now;
                 let e = if now {

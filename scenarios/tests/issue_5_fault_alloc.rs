@@ -151,7 +151,12 @@ fn fault_injection_and_the_monitor_allocate_nothing_in_the_tick() {
     let mut step = |sim: &mut CanLoop, k: u64| {
         let valid = sim.hcu.bms_valid();
         let now = *sim.plant.sensors();
-        let o = sensor_faults.apply(k as f64 * 1e-3, now.battery_current_a, now.battery_temp_c);
+        let o = sensor_faults.apply(
+            k as f64 * 1e-3,
+            now.battery_current_a,
+            now.battery_temp_c,
+            Default::default(),
+        );
         sim.plant_node.set_sensor_override(o);
         sim.step(input(k as f64 * 1e-3), &env);
         if valid && !sim.hcu.bms_valid() && k >= 195_000 {

@@ -7,7 +7,7 @@ use io_adapters::CanFrame;
 use scenarios::checks::Sample;
 use scenarios::runner::run_tapped;
 use scenarios::scenario::parse;
-use scenarios::tap::{FrameOrigin, Overrides, RunEvent, RunTap};
+use scenarios::tap::{FaultSwitches, FrameOrigin, Overrides, RunEvent, RunTap};
 
 #[derive(Default)]
 struct Recorder {
@@ -18,6 +18,8 @@ struct Recorder {
     grade_pct: Option<f64>,
     stop_after_ticks: Option<u64>,
     max_speed_m_s: f64,
+    /// (from tick, to tick, switches) held in that span.
+    switches: Vec<(u64, u64, FaultSwitches)>,
 }
 
 impl RunTap for Recorder {
@@ -33,8 +35,16 @@ impl RunTap for Recorder {
         self.events.push((t_s, event));
     }
     fn overrides(&mut self) -> Overrides {
+        let k = self.ticks;
+        let faults = self
+            .switches
+            .iter()
+            .find(|(from, to, _)| (*from..*to).contains(&k))
+            .map(|s| s.2)
+            .unwrap_or_default();
         Overrides {
             grade_pct: self.grade_pct,
+            faults,
             ..Overrides::default()
         }
     }
@@ -180,4 +190,62 @@ fn no_fault_no_flag() {
     run_tapped(&s, &|_| {}, &mut tap).expect("runs");
     // The only fault is a drop: its frames never reach the bus.
     assert_eq!(tap.frames_fault_injected, 0);
+}
+
+/// A fault switched by hand (what `PUT /signals/fault_N` does): held active outside its window
+/// it acts (frames dropped, open/close events at the switch times), held inactive inside its
+/// window it does not; given back, its window decides again.
+#[test]
+fn a_fault_switched_by_hand_acts_outside_its_window_and_not_inside() {
+    let s = parse("tap_can.toml", CAN, Path::new(".")).expect("valid");
+    let dropped_between = |log: &str, from: f64, to: f64| {
+        log.lines()
+            .filter(|l| l.ends_with("action=dropped"))
+            .filter_map(|l| {
+                l.trim_start_matches('(')
+                    .split(')')
+                    .next()?
+                    .parse::<f64>()
+                    .ok()
+            })
+            .filter(|t| (from..to).contains(t))
+            .count()
+    };
+    let plain = run_tapped(&s, &|_| {}, &mut Recorder::default()).expect("runs");
+    assert!(dropped_between(&plain.fault_log, 10.0, 12.0) >= 15);
+    assert_eq!(dropped_between(&plain.fault_log, 3.0, 5.0), 0);
+
+    // On from 3 s to 5 s (before the window), off from 9 s to 11 s (half of it).
+    let on = FaultSwitches { on: 1, off: 0 };
+    let off = FaultSwitches { on: 0, off: 1 };
+    let mut tap = Recorder {
+        switches: vec![(3_000, 5_000, on), (9_000, 11_000, off)],
+        ..Recorder::default()
+    };
+    let out = run_tapped(&s, &|_| {}, &mut tap).expect("runs");
+    // BMS_Limits every 100 ms: about 20 frames in 2 s.
+    assert!(
+        dropped_between(&out.fault_log, 3.0, 5.0) >= 15,
+        "{}",
+        out.fault_log
+    );
+    assert_eq!(dropped_between(&out.fault_log, 5.01, 9.99), 0);
+    assert_eq!(dropped_between(&out.fault_log, 10.0, 11.0), 0);
+    assert!(dropped_between(&out.fault_log, 11.0, 12.0) >= 8);
+    let opens: Vec<(f64, RunEvent)> = tap
+        .events
+        .iter()
+        .copied()
+        .filter(|e| {
+            matches!(
+                e.1,
+                RunEvent::FaultOpen { .. } | RunEvent::FaultClose { .. }
+            )
+        })
+        .collect();
+    let times: Vec<f64> = opens
+        .iter()
+        .map(|e| (e.0 * 1000.0).round() / 1000.0)
+        .collect();
+    assert_eq!(times, vec![3.0, 5.0, 11.0, 12.0], "{opens:?}");
 }

@@ -264,3 +264,64 @@ fn write_read_and_clear_plant_inputs_of_a_running_run() {
     assert_eq!(r.status, 409, "{}", r.text());
     assert_eq!(s.get("/health").status, 200);
 }
+
+/// A fault toggle (`PUT /signals/fault_N`): a battery over-temperature whose window is hours
+/// away, switched on by hand, holds the pack at its temperature at once; switched off it stops
+/// holding it; given back to its window (DELETE .../override) it is not active either. Values
+/// other than 0/1 and faults the run does not have are refused with the reason.
+#[test]
+fn a_fault_is_switched_on_and_off_while_the_run_goes() {
+    let s = Server::start("fault_switch", &["--jobs", "2"]);
+    let toml = crawl_toml("crawl_fault", 36000.0)
+        + "[[fault]]\nkind = \"over_temperature\"\ncomponent = \"battery\"\ntemp_c = 61.5\n\
+           from = 30000.0\nto = 30001.0\n";
+    let id = s.start_inline(&toml);
+    s.wait_running(&id);
+    let all = s.get("/signals").json();
+    let faults = all["faults"].as_array().expect("the run's faults listed");
+    assert_eq!(faults.len(), 1, "{all}");
+    assert_eq!(faults[0]["name"], "fault_1");
+    assert_eq!(faults[0]["kind"], "over_temperature");
+    assert_eq!(faults[0]["override"], Value::Null);
+    let temp = || value(&s.get("/signals/battery_temp_c").json());
+    assert!(temp() < 40.0, "battery at {} degC before", temp());
+
+    let r = s.send_json("PUT", "/signals/fault_1", &json!({ "value": 1 }));
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.json()["override"], 1.0);
+    wait_for(&s, "/signals/battery_temp_c", "pack held at 61.5 degC", |v| {
+        (value(v) - 61.5).abs() < 0.01
+    });
+
+    let r = s.send_json("PUT", "/signals/fault_1", &json!({ "value": 0 }));
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(s.get("/signals/fault_1").json()["override"], 0.0);
+    // No longer held: the pack's own thermal model moves it off 61.5 degC (it cools toward
+    // the ambient with the current's heat on top).
+    wait_for(&s, "/signals/battery_temp_c", "pack released", |v| {
+        (value(v) - 61.5).abs() > 0.001
+    });
+    let r = s.request("DELETE", "/signals/fault_1/override", None).unwrap();
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.json()["override"], Value::Null);
+
+    let r = s.send_json("PUT", "/signals/fault_1", &json!({ "value": 0.5 }));
+    assert_eq!(r.status, 400, "{}", r.text());
+    assert!(r.text().contains("1 (active) or 0 (inactive)"), "{}", r.text());
+    let r = s.send_json("PUT", "/signals/fault_2", &json!({ "value": 1 }));
+    assert_eq!(r.status, 404, "{}", r.text());
+    assert!(r.text().contains("fault_1 ..= fault_1"), "{}", r.text());
+    assert_eq!(
+        s.request("DELETE", &format!("/runs/{id}"), None)
+            .unwrap()
+            .status,
+        202
+    );
+    s.wait_until_ended(&id);
+    let r = s.send_json(
+        "PUT",
+        &format!("/signals/fault_1?run={id}"),
+        &json!({ "value": 1 }),
+    );
+    assert_eq!(r.status, 409, "{}", r.text());
+}

@@ -27,7 +27,7 @@ use plant_rt::engine::EngineState;
 use plant_rt::executive::{spsc_ring, RingReceiver, RingSender};
 use scenarios::checks::{CheckResult, Sample, PLANT_SIGNALS};
 use scenarios::scenario::Scenario;
-use scenarios::tap::{Overrides, RunEvent, RunTap};
+use scenarios::tap::{FaultSwitches, Overrides, RunEvent, RunTap};
 use serde_json::{json, Value};
 
 /// One decimated sample is kept every this many ticks (1 ms each): 50 Hz of simulated time.
@@ -240,6 +240,9 @@ pub struct Live {
     ambient_default_c: f64,
     /// For fault events: each fault's kind name and target.
     faults: Vec<(&'static str, Value)>,
+    /// Faults switched by hand (`PUT /signals/fault_N`): held active, held inactive.
+    fault_on: AtomicU64,
+    fault_off: AtomicU64,
     /// Rows the tick dropped on a full ring (set when the tap is dropped).
     rows_dropped: AtomicU64,
     history: Mutex<History>,
@@ -271,6 +274,8 @@ impl Live {
                     )
                 })
                 .collect(),
+            fault_on: AtomicU64::new(0),
+            fault_off: AtomicU64::new(0),
             rows_dropped: AtomicU64::new(0),
             history: Mutex::new(History {
                 rows_rx,
@@ -466,6 +471,42 @@ impl Live {
         }
     }
 
+    /// The scenario's faults: (kind name, target) in the file's order.
+    pub fn faults(&self) -> &[(&'static str, Value)] {
+        &self.faults
+    }
+
+    /// Fault `i` (from 0) switched by hand: `Some(true)` held active, `Some(false)` held
+    /// inactive, `None` left to its window.
+    pub fn fault_switch(&self, i: usize) -> Option<bool> {
+        self.switches().forced(i)
+    }
+
+    /// Holds fault `i` (< [`FaultSwitches::MAX`], checked by the caller) active or inactive, or
+    /// with `None` gives it back to its window.
+    pub fn set_fault_switch(&self, i: usize, active: Option<bool>) {
+        let bit = 1u64 << i;
+        let (on, off) = match active {
+            Some(true) => (true, false),
+            Some(false) => (false, true),
+            None => (false, false),
+        };
+        for (cell, set) in [(&self.fault_on, on), (&self.fault_off, off)] {
+            if set {
+                cell.fetch_or(bit, Ordering::Relaxed);
+            } else {
+                cell.fetch_and(!bit, Ordering::Relaxed);
+            }
+        }
+    }
+
+    fn switches(&self) -> FaultSwitches {
+        FaultSwitches {
+            on: self.fault_on.load(Ordering::Relaxed),
+            off: self.fault_off.load(Ordering::Relaxed),
+        }
+    }
+
     /// The override of [`WRITABLE`]`[i]`.
     pub fn override_of(&self, i: usize) -> Option<f64> {
         let bits = self.overrides[i].load(Ordering::Relaxed);
@@ -548,6 +589,7 @@ impl RunTap for ServeTap {
             ambient_c: l.override_of(1),
             battery_temp_c: l.override_of(2),
             motor_winding_temp_c: l.override_of(3),
+            faults: l.switches(),
         }
     }
 

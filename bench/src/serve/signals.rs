@@ -1,6 +1,10 @@
 //! `/signals`: read the current values of a run's signals and write its plant inputs (the ASAM
 //! XIL "write variable"). Which run: `?run=ID`, or else the only queued or running one (404 when
 //! there is none, 409 when there are several).
+//!
+//! Besides the plant inputs, each of the run's faults is a switch `fault_N` (N from 1, the
+//! `[[fault]]` order, as in `faults.log`): 1 holds it active, 0 inactive, whatever its window;
+//! `DELETE /signals/fault_N/override` gives it back to its window.
 
 use std::sync::Arc;
 
@@ -15,6 +19,7 @@ use serde_json::{json, Value};
 use super::api::{error, no_run, path_rejection, too_large, AppState};
 use super::live::{self, Live, Row, WRITABLE};
 use super::runs::{RunState, RunView};
+use scenarios::tap::FaultSwitches;
 
 type Shared = Arc<AppState>;
 
@@ -87,6 +92,74 @@ fn view(col: usize, run: Option<&(RunView, Arc<Live>)>, latest: Option<&Row>) ->
     v
 }
 
+/// `fault_N` -> N (from 1).
+fn fault_number(name: &str) -> Option<usize> {
+    name.strip_prefix("fault_")?
+        .parse::<usize>()
+        .ok()
+        .filter(|n| *n >= 1)
+}
+
+/// The hand switch of fault `n` (from 1) of `run`, or 404 naming the faults there are.
+fn fault_view(run: &(RunView, Arc<Live>), n: usize) -> Result<Value, Response> {
+    let faults = run.1.faults();
+    let Some((kind, target)) = faults.get(n - 1) else {
+        return Err(error(
+            StatusCode::NOT_FOUND,
+            match faults.len() {
+                0 => format!("run `{}` has no faults", run.0.id),
+                k => format!("run `{}` has faults fault_1 ..= fault_{k}", run.0.id),
+            },
+        ));
+    };
+    let over = run.1.fault_switch(n - 1).map(|b| f64::from(u8::from(b)));
+    Ok(json!({
+        "name": format!("fault_{n}"),
+        "unit": "0/1",
+        "run": run.0.id,
+        "kind": kind,
+        "target": target,
+        "writable": n <= FaultSwitches::MAX,
+        "override": over,
+        "writes": "1 holds the fault active, 0 inactive, whatever its window; DELETE \
+                   /signals/fault_N/override gives it back to its window",
+    }))
+}
+
+fn fault_views(run: &(RunView, Arc<Live>)) -> Vec<Value> {
+    (1..=run.1.faults().len())
+        .filter_map(|n| fault_view(run, n).ok())
+        .collect()
+}
+
+/// `PUT` (`Some`) or `DELETE .../override` (`None`) of fault switch `n`.
+fn switch_fault(s: &AppState, run: Option<String>, n: usize, value: Option<f64>) -> Response {
+    let run = match writable_run(s, run) {
+        Ok(r) => r,
+        Err(r) => return r,
+    };
+    if let Err(r) = fault_view(&run, n) {
+        return r;
+    }
+    if n > FaultSwitches::MAX {
+        return error(
+            StatusCode::BAD_REQUEST,
+            format!(
+                "fault_{n}: only the first {} faults can be switched",
+                FaultSwitches::MAX
+            ),
+        );
+    }
+    let name = format!("fault_{n}");
+    run.1.set_fault_switch(n - 1, value.map(|v| v == 1.0));
+    run.1.note_override(&name, value);
+    tracing::info!(run = %run.0.id, signal = %name, ?value, "fault switch");
+    match fault_view(&run, n) {
+        Ok(v) => Json(v).into_response(),
+        Err(r) => r,
+    }
+}
+
 fn unknown_signal(name: &str) -> Response {
     let near = live::closest(name, live::signals().map(|s| s.1)).unwrap_or_default();
     error(
@@ -148,6 +221,7 @@ pub async fn list(State(s): State<Shared>, q: Result<Query<RunQuery>, QueryRejec
         "state": run.as_ref().map(|(v, _)| v.state),
         "t_s": latest.map(|r| r.t_s()),
         "signals": signals,
+        "faults": run.as_ref().map(fault_views).unwrap_or_default(),
     }))
     .into_response()
 }
@@ -163,6 +237,12 @@ pub async fn get(
         (Err(r), _) => return path_rejection(r),
         (_, Err(r)) => return query_rejection(r),
     };
+    if let Some(n) = fault_number(&name) {
+        return match need_run(&s, q.run).and_then(|run| fault_view(&run, n)) {
+            Ok(v) => Json(v).into_response(),
+            Err(r) => r,
+        };
+    }
     let col = match signal_column(&name) {
         Ok(c) => c,
         Err(r) => return r,
@@ -211,6 +291,22 @@ pub async fn put(
         Err(r) if r.status() == StatusCode::PAYLOAD_TOO_LARGE => return too_large(),
         Err(r) => return error(StatusCode::BAD_REQUEST, r.body_text()),
     };
+    if let Some(n) = fault_number(&name) {
+        return match serde_json::from_slice::<SignalWrite>(&body) {
+            Ok(b) if b.value == 0.0 || b.value == 1.0 => switch_fault(&s, q.run, n, Some(b.value)),
+            Ok(b) => error(
+                StatusCode::BAD_REQUEST,
+                format!(
+                    "{name} = {}: a fault switch is 1 (active) or 0 (inactive)",
+                    b.value
+                ),
+            ),
+            Err(e) => error(
+                StatusCode::BAD_REQUEST,
+                format!("the body is not a signal write ({e}); send {{\"value\": 0 or 1}}"),
+            ),
+        };
+    }
     let i = match writable_index(&name) {
         Ok(i) => i,
         Err(r) => return r,
@@ -255,6 +351,9 @@ pub async fn clear(
         (Err(r), _) => return path_rejection(r),
         (_, Err(r)) => return query_rejection(r),
     };
+    if let Some(n) = fault_number(&name) {
+        return switch_fault(&s, q.run, n, None);
+    }
     let i = match writable_index(&name) {
         Ok(i) => i,
         Err(r) => return r,
