@@ -77,6 +77,10 @@ struct Row {
 struct Topology {
     key: u64,
     kkt_inverse: KktMatrix,
+    /// Per row of `kkt_inverse`, the sum of its last `ROWS` entries times zero, in column order:
+    /// what those columns add to a product with a right-hand side that is zero there (a signed
+    /// zero, or NaN for a non-finite entry). See [`Topology::solve_torque`].
+    tail_zero: [f64; KKT],
     /// J-orthogonal projection onto the velocities that satisfy the locked rows.
     projection: ShaftMatrix,
     /// Euclidean projection onto the complement of the locked rows' span (redundancy test).
@@ -87,6 +91,7 @@ impl Topology {
     const EMPTY: Topology = Topology {
         key: EMPTY_SLOT,
         kkt_inverse: KktMatrix::from_array_storage(nalgebra::ArrayStorage([[0.0; KKT]; KKT])),
+        tail_zero: [0.0; KKT],
         projection: ShaftMatrix::from_array_storage(nalgebra::ArrayStorage(
             [[0.0; SHAFTS]; SHAFTS],
         )),
@@ -94,6 +99,32 @@ impl Topology {
             [[0.0; SHAFTS]; SHAFTS],
         )),
     };
+
+    /// The KKT solution for shaft torques `tau` (accelerations, then row forces):
+    /// `kkt_inverse * [tau; 0]`, multiplying only the first `SHAFTS` columns.
+    ///
+    /// Bit for bit the full product nalgebra computes (`y = K[.,0] x0`, then `y = K[.,j] xj + y`
+    /// column by column, no fused multiply-add): the skipped columns each add `K[i,j] * 0.0`, a
+    /// signed zero, which leaves every value unchanged except turning `-0.0` into `+0.0` (or
+    /// NaN for a non-finite entry); adding `tail_zero[i]`, the same terms summed in the same
+    /// order, does exactly that. 60 multiply-adds instead of 144 (the full product was the
+    /// largest single cost of the driveline step).
+    fn solve_torque(&self, tau: &ShaftVector) -> SVector<f64, KKT> {
+        let k = &self.kkt_inverse;
+        let mut x = SVector::<f64, KKT>::zeros();
+        for i in 0..KKT {
+            x[i] = k[(i, 0)] * tau[0];
+        }
+        for j in 1..SHAFTS {
+            for i in 0..KKT {
+                x[i] = k[(i, j)] * tau[j] + x[i];
+            }
+        }
+        for i in 0..KKT {
+            x[i] += self.tail_zero[i];
+        }
+        x
+    }
 }
 
 /// Work done in one step, for the energy bookkeeping (joules, positive into the shafts).
@@ -300,9 +331,17 @@ impl Driveline {
                 projection[(i, col)] = x[i];
             }
         }
+        let mut tail_zero = [0.0; KKT];
+        for (i, z) in tail_zero.iter_mut().enumerate() {
+            *z = kkt_inverse[(i, SHAFTS)] * 0.0;
+            for j in SHAFTS + 1..KKT {
+                *z += kkt_inverse[(i, j)] * 0.0;
+            }
+        }
         Topology {
             key,
             kkt_inverse,
+            tail_zero,
             projection,
             complement,
         }
@@ -330,9 +369,7 @@ impl Driveline {
             for (j, row) in self.rows.iter().enumerate() {
                 tau += row.a * friction[j];
             }
-            let mut rhs = SVector::<f64, KKT>::zeros();
-            rhs.fixed_rows_mut::<SHAFTS>(0).copy_from(&tau);
-            let x = self.topology().kkt_inverse * rhs;
+            let x = self.topology().solve_torque(&tau);
             accel = x.fixed_rows::<SHAFTS>(0).into_owned();
             lambda = x.fixed_rows::<ROWS>(SHAFTS).into_owned();
             let mut worst: Option<(usize, f64)> = None;
@@ -426,6 +463,48 @@ mod tests {
                 none,
             ],
         )
+    }
+
+    #[test]
+    fn solve_torque_is_bit_for_bit_the_full_kkt_product() {
+        let mut d = two_shafts_and_a_clutch();
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for lock in [false, true] {
+            d.rows[0].locked = lock;
+            let topo = *d.topology();
+            for k in 0..5000 {
+                let mut tau = ShaftVector::zeros();
+                for i in 0..SHAFTS {
+                    let r = next();
+                    // Signed zeros and exact cancellations as well as ordinary values.
+                    tau[i] = match r % 5 {
+                        0 => 0.0,
+                        1 => -0.0,
+                        2 => {
+                            if k % 2 == 0 {
+                                1.0
+                            } else {
+                                -1.0
+                            }
+                        }
+                        _ => (r >> 11) as f64 / (1u64 << 40) as f64 - 4096.0,
+                    };
+                }
+                let mut rhs = SVector::<f64, KKT>::zeros();
+                rhs.fixed_rows_mut::<SHAFTS>(0).copy_from(&tau);
+                let full = topo.kkt_inverse * rhs;
+                let fast = topo.solve_torque(&tau);
+                for i in 0..KKT {
+                    assert_eq!(full[i].to_bits(), fast[i].to_bits(), "row {i}, tau {tau:?}");
+                }
+            }
+        }
     }
 
     #[test]
