@@ -477,6 +477,10 @@ impl<W> Executive<W> {
     /// Virtual time: ticks back to back. Returns how the loop ended and the next tick.
     fn run_lockstep(&mut self) -> (LoopEnd, u64) {
         let mut k = 0u64;
+        // One clock read per tick: a tick's time runs from the end of the previous one, so it
+        // also holds the loop's own few nanoseconds (stop check, recording). Two reads per tick
+        // were 6 % of the CAN loop's lockstep NEDC.
+        let mut t0 = monotonic_ns();
         loop {
             if k >= self.end_tick {
                 return (LoopEnd::EndTick, k);
@@ -484,10 +488,10 @@ impl<W> Executive<W> {
             if self.stop.is_stop_requested() {
                 return (LoopEnd::StopRequested, k);
             }
-            let t0 = monotonic_ns();
             self.tick(k);
             let t1 = monotonic_ns();
             self.stats.record_exec(k, t1.saturating_sub(t0));
+            t0 = t1;
             k += 1;
         }
     }
