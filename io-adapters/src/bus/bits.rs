@@ -119,6 +119,31 @@ const CRC15_TABLE: [u16; 256] = {
 /// (1..=4), or the start of the frame; encoded `last * 5 + run` (run 0 = start).
 const STUFF_STATES: usize = 10;
 
+/// The stuff bits inserted in the `bits` low bits of `chunk` (MSB first), entered in stuffing
+/// state `state`, and the state after them, packed as `count << 4 | state`.
+const fn stuff_step(state: usize, chunk: usize, bits: usize) -> u8 {
+    let mut last = state / 5;
+    let mut run = state % 5;
+    let mut count = 0;
+    let mut k = 0;
+    while k < bits {
+        let bit = (chunk >> (bits - 1 - k)) & 1;
+        if run > 0 && bit == last {
+            run += 1;
+        } else {
+            last = bit;
+            run = 1;
+        }
+        if run == 5 {
+            count += 1;
+            last = 1 - bit;
+            run = 1;
+        }
+        k += 1;
+    }
+    ((count as u8) << 4) | (last * 5 + run) as u8
+}
+
 /// For each state and byte (MSB first): the stuff bits inserted and the state after it, packed as
 /// `count << 4 | state`.
 const STUFF_TABLE: [[u8; 256]; STUFF_STATES] = {
@@ -127,26 +152,7 @@ const STUFF_TABLE: [[u8; 256]; STUFF_STATES] = {
     while state < STUFF_STATES {
         let mut byte = 0;
         while byte < 256 {
-            let mut last = state / 5;
-            let mut run = state % 5;
-            let mut count = 0;
-            let mut k = 0;
-            while k < 8 {
-                let bit = (byte >> (7 - k)) & 1;
-                if run > 0 && bit == last {
-                    run += 1;
-                } else {
-                    last = bit;
-                    run = 1;
-                }
-                if run == 5 {
-                    count += 1;
-                    last = 1 - bit;
-                    run = 1;
-                }
-                k += 1;
-            }
-            table[state][byte] = ((count as u8) << 4) | (last * 5 + run) as u8;
+            table[state][byte] = stuff_step(state, byte, 8);
             byte += 1;
         }
         state += 1;
@@ -154,8 +160,42 @@ const STUFF_TABLE: [[u8; 256]; STUFF_STATES] = {
     table
 };
 
-/// The frame from SOF to the end of the CRC sequence as one integer, MSB first, and its length.
-fn stream(frame: &CanFrame) -> (u128, u32) {
+/// The first `r` bits of a frame (`r` = 0..=7, the part of its length beyond whole bytes), from
+/// the start state: `STUFF_HEAD[r][chunk]`, packed as in [`STUFF_TABLE`]. With it the rest of the
+/// stream is whole bytes.
+const STUFF_HEAD: [[u8; 128]; 8] = {
+    let mut table = [[0u8; 128]; 8];
+    let mut r = 0;
+    while r < 8 {
+        let mut chunk = 0;
+        while chunk < (1 << r) {
+            table[r][chunk] = stuff_step(0, chunk, r);
+            chunk += 1;
+        }
+        r += 1;
+    }
+    table
+};
+
+/// The last 7 bits of the CRC sequence (15 = 8 + 7), entered in any state:
+/// `STUFF_7[state][chunk]`, packed as in [`STUFF_TABLE`].
+const STUFF_7: [[u8; 128]; STUFF_STATES] = {
+    let mut table = [[0u8; 128]; STUFF_STATES];
+    let mut state = 0;
+    while state < STUFF_STATES {
+        let mut chunk = 0;
+        while chunk < 128 {
+            table[state][chunk] = stuff_step(state, chunk, 7);
+            chunk += 1;
+        }
+        state += 1;
+    }
+    table
+};
+
+/// The frame from SOF to the end of the data field as one integer, MSB first (zero above), its
+/// length in bits, and its CRC-15.
+fn stream(frame: &CanFrame) -> (u128, u32, u16) {
     let mut v: u128 = 0;
     let mut n: u32 = 0;
     let mut push = |value: u64, width: u32| {
@@ -183,31 +223,30 @@ fn stream(frame: &CanFrame) -> (u128, u32) {
     for &byte in &frame.data[..usize::from(data_bytes)] {
         push(u64::from(byte), 8);
     }
-    // CRC-15 over the n bits: whole bytes by table, the rest bit by bit.
+    // CRC-15 over the n bits, a byte at a time by table. The register starts at zero, and a zero
+    // bit shifted into a zero register leaves it zero, so the stream is taken as whole bytes from
+    // the top with zeros in front of its first bit (`v` is zero above bit n): the same CRC as bit
+    // by bit over the n bits alone, and no bit-wise remainder.
     let mut crc: u16 = 0;
-    let mut left = n;
-    while left >= 8 {
+    let mut left = n.div_ceil(8) * 8;
+    while left > 0 {
         let byte = ((v >> (left - 8)) & 0xFF) as u16;
         crc = ((crc << 8) ^ CRC15_TABLE[usize::from(((crc >> 7) ^ byte) & 0xFF)]) & 0x7FFF;
         left -= 8;
     }
-    while left > 0 {
-        let bit = ((v >> (left - 1)) & 1) as u16;
-        let top = (crc >> 14) & 1;
-        crc = (crc << 1) & 0x7FFF;
-        if bit ^ top == 1 {
-            crc ^= CRC15_POLY;
-        }
-        left -= 1;
-    }
-    ((v << 15) | u128::from(crc), n + 15)
+    (v, n, crc)
 }
 
-/// Stuff bits in the first `n` bits of `v` (MSB first), by table a byte at a time.
-fn count_stuff(v: u128, n: u32) -> u32 {
-    let mut state = 0usize;
-    let mut count = 0u32;
-    let mut left = n;
+/// Stuff bits from SOF to the end of the CRC sequence: over the `n` bits of `v` (MSB first, zero
+/// above) the leading `n mod 8` bits by [`STUFF_HEAD`] and then whole bytes by [`STUFF_TABLE`];
+/// then the CRC's 15 bits from the state reached (7 by [`STUFF_7`], 8 by [`STUFF_TABLE`]). The
+/// count over `v` does not wait for the CRC, so the two table walks can overlap in the CPU.
+fn count_stuff(v: u128, n: u32, crc: u16) -> u32 {
+    let head = n % 8;
+    let mut left = n - head;
+    let e = STUFF_HEAD[head as usize][((v >> left) & 0x7F) as usize];
+    let mut count = u32::from(e >> 4);
+    let mut state = usize::from(e & 0x0F);
     while left >= 8 {
         let byte = ((v >> (left - 8)) & 0xFF) as usize;
         let e = STUFF_TABLE[state][byte];
@@ -215,44 +254,30 @@ fn count_stuff(v: u128, n: u32) -> u32 {
         state = usize::from(e & 0x0F);
         left -= 8;
     }
-    // The last bits: as the table would, bit by bit.
-    let (mut last, mut run) = (state / 5, state % 5);
-    while left > 0 {
-        let bit = ((v >> (left - 1)) & 1) as usize;
-        if run > 0 && bit == last {
-            run += 1;
-        } else {
-            last = bit;
-            run = 1;
-        }
-        if run == 5 {
-            count += 1;
-            last = 1 - bit;
-            run = 1;
-        }
-        left -= 1;
-    }
-    count
+    let e = STUFF_7[state][usize::from((crc >> 8) & 0x7F)];
+    count += u32::from(e >> 4);
+    let e = STUFF_TABLE[usize::from(e & 0x0F)][usize::from(crc & 0xFF)];
+    count + u32::from(e >> 4)
 }
 
 /// Bits of the frame before stuffing, SOF to interframe space (111 for an 8-byte standard data
 /// frame, 131 for an 8-byte extended one).
 pub fn unstuffed_bits(frame: &CanFrame) -> u32 {
-    stream(frame).1 + TRAILER_BITS
+    stream(frame).1 + 15 + TRAILER_BITS
 }
 
 /// Stuff bits the transmitter inserts: one after every five equal consecutive bits from SOF to
 /// the end of the CRC sequence (a stuff bit counts towards the next run).
 pub fn stuff_bits(frame: &CanFrame) -> u32 {
-    let (v, n) = stream(frame);
-    count_stuff(v, n)
+    let (v, n, crc) = stream(frame);
+    count_stuff(v, n, crc)
 }
 
 /// Bits the frame occupies on the bus: stuffed SOF..CRC plus delimiter, ACK, EOF and
-/// interframe space. Allocation free; table-driven CRC and stuff count.
+/// interframe space. Allocation free; table-driven CRC and stuff count, a byte at a time.
 pub fn frame_bits(frame: &CanFrame) -> u32 {
-    let (v, n) = stream(frame);
-    n + count_stuff(v, n) + TRAILER_BITS
+    let (v, n, crc) = stream(frame);
+    n + 15 + count_stuff(v, n, crc) + TRAILER_BITS
 }
 
 /// Upper bound of [`frame_bits`] for `data_len` bytes: `n + floor((n - 1) / 4)` over the
