@@ -188,6 +188,8 @@ pub struct VirtualBus {
     load_pct: f64,
     load_max_pct: f64,
     frames_on_bus: u64,
+    /// Nodes that are bus-off now (so that `advance` skips the recovery scan while none is).
+    bus_off_nodes: usize,
 }
 
 /// Arbitration priority of a frame: lower wins. Built from the arbitration field as it goes
@@ -220,6 +222,7 @@ impl VirtualBus {
             load_pct: 0.0,
             load_max_pct: 0.0,
             frames_on_bus: 0,
+            bus_off_nodes: 0,
         }
     }
 
@@ -500,6 +503,9 @@ impl VirtualBus {
             }
             let tx = &mut self.nodes[f.node];
             if tx.tec > 255 {
+                if tx.bus_off_since_ns.is_none() {
+                    self.bus_off_nodes += 1;
+                }
                 tx.bus_off_since_ns = Some(f.end_ns);
                 tx.recovery_requested = tx.auto_recovery;
                 tx.stats.bus_off_count += 1;
@@ -537,11 +543,17 @@ impl VirtualBus {
     }
 
     fn recover_nodes(&mut self, t_ns: u64) {
+        // Called at every step of `advance`: nothing to do (no scan, no division) unless a node
+        // is bus-off.
+        if self.bus_off_nodes == 0 {
+            return;
+        }
         let recovery_ns = self.bits_to_ns(BUS_OFF_RECOVERY_BITS);
         for n in &mut self.nodes {
             if let Some(since) = n.bus_off_since_ns {
                 if n.recovery_requested && t_ns >= since + recovery_ns {
                     n.bus_off_since_ns = None;
+                    self.bus_off_nodes -= 1;
                     n.recovery_requested = false;
                     n.tec = 0;
                     n.rec = 0;
