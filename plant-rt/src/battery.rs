@@ -143,8 +143,11 @@ impl Battery {
     /// Current for a terminal power demand, from P = (e - i r) i: the smaller root
     /// i = (e - sqrt(e^2 - 4 r P)) / (2 r). A demand above e^2 / 4r is clipped to it (no NaN).
     pub fn solve_power(&self, power_w: f64) -> PowerSolution {
-        let e = self.emf_v();
-        let r = self.resistance_ohm();
+        Self::solve_power_at(self.emf_v(), self.resistance_ohm(), power_w)
+    }
+
+    /// [`solve_power`](Self::solve_power) for an EMF `e` and resistance `r`.
+    fn solve_power_at(e: f64, r: f64, power_w: f64) -> PowerSolution {
         let p_max = e * e / (4.0 * r);
         let (p, clipped) = if power_w > p_max {
             (p_max, true)
@@ -165,12 +168,35 @@ impl Battery {
     /// Advances SOC by k = k0 - integral(i dt) / Q (section 4.3) and the temperature by
     /// C dT/dt = i^2 r - (T - T_amb) / R_th. Returns the heat generated, i^2 r, in watts.
     pub fn step(&mut self, current_a: f64, ambient_c: f64, dt_s: f64) -> f64 {
-        let heat_w = current_a * current_a * self.resistance_ohm();
+        self.step_at(self.resistance_ohm(), current_a, ambient_c, dt_s)
+    }
+
+    /// [`step`](Self::step) with the present resistance `r`.
+    fn step_at(&mut self, r: f64, current_a: f64, ambient_c: f64, dt_s: f64) -> f64 {
+        let heat_w = current_a * current_a * r;
         let q_as = self.params.capacity_ah * 3600.0;
         self.soc = (self.soc - current_a * dt_s / q_as).clamp(0.0, 1.0);
         let cooling_w = (self.temp_c - ambient_c) / self.params.thermal_resistance_k_w;
         self.temp_c += (heat_w - cooling_w) * dt_s / self.params.heat_capacity_j_k;
         heat_w
+    }
+
+    /// What a plant step does: [`solve_power`](Self::solve_power) for `power_w`, then
+    /// [`step`](Self::step) with that current. The EMF and the resistance (with its
+    /// temperature `exp`) depend only on SOC and temperature, which only the step changes, so
+    /// they are evaluated once for both; the results are those of the two calls. Returns the
+    /// solution, the heat generated (W) and the EMF before the step.
+    pub fn solve_and_step(
+        &mut self,
+        power_w: f64,
+        ambient_c: f64,
+        dt_s: f64,
+    ) -> (PowerSolution, f64, f64) {
+        let e = self.emf_v();
+        let r = self.resistance_ohm();
+        let solution = Self::solve_power_at(e, r, power_w);
+        let heat_w = self.step_at(r, solution.current_a, ambient_c, dt_s);
+        (solution, heat_w, e)
     }
 }
 
@@ -192,6 +218,25 @@ mod tests {
             0.6,
             25.0,
         )
+    }
+
+    #[test]
+    fn solve_and_step_is_bit_for_bit_solve_power_then_step() {
+        let (mut a, mut b) = (pack(), pack());
+        a.set_temp_c(5.0);
+        b.set_temp_c(5.0);
+        for k in 0..20_000 {
+            let power_w = 60e3 * ((k as f64) * 0.37).sin() + if k % 7 == 0 { 1e6 } else { 0.0 };
+            let (solution, heat_w, emf) = a.solve_and_step(power_w, 20.0, 1e-3);
+            let emf_b = b.emf_v();
+            let solution_b = b.solve_power(power_w);
+            let heat_b = b.step(solution_b.current_a, 20.0, 1e-3);
+            assert_eq!(solution, solution_b);
+            assert_eq!(heat_w.to_bits(), heat_b.to_bits());
+            assert_eq!(emf.to_bits(), emf_b.to_bits());
+            assert_eq!(a.soc().to_bits(), b.soc().to_bits());
+            assert_eq!(a.temp_c().to_bits(), b.temp_c().to_bits());
+        }
     }
 
     #[test]

@@ -467,27 +467,21 @@ impl HybridPlant {
         let mid = work.mid_rad_s;
 
         // Electrical side: the motor's DC power at the mid-step speed, starter, auxiliaries.
-        let motor_dc_w = motor::electrical_power_w(
+        // P_dc = T w + P_loss as `motor::electrical_power_w`, written out so that the loss (with
+        // its square root) is computed once for both the DC power and the motor's heating.
+        let motor_mid_rad_s = r_m * mid[shaft::RING];
+        let motor_loss_w = motor::loss_w(
             &p.motor,
             motor_out.torque_nm,
-            r_m * mid[shaft::RING],
+            motor_mid_rad_s,
             cmd.motor_enable,
         );
+        let motor_dc_w = motor_out.torque_nm * motor_mid_rad_s + motor_loss_w;
         let motor_shaft_j = ring_motor_nm * mid[shaft::RING] * dt;
         let dc_w = motor_dc_w + engine_out.starter_power_w + p.auxiliary.power_w;
-        let emf = self.battery.emf_v();
-        let solution = self.battery.solve_power(dc_w);
-        let battery_heat_w = self.battery.step(solution.current_a, env.ambient_c, dt);
+        let (solution, battery_heat_w, emf) = self.battery.solve_and_step(dc_w, env.ambient_c, dt);
         self.battery_voltage_v = solution.voltage_v;
-        self.motor.step_thermal(
-            motor::loss_w(
-                &p.motor,
-                motor_out.torque_nm,
-                r_m * mid[shaft::RING],
-                cmd.motor_enable,
-            ),
-            dt,
-        );
+        self.motor.step_thermal(motor_loss_w, dt);
 
         // Energy bookkeeping (every term is a torque times its mid-step speed).
         let drive_nm = -ratio * self.driveline.row_force(row::GEAR) + t_gear_loss;
