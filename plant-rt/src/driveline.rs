@@ -103,12 +103,13 @@ impl Topology {
     /// The KKT solution for shaft torques `tau` (accelerations, then row forces):
     /// `kkt_inverse * [tau; 0]`, multiplying only the first `SHAFTS` columns.
     ///
-    /// Bit for bit the full product nalgebra computes (`y = K[.,0] x0`, then `y = K[.,j] xj + y`
-    /// column by column, no fused multiply-add): the skipped columns each add `K[i,j] * 0.0`, a
-    /// signed zero, which leaves every value unchanged except turning `-0.0` into `+0.0` (or
-    /// NaN for a non-finite entry); adding `tail_zero[i]`, the same terms summed in the same
-    /// order, does exactly that. 60 multiply-adds instead of 144 (the full product was the
-    /// largest single cost of the driveline step).
+    /// Bit for bit the full product nalgebra computes (`y = K[.,0] x0`, then
+    /// `y = K[.,j] xj + y` column by column, no fused multiply-add; IEEE addition commutes):
+    /// the skipped columns each add `K[i,j] * 0.0`, a signed zero, which leaves every value
+    /// unchanged except turning `-0.0` into `+0.0` (or NaN for a non-finite entry); adding
+    /// `tail_zero[i]`, the same terms summed in the same order, does exactly that. 60
+    /// multiply-adds instead of 144 (the full product was the largest single cost of the
+    /// driveline step).
     fn solve_torque(&self, tau: &ShaftVector) -> SVector<f64, KKT> {
         let k = &self.kkt_inverse;
         let mut x = SVector::<f64, KKT>::zeros();
@@ -117,7 +118,7 @@ impl Topology {
         }
         for j in 1..SHAFTS {
             for i in 0..KKT {
-                x[i] = k[(i, j)] * tau[j] + x[i];
+                x[i] += k[(i, j)] * tau[j];
             }
         }
         for i in 0..KKT {
