@@ -144,6 +144,63 @@ pub struct Calibration {
     pub motor_max_speed_rad_s: f64,
     /// Clutch capacity (for hill-hold).
     pub clutch_capacity_nm: f64,
+    /// The usable full-load torque on the default capability grid, tabled once.
+    capability_grid: Option<FullLoadGrid>,
+}
+
+/// Most points a [`FullLoadGrid`] holds.
+const GRID_POINTS: usize = 128;
+
+/// `0.97 x` the engine's full-load torque at the points of the 50 rpm grid from `lo` to `hi`
+/// that [`hybrid_torque_capability_nm`] walks at every HCU step, tabled once per calibration: the
+/// same `w += step` sequence, so the same speeds and the same torques bit for bit. It keeps the
+/// engine curve it was built from and is used only while `Calibration::engine` still has it (the
+/// field is public).
+#[derive(Clone, Debug, PartialEq)]
+struct FullLoadGrid {
+    lo: f64,
+    hi: f64,
+    len: usize,
+    torque_nm: [f64; GRID_POINTS],
+    max_speed_rpm: f64,
+    speed_rpm: Vec<f64>,
+    curve_nm: Vec<f64>,
+}
+
+impl FullLoadGrid {
+    /// The table for `[lo, hi]`, or None when the grid has more than [`GRID_POINTS`] points.
+    fn build(engine: &EngineParams, lo: f64, hi: f64) -> Option<Self> {
+        let step = rpm_to_rad_s(50.0);
+        let mut torque_nm = [0.0; GRID_POINTS];
+        let mut len = 0;
+        let mut w = lo;
+        while w <= hi + 1e-9 {
+            *torque_nm.get_mut(len)? = 0.97 * engine.full_load_torque_nm(w);
+            len += 1;
+            w += step;
+        }
+        Some(FullLoadGrid {
+            lo,
+            hi,
+            len,
+            torque_nm,
+            max_speed_rpm: engine.max_speed_rpm,
+            speed_rpm: engine.full_load_speed_rpm.clone(),
+            curve_nm: engine.full_load_torque_nm.clone(),
+        })
+    }
+
+    /// Whether the table holds this grid of this engine's curve (compared bit for bit).
+    fn holds(&self, engine: &EngineParams, lo: f64, hi: f64) -> bool {
+        let same = |a: &[f64], b: &[f64]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+        };
+        self.lo.to_bits() == lo.to_bits()
+            && self.hi.to_bits() == hi.to_bits()
+            && self.max_speed_rpm.to_bits() == engine.max_speed_rpm.to_bits()
+            && same(&self.speed_rpm, &engine.full_load_speed_rpm)
+            && same(&self.curve_nm, &engine.full_load_torque_nm)
+    }
 }
 
 impl Calibration {
@@ -162,6 +219,14 @@ impl Calibration {
             engine: p.engine.clone(),
             motor_max_speed_rad_s: rpm_to_rad_s(p.motor.max_speed_rpm),
             clutch_capacity_nm: p.shift_elements.clutch_capacity_nm,
+            capability_grid: {
+                let d = StrategyParams::default();
+                FullLoadGrid::build(
+                    &p.engine,
+                    rpm_to_rad_s(d.engine_speed_min_rpm),
+                    rpm_to_rad_s(d.engine_speed_max_rpm),
+                )
+            },
         }
     }
 }
@@ -299,6 +364,23 @@ pub fn usable_engine_torque_nm(
     w_ring_held: f64,
     window: PowerWindow,
 ) -> f64 {
+    usable_torque_within(
+        demand_nm,
+        0.97 * cal.engine.full_load_torque_nm(w),
+        w,
+        w_ring_held,
+        window,
+    )
+}
+
+/// [`usable_engine_torque_nm`] with the engine's usable full-load torque at `w` given.
+fn usable_torque_within(
+    demand_nm: f64,
+    engine_max_nm: f64,
+    w: f64,
+    w_ring_held: f64,
+    window: PowerWindow,
+) -> f64 {
     let slip = w_ring_held - w;
     let by_battery = if slip > 0.0 {
         window.discharge_w / slip
@@ -307,10 +389,7 @@ pub fn usable_engine_torque_nm(
     } else {
         f64::INFINITY
     };
-    demand_nm
-        .min(0.97 * cal.engine.full_load_torque_nm(w))
-        .min(by_battery)
-        .max(0.0)
+    demand_nm.min(engine_max_nm).min(by_battery).max(0.0)
 }
 
 /// The largest engine torque hybrid operation can use at any engine speed in [lo, hi] (50 rpm
@@ -323,17 +402,29 @@ pub fn hybrid_torque_capability_nm(
     hi: f64,
 ) -> f64 {
     let step = rpm_to_rad_s(50.0);
+    // The full-load torque from the calibration's table when it holds this grid: the same values
+    // as interpolating the curve at each point (8 % of the CAN loop's instructions went to that).
+    let table = match &cal.capability_grid {
+        Some(g) if g.holds(&cal.engine, lo, hi) => &g.torque_nm[..g.len],
+        _ => &[],
+    };
     let mut best: f64 = 0.0;
     let mut w = lo;
+    let mut k = 0;
     while w <= hi + 1e-9 {
-        best = best.max(usable_engine_torque_nm(
-            cal,
+        let engine_max_nm = match table.get(k) {
+            Some(&t) => t,
+            None => 0.97 * cal.engine.full_load_torque_nm(w),
+        };
+        best = best.max(usable_torque_within(
             f64::INFINITY,
+            engine_max_nm,
             w,
             w_ring_held,
             window,
         ));
         w += step;
+        k += 1;
     }
     best
 }
@@ -780,4 +871,42 @@ pub fn reference_strategy(
             motor_torque_max_nm: t_max,
         },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn capability_from_the_table_is_bit_for_bit_the_interpolated_one() {
+        let cal = Calibration::from_params(&HybridParams::minibus());
+        let untabled = Calibration {
+            capability_grid: None,
+            ..cal.clone()
+        };
+        let d = StrategyParams::default();
+        let (lo, hi) = (
+            rpm_to_rad_s(d.engine_speed_min_rpm),
+            rpm_to_rad_s(d.engine_speed_max_rpm),
+        );
+        assert!(cal
+            .capability_grid
+            .as_ref()
+            .is_some_and(|g| g.holds(&cal.engine, lo, hi)));
+        for k in 0..4000 {
+            let w_ring_held = f64::from(k) * 0.11;
+            let window = PowerWindow {
+                charge_w: f64::from(k % 37) * 1500.0,
+                discharge_w: f64::from(k % 53) * 1200.0,
+            };
+            let a = hybrid_torque_capability_nm(&cal, w_ring_held, window, lo, hi);
+            let b = hybrid_torque_capability_nm(&untabled, w_ring_held, window, lo, hi);
+            assert_eq!(a.to_bits(), b.to_bits(), "{w_ring_held} {window:?}");
+        }
+        // A changed engine curve is not taken from the stale table.
+        let mut changed = cal.clone();
+        changed.engine.full_load_torque_nm[2] += 10.0;
+        let g = changed.capability_grid.as_ref().expect("tabled");
+        assert!(!g.holds(&changed.engine, lo, hi));
+    }
 }
