@@ -289,9 +289,12 @@ fn a_fault_is_switched_on_and_off_while_the_run_goes() {
     let r = s.send_json("PUT", "/signals/fault_1", &json!({ "value": 1 }));
     assert_eq!(r.status, 200, "{}", r.text());
     assert_eq!(r.json()["override"], 1.0);
-    wait_for(&s, "/signals/battery_temp_c", "pack held at 61.5 degC", |v| {
-        (value(v) - 61.5).abs() < 0.01
-    });
+    wait_for(
+        &s,
+        "/signals/battery_temp_c",
+        "pack held at 61.5 degC",
+        |v| (value(v) - 61.5).abs() < 0.01,
+    );
 
     let r = s.send_json("PUT", "/signals/fault_1", &json!({ "value": 0 }));
     assert_eq!(r.status, 200, "{}", r.text());
@@ -301,13 +304,19 @@ fn a_fault_is_switched_on_and_off_while_the_run_goes() {
     wait_for(&s, "/signals/battery_temp_c", "pack released", |v| {
         (value(v) - 61.5).abs() > 0.001
     });
-    let r = s.request("DELETE", "/signals/fault_1/override", None).unwrap();
+    let r = s
+        .request("DELETE", "/signals/fault_1/override", None)
+        .unwrap();
     assert_eq!(r.status, 200, "{}", r.text());
     assert_eq!(r.json()["override"], Value::Null);
 
     let r = s.send_json("PUT", "/signals/fault_1", &json!({ "value": 0.5 }));
     assert_eq!(r.status, 400, "{}", r.text());
-    assert!(r.text().contains("1 (active) or 0 (inactive)"), "{}", r.text());
+    assert!(
+        r.text().contains("1 (active) or 0 (inactive)"),
+        "{}",
+        r.text()
+    );
     let r = s.send_json("PUT", "/signals/fault_2", &json!({ "value": 1 }));
     assert_eq!(r.status, 404, "{}", r.text());
     assert!(r.text().contains("fault_1 ..= fault_1"), "{}", r.text());
