@@ -154,11 +154,9 @@ fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
                 let mut refused = runner::refusals_for(&s, args.clock_of(&s), &extra);
                 if args.replay.is_some() && refused.is_empty() {
                     // A replay runs on the CAN loop: what it refuses there.
+                    // (A port count of 1 so that external devices are not what it refuses.)
                     refused =
-                        runner::refusals_for(&s, runner::RunClock::Realtime { ports: 1 }, &extra)
-                            .into_iter()
-                            .filter(|e| !e.message.contains("external"))
-                            .collect();
+                        runner::refusals_for(&s, runner::RunClock::Realtime { ports: 1 }, &extra);
                 }
                 if !refused.is_empty() {
                     errors.push(ScenarioErrors(refused));
@@ -281,25 +279,28 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 let Some(s) = scenarios.get(i) else { break };
                 let bar = &bars[i];
                 let progress = |f: f64| bar.set_position((f * 1000.0) as u64);
-                let mut tap = tap.lock().expect("no panics while holding");
-                let r = match (tap.as_mut(), replay.is_empty()) {
-                    (Some(tap), true) => runner::run_tapped(s, &progress, tap),
-                    (None, true) => runner::run(s, &progress),
-                    (Some(tap), false) => scenarios::can_runner::run_can_replay(
-                        s,
-                        scenarios::can_runner::TestSwitches::default(),
-                        &replay,
-                        &progress,
-                        tap,
-                    ),
-                    (None, false) => scenarios::can_runner::run_can_replay(
-                        s,
-                        scenarios::can_runner::TestSwitches::default(),
-                        &replay,
-                        &progress,
-                        &mut scenarios::tap::NoTap,
-                    ),
+                // Only `--publish` has a tap, and then there is one scenario: take it out so
+                // that no lock is held while the scenarios run in parallel.
+                let mut taken = tap.lock().expect("no panics while holding").take();
+                let mut no_tap = scenarios::tap::NoTap;
+                let run_tap: &mut dyn scenarios::tap::RunTap = match taken.as_mut() {
+                    Some(t) => t,
+                    None => &mut no_tap,
                 };
+                let r = if replay.is_empty() {
+                    runner::run_tapped(s, &progress, run_tap)
+                } else {
+                    scenarios::can_runner::run_can_replay(
+                        s,
+                        scenarios::can_runner::TestSwitches::default(),
+                        &replay,
+                        &progress,
+                        run_tap,
+                    )
+                };
+                if taken.is_some() {
+                    *tap.lock().expect("no panics while holding") = taken;
+                }
                 bar.finish();
                 outputs.lock().expect("no panics while holding")[i] = Some(r);
             });

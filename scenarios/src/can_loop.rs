@@ -265,13 +265,6 @@ impl CanLoop {
         Ok(())
     }
 
-    /// Replayed frames queued so far and those the bus refused (its queue full, error frames).
-    pub fn replay_counts(&self) -> Option<(u64, u64)> {
-        self.replay
-            .as_ref()
-            .map(|r| (r.next as u64 - r.refused, r.refused))
-    }
-
     /// The node (index) that sends identifier `id` by the DBC, if any.
     pub fn sender_of(&self, id: u32) -> Option<usize> {
         self.senders
@@ -283,11 +276,6 @@ impl CanLoop {
     /// Frames the ports delivered from node `node` (by the DBC's sender of their identifier).
     pub fn external_frames(&self, node: usize) -> u64 {
         self.ext_frames.get(node).copied().unwrap_or(0)
-    }
-
-    /// Whether node `node` is external.
-    pub fn is_external(&self, node: usize) -> bool {
-        self.external.get(node).copied().unwrap_or(false)
     }
 
     /// Bus time of the last frame a port delivered from node `node` (by the DBC's sender of

@@ -68,8 +68,9 @@ pub struct RtTickStart {
 
 /// A scenario on the CAN loop, tick by tick: the state both clocks share. The lockstep runner
 /// ([`run_can`]) calls [`CanRun::tick`] in a plain loop; the real-time runner
-/// ([`crate::realtime_runner`]) calls the same method from an executive task. `tick` does not
-/// allocate beyond the buffers reserved in [`CanRun::new`].
+/// ([`crate::realtime_runner`]) calls the same method from an executive task. `tick` writes into
+/// the buffers reserved in [`CanRun::new`]; the in-memory `can.log` and `faults.log` grow (and
+/// so allocate) when a run has more bus traffic than reserved or when faults touch frames.
 pub struct CanRun<'s> {
     s: &'s Scenario,
     /// The loop.
@@ -389,13 +390,10 @@ impl<'s> CanRun<'s> {
         if k.is_multiple_of(self.period) {
             push_row(&mut self.csv, sample);
         }
-        if let Some(c) = s.end.condition {
-            let v = (PLANT_SIGNALS[c.signal].get)(sample);
-            if c.above.is_some_and(|a| v >= a) || c.below.is_some_and(|b| v <= b) {
-                return Some("end condition");
-            }
-        }
-        None
+        s.end
+            .condition
+            .is_some_and(|c| c.reached(sample))
+            .then_some("end condition")
     }
 
     /// After the last tick: the stop event, the checks' verdicts and the output files.
@@ -412,6 +410,18 @@ impl<'s> CanRun<'s> {
         }
         self.windows.close_all(sample.s.t_s, tap);
         tap.event(sample.s.t_s, RunEvent::Stop { reason: end_reason });
+        if let Some(lost) = self
+            .sim
+            .faults
+            .as_ref()
+            .map(|fe| fe.marks_lost())
+            .filter(|&n| n > 0)
+        {
+            tracing::warn!(
+                lost,
+                "fault marks lost: some touched frames are not flagged in the telemetry"
+            );
+        }
         if self.sim.seen_lost() > 0 {
             tracing::warn!(
                 lost = self.sim.seen_lost(),

@@ -662,14 +662,7 @@ impl FaultEngine {
     /// A touched frame that goes on the bus gets `copies` marks ([`FaultEngine::take_mark`]);
     /// the caller queues it.
     pub fn on_tx(&mut self, t_ns: u64, node: usize, frame: &mut CanFrame) -> u32 {
-        let touched_before = self.frames_touched;
-        let copies = self.apply_tx_faults(t_ns, Sender::Node(node), frame);
-        if copies > 0 && self.frames_touched > touched_before {
-            for _ in 0..copies {
-                self.mark(t_ns, *frame);
-            }
-        }
-        copies
+        self.apply_and_mark(t_ns, Sender::Node(node), frame)
     }
 
     /// Faults switched by hand for the coming tick (`Overrides::faults`); cheap, every tick.
@@ -715,8 +708,13 @@ impl FaultEngine {
     /// change it in place; returns how many times it goes on the bus (0 = dropped). A touched
     /// frame that goes on gets its marks ([`FaultEngine::take_mark`]). No allocation.
     pub fn on_port_rx(&mut self, t_ns: u64, port: usize, frame: &mut CanFrame) -> u32 {
+        self.apply_and_mark(t_ns, Sender::Port(port), frame)
+    }
+
+    /// The faults on a frame from `from`, and one mark per copy that goes on when one touched it.
+    fn apply_and_mark(&mut self, t_ns: u64, from: Sender, frame: &mut CanFrame) -> u32 {
         let touched_before = self.frames_touched;
-        let copies = self.apply_tx_faults(t_ns, Sender::Port(port), frame);
+        let copies = self.apply_tx_faults(t_ns, from, frame);
         if copies > 0 && self.frames_touched > touched_before {
             for _ in 0..copies {
                 self.mark(t_ns, *frame);
@@ -727,11 +725,6 @@ impl FaultEngine {
 
     fn apply_tx_faults(&mut self, t_ns: u64, from: Sender, frame: &mut CanFrame) -> u32 {
         let mut copies = 1u32;
-        // Delay and reorder hold frames for a node; they are never armed on a port.
-        let node = match from {
-            Sender::Node(n) => n,
-            Sender::Port(_) => usize::MAX,
-        };
         for k in 0..self.faults.len() {
             let a = &mut self.faults[k];
             if !a.targets(from, frame) {
@@ -824,6 +817,8 @@ impl FaultEngine {
                     Some(Action::Duplicated)
                 }
                 FaultKind::Delay if hit && copies > 0 => {
+                    // They hold frames for a node to send later; never armed on a port.
+                    let Sender::Node(node) = from else { continue };
                     let jitter = if a.jitter_ns > 0.0 {
                         (self.rng.unit() * a.jitter_ns).round() as u64
                     } else {
@@ -844,6 +839,8 @@ impl FaultEngine {
                     Some(Action::Delayed)
                 }
                 FaultKind::Reorder if copies > 0 => {
+                    // They hold frames for a node to send later; never armed on a port.
+                    let Sender::Node(node) = from else { continue };
                     if a.group.len() + 1 < a.depth {
                         // Held until the group is complete (logged when it goes out).
                         a.group.push((node, *frame));

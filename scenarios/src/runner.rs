@@ -337,12 +337,9 @@ pub fn run_tapped(
         if k.is_multiple_of(period) {
             push_row(&mut csv, &sample);
         }
-        if let Some(c) = s.end.condition {
-            let v = (PLANT_SIGNALS[c.signal].get)(&sample);
-            if c.above.is_some_and(|a| v >= a) || c.below.is_some_and(|b| v <= b) {
-                end_reason = "end condition";
-                break;
-            }
+        if s.end.condition.is_some_and(|c| c.reached(&sample)) {
+            end_reason = "end condition";
+            break;
         }
         if k % report_every == 0 {
             progress(k as f64 / max_ticks as f64);

@@ -22,8 +22,8 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
+use io_adapters::telemetry::signals::{engine_state_code, row_state_code};
 use plant_rt::driveline::RowState;
-use plant_rt::engine::EngineState;
 use plant_rt::executive::{spsc_ring, RingReceiver, RingSender};
 use scenarios::checks::{CheckResult, Sample, PLANT_SIGNALS};
 use scenarios::scenario::Scenario;
@@ -194,14 +194,6 @@ impl Row {
     /// Simulated time, s.
     pub fn t_s(&self) -> f64 {
         self.0[0]
-    }
-}
-
-fn row_state(s: RowState) -> f64 {
-    match s {
-        RowState::Open => 0.0,
-        RowState::Slipping => 1.0,
-        RowState::Locked => 2.0,
     }
 }
 
@@ -549,14 +541,10 @@ impl RunTap for ServeTap {
         for (v, p) in row.iter_mut().zip(PLANT_SIGNALS) {
             *v = (p.get)(x);
         }
-        row[COL_ENGINE] = match x.s.engine_state {
-            EngineState::Stopped => 0.0,
-            EngineState::Cranking => 1.0,
-            EngineState::Running => 2.0,
-        };
-        row[COL_CLUTCH] = row_state(x.s.clutch);
-        row[COL_SUN] = row_state(x.s.sun_brake);
-        row[COL_RING] = row_state(x.s.ring_brake);
+        row[COL_ENGINE] = engine_state_code(x.s.engine_state);
+        row[COL_CLUTCH] = row_state_code(x.s.clutch);
+        row[COL_SUN] = row_state_code(x.s.sun_brake);
+        row[COL_RING] = row_state_code(x.s.ring_brake);
         row[COL_MODE] = driveline_mode(x.s.clutch, x.s.sun_brake, x.s.ring_brake);
         row[COL_AMBIENT] = self
             .live

@@ -177,10 +177,6 @@ impl Gateway {
         self.port_log_lost
     }
 
-    fn note(&mut self, port: usize, rx: bool, frame: &CanFrame) {
-        note(&mut self.port_log, &mut self.port_log_lost, port, rx, frame);
-    }
-
     /// Before a run: takes every frame waiting on the ports and hands it to `seen` without
     /// queuing it anywhere (e.g. to wait until the external devices are there).
     pub fn drain_ports(&mut self, seen: &mut dyn FnMut(&CanFrame)) {
@@ -243,7 +239,13 @@ impl Gateway {
                     continue;
                 }
                 seen(&f.frame);
-                self.note(i, true, &f.frame);
+                note(
+                    &mut self.port_log,
+                    &mut self.port_log_lost,
+                    i,
+                    true,
+                    &f.frame,
+                );
                 let copies = faults(i, &mut f.frame);
                 if copies == 0 {
                     self.stats.dropped_by_faults += 1;
@@ -274,17 +276,13 @@ impl Gateway {
             }
             Err(_) => self.stats.to_bus_refused += 1,
         }
-        for (j, other) in self.ports.iter_mut().enumerate() {
-            if j != from && !other.closed && send(other, &f.frame) {
-                note(
-                    &mut self.port_log,
-                    &mut self.port_log_lost,
-                    j,
-                    false,
-                    &f.frame,
-                );
-            }
-        }
+        fan_out(
+            &mut self.ports,
+            &mut self.port_log,
+            &mut self.port_log_lost,
+            Some(from),
+            &f.frame,
+        );
     }
 
     /// Bus -> ports: every frame the gateway node received goes out on every port; then the
@@ -294,17 +292,13 @@ impl Gateway {
     pub fn bus_to_ports(&mut self, bus: &mut VirtualBus, now_ns: u64) {
         while let Ok(Some(f)) = bus.receive(self.node) {
             self.stats.from_bus += 1;
-            for (j, p) in self.ports.iter_mut().enumerate() {
-                if !p.closed && send(p, &f.frame) {
-                    note(
-                        &mut self.port_log,
-                        &mut self.port_log_lost,
-                        j,
-                        false,
-                        &f.frame,
-                    );
-                }
-            }
+            fan_out(
+                &mut self.ports,
+                &mut self.port_log,
+                &mut self.port_log_lost,
+                None,
+                &f.frame,
+            );
         }
         // Frames still waiting in the gateway's transmit queue were not delivered yet: the
         // oldest `in_flight_len - pending` were (the bus sends one node's frames in order of
@@ -338,6 +332,21 @@ fn send(p: &mut GatewayPort, frame: &CanFrame) -> bool {
         Err(_) => {
             p.tx_errors += 1;
             false
+        }
+    }
+}
+
+/// Sends `frame` on every open port but `skip`, noting each one that took it.
+fn fan_out(
+    ports: &mut [GatewayPort],
+    log: &mut Vec<PortFrame>,
+    lost: &mut u64,
+    skip: Option<usize>,
+    frame: &CanFrame,
+) {
+    for (j, p) in ports.iter_mut().enumerate() {
+        if Some(j) != skip && !p.closed && send(p, frame) {
+            note(log, lost, j, false, frame);
         }
     }
 }

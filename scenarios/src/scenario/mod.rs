@@ -142,6 +142,14 @@ pub struct EndCondition {
     pub below: Option<f64>,
 }
 
+impl EndCondition {
+    /// The run ends at `sample`: its signal at or above `above`, or at or below `below`.
+    pub fn reached(&self, sample: &crate::checks::Sample) -> bool {
+        let v = (crate::checks::PLANT_SIGNALS[self.signal].get)(sample);
+        self.above.is_some_and(|a| v >= a) || self.below.is_some_and(|b| v <= b)
+    }
+}
+
 /// `[end]`: the run stops at the first of `time_s`, the condition, and the end of the drive.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct End {

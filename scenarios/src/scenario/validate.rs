@@ -975,7 +975,7 @@ fn conventional_limits(c: &mut Ctx, end: &End, end_pos: Pos, faults: &[Fault], c
     for f in faults {
         let what = if f.kind.is_can() {
             Some("CAN faults need the hybrid's CAN loop (HCU, MCU, BMS, ECU and PLANT nodes)")
-        } else if matches!(f.kind, FaultKind::SensorOffset | FaultKind::SensorStuck) {
+        } else if f.kind.is_sensor() {
             Some("pack sensor faults need the hybrid's battery")
         } else if f.kind == FaultKind::OverTemperature {
             Some("over_temperature heats the hybrid's motor or pack")
