@@ -37,10 +37,11 @@ fn wait_progress(s: &Server, id: &str) {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let v = s.get(&format!("/runs/{id}")).json();
-        assert_eq!(v["state"], "running", "{v}");
+        // A run is `queued` until its thread has set up the real-time bench.
+        assert!(v["state"] == "running" || v["state"] == "queued", "{v}");
         let p = v["progress"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&p), "{v}");
-        if p > 0.0 {
+        if v["state"] == "running" && p > 0.0 {
             return;
         }
         assert!(Instant::now() < deadline, "no progress: {v}");
