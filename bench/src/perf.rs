@@ -47,7 +47,7 @@ pub struct Args {
 /// What the publishing task measured and sent (`--publish`).
 #[derive(Clone, Debug, Serialize)]
 struct PublishFigures {
-    /// Cost of one `PublishTap::tick` (fill the sample, queue it, watch checks), ns.
+    /// Cost of one `PublishTap::tick` (fill the sample and queue it for the bridge), ns.
     tap_tick_ns_p50: u64,
     tap_tick_ns_p99: u64,
     tap_tick_ns_p999: u64,
@@ -58,7 +58,7 @@ struct PublishFigures {
 /// The last task of a publishing real-time run: gives the tick's frames and its sample to a
 /// [`PublishTap`], like a runner does.
 struct PublishTask {
-    tap: Option<PublishTap<'static>>,
+    tap: Option<PublishTap>,
     out: Arc<Mutex<Option<PublishFigures>>>,
     first_wake_ns: Option<u64>,
     last_tick: Option<u64>,

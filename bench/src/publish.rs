@@ -26,28 +26,18 @@ use io_adapters::telemetry::{
 use io_adapters::CanFrame;
 use plant_rt::driver::Pedals;
 use plant_rt::executive::{monotonic_ns, StopHandle};
-use scenarios::checks::{Evaluator, Sample};
-use scenarios::cycles::DriveCycle;
+use scenarios::checks::Sample;
 use scenarios::report::PublishedTelemetry;
 use scenarios::scenario::{FaultTarget, Scenario};
 use scenarios::tap::{self, FrameOrigin, RunEvent, RunTap};
 
-/// A plant check watched for its first violation (the run's own evaluator judges it).
-struct CheckWatch {
-    index: u32,
-    eval: Evaluator,
-    name: String,
-    announced: bool,
-}
-
 /// A [`RunTap`] that publishes the run. See the module documentation.
-pub struct PublishTap<'a> {
+pub struct PublishTap {
     bridge: TelemetryBridge,
     stop: Option<StopHandle>,
     timing: TickTiming,
     wheel_radius_m: f64,
-    cycle: Option<&'a DriveCycle>,
-    checks: Vec<CheckWatch>,
+    check_labels: Vec<String>,
     fault_labels: Vec<String>,
     run_label: String,
     seq: u64,
@@ -70,36 +60,28 @@ fn fault_label(i: usize, s: &Scenario) -> String {
     format!("fault {} {} on {target}", i + 1, f.kind.name())
 }
 
-impl<'a> PublishTap<'a> {
+impl PublishTap {
     /// Creates the services for `scenario` (cleaning up what dead nodes left) and starts the
     /// bridge's I/O thread. `stop`, if given, ends the run (end reason `stopped`) once set.
     /// Fails with [`TelemetryError::Busy`] when another run already publishes under the prefix.
     pub fn new(
         cfg: &TelemetryConfig,
-        scenario: &'a Scenario,
+        scenario: &Scenario,
         delivery: Delivery,
         stop: Option<StopHandle>,
     ) -> Result<Self, TelemetryError> {
         let bridge = TelemetryBridge::spawn_with(cfg, BridgeCapacity::default(), delivery)?;
-        let checks = scenario
-            .checks
-            .iter()
-            .enumerate()
-            .filter(|(_, c)| !c.spec.needs_can())
-            .map(|(i, c)| CheckWatch {
-                index: i as u32,
-                eval: Evaluator::new(c),
-                name: format!("check {} {} violated", i + 1, c.name),
-                announced: false,
-            })
-            .collect();
         Ok(PublishTap {
             bridge,
             stop,
             timing: TickTiming::default(),
             wheel_radius_m: scenario.params.vehicle.wheel_radius_m,
-            cycle: scenario.drive.cycle(),
-            checks,
+            check_labels: scenario
+                .checks
+                .iter()
+                .enumerate()
+                .map(|(i, c)| format!("check {} {} violated", i + 1, c.name))
+                .collect(),
             fault_labels: (0..scenario.faults.len())
                 .map(|i| fault_label(i, scenario))
                 .collect(),
@@ -129,8 +111,7 @@ impl<'a> PublishTap<'a> {
             wheel_radius_m: plant_rt::params::HybridParams::minibus()
                 .vehicle
                 .wheel_radius_m,
-            cycle: None,
-            checks: Vec::new(),
+            check_labels: Vec::new(),
             fault_labels: Vec::new(),
             run_label: "bench perf".to_owned(),
             seq: 0,
@@ -165,7 +146,7 @@ fn sim_ns(t_s: f64) -> u64 {
     (t_s.max(0.0) * 1e9).round() as u64
 }
 
-impl RunTap for PublishTap<'_> {
+impl RunTap for PublishTap {
     fn tick_timing(&mut self, _k: u64, timing: tap::TickTiming) {
         self.timing = TickTiming {
             wake_latency_us: timing.wake_latency_ns as f64 * 1e-3,
@@ -204,19 +185,6 @@ impl RunTap for PublishTap<'_> {
         self.seq += 1;
         self.counts.telemetry += 1;
         self.bridge.publish_telemetry(&sample);
-        // Check violations: only the checks not yet violated are watched.
-        for w in self.checks.iter_mut().filter(|w| !w.announced) {
-            w.eval.observe(x, self.cycle);
-            if w.eval.violated() {
-                w.announced = true;
-                // The text was formatted at set-up; this copies it into the fixed sample.
-                let mut e =
-                    EventSample::new(sim_ns(x.s.t_s), EventKind::CheckViolation, w.index, &w.name);
-                e.wall_ns = sample.wall_ns;
-                self.counts.events += 1;
-                self.bridge.publish_event(e);
-            }
-        }
         if let Some(h) = self.cost_ns.as_mut() {
             h.saturating_record(monotonic_ns().saturating_sub(t0));
         }
@@ -255,6 +223,12 @@ impl RunTap for PublishTap<'_> {
                 self.event(t_s, kind, fault as u32, &label);
                 self.fault_labels[fault] = label;
             }
+            RunEvent::CheckViolation { check } => {
+                // The runner's own evaluator judged it; the text was formatted at set-up.
+                let label = std::mem::take(&mut self.check_labels[check]);
+                self.event(t_s, EventKind::CheckViolation, check as u32, &label);
+                self.check_labels[check] = label;
+            }
         }
     }
 
@@ -267,7 +241,7 @@ impl RunTap for PublishTap<'_> {
 
 /// The tap of `bench run --publish` in lockstep: lossless delivery, stopped by SIGINT/SIGTERM
 /// (the run ends with reason `stopped`, writes its files, and the loggers get the run-stop event).
-pub fn lockstep_tap<'a>(prefix: &str, scenario: &'a Scenario) -> anyhow::Result<PublishTap<'a>> {
+pub fn lockstep_tap(prefix: &str, scenario: &Scenario) -> anyhow::Result<PublishTap> {
     let stop = crate::rt_args::stop_on_signals()?;
     let cfg = TelemetryConfig::with_prefix(prefix);
     let tap = PublishTap::new(&cfg, scenario, Delivery::LOSSLESS, Some(stop))?;

@@ -181,6 +181,7 @@ function describe(e) {
     case "fault_open": case "fault_close":
       return `fault ${e.fault + 1} ${e.fault_kind} on ${JSON.stringify(e.target)}`;
     case "check": return `${e.name}: ${e.pass ? "pass" : "FAIL"} — ${e.message}`;
+    case "check_violation": return `${e.name} violated`;
     case "override": return e.value === null ? `${e.signal} override cleared` : `${e.signal} := ${e.value}`;
     case "stop": return e.reason;
     case "end": return e.state;
@@ -195,7 +196,7 @@ function addEvent(e) {
   if (e.kind === "fault_close" && state.faults[e.fault]) state.faults[e.fault][1] = e.t_s;
   const tr = document.createElement("tr");
   tr.className = "ev-" + e.kind;
-  const cls = e.kind === "check" ? (e.pass ? "pass" : "fail") : "";
+  const cls = e.kind === "check" ? (e.pass ? "pass" : "fail") : e.kind === "check_violation" ? "fail" : "";
   tr.innerHTML = `<td>${(e.t_s ?? 0).toFixed(2)}</td><td>${e.kind}</td><td class="${cls}"></td>`;
   tr.lastChild.textContent = describe(e);
   $("events").tBodies[0].appendChild(tr);
@@ -220,6 +221,8 @@ function drawTimeline() {
   for (const e of state.events) {
     if (e.kind === "check") {
       parts.push(`<circle cx="${x(e.t_s)}" cy="58" r="5" fill="${e.pass ? "#2ca02c" : "#d62728"}"><title>${e.name}: ${e.pass ? "pass" : "FAIL"}</title></circle>`);
+    } else if (e.kind === "check_violation") {
+      parts.push(`<path d="M${x(e.t_s)},51 l5,7 l-5,7 l-5,-7 z" fill="#ff7f0e"><title>${e.name} violated at ${e.t_s.toFixed(2)} s</title></path>`);
     } else if (e.kind === "override") {
       parts.push(`<line x1="${x(e.t_s)}" x2="${x(e.t_s)}" y1="45" y2="80" stroke="#9467bd"><title>${e.signal} ${e.value}</title></line>`);
     } else if (e.kind === "start" || e.kind === "stop") {

@@ -16,7 +16,7 @@ use plant_rt::hybrid::{Environment, HybridInit};
 
 use crate::can_checks::CanEvaluator;
 use crate::can_loop::CanLoop;
-use crate::checks::{Evaluator, RunEnd, Sample, PLANT_SIGNALS};
+use crate::checks::{Evaluator, RunEnd, Sample, ViolationWatch, PLANT_SIGNALS};
 use crate::direct::TICK_S;
 use crate::faults::{FaultEngine, SensorFaults};
 use crate::report::{ScenarioResult, Summary};
@@ -82,6 +82,7 @@ pub struct CanRun<'s> {
     pub max_ticks: u64,
     evals: Vec<Option<Evaluator>>,
     bus_evals: Vec<Option<CanEvaluator>>,
+    violations: ViolationWatch,
     period: u64,
     csv: String,
     log: CandumpWriter<Vec<u8>>,
@@ -158,6 +159,7 @@ impl<'s> CanRun<'s> {
             src,
             cycle,
             max_ticks,
+            violations: ViolationWatch::new(evals.len()),
             evals,
             bus_evals,
             period,
@@ -369,8 +371,11 @@ impl<'s> CanRun<'s> {
         let sample = &self.sample;
         self.speed_max = self.speed_max.max(sensors.vehicle_speed_m_s);
         let torque = sim.mcu.torque_output_nm();
-        for e in self.evals.iter_mut().flatten() {
-            e.observe(sample, self.cycle);
+        for (i, e) in self.evals.iter_mut().enumerate() {
+            if let Some(e) = e {
+                e.observe(sample, self.cycle);
+                self.violations.note(i, e, sensors.t_s, tap);
+            }
         }
         for e in self.bus_evals.iter_mut().flatten() {
             e.observe_tick(sensors.t_s, torque);

@@ -10,6 +10,7 @@ use crate::cycles::DriveCycle;
 use crate::design_checks::FUEL_TO_BATTERY_EFFICIENCY;
 use crate::direct::CONTROL_PERIOD_TICKS;
 use crate::scenario::{Check, CheckSpec, SignalRef, Window};
+use crate::tap::{RunEvent, RunTap};
 
 /// Everything a check can read after one tick.
 #[derive(Clone, Copy, Debug, Default)]
@@ -195,6 +196,32 @@ impl Extreme {
     fn above(&mut self, v: f64, t: f64) {
         if v > self.value {
             *self = Extreme { value: v, t_s: t };
+        }
+    }
+}
+
+/// Which checks were announced as violated, so that the runner announces each once
+/// ([`RunEvent::CheckViolation`]); preallocated at set-up, nothing allocates in the tick.
+#[derive(Clone, Debug)]
+pub struct ViolationWatch {
+    announced: Vec<bool>,
+}
+
+impl ViolationWatch {
+    /// A watch over a scenario's `checks` checks, none announced yet.
+    pub fn new(checks: usize) -> Self {
+        ViolationWatch {
+            announced: vec![false; checks],
+        }
+    }
+
+    /// Announces check `check` on `tap` at `t_s` the first tick its evaluator `e` is violated.
+    pub fn note(&mut self, check: usize, e: &Evaluator, t_s: f64, tap: &mut dyn RunTap) {
+        if let Some(done) = self.announced.get_mut(check) {
+            if !*done && e.violated() {
+                *done = true;
+                tap.event(t_s, RunEvent::CheckViolation { check });
+            }
         }
     }
 }

@@ -15,7 +15,7 @@
 use plant_rt::driveline::RowState;
 use plant_rt::hybrid::{Environment, HybridSensors};
 
-use crate::checks::{Evaluator, RunEnd, Sample, PLANT_SIGNALS};
+use crate::checks::{Evaluator, RunEnd, Sample, ViolationWatch, PLANT_SIGNALS};
 use crate::direct::{ConventionalDirectLoop, TICK_S};
 use crate::report::{ScenarioResult, Summary};
 use crate::runner::{push_row, telemetry_header, RunOutput};
@@ -98,6 +98,7 @@ pub fn run_conventional(
         .expect("validation guarantees a time bound");
     let max_ticks = (max_s / TICK_S).round() as u64;
     let mut evals: Vec<Evaluator> = s.checks.iter().map(Evaluator::new).collect();
+    let mut watch = ViolationWatch::new(evals.len());
     let period = s.telemetry_period_ms.max(1);
     let mut csv = telemetry_header();
     csv.reserve((max_ticks / period + 2) as usize * PLANT_SIGNALS.len() * 10);
@@ -154,8 +155,9 @@ pub fn run_conventional(
             ..sample
         };
         speed_max = speed_max.max(after.vehicle_speed_m_s);
-        for e in &mut evals {
+        for (i, e) in evals.iter_mut().enumerate() {
             e.observe(&sample, cycle);
+            watch.note(i, e, sample.s.t_s, tap);
         }
         tap.tick(k, &sample);
         if k.is_multiple_of(period) {

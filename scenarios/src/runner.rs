@@ -22,7 +22,7 @@ use std::sync::atomic::AtomicBool;
 use io_adapters::hcu::strategy::StrategyParams;
 use plant_rt::hybrid::{Environment, HybridInit};
 
-use crate::checks::{Evaluator, RunEnd, Sample, PLANT_SIGNALS};
+use crate::checks::{Evaluator, RunEnd, Sample, ViolationWatch, PLANT_SIGNALS};
 use crate::direct::{HybridDirectLoop, TICK_S};
 use crate::faults::SensorFaults;
 use crate::report::{ScenarioResult, Summary};
@@ -253,6 +253,7 @@ pub fn run_tapped(
     let faults: Vec<&Fault> = s.faults.iter().collect();
     let mut sensor_faults = SensorFaults::new(&s.faults);
     let mut evals: Vec<Evaluator> = s.checks.iter().map(Evaluator::new).collect();
+    let mut watch = ViolationWatch::new(evals.len());
     let period = s.telemetry_period_ms.max(1);
     let mut csv = telemetry_header();
     csv.reserve((max_ticks / period + 2) as usize * PLANT_SIGNALS.len() * 10);
@@ -330,8 +331,9 @@ pub fn run_tapped(
             external_silent_ms: 0.0,
         };
         speed_max = speed_max.max(sensors.vehicle_speed_m_s);
-        for e in &mut evals {
+        for (i, e) in evals.iter_mut().enumerate() {
             e.observe(&sample, cycle);
+            watch.note(i, e, sample.s.t_s, tap);
         }
         tap.tick(k, &sample);
         if k.is_multiple_of(period) {

@@ -33,6 +33,13 @@ pub enum RunEvent {
         /// Index into `Scenario::faults`.
         fault: usize,
     },
+    /// A plant check's first violation: the tick its worst value first went past its limit
+    /// ([`crate::checks::Evaluator::violated`]). Once per check and run; end-of-run checks and
+    /// the checks on the bus's frames are judged at the end only and never announced.
+    CheckViolation {
+        /// Index into `Scenario::checks`.
+        check: usize,
+    },
 }
 
 /// Values written into a running plant from outside; `None` leaves the scenario's value.

@@ -18,6 +18,8 @@ struct Recorder {
     grade_pct: Option<f64>,
     stop_after_ticks: Option<u64>,
     max_speed_m_s: f64,
+    /// The time of the first sample faster than [`FAST_KMH`].
+    first_fast_t_s: Option<f64>,
     /// (from tick, to tick, switches) held in that span.
     switches: Vec<(u64, u64, FaultSwitches)>,
 }
@@ -26,6 +28,9 @@ impl RunTap for Recorder {
     fn tick(&mut self, _k: u64, sample: &Sample) {
         self.ticks += 1;
         self.max_speed_m_s = self.max_speed_m_s.max(sample.s.vehicle_speed_m_s);
+        if sample.s.vehicle_speed_m_s * 3.6 > FAST_KMH && self.first_fast_t_s.is_none() {
+            self.first_fast_t_s = Some(sample.s.t_s);
+        }
     }
     fn frame(&mut self, _t_ns: u64, _frame: &CanFrame, origin: FrameOrigin) {
         self.frames += 1;
@@ -97,6 +102,40 @@ fn can_loop_reports_events_ticks_and_frames() {
     );
     assert!((tap.events[1].0 - 10.0).abs() < 1e-9);
     assert!((tap.events[2].0 - 12.0).abs() < 1e-9);
+}
+
+/// The speed limit of the checks in [`a_violated_check_is_announced_once_at_its_first_tick`].
+const FAST_KMH: f64 = 10.0;
+
+/// Check 1 (index 0) is violated when the minibus first passes 10 km/h; check 2 holds; check 3
+/// fails but is judged at the end only. On either loop the runner announces check 1 once, at the tick of
+/// the first sample above 10 km/h, and nothing else.
+#[test]
+fn a_violated_check_is_announced_once_at_its_first_tick() {
+    let checks = format!(
+        "[[check]]\nname = \"slow\"\nkind = \"signal_range\"\nsignal = \"vehicle_speed_kmh\"\nmax = {FAST_KMH:.1}\n\
+         [[check]]\nname = \"soc\"\nkind = \"soc_range\"\nmin = 0.1\n\
+         [[check]]\nname = \"fast_at_end\"\nkind = \"signal_range\"\nsignal = \"vehicle_speed_kmh\"\nmin = 200.0\nat_end = true\n"
+    );
+    for (name, text) in [("tap_can.toml", CAN), ("tap_direct.toml", DIRECT)] {
+        let s = parse(name, &format!("{text}{checks}"), Path::new(".")).expect("valid");
+        let mut tap = Recorder::default();
+        let out = run_tapped(&s, &|_| {}, &mut tap).expect("runs");
+        let violations: Vec<(f64, RunEvent)> = tap
+            .events
+            .iter()
+            .copied()
+            .filter(|e| matches!(e.1, RunEvent::CheckViolation { .. }))
+            .collect();
+        let first_fast = tap.first_fast_t_s.expect("the minibus passes 10 km/h");
+        assert_eq!(
+            violations,
+            vec![(first_fast, RunEvent::CheckViolation { check: 0 })],
+            "{name}"
+        );
+        let verdicts: Vec<bool> = out.result.checks.iter().map(|c| c.pass).collect();
+        assert_eq!(verdicts, vec![false, true, false], "{name}");
+    }
 }
 
 #[test]

@@ -140,6 +140,7 @@ fn events_stream_faults_stop_and_checks_and_replays_when_ended() {
         kinds,
         [
             "start",
+            "check_violation",
             "fault_open",
             "fault_close",
             "stop",
@@ -149,23 +150,29 @@ fn events_stream_faults_stop_and_checks_and_replays_when_ended() {
         ],
         "{live:?}"
     );
+    // The speed check is announced while the run goes, when the minibus passes 5 km/h on its
+    // way to 10 km/h (before the fault at 4 s).
+    assert_eq!(live[1]["name"], "impossible_speed", "{}", live[1]);
+    assert_eq!(live[1]["check"], 1, "{}", live[1]);
+    let violated_at_s = live[1]["t_s"].as_f64().unwrap();
+    assert!(violated_at_s > 0.0 && violated_at_s < 4.0, "{}", live[1]);
     assert!(
-        (live[1]["t_s"].as_f64().unwrap() - 4.0).abs() < 1e-9,
+        (live[2]["t_s"].as_f64().unwrap() - 4.0).abs() < 1e-9,
         "{}",
-        live[1]
+        live[2]
     );
-    assert_eq!(live[1]["fault_kind"], "drop");
-    assert_eq!(live[1]["fault"], 0);
-    assert!((live[2]["t_s"].as_f64().unwrap() - 6.0).abs() < 1e-9);
-    assert_eq!(live[3]["reason"], "time");
+    assert_eq!(live[2]["fault_kind"], "drop");
+    assert_eq!(live[2]["fault"], 0);
+    assert!((live[3]["t_s"].as_f64().unwrap() - 6.0).abs() < 1e-9);
+    assert_eq!(live[4]["reason"], "time");
     let gone = live.iter().find(|e| e["name"] == "bms_gone").unwrap();
     assert_eq!(gone["pass"], true, "{gone}");
     let speed = live
         .iter()
-        .find(|e| e["name"] == "impossible_speed")
+        .find(|e| e["name"] == "impossible_speed" && e["kind"] == "check")
         .unwrap();
     assert_eq!(speed["pass"], false, "a check that must fail: {speed}");
-    assert_eq!(live[6]["state"], "finished");
+    assert_eq!(live[7]["state"], "finished");
 
     // Ended: the same events again, then the close.
     let replay = rt.block_on(read_all(&url));

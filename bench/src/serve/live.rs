@@ -232,6 +232,8 @@ pub struct Live {
     ambient_default_c: f64,
     /// For fault events: each fault's kind name and target.
     faults: Vec<(&'static str, Value)>,
+    /// For check-violation events: each check's name.
+    checks: Vec<String>,
     /// Faults switched by hand (`PUT /signals/fault_N`): held active, held inactive.
     fault_on: AtomicU64,
     fault_off: AtomicU64,
@@ -266,6 +268,7 @@ impl Live {
                     )
                 })
                 .collect(),
+            checks: s.checks.iter().map(|c| c.name.clone()).collect(),
             fault_on: AtomicU64::new(0),
             fault_off: AtomicU64::new(0),
             rows_dropped: AtomicU64::new(0),
@@ -336,6 +339,12 @@ impl Live {
                         "target": target,
                     })
                 }
+                RunEvent::CheckViolation { check } => json!({
+                    "t_s": t_s,
+                    "kind": "check_violation",
+                    "check": check,
+                    "name": self.checks.get(check).cloned().unwrap_or_default(),
+                }),
             };
             if events.len() < HISTORY_EVENTS {
                 events.push(v);
