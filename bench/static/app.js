@@ -318,16 +318,22 @@ async function writeSignal(clear) {
   }
 }
 
+/** The run request with the clock picked in the control panel (none: the scenario's own). */
+function withClock(body) {
+  const clock = $("clock").value;
+  return clock ? { ...body, clock } : body;
+}
+
 $("start").onclick = async () => {
   say("");
-  const r = await api("POST", "/runs", { scenario: $("scenario").value });
+  const r = await api("POST", "/runs", withClock({ scenario: $("scenario").value }));
   if (r.status !== 201) { say(r.data ? r.data.error : `HTTP ${r.status}`); return; }
   attach(r.data.id);
   refreshRuns();
 };
 $("start-inline").onclick = async () => {
   say("");
-  const r = await api("POST", "/runs", { toml: $("toml").value });
+  const r = await api("POST", "/runs", withClock({ toml: $("toml").value }));
   if (r.status !== 201) { say(r.data ? r.data.error : `HTTP ${r.status}`); return; }
   attach(r.data.id);
   refreshRuns();

@@ -188,6 +188,26 @@ def main():
             lambda: "stopped" in page.locator("#run-state").inner_text(),
         )
         seen["stopped"] = crawl_id
+
+        # 3. The same inline scenario on the real-time clock, picked in the control panel.
+        page.select_option("#clock", "realtime")
+        page.click("#start-inline")
+        wait(
+            "a real-time run",
+            lambda: page.locator("#run-id").inner_text().strip() not in ("", run_id, crawl_id),
+        )
+        rt_id = page.locator("#run-id").inner_text().strip()
+        wait("samples of the real-time run", lambda: page.evaluate("window.dash.samples") > 5)
+        resp = page.request.get(a.url.rstrip("/") + f"/runs/{rt_id}")
+        if resp.status != 200 or resp.json()["clock"] != "realtime":
+            fail(f"/runs/{rt_id}: {resp.status} {resp.text()}")
+        page.click("#stop")
+        wait(
+            "the real-time run to stop",
+            lambda: "stopped" in page.locator("#run-state").inner_text(),
+        )
+        page.select_option("#clock", "")
+        seen["realtime"] = rt_id
         if errors:
             fail(f"errors in the page: {errors}")
         if foreign:

@@ -1,7 +1,8 @@
 //! Guards issue 8 (the dashboard) in a real browser: Debian's `chromium`, headless, driven by
 //! Python Playwright (`tests/interop/dashboard_check.py`, both installed by `.ci/setup`). From
 //! the page: start a library scenario with a fault and see its plots, events, verdicts and
-//! artifacts; start a long inline run, see the plots grow, stop it. The screenshot is kept in
+//! artifacts; start a long inline run, see the plots grow, stop it; start it again on the real-time
+//! clock picked on the page and stop it. The screenshot is kept in
 //! `target/artifacts/issue_8_dashboard.png` (a CI artifact; `docs/dashboard.png` is one).
 
 mod issue_8_common;
@@ -51,6 +52,12 @@ fn dashboard_runs_plots_and_stops_in_chromium() {
     let v = s.get(&format!("/runs/{stopped}")).json();
     assert_eq!(v["state"], "stopped", "{v}");
     assert_eq!(v["result"]["summary"]["end_reason"], "stopped");
+    // The clock picked on the page: a real-time run, with its real-time section.
+    let rt = seen["realtime"].as_str().unwrap();
+    let v = s.get(&format!("/runs/{rt}")).json();
+    assert_eq!(v["clock"], "realtime", "{v}");
+    assert_eq!(v["state"], "stopped", "{v}");
+    assert!(v["result"]["realtime"].is_object(), "{v}");
     let png = std::fs::read(&shot).expect("the screenshot");
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
 }
