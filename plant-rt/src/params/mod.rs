@@ -4,7 +4,7 @@
 
 mod reader;
 
-pub use reader::{closest, ParamError, ParamReader};
+pub use reader::{closest, edit_distance, ParamError, ParamReader};
 
 use crate::battery::BatteryParams;
 use crate::engine::EngineParams;

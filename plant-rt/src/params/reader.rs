@@ -238,7 +238,10 @@ pub fn closest<'a>(key: &str, known: impl IntoIterator<Item = &'a String>) -> Op
         .map(|(_, k)| k.as_str())
 }
 
-fn edit_distance(a: &str, b: &str) -> usize {
+/// Levenshtein distance between `a` and `b`, over characters (case-sensitive): the one measure
+/// of "did you mean" hints in the workspace (parameter keys, scenario keys, DBC names, server
+/// signals).
+pub fn edit_distance(a: &str, b: &str) -> usize {
     let b: Vec<char> = b.chars().collect();
     let mut row: Vec<usize> = (0..=b.len()).collect();
     for (i, ca) in a.chars().enumerate() {
