@@ -4,8 +4,10 @@
 //! One module per component, each citing the paper section or textbook equation it implements:
 //! [`road_load`] (4.1), [`planetary`] and [`driveline`] (4.2), [`gearbox`], [`battery`] (4.3),
 //! [`motor`] (4.4), [`engine`] (4.5), [`driver`]; the assembled plants [`hybrid`] and
-//! [`conventional`]; [`energy`] bookkeeping.
+//! [`conventional`]; [`energy`] bookkeeping. [`alloc_probe`] is the counting allocator of the
+//! zero-allocation tests.
 
+pub mod alloc_probe;
 pub mod battery;
 pub mod conventional;
 pub mod driveline;

@@ -4,50 +4,14 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use common::{synth_tasks, SynthWorld};
+use plant_rt::alloc_probe::{calls_so_far, CountingAllocator};
 use plant_rt::executive::{Clock, ExecutiveBuilder, OverrunPolicy, RtConfig, Task};
 
-thread_local! {
-    static ALLOC_CALLS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn count() {
-    let _ = ALLOC_CALLS.try_with(|c| c.set(c.get() + 1));
-}
-
-/// Counts every allocator call made by the current thread.
-struct Counting;
-
-// SAFETY: forwards to the system allocator unchanged; counting touches a const thread-local.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        System.alloc(layout)
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        count();
-        System.alloc_zeroed(layout)
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        System.realloc(ptr, layout, new_size)
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        count();
-        System.dealloc(ptr, layout)
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn calls_so_far() -> u64 {
-    ALLOC_CALLS.with(|c| c.get())
-}
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 const WARM_UP_TICK: u64 = 100;
 const MEASURED_TICKS: u64 = 1000;

@@ -583,35 +583,10 @@ impl RunTap for ServeTap {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
+    use plant_rt::alloc_probe::CountingAllocator;
 
-    /// Counts the allocations of threads that ask for it (the test binary's allocator).
-    struct Counting;
-    static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-    thread_local! {
-        static COUNTING: Cell<bool> = const { Cell::new(false) };
-    }
-    fn count_here() {
-        if COUNTING.try_with(Cell::get).unwrap_or(false) {
-            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        }
-    }
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            count_here();
-            unsafe { System.alloc(layout) }
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            unsafe { System.dealloc(ptr, layout) }
-        }
-        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-            count_here();
-            unsafe { System.realloc(ptr, layout, new_size) }
-        }
-    }
     #[global_allocator]
-    static GLOBAL: Counting = Counting;
+    static GLOBAL: CountingAllocator = CountingAllocator;
 
     fn scenario() -> Scenario {
         scenarios::scenario::parse(
@@ -639,8 +614,7 @@ mod tests {
         };
         let frame = io_adapters::CanFrame::standard(0x100, &[1, 2]);
         let mut x = Sample::default();
-        COUNTING.with(|c| c.set(true));
-        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        let before = plant_rt::alloc_probe::calls_so_far();
         tap.event(0.0, RunEvent::Start);
         for k in 0..200_000u64 {
             x.s.t_s = (k + 1) as f64 * 1e-3;
@@ -653,8 +627,7 @@ mod tests {
             tap.frame(0, &frame, scenarios::tap::FrameOrigin::default());
             tap.tick(k, &x);
         }
-        let allocations = ALLOCATIONS.load(Ordering::SeqCst) - before;
-        COUNTING.with(|c| c.set(false));
+        let allocations = plant_rt::alloc_probe::calls_so_far() - before;
         done.store(true, Ordering::Relaxed);
         reader.join().unwrap();
         assert_eq!(allocations, 0, "the tap allocated in the tick");
