@@ -15,10 +15,10 @@
 use plant_rt::driveline::RowState;
 use plant_rt::hybrid::{Environment, HybridSensors};
 
-use crate::checks::{Evaluator, RunEnd, Sample, ViolationWatch, PLANT_SIGNALS};
+use crate::checks::{Evaluator, RunEnd, Sample, ViolationWatch};
 use crate::direct::{ConventionalDirectLoop, TICK_S};
-use crate::report::{ScenarioResult, Summary};
-use crate::runner::{push_row, telemetry_header, RunOutput};
+use crate::report::ScenarioResult;
+use crate::runner::{RunOutput, RunRecord};
 use crate::scenario::{Pos, Scenario, ScenarioError, ScenarioErrors};
 use crate::tap::{RunEvent, RunTap};
 
@@ -99,12 +99,9 @@ pub fn run_conventional(
     let max_ticks = (max_s / TICK_S).round() as u64;
     let mut evals: Vec<Evaluator> = s.checks.iter().map(Evaluator::new).collect();
     let mut watch = ViolationWatch::new(evals.len());
-    let period = s.telemetry_period_ms.max(1);
-    let mut csv = telemetry_header();
-    csv.reserve((max_ticks / period + 2) as usize * PLANT_SIGNALS.len() * 10);
     let nan = f64::NAN;
     let first = *sim.plant.sensors();
-    let mut sample = Sample {
+    let first = Sample {
         s: hybrid_view(&first, 0.0, 0.0, 0.0, wheel_radius_m),
         battery_current_sensed_a: nan,
         battery_temp_sensed_c: nan,
@@ -114,9 +111,9 @@ pub fn run_conventional(
         bms_soc_estimate: nan,
         ..Sample::default()
     };
-    let mut speed_max: f64 = 0.0;
+    // No battery: the SOC is NaN at the start and (through the sample) at the end.
+    let mut record = RunRecord::new(s, max_ticks, nan, first);
     let mut end_reason = "time";
-    let mut ticks = 0u64;
     tap.event(0.0, RunEvent::Start);
     for k in 0..max_ticks {
         if k % 1000 == 0 && tap.stop_requested() {
@@ -136,11 +133,10 @@ pub fn run_conventional(
             .unwrap_or_else(|| src.grade_pct(t, before.distance_m));
         env.ambient_c = ov.ambient_c.unwrap_or(s.initial.ambient_c);
         sim.step(d.input, &env);
-        ticks += 1;
         let after = *sim.plant.sensors();
         let acceleration = (after.vehicle_speed_m_s - before.vehicle_speed_m_s) / TICK_S;
         let pedals = sim.pedals();
-        sample = Sample {
+        let sample = Sample {
             s: hybrid_view(
                 &after,
                 acceleration,
@@ -152,18 +148,13 @@ pub fn run_conventional(
             brake: pedals.brake,
             target_speed_m_s: d.target_m_s,
             fuel_kg: sim.plant.ledger().fuel_kg,
-            ..sample
+            ..record.last
         };
-        speed_max = speed_max.max(after.vehicle_speed_m_s);
         for (i, e) in evals.iter_mut().enumerate() {
             e.observe(&sample, cycle);
             watch.note(i, e, sample.s.t_s, tap);
         }
-        tap.tick(k, &sample);
-        if k.is_multiple_of(period) {
-            push_row(&mut csv, &sample);
-        }
-        if s.end.condition.is_some_and(|c| c.reached(&sample)) {
+        if record.record(s, k, sample, tap) {
             end_reason = "end condition";
             break;
         }
@@ -171,14 +162,11 @@ pub fn run_conventional(
             progress(k as f64 / max_ticks as f64);
         }
     }
-    if ticks > 0 && !(ticks - 1).is_multiple_of(period) {
-        push_row(&mut csv, &sample);
-    }
     progress(1.0);
-    tap.event(sample.s.t_s, RunEvent::Stop { reason: end_reason });
+    tap.event(record.last.s.t_s, RunEvent::Stop { reason: end_reason });
     let ledger = *sim.plant.ledger();
     let end = RunEnd {
-        last: sample,
+        last: record.last,
         battery_chemical_j: 0.0,
         fuel_density_kg_l: density,
         fuel_lhv_j_kg: lhv,
@@ -186,22 +174,12 @@ pub fn run_conventional(
     };
     let checks: Vec<_> = evals.iter().map(|e| e.finish(&end)).collect();
     let pass = checks.iter().all(|c| c.pass);
-    let summary = Summary {
-        end_reason: end_reason.to_string(),
-        end_t_s: sample.s.t_s,
-        ticks,
-        distance_m: sample.s.distance_m,
-        speed_max_kmh: plant_rt::units::m_s_to_kmh(speed_max),
-        fuel_kg: ledger.fuel_kg,
-        soc_start: nan,
-        soc_end: nan,
-        overruns: 0,
-    };
+    let summary = record.summary(end_reason, ledger.fuel_kg, 0);
     let mut result = ScenarioResult::new(s, summary, checks, pass);
     result.loop_kind = "conventional".into();
     Ok(RunOutput {
         result,
-        telemetry_csv: csv,
+        telemetry_csv: record.csv,
         can_log: Vec::new(),
         fault_log: String::new(),
     })

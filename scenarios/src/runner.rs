@@ -195,6 +195,76 @@ pub(crate) fn push_row(out: &mut String, x: &Sample) {
     out.push('\n');
 }
 
+/// What every runner records of a run besides its checks: the telemetry rows (every
+/// `telemetry_period_ms` and the last tick), the ticks run, the top speed, the SOC at the start
+/// and the last sample. [`RunRecord::record`] after each tick, [`RunRecord::summary`] at the end.
+pub(crate) struct RunRecord {
+    period: u64,
+    /// `telemetry.csv` so far.
+    pub(crate) csv: String,
+    /// Ticks run.
+    pub(crate) ticks: u64,
+    speed_max_m_s: f64,
+    soc_start: f64,
+    /// The last tick's sample (before the first tick: the initial state).
+    pub(crate) last: Sample,
+}
+
+impl RunRecord {
+    /// The record of a run of `s` of at most `max_ticks` ticks that starts in state `first`
+    /// (the telemetry text is reserved for all of its rows, so recording never reallocates).
+    pub(crate) fn new(s: &Scenario, max_ticks: u64, soc_start: f64, first: Sample) -> Self {
+        let period = s.telemetry_period_ms.max(1);
+        let mut csv = telemetry_header();
+        csv.reserve((max_ticks / period + 2) as usize * PLANT_SIGNALS.len() * 10);
+        RunRecord {
+            period,
+            csv,
+            ticks: 0,
+            speed_max_m_s: 0.0,
+            soc_start,
+            last: first,
+        }
+    }
+
+    /// Tick `k` ran and produced `sample` (the checks have observed it): it goes to the tap
+    /// and, every period, into the telemetry. True when the scenario's end condition holds.
+    pub(crate) fn record(
+        &mut self,
+        s: &Scenario,
+        k: u64,
+        sample: Sample,
+        tap: &mut dyn RunTap,
+    ) -> bool {
+        self.ticks += 1;
+        self.last = sample;
+        self.speed_max_m_s = self.speed_max_m_s.max(sample.s.vehicle_speed_m_s);
+        tap.tick(k, &self.last);
+        if k.is_multiple_of(self.period) {
+            push_row(&mut self.csv, &self.last);
+        }
+        s.end.condition.is_some_and(|c| c.reached(&self.last))
+    }
+
+    /// The run's summary (after the last tick; writes its row if the period skipped it).
+    pub(crate) fn summary(&mut self, end_reason: &str, fuel_kg: f64, overruns: u64) -> Summary {
+        if self.ticks > 0 && !(self.ticks - 1).is_multiple_of(self.period) {
+            push_row(&mut self.csv, &self.last);
+        }
+        Summary {
+            end_reason: end_reason.to_string(),
+            end_t_s: self.last.s.t_s,
+            ticks: self.ticks,
+            distance_m: self.last.s.distance_m,
+            speed_max_kmh: plant_rt::units::m_s_to_kmh(self.speed_max_m_s),
+            fuel_kg,
+            soc_start: self.soc_start,
+            soc_end: self.last.s.battery_soc,
+            overruns,
+        }
+    }
+}
+
 /// Runs `s` in lockstep, on the CAN loop when [`uses_can_loop`], on the direct loop otherwise;
 /// `progress` gets the fraction done (0..1) now and then. Refuses (before running) a scenario
 /// with anything [`refusals`] lists.
@@ -254,17 +324,12 @@ pub fn run_tapped(
     let mut sensor_faults = SensorFaults::new(&s.faults);
     let mut evals: Vec<Evaluator> = s.checks.iter().map(Evaluator::new).collect();
     let mut watch = ViolationWatch::new(evals.len());
-    let period = s.telemetry_period_ms.max(1);
-    let mut csv = telemetry_header();
-    csv.reserve((max_ticks / period + 2) as usize * PLANT_SIGNALS.len() * 10);
-    let soc_start = sim.plant.battery().soc();
-    let mut sample = Sample {
+    let first = Sample {
         s: *sim.plant.sensors(),
         ..Sample::default()
     };
-    let mut speed_max: f64 = 0.0;
+    let mut record = RunRecord::new(s, max_ticks, sim.plant.battery().soc(), first);
     let mut end_reason = "time";
-    let mut ticks = 0u64;
     let report_every = 20_000u64;
     let mut windows = FaultWindows::new(s.faults.len());
     tap.event(0.0, RunEvent::Start);
@@ -307,7 +372,6 @@ pub fn run_tapped(
             }
         }
         sim.step(d.input, &env);
-        ticks += 1;
         let sensors = *sim.plant.sensors();
         let pedals = sim.pedals();
         let (current, temp) = (sensors.battery_current_a, sensors.battery_temp_c);
@@ -316,7 +380,7 @@ pub fn run_tapped(
             sensed.pack_current_a.unwrap_or(current),
             sensed.pack_temp_c.unwrap_or(temp),
         );
-        sample = Sample {
+        let sample = Sample {
             s: sensors,
             accelerator: pedals.accelerator,
             brake: pedals.brake,
@@ -330,16 +394,11 @@ pub fn run_tapped(
             strategy: *sim.outputs(),
             external_silent_ms: 0.0,
         };
-        speed_max = speed_max.max(sensors.vehicle_speed_m_s);
         for (i, e) in evals.iter_mut().enumerate() {
             e.observe(&sample, cycle);
             watch.note(i, e, sample.s.t_s, tap);
         }
-        tap.tick(k, &sample);
-        if k.is_multiple_of(period) {
-            push_row(&mut csv, &sample);
-        }
-        if s.end.condition.is_some_and(|c| c.reached(&sample)) {
+        if record.record(s, k, sample, tap) {
             end_reason = "end condition";
             break;
         }
@@ -347,15 +406,13 @@ pub fn run_tapped(
             progress(k as f64 / max_ticks as f64);
         }
     }
-    if ticks > 0 && !(ticks - 1).is_multiple_of(period) {
-        push_row(&mut csv, &sample);
-    }
     progress(1.0);
-    windows.close_all(sample.s.t_s, tap);
-    tap.event(sample.s.t_s, RunEvent::Stop { reason: end_reason });
+    let end_t_s = record.last.s.t_s;
+    windows.close_all(end_t_s, tap);
+    tap.event(end_t_s, RunEvent::Stop { reason: end_reason });
     let ledger = *sim.plant.ledger();
     let end = RunEnd {
-        last: sample,
+        last: record.last,
         battery_chemical_j: ledger.battery_chemical_j,
         fuel_density_kg_l: s.params.engine.fuel_density_kg_l,
         fuel_lhv_j_kg: s.params.engine.fuel_lhv_j_kg,
@@ -363,20 +420,10 @@ pub fn run_tapped(
     };
     let checks: Vec<_> = evals.iter().map(|e| e.finish(&end)).collect();
     let pass = checks.iter().all(|c| c.pass);
-    let summary = Summary {
-        end_reason: end_reason.to_string(),
-        end_t_s: sample.s.t_s,
-        ticks,
-        distance_m: sample.s.distance_m,
-        speed_max_kmh: plant_rt::units::m_s_to_kmh(speed_max),
-        fuel_kg: ledger.fuel_kg,
-        soc_start,
-        soc_end: sample.s.battery_soc,
-        overruns: 0,
-    };
+    let summary = record.summary(end_reason, ledger.fuel_kg, 0);
     Ok(RunOutput {
         result: ScenarioResult::new(s, summary, checks, pass),
-        telemetry_csv: csv,
+        telemetry_csv: record.csv,
         can_log: Vec::new(),
         fault_log: String::new(),
     })
