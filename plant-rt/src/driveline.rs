@@ -83,8 +83,11 @@ struct Topology {
     tail_zero: [f64; KKT],
     /// J-orthogonal projection onto the velocities that satisfy the locked rows.
     projection: ShaftMatrix,
-    /// Euclidean projection onto the complement of the locked rows' span (redundancy test).
-    complement: ShaftMatrix,
+    /// Per row, whether it is independent of the locked rows (`|C a| > 1e-9 |a|`, with `C` the
+    /// Euclidean projection onto the complement of the locked rows' span), so that it may
+    /// lock: the redundancy test the step makes for every slipping row, evaluated once per
+    /// topology (the key includes the geometry version, so `a` is the same at every use).
+    independent: [bool; ROWS],
 }
 
 impl Topology {
@@ -95,9 +98,7 @@ impl Topology {
         projection: ShaftMatrix::from_array_storage(nalgebra::ArrayStorage(
             [[0.0; SHAFTS]; SHAFTS],
         )),
-        complement: ShaftMatrix::from_array_storage(nalgebra::ArrayStorage(
-            [[0.0; SHAFTS]; SHAFTS],
-        )),
+        independent: [false; ROWS],
     };
 
     /// The KKT solution for shaft torques `tau` (accelerations, then row forces):
@@ -150,6 +151,9 @@ pub struct Driveline {
     /// Topologies by key; an unused slot has key [`EMPTY_SLOT`].
     cache: [Topology; CACHE],
     cache_next: usize,
+    /// The slot the last lookup found: a step looks its topology up three times, and the
+    /// locks rarely change between ticks.
+    cache_last: usize,
 }
 
 impl Driveline {
@@ -171,6 +175,7 @@ impl Driveline {
             geometry_version: 0,
             cache: [Topology::EMPTY; CACHE],
             cache_next: 0,
+            cache_last: 0,
         }
     }
 
@@ -261,15 +266,20 @@ impl Driveline {
     /// a copy of the 12 x 12 KKT inverse cost a tenth of the CAN loop's tick.
     fn topology(&mut self) -> &Topology {
         let key = self.locked_mask() | (self.geometry_version << ROWS);
-        let slot = match self.cache.iter().position(|t| t.key == key) {
-            Some(i) => i,
-            None => {
-                let i = self.cache_next;
-                self.cache[i] = self.build_topology(key);
-                self.cache_next = (i + 1) % CACHE;
-                i
+        let slot = if self.cache[self.cache_last].key == key {
+            self.cache_last
+        } else {
+            match self.cache.iter().position(|t| t.key == key) {
+                Some(i) => i,
+                None => {
+                    let i = self.cache_next;
+                    self.cache[i] = self.build_topology(key);
+                    self.cache_next = (i + 1) % CACHE;
+                    i
+                }
             }
         };
+        self.cache_last = slot;
         &self.cache[slot]
     }
 
@@ -339,12 +349,16 @@ impl Driveline {
                 *z += kkt_inverse[(i, j)] * 0.0;
             }
         }
+        let mut independent = [false; ROWS];
+        for (ind, row) in independent.iter_mut().zip(&self.rows) {
+            *ind = (complement * row.a).norm() > 1e-9 * row.a.norm();
+        }
         Topology {
             key,
             kkt_inverse,
             tail_zero,
             projection,
-            complement,
+            independent,
         }
     }
 
@@ -375,8 +389,11 @@ impl Driveline {
             lambda = x.fixed_rows::<ROWS>(SHAFTS).into_owned();
             let mut worst: Option<(usize, f64)> = None;
             for (j, row) in self.rows.iter().enumerate() {
-                if row.kind == RowKind::Friction && row.locked {
-                    let excess = lambda[j].abs() / row.capacity.max(1e-12);
+                // |lambda| <= capacity gives a quotient of at most 1 (division rounds
+                // monotonically), never above 1 + 1e-12: skip the division, same outcome.
+                let capacity = row.capacity.max(1e-12);
+                if row.kind == RowKind::Friction && row.locked && lambda[j].abs() > capacity {
+                    let excess = lambda[j].abs() / capacity;
                     if excess > 1.0 + 1e-12 && worst.is_none_or(|(_, e)| excess > e) {
                         worst = Some((j, excess));
                     }
@@ -404,14 +421,13 @@ impl Driveline {
         }
         // Lock rows whose slip reached zero or changed sign during the step.
         let mut locked_any = false;
-        let complement = self.topology().complement;
+        let independent = self.topology().independent;
         for (j, row) in self.rows.iter_mut().enumerate() {
             if row.engaged && !row.locked && !released[j] {
                 let before = row.a.dot(&old);
                 let after = row.a.dot(&new);
                 let crossed = before * after <= 0.0 || after.abs() <= LOCK_SLIP_RAD_S;
-                let independent = (complement * row.a).norm() > 1e-9 * row.a.norm();
-                if crossed && independent {
+                if crossed && independent[j] {
                     row.locked = true;
                     locked_any = true;
                 }
