@@ -183,7 +183,9 @@ pub struct HybridSensors {
 
 /// Smooth sign for loss torques: linear within +-0.5 rad/s so that losses vanish smoothly at rest.
 pub(crate) fn smooth_sign(x: f64) -> f64 {
-    (x / 0.5).clamp(-1.0, 1.0)
+    // x / 0.5, written as x * 2.0: dividing by a power of two is exact, so the two are the same
+    // value, without the division's latency.
+    (x * 2.0).clamp(-1.0, 1.0)
 }
 
 /// Engagement of a clutch or brake: moves 0 -> 1 over the engage time.
@@ -191,6 +193,41 @@ pub(crate) fn ramp(x: f64, engage: bool, rate_per_s: f64, dt_s: f64) -> f64 {
     let target = if engage { 1.0 } else { 0.0 };
     let step = rate_per_s * dt_s;
     x + (target - x).clamp(-step, step)
+}
+
+/// The grade-dependent road loads at the wheel, rolling resistance `F_f r` and grade `F_g r`
+/// (section 4.1: [`road_load::rolling_force_n`], [`road_load::grade_force_n`]), kept for the
+/// last grade: the grade changes seldom and each needs an `atan` and a `cos` or `sin`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct RoadLoadAtGrade {
+    /// The grade (bits) the loads were computed for; NaN's bits before the first use.
+    grade_bits: u64,
+    rolling_nm: f64,
+    grade_nm: f64,
+}
+
+impl Default for RoadLoadAtGrade {
+    fn default() -> Self {
+        RoadLoadAtGrade {
+            grade_bits: f64::NAN.to_bits(),
+            rolling_nm: f64::NAN,
+            grade_nm: f64::NAN,
+        }
+    }
+}
+
+impl RoadLoadAtGrade {
+    /// `(F_f r, F_g r)` at `grade_pct`, Nm at the wheel: recomputed when the grade differs in
+    /// any bit from the last call's, so the values are those of the two functions.
+    pub(crate) fn at(&mut self, p: &crate::road_load::VehicleParams, grade_pct: f64) -> (f64, f64) {
+        if grade_pct.to_bits() != self.grade_bits {
+            let radius = p.wheel_radius_m;
+            self.rolling_nm = road_load::rolling_force_n(p, grade_pct) * radius;
+            self.grade_nm = road_load::grade_force_n(p, grade_pct) * radius;
+            self.grade_bits = grade_pct.to_bits();
+        }
+        (self.rolling_nm, self.grade_nm)
+    }
 }
 
 /// The hybrid minibus plant.
@@ -206,6 +243,10 @@ pub struct HybridPlant {
     clutch_x: f64,
     sun_brake_x: f64,
     ring_brake_x: f64,
+    /// Engagement rate of clutch and brakes, 1 / engage time (the parameters do not change).
+    engage_rate_per_s: f64,
+    /// Road load at the wheel for the grade of the last step: see [`RoadLoadAtGrade`].
+    road_load: RoadLoadAtGrade,
     battery_voltage_v: f64,
     t_s: f64,
     distance_m: f64,
@@ -279,6 +320,8 @@ impl HybridPlant {
             clutch_x: 0.0,
             sun_brake_x: 1.0,
             ring_brake_x: 0.0,
+            engage_rate_per_s: 1.0 / p.shift_elements.engage_time_s,
+            road_load: RoadLoadAtGrade::default(),
             battery_voltage_v,
             t_s: 0.0,
             distance_m: 0.0,
@@ -366,7 +409,7 @@ impl HybridPlant {
         let w = *self.driveline.speeds();
 
         // Clutch and brakes: capacity ramps with engagement.
-        let rate = 1.0 / se.engage_time_s;
+        let rate = self.engage_rate_per_s;
         self.clutch_x = ramp(self.clutch_x, cmd.clutch_engage, rate, dt);
         self.sun_brake_x = ramp(self.sun_brake_x, cmd.sun_brake_engage, rate, dt);
         self.ring_brake_x = ramp(self.ring_brake_x, cmd.ring_brake_engage, rate, dt);
@@ -418,14 +461,13 @@ impl HybridPlant {
         // Wheels: rolling resistance and friction brake as one friction hold.
         let radius = p.vehicle.wheel_radius_m;
         let brake_nm = cmd.friction_brake_nm.clamp(0.0, se.friction_brake_max_nm);
-        let rolling_nm = road_load::rolling_force_n(&p.vehicle, env.grade_pct) * radius;
+        let (rolling_nm, grade_nm) = self.road_load.at(&p.vehicle, env.grade_pct);
         self.driveline
             .set_friction(row::WHEEL_HOLD, true, rolling_nm + brake_nm);
 
         // External torques, with losses from the last step's transmitted torques.
         let v = w[shaft::WHEEL] * radius;
         let aero_nm = road_load::aero_force_n(&p.vehicle, v) * radius;
-        let grade_nm = road_load::grade_force_n(&p.vehicle, env.grade_pct) * radius;
         let sun_torque = self.driveline.row_force(row::PLANETARY);
         let mesh_loss = (1.0 - p.planetary.mesh_efficiency) * sun_torque.abs();
         let mesh_dir = smooth_sign(w[shaft::SUN] - w[shaft::CARRIER]);
