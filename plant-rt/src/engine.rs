@@ -108,17 +108,31 @@ impl EngineParams {
     /// Full-load (maximum brake) torque at a speed, linear between the curve points; zero above
     /// the speed limit (the governor cuts fuel).
     pub fn full_load_torque_nm(&self, speed_rad_s: f64) -> f64 {
-        let n = rad_s_to_rpm(speed_rad_s);
-        if n >= self.max_speed_rpm {
+        self.full_load_torque_at_rpm_nm(rad_s_to_rpm(speed_rad_s))
+    }
+
+    /// [`full_load_torque_nm`](Self::full_load_torque_nm) at a speed already in rpm.
+    fn full_load_torque_at_rpm_nm(&self, speed_rpm: f64) -> f64 {
+        if speed_rpm >= self.max_speed_rpm {
             return 0.0;
         }
-        interpolate(&self.full_load_speed_rpm, &self.full_load_torque_nm, n)
+        interpolate(
+            &self.full_load_speed_rpm,
+            &self.full_load_torque_nm,
+            speed_rpm,
+        )
     }
 
     /// Loss torque (friction, pumping, auxiliaries): the brake torque when motored without fuel is
     /// minus this (a Chen-Flynn-like quadratic in speed).
     pub fn loss_torque_nm(&self, speed_rad_s: f64) -> f64 {
-        let k = rad_s_to_rpm(speed_rad_s.abs()) / 1000.0;
+        self.loss_torque_at_rpm_nm(rad_s_to_rpm(speed_rad_s))
+    }
+
+    /// [`loss_torque_nm`](Self::loss_torque_nm) at a speed in rpm (either sign: `|w| 30 / pi`
+    /// and `|w 30 / pi|` are the same value, rounding being symmetric in sign).
+    fn loss_torque_at_rpm_nm(&self, speed_rpm: f64) -> f64 {
+        let k = speed_rpm.abs() / 1000.0;
         self.loss_torque_a_nm
             + self.loss_torque_b_nm_per_krpm * k
             + self.loss_torque_c_nm_per_krpm2 * k * k
@@ -126,7 +140,12 @@ impl EngineParams {
 
     /// Marginal (Willans) efficiency at a speed: eta_w(n) = eta_best - drop ((n - n_best)/1500)^2.
     pub fn willans_efficiency_at(&self, speed_rad_s: f64) -> f64 {
-        let x = (rad_s_to_rpm(speed_rad_s) - self.willans_best_speed_rpm) / 1500.0;
+        self.willans_efficiency_at_rpm(rad_s_to_rpm(speed_rad_s))
+    }
+
+    /// [`willans_efficiency_at`](Self::willans_efficiency_at) at a speed in rpm.
+    fn willans_efficiency_at_rpm(&self, speed_rpm: f64) -> f64 {
+        let x = (speed_rpm - self.willans_best_speed_rpm) / 1500.0;
         (self.willans_efficiency - self.willans_efficiency_drop * x * x).max(0.1)
     }
 
@@ -134,11 +153,30 @@ impl EngineParams {
     /// m_dot = (T_brake + T_loss(n)) w / (eta_w(n) LHV), zero when the indicated torque is not
     /// positive (fuel cut on overrun).
     pub fn fuel_rate_kg_s(&self, torque_nm: f64, speed_rad_s: f64) -> f64 {
-        let indicated_nm = torque_nm + self.loss_torque_nm(speed_rad_s);
+        let speed_rpm = rad_s_to_rpm(speed_rad_s);
+        self.fuel_rate_at_kg_s(
+            torque_nm,
+            speed_rad_s,
+            speed_rpm,
+            self.loss_torque_at_rpm_nm(speed_rpm),
+        )
+    }
+
+    /// [`fuel_rate_kg_s`](Self::fuel_rate_kg_s) with the speed also in rpm and the loss torque
+    /// `T_loss(n)` at that speed, for a caller that has them already.
+    fn fuel_rate_at_kg_s(
+        &self,
+        torque_nm: f64,
+        speed_rad_s: f64,
+        speed_rpm: f64,
+        loss_torque_nm: f64,
+    ) -> f64 {
+        let indicated_nm = torque_nm + loss_torque_nm;
         if indicated_nm <= 0.0 || speed_rad_s <= 0.0 {
             return 0.0;
         }
-        indicated_nm * speed_rad_s / (self.willans_efficiency_at(speed_rad_s) * self.fuel_lhv_j_kg)
+        indicated_nm * speed_rad_s
+            / (self.willans_efficiency_at_rpm(speed_rpm) * self.fuel_lhv_j_kg)
     }
 
     /// Brake specific fuel consumption in g/kWh at a running point (infinite at zero power).
@@ -199,6 +237,8 @@ pub struct Engine {
     governor_integral_nm: f64,
     alpha: f64,
     dt_s: f64,
+    /// Idle speed in rad/s (the parameters do not change).
+    idle_rad_s: f64,
 }
 
 /// What the engine did in one step.
@@ -216,6 +256,7 @@ impl Engine {
     /// A stopped engine.
     pub fn new(params: EngineParams, dt_s: f64) -> Self {
         let alpha = 1.0 - (-dt_s / params.torque_time_constant_s).exp();
+        let idle_rad_s = rpm_to_rad_s(params.idle_speed_rpm);
         Engine {
             params,
             state: EngineState::Stopped,
@@ -223,6 +264,7 @@ impl Engine {
             governor_integral_nm: 0.0,
             alpha,
             dt_s,
+            idle_rad_s,
         }
     }
 
@@ -274,7 +316,10 @@ impl Engine {
         }
         // Friction acts against the motion (linear within +-1 rad/s), so a crankshaft dragged
         // backwards is braked, never driven.
-        let loss = p.loss_torque_nm(speed_rad_s) * speed_rad_s.clamp(-1.0, 1.0);
+        // T_loss(n), with the speed in rpm converted once for the loss, the full-load curve and
+        // the fuel rate below.
+        let loss_nm = p.loss_torque_at_rpm_nm(n_rpm);
+        let loss = loss_nm * speed_rad_s.clamp(-1.0, 1.0);
         match self.state {
             EngineState::Stopped => EngineOutput::default(),
             EngineState::Cranking => EngineOutput {
@@ -284,7 +329,7 @@ impl Engine {
             },
             EngineState::Running => {
                 // Idle governor: PI on the speed error below idle, never below the request.
-                let idle = rpm_to_rad_s(p.idle_speed_rpm);
+                let idle = self.idle_rad_s;
                 let error = idle - speed_rad_s;
                 let governor = if error > 0.0 || self.governor_integral_nm > 0.0 {
                     self.governor_integral_nm =
@@ -293,7 +338,7 @@ impl Engine {
                 } else {
                     0.0
                 };
-                let max = p.full_load_torque_nm(speed_rad_s);
+                let max = p.full_load_torque_at_rpm_nm(n_rpm);
                 let request = cmd.torque_nm.max(governor).clamp(-loss, max);
                 let target_indicated = request + loss;
                 self.indicated_nm += (target_indicated - self.indicated_nm) * self.alpha;
@@ -301,7 +346,7 @@ impl Engine {
                 let torque_nm = self.indicated_nm - loss;
                 EngineOutput {
                     torque_nm,
-                    fuel_rate_kg_s: p.fuel_rate_kg_s(torque_nm, speed_rad_s),
+                    fuel_rate_kg_s: p.fuel_rate_at_kg_s(torque_nm, speed_rad_s, n_rpm, loss_nm),
                     starter_power_w: 0.0,
                 }
             }
