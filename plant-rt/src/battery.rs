@@ -120,9 +120,10 @@ impl Battery {
 
     /// Pack resistance: modules in series times r(k), scaled for capacity and temperature.
     pub fn resistance_ohm(&self) -> f64 {
-        let cold = (self.params.resistance_temp_coeff_per_k
-            * (self.params.reference_temp_c - self.temp_c).max(0.0))
-        .exp();
+        let exponent = self.params.resistance_temp_coeff_per_k
+            * (self.params.reference_temp_c - self.temp_c).max(0.0);
+        // exp(0) is exactly 1: a pack at or above the reference temperature skips the exp.
+        let cold = if exponent == 0.0 { 1.0 } else { exponent.exp() };
         f64::from(self.params.modules_in_series)
             * module_resistance_ohm(self.soc)
             * self.resistance_scale

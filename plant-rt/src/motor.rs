@@ -155,14 +155,26 @@ pub fn torque_limit_nm(
     } else {
         1.0
     };
-    let thermal = ((winding_c - p.derate_start_temp_c)
-        / (p.derate_full_temp_c - p.derate_start_temp_c))
-        .clamp(0.0, 1.0);
+    // At or below the derating start the fraction is zero (the quotient is zero or negative;
+    // a signed zero there leaves the power unchanged too): no division needed.
+    let thermal = if winding_c <= p.derate_start_temp_c {
+        0.0
+    } else {
+        ((winding_c - p.derate_start_temp_c) / (p.derate_full_temp_c - p.derate_start_temp_c))
+            .clamp(0.0, 1.0)
+    };
     let power_w =
         (p.peak_power_w - thermal * (p.peak_power_w - p.continuous_power_w)) * voltage_factor;
     let torque = p.peak_torque_nm * voltage_factor.max(0.0);
-    // Near the speed limit the torque tapers to zero over the last 5 %.
-    let taper = ((w_max - w) / (0.05 * w_max)).clamp(0.0, 1.0);
+    // Near the speed limit the torque tapers to zero over the last 5 %. Below that band the
+    // quotient is at least 1 (division rounds monotonically) and the taper 1: no division.
+    let margin = w_max - w;
+    let band = 0.05 * w_max;
+    let taper = if margin >= band {
+        1.0
+    } else {
+        (margin / band).clamp(0.0, 1.0)
+    };
     torque.min(power_w / w.max(1.0)) * taper
 }
 
