@@ -147,6 +147,9 @@ pub struct Driveline {
     inertia: [f64; SHAFTS],
     rows: [Row; ROWS],
     speeds: ShaftVector,
+    /// `0.5 sum J w^2` of `speeds`, kept whenever they change (the plant asks for it twice a
+    /// step, the step computes it anyway).
+    kinetic_j: f64,
     geometry_version: u64,
     /// Topologies by key; an unused slot has key [`EMPTY_SLOT`].
     cache: [Topology; CACHE],
@@ -168,15 +171,18 @@ impl Driveline {
             locked: kind == RowKind::Rigid,
             force: 0.0,
         });
-        Driveline {
+        let mut d = Driveline {
             inertia,
             rows,
             speeds: ShaftVector::zeros(),
+            kinetic_j: 0.0,
             geometry_version: 0,
             cache: [Topology::EMPTY; CACHE],
             cache_next: 0,
             cache_last: 0,
-        }
+        };
+        d.kinetic_j = d.energy_of(&d.speeds);
+        d
     }
 
     /// Shaft speeds, rad/s.
@@ -188,13 +194,12 @@ impl Driveline {
     pub fn set_speeds(&mut self, speeds: ShaftVector) {
         let topo = self.topology();
         self.speeds = topo.projection * speeds;
+        self.kinetic_j = self.energy_of(&self.speeds);
     }
 
     /// Kinetic energy of all shafts, 0.5 sum J w^2.
     pub fn kinetic_energy_j(&self) -> f64 {
-        (0..SHAFTS)
-            .map(|i| 0.5 * self.inertia[i] * self.speeds[i] * self.speeds[i])
-            .sum()
+        self.kinetic_j
     }
 
     /// Changes a row's geometry (a gear row on a ratio change). A locked row is opened.
@@ -380,10 +385,7 @@ impl Driveline {
         let mut lambda;
         let mut released = [false; ROWS];
         loop {
-            let mut tau = *torque_nm;
-            for (j, row) in self.rows.iter().enumerate() {
-                tau += row.a * friction[j];
-            }
+            let tau = self.shaft_torques(torque_nm, &friction);
             let x = self.topology().solve_torque(&tau);
             accel = x.fixed_rows::<SHAFTS>(0).into_owned();
             lambda = x.fixed_rows::<ROWS>(SHAFTS).into_owned();
@@ -443,7 +445,34 @@ impl Driveline {
             work.lockup_loss_j = ke_before - ke_after;
         }
         self.speeds = new;
+        self.kinetic_j = ke_after;
         work
+    }
+
+    /// The shaft torques with the friction rows' forces: `tau = torque + sum_j a_j f_j`, added
+    /// row by row in row order, bit for bit.
+    ///
+    /// Rows without a force (most of them) are skipped: each would add `a_ij * 0.0`, a signed
+    /// zero, which leaves a nonzero partial sum unchanged and a zero one zero; only the sign of
+    /// a zero result can depend on them (it is `-0.0` only when every term is), so a component
+    /// that comes out zero is summed again over every row.
+    fn shaft_torques(&self, torque_nm: &ShaftVector, friction: &[f64; ROWS]) -> ShaftVector {
+        let mut tau = *torque_nm;
+        for (row, &f) in self.rows.iter().zip(friction) {
+            if f != 0.0 {
+                tau += row.a * f;
+            }
+        }
+        for i in 0..SHAFTS {
+            if tau[i] == 0.0 {
+                let mut t = torque_nm[i];
+                for (row, &f) in self.rows.iter().zip(friction) {
+                    t += row.a[i] * f;
+                }
+                tau[i] = t;
+            }
+        }
+        tau
     }
 
     fn energy_of(&self, w: &ShaftVector) -> f64 {
@@ -520,6 +549,63 @@ mod tests {
                 for i in 0..KKT {
                     assert_eq!(full[i].to_bits(), fast[i].to_bits(), "row {i}, tau {tau:?}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn shaft_torques_are_bit_for_bit_the_sum_over_every_row() {
+        // The hybrid's row geometry (with its zero entries), signed zeros in the torques, most
+        // rows without a force, and forces that cancel a torque exactly.
+        let kp = 2.98;
+        let e = unit;
+        let mut d = Driveline::new(
+            [0.25, 0.01, 0.4, 0.05, 620.0],
+            [
+                (
+                    ShaftVector::from([0.0, 1.0, kp, -(1.0 + kp), 0.0]),
+                    RowKind::Rigid,
+                ),
+                (e(0) - e(1), RowKind::Friction),
+                (e(1), RowKind::Friction),
+                (e(2), RowKind::Friction),
+                (e(3) - e(4) * 1.7177, RowKind::Friction),
+                (e(4), RowKind::Friction),
+                (e(0), RowKind::Friction),
+            ],
+        );
+        d.set_speeds(ShaftVector::zeros());
+        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for _ in 0..20_000 {
+            let mut pick = |zero_share: u64| {
+                let r = next();
+                match r % zero_share {
+                    0 => -0.0,
+                    1 => 3.0,
+                    2 => -3.0,
+                    3 | 4 => (r >> 11) as f64 / (1u64 << 40) as f64 - 4096.0,
+                    _ => 0.0,
+                }
+            };
+            let tau = ShaftVector::from([pick(6), pick(6), pick(6), pick(6), pick(6)]);
+            let friction: [f64; ROWS] = std::array::from_fn(|_| pick(9));
+            let mut full = tau;
+            for (row, &f) in d.rows.iter().zip(&friction) {
+                full += row.a * f;
+            }
+            let fast = d.shaft_torques(&tau, &friction);
+            for i in 0..SHAFTS {
+                assert_eq!(
+                    full[i].to_bits(),
+                    fast[i].to_bits(),
+                    "{i}: {tau:?} {friction:?}"
+                );
             }
         }
     }
