@@ -263,13 +263,18 @@ impl Driveline {
         self.rows
             .iter()
             .enumerate()
-            .filter(|(_, r)| r.locked)
-            .fold(0u64, |m, (i, _)| m | (1 << i))
+            .fold(0u64, |m, (i, r)| m | (u64::from(r.locked) << i))
     }
 
     /// The cached topology of the current locks (built on first use). Borrowed, not copied:
     /// a copy of the 12 x 12 KKT inverse cost a tenth of the CAN loop's tick.
     fn topology(&mut self) -> &Topology {
+        let slot = self.topology_slot();
+        &self.cache[slot]
+    }
+
+    /// The cache slot of the current locks' topology (built on first use).
+    fn topology_slot(&mut self) -> usize {
         let key = self.locked_mask() | (self.geometry_version << ROWS);
         let slot = if self.cache[self.cache_last].key == key {
             self.cache_last
@@ -285,7 +290,7 @@ impl Driveline {
             }
         };
         self.cache_last = slot;
-        &self.cache[slot]
+        slot
     }
 
     fn build_topology(&self, key: u64) -> Topology {
@@ -383,10 +388,13 @@ impl Driveline {
         // Solve; break locks whose holding force exceeds their capacity, one at a time.
         let mut accel;
         let mut lambda;
+        // The topology of the current locks: looked up again only when they change.
+        let mut slot;
         let mut released = [false; ROWS];
         loop {
             let tau = self.shaft_torques(torque_nm, &friction);
-            let x = self.topology().solve_torque(&tau);
+            slot = self.topology_slot();
+            let x = self.cache[slot].solve_torque(&tau);
             accel = x.fixed_rows::<SHAFTS>(0).into_owned();
             lambda = x.fixed_rows::<ROWS>(SHAFTS).into_owned();
             let mut worst: Option<(usize, f64)> = None;
@@ -423,7 +431,7 @@ impl Driveline {
         }
         // Lock rows whose slip reached zero or changed sign during the step.
         let mut locked_any = false;
-        let independent = self.topology().independent;
+        let independent = self.cache[slot].independent;
         for (j, row) in self.rows.iter_mut().enumerate() {
             if row.engaged && !row.locked && !released[j] {
                 let before = row.a.dot(&old);
@@ -436,7 +444,10 @@ impl Driveline {
             }
         }
         let ke_before = self.energy_of(&new);
-        new = self.topology().projection * new;
+        if locked_any {
+            slot = self.topology_slot();
+        }
+        new = self.cache[slot].projection * new;
         let ke_after = self.energy_of(&new);
         if locked_any {
             work.lockup_loss_j = (ke_before - ke_after).max(0.0);
