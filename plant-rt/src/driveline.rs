@@ -83,8 +83,11 @@ struct Topology {
     tail_zero: [f64; KKT],
     /// J-orthogonal projection onto the velocities that satisfy the locked rows.
     projection: ShaftMatrix,
-    /// Euclidean projection onto the complement of the locked rows' span (redundancy test).
-    complement: ShaftMatrix,
+    /// Per row, whether it is independent of the locked rows (`|C a| > 1e-9 |a|`, with `C` the
+    /// Euclidean projection onto the complement of the locked rows' span), so that it may
+    /// lock: the redundancy test the step makes for every slipping row, evaluated once per
+    /// topology (the key includes the geometry version, so `a` is the same at every use).
+    independent: [bool; ROWS],
 }
 
 impl Topology {
@@ -95,9 +98,7 @@ impl Topology {
         projection: ShaftMatrix::from_array_storage(nalgebra::ArrayStorage(
             [[0.0; SHAFTS]; SHAFTS],
         )),
-        complement: ShaftMatrix::from_array_storage(nalgebra::ArrayStorage(
-            [[0.0; SHAFTS]; SHAFTS],
-        )),
+        independent: [false; ROWS],
     };
 
     /// The KKT solution for shaft torques `tau` (accelerations, then row forces):
@@ -146,10 +147,16 @@ pub struct Driveline {
     inertia: [f64; SHAFTS],
     rows: [Row; ROWS],
     speeds: ShaftVector,
+    /// `0.5 sum J w^2` of `speeds`, kept whenever they change (the plant asks for it twice a
+    /// step, the step computes it anyway).
+    kinetic_j: f64,
     geometry_version: u64,
     /// Topologies by key; an unused slot has key [`EMPTY_SLOT`].
     cache: [Topology; CACHE],
     cache_next: usize,
+    /// The slot the last lookup found: a step looks its topology up three times, and the
+    /// locks rarely change between ticks.
+    cache_last: usize,
 }
 
 impl Driveline {
@@ -164,14 +171,18 @@ impl Driveline {
             locked: kind == RowKind::Rigid,
             force: 0.0,
         });
-        Driveline {
+        let mut d = Driveline {
             inertia,
             rows,
             speeds: ShaftVector::zeros(),
+            kinetic_j: 0.0,
             geometry_version: 0,
             cache: [Topology::EMPTY; CACHE],
             cache_next: 0,
-        }
+            cache_last: 0,
+        };
+        d.kinetic_j = d.energy_of(&d.speeds);
+        d
     }
 
     /// Shaft speeds, rad/s.
@@ -183,13 +194,12 @@ impl Driveline {
     pub fn set_speeds(&mut self, speeds: ShaftVector) {
         let topo = self.topology();
         self.speeds = topo.projection * speeds;
+        self.kinetic_j = self.energy_of(&self.speeds);
     }
 
     /// Kinetic energy of all shafts, 0.5 sum J w^2.
     pub fn kinetic_energy_j(&self) -> f64 {
-        (0..SHAFTS)
-            .map(|i| 0.5 * self.inertia[i] * self.speeds[i] * self.speeds[i])
-            .sum()
+        self.kinetic_j
     }
 
     /// Changes a row's geometry (a gear row on a ratio change). A locked row is opened.
@@ -253,24 +263,34 @@ impl Driveline {
         self.rows
             .iter()
             .enumerate()
-            .filter(|(_, r)| r.locked)
-            .fold(0u64, |m, (i, _)| m | (1 << i))
+            .fold(0u64, |m, (i, r)| m | (u64::from(r.locked) << i))
     }
 
     /// The cached topology of the current locks (built on first use). Borrowed, not copied:
     /// a copy of the 12 x 12 KKT inverse cost a tenth of the CAN loop's tick.
     fn topology(&mut self) -> &Topology {
+        let slot = self.topology_slot();
+        &self.cache[slot]
+    }
+
+    /// The cache slot of the current locks' topology (built on first use).
+    fn topology_slot(&mut self) -> usize {
         let key = self.locked_mask() | (self.geometry_version << ROWS);
-        let slot = match self.cache.iter().position(|t| t.key == key) {
-            Some(i) => i,
-            None => {
-                let i = self.cache_next;
-                self.cache[i] = self.build_topology(key);
-                self.cache_next = (i + 1) % CACHE;
-                i
+        let slot = if self.cache[self.cache_last].key == key {
+            self.cache_last
+        } else {
+            match self.cache.iter().position(|t| t.key == key) {
+                Some(i) => i,
+                None => {
+                    let i = self.cache_next;
+                    self.cache[i] = self.build_topology(key);
+                    self.cache_next = (i + 1) % CACHE;
+                    i
+                }
             }
         };
-        &self.cache[slot]
+        self.cache_last = slot;
+        slot
     }
 
     fn build_topology(&self, key: u64) -> Topology {
@@ -339,12 +359,16 @@ impl Driveline {
                 *z += kkt_inverse[(i, j)] * 0.0;
             }
         }
+        let mut independent = [false; ROWS];
+        for (ind, row) in independent.iter_mut().zip(&self.rows) {
+            *ind = (complement * row.a).norm() > 1e-9 * row.a.norm();
+        }
         Topology {
             key,
             kkt_inverse,
             tail_zero,
             projection,
-            complement,
+            independent,
         }
     }
 
@@ -364,19 +388,22 @@ impl Driveline {
         // Solve; break locks whose holding force exceeds their capacity, one at a time.
         let mut accel;
         let mut lambda;
+        // The topology of the current locks: looked up again only when they change.
+        let mut slot;
         let mut released = [false; ROWS];
         loop {
-            let mut tau = *torque_nm;
-            for (j, row) in self.rows.iter().enumerate() {
-                tau += row.a * friction[j];
-            }
-            let x = self.topology().solve_torque(&tau);
+            let tau = self.shaft_torques(torque_nm, &friction);
+            slot = self.topology_slot();
+            let x = self.cache[slot].solve_torque(&tau);
             accel = x.fixed_rows::<SHAFTS>(0).into_owned();
             lambda = x.fixed_rows::<ROWS>(SHAFTS).into_owned();
             let mut worst: Option<(usize, f64)> = None;
             for (j, row) in self.rows.iter().enumerate() {
-                if row.kind == RowKind::Friction && row.locked {
-                    let excess = lambda[j].abs() / row.capacity.max(1e-12);
+                // |lambda| <= capacity gives a quotient of at most 1 (division rounds
+                // monotonically), never above 1 + 1e-12: skip the division, same outcome.
+                let capacity = row.capacity.max(1e-12);
+                if row.kind == RowKind::Friction && row.locked && lambda[j].abs() > capacity {
+                    let excess = lambda[j].abs() / capacity;
                     if excess > 1.0 + 1e-12 && worst.is_none_or(|(_, e)| excess > e) {
                         worst = Some((j, excess));
                     }
@@ -404,21 +431,23 @@ impl Driveline {
         }
         // Lock rows whose slip reached zero or changed sign during the step.
         let mut locked_any = false;
-        let complement = self.topology().complement;
+        let independent = self.cache[slot].independent;
         for (j, row) in self.rows.iter_mut().enumerate() {
             if row.engaged && !row.locked && !released[j] {
                 let before = row.a.dot(&old);
                 let after = row.a.dot(&new);
                 let crossed = before * after <= 0.0 || after.abs() <= LOCK_SLIP_RAD_S;
-                let independent = (complement * row.a).norm() > 1e-9 * row.a.norm();
-                if crossed && independent {
+                if crossed && independent[j] {
                     row.locked = true;
                     locked_any = true;
                 }
             }
         }
         let ke_before = self.energy_of(&new);
-        new = self.topology().projection * new;
+        if locked_any {
+            slot = self.topology_slot();
+        }
+        new = self.cache[slot].projection * new;
         let ke_after = self.energy_of(&new);
         if locked_any {
             work.lockup_loss_j = (ke_before - ke_after).max(0.0);
@@ -427,7 +456,34 @@ impl Driveline {
             work.lockup_loss_j = ke_before - ke_after;
         }
         self.speeds = new;
+        self.kinetic_j = ke_after;
         work
+    }
+
+    /// The shaft torques with the friction rows' forces: `tau = torque + sum_j a_j f_j`, added
+    /// row by row in row order, bit for bit.
+    ///
+    /// Rows without a force (most of them) are skipped: each would add `a_ij * 0.0`, a signed
+    /// zero, which leaves a nonzero partial sum unchanged and a zero one zero; only the sign of
+    /// a zero result can depend on them (it is `-0.0` only when every term is), so a component
+    /// that comes out zero is summed again over every row.
+    fn shaft_torques(&self, torque_nm: &ShaftVector, friction: &[f64; ROWS]) -> ShaftVector {
+        let mut tau = *torque_nm;
+        for (row, &f) in self.rows.iter().zip(friction) {
+            if f != 0.0 {
+                tau += row.a * f;
+            }
+        }
+        for i in 0..SHAFTS {
+            if tau[i] == 0.0 {
+                let mut t = torque_nm[i];
+                for (row, &f) in self.rows.iter().zip(friction) {
+                    t += row.a[i] * f;
+                }
+                tau[i] = t;
+            }
+        }
+        tau
     }
 
     fn energy_of(&self, w: &ShaftVector) -> f64 {
@@ -504,6 +560,63 @@ mod tests {
                 for i in 0..KKT {
                     assert_eq!(full[i].to_bits(), fast[i].to_bits(), "row {i}, tau {tau:?}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn shaft_torques_are_bit_for_bit_the_sum_over_every_row() {
+        // The hybrid's row geometry (with its zero entries), signed zeros in the torques, most
+        // rows without a force, and forces that cancel a torque exactly.
+        let kp = 2.98;
+        let e = unit;
+        let mut d = Driveline::new(
+            [0.25, 0.01, 0.4, 0.05, 620.0],
+            [
+                (
+                    ShaftVector::from([0.0, 1.0, kp, -(1.0 + kp), 0.0]),
+                    RowKind::Rigid,
+                ),
+                (e(0) - e(1), RowKind::Friction),
+                (e(1), RowKind::Friction),
+                (e(2), RowKind::Friction),
+                (e(3) - e(4) * 1.7177, RowKind::Friction),
+                (e(4), RowKind::Friction),
+                (e(0), RowKind::Friction),
+            ],
+        );
+        d.set_speeds(ShaftVector::zeros());
+        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for _ in 0..20_000 {
+            let mut pick = |zero_share: u64| {
+                let r = next();
+                match r % zero_share {
+                    0 => -0.0,
+                    1 => 3.0,
+                    2 => -3.0,
+                    3 | 4 => (r >> 11) as f64 / (1u64 << 40) as f64 - 4096.0,
+                    _ => 0.0,
+                }
+            };
+            let tau = ShaftVector::from([pick(6), pick(6), pick(6), pick(6), pick(6)]);
+            let friction: [f64; ROWS] = std::array::from_fn(|_| pick(9));
+            let mut full = tau;
+            for (row, &f) in d.rows.iter().zip(&friction) {
+                full += row.a * f;
+            }
+            let fast = d.shaft_torques(&tau, &friction);
+            for i in 0..SHAFTS {
+                assert_eq!(
+                    full[i].to_bits(),
+                    fast[i].to_bits(),
+                    "{i}: {tau:?} {friction:?}"
+                );
             }
         }
     }
