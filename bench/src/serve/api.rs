@@ -161,8 +161,9 @@ pub static ROUTES: &[Route] = &[
         path: "/runs",
         summary: "Start a run of a library scenario (`{\"scenario\": NAME}`) or an inline one \
                   (`{\"toml\": TEXT}`), on the scenario's clock or on `clock` (`lockstep`, \
-                  `realtime`); returns its id. A real-time run runs on the wall clock with the \
-                  bench's ports, one at a time.",
+                  `realtime`), optionally replaying a candump log onto its bus (`replay`); \
+                  returns its id. A real-time run runs on the wall clock with the bench's ports, \
+                  one at a time.",
         body: Some("RunRequest"),
         query: &[],
         media: JSON,
@@ -567,6 +568,8 @@ struct RunRequest {
     toml: Option<String>,
     /// The clock to run on instead of the scenario's `clock` (as `bench run --realtime`).
     clock: Option<RequestClock>,
+    /// A `candump -l` log (its text) to replay onto the bus, as `bench run --replay`.
+    replay: Option<String>,
 }
 
 /// `POST /runs`'s `clock`.
@@ -621,6 +624,15 @@ fn inline_paths_stay_inside(text: &str) -> Result<(), ScenarioErrors> {
     }
 }
 
+/// The frames of a `replay` log; an error names the line (from 1) and what was wrong.
+fn parse_replay(text: &str) -> Result<Vec<io_adapters::candump::LogEntry>, String> {
+    io_adapters::candump::CandumpReader::new(text.as_bytes())
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| {
+            format!("replay: {e}; `replay` is a candump -l log (`(SEC.USEC) IFACE ID#DATA` a line)")
+        })
+}
+
 async fn create_run(State(s): State<Shared>, body: Result<Bytes, BytesRejection>) -> Response {
     let body = match body {
         Ok(b) => b,
@@ -654,6 +666,10 @@ async fn create_run(State(s): State<Shared>, body: Result<Bytes, BytesRejection>
             )
         }
     };
+    let replay = match req.replay.as_deref().map(parse_replay).transpose() {
+        Ok(r) => r.unwrap_or_default(),
+        Err(message) => return error(StatusCode::BAD_REQUEST, message),
+    };
     let clock = req.clock;
     let sc = match loaded.and_then(|mut sc| {
         match clock {
@@ -661,12 +677,20 @@ async fn create_run(State(s): State<Shared>, body: Result<Bytes, BytesRejection>
             Some(RequestClock::Realtime) => sc.clock = Clock::Realtime,
             None => {}
         }
-        s.runnable(&sc).map(|()| sc)
+        s.runnable(&sc)?;
+        if !replay.is_empty() {
+            // A replay runs on the CAN loop: what it refuses there (as `bench run --replay`).
+            let refused = runner::refusals_for(&sc, runner::RunClock::Realtime { ports: 1 }, &[]);
+            if !refused.is_empty() {
+                return Err(ScenarioErrors(refused));
+            }
+        }
+        Ok(sc)
     }) {
         Ok(sc) => sc,
         Err(e) => return scenario_errors(&e),
     };
-    match s.registry.submit(sc) {
+    match s.registry.submit(sc, replay) {
         Ok(id) => {
             let url = format!("/runs/{id}");
             let mut r = (
@@ -871,6 +895,8 @@ pub fn openapi_document() -> Value {
                         "toml": { "type": "string", "description": "an inline scenario (docs/scenarios.md)" },
                         "clock": { "type": "string", "enum": ["lockstep", "realtime"],
                                    "description": "run on this clock instead of the scenario's `clock`" },
+                        "replay": { "type": "string",
+                                    "description": "a candump -l log (its text) replayed onto the bus from a REPLAY node at its recorded times, the first frame at t = 0 (as `bench run --replay`); the run is then on the CAN loop" },
                     },
                 },
             },

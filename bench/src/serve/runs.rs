@@ -11,8 +11,9 @@ use std::sync::mpsc::{Receiver, Sender};
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 
+use io_adapters::candump::LogEntry;
 use plant_rt::executive::StopHandle;
-use scenarios::can_runner::TestSwitches;
+use scenarios::can_runner::{self, TestSwitches};
 use scenarios::realtime_runner::{self, LiveSnapshot};
 use scenarios::report::{self, ScenarioResult};
 use scenarios::runner::{self, RunOutput};
@@ -86,6 +87,8 @@ struct Job {
     progress_bits: Arc<AtomicU64>,
     live: Arc<Live>,
     tap: ServeTap,
+    /// Frames to replay onto the bus (`POST /runs`'s `replay`); empty: none.
+    replay: Vec<LogEntry>,
 }
 
 /// Why a run was not accepted.
@@ -182,8 +185,9 @@ impl Registry {
         reg
     }
 
-    /// Accepts `scenario` (already validated and runnable) and queues it; returns the run id.
-    pub fn submit(&self, scenario: Scenario) -> Result<String, Refused> {
+    /// Accepts `scenario` (already validated and runnable) with the frames to `replay` onto its
+    /// bus (none: empty) and queues it; returns the run id.
+    pub fn submit(&self, scenario: Scenario, replay: Vec<LogEntry>) -> Result<String, Refused> {
         let queue = self.queue.lock().expect("not poisoned");
         let Some(queues) = queue.as_ref() else {
             return Err(Refused::ShuttingDown);
@@ -231,6 +235,7 @@ impl Registry {
             progress_bits,
             live,
             tap,
+            replay,
         })
         .expect("workers live while the queue is open");
         Ok(id)
@@ -394,12 +399,19 @@ fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
             Err(_) => return,
         };
         let _slot = reg.lockstep_slot(&job.stop);
-        execute(reg, job, |scenario, tap, progress_bits, _stop| {
-            runner::run_tapped(
-                scenario,
-                &|f| progress_bits.store(f.to_bits(), Ordering::Relaxed),
-                tap,
-            )
+        execute(reg, job, |scenario, replay, tap, progress_bits, _stop| {
+            let progress = |f: f64| progress_bits.store(f.to_bits(), Ordering::Relaxed);
+            if replay.is_empty() {
+                runner::run_tapped(scenario, &progress, tap)
+            } else {
+                can_runner::run_can_replay(
+                    scenario,
+                    TestSwitches::default(),
+                    replay,
+                    &progress,
+                    tap,
+                )
+            }
             .map_err(|e| e.to_string())
         });
     }
@@ -410,7 +422,7 @@ fn worker(reg: &Registry, rx: &Mutex<Receiver<Job>>) {
 fn realtime_worker(reg: &Registry, rx: &Receiver<Job>, bench: &RtBench) {
     while let Ok(job) = rx.recv() {
         reg.set_realtime_active(true);
-        execute(reg, job, |scenario, tap, progress_bits, stop| {
+        execute(reg, job, |scenario, replay, tap, progress_bits, stop| {
             // Progress is simulated time over the scenario's, from the monitor's 4 Hz status.
             let bits = Arc::clone(progress_bits);
             let status = move |snap: &LiveSnapshot| {
@@ -422,7 +434,7 @@ fn realtime_worker(reg: &Registry, rx: &Receiver<Job>, bench: &RtBench) {
             // DELETE and shutdown set the run's flag: the runner looks at it every tick.
             let stop = StopHandle::from_flag(Arc::clone(stop));
             let opts = bench
-                .options(&stop, &[], Some(Box::new(status)))
+                .options(&stop, replay, Some(Box::new(status)))
                 .map_err(|e| format!("{e:#}"))?;
             realtime_runner::run_realtime(scenario, TestSwitches::default(), opts, tap)
                 .map_err(|e| e.to_string())
@@ -438,6 +450,7 @@ fn execute(
     job: Job,
     run: impl FnOnce(
         &Scenario,
+        &[LogEntry],
         &mut ServeTap,
         &Arc<AtomicU64>,
         &Arc<AtomicBool>,
@@ -450,6 +463,7 @@ fn execute(
         progress_bits,
         live,
         mut tap,
+        replay,
     } = job;
     if stop.load(Ordering::Relaxed) {
         reg.update(&id, |v| {
@@ -465,7 +479,7 @@ fn execute(
     // A panic in the runner fails this run only: the thread lives on for the next (the
     // real-time thread is the only one, and a run left `running` would hold its slot forever).
     let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        run(&scenario, &mut tap, &progress_bits, &stop)
+        run(&scenario, &replay, &mut tap, &progress_bits, &stop)
     }))
     .unwrap_or_else(|panic| {
         let what = panic
