@@ -205,7 +205,7 @@ impl CanLoop {
             motor: params.motor.clone(),
             ..McuParams::default()
         };
-        Ok(CanLoop {
+        let mut sim = CanLoop {
             plant_node: PlantNode::new(init.gear, &net)?,
             hcu: HcuNode::new(HcuParams::default(), strategy, &params, &net)?,
             mcu: Mcu::new(mcu_params, &net)?,
@@ -234,7 +234,36 @@ impl CanLoop {
             replay: None,
             ext_motor_torque_nm: 0.0,
             ext_engine: EngineCommand::default(),
-        })
+        };
+        sim.filter_rx()?;
+        Ok(sim)
+    }
+
+    /// Gives each node's bus queue an acceptance filter of the messages it reads, so that
+    /// `frames_in` copies a frame only into the inboxes of the nodes that read it (the devices
+    /// pass over every other identifier; the listen-only monitor and the gateway stay unfiltered).
+    /// PLANT also receives `MCU_Status` and `ECU_Status`, from which the plant takes an external
+    /// MCU's or ECU's output. Set-up; allocates.
+    fn filter_rx(&mut self) -> Result<(), DeviceError> {
+        let key = |m: MessageHandle| (m.id, m.extended);
+        let plant = [
+            self.plant_node.command_guard().handle,
+            self.ext.mcu_status,
+            self.ext.ecu_status,
+        ];
+        let filters: [(usize, &[MessageHandle]); 5] = [
+            (PLANT, &plant),
+            (HCU, &self.hcu.received_messages()),
+            (MCU, &[self.mcu.command_message()]),
+            (ECU, &[self.ecu.command_message()]),
+            (BMS, &[self.bms.sense_message()]),
+        ];
+        for (node, messages) in filters {
+            self.bus
+                .set_rx_filter(self.ids[node], messages.iter().copied().map(key))
+                .map_err(|e| DeviceError::InvalidParams(format!("bus: {e}")))?;
+        }
+        Ok(())
     }
 
     /// Makes node `node` (HCU, MCU, ECU or BMS; not PLANT) external or emulated again. An

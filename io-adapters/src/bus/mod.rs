@@ -12,7 +12,10 @@
 //! - bus load is measured over each whole second of bus time, with a running maximum;
 //! - each node has ISO 11898-1 error counters (TEC, REC) and states (error-active, error-passive
 //!   above 127, bus-off above 255), with bus-off recovery after 128 x 11 recessive bits;
-//! - [`inject_tx_errors`](VirtualBus::inject_tx_errors) makes a node's next transmissions fail.
+//! - [`inject_tx_errors`](VirtualBus::inject_tx_errors) makes a node's next transmissions fail;
+//! - [`set_rx_filter`](VirtualBus::set_rx_filter) gives a node an acceptance filter, as a CAN
+//!   controller has: frames with other identifiers take part in its error counting but are not
+//!   copied into its receive queue.
 //!
 //! Everything is allocated in [`VirtualBus::new`] and `attach`; `queue`, `advance` and
 //! `receive` allocate nothing (checked by `tests/issue_4_bus_alloc.rs`).
@@ -116,7 +119,7 @@ pub enum BusError {
 pub struct NodeStats {
     /// Frames transmitted successfully.
     pub tx_frames: u64,
-    /// Frames received.
+    /// Frames received (that passed the node's acceptance filter, if it has one).
     pub rx_frames: u64,
     /// Frames refused because the transmit queue was full.
     pub tx_overflow: u64,
@@ -137,11 +140,33 @@ struct Pending {
     queued_ns: u64,
 }
 
+/// A node's acceptance filter: the identifiers whose frames it receives.
+#[derive(Debug)]
+struct RxFilter {
+    /// One bit per standard identifier (bit `id % 64` of word `id / 64`).
+    standard: [u64; (STANDARD_ID_MAX as usize + 1) / 64],
+    /// The accepted extended identifiers.
+    extended: Vec<u32>,
+}
+
+impl RxFilter {
+    fn accepts(&self, frame: &CanFrame) -> bool {
+        if frame.extended {
+            self.extended.contains(&frame.id)
+        } else {
+            let id = (frame.id & STANDARD_ID_MAX) as usize;
+            self.standard[id / 64] & (1 << (id % 64)) != 0
+        }
+    }
+}
+
 #[derive(Debug)]
 struct Node {
     name: String,
     tx: Vec<Pending>,
     rx: VecDeque<TimestampedFrame>,
+    /// `None`: receives every frame.
+    rx_filter: Option<Box<RxFilter>>,
     tec: u16,
     rec: u16,
     bus_off_since_ns: Option<u64>,
@@ -245,6 +270,7 @@ impl VirtualBus {
             name: name.to_string(),
             tx: Vec::with_capacity(self.config.tx_capacity),
             rx: VecDeque::with_capacity(self.config.rx_capacity),
+            rx_filter: None,
             tec: 0,
             rec: 0,
             bus_off_since_ns: None,
@@ -341,6 +367,38 @@ impl VirtualBus {
     /// Frames waiting in the transmit queue of `node`.
     pub fn tx_pending(&self, node: NodeId) -> Result<usize, BusError> {
         Ok(self.get(node)?.tx.len())
+    }
+
+    /// Gives `node` an acceptance filter (set-up only: allocates): from now on only frames whose
+    /// identifier is one of `ids` (identifier, extended) go into its receive queue and count in
+    /// its `rx_frames`. Other frames still count for its receive error counter, as on a CAN
+    /// controller whose acceptance filter sits after the protocol layer. A node without a filter
+    /// receives every frame. The CAN loop filters its emulated nodes by the messages they read,
+    /// so that a frame is not copied into queues that would discard it.
+    pub fn set_rx_filter(
+        &mut self,
+        node: NodeId,
+        ids: impl IntoIterator<Item = (u32, bool)>,
+    ) -> Result<(), BusError> {
+        let mut filter = Box::new(RxFilter {
+            standard: [0; (STANDARD_ID_MAX as usize + 1) / 64],
+            extended: Vec::new(),
+        });
+        for (id, extended) in ids {
+            if extended {
+                if id > EXTENDED_ID_MAX {
+                    return Err(BusError::InvalidFrame("identifier out of range"));
+                }
+                filter.extended.push(id);
+            } else {
+                if id > STANDARD_ID_MAX {
+                    return Err(BusError::InvalidFrame("identifier out of range"));
+                }
+                filter.standard[id as usize / 64] |= 1 << (id % 64);
+            }
+        }
+        self.get_mut(node)?.rx_filter = Some(filter);
+        Ok(())
     }
 
     /// Makes the next `count` transmission attempts of `node` fail with a transmit error
@@ -530,6 +588,9 @@ impl VirtualBus {
             } else {
                 n.rec.saturating_sub(1)
             };
+            if n.rx_filter.as_ref().is_some_and(|r| !r.accepts(&f.frame)) {
+                continue;
+            }
             if n.rx.len() >= rx_capacity {
                 n.stats.rx_overflow += 1;
             } else {
@@ -590,5 +651,51 @@ impl VirtualBus {
                 self.load_pct = 0.0;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_rx_filter_keeps_other_identifiers_out_of_the_queue_but_not_out_of_rec() {
+        let mut bus = VirtualBus::new(BusConfig::default());
+        let tx = bus.attach("TX").unwrap();
+        let all = bus.attach("ALL").unwrap();
+        let some = bus.attach("SOME").unwrap();
+        bus.set_rx_filter(some, [(0x101, false), (0x1234_5678, true)])
+            .unwrap();
+        let ext = CanFrame {
+            id: 0x1234_5678,
+            extended: true,
+            ..CanFrame::standard(0, &[1])
+        };
+        let frames = [
+            CanFrame::standard(0x100, &[1]),
+            CanFrame::standard(0x101, &[2]),
+            // Same number as an accepted extended id, but standard: rejected.
+            CanFrame::standard(0x678, &[3]),
+            ext,
+        ];
+        for f in &frames {
+            bus.queue(tx, f).unwrap();
+        }
+        bus.inject_tx_errors(tx, 1).unwrap();
+        bus.advance(10_000_000);
+        let ids = |bus: &mut VirtualBus, node| {
+            let mut v = Vec::new();
+            while let Some(f) = bus.receive(node).unwrap() {
+                v.push(f.frame.id);
+            }
+            v
+        };
+        // In arbitration order: the extended frame's base identifier 0x48D beats 0x678.
+        assert_eq!(ids(&mut bus, all), vec![0x100, 0x101, 0x1234_5678, 0x678]);
+        assert_eq!(ids(&mut bus, some), vec![0x101, 0x1234_5678]);
+        assert_eq!(bus.stats(some).unwrap().rx_frames, 2);
+        // The failed attempt raised both receivers' REC, the four receptions lowered it again.
+        assert_eq!(bus.rec(some).unwrap(), bus.rec(all).unwrap());
+        assert!(bus.set_rx_filter(some, [(0x800, false)]).is_err());
     }
 }

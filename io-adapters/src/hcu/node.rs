@@ -298,6 +298,21 @@ impl HcuNode {
         (self.bms_dcl_a, self.bms_ccl_a)
     }
 
+    /// The messages it reads (to route frames to this node): the eight of the module
+    /// documentation.
+    pub fn received_messages(&self) -> [MessageHandle; 8] {
+        [
+            self.vehicle,
+            self.shafts,
+            self.ecu_status,
+            self.mcu_electrical,
+            self.mcu_thermal,
+            self.mcu_status.handle,
+            self.bms_limits.handle,
+            self.bms_state.handle,
+        ]
+    }
+
     fn take(&mut self, now_ns: u64, frame: &CanFrame) {
         let d = frame.payload();
         let s = self.sig;
