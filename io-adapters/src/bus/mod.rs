@@ -45,6 +45,40 @@ pub const BUS_OFF_RECOVERY_BITS: u64 = 128 * 11;
 pub const ERROR_FRAME_BITS: u64 = 6 + 6 + 8;
 /// Length of a bus-load measurement window.
 pub const LOAD_WINDOW_NS: u64 = 1_000_000_000;
+/// Entries of the frame-length memo (a power of two).
+const BITS_MEMO_ENTRIES: usize = 64;
+
+/// The last frame whose length was computed in each of [`BITS_MEMO_ENTRIES`] slots (picked by
+/// identifier), with that length: cyclic messages often repeat their last frame exactly
+/// (a third of the frames on the minibus network), and the length of an identical frame is the
+/// same, so [`bits::frame_bits`] (CRC-15 and stuff count) runs only for frames that changed.
+#[derive(Debug)]
+struct BitsMemo {
+    slots: [(CanFrame, u32); BITS_MEMO_ENTRIES],
+}
+
+impl BitsMemo {
+    fn new() -> Self {
+        // An error frame is never queued, so the empty slots match no frame.
+        let empty = CanFrame {
+            error: true,
+            ..CanFrame::standard(0, &[])
+        };
+        BitsMemo {
+            slots: [(empty, 0); BITS_MEMO_ENTRIES],
+        }
+    }
+
+    /// [`bits::frame_bits`] of `frame`, from the memo when its slot holds the same frame.
+    fn frame_bits(&mut self, frame: &CanFrame) -> u32 {
+        let id = frame.id as usize;
+        let slot = &mut self.slots[(id ^ (id >> 6) ^ (id >> 12)) % BITS_MEMO_ENTRIES];
+        if slot.0 != *frame {
+            *slot = (*frame, bits::frame_bits(frame));
+        }
+        slot.1
+    }
+}
 
 /// Set-up of a [`VirtualBus`]; `Default` is the minibus network (500 kbit/s).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -215,6 +249,7 @@ pub struct VirtualBus {
     frames_on_bus: u64,
     /// Nodes that are bus-off now (so that `advance` skips the recovery scan while none is).
     bus_off_nodes: usize,
+    bits_memo: BitsMemo,
 }
 
 /// Arbitration priority of a frame: lower wins. Built from the arbitration field as it goes
@@ -248,6 +283,7 @@ impl VirtualBus {
             load_max_pct: 0.0,
             frames_on_bus: 0,
             bus_off_nodes: 0,
+            bits_memo: BitsMemo::new(),
         }
     }
 
@@ -498,14 +534,13 @@ impl VirtualBus {
             }
             let pending = self.nodes[node].tx[index];
             let fails = self.nodes[node].inject_errors > 0;
+            let frame_bits = self.bits_memo.frame_bits(&pending.frame);
             let bits = if fails {
                 // The error is signalled at the latest in the ACK slot: the frame up to the
                 // ACK delimiter, then an error frame and the interframe space.
-                u64::from(bits::frame_bits(&pending.frame) - (bits::TRAILER_BITS - 2))
-                    + ERROR_FRAME_BITS
-                    + 3
+                u64::from(frame_bits - (bits::TRAILER_BITS - 2)) + ERROR_FRAME_BITS + 3
             } else {
-                u64::from(bits::frame_bits(&pending.frame))
+                u64::from(frame_bits)
             };
             if !fails {
                 self.nodes[node].tx.remove(index);
@@ -657,6 +692,37 @@ impl VirtualBus {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_length_memo_gives_the_computed_length_of_every_frame() {
+        // Repeats, changes in one bit of data, length, flags, and identifiers that share a slot.
+        let mut memo = BitsMemo::new();
+        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        for k in 0..20_000u32 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let extended = k % 5 == 0;
+            let id = 0x100 + (x as u32 % 3) * 64 + if extended { 0x1000 } else { 0 };
+            let mut frame = CanFrame::standard(0, &(x >> 8).to_le_bytes()[..(k % 9) as usize]);
+            frame.id = id;
+            frame.extended = extended;
+            frame.rtr = k % 13 == 0;
+            if k % 3 == 0 {
+                frame.data[0] ^= 1;
+            }
+            assert_eq!(
+                memo.frame_bits(&frame),
+                bits::frame_bits(&frame),
+                "{frame:?}"
+            );
+            assert_eq!(
+                memo.frame_bits(&frame),
+                bits::frame_bits(&frame),
+                "{frame:?}"
+            );
+        }
+    }
 
     #[test]
     fn an_rx_filter_keeps_other_identifiers_out_of_the_queue_but_not_out_of_rec() {
