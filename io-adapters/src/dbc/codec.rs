@@ -193,6 +193,30 @@ pub fn decode_raw(data: &[u8], signal: SignalHandle) -> u64 {
     (signal.read_word(&bytes) >> signal.shift) & signal.mask()
 }
 
+/// `x.round()` (half away from zero) without the call into libm that `f64::round` is on
+/// x86-64 without SSE4.1: below 2^52 in magnitude `x` is its integer part plus an exactly
+/// representable fraction, so truncating through `i64` and comparing the fraction with 1/2
+/// gives the same integer. The sign of a zero result may differ (`-0.3` gives `+0.0`), which
+/// [`encode`] does not see: it compares and converts the value to an integer. Above 2^52 every
+/// float is an integer already; NaN is handled by the caller.
+#[inline]
+fn round_half_away(x: f64) -> f64 {
+    const EXACT: f64 = 4_503_599_627_370_496.0; // 2^52
+    if x.abs() < EXACT {
+        let t = x as i64 as f64;
+        let fraction = x - t;
+        if fraction >= 0.5 {
+            t + 1.0
+        } else if fraction <= -0.5 {
+            t - 1.0
+        } else {
+            t
+        }
+    } else {
+        x
+    }
+}
+
 /// Encodes `physical` into `data`: `raw = round((physical - offset) / factor)`, clamped to the
 /// signal's `[min|max]` and to what its bits can hold. Returns what clamping was needed.
 pub fn encode(data: &mut [u8; 8], signal: SignalHandle, physical: f64) -> Clamp {
@@ -200,7 +224,7 @@ pub fn encode(data: &mut [u8; 8], signal: SignalHandle, physical: f64) -> Clamp 
         let zero = (-signal.offset / signal.factor).round();
         (zero.clamp(signal.raw_lo, signal.raw_hi), Clamp::NotANumber)
     } else {
-        let raw = ((physical - signal.offset) / signal.factor).round();
+        let raw = round_half_away((physical - signal.offset) / signal.factor);
         if raw < signal.raw_lo {
             let c = if signal.factor > 0.0 {
                 Clamp::Low
@@ -245,6 +269,44 @@ pub fn decode(data: &[u8], signal: SignalHandle) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn round_half_away_is_f64_round_up_to_the_sign_of_zero() {
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut values = vec![
+            0.5,
+            -0.5,
+            1.5,
+            -2.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+            4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            -4_503_599_627_370_497.0,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MIN_POSITIVE,
+            0.0,
+            -0.0,
+        ];
+        for k in 0..200_000i32 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            // Uniform bit patterns, and halves and near-halves of every magnitude.
+            values.push(f64::from_bits(x));
+            let scale = 2f64.powi(k % 60 - 4);
+            let half = ((x % 10_000) as f64 + 0.5) * if k % 2 == 0 { 1.0 } else { -1.0 };
+            values.push(half * scale);
+            values.push(f64::from_bits(half.to_bits() + 1));
+            values.push(f64::from_bits(half.to_bits() - 1));
+        }
+        for v in values.into_iter().filter(|v| !v.is_nan()) {
+            let (ours, std) = (round_half_away(v), v.round());
+            assert!(ours == std, "{v:e}: {ours:e} vs {std:e}");
+        }
+    }
 
     fn sig(start: u32, len: u32, order: ByteOrder, signed: bool) -> SignalHandle {
         SignalHandle::new(start, len, order, signed, 1.0, 0.0, 0.0, 0.0).unwrap()
