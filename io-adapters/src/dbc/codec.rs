@@ -187,9 +187,18 @@ pub fn encode_raw(data: &mut [u8; 8], signal: SignalHandle, raw: u64) {
 
 /// The raw bits of `signal` in `data` (zero-extended); bytes past `data.len()` read as zero.
 pub fn decode_raw(data: &[u8], signal: SignalHandle) -> u64 {
-    let mut bytes = [0u8; 8];
-    let n = data.len().min(8);
-    bytes[..n].copy_from_slice(&data[..n]);
+    // A whole 8-byte payload (6 of the minibus network's 13 messages, the HCU's busiest inputs)
+    // is read as it is; a shorter one is copied into zeros first (a copy of variable length is a
+    // call to memmove).
+    let bytes = match <[u8; 8]>::try_from(data) {
+        Ok(bytes) => bytes,
+        Err(_) => {
+            let mut bytes = [0u8; 8];
+            let n = data.len().min(8);
+            bytes[..n].copy_from_slice(&data[..n]);
+            bytes
+        }
+    };
     (signal.read_word(&bytes) >> signal.shift) & signal.mask()
 }
 
