@@ -48,10 +48,6 @@ use task::Slot;
 /// The default tick: 1 ms.
 pub const DEFAULT_TICK_NS: u64 = 1_000_000;
 
-/// A lockstep run times one tick in this many (the first, then every seventh); its
-/// [`RunSummary::exec`] holds those ticks' execution times. Real-time runs time every tick.
-pub const LOCKSTEP_TIMED_EVERY_TICKS: u64 = 7;
-
 /// Errors of building or running an executive.
 #[derive(Debug, thiserror::Error)]
 pub enum ExecError {
@@ -479,15 +475,12 @@ impl<W> Executive<W> {
     }
 
     /// Virtual time: ticks back to back. Returns how the loop ended and the next tick.
-    ///
-    /// Every tick is counted, but only one in [`LOCKSTEP_TIMED_EVERY_TICKS`] is timed (ticks
-    /// 0, 7, 14, ...): two clock reads around that tick's tasks, observer and hash. A clock read
-    /// costs tens of ns on the machines the bench runs on (a VM's clock, shared cores), and one
-    /// read plus a histogram record per tick was 5 % of the CAN loop's lockstep NEDC. Seven is
-    /// prime to the 10-tick control period, so the timed ticks cover every device phase equally.
     fn run_lockstep(&mut self) -> (LoopEnd, u64) {
         let mut k = 0u64;
-        let mut until_timed = 0u64;
+        // One clock read per tick: a tick's time runs from the end of the previous one, so it
+        // also holds the loop's own few nanoseconds (stop check, recording). Two reads per tick
+        // were 6 % of the CAN loop's lockstep NEDC.
+        let mut t0 = monotonic_ns();
         loop {
             if k >= self.end_tick {
                 return (LoopEnd::EndTick, k);
@@ -495,17 +488,10 @@ impl<W> Executive<W> {
             if self.stop.is_stop_requested() {
                 return (LoopEnd::StopRequested, k);
             }
-            if until_timed == 0 {
-                until_timed = LOCKSTEP_TIMED_EVERY_TICKS - 1;
-                let t0 = monotonic_ns();
-                self.tick(k);
-                let t1 = monotonic_ns();
-                self.stats.record_exec(k, t1.saturating_sub(t0));
-            } else {
-                until_timed -= 1;
-                self.tick(k);
-                self.stats.record_untimed();
-            }
+            self.tick(k);
+            let t1 = monotonic_ns();
+            self.stats.record_exec(k, t1.saturating_sub(t0));
+            t0 = t1;
             k += 1;
         }
     }
@@ -568,38 +554,5 @@ impl<W> Executive<W> {
             self.stats.record_exec(k, done_ns - wake_ns);
             k += 1;
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    struct Count;
-    impl Task<u64> for Count {
-        fn name(&self) -> &str {
-            "count"
-        }
-        fn step(&mut self, _tick: u64, world: &mut u64) {
-            *world += 1;
-        }
-    }
-
-    #[test]
-    fn lockstep_counts_every_tick_and_times_one_in_seven() {
-        let mut exec = ExecutiveBuilder::new(0u64)
-            .task(Count)
-            .end_tick(701)
-            .build()
-            .unwrap();
-        let s = exec.run().unwrap();
-        assert_eq!(*exec.world(), 701);
-        assert_eq!(s.ticks_run, 701);
-        // Ticks 0, 7, ..., 700.
-        assert_eq!(s.exec.count, 101);
-        assert_eq!(
-            s.worst_exec_tick.map(|t| t % LOCKSTEP_TIMED_EVERY_TICKS),
-            Some(0)
-        );
     }
 }

@@ -72,13 +72,6 @@ impl TimingStats {
         self.ticks_run += 1;
     }
 
-    /// Counts a tick that ran without being timed (lockstep runs time one tick in
-    /// [`LOCKSTEP_TIMED_EVERY_TICKS`](super::LOCKSTEP_TIMED_EVERY_TICKS)).
-    #[inline]
-    pub(crate) fn record_untimed(&mut self) {
-        self.ticks_run += 1;
-    }
-
     /// Counts `n` ticks whose window passed before they could start, the first of them `tick`.
     #[inline]
     pub(crate) fn record_overruns(&mut self, tick: u64, n: u64) {
@@ -99,9 +92,7 @@ impl TimingStats {
         &self.wake_latency_ns
     }
 
-    /// Execution time per tick in ns (all tasks due, the observer and the state hash); of one
-    /// tick in [`LOCKSTEP_TIMED_EVERY_TICKS`](super::LOCKSTEP_TIMED_EVERY_TICKS) in lockstep
-    /// runs.
+    /// Execution time per tick in ns (all tasks due, the observer and the state hash).
     pub fn exec_ns(&self) -> &Histogram<u64> {
         &self.exec_ns
     }
@@ -227,13 +218,11 @@ pub struct RunSummary {
     pub first_overrun_tick: Option<u64>,
     /// Wake-up latency (start minus deadline); `None` for lockstep runs.
     pub wake_latency: Option<Distribution>,
-    /// Execution time per tick (TET). Lockstep runs time one tick in
-    /// [`LOCKSTEP_TIMED_EVERY_TICKS`](super::LOCKSTEP_TIMED_EVERY_TICKS) (`exec.count` is the
-    /// number timed); real-time runs every tick.
+    /// Execution time per tick (TET).
     pub exec: Distribution,
     /// The tick that woke up latest.
     pub worst_latency_tick: Option<u64>,
-    /// The tick that took longest to execute (of the timed ones).
+    /// The tick that took longest to execute.
     pub worst_exec_tick: Option<u64>,
     /// What the OS granted a real-time run; `None` for lockstep runs.
     pub rt: Option<RtReport>,
