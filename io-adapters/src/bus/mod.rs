@@ -12,7 +12,10 @@
 //! - bus load is measured over each whole second of bus time, with a running maximum;
 //! - each node has ISO 11898-1 error counters (TEC, REC) and states (error-active, error-passive
 //!   above 127, bus-off above 255), with bus-off recovery after 128 x 11 recessive bits;
-//! - [`inject_tx_errors`](VirtualBus::inject_tx_errors) makes a node's next transmissions fail.
+//! - [`inject_tx_errors`](VirtualBus::inject_tx_errors) makes a node's next transmissions fail;
+//! - [`set_rx_filter`](VirtualBus::set_rx_filter) gives a node an acceptance filter, as a CAN
+//!   controller has: frames with other identifiers take part in its error counting but are not
+//!   copied into its receive queue.
 //!
 //! Everything is allocated in [`VirtualBus::new`] and `attach`; `queue`, `advance` and
 //! `receive` allocate nothing (checked by `tests/issue_4_bus_alloc.rs`).
@@ -42,6 +45,40 @@ pub const BUS_OFF_RECOVERY_BITS: u64 = 128 * 11;
 pub const ERROR_FRAME_BITS: u64 = 6 + 6 + 8;
 /// Length of a bus-load measurement window.
 pub const LOAD_WINDOW_NS: u64 = 1_000_000_000;
+/// Entries of the frame-length memo (a power of two).
+const BITS_MEMO_ENTRIES: usize = 64;
+
+/// The last frame whose length was computed in each of [`BITS_MEMO_ENTRIES`] slots (picked by
+/// identifier), with that length: cyclic messages often repeat their last frame exactly
+/// (a third of the frames on the minibus network), and the length of an identical frame is the
+/// same, so [`bits::frame_bits`] (CRC-15 and stuff count) runs only for frames that changed.
+#[derive(Debug)]
+struct BitsMemo {
+    slots: [(CanFrame, u32); BITS_MEMO_ENTRIES],
+}
+
+impl BitsMemo {
+    fn new() -> Self {
+        // An error frame is never queued, so the empty slots match no frame.
+        let empty = CanFrame {
+            error: true,
+            ..CanFrame::standard(0, &[])
+        };
+        BitsMemo {
+            slots: [(empty, 0); BITS_MEMO_ENTRIES],
+        }
+    }
+
+    /// [`bits::frame_bits`] of `frame`, from the memo when its slot holds the same frame.
+    fn frame_bits(&mut self, frame: &CanFrame) -> u32 {
+        let id = frame.id as usize;
+        let slot = &mut self.slots[(id ^ (id >> 6) ^ (id >> 12)) % BITS_MEMO_ENTRIES];
+        if slot.0 != *frame {
+            *slot = (*frame, bits::frame_bits(frame));
+        }
+        slot.1
+    }
+}
 
 /// Set-up of a [`VirtualBus`]; `Default` is the minibus network (500 kbit/s).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -116,7 +153,7 @@ pub enum BusError {
 pub struct NodeStats {
     /// Frames transmitted successfully.
     pub tx_frames: u64,
-    /// Frames received.
+    /// Frames received (that passed the node's acceptance filter, if it has one).
     pub rx_frames: u64,
     /// Frames refused because the transmit queue was full.
     pub tx_overflow: u64,
@@ -137,11 +174,33 @@ struct Pending {
     queued_ns: u64,
 }
 
+/// A node's acceptance filter: the identifiers whose frames it receives.
+#[derive(Debug)]
+struct RxFilter {
+    /// One bit per standard identifier (bit `id % 64` of word `id / 64`).
+    standard: [u64; (STANDARD_ID_MAX as usize + 1) / 64],
+    /// The accepted extended identifiers.
+    extended: Vec<u32>,
+}
+
+impl RxFilter {
+    fn accepts(&self, frame: &CanFrame) -> bool {
+        if frame.extended {
+            self.extended.contains(&frame.id)
+        } else {
+            let id = (frame.id & STANDARD_ID_MAX) as usize;
+            self.standard[id / 64] & (1 << (id % 64)) != 0
+        }
+    }
+}
+
 #[derive(Debug)]
 struct Node {
     name: String,
     tx: Vec<Pending>,
     rx: VecDeque<TimestampedFrame>,
+    /// `None`: receives every frame.
+    rx_filter: Option<Box<RxFilter>>,
     tec: u16,
     rec: u16,
     bus_off_since_ns: Option<u64>,
@@ -190,6 +249,7 @@ pub struct VirtualBus {
     frames_on_bus: u64,
     /// Nodes that are bus-off now (so that `advance` skips the recovery scan while none is).
     bus_off_nodes: usize,
+    bits_memo: BitsMemo,
 }
 
 /// Arbitration priority of a frame: lower wins. Built from the arbitration field as it goes
@@ -223,6 +283,7 @@ impl VirtualBus {
             load_max_pct: 0.0,
             frames_on_bus: 0,
             bus_off_nodes: 0,
+            bits_memo: BitsMemo::new(),
         }
     }
 
@@ -245,6 +306,7 @@ impl VirtualBus {
             name: name.to_string(),
             tx: Vec::with_capacity(self.config.tx_capacity),
             rx: VecDeque::with_capacity(self.config.rx_capacity),
+            rx_filter: None,
             tec: 0,
             rec: 0,
             bus_off_since_ns: None,
@@ -341,6 +403,38 @@ impl VirtualBus {
     /// Frames waiting in the transmit queue of `node`.
     pub fn tx_pending(&self, node: NodeId) -> Result<usize, BusError> {
         Ok(self.get(node)?.tx.len())
+    }
+
+    /// Gives `node` an acceptance filter (set-up only: allocates): from now on only frames whose
+    /// identifier is one of `ids` (identifier, extended) go into its receive queue and count in
+    /// its `rx_frames`. Other frames still count for its receive error counter, as on a CAN
+    /// controller whose acceptance filter sits after the protocol layer. A node without a filter
+    /// receives every frame. The CAN loop filters its emulated nodes by the messages they read,
+    /// so that a frame is not copied into queues that would discard it.
+    pub fn set_rx_filter(
+        &mut self,
+        node: NodeId,
+        ids: impl IntoIterator<Item = (u32, bool)>,
+    ) -> Result<(), BusError> {
+        let mut filter = Box::new(RxFilter {
+            standard: [0; (STANDARD_ID_MAX as usize + 1) / 64],
+            extended: Vec::new(),
+        });
+        for (id, extended) in ids {
+            if extended {
+                if id > EXTENDED_ID_MAX {
+                    return Err(BusError::InvalidFrame("identifier out of range"));
+                }
+                filter.extended.push(id);
+            } else {
+                if id > STANDARD_ID_MAX {
+                    return Err(BusError::InvalidFrame("identifier out of range"));
+                }
+                filter.standard[id as usize / 64] |= 1 << (id % 64);
+            }
+        }
+        self.get_mut(node)?.rx_filter = Some(filter);
+        Ok(())
     }
 
     /// Makes the next `count` transmission attempts of `node` fail with a transmit error
@@ -440,14 +534,13 @@ impl VirtualBus {
             }
             let pending = self.nodes[node].tx[index];
             let fails = self.nodes[node].inject_errors > 0;
+            let frame_bits = self.bits_memo.frame_bits(&pending.frame);
             let bits = if fails {
                 // The error is signalled at the latest in the ACK slot: the frame up to the
                 // ACK delimiter, then an error frame and the interframe space.
-                u64::from(bits::frame_bits(&pending.frame) - (bits::TRAILER_BITS - 2))
-                    + ERROR_FRAME_BITS
-                    + 3
+                u64::from(frame_bits - (bits::TRAILER_BITS - 2)) + ERROR_FRAME_BITS + 3
             } else {
-                u64::from(bits::frame_bits(&pending.frame))
+                u64::from(frame_bits)
             };
             if !fails {
                 self.nodes[node].tx.remove(index);
@@ -530,6 +623,9 @@ impl VirtualBus {
             } else {
                 n.rec.saturating_sub(1)
             };
+            if n.rx_filter.as_ref().is_some_and(|r| !r.accepts(&f.frame)) {
+                continue;
+            }
             if n.rx.len() >= rx_capacity {
                 n.stats.rx_overflow += 1;
             } else {
@@ -590,5 +686,82 @@ impl VirtualBus {
                 self.load_pct = 0.0;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_length_memo_gives_the_computed_length_of_every_frame() {
+        // Repeats, changes in one bit of data, length, flags, and identifiers that share a slot.
+        let mut memo = BitsMemo::new();
+        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        for k in 0..20_000u32 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let extended = k % 5 == 0;
+            let id = 0x100 + (x as u32 % 3) * 64 + if extended { 0x1000 } else { 0 };
+            let mut frame = CanFrame::standard(0, &(x >> 8).to_le_bytes()[..(k % 9) as usize]);
+            frame.id = id;
+            frame.extended = extended;
+            frame.rtr = k % 13 == 0;
+            if k % 3 == 0 {
+                frame.data[0] ^= 1;
+            }
+            assert_eq!(
+                memo.frame_bits(&frame),
+                bits::frame_bits(&frame),
+                "{frame:?}"
+            );
+            assert_eq!(
+                memo.frame_bits(&frame),
+                bits::frame_bits(&frame),
+                "{frame:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn an_rx_filter_keeps_other_identifiers_out_of_the_queue_but_not_out_of_rec() {
+        let mut bus = VirtualBus::new(BusConfig::default());
+        let tx = bus.attach("TX").unwrap();
+        let all = bus.attach("ALL").unwrap();
+        let some = bus.attach("SOME").unwrap();
+        bus.set_rx_filter(some, [(0x101, false), (0x1234_5678, true)])
+            .unwrap();
+        let ext = CanFrame {
+            id: 0x1234_5678,
+            extended: true,
+            ..CanFrame::standard(0, &[1])
+        };
+        let frames = [
+            CanFrame::standard(0x100, &[1]),
+            CanFrame::standard(0x101, &[2]),
+            // Same number as an accepted extended id, but standard: rejected.
+            CanFrame::standard(0x678, &[3]),
+            ext,
+        ];
+        for f in &frames {
+            bus.queue(tx, f).unwrap();
+        }
+        bus.inject_tx_errors(tx, 1).unwrap();
+        bus.advance(10_000_000);
+        let ids = |bus: &mut VirtualBus, node| {
+            let mut v = Vec::new();
+            while let Some(f) = bus.receive(node).unwrap() {
+                v.push(f.frame.id);
+            }
+            v
+        };
+        // In arbitration order: the extended frame's base identifier 0x48D beats 0x678.
+        assert_eq!(ids(&mut bus, all), vec![0x100, 0x101, 0x1234_5678, 0x678]);
+        assert_eq!(ids(&mut bus, some), vec![0x101, 0x1234_5678]);
+        assert_eq!(bus.stats(some).unwrap().rx_frames, 2);
+        // The failed attempt raised both receivers' REC, the four receptions lowered it again.
+        assert_eq!(bus.rec(some).unwrap(), bus.rec(all).unwrap());
+        assert!(bus.set_rx_filter(some, [(0x800, false)]).is_err());
     }
 }
