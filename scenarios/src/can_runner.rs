@@ -16,11 +16,11 @@ use plant_rt::hybrid::{Environment, HybridInit};
 
 use crate::can_checks::CanEvaluator;
 use crate::can_loop::CanLoop;
-use crate::checks::{Evaluator, RunEnd, Sample, ViolationWatch, PLANT_SIGNALS};
+use crate::checks::{Evaluator, RunEnd, Sample, ViolationWatch};
 use crate::direct::TICK_S;
 use crate::faults::{FaultEngine, SensorFaults};
-use crate::report::{ScenarioResult, Summary};
-use crate::runner::{push_row, telemetry_header, RunOutput};
+use crate::report::ScenarioResult;
+use crate::runner::{RunOutput, RunRecord};
 use crate::scenario::{
     Component, FaultKind, FaultTarget, Pos, Scenario, ScenarioError, ScenarioErrors,
 };
@@ -83,17 +83,11 @@ pub struct CanRun<'s> {
     evals: Vec<Option<Evaluator>>,
     bus_evals: Vec<Option<CanEvaluator>>,
     violations: ViolationWatch,
-    period: u64,
-    csv: String,
+    /// Telemetry rows, ticks run, top speed and the last tick's sample.
+    record: RunRecord,
     log: CandumpWriter<Vec<u8>>,
     fault_log: String,
     line: Vec<u8>,
-    soc_start: f64,
-    /// The last tick's sample.
-    pub sample: Sample,
-    speed_max: f64,
-    /// Ticks run so far.
-    pub ticks: u64,
     windows: FaultWindows,
     sensor_faults: SensorFaults,
     external: Vec<usize>,
@@ -143,15 +137,12 @@ impl<'s> CanRun<'s> {
                 }
             }
         }
-        let period = s.telemetry_period_ms.max(1);
-        let mut csv = telemetry_header();
-        csv.reserve((max_ticks / period + 2) as usize * PLANT_SIGNALS.len() * 10);
         let log = CandumpWriter::new(Vec::with_capacity(max_ticks as usize * 40));
-        let soc_start = sim.plant.battery().soc();
-        let sample = Sample {
+        let first = Sample {
             s: *sim.plant.sensors(),
             ..Sample::default()
         };
+        let record = RunRecord::new(s, max_ticks, sim.plant.battery().soc(), first);
         Ok(CanRun {
             s,
             sim,
@@ -162,15 +153,10 @@ impl<'s> CanRun<'s> {
             violations: ViolationWatch::new(evals.len()),
             evals,
             bus_evals,
-            period,
-            csv,
+            record,
             log,
             fault_log: String::new(),
             line: Vec::with_capacity(64),
-            soc_start,
-            sample,
-            speed_max: 0.0,
-            ticks: 0,
             windows: FaultWindows::new(s.faults.len()),
             sensor_faults: SensorFaults::new(&s.faults),
             external: Vec::new(),
@@ -186,10 +172,21 @@ impl<'s> CanRun<'s> {
         self.external = nodes.to_vec();
     }
 
-    /// The longest any external device has gone without a frame on the ports, ms (from the
-    /// start of the run when it never sent one).
-    pub fn external_silent_ms(&self) -> f64 {
-        let now_ns = self.ticks * 1_000_000;
+    /// The last tick's sample (before the first tick: the initial state).
+    pub fn sample(&self) -> &Sample {
+        &self.record.last
+    }
+
+    /// Ticks run so far.
+    pub fn ticks(&self) -> u64 {
+        self.record.ticks
+    }
+
+    /// Inside a tick, after the bus step: the longest any external device has gone without a
+    /// frame on the ports, ms (from the start of the run when it never sent one); the tick being
+    /// run counts.
+    fn external_silent_ms(&self) -> f64 {
+        let now_ns = (self.record.ticks + 1) * 1_000_000;
         self.external
             .iter()
             .map(|&n| {
@@ -289,7 +286,6 @@ impl<'s> CanRun<'s> {
             sim.plant_node.set_sensor_override(o);
         }
         sim.step(d.input, &self.env);
-        self.ticks += 1;
         let (seen_frames, mut faults) = sim.seen_with_faults();
         for seen in seen_frames {
             let ts = seen.t_ns as f64 * 1e-9;
@@ -354,7 +350,7 @@ impl<'s> CanRun<'s> {
             sensors.battery_temp_c,
             ov.faults,
         );
-        self.sample = Sample {
+        let sample = Sample {
             s: sensors,
             accelerator: pedals.accelerator,
             brake: pedals.brake,
@@ -368,12 +364,10 @@ impl<'s> CanRun<'s> {
             strategy: *sim.hcu.outputs(),
             external_silent_ms: silent_ms,
         };
-        let sample = &self.sample;
-        self.speed_max = self.speed_max.max(sensors.vehicle_speed_m_s);
         let torque = sim.mcu.torque_output_nm();
         for (i, e) in self.evals.iter_mut().enumerate() {
             if let Some(e) = e {
-                e.observe(sample, self.cycle);
+                e.observe(&sample, self.cycle);
                 self.violations.note(i, e, sensors.t_s, tap);
             }
         }
@@ -391,13 +385,8 @@ impl<'s> CanRun<'s> {
                 },
             );
         }
-        tap.tick(k, sample);
-        if k.is_multiple_of(self.period) {
-            push_row(&mut self.csv, sample);
-        }
-        s.end
-            .condition
-            .is_some_and(|c| c.reached(sample))
+        self.record
+            .record(s, k, sample, tap)
             .then_some("end condition")
     }
 
@@ -409,10 +398,7 @@ impl<'s> CanRun<'s> {
         tap: &mut dyn RunTap,
     ) -> RunOutput {
         let s = self.s;
-        let sample = self.sample;
-        if self.ticks > 0 && !(self.ticks - 1).is_multiple_of(self.period) {
-            push_row(&mut self.csv, &sample);
-        }
+        let sample = self.record.last;
         self.windows.close_all(sample.s.t_s, tap);
         tap.event(sample.s.t_s, RunEvent::Stop { reason: end_reason });
         if let Some(lost) = self
@@ -452,22 +438,14 @@ impl<'s> CanRun<'s> {
             })
             .collect();
         let pass = checks.iter().all(|c| c.pass);
-        let summary = Summary {
-            end_reason: end_reason.to_string(),
-            end_t_s: sample.s.t_s,
-            ticks: self.ticks,
-            distance_m: sample.s.distance_m,
-            speed_max_kmh: plant_rt::units::m_s_to_kmh(self.speed_max),
-            fuel_kg: ledger.fuel_kg,
-            soc_start: self.soc_start,
-            soc_end: sample.s.battery_soc,
-            overruns: timing.overruns,
-        };
+        let summary = self
+            .record
+            .summary(end_reason, ledger.fuel_kg, timing.overruns);
         let mut result = ScenarioResult::new(s, summary, checks, pass);
         result.loop_kind = "can".into();
         RunOutput {
             result,
-            telemetry_csv: self.csv,
+            telemetry_csv: self.record.csv,
             can_log: self.log.into_inner(),
             fault_log: self.fault_log,
         }

@@ -341,7 +341,7 @@ fn publish(w: &mut RtWorld<'_, '_>) {
     let l = &w.live;
     let t_ns = w.j * 1_000_000;
     l.t_ms.store(w.j, Ordering::Relaxed);
-    let v = plant_rt::units::m_s_to_kmh(w.run.sample.s.vehicle_speed_m_s);
+    let v = plant_rt::units::m_s_to_kmh(w.run.sample().s.vehicle_speed_m_s);
     l.speed_kmh_bits.store(v.to_bits(), Ordering::Relaxed);
     l.overruns.store(w.start.overruns, Ordering::Relaxed);
     l.wake_max_ns.store(w.wake_max_ns, Ordering::Relaxed);
