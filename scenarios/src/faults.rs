@@ -42,7 +42,8 @@ pub const PORT_KINDS: &[FaultKind] = &[
     FaultKind::Duplicate,
 ];
 
-fn port_kind_names() -> String {
+/// [`PORT_KINDS`] for messages: `` `drop`, `silence`, `corrupt`, `duplicate` ``.
+pub fn port_kind_names() -> String {
     PORT_KINDS
         .iter()
         .map(|k| format!("`{}`", k.name()))

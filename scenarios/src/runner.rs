@@ -148,9 +148,9 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
                     s,
                     f.pos,
                     format!(
-                        "fault `{}` on port `{p}`: only drop, silence, corrupt and duplicate act \
-                         on a bench port",
-                        f.kind.name()
+                        "fault `{}` on port `{p}`: only {} act on a bench port",
+                        f.kind.name(),
+                        crate::faults::port_kind_names()
                     ),
                     "target the DBC node or message instead",
                 ));

@@ -216,8 +216,8 @@ fn invalid_input_exits_2_and_runs_nothing() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains(
-            "port.toml:4:1: fault `reorder` on port `can0`: only drop, silence, corrupt and \
-             duplicate act on a bench port"
+            "port.toml:4:1: fault `reorder` on port `can0`: only `drop`, `silence`, \
+             `corrupt`, `duplicate` act on a bench port"
         ),
         "{err}"
     );
