@@ -560,27 +560,40 @@ impl VirtualBus {
     }
 
     /// The winning pending frame: (node, index in its queue, start time).
+    ///
+    /// Arbitration starts when the bus is idle and at least one frame is pending: at
+    /// `max(idle_at_ns, earliest queued_ns)`, among the frames queued by then, lowest key first
+    /// (the first found on a tie). One pass over the queues: if any frame was queued by the
+    /// time the bus went idle, arbitration starts then among those; otherwise it starts at the
+    /// earliest queueing time among the frames queued at that very time.
     fn arbitrate(&self) -> Option<(usize, usize, u64)> {
-        // Arbitration starts when the bus is idle and at least one frame is pending.
-        let earliest = self
-            .nodes
-            .iter()
-            .filter(|n| n.bus_off_since_ns.is_none())
-            .flat_map(|n| n.tx.iter().map(|p| p.queued_ns))
-            .min()?;
-        let start_ns = self.idle_at_ns.max(earliest);
-        let mut best: Option<(u64, usize, usize)> = None;
+        let idle_ns = self.idle_at_ns;
+        // Lowest key among the frames queued by `idle_ns`.
+        let mut waiting: Option<(u64, usize, usize)> = None;
+        // The earliest queueing time, and the lowest key among the frames queued then.
+        let mut earliest_ns = u64::MAX;
+        let mut first: Option<(u64, usize, usize)> = None;
         for (ni, n) in self.nodes.iter().enumerate() {
             if n.bus_off_since_ns.is_some() {
                 continue;
             }
             for (pi, p) in n.tx.iter().enumerate() {
-                if p.queued_ns <= start_ns && best.is_none_or(|(k, _, _)| p.key < k) {
-                    best = Some((p.key, ni, pi));
+                if p.queued_ns <= idle_ns && waiting.is_none_or(|(k, _, _)| p.key < k) {
+                    waiting = Some((p.key, ni, pi));
+                }
+                if p.queued_ns < earliest_ns {
+                    earliest_ns = p.queued_ns;
+                    first = Some((p.key, ni, pi));
+                } else if p.queued_ns == earliest_ns && first.is_none_or(|(k, _, _)| p.key < k) {
+                    first = Some((p.key, ni, pi));
                 }
             }
         }
-        best.map(|(_, ni, pi)| (ni, pi, start_ns))
+        match (waiting, first) {
+            (Some((_, ni, pi)), _) => Some((ni, pi, idle_ns)),
+            (None, Some((_, ni, pi))) => Some((ni, pi, earliest_ns)),
+            (None, None) => None,
+        }
     }
 
     fn finish(&mut self, f: InFlight) {
