@@ -306,18 +306,8 @@ impl ManualShiftControl {
     /// The gear with the least fuel rate that can deliver `force_n` at `speed_m_s` (engine speed
     /// within limits, torque below 95 % of full load), or None.
     pub fn best_gear(p: &ConventionalParams, force_n: f64, speed_m_s: f64) -> Option<u8> {
-        let wheel = speed_m_s / p.vehicle.wheel_radius_m;
         let mut best: Option<(u8, f64)> = None;
-        for gear in 1..=p.gearbox.gears() {
-            let w_engine = wheel * p.gearbox.overall_ratio(gear);
-            let min = if gear == 1 {
-                p.engine.idle_speed_rpm
-            } else {
-                MIN_GEAR_SPEED_RPM
-            };
-            if w_engine < rpm_to_rad_s(min) || w_engine > rpm_to_rad_s(MAX_GEAR_SPEED_RPM) {
-                continue;
-            }
+        for (gear, w_engine) in Self::gears_fitting(p, speed_m_s) {
             let torque = force_n.max(0.0) * p.vehicle.wheel_radius_m
                 / (p.gearbox.overall_ratio(gear) * p.gearbox.overall_efficiency(gear))
                 + p.auxiliary.power_w / w_engine;
@@ -332,22 +322,32 @@ impl ManualShiftControl {
         best.map(|(g, _)| g)
     }
 
-    /// The gear that can put the most force on the wheels at `speed_m_s` (engine speed within
-    /// the same limits as [`best_gear`](Self::best_gear)): the kick-down when no gear can deliver
-    /// the demand within 95 % of full load. None when no gear fits the speed.
-    pub fn strongest_gear(p: &ConventionalParams, speed_m_s: f64) -> Option<u8> {
+    /// The gears, lowest first, whose engine speed at `speed_m_s` is within the shift limits
+    /// (idle speed in first, [`MIN_GEAR_SPEED_RPM`] above it, at most [`MAX_GEAR_SPEED_RPM`]),
+    /// each with that engine speed, rad/s.
+    fn gears_fitting(
+        p: &ConventionalParams,
+        speed_m_s: f64,
+    ) -> impl Iterator<Item = (u8, f64)> + '_ {
         let wheel = speed_m_s / p.vehicle.wheel_radius_m;
-        let mut best: Option<(u8, f64)> = None;
-        for gear in 1..=p.gearbox.gears() {
+        (1..=p.gearbox.gears()).filter_map(move |gear| {
             let w_engine = wheel * p.gearbox.overall_ratio(gear);
             let min = if gear == 1 {
                 p.engine.idle_speed_rpm
             } else {
                 MIN_GEAR_SPEED_RPM
             };
-            if w_engine < rpm_to_rad_s(min) || w_engine > rpm_to_rad_s(MAX_GEAR_SPEED_RPM) {
-                continue;
-            }
+            (w_engine >= rpm_to_rad_s(min) && w_engine <= rpm_to_rad_s(MAX_GEAR_SPEED_RPM))
+                .then_some((gear, w_engine))
+        })
+    }
+
+    /// The gear that can put the most force on the wheels at `speed_m_s` (engine speed within
+    /// the same limits as [`best_gear`](Self::best_gear)): the kick-down when no gear can deliver
+    /// the demand within 95 % of full load. None when no gear fits the speed.
+    pub fn strongest_gear(p: &ConventionalParams, speed_m_s: f64) -> Option<u8> {
+        let mut best: Option<(u8, f64)> = None;
+        for (gear, w_engine) in Self::gears_fitting(p, speed_m_s) {
             let force_n = p.engine.full_load_torque_nm(w_engine)
                 * p.gearbox.overall_ratio(gear)
                 * p.gearbox.overall_efficiency(gear)
