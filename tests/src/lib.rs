@@ -18,3 +18,55 @@ pub fn bench_binary() -> PathBuf {
     );
     bench
 }
+
+/// Starts `bench ARGS` (stdin closed, stdout and stderr piped, `RUST_LOG=info`, `NO_COLOR=1`)
+/// and waits up to `timeout` for a line on its stderr in which `pick` finds something; returns
+/// the process and what `pick` found. A thread goes on reading stderr afterwards, so the bench
+/// never blocks on a full pipe. Kills the process and panics, naming the arguments, when no line
+/// matched in time.
+pub fn spawn_bench_picking(
+    args: &[&str],
+    timeout: std::time::Duration,
+    pick: impl Fn(&str) -> Option<String> + Send + 'static,
+) -> (std::process::Child, String) {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let mut child = Command::new(bench_binary())
+        .args(args)
+        .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning bench");
+    let stderr = child.stderr.take().expect("stderr is piped");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if let Some(found) = pick(&line) {
+                let _ = tx.send(found);
+            }
+        }
+    });
+    match rx.recv_timeout(timeout) {
+        Ok(found) => (child, found),
+        Err(_) => {
+            let _ = child.kill();
+            panic!("bench {args:?}: no awaited line on stderr within {timeout:?}");
+        }
+    }
+}
+
+/// [`spawn_bench_picking`] until a stderr line contains `ready`.
+pub fn spawn_bench_until(
+    args: &[&str],
+    ready: &str,
+    timeout: std::time::Duration,
+) -> std::process::Child {
+    let wanted = ready.to_owned();
+    spawn_bench_picking(args, timeout, move |line| {
+        line.contains(&wanted).then(String::new)
+    })
+    .0
+}

@@ -1,9 +1,7 @@
 //! Issue 3, end to end: SIGINT stops a long real-time `bench perf` run cleanly, and the timing
 //! report still comes out on stdout.
 
-use std::io::{BufRead, BufReader, Read};
-use std::process::{Command, Stdio};
-use std::sync::mpsc;
+use std::io::Read;
 use std::time::{Duration, Instant};
 
 /// The `bench` binary of the same profile as this test: target/<profile>/deps/<test> ->
@@ -11,30 +9,12 @@ use std::time::{Duration, Instant};
 
 #[test]
 fn sigint_stops_a_realtime_perf_run_with_a_report() {
-    let mut child = Command::new(tests::bench_binary())
-        .args(["perf", "--json", "--rt-seconds", "30"])
-        .env("RUST_LOG", "info")
-        .env("NO_COLOR", "1")
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawning bench perf");
-
     // Wait for the real-time phase to begin (the lockstep phase comes first).
-    let stderr = child.stderr.take().unwrap();
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if line.contains("real-time run started") {
-                let _ = tx.send(());
-            }
-        }
-    });
-    if rx.recv_timeout(Duration::from_secs(60)).is_err() {
-        let _ = child.kill();
-        panic!("bench perf never started its real-time run");
-    }
+    let mut child = tests::spawn_bench_until(
+        &["perf", "--json", "--rt-seconds", "30"],
+        "real-time run started",
+        Duration::from_secs(60),
+    );
     std::thread::sleep(Duration::from_secs(1));
 
     let sent = Instant::now();

@@ -4,12 +4,12 @@
 //! A port fault in lockstep, and a port name the run does not have, are refused (exit 2) with
 //! the reason, before anything runs.
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::PathBuf;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc};
+use std::sync::Arc;
 use std::time::Duration;
 
 fn temp(tag: &str) -> PathBuf {
@@ -69,31 +69,23 @@ fn drop_on_the_socketcand_port_removes_its_frames_in_the_window() {
     let file = dir.join("port_drop.toml");
     std::fs::write(&file, scenario("socketcand")).unwrap();
     let out = dir.join("out");
-    let mut child = Command::new(tests::bench_binary())
-        .args(["run", file.to_str().unwrap(), "--realtime", "--socketcand"])
-        .arg("127.0.0.1:0")
-        .arg("--out")
-        .arg(&out)
-        .env("NO_COLOR", "1")
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawning bench run");
-    let stderr = child.stderr.take().unwrap();
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if let Some(rest) = line.split("listening on ").nth(1) {
-                let addr = rest.split_whitespace().next().unwrap_or("").to_string();
-                let _ = tx.send(addr);
-            }
-        }
-    });
-    let Ok(addr) = rx.recv_timeout(Duration::from_secs(60)) else {
-        let _ = child.kill();
-        panic!("bench run never said where its socketcand server listens");
-    };
+    let (mut child, addr) = tests::spawn_bench_picking(
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--realtime",
+            "--socketcand",
+            "127.0.0.1:0",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+        // Where the socketcand server listens.
+        |line| {
+            let rest = line.split("listening on ").nth(1)?;
+            Some(rest.split_whitespace().next().unwrap_or("").to_string())
+        },
+    );
     let mut sock = TcpStream::connect(&addr).expect("connect to the bench's socketcand server");
     sock.set_read_timeout(Some(Duration::from_secs(10)))
         .unwrap();

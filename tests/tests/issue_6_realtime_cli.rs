@@ -2,10 +2,8 @@
 //! its files written (end reason `stopped`, the timing in result.json), and asking for lockstep
 //! with an external device is refused (exit 2) with the reason, before anything runs.
 
-use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::{Command, Stdio};
-use std::sync::mpsc;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 fn temp(tag: &str) -> PathBuf {
@@ -36,29 +34,17 @@ fn sigint_ends_a_realtime_scenario_with_its_files() {
     let file = dir.join("rt_long.toml");
     std::fs::write(&file, SCENARIO).unwrap();
     let out = dir.join("out");
-    let mut child = Command::new(tests::bench_binary())
-        .args(["run", file.to_str().unwrap(), "--realtime", "--out"])
-        .arg(&out)
-        .env("RUST_LOG", "info")
-        .env("NO_COLOR", "1")
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawning bench run");
-    let stderr = child.stderr.take().unwrap();
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if line.contains("real-time run started") {
-                let _ = tx.send(());
-            }
-        }
-    });
-    if rx.recv_timeout(Duration::from_secs(60)).is_err() {
-        let _ = child.kill();
-        panic!("bench run never started its real-time run");
-    }
+    let mut child = tests::spawn_bench_until(
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--realtime",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        "real-time run started",
+        Duration::from_secs(60),
+    );
     std::thread::sleep(Duration::from_secs(1));
     // SAFETY: kill(2) on our own child's pid.
     assert_eq!(

@@ -11,10 +11,8 @@
 //!   the same).
 
 use std::collections::HashMap;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::process::{Child, Command};
 use std::time::Duration;
 
 fn root() -> PathBuf {
@@ -35,32 +33,8 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
-/// Starts `bench ARGS` and waits until its stderr says `ready`.
 fn spawn_until(args: &[&str], ready: &str) -> Child {
-    let mut child = Command::new(tests::bench_binary())
-        .args(args)
-        .env("RUST_LOG", "info")
-        .env("NO_COLOR", "1")
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawning bench");
-    let stderr = child.stderr.take().unwrap();
-    let (tx, rx) = mpsc::channel();
-    let wanted = ready.to_owned();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if line.contains(&wanted) {
-                let _ = tx.send(());
-            }
-        }
-    });
-    if rx.recv_timeout(Duration::from_secs(30)).is_err() {
-        let _ = child.kill();
-        panic!("bench {args:?} never said `{ready}`");
-    }
-    child
+    tests::spawn_bench_until(args, ready, Duration::from_secs(30))
 }
 
 fn logger(format: &str, out: &Path, p: &str, extra: &[&str]) -> Child {

@@ -2,10 +2,8 @@
 //! leaves a valid file, and a SIGKILLed publisher's iceoryx2 resources are cleaned at the next
 //! start. Needs python3 with asammdf and python-can (`.ci/setup`).
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::process::{Child, Command};
 use std::time::Duration;
 
 use io_adapters::telemetry::{TelemetryNode, SIGNALS};
@@ -21,32 +19,8 @@ fn prefix(test: &str) -> String {
     format!("e2e_{test}_{}", std::process::id())
 }
 
-/// Starts `bench ARGS` and waits until its stderr says `ready`.
 fn spawn_until(args: &[&str], ready: &str) -> Child {
-    let mut child = Command::new(tests::bench_binary())
-        .args(args)
-        .env("RUST_LOG", "info")
-        .env("NO_COLOR", "1")
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawning bench");
-    let stderr = child.stderr.take().unwrap();
-    let (tx, rx) = mpsc::channel();
-    let wanted = ready.to_owned();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if line.contains(&wanted) {
-                let _ = tx.send(());
-            }
-        }
-    });
-    if rx.recv_timeout(Duration::from_secs(30)).is_err() {
-        let _ = child.kill();
-        panic!("bench {args:?} never said `{ready}`");
-    }
-    child
+    tests::spawn_bench_until(args, ready, Duration::from_secs(30))
 }
 
 fn json_stdout(child: Child) -> serde_json::Value {
