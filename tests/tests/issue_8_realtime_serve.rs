@@ -146,12 +146,7 @@ fn a_second_realtime_run_gets_409_while_lockstep_runs_beside_it() {
     }
 
     // Once it ended, the slot is free again.
-    assert_eq!(
-        s.request("DELETE", &format!("/runs/{rt}"), None)
-            .unwrap()
-            .status,
-        202
-    );
+    s.stop_run(&rt);
     assert_eq!(s.wait_until_ended(&rt)["state"], "stopped");
     let next = s.start_inline(&realtime_toml("rt_next", 1.0));
     assert_eq!(s.wait_until_ended(&next)["state"], "finished");
@@ -384,12 +379,7 @@ fn socketcand_clients_get_the_bus_of_one_realtime_run_after_another() {
     }
     // Frames keep coming while the client sends (the run takes them in its ticks).
     c.frames(100);
-    assert_eq!(
-        s.request("DELETE", &format!("/runs/{first}"), None)
-            .unwrap()
-            .status,
-        202
-    );
+    s.stop_run(&first);
     let v = s.wait_until_ended(&first);
     assert_eq!(v["state"], "stopped", "{v}");
     let gw = &v["result"]["realtime"]["gateway"];
@@ -507,22 +497,12 @@ fn the_pool_gives_up_a_worker_while_a_realtime_run_executes() {
         std::thread::sleep(Duration::from_millis(100));
     }
     // The real-time run ends: the pool has both workers again.
-    assert_eq!(
-        s.request("DELETE", &format!("/runs/{rt}"), None)
-            .unwrap()
-            .status,
-        202
-    );
+    s.stop_run(&rt);
     assert_eq!(s.wait_until_ended(&rt)["state"], "stopped");
     s.wait_running(&b);
     assert_eq!(s.get(&format!("/runs/{a}")).json()["state"], "running");
     for id in [&a, &b] {
-        assert_eq!(
-            s.request("DELETE", &format!("/runs/{id}"), None)
-                .unwrap()
-                .status,
-            202
-        );
+        s.stop_run(id);
         assert_eq!(s.wait_until_ended(id)["state"], "stopped");
     }
 }

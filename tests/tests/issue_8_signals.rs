@@ -244,12 +244,7 @@ fn write_read_and_clear_plant_inputs_of_a_running_run() {
 
     // An ended run: readable, not writable.
     for run in [&id, &id2] {
-        assert_eq!(
-            s.request("DELETE", &format!("/runs/{run}"), None)
-                .unwrap()
-                .status,
-            202
-        );
+        s.stop_run(run);
     }
     s.wait_until_ended(&id);
     s.wait_until_ended(&id2);
@@ -320,12 +315,7 @@ fn a_fault_is_switched_on_and_off_while_the_run_goes() {
     let r = s.send_json("PUT", "/signals/fault_2", &json!({ "value": 1 }));
     assert_eq!(r.status, 404, "{}", r.text());
     assert!(r.text().contains("fault_1 ..= fault_1"), "{}", r.text());
-    assert_eq!(
-        s.request("DELETE", &format!("/runs/{id}"), None)
-            .unwrap()
-            .status,
-        202
-    );
+    s.stop_run(&id);
     s.wait_until_ended(&id);
     let r = s.send_json(
         "PUT",

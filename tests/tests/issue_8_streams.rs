@@ -206,12 +206,7 @@ fn a_stopped_run_ends_its_streams_and_overrides_show_as_events() {
         tokio::time::sleep(std::time::Duration::from_millis(500)).await;
         (ev, tel)
     });
-    assert_eq!(
-        s.request("DELETE", &format!("/runs/{id}"), None)
-            .unwrap()
-            .status,
-        202
-    );
+    s.stop_run(&id);
     let (events, telemetry) =
         rt.block_on(async { (events.await.unwrap(), telemetry.await.unwrap()) });
     let ov = events

@@ -95,6 +95,14 @@ impl Server {
         r.json()["id"].as_str().unwrap().to_string()
     }
 
+    /// `DELETE /runs/{id}`: asks the run to stop (202).
+    pub fn stop_run(&self, id: &str) {
+        let r = self
+            .request("DELETE", &format!("/runs/{id}"), None)
+            .expect("DELETE /runs/{id}");
+        assert_eq!(r.status, 202, "DELETE /runs/{id}: {}", r.text());
+    }
+
     pub fn wait_until_ended(&self, id: &str) -> serde_json::Value {
         let deadline = Instant::now() + Duration::from_secs(180);
         loop {
