@@ -1,5 +1,6 @@
 //! `bench log`: subscribes to the telemetry services and writes a file (CSV, candump or MDF4)
-//! until SIGINT/SIGTERM or the run-stop event; reports what it received and lost.
+//! until SIGINT/SIGTERM, the run-stop event, or the publisher leaving without one; reports what
+//! it received and lost.
 
 use std::fs::File;
 use std::io::BufWriter;
@@ -162,6 +163,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     tracing::info!(prefix = %args.prefix, out = %args.out.display(), "bench log subscribed");
 
     let mut run_stopped = false;
+    // Whether a publisher was seen on any of the services (the bench's run).
+    let mut publisher_seen = false;
     // Events received, by kind name.
     let mut event_kinds: std::collections::BTreeMap<&'static str, u64> = Default::default();
     let reason = loop {
@@ -200,6 +203,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
             if stop.is_stop_requested() {
                 break "signal";
+            }
+            // A publisher that left without a run-stop event (a bench that failed, or one whose
+            // node was cleaned up after a kill): nothing more will come.
+            let publishers = tel.as_ref().map_or(0, |s| s.publishers())
+                + can.as_ref().map_or(0, |s| s.publishers())
+                + events.as_ref().map_or(0, |s| s.publishers());
+            if publishers > 0 {
+                publisher_seen = true;
+            } else if publisher_seen {
+                tracing::warn!("the publisher left without a run-stop event");
+                break "publisher-gone";
             }
             std::thread::sleep(Duration::from_millis(1));
         }

@@ -281,3 +281,40 @@ fn a_lossless_bridge_gives_up_a_subscriber_that_takes_nothing() {
     let (n, loss) = reader.join().unwrap();
     assert_eq!((n, loss.lost), (N, 0));
 }
+
+/// iceoryx2 waits for room only in the buffer of a subscriber that has attached to the
+/// publisher (in a `receive` after the publisher appeared). A logger that was descheduled from
+/// the publisher's creation to its end used to lose the whole run, and then wait forever for its
+/// run-stop event. The lossless publisher now waits, at set-up, for every subscriber's
+/// announcement on `PREFIX/attach`.
+#[test]
+fn a_lossless_bridge_waits_for_a_subscriber_that_has_not_attached_yet() {
+    use io_adapters::telemetry::{BridgeCapacity, Delivery, TelemetryBridge};
+    let cfg = TelemetryConfig {
+        telemetry_buffer: 50,
+        ..TelemetryConfig::with_prefix(&unique_prefix("attach"))
+    };
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let sub_cfg = cfg.clone();
+    const N: u64 = 3000;
+    let reader = thread::spawn(move || {
+        let node = TelemetryNode::create("late").unwrap();
+        let mut sub = TelemetrySubscriber::<TelemetrySample>::create(&node, &sub_cfg).unwrap();
+        ready_tx.send(()).unwrap();
+        // Does not look at the service until well after the publisher was created.
+        thread::sleep(Duration::from_millis(300));
+        let got = receive_n(&mut sub, N, Duration::from_secs(30));
+        (got.len() as u64, sub.loss())
+    });
+    ready_rx.recv().unwrap();
+    let mut bridge =
+        TelemetryBridge::spawn_with(&cfg, BridgeCapacity::default(), Delivery::LOSSLESS).unwrap();
+    for k in 0..N {
+        assert!(bridge.publish_telemetry(&sample(k)));
+    }
+    // The publisher leaves before the reader has necessarily read anything.
+    let stats = bridge.close();
+    assert_eq!(stats.published, N);
+    let (n, loss) = reader.join().unwrap();
+    assert_eq!((n, loss.lost), (N, 0));
+}

@@ -70,3 +70,38 @@ pub fn spawn_bench_until(
     })
     .0
 }
+
+/// Waits up to `timeout` for a `bench` started with [`spawn_bench_picking`] to exit with success,
+/// and parses the one JSON object it printed on stdout. Kills it and panics when it is still
+/// running then (a logger that never saw its run's end would otherwise hang the test).
+pub fn json_stdout_within(
+    mut child: std::process::Child,
+    timeout: std::time::Duration,
+) -> serde_json::Value {
+    use std::io::Read;
+    let mut stdout = child.stdout.take().expect("stdout is piped");
+    let reader = std::thread::spawn(move || {
+        let mut buf = Vec::new();
+        let _ = stdout.read_to_end(&mut buf);
+        buf
+    });
+    let deadline = std::time::Instant::now() + timeout;
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("waiting for bench") {
+            break status;
+        }
+        if std::time::Instant::now() >= deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("bench (pid {}) did not exit within {timeout:?}", child.id());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    };
+    let out = reader.join().expect("the stdout reader");
+    assert!(
+        status.success(),
+        "bench exited with {status}: {}",
+        String::from_utf8_lossy(&out)
+    );
+    serde_json::from_slice(&out).expect("one JSON object on stdout")
+}

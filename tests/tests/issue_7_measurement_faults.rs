@@ -41,10 +41,9 @@ fn logger(format: &str, out: &Path, p: &str) -> Child {
     )
 }
 
+/// A logger's report; it must end within a minute of being asked to (or of its run's end).
 fn json_stdout(child: Child) -> serde_json::Value {
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "bench exited with {}", out.status);
-    serde_json::from_slice(&out.stdout).expect("one JSON object on stdout")
+    tests::json_stdout_within(child, Duration::from_secs(60))
 }
 
 fn signal(child: &Child, sig: libc::c_int) {

@@ -23,10 +23,9 @@ fn spawn_until(args: &[&str], ready: &str) -> Child {
     tests::spawn_bench_until(args, ready, Duration::from_secs(30))
 }
 
+/// A logger's report; it must end within a minute of being asked to (or of its run's end).
 fn json_stdout(child: Child) -> serde_json::Value {
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "bench exited with {}", out.status);
-    serde_json::from_slice(&out.stdout).expect("one JSON object on stdout")
+    tests::json_stdout_within(child, Duration::from_secs(60))
 }
 
 fn check_mf4(path: &Path, samples: u64, can_frames: u64) {
@@ -118,6 +117,44 @@ fn sigint_to_bench_log_leaves_a_valid_file() {
     let n = log["telemetry"]["received"].as_u64().unwrap();
     assert!(n > 0);
     check_mf4(&out, n, log["can"]["received"].as_u64().unwrap());
+    let _ = std::fs::remove_file(out);
+}
+
+/// A publisher that leaves without a run-stop event (here: one made in this test, dropped after
+/// two samples) ends the logger, which says so; it does not wait for ever.
+#[test]
+fn a_publisher_gone_without_run_stop_ends_the_logger() {
+    use io_adapters::telemetry::{Delivery, TelemetryConfig, TelemetryPublisher, TelemetrySample};
+    let p = prefix("gone");
+    let out = std::env::temp_dir().join(format!("{p}.csv"));
+    let logger = spawn_until(
+        &[
+            "log",
+            "--format",
+            "csv",
+            "--out",
+            out.to_str().unwrap(),
+            "--prefix",
+            &p,
+        ],
+        "bench log subscribed",
+    );
+    // Lossless: created once the logger has announced that it is attached.
+    let mut publisher =
+        TelemetryPublisher::create_with(&TelemetryConfig::with_prefix(&p), Delivery::LOSSLESS)
+            .unwrap();
+    for seq in 0..2 {
+        let sample = TelemetrySample {
+            seq,
+            ..TelemetrySample::default()
+        };
+        assert!(publisher.publish_telemetry(&sample));
+    }
+    drop(publisher);
+    let log = json_stdout(logger);
+    assert_eq!(log["stop_reason"], "publisher-gone");
+    assert_eq!(log["telemetry"]["received"].as_u64(), Some(2));
+    assert_eq!(log["event_kinds"], serde_json::json!({}));
     let _ = std::fs::remove_file(out);
 }
 

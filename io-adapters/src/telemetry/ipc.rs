@@ -8,6 +8,7 @@
 //! | `P/telemetry` | [`TelemetrySample`] | 1000 samples = 1 s at 1 kHz | 0 |
 //! | `P/can` | [`CanSample`] | 4096 frames (a 500 kbit/s bus carries at most ~4400 frames/s) | 0 |
 //! | `P/events` | [`EventSample`] | 256 events | 16 |
+//! | `P/attach` | [`AttachSample`]: subscribers announce they are attached | 12 | 0 |
 //!
 //! A subscriber that stalls for 100 ms at 1 kHz needs 100 samples of buffer; the telemetry buffer
 //! holds 10 times that. What happens when a subscriber's buffer is full is the publisher's
@@ -27,7 +28,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use super::samples::{CanSample, EventSample};
+use super::samples::{AttachSample, CanSample, EventSample};
 use super::signals::TelemetrySample;
 
 /// Errors of setting up or using the telemetry services.
@@ -146,6 +147,11 @@ impl TelemetryConfig {
         format!("{}/{}", self.prefix, stream.name())
     }
 
+    /// The service on which subscribers announce that they are attached: `PREFIX/attach`.
+    pub fn attach_service_name(&self) -> String {
+        format!("{}/attach", self.prefix)
+    }
+
     fn sizes(&self, stream: Stream) -> (usize, usize) {
         match stream {
             Stream::Telemetry => (self.telemetry_buffer, 0),
@@ -205,6 +211,36 @@ impl TelemetryNode {
     /// How many dead nodes the start-up cleanup removed.
     pub fn cleaned_dead_nodes(&self) -> u64 {
         self.cleaned_dead_nodes
+    }
+
+    /// `PREFIX/attach`, where every [`TelemetrySubscriber`] announces that it is attached (one
+    /// publisher per subscriber, the lossless publisher subscribes).
+    fn attach_service(
+        &self,
+        cfg: &TelemetryConfig,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            ipc::Service,
+            AttachSample,
+            (),
+        >,
+        TelemetryError,
+    > {
+        let name = cfg.attach_service_name();
+        let service_name = ServiceName::new(&name).map_err(|e| TelemetryError::ServiceName {
+            name: name.clone(),
+            reason: format!("{e:?}"),
+        })?;
+        let streams = Stream::ALL.len();
+        self.node
+            .service_builder(&service_name)
+            .publish_subscribe::<AttachSample>()
+            .subscriber_max_buffer_size(streams * cfg.max_subscribers)
+            .history_size(0)
+            .max_subscribers(2)
+            .max_publishers(streams * cfg.max_subscribers)
+            .open_or_create()
+            .map_err(|e| ipc_err(format!("opening service `{name}`"), e))
     }
 
     fn service<T: std::fmt::Debug + ZeroCopySend + 'static>(
@@ -267,10 +303,31 @@ impl TelemetryPublisher {
     /// [`create`](Self::create) with the given behaviour towards full subscriber buffers.
     pub fn create_with(cfg: &TelemetryConfig, delivery: Delivery) -> Result<Self, TelemetryError> {
         let node = TelemetryNode::create("bench")?;
+        // Subscribed before the publishers exist, so that no announcement can be missed.
+        let attach = match delivery {
+            Delivery::WaitForSubscribers { .. } => Some(
+                node.attach_service(cfg)?
+                    .subscriber_builder()
+                    .create()
+                    .map_err(|e| ipc_err("subscribing to the attach announcements", e))?,
+            ),
+            Delivery::DropWhenFull => None,
+        };
         let given_up: Arc<Mutex<Vec<u128>>> = Arc::default();
         let telemetry = make_publisher::<TelemetrySample>(&node, cfg, delivery, &given_up)?;
         let can = make_publisher::<CanSample>(&node, cfg, delivery, &given_up)?;
         let events = make_publisher::<EventSample>(&node, cfg, delivery, &given_up)?;
+        if let (Some(attach), Delivery::WaitForSubscribers { give_up_after }) = (attach, delivery) {
+            let missing = await_attached(&node, cfg, &attach, give_up_after)?;
+            if !missing.is_empty() {
+                tracing::warn!(
+                    subscribers = missing.len(),
+                    waited_ms = give_up_after.as_millis() as u64,
+                    "subscribers did not announce that they are attached: they may miss the \
+                     first samples (a subscriber not made with TelemetrySubscriber, or stalled)"
+                );
+            }
+        }
         Ok(TelemetryPublisher {
             telemetry,
             can,
@@ -331,6 +388,50 @@ impl TelemetryPublisher {
     /// subscriber: those lose samples on their side).
     pub fn failed_sends(&self) -> u64 {
         self.failed
+    }
+}
+
+/// Waits up to `timeout` until every subscriber of the three streams has announced on
+/// `PREFIX/attach` that it is attached to this node's publishers (see [`AttachSample`]); returns
+/// the port ids of those that did not.
+fn await_attached(
+    node: &TelemetryNode,
+    cfg: &TelemetryConfig,
+    attach: &Subscriber<ipc::Service, AttachSample, ()>,
+    timeout: Duration,
+) -> Result<Vec<u128>, TelemetryError> {
+    use iceoryx2::service::port_factory::PortFactory as _;
+    fn subscribers_of<T: std::fmt::Debug + ZeroCopySend + 'static>(
+        f: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        out: &mut Vec<u128>,
+    ) {
+        f.dynamic_config().list_subscribers(|d| {
+            out.push(d.subscriber_id.value());
+            CallbackProgression::Continue
+        });
+    }
+    let telemetry = node.service::<TelemetrySample>(cfg, Stream::Telemetry)?;
+    let can = node.service::<CanSample>(cfg, Stream::Can)?;
+    let events = node.service::<EventSample>(cfg, Stream::Events)?;
+    let deadline = std::time::Instant::now() + timeout;
+    let mut attached = Vec::new();
+    let mut listed = Vec::new();
+    loop {
+        while let Some(a) = attach
+            .receive()
+            .map_err(|e| ipc_err("receiving an attach announcement", e))?
+        {
+            attached.push(a.subscriber_id);
+        }
+        listed.clear();
+        subscribers_of(&telemetry, &mut listed);
+        subscribers_of(&can, &mut listed);
+        subscribers_of(&events, &mut listed);
+        listed.retain(|id| !attached.contains(id));
+        if listed.is_empty() || std::time::Instant::now() >= deadline {
+            return Ok(listed);
+        }
+        std::thread::sleep(Duration::from_micros(200));
     }
 }
 
@@ -471,6 +572,12 @@ impl Sequenced for EventSample {
 /// A subscriber of one stream that counts loss.
 pub struct TelemetrySubscriber<T: Sequenced> {
     subscriber: Subscriber<ipc::Service, T, ()>,
+    // Announces on `PREFIX/attach` when the subscriber has attached to a publisher.
+    announcer: Publisher<ipc::Service, AttachSample, ()>,
+    announced: bool,
+    // Kept for its view of the service's live ports (declared after the subscriber: dropped
+    // after it).
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
     loss: LossCounter,
 }
 
@@ -478,8 +585,8 @@ impl<T: Sequenced> TelemetrySubscriber<T> {
     /// Subscribes to `T`'s stream on `node`, with the stream's full buffer.
     pub fn create(node: &TelemetryNode, cfg: &TelemetryConfig) -> Result<Self, TelemetryError> {
         let (buffer, _) = cfg.sizes(T::STREAM);
-        let subscriber = node
-            .service::<T>(cfg, T::STREAM)?
+        let service = node.service::<T>(cfg, T::STREAM)?;
+        let subscriber = service
             .subscriber_builder()
             .buffer_size(buffer)
             .create()
@@ -492,15 +599,40 @@ impl<T: Sequenced> TelemetrySubscriber<T> {
                     e,
                 )
             })?;
+        let announcer = node
+            .attach_service(cfg)?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| ipc_err("creating the attach announcer", e))?;
         Ok(TelemetrySubscriber {
             subscriber,
+            announcer,
+            announced: false,
+            service,
             loss: LossCounter::default(),
         })
     }
 
     /// The next sample, if one is waiting (copied out of shared memory), counted for loss.
+    /// The first call after a publisher appeared attaches to it (iceoryx2 does that in
+    /// `receive`) and then announces it on `PREFIX/attach`; a lossless publisher waits for that.
     pub fn receive(&mut self) -> Result<Option<T>, TelemetryError> {
-        match self.subscriber.receive() {
+        // Counted before `receive` attaches: every publisher counted is attached after it.
+        let publishers = self.publishers();
+        let received = self.subscriber.receive();
+        if publishers == 0 {
+            // A later publisher (the next run) is announced to again.
+            self.announced = false;
+        } else if !self.announced {
+            let id = self.subscriber.id().value();
+            // Failing to announce costs only the publisher's wait (it warns and goes on).
+            self.announced = self
+                .announcer
+                .send_copy(AttachSample { subscriber_id: id })
+                .is_ok();
+        }
+        match received {
             Ok(Some(sample)) => {
                 let value = *sample;
                 self.loss.observe(value.seq());
@@ -509,6 +641,13 @@ impl<T: Sequenced> TelemetrySubscriber<T> {
             Ok(None) => Ok(None),
             Err(e) => Err(ipc_err("receiving a sample", e)),
         }
+    }
+
+    /// Publishers on the service now (the bench's, while it runs; a publisher that ended
+    /// normally has left, one that was killed stays until its node is cleaned up).
+    pub fn publishers(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory as _;
+        self.service.dynamic_config().number_of_publishers()
     }
 
     /// Received and lost so far.

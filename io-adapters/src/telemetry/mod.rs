@@ -15,7 +15,9 @@ pub use ipc::{
     wall_ns, Delivery, LossCounter, Sequenced, Stream, TelemetryConfig, TelemetryError,
     TelemetryNode, TelemetryPublisher, TelemetrySubscriber,
 };
-pub use samples::{can_flags, direction, CanSample, EventKind, EventSample, EVENT_TEXT_LEN};
+pub use samples::{
+    can_flags, direction, AttachSample, CanSample, EventKind, EventSample, EVENT_TEXT_LEN,
+};
 pub use signals::{
     fill_sample, BmsView, Signal, TelemetryInputs, TelemetrySample, TickTiming, SIGNALS,
 };

@@ -133,6 +133,19 @@ impl EventKind {
     }
 }
 
+/// A subscriber's announcement on `PREFIX/attach` that it is attached to the publisher of its
+/// stream. iceoryx2 waits for room in a subscriber's buffer only once the subscriber has attached
+/// to the publisher's connection (in its first `receive` after the publisher appeared); before
+/// that, a sample that finds the buffer full is dropped, and what the buffer holds is lost if the
+/// publisher leaves first. A lossless (lockstep) publisher therefore waits for these before its
+/// first sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct AttachSample {
+    /// The subscriber's iceoryx2 port id.
+    pub subscriber_id: u128,
+}
+
 /// Bytes of text in an [`EventSample`].
 pub const EVENT_TEXT_LEN: usize = 96;
 
