@@ -8,7 +8,6 @@
 //!
 //! [`crate::runner::run`] chooses this loop when a scenario has a CAN fault or a bus check.
 
-use io_adapters::candump::{CandumpWriter, LogFrame};
 use io_adapters::dbc::Network;
 use io_adapters::hcu::node::HcuTestSwitches;
 use io_adapters::hcu::strategy::StrategyParams;
@@ -20,6 +19,7 @@ use crate::checks::{Evaluator, RunEnd, Sample, ViolationWatch};
 use crate::direct::TICK_S;
 use crate::faults::{FaultEngine, SensorFaults};
 use crate::report::ScenarioResult;
+use crate::run_logs::RunLogs;
 use crate::runner::{RunOutput, RunRecord};
 use crate::scenario::{
     Component, FaultKind, FaultTarget, Pos, Scenario, ScenarioError, ScenarioErrors,
@@ -69,8 +69,8 @@ pub struct RtTickStart {
 /// A scenario on the CAN loop, tick by tick: the state both clocks share. The lockstep runner
 /// ([`run_can`]) calls [`CanRun::tick`] in a plain loop; the real-time runner
 /// ([`crate::realtime_runner`]) calls the same method from an executive task. `tick` writes into
-/// the buffers reserved in [`CanRun::new`]; the in-memory `can.log` and `faults.log` grow (and
-/// so allocate) when a run has more bus traffic than reserved or when faults touch frames.
+/// the buffers reserved in [`CanRun::new`], and hands `can.log` and `faults.log` to a writer
+/// thread ([`RunLogs`]).
 pub struct CanRun<'s> {
     s: &'s Scenario,
     /// The loop.
@@ -85,9 +85,8 @@ pub struct CanRun<'s> {
     violations: ViolationWatch,
     /// Telemetry rows, ticks run, top speed and the last tick's sample.
     record: RunRecord,
-    log: CandumpWriter<Vec<u8>>,
-    fault_log: String,
-    line: Vec<u8>,
+    /// `can.log` and `faults.log`, written off the tick.
+    logs: RunLogs,
     windows: FaultWindows,
     sensor_faults: SensorFaults,
     external: Vec<usize>,
@@ -137,7 +136,12 @@ impl<'s> CanRun<'s> {
                 }
             }
         }
-        let log = CandumpWriter::new(Vec::with_capacity(max_ticks as usize * 40));
+        let logs = RunLogs::spawn(
+            LOG_INTERFACE,
+            s.faults.iter().map(|f| f.kind.name()).collect(),
+            max_ticks as usize * 40,
+        )
+        .map_err(|e| runtime_error(s, format!("cannot start the can.log writer: {e}")))?;
         let first = Sample {
             s: *sim.plant.sensors(),
             ..Sample::default()
@@ -154,9 +158,7 @@ impl<'s> CanRun<'s> {
             evals,
             bus_evals,
             record,
-            log,
-            fault_log: String::new(),
-            line: Vec::with_capacity(64),
+            logs,
             windows: FaultWindows::new(s.faults.len()),
             sensor_faults: SensorFaults::new(&s.faults),
             external: Vec::new(),
@@ -170,6 +172,12 @@ impl<'s> CanRun<'s> {
             self.sim.set_external(n, true);
         }
         self.external = nodes.to_vec();
+    }
+
+    /// Real-time runs: `can.log` entries the writer has no room for are dropped and counted,
+    /// never waited for in the tick.
+    pub(crate) fn never_wait_for_the_logs(&mut self) {
+        self.logs.drop_when_full();
     }
 
     /// The last tick's sample (before the first tick: the initial state).
@@ -300,10 +308,7 @@ impl<'s> CanRun<'s> {
             for e in self.bus_evals.iter_mut().flatten() {
                 e.observe_frame(ts, &seen.frame);
             }
-            // Writing into a Vec cannot fail.
-            let _ = self
-                .log
-                .write_frame(seen.t_ns, LOG_INTERFACE, &LogFrame::Classic(seen.frame));
+            self.logs.frame(seen.t_ns, &seen.frame);
         }
         sim.clear_seen();
         if let Some(gw) = sim.gateway.as_mut() {
@@ -320,22 +325,11 @@ impl<'s> CanRun<'s> {
         }
         if let Some(fe) = sim.faults.as_mut() {
             for touched in fe.touched() {
-                use std::fmt::Write;
-                self.line.clear();
-                let _ = io_adapters::candump::format_frame(
-                    &mut self.line,
-                    &LogFrame::Classic(touched.frame),
-                );
-                let f = &s.faults[touched.fault];
-                let _ = writeln!(
-                    self.fault_log,
-                    "({}.{:06}) {LOG_INTERFACE} {} fault={} kind={} action={}",
-                    touched.t_ns / 1_000_000_000,
-                    (touched.t_ns / 1_000) % 1_000_000,
-                    String::from_utf8_lossy(&self.line),
-                    touched.fault + 1,
-                    f.kind.name(),
-                    touched.action.name()
+                self.logs.touched(
+                    touched.t_ns,
+                    &touched.frame,
+                    touched.fault,
+                    touched.action.name(),
                 );
             }
             fe.clear_touched();
@@ -419,6 +413,12 @@ impl<'s> CanRun<'s> {
                 "bus monitor lost frames: can.log is incomplete"
             );
         }
+        if self.logs.lost() > 0 {
+            tracing::warn!(
+                lost = self.logs.lost(),
+                "the can.log writer fell behind: can.log and faults.log are incomplete"
+            );
+        }
         let ledger = *self.sim.plant.ledger();
         let end = RunEnd {
             last: sample,
@@ -443,11 +443,12 @@ impl<'s> CanRun<'s> {
             .summary(end_reason, ledger.fuel_kg, timing.overruns);
         let mut result = ScenarioResult::new(s, summary, checks, pass);
         result.loop_kind = "can".into();
+        let (can_log, fault_log) = self.logs.finish();
         RunOutput {
             result,
-            telemetry_csv: self.record.csv,
-            can_log: self.log.into_inner(),
-            fault_log: self.fault_log,
+            telemetry_csv: self.record.csv(),
+            can_log,
+            fault_log,
         }
     }
 }

@@ -179,7 +179,7 @@ pub fn run_conventional(
     result.loop_kind = "conventional".into();
     Ok(RunOutput {
         result,
-        telemetry_csv: record.csv,
+        telemetry_csv: record.csv(),
         can_log: Vec::new(),
         fault_log: String::new(),
     })

@@ -13,6 +13,7 @@ pub mod faults;
 pub mod realtime_runner;
 pub mod report;
 pub mod report_html;
+mod run_logs;
 pub mod runner;
 pub mod scenario;
 pub mod svg_plot;

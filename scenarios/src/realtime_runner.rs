@@ -411,6 +411,7 @@ pub fn run_realtime(
         ));
     }
     let mut run = CanRun::new(s, switches)?;
+    run.never_wait_for_the_logs();
     run.set_external(&external);
     if !opts.replay.is_empty() {
         run.set_replay(&opts.replay)?;

@@ -200,8 +200,10 @@ pub(crate) fn push_row(out: &mut String, x: &Sample) {
 /// and the last sample. [`RunRecord::record`] after each tick, [`RunRecord::summary`] at the end.
 pub(crate) struct RunRecord {
     period: u64,
-    /// `telemetry.csv` so far.
-    pub(crate) csv: String,
+    /// The samples of `telemetry.csv`'s rows so far (formatted by [`csv`](Self::csv) after the
+    /// run: formatting is not for the tick, and the text's length is not known in advance,
+    /// while the number of rows is, so this never reallocates).
+    rows: Vec<Sample>,
     /// Ticks run.
     pub(crate) ticks: u64,
     speed_max_m_s: f64,
@@ -215,11 +217,9 @@ impl RunRecord {
     /// (the telemetry text is reserved for all of its rows, so recording never reallocates).
     pub(crate) fn new(s: &Scenario, max_ticks: u64, soc_start: f64, first: Sample) -> Self {
         let period = s.telemetry_period_ms.max(1);
-        let mut csv = telemetry_header();
-        csv.reserve((max_ticks / period + 2) as usize * PLANT_SIGNALS.len() * 10);
         RunRecord {
             period,
-            csv,
+            rows: Vec::with_capacity((max_ticks / period + 2) as usize),
             ticks: 0,
             speed_max_m_s: 0.0,
             soc_start,
@@ -241,15 +241,26 @@ impl RunRecord {
         self.speed_max_m_s = self.speed_max_m_s.max(sample.s.vehicle_speed_m_s);
         tap.tick(k, &self.last);
         if k.is_multiple_of(self.period) {
-            push_row(&mut self.csv, &self.last);
+            self.rows.push(self.last);
         }
         s.end.condition.is_some_and(|c| c.reached(&self.last))
+    }
+
+    /// `telemetry.csv`: the header and a row for each recorded sample.
+    pub(crate) fn csv(&self) -> String {
+        let mut csv = telemetry_header();
+        // About 16 characters a cell.
+        csv.reserve(self.rows.len() * PLANT_SIGNALS.len() * 16);
+        for row in &self.rows {
+            push_row(&mut csv, row);
+        }
+        csv
     }
 
     /// The run's summary (after the last tick; writes its row if the period skipped it).
     pub(crate) fn summary(&mut self, end_reason: &str, fuel_kg: f64, overruns: u64) -> Summary {
         if self.ticks > 0 && !(self.ticks - 1).is_multiple_of(self.period) {
-            push_row(&mut self.csv, &self.last);
+            self.rows.push(self.last);
         }
         Summary {
             end_reason: end_reason.to_string(),
@@ -423,7 +434,7 @@ pub fn run_tapped(
     let summary = record.summary(end_reason, ledger.fuel_kg, 0);
     Ok(RunOutput {
         result: ScenarioResult::new(s, summary, checks, pass),
-        telemetry_csv: record.csv,
+        telemetry_csv: record.csv(),
         can_log: Vec::new(),
         fault_log: String::new(),
     })
