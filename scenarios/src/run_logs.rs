@@ -109,23 +109,10 @@ impl RunLogs {
 
     #[inline]
     fn push(&mut self, entry: LogEntry) {
-        if !self.lossless {
+        if self.lossless {
+            self.tx.push_or_wait(entry);
+        } else {
             self.tx.push_or_drop(entry);
-            return;
-        }
-        let mut entry = entry;
-        loop {
-            match self.tx.push(entry) {
-                Ok(()) => return,
-                Err(back) if self.tx.is_abandoned() => {
-                    self.tx.push_or_drop(back);
-                    return;
-                }
-                Err(back) => {
-                    entry = back;
-                    std::thread::sleep(Duration::from_micros(50));
-                }
-            }
         }
     }
 

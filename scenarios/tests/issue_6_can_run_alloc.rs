@@ -36,5 +36,9 @@ fn a_whole_babbling_can_loop_run_allocates_nothing_in_the_tick() {
     );
     let out = run.finish("time", Default::default(), &mut tap);
     // The log is complete: more than the old 40-bytes-a-tick reserve.
-    assert!(out.can_log.len() as u64 > 40 * max_ticks, "{}", out.can_log.len());
+    assert!(
+        out.can_log.len() as u64 > 40 * max_ticks,
+        "{}",
+        out.can_log.len()
+    );
 }

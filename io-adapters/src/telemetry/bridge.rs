@@ -206,23 +206,14 @@ fn prefault<T: Copy>(tx: &mut RingSender<T>, rx: &mut RingReceiver<T>, value: T)
     rx.drain_into(usize::MAX, |_| {});
 }
 
-/// Pushes `value`; in lossless mode waits (yielding) while the ring is full and the I/O thread
-/// lives, else drops and counts it.
+/// Pushes `value`; in lossless mode waits while the ring is full and the I/O thread lives, else
+/// drops and counts it.
 #[inline]
 fn queue<T>(tx: &mut RingSender<T>, value: T, lossless: bool) -> bool {
-    if !lossless {
-        return tx.push_or_drop(value);
-    }
-    let mut value = value;
-    loop {
-        match tx.push(value) {
-            Ok(()) => return true,
-            Err(back) if tx.is_abandoned() => return tx.push_or_drop(back),
-            Err(back) => {
-                value = back;
-                std::thread::sleep(Duration::from_micros(50));
-            }
-        }
+    if lossless {
+        tx.push_or_wait(value)
+    } else {
+        tx.push_or_drop(value)
     }
 }
 

@@ -42,6 +42,26 @@ impl<T> RingSender<T> {
         }
     }
 
+    /// Pushes `value`, waiting (sleeping 50 us at a time) while the ring is full and the
+    /// consumer lives; drops and counts it when the consumer is gone. For lockstep runs, which
+    /// go at the consumer's pace and lose nothing: never in a real-time tick, which must not
+    /// wait. Returns whether the value was queued.
+    pub fn push_or_wait(&mut self, value: T) -> bool {
+        let mut value = value;
+        loop {
+            match self.inner.push(value) {
+                Ok(()) => return true,
+                Err(rtrb::PushError::Full(back)) if self.inner.is_abandoned() => {
+                    return self.push_or_drop(back);
+                }
+                Err(rtrb::PushError::Full(back)) => {
+                    value = back;
+                    std::thread::sleep(std::time::Duration::from_micros(50));
+                }
+            }
+        }
+    }
+
     /// How many values [`RingSender::push_or_drop`] dropped because the ring was full.
     pub fn dropped(&self) -> u64 {
         self.dropped
