@@ -180,6 +180,12 @@ impl<'s> CanRun<'s> {
         self.logs.drop_when_full();
     }
 
+    /// Entries of `can.log` and `faults.log` dropped so far because the writer had no room
+    /// (real-time runs only; lockstep ones wait).
+    pub fn log_entries_lost(&self) -> u64 {
+        self.logs.lost()
+    }
+
     /// The last tick's sample (before the first tick: the initial state).
     pub fn sample(&self) -> &Sample {
         &self.record.last

@@ -231,6 +231,9 @@ pub struct RealtimeFigures {
     pub external_ok: bool,
     /// The gateway, when the run had ports.
     pub gateway: Option<GatewayFigures>,
+    /// Entries of `can.log` and `faults.log` the writer thread had no room for: the files are
+    /// then incomplete (0 in a healthy run; the tick never waits for the writer).
+    pub log_entries_lost: u64,
 }
 
 /// The device name (`hcu`...) of a node index.
@@ -552,6 +555,7 @@ pub fn run_realtime(
         external_ok: devices.iter().all(|d| d.missing.is_empty()),
         external: devices,
         gateway,
+        log_entries_lost: w.run.log_entries_lost(),
     };
     for d in &figures.external {
         if d.first_frame_s.is_none() {

@@ -79,6 +79,17 @@ fn sigint_ends_a_realtime_scenario_with_its_files() {
     for f in ["junit.xml", "telemetry.csv", "can.log", "report.html"] {
         assert!(out.join("rt_long").join(f).exists(), "{f} missing");
     }
+    // can.log is written off the tick; nothing was dropped, and it holds the run's traffic
+    // (the minibus network carries about 0.9 frames a millisecond).
+    assert_eq!(result["realtime"]["log_entries_lost"], 0);
+    let lines = std::fs::read_to_string(out.join("rt_long/can.log"))
+        .unwrap()
+        .lines()
+        .count() as u64;
+    assert!(
+        lines > ticks / 2,
+        "{lines} frames in can.log for {ticks} ticks"
+    );
 }
 
 #[test]
