@@ -76,6 +76,16 @@ impl Task<CanCycleWorld> for PublishTask {
         }
     }
 
+    fn preprocesses(&self) -> bool {
+        true
+    }
+
+    fn preprocess(&mut self, _tick: u64, _w: &mut CanCycleWorld) {
+        if let Some(tap) = self.tap.as_mut() {
+            tap.prefetch();
+        }
+    }
+
     fn step(&mut self, tick: u64, w: &mut CanCycleWorld) {
         let Some(tap) = self.tap.as_mut() else { return };
         // This task runs last in the tick: its start is later than the tick's wake-up by the
@@ -92,6 +102,7 @@ impl Task<CanCycleWorld> for PublishTask {
                 wake_latency_ns: now.saturating_sub(first + tick * TICK_NS),
                 exec_ns: 0,
                 overruns: self.overruns,
+                now_ns: now,
             },
         );
         for seen in w.sim.seen() {

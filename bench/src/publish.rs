@@ -43,6 +43,35 @@ pub struct PublishTap {
     seq: u64,
     counts: PublishedTelemetry,
     cost_ns: Option<Histogram<u64>>,
+    /// Real-time runs: the tick's CLOCK_MONOTONIC time from [`RunTap::tick_timing`] (0: none,
+    /// lockstep) and the wall clock's offset from it, so that the sample's wall time takes no
+    /// clock read of its own.
+    tick_now_ns: u64,
+    wall_offset: WallOffset,
+}
+
+/// CLOCK_REALTIME minus CLOCK_MONOTONIC, read again every [`WallOffset::RESYNC_TICKS`] ticks so
+/// that a wall clock slewed by NTP is followed within a second.
+#[derive(Clone, Copy, Debug, Default)]
+struct WallOffset {
+    offset_ns: i64,
+    age_ticks: u32,
+    valid: bool,
+}
+
+impl WallOffset {
+    const RESYNC_TICKS: u32 = 1000;
+
+    /// Wall time (ns since the epoch) of the monotonic time `mono_ns`.
+    fn wall_ns(&mut self, mono_ns: u64) -> u64 {
+        if !self.valid || self.age_ticks >= Self::RESYNC_TICKS {
+            self.offset_ns = wall_ns() as i64 - monotonic_ns() as i64;
+            self.age_ticks = 0;
+            self.valid = true;
+        }
+        self.age_ticks += 1;
+        (mono_ns as i64 + self.offset_ns) as u64
+    }
 }
 
 /// Text of a fault window event: `fault N KIND on TARGET`.
@@ -89,6 +118,8 @@ impl PublishTap {
             seq: 0,
             counts: PublishedTelemetry::default(),
             cost_ns: None,
+            tick_now_ns: 0,
+            wall_offset: WallOffset::default(),
         })
     }
 
@@ -117,7 +148,14 @@ impl PublishTap {
             seq: 0,
             counts: PublishedTelemetry::default(),
             cost_ns: None,
+            tick_now_ns: 0,
+            wall_offset: WallOffset::default(),
         })
+    }
+
+    /// Early in a tick: brings the ring slot that [`RunTap::tick`] will write into the cache.
+    pub fn prefetch(&mut self) {
+        self.bridge.prefetch_telemetry_slot();
     }
 
     /// The dead nodes whose stale resources were removed at set-up.
@@ -153,6 +191,11 @@ impl RunTap for PublishTap {
             exec_time_us: timing.exec_ns as f64 * 1e-3,
             overruns: timing.overruns,
         };
+        self.tick_now_ns = timing.now_ns;
+    }
+
+    fn tick_start(&mut self, _k: u64) {
+        self.prefetch();
     }
 
     fn tick(&mut self, _k: u64, x: &Sample) {
@@ -168,7 +211,11 @@ impl RunTap for PublishTap {
         });
         let sample = fill_sample(&TelemetryInputs {
             seq: self.seq,
-            wall_ns: wall_ns(),
+            wall_ns: if self.tick_now_ns > 0 {
+                self.wall_offset.wall_ns(self.tick_now_ns)
+            } else {
+                wall_ns()
+            },
             sensors: &x.s,
             strategy: &x.strategy,
             mode: x.strategy.mode,
@@ -252,4 +299,22 @@ pub fn lockstep_tap(prefix: &str, scenario: &Scenario) -> anyhow::Result<Publish
         "publishing the run"
     );
     Ok(tap)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tick_time_becomes_the_wall_time_of_that_moment() {
+        let mut offset = WallOffset::default();
+        for _ in 0..(2 * WallOffset::RESYNC_TICKS) {
+            let mono = monotonic_ns();
+            let wall = wall_ns();
+            let derived = offset.wall_ns(mono);
+            // Two clock reads apart, on a machine that may preempt the test: within 50 ms.
+            assert!(derived.abs_diff(wall) < 50_000_000, "{derived} vs {wall}");
+        }
+        assert!(offset.age_ticks <= WallOffset::RESYNC_TICKS);
+    }
 }

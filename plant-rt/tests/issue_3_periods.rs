@@ -113,3 +113,44 @@ fn duration_is_rounded_to_whole_ticks() {
         Err(ExecError::ZeroTick)
     ));
 }
+
+/// A task with a `preprocess` (read at registration): it runs at the start of each tick it is
+/// due, before every task's `step`, even when the task is registered last.
+struct Prefetching;
+
+impl Task<World> for Prefetching {
+    fn name(&self) -> &str {
+        "prefetching"
+    }
+    fn period_ticks(&self) -> u32 {
+        2
+    }
+    fn preprocesses(&self) -> bool {
+        true
+    }
+    fn preprocess(&mut self, tick: u64, w: &mut World) {
+        w.log.push((tick, 100));
+    }
+    fn step(&mut self, tick: u64, w: &mut World) {
+        w.log.push((tick, 3));
+    }
+}
+
+#[test]
+fn preprocess_runs_first_in_the_ticks_its_task_is_due() {
+    let mut exec = ExecutiveBuilder::new(World::default())
+        .task(Periodic {
+            id: 0,
+            period: 1,
+            phase: 0,
+        })
+        .task(Prefetching)
+        .end_tick(3)
+        .build()
+        .unwrap();
+    exec.run().unwrap();
+    assert_eq!(
+        exec.into_world().log,
+        vec![(0, 100), (0, 0), (0, 3), (1, 0), (2, 100), (2, 0), (2, 3)]
+    );
+}

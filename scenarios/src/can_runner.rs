@@ -251,6 +251,7 @@ impl<'s> CanRun<'s> {
         tap: &mut dyn RunTap,
         rt: Option<RtTickStart>,
     ) -> Option<&'static str> {
+        tap.tick_start(k);
         let s = self.s;
         let sim = &mut self.sim;
         let t = k as f64 * TICK_S;
@@ -375,13 +376,14 @@ impl<'s> CanRun<'s> {
             e.observe_tick(sensors.t_s, torque);
         }
         if let Some(rt) = rt {
-            let exec_ns = plant_rt::executive::monotonic_ns().saturating_sub(rt.wake_ns);
+            let now_ns = plant_rt::executive::monotonic_ns();
             tap.tick_timing(
                 k,
                 TickTiming {
                     wake_latency_ns: rt.wake_latency_ns,
-                    exec_ns,
+                    exec_ns: now_ns.saturating_sub(rt.wake_ns),
                     overruns: rt.overruns,
+                    now_ns,
                 },
             );
         }

@@ -103,6 +103,9 @@ pub struct TickTiming {
     pub exec_ns: u64,
     /// Overruns so far in the run.
     pub overruns: u64,
+    /// CLOCK_MONOTONIC when the timing was taken, ns: at the end of the tick's work, just
+    /// before [`RunTap::tick`] (a tap can date its sample from it without another clock read).
+    pub now_ns: u64,
 }
 
 /// Where a frame passed to [`RunTap::frame`] was seen, and whether a fault touched it.
@@ -119,6 +122,9 @@ pub struct FrameOrigin {
 
 /// The hooks a runner calls while it runs. Every method has a do-nothing default.
 pub trait RunTap {
+    /// At the start of tick `k`, before its work: for what must be early in the tick (the
+    /// publishing tap brings the ring slot [`tick`](Self::tick) will write into the cache).
+    fn tick_start(&mut self, _k: u64) {}
     /// After tick `k` ran; `sample` is what the plant checks saw.
     fn tick(&mut self, _k: u64, _sample: &Sample) {}
     /// Real-time runs only: the timing of tick `k`, reported before [`tick`](Self::tick).

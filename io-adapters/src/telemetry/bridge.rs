@@ -145,6 +145,14 @@ impl TelemetryBridge {
         queue(&mut self.telemetry, *sample, lossless)
     }
 
+    /// Brings the telemetry ring's next slot into the cache, so that the tick's
+    /// [`publish_telemetry`](Self::publish_telemetry) later does not wait for it (call it early
+    /// in the tick).
+    #[inline]
+    pub fn prefetch_telemetry_slot(&mut self) {
+        self.telemetry.prefetch_next();
+    }
+
     /// Queues a CAN sample; false when the ring was full.
     #[inline]
     pub fn publish_can(&mut self, sample: CanSample) -> bool {

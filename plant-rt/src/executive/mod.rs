@@ -261,8 +261,10 @@ impl<W> ExecutiveBuilder<W> {
         } else {
             0
         };
+        let any_preprocess = tasks.iter().any(|t| t.preprocesses);
         Ok(Executive {
             world: self.world,
+            any_preprocess,
             tick_ns: self.tick_ns,
             clock: self.clock,
             policy: self.policy,
@@ -298,6 +300,8 @@ pub struct Executive<W> {
     end_tick: u64,
     stop: StopHandle,
     tasks: Vec<Slot<W>>,
+    /// Whether any task has a `preprocess` (else the tick skips that loop).
+    any_preprocess: bool,
     observer: Option<Observer<W>>,
     hasher: Option<fn(&W) -> u64>,
     on_tick_start: Option<fn(&mut W, TickStart)>,
@@ -454,9 +458,17 @@ impl<W> Executive<W> {
         }
     }
 
-    /// One tick: the due tasks in registration order, then the observer and the state hash.
+    /// One tick: the due tasks' `preprocess` (those that have one), then their `step`, in
+    /// registration order, then the observer and the state hash.
     #[inline]
     fn tick(&mut self, tick: u64) {
+        if self.any_preprocess {
+            for slot in &mut self.tasks {
+                if slot.preprocesses && slot.is_due(tick) {
+                    slot.task.preprocess(tick, &mut self.world);
+                }
+            }
+        }
         for slot in &mut self.tasks {
             if slot.is_due(tick) {
                 slot.task.step(tick, &mut self.world);

@@ -62,6 +62,31 @@ impl<T> RingSender<T> {
         }
     }
 
+    /// Asks the CPU to bring the slot the next push writes into the cache (a prefetch of each
+    /// of its cache lines; nothing is read or written). Called early in a tick, it hides the
+    /// slot's cache misses behind the tick's work: after the tick thread slept, the ring's
+    /// slots are cold. A no-op where there is no prefetch instruction, or when the ring is full.
+    #[inline]
+    pub fn prefetch_next(&mut self) {
+        #[cfg(target_arch = "x86_64")]
+        if let Ok(mut chunk) = self.inner.write_chunk_uninit(1) {
+            let (slot, _) = chunk.as_mut_slices();
+            let start = slot.as_ptr().cast::<i8>();
+            let mut offset = 0;
+            while offset < std::mem::size_of::<T>() {
+                // SAFETY: a prefetch is only a hint: it neither reads nor writes memory as far
+                // as the program is concerned, and the address lies within the slot.
+                unsafe {
+                    core::arch::x86_64::_mm_prefetch::<{ core::arch::x86_64::_MM_HINT_T0 }>(
+                        start.add(offset),
+                    )
+                };
+                offset += 64;
+            }
+            // The chunk is dropped uncommitted: nothing was pushed.
+        }
+    }
+
     /// How many values [`RingSender::push_or_drop`] dropped because the ring was full.
     pub fn dropped(&self) -> u64 {
         self.dropped
@@ -149,5 +174,34 @@ mod tests {
         assert!(rx.is_empty());
         drop(tx);
         assert!(rx.is_abandoned());
+    }
+
+    #[test]
+    fn prefetch_pushes_nothing_and_push_or_wait_waits_for_room() {
+        let (mut tx, mut rx) = spsc_ring::<[u64; 40]>(2);
+        tx.prefetch_next();
+        assert!(rx.is_empty(), "a prefetch queues nothing");
+        assert!(tx.push([1; 40]).is_ok());
+        assert!(tx.push([2; 40]).is_ok());
+        // Full: a no-op.
+        tx.prefetch_next();
+        let consumer = std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            let mut got = Vec::new();
+            while got.len() < 3 {
+                if let Some(v) = rx.pop() {
+                    got.push(v[0]);
+                }
+            }
+            got
+        });
+        // Waits until the consumer made room.
+        assert!(tx.push_or_wait([3; 40]));
+        assert_eq!(consumer.join().unwrap(), vec![1, 2, 3]);
+        // The consumer is gone: dropped and counted instead of waiting for ever.
+        assert!(tx.push([4; 40]).is_ok());
+        assert!(tx.push([5; 40]).is_ok());
+        assert!(!tx.push_or_wait([6; 40]));
+        assert_eq!(tx.dropped(), 1);
     }
 }

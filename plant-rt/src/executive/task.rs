@@ -30,6 +30,18 @@ pub trait Task<W>: Send {
     /// Called once before the first tick, outside the timed loop. Default: nothing.
     fn start(&mut self, _world: &mut W) {}
 
+    /// Whether the task has a [`preprocess`](Self::preprocess) (read once at registration, so
+    /// that tasks without one cost nothing). Default: false.
+    fn preprocesses(&self) -> bool {
+        false
+    }
+
+    /// Called at the start of every tick the task is due, before any task's `step` (copper-rs's
+    /// `preprocess`): for work that must be early in the tick, such as bringing into the cache
+    /// what `step` will write once the other tasks are done. Only called when
+    /// [`preprocesses`](Self::preprocesses) is true. Must not allocate, lock or block.
+    fn preprocess(&mut self, _tick: u64, _world: &mut W) {}
+
     /// Called on every tick the task is due; `tick` is the tick number (sim time
     /// `tick * tick_ns`). Must not allocate, lock or block.
     fn step(&mut self, tick: u64, world: &mut W);
@@ -43,16 +55,19 @@ pub(crate) struct Slot<W> {
     pub(crate) task: Box<dyn Task<W>>,
     pub(crate) period_ticks: u64,
     pub(crate) phase_ticks: u64,
+    pub(crate) preprocesses: bool,
 }
 
 impl<W> Slot<W> {
     pub(crate) fn new(task: Box<dyn Task<W>>) -> Self {
         let period_ticks = u64::from(task.period_ticks());
         let phase_ticks = u64::from(task.phase_ticks());
+        let preprocesses = task.preprocesses();
         Self {
             task,
             period_ticks,
             phase_ticks,
+            preprocesses,
         }
     }
 
