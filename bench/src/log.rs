@@ -121,6 +121,11 @@ fn report(name: &str, loss: Option<LossCounter>) -> serde_json::Value {
     }
 }
 
+/// How long the logger sleeps when nothing is waiting. Its buffers hold 1 s of telemetry, so
+/// 5 ms loses nothing; fewer wake-ups leave more of the machine to the tick (three loggers
+/// waking every millisecond raised the tick's wake-up latency on the 2-core host).
+const IDLE_SLEEP: Duration = Duration::from_millis(5);
+
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let stop = stop_on_signals()?;
     let mut streams = Vec::new();
@@ -215,7 +220,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 tracing::warn!("the publisher left without a run-stop event");
                 break "publisher-gone";
             }
-            std::thread::sleep(Duration::from_millis(1));
+            std::thread::sleep(IDLE_SLEEP);
         }
     };
     writer.finish().context("closing the output file")?;

@@ -58,8 +58,10 @@ pub struct TelemetryBridge {
     cleaned_dead_nodes: u64,
 }
 
-/// How long the I/O thread sleeps when the rings are empty.
-const IDLE_SLEEP: Duration = Duration::from_micros(200);
+/// How long the I/O thread sleeps when the rings are empty: a tick's worth. It drains
+/// everything each time it wakes (the rings hold 2 s), so a longer sleep loses nothing and wakes
+/// the machine a fifth as often as 200 us did.
+const IDLE_SLEEP: Duration = Duration::from_millis(1);
 
 impl TelemetryBridge {
     /// Creates the services (cleaning up dead nodes first) and starts the I/O thread, for a
