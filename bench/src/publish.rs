@@ -50,13 +50,14 @@ pub struct PublishTap {
     wall_offset: WallOffset,
 }
 
-/// CLOCK_REALTIME minus CLOCK_MONOTONIC, read again every [`WallOffset::RESYNC_TICKS`] ticks so
-/// that a wall clock slewed by NTP is followed within a second.
+/// CLOCK_REALTIME minus CLOCK_MONOTONIC, read on the first use and again every
+/// [`WallOffset::RESYNC_TICKS`] uses, so that a wall clock slewed by NTP is followed within a
+/// second.
 #[derive(Clone, Copy, Debug, Default)]
 struct WallOffset {
     offset_ns: i64,
+    /// Uses since the offset was read, modulo `RESYNC_TICKS` (0: read it now).
     age_ticks: u32,
-    valid: bool,
 }
 
 impl WallOffset {
@@ -64,12 +65,10 @@ impl WallOffset {
 
     /// Wall time (ns since the epoch) of the monotonic time `mono_ns`.
     fn wall_ns(&mut self, mono_ns: u64) -> u64 {
-        if !self.valid || self.age_ticks >= Self::RESYNC_TICKS {
+        if self.age_ticks == 0 {
             self.offset_ns = wall_ns() as i64 - monotonic_ns() as i64;
-            self.age_ticks = 0;
-            self.valid = true;
         }
-        self.age_ticks += 1;
+        self.age_ticks = (self.age_ticks + 1) % Self::RESYNC_TICKS;
         (mono_ns as i64 + self.offset_ns) as u64
     }
 }
@@ -315,6 +314,6 @@ mod tests {
             // Two clock reads apart, on a machine that may preempt the test: within 50 ms.
             assert!(derived.abs_diff(wall) < 50_000_000, "{derived} vs {wall}");
         }
-        assert!(offset.age_ticks <= WallOffset::RESYNC_TICKS);
+        assert!(offset.age_ticks < WallOffset::RESYNC_TICKS);
     }
 }

@@ -214,7 +214,7 @@ pub(crate) struct RunRecord {
 
 impl RunRecord {
     /// The record of a run of `s` of at most `max_ticks` ticks that starts in state `first`
-    /// (the telemetry text is reserved for all of its rows, so recording never reallocates).
+    /// (room for all of its rows' samples is reserved, so recording never reallocates).
     pub(crate) fn new(s: &Scenario, max_ticks: u64, soc_start: f64, first: Sample) -> Self {
         let period = s.telemetry_period_ms.max(1);
         RunRecord {

@@ -218,59 +218,63 @@ impl TelemetryNode {
     fn attach_service(
         &self,
         cfg: &TelemetryConfig,
-    ) -> Result<
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-            ipc::Service,
-            AttachSample,
-            (),
-        >,
-        TelemetryError,
-    > {
-        let name = cfg.attach_service_name();
-        let service_name = ServiceName::new(&name).map_err(|e| TelemetryError::ServiceName {
-            name: name.clone(),
-            reason: format!("{e:?}"),
-        })?;
-        let streams = Stream::ALL.len();
-        self.node
-            .service_builder(&service_name)
-            .publish_subscribe::<AttachSample>()
-            .subscriber_max_buffer_size(streams * cfg.max_subscribers)
-            .history_size(0)
-            .max_subscribers(2)
-            .max_publishers(streams * cfg.max_subscribers)
-            .open_or_create()
-            .map_err(|e| ipc_err(format!("opening service `{name}`"), e))
+    ) -> Result<PubSubService<AttachSample>, TelemetryError> {
+        let ports = Stream::ALL.len() * cfg.max_subscribers;
+        self.open_service(&cfg.attach_service_name(), |b| {
+            b.subscriber_max_buffer_size(ports)
+                .history_size(0)
+                .max_subscribers(2)
+                .max_publishers(ports)
+        })
     }
 
     fn service<T: std::fmt::Debug + ZeroCopySend + 'static>(
         &self,
         cfg: &TelemetryConfig,
         stream: Stream,
-    ) -> Result<
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
-        TelemetryError,
-    > {
-        let name = cfg.service_name(stream);
-        let service_name = ServiceName::new(&name).map_err(|e| TelemetryError::ServiceName {
-            name: name.clone(),
+    ) -> Result<PubSubService<T>, TelemetryError> {
+        let (buffer, history) = cfg.sizes(stream);
+        self.open_service(&cfg.service_name(stream), |b| {
+            b.subscriber_max_buffer_size(buffer)
+                .history_size(history)
+                .max_subscribers(cfg.max_subscribers)
+                .max_publishers(1)
+                // No overwriting: a full subscriber buffer is handled by the publisher's
+                // backpressure strategy (see `Delivery`).
+                .enable_safe_overflow(false)
+        })
+    }
+
+    /// Opens (or creates) the publish-subscribe service `name` with the settings `configure`
+    /// gives it.
+    fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
+        &self,
+        name: &str,
+        configure: impl FnOnce(
+            iceoryx2::service::builder::publish_subscribe::Builder<T, (), ipc::Service>,
+        ) -> iceoryx2::service::builder::publish_subscribe::Builder<
+            T,
+            (),
+            ipc::Service,
+        >,
+    ) -> Result<PubSubService<T>, TelemetryError> {
+        let service_name = ServiceName::new(name).map_err(|e| TelemetryError::ServiceName {
+            name: name.to_owned(),
             reason: format!("{e:?}"),
         })?;
-        let (buffer, history) = cfg.sizes(stream);
-        self.node
-            .service_builder(&service_name)
-            .publish_subscribe::<T>()
-            .subscriber_max_buffer_size(buffer)
-            .history_size(history)
-            .max_subscribers(cfg.max_subscribers)
-            .max_publishers(1)
-            // No overwriting: a full subscriber buffer is handled by the publisher's
-            // backpressure strategy (see `Delivery`).
-            .enable_safe_overflow(false)
-            .open_or_create()
-            .map_err(|e| ipc_err(format!("opening service `{name}`"), e))
+        configure(
+            self.node
+                .service_builder(&service_name)
+                .publish_subscribe::<T>(),
+        )
+        .open_or_create()
+        .map_err(|e| ipc_err(format!("opening service `{name}`"), e))
     }
 }
+
+/// A publish-subscribe service of the bench's (its port factory).
+type PubSubService<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 
 /// The publishers of the three services, created at set-up; the `publish_*` calls are for the
 /// tick: loan, write, send, never blocking and, after the first sends, never allocating.
@@ -402,7 +406,7 @@ fn await_attached(
 ) -> Result<Vec<u128>, TelemetryError> {
     use iceoryx2::service::port_factory::PortFactory as _;
     fn subscribers_of<T: std::fmt::Debug + ZeroCopySend + 'static>(
-        f: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        f: &PubSubService<T>,
         out: &mut Vec<u128>,
     ) {
         f.dynamic_config().list_subscribers(|d| {
@@ -577,7 +581,7 @@ pub struct TelemetrySubscriber<T: Sequenced> {
     announced: bool,
     // Kept for its view of the service's live ports (declared after the subscriber: dropped
     // after it).
-    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    service: PubSubService<T>,
     loss: LossCounter,
 }
 
