@@ -362,6 +362,12 @@ fn print_table(r: &PerfReport) {
                 "    exec time (TET) p99       {:>12} us",
                 opt(r.rt_exec_us_p99, 1)
             );
+            if !s.timing_windows.is_empty() {
+                println!(
+                    "    timing windows            {:>12} (in --json)",
+                    s.timing_windows.len()
+                );
+            }
             println!(
                 "    SCHED_FIFO / CPU / mlock  {:>12} / {} / {}",
                 rt.sched_fifo_priority

@@ -25,6 +25,10 @@ pub struct RtArgs {
     /// Do not lock the process's memory (mlockall) during real-time runs.
     #[arg(long)]
     pub no_mlock: bool,
+    /// Also keep the timing figures (ticks, overruns, wake-up latency and TET quantiles) of
+    /// every window of N ms of a real-time run, in the run's summary (`timing_windows`).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    pub timing_window_ms: Option<u64>,
 }
 
 /// The bench's ports and the devices real controllers play, for real-time runs.
@@ -75,6 +79,7 @@ impl RtArgs {
             cpu: self.cpu,
             spin_us: self.spin_us,
             lock_memory: !self.no_mlock,
+            timing_window_ms: self.timing_window_ms,
             ..RtConfig::default()
         }
     }

@@ -271,6 +271,7 @@ mod tests {
             spin_us: 0,
             overrun: plant_rt::executive::OverrunPolicy::Skip,
             no_mlock: true,
+            timing_window_ms: None,
         };
         RtBench::new(&hil, &rt).unwrap()
     }

@@ -114,3 +114,13 @@ fn realtime_tick_does_not_allocate() {
 fn the_counter_sees_an_allocating_task() {
     assert!(allocs_in_window(Clock::Lockstep, 1_000_000, Some(Box::new(Allocates))) >= 2);
 }
+
+#[test]
+fn realtime_tick_with_timing_windows_does_not_allocate() {
+    // Windows of 1 ms are 4 ticks of 250 µs: about 250 windows close inside the measured span.
+    let clock = Clock::RealTime(RtConfig {
+        timing_window_ms: Some(1),
+        ..RtConfig::default()
+    });
+    assert_eq!(allocs_in_window(clock, 250_000, None), 0);
+}

@@ -31,7 +31,7 @@ use std::time::Duration;
 use io_adapters::bus::gateway::{Gateway, GatewayPort};
 use plant_rt::executive::{
     Clock, Distribution, ExecError, ExecutiveBuilder, OverrunPolicy, RtConfig, RtReport,
-    RunSummary, StopHandle, Task, TickStart,
+    RunSummary, StopHandle, Task, TickStart, TimingWindow,
 };
 
 use crate::can_loop::{BMS, ECU, HCU, MCU, NODE_NAMES};
@@ -234,6 +234,9 @@ pub struct RealtimeFigures {
     /// Entries of `can.log` and `faults.log` the writer thread had no room for: the files are
     /// then incomplete (0 in a healthy run; the tick never waits for the writer).
     pub log_entries_lost: u64,
+    /// The timing figures of each window, with `--timing-window-ms` (left out otherwise).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub timing_windows: Vec<TimingWindow>,
 }
 
 /// The device name (`hcu`...) of a node index.
@@ -556,6 +559,7 @@ pub fn run_realtime(
         external: devices,
         gateway,
         log_entries_lost: w.run.log_entries_lost(),
+        timing_windows: summary.timing_windows.clone(),
     };
     for d in &figures.external {
         if d.first_frame_s.is_none() {

@@ -1,5 +1,5 @@
 //! Issue 6, `bench run` in real time as a user runs it: SIGINT ends a real-time run cleanly with
-//! its files written (end reason `stopped`, the timing in result.json), and asking for lockstep
+//! its files written (end reason `stopped`, the timing and its windows in result.json), and asking for lockstep
 //! with an external device is refused (exit 2) with the reason, before anything runs.
 
 use std::path::PathBuf;
@@ -39,6 +39,8 @@ fn sigint_ends_a_realtime_scenario_with_its_files() {
             "run",
             file.to_str().unwrap(),
             "--realtime",
+            "--timing-window-ms",
+            "250",
             "--out",
             out.to_str().unwrap(),
         ],
@@ -75,6 +77,20 @@ fn sigint_ends_a_realtime_scenario_with_its_files() {
     assert_eq!(
         result["realtime"]["overruns"],
         result["summary"]["overruns"]
+    );
+    // --timing-window-ms 250: the windows add up to the run.
+    let windows = result["realtime"]["timing_windows"].as_array().unwrap();
+    assert!(!windows.is_empty());
+    let sum = |key: &str| -> u64 { windows.iter().map(|w| w[key].as_u64().unwrap()).sum() };
+    // The executive's last tick is the one that noticed the stop and ran no scenario step.
+    assert!(
+        [ticks, ticks + 1].contains(&sum("ticks_run")),
+        "{} ticks in the windows, {ticks} in the run",
+        sum("ticks_run")
+    );
+    assert_eq!(
+        Some(sum("overruns")),
+        result["realtime"]["overruns"].as_u64()
     );
     for f in ["junit.xml", "telemetry.csv", "can.log", "report.html"] {
         assert!(out.join("rt_long").join(f).exists(), "{f} missing");

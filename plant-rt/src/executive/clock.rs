@@ -34,6 +34,10 @@ pub struct RtConfig {
     pub lock_memory: bool,
     /// Timer slack (`PR_SET_TIMERSLACK`) for the thread during the run, in ns. Default: 1.
     pub timer_slack_ns: u64,
+    /// Keep the timing figures of every window of this many ms as well as the run's totals
+    /// ([`RunSummary::timing_windows`](super::RunSummary::timing_windows)). At least one tick.
+    /// Default: `None` (totals only).
+    pub timing_window_ms: Option<u64>,
 }
 
 impl Default for RtConfig {
@@ -44,6 +48,7 @@ impl Default for RtConfig {
             spin_us: 0,
             lock_memory: false,
             timer_slack_ns: 1,
+            timing_window_ms: None,
         }
     }
 }

@@ -38,7 +38,8 @@ pub use hash::{Fnv1a, StateHash};
 pub use policy::{OverrunPolicy, ParsePolicyError};
 pub use ring::{spsc_ring, RingReceiver, RingSender};
 pub use stats::{
-    Distribution, RunSummary, StopReason, TimingStats, HISTOGRAM_MAX_NS, HISTOGRAM_SIGFIG,
+    Distribution, RunSummary, StopReason, TimingStats, TimingWindow, HISTOGRAM_MAX_NS,
+    HISTOGRAM_SIGFIG, MAX_TIMING_WINDOWS,
 };
 pub use stop::StopHandle;
 pub use task::{is_due, Task};
@@ -65,6 +66,14 @@ pub enum ExecError {
     InvalidDuration {
         /// The duration asked for, s.
         duration_s: f64,
+    },
+    /// The timing window was shorter than one tick.
+    #[error("timing window of {window_ms} ms is shorter than the {tick_ns} ns tick")]
+    TimingWindowTooShort {
+        /// The window asked for, ms.
+        window_ms: u64,
+        /// The tick length, ns.
+        tick_ns: u64,
     },
     /// `run` was called a second time.
     #[error("this executive has already run; build a new one for another run")]
@@ -262,6 +271,24 @@ impl<W> ExecutiveBuilder<W> {
             0
         };
         let any_preprocess = tasks.iter().any(|t| t.preprocesses);
+        let stats = match &self.clock {
+            Clock::RealTime(RtConfig {
+                timing_window_ms: Some(window_ms),
+                ..
+            }) => {
+                let window_ticks = window_ms.saturating_mul(1_000_000) / self.tick_ns;
+                if window_ticks == 0 {
+                    return Err(ExecError::TimingWindowTooShort {
+                        window_ms: *window_ms,
+                        tick_ns: self.tick_ns,
+                    });
+                }
+                let windows = end_tick.div_ceil(window_ticks);
+                let windows = usize::try_from(windows).unwrap_or(usize::MAX);
+                TimingStats::with_windows(window_ticks, self.tick_ns, windows)
+            }
+            _ => TimingStats::new(),
+        };
         Ok(Executive {
             world: self.world,
             any_preprocess,
@@ -277,7 +304,7 @@ impl<W> ExecutiveBuilder<W> {
             hash_chain: hash::Fnv1a::new(),
             tick_hashes: Vec::with_capacity(keep),
             keep_hashes: keep,
-            stats: TimingStats::new(),
+            stats,
             has_run: false,
         })
     }
@@ -378,6 +405,7 @@ impl<W> Executive<W> {
                 let guard = clock::RtGuard::apply(cfg);
                 let spin_ns = u64::from(cfg.spin_us) * 1_000;
                 let (end, next) = self.run_realtime(spin_ns);
+                self.stats.close_window();
                 let report = guard.report().clone();
                 drop(guard);
                 (end, next, Some(report))
@@ -455,6 +483,8 @@ impl<W> Executive<W> {
             worst_exec_tick: self.stats.worst_exec_tick(),
             rt,
             state_hash: self.hasher.map(|_| self.hash_chain.value()),
+            timing_windows: self.stats.windows().to_vec(),
+            timing_windows_not_kept: self.stats.windows_not_kept(),
         }
     }
 
@@ -521,6 +551,7 @@ impl<W> Executive<W> {
                 return (LoopEnd::StopRequested, k);
             }
             let due_ns = t0 + k * tick_ns;
+            self.stats.roll_window(k, due_ns);
             let wake_ns = sleep_until_ns(due_ns, spin_ns);
             let late_ns = wake_ns - due_ns;
             self.stats.record_latency(k, late_ns);

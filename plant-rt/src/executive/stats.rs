@@ -18,6 +18,91 @@ fn new_histogram() -> Histogram<u64> {
         .expect("constant histogram bounds are valid")
 }
 
+/// Most windows a run keeps (see [`TimingStats::with_windows`]): 16,384 windows of 10 s are
+/// 45 hours. Later windows are counted, not kept.
+pub const MAX_TIMING_WINDOWS: usize = 16_384;
+
+/// The timing figures of one window of a real-time run: the ticks that were due in
+/// `start_tick .. start_tick + window ticks`. A run's totals hide *when* its overruns
+/// happened; windows line them up with what else ran on the machine (a logger's start, the
+/// host's steal time in `/proc/stat`), like NI VeriStand's per-interval loop statistics.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TimingWindow {
+    /// First tick of the window.
+    pub start_tick: u64,
+    /// That tick's deadline on CLOCK_MONOTONIC, ns (the clock `time.monotonic_ns()` reads in
+    /// Python on Linux).
+    pub start_monotonic_ns: u64,
+    /// Ticks that ran in the window.
+    pub ticks_run: u64,
+    /// Overruns counted in the window.
+    pub overruns: u64,
+    /// Wake-up latency median, ns.
+    pub wake_latency_ns_p50: u64,
+    /// Wake-up latency 99th percentile, ns.
+    pub wake_latency_ns_p99: u64,
+    /// Wake-up latency 99.9th percentile, ns.
+    pub wake_latency_ns_p999: u64,
+    /// Largest wake-up latency, ns.
+    pub wake_latency_ns_max: u64,
+    /// Execution time (TET) 99th percentile, ns.
+    pub exec_ns_p99: u64,
+}
+
+/// The window being recorded and the ones closed, preallocated.
+#[derive(Debug, Clone)]
+struct WindowRecorder {
+    window_ticks: u64,
+    tick_ns: u64,
+    /// A window has been opened and not yet closed.
+    open: bool,
+    /// The open window's index (`start_tick / window_ticks`).
+    index: u64,
+    start_monotonic_ns: u64,
+    ticks_run_at_start: u64,
+    overruns_at_start: u64,
+    wake_latency_ns: Histogram<u64>,
+    exec_ns: Histogram<u64>,
+    closed: Vec<TimingWindow>,
+    not_kept: u64,
+}
+
+impl WindowRecorder {
+    /// Closes the open window (if it recorded anything) into `closed`, or counts it when
+    /// `closed` is full. Never allocates.
+    fn close(&mut self, ticks_run: u64, overruns: u64) {
+        let window = TimingWindow {
+            start_tick: self.index * self.window_ticks,
+            start_monotonic_ns: self.start_monotonic_ns,
+            ticks_run: ticks_run - self.ticks_run_at_start,
+            overruns: overruns - self.overruns_at_start,
+            wake_latency_ns_p50: quantile(&self.wake_latency_ns, 0.50),
+            wake_latency_ns_p99: quantile(&self.wake_latency_ns, 0.99),
+            wake_latency_ns_p999: quantile(&self.wake_latency_ns, 0.999),
+            wake_latency_ns_max: quantile(&self.wake_latency_ns, 1.0),
+            exec_ns_p99: quantile(&self.exec_ns, 0.99),
+        };
+        if window.ticks_run == 0 && window.overruns == 0 {
+            return;
+        }
+        if self.closed.len() < self.closed.capacity() {
+            self.closed.push(window);
+        } else {
+            self.not_kept += 1;
+        }
+    }
+}
+
+fn quantile(h: &Histogram<u64>, q: f64) -> u64 {
+    if h.is_empty() {
+        0
+    } else if q >= 1.0 {
+        h.max()
+    } else {
+        h.value_at_quantile(q)
+    }
+}
+
 /// The raw timing record of a run. Recording never allocates: the histograms are sized when the
 /// executive is built and never resize (out-of-range values are clamped).
 #[derive(Debug, Clone)]
@@ -30,6 +115,7 @@ pub struct TimingStats {
     worst_latency_tick: Option<u64>,
     worst_exec_tick: Option<u64>,
     first_overrun_tick: Option<u64>,
+    windows: Option<Box<WindowRecorder>>,
 }
 
 impl Default for TimingStats {
@@ -50,7 +136,77 @@ impl TimingStats {
             worst_latency_tick: None,
             worst_exec_tick: None,
             first_overrun_tick: None,
+            windows: None,
         }
+    }
+
+    /// Empty statistics that also keep per-window figures ([`TimingWindow`]) of
+    /// `window_ticks` ticks of `tick_ns` each, with room for `max_windows` windows (at most
+    /// [`MAX_TIMING_WINDOWS`]) reserved now. `window_ticks` of 0 is taken as 1.
+    pub fn with_windows(window_ticks: u64, tick_ns: u64, max_windows: usize) -> Self {
+        let mut stats = Self::new();
+        stats.windows = Some(Box::new(WindowRecorder {
+            window_ticks: window_ticks.max(1),
+            tick_ns,
+            open: false,
+            index: 0,
+            start_monotonic_ns: 0,
+            ticks_run_at_start: 0,
+            overruns_at_start: 0,
+            wake_latency_ns: new_histogram(),
+            exec_ns: new_histogram(),
+            closed: Vec::with_capacity(max_windows.min(MAX_TIMING_WINDOWS)),
+            not_kept: 0,
+        }));
+        stats
+    }
+
+    /// Before tick `tick` (due at `due_ns` on CLOCK_MONOTONIC) is waited for: when it belongs to
+    /// a later window than the open one, closes that window and opens the tick's. Call it
+    /// outside the timed part of the tick (closing reads quantiles and clears two histograms:
+    /// tens of microseconds, once per window). Does nothing without windows.
+    #[inline]
+    pub(crate) fn roll_window(&mut self, tick: u64, due_ns: u64) {
+        let (ticks_run, overruns) = (self.ticks_run, self.overruns);
+        let Some(w) = self.windows.as_deref_mut() else {
+            return;
+        };
+        let index = tick / w.window_ticks;
+        if w.open && index == w.index {
+            return;
+        }
+        if w.open {
+            w.close(ticks_run, overruns);
+            w.wake_latency_ns.reset();
+            w.exec_ns.reset();
+        }
+        let first_tick = index * w.window_ticks;
+        w.open = true;
+        w.index = index;
+        w.start_monotonic_ns = due_ns.saturating_sub((tick - first_tick) * w.tick_ns);
+        w.ticks_run_at_start = ticks_run;
+        w.overruns_at_start = overruns;
+    }
+
+    /// Closes the open window at the end of a run, so that its figures are kept.
+    pub(crate) fn close_window(&mut self) {
+        let (ticks_run, overruns) = (self.ticks_run, self.overruns);
+        if let Some(w) = self.windows.as_deref_mut() {
+            if w.open {
+                w.close(ticks_run, overruns);
+                w.open = false;
+            }
+        }
+    }
+
+    /// The closed windows, in order (empty without windows).
+    pub fn windows(&self) -> &[TimingWindow] {
+        self.windows.as_deref().map_or(&[], |w| &w.closed)
+    }
+
+    /// Windows that ran after the reserved room was full: counted, not kept.
+    pub fn windows_not_kept(&self) -> u64 {
+        self.windows.as_deref().map_or(0, |w| w.not_kept)
     }
 
     /// Records the wake-up latency (start minus deadline) of the tick that was due.
@@ -60,6 +216,9 @@ impl TimingStats {
             self.worst_latency_tick = Some(tick);
         }
         self.wake_latency_ns.saturating_record(latency_ns);
+        if let Some(w) = self.windows.as_deref_mut() {
+            w.wake_latency_ns.saturating_record(latency_ns);
+        }
     }
 
     /// Records the execution time of a tick that ran.
@@ -69,6 +228,9 @@ impl TimingStats {
             self.worst_exec_tick = Some(tick);
         }
         self.exec_ns.saturating_record(exec_ns);
+        if let Some(w) = self.windows.as_deref_mut() {
+            w.exec_ns.saturating_record(exec_ns);
+        }
         self.ticks_run += 1;
     }
 
@@ -228,6 +390,19 @@ pub struct RunSummary {
     pub rt: Option<RtReport>,
     /// FNV-1a chain of the world's hash after every tick, when hashing was enabled.
     pub state_hash: Option<u64>,
+    /// Per-window figures of a real-time run, when [`RtConfig::timing_window_ms`] asked for
+    /// them.
+    ///
+    /// [`RtConfig::timing_window_ms`]: super::RtConfig::timing_window_ms
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub timing_windows: Vec<TimingWindow>,
+    /// Windows that did not fit in the reserved room ([`MAX_TIMING_WINDOWS`]).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub timing_windows_not_kept: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 impl RunSummary {
@@ -238,5 +413,75 @@ impl RunSummary {
         } else {
             f64::INFINITY
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Records tick `k` of 1 ms due at `k` ms with the given latency and execution time.
+    fn tick(stats: &mut TimingStats, k: u64, latency_ns: u64, exec_ns: u64) {
+        stats.roll_window(k, k * 1_000_000);
+        stats.record_latency(k, latency_ns);
+        stats.record_exec(k, exec_ns);
+    }
+
+    #[test]
+    fn windows_hold_their_own_ticks_and_the_rest_are_counted_not_kept() {
+        // Windows of 4 ticks, room for 2.
+        let mut stats = TimingStats::with_windows(4, 1_000_000, 2);
+        for k in 0..4 {
+            tick(&mut stats, k, 1_000 * (k + 1), 10_000);
+        }
+        for k in 4..12 {
+            if k == 5 {
+                // As the executive does: the window rolls before the late tick is counted.
+                stats.roll_window(k, k * 1_000_000);
+                stats.record_overruns(k, 1);
+            }
+            tick(&mut stats, k, 50_000, 20_000);
+        }
+        stats.close_window();
+        let w = stats.windows();
+        assert_eq!(w.len(), 2);
+        assert_eq!(stats.windows_not_kept(), 1);
+        assert_eq!(
+            (w[0].start_tick, w[0].start_monotonic_ns, w[0].ticks_run),
+            (0, 0, 4)
+        );
+        assert_eq!((w[0].overruns, w[1].overruns), (0, 1));
+        // Within the histograms' resolution (HISTOGRAM_SIGFIG = 3 digits).
+        let within = |got: u64, want: u64| got.abs_diff(want) <= want / 1000;
+        assert!(within(w[0].wake_latency_ns_p50, 2_000), "{:?}", w[0]);
+        assert!(within(w[0].wake_latency_ns_max, 4_000), "{:?}", w[0]);
+        assert!(within(w[0].exec_ns_p99, 10_000), "{:?}", w[0]);
+        assert_eq!(
+            (w[1].start_tick, w[1].start_monotonic_ns, w[1].ticks_run),
+            (4, 4_000_000, 4)
+        );
+        assert!(within(w[1].wake_latency_ns_p50, 50_000), "{:?}", w[1]);
+        assert!(within(w[1].exec_ns_p99, 20_000), "{:?}", w[1]);
+        // The run's totals are unchanged by windowing.
+        assert_eq!(stats.ticks_run(), 12);
+        assert_eq!(stats.wake_latency_ns().len(), 12);
+    }
+
+    #[test]
+    fn a_window_opened_mid_way_starts_at_its_first_ticks_deadline() {
+        let mut stats = TimingStats::with_windows(10, 1_000_000, 4);
+        tick(&mut stats, 13, 0, 1);
+        stats.close_window();
+        assert_eq!(stats.windows()[0].start_tick, 10);
+        assert_eq!(stats.windows()[0].start_monotonic_ns, 10_000_000);
+    }
+
+    #[test]
+    fn without_windows_there_are_none() {
+        let mut stats = TimingStats::new();
+        tick(&mut stats, 0, 1, 1);
+        stats.close_window();
+        assert!(stats.windows().is_empty());
+        assert_eq!(stats.windows_not_kept(), 0);
     }
 }
