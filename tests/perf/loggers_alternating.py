@@ -32,11 +32,17 @@ FORMATS = [("csv", "csv"), ("candump", "log"), ("mf4", "mf4")]
 
 
 def cpu_steal_jiffies():
-    """(steal, total) jiffies over all CPUs from /proc/stat."""
+    """{"cpu": (steal, total), "cpu0": ..., ...} jiffies from /proc/stat: all CPUs and each."""
+    out = {}
     with open("/proc/stat") as f:
-        fields = [int(x) for x in f.readline().split()[1:]]
-    # user nice system idle iowait irq softirq steal guest guest_nice; guests are in user.
-    return fields[7], sum(fields[:8])
+        for line in f:
+            if not line.startswith("cpu"):
+                break
+            name, *fields = line.split()
+            fields = [int(x) for x in fields]
+            # user nice system idle iowait irq softirq steal guest guest_nice; guests are in user.
+            out[name] = (fields[7], sum(fields[:8]))
+    return out
 
 
 def main():
@@ -76,7 +82,7 @@ def main():
                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True))
         deadline = start_ns + int(a.phase_s * 1e9)
         while time.monotonic_ns() < deadline and perf.poll() is None:
-            steal.append((time.monotonic_ns(), *cpu_steal_jiffies()))
+            steal.append((time.monotonic_ns(), cpu_steal_jiffies()))
             time.sleep(0.5)
         for p in procs:
             if p.poll() is None:
@@ -94,13 +100,18 @@ def main():
     windows = report["realtime"]["timing_windows"]
     window_ns = a.window_ms * 1_000_000
 
-    def steal_pct(t0, t1):
+    def steal_pct(t0, t1, cpu="cpu"):
+        """The host's share of `cpu` (all CPUs by default) between t0 and t1, %."""
         inside = [s for s in steal if t0 <= s[0] <= t1]
         if len(inside) < 2:
             return None
-        d_steal = inside[-1][1] - inside[0][1]
-        d_total = inside[-1][2] - inside[0][2]
+        d_steal = inside[-1][1][cpu][0] - inside[0][1][cpu][0]
+        d_total = inside[-1][1][cpu][1] - inside[0][1][cpu][1]
         return 100.0 * d_steal / d_total if d_total else None
+
+    tick_cpu = None
+    if "--cpu" in a.perf_args:
+        tick_cpu = "cpu" + a.perf_args[a.perf_args.index("--cpu") + 1]
 
     classed = []
     for w in windows:
@@ -110,19 +121,22 @@ def main():
             continue  # the window spans a phase change
         i = owner[0]
         classed.append({**w, "phase": i, "loggers": phases[i]["loggers"],
-                        "steal_pct": steal_pct(t0, t1)})
+                        "steal_pct": steal_pct(t0, t1),
+                        "steal_pct_tick_cpu": steal_pct(t0, t1, tick_cpu) if tick_cpu else None})
 
     def summarise(ws):
         ticks = sum(w["ticks_run"] for w in ws)
         overruns = sum(w["overruns"] for w in ws)
         p99 = [w["wake_latency_ns_p99"] / 1000 for w in ws]
         st = [w["steal_pct"] for w in ws if w["steal_pct"] is not None]
+        st_tick = [w["steal_pct_tick_cpu"] for w in ws if w["steal_pct_tick_cpu"] is not None]
         return {
             "windows": len(ws), "ticks": ticks, "overruns": overruns,
             "overruns_per_100k_ticks": 1e5 * overruns / ticks if ticks else None,
             "wake_p99_us_median": statistics.median(p99) if p99 else None,
             "wake_p99_us_mean": statistics.fmean(p99) if p99 else None,
             "steal_pct_mean": statistics.fmean(st) if st else None,
+            "steal_pct_tick_cpu_mean": statistics.fmean(st_tick) if st_tick else None,
         }
 
     without = [w for w in classed if not w["loggers"]]
@@ -155,6 +169,16 @@ def main():
             return None
         return [values[int(0.025 * len(values))], values[int(0.975 * len(values)) - 1]]
 
+    # Every window (either class) by the host's steal of the tick's CPU during it: what the
+    # run would look like on a host that took nothing.
+    key = "steal_pct_tick_cpu" if tick_cpu else "steal_pct"
+    by_steal = {}
+    for lo, hi in [(0, 1), (1, 5), (5, 15), (15, 101)]:
+        ws = [w for w in classed if w[key] is not None and lo <= w[key] < hi]
+        band = summarise(ws)
+        band["wake_max_us"] = max((w["wake_latency_ns_max"] / 1000 for w in ws), default=None)
+        by_steal[f"{lo}-{hi} %"] = band
+
     point = ratios(pairs) if pairs else (None, None)
     out = {
         "command": perf_cmd,
@@ -168,6 +192,7 @@ def main():
         "ratio_overruns_per_tick_95ci": interval(b[0] for b in boot),
         "ratio_wake_p99_mean": point[1],
         "ratio_wake_p99_mean_95ci": interval(b[1] for b in boot),
+        "by_steal_of_" + (tick_cpu or "all_cpus"): by_steal,
         "loggers": loggers,
         "windows": classed,
     }
