@@ -25,7 +25,9 @@ pub struct RtConfig {
     /// SCHED_FIFO priority (1..=99) for the executive's thread during the run. Default: `None`
     /// (normal scheduling).
     pub priority: Option<u8>,
-    /// Pin the executive's thread to this CPU during the run. Default: `None`.
+    /// Pin the executive's thread to this CPU during the run, and move the process's other
+    /// threads (telemetry I/O, log writers, sockets) off it for as long, as `isolcpus` would:
+    /// a helper that wakes on the tick's CPU delays the tick. Default: `None`.
     pub cpu: Option<usize>,
     /// Busy-spin this many microseconds before each deadline instead of sleeping through it
     /// (trades CPU for wake-up latency). Default: 0.
@@ -62,6 +64,9 @@ pub struct RtReport {
     pub sched_fifo_priority: Option<u8>,
     /// The CPU the thread was pinned to, if asked for and granted.
     pub pinned_cpu: Option<usize>,
+    /// Other threads of the process moved off the pinned CPU for the run.
+    #[serde(default)]
+    pub threads_moved_off_cpu: usize,
     /// Memory was locked with `mlockall`.
     pub memory_locked: bool,
     /// The busy-spin tail before each deadline, in µs.
@@ -133,6 +138,46 @@ pub(crate) struct RtGuard {
     old_slack_ns: Option<u64>,
     old_sched: Option<(libc::c_int, libc::sched_param)>,
     old_affinity: Option<libc::cpu_set_t>,
+    /// Threads moved off the pinned CPU, with the affinity each had.
+    moved_threads: Vec<(libc::pid_t, libc::cpu_set_t)>,
+}
+
+/// Moves every other thread of the process off `cpu` (threads allowed only on `cpu` stay) and
+/// returns each moved thread with the affinity it had. Threads they start later inherit the
+/// narrower set. Set-up work: reads `/proc/self/task` and allocates, outside the tick.
+fn move_other_threads_off(cpu: usize) -> Vec<(libc::pid_t, libc::cpu_set_t)> {
+    let size = std::mem::size_of::<libc::cpu_set_t>();
+    // SAFETY: gettid takes no argument.
+    let me = unsafe { libc::gettid() };
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return Vec::new();
+    };
+    let mut moved = Vec::new();
+    for tid in tasks
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse().ok())
+    {
+        if tid == me {
+            continue;
+        }
+        // SAFETY: cpu_set_t is plain data; zeroed is the empty set; `cpu` < CPU_SETSIZE
+        // (checked by the caller); the pointers and size are valid.
+        unsafe {
+            let mut old: libc::cpu_set_t = std::mem::zeroed();
+            if libc::sched_getaffinity(tid, size, &mut old) != 0 || !libc::CPU_ISSET(cpu, &old) {
+                continue;
+            }
+            let mut narrower = old;
+            libc::CPU_CLR(cpu, &mut narrower);
+            if libc::CPU_COUNT(&narrower) == 0 {
+                continue;
+            }
+            if libc::sched_setaffinity(tid, size, &narrower) == 0 {
+                moved.push((tid, old));
+            }
+        }
+    }
+    moved
 }
 
 impl RtGuard {
@@ -170,6 +215,7 @@ impl RtGuard {
         }
 
         let mut old_affinity = None;
+        let mut moved_threads = Vec::new();
         if let Some(cpu) = cfg.cpu {
             // SAFETY: cpu_set_t is plain data; zeroed is the empty set.
             let mut old_set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
@@ -192,6 +238,8 @@ impl RtGuard {
                 if got {
                     old_affinity = Some(old_set);
                 }
+                moved_threads = move_other_threads_off(cpu);
+                report.threads_moved_off_cpu = moved_threads.len();
             } else {
                 let err = if cpu < libc::CPU_SETSIZE as usize {
                     std::io::Error::last_os_error()
@@ -248,6 +296,7 @@ impl RtGuard {
             old_slack_ns: guard_old_slack,
             old_sched,
             old_affinity,
+            moved_threads,
         }
     }
 
@@ -269,6 +318,10 @@ impl Drop for RtGuard {
             }
             if let Some(set) = self.old_affinity {
                 libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+            }
+            // A thread that ended meanwhile fails with ESRCH, harmlessly.
+            for (tid, set) in &self.moved_threads {
+                libc::sched_setaffinity(*tid, std::mem::size_of::<libc::cpu_set_t>(), set);
             }
             if let Some(slack) = self.old_slack_ns {
                 libc::prctl(libc::PR_SET_TIMERSLACK, slack as libc::c_ulong, 0, 0, 0);
