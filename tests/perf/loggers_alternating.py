@@ -53,10 +53,14 @@ def main():
     ap.add_argument("--window-ms", type=int, default=5000, help="timing window, ms")
     ap.add_argument("--logger-cpu", default="0", help="taskset CPU list for the loggers")
     ap.add_argument("--prefix", default="loggers_ab", help="telemetry service prefix")
-    ap.add_argument("--out", required=True, help="directory for the logs and the report")
+    ap.add_argument("--out", required=True, help="directory for the report (and the logs)")
+    ap.add_argument("--logs-dir", help="directory for the loggers' files (default: --out; "
+                    "e.g. /dev/shm/ab to keep their writes off the disk)")
     ap.add_argument("perf_args", nargs="*", help="more `bench perf` flags, after --")
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
+    logs_dir = a.logs_dir or a.out
+    os.makedirs(logs_dir, exist_ok=True)
 
     perf_cmd = [a.bench, "perf", "--json", "--publish", "--prefix", a.prefix,
                 "--rt-seconds", str(a.seconds), "--timing-window-ms", str(a.window_ms),
@@ -75,7 +79,7 @@ def main():
         procs = []
         if with_loggers:
             for fmt, ext in FORMATS:
-                path = os.path.join(a.out, f"phase{phase:03}.{ext}")
+                path = os.path.join(logs_dir, f"phase{phase:03}.{ext}")
                 procs.append(subprocess.Popen(
                     ["taskset", "-c", a.logger_cpu, a.bench, "log", "--format", fmt,
                      "--out", path, "--prefix", a.prefix],
