@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod host_steal;
 mod log;
 mod perf;
 mod publish;

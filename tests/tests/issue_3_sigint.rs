@@ -1,5 +1,5 @@
 //! Issue 3, end to end: SIGINT stops a long real-time `bench perf` run cleanly, and the timing
-//! report still comes out on stdout.
+//! report still comes out on stdout, with its timing windows and the host's steal in each.
 
 use std::io::Read;
 use std::time::{Duration, Instant};
@@ -11,7 +11,14 @@ use std::time::{Duration, Instant};
 fn sigint_stops_a_realtime_perf_run_with_a_report() {
     // Wait for the real-time phase to begin (the lockstep phase comes first).
     let mut child = tests::spawn_bench_until(
-        &["perf", "--json", "--rt-seconds", "30"],
+        &[
+            "perf",
+            "--json",
+            "--rt-seconds",
+            "30",
+            "--timing-window-ms",
+            "250",
+        ],
         "real-time run started",
         Duration::from_secs(60),
     );
@@ -51,4 +58,22 @@ fn sigint_stops_a_realtime_perf_run_with_a_report() {
     assert!(rt_s > 0.0 && rt_s < 30.0, "rt_seconds = {rt_s}");
     assert!(report["rt_wake_latency_us_p99"].is_number());
     assert!(report["rt_overruns"].is_number());
+    // The windows add up to the run; each says how much of its CPU the host took (measured
+    // from /proc/stat, so a number between 0 and 100 on Linux).
+    let windows = report["rt_timing_windows"].as_array().expect("windows");
+    assert!(windows.len() >= 2, "{} windows", windows.len());
+    let ticks: u64 = windows
+        .iter()
+        .map(|w| w["ticks_run"].as_u64().unwrap())
+        .sum();
+    assert_eq!(Some(ticks), report["rt_ticks"].as_u64());
+    let measured = windows
+        .iter()
+        .filter_map(|w| w["host_steal_pct"].as_f64())
+        .collect::<Vec<_>>();
+    assert!(!measured.is_empty(), "no window has its steal");
+    assert!(
+        measured.iter().all(|s| (0.0..=100.0).contains(s)),
+        "{measured:?}"
+    );
 }
