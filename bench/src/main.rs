@@ -2,7 +2,6 @@
 
 use clap::{Parser, Subcommand};
 
-mod host_steal;
 mod log;
 mod perf;
 mod publish;

@@ -10,16 +10,17 @@ use anyhow::Context;
 use io_adapters::telemetry::{Delivery, TelemetryConfig};
 use plant_rt::executive::{
     monotonic_ns, Clock, ExecError, ExecutiveBuilder, RunSummary, StopHandle, StopReason, Task,
-    TimingWindow,
 };
 use scenarios::can_loop::{CanCycleWorld, CanLoopTask};
 use scenarios::checks::Sample;
 use scenarios::cycles::DriveCycle;
+use scenarios::host_steal::{
+    quiet_windows, window_figures, QuietWindows, StealSampler, WindowFigures,
+};
 use scenarios::report::PublishedTelemetry;
 use scenarios::tap::{FrameOrigin, RunEvent, RunTap, TickTiming};
 use serde::Serialize;
 
-use crate::host_steal::{StealLog, StealSampler};
 use crate::publish::PublishTap;
 use crate::rt_args::{stop_on_signals, RtArgs};
 
@@ -189,76 +190,6 @@ struct PerfReport {
     max_rss_mb: f64,
     lockstep: RunSummary,
     realtime: Option<RunSummary>,
-}
-
-/// One timing window and the host's steal during it.
-#[derive(Clone, Debug, Serialize)]
-struct WindowFigures {
-    #[serde(flatten)]
-    window: TimingWindow,
-    /// The hypervisor's share of the tick's CPU in the window, % (`/proc/stat` steal); `None`
-    /// where it was not measured.
-    host_steal_pct: Option<f64>,
-}
-
-/// Windows whose host steal was under [`QUIET_STEAL_PCT`].
-#[derive(Clone, Debug, Serialize)]
-struct QuietWindows {
-    steal_below_pct: f64,
-    windows: usize,
-    ticks: u64,
-    overruns: u64,
-    wake_latency_us_p99_median: f64,
-    wake_latency_us_max: f64,
-}
-
-/// Steal below which a window counts as quiet, %.
-const QUIET_STEAL_PCT: f64 = 1.0;
-
-fn window_figures(summary: &RunSummary, steal: &StealLog, window_ns: u64) -> Vec<WindowFigures> {
-    let cpu = summary.rt.as_ref().and_then(|r| r.pinned_cpu);
-    summary
-        .timing_windows
-        .iter()
-        .map(|w| WindowFigures {
-            window: *w,
-            host_steal_pct: steal.steal_pct(
-                cpu,
-                w.start_monotonic_ns,
-                w.start_monotonic_ns + window_ns,
-            ),
-        })
-        .collect()
-}
-
-fn quiet_windows(windows: &[WindowFigures]) -> Option<QuietWindows> {
-    let quiet: Vec<&TimingWindow> = windows
-        .iter()
-        .filter(|w| w.host_steal_pct.is_some_and(|s| s < QUIET_STEAL_PCT))
-        .map(|w| &w.window)
-        .collect();
-    if quiet.is_empty() {
-        return None;
-    }
-    let mut p99: Vec<u64> = quiet.iter().map(|w| w.wake_latency_ns_p99).collect();
-    p99.sort_unstable();
-    let median = if p99.len() % 2 == 1 {
-        p99[p99.len() / 2] as f64
-    } else {
-        (p99[p99.len() / 2 - 1] + p99[p99.len() / 2]) as f64 / 2.0
-    };
-    Some(QuietWindows {
-        steal_below_pct: QUIET_STEAL_PCT,
-        windows: quiet.len(),
-        ticks: quiet.iter().map(|w| w.ticks_run).sum(),
-        overruns: quiet.iter().map(|w| w.overruns).sum(),
-        wake_latency_us_p99_median: median * 1e-3,
-        wake_latency_us_max: us(quiet
-            .iter()
-            .map(|w| w.wake_latency_ns_max)
-            .max()
-            .unwrap_or(0)),
-    })
 }
 
 fn us(ns: u64) -> f64 {
@@ -494,37 +425,4 @@ fn print_table(r: &PerfReport) {
         println!("  real-time error             {err}");
     }
     println!("  max RSS                     {:>12.1} MB", r.max_rss_mb);
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn window(p99_ns: u64, overruns: u64, steal: Option<f64>) -> WindowFigures {
-        WindowFigures {
-            window: TimingWindow {
-                ticks_run: 1000 - overruns,
-                overruns,
-                wake_latency_ns_p99: p99_ns,
-                wake_latency_ns_max: 10 * p99_ns,
-                ..TimingWindow::default()
-            },
-            host_steal_pct: steal,
-        }
-    }
-
-    #[test]
-    fn quiet_windows_are_those_the_host_left_alone() {
-        let windows = [
-            window(40_000, 0, Some(0.0)),
-            window(60_000, 2, Some(0.5)),
-            window(900_000, 50, Some(12.0)),
-            window(80_000, 1, None),
-        ];
-        let q = quiet_windows(&windows).unwrap();
-        assert_eq!((q.windows, q.ticks, q.overruns), (2, 1998, 2));
-        assert_eq!(q.wake_latency_us_p99_median, 50.0);
-        assert_eq!(q.wake_latency_us_max, 600.0);
-        assert!(quiet_windows(&windows[2..]).is_none());
-    }
 }

@@ -10,6 +10,7 @@ pub mod design_checks;
 pub mod direct;
 pub mod drive;
 pub mod faults;
+pub mod host_steal;
 pub mod realtime_runner;
 pub mod report;
 pub mod report_html;

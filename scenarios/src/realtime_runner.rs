@@ -31,11 +31,12 @@ use std::time::Duration;
 use io_adapters::bus::gateway::{Gateway, GatewayPort};
 use plant_rt::executive::{
     Clock, Distribution, ExecError, ExecutiveBuilder, OverrunPolicy, RtConfig, RtReport,
-    RunSummary, StopHandle, Task, TickStart, TimingWindow,
+    RunSummary, StopHandle, Task, TickStart,
 };
 
 use crate::can_loop::{BMS, ECU, HCU, MCU, NODE_NAMES};
 use crate::can_runner::{CanRun, RtTickStart, RunTiming, TestSwitches};
+use crate::host_steal::{quiet_windows, window_figures, QuietWindows, StealSampler, WindowFigures};
 use crate::runner::RunOutput;
 use crate::scenario::{DeviceMode, Pos, Scenario, ScenarioError, ScenarioErrors};
 use crate::tap::RunTap;
@@ -234,9 +235,13 @@ pub struct RealtimeFigures {
     /// Entries of `can.log` and `faults.log` the writer thread had no room for: the files are
     /// then incomplete (0 in a healthy run; the tick never waits for the writer).
     pub log_entries_lost: u64,
-    /// The timing figures of each window, with `--timing-window-ms` (left out otherwise).
+    /// The timing figures of each window, with `--timing-window-ms` (left out otherwise), and
+    /// the host's steal of the tick's CPU during each.
     #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub timing_windows: Vec<TimingWindow>,
+    pub timing_windows: Vec<WindowFigures>,
+    /// The windows in which the host took under 1 % of the tick's CPU, summed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub quiet_windows: Option<QuietWindows>,
 }
 
 /// The device name (`hcu`...) of a node index.
@@ -500,7 +505,9 @@ pub fn run_realtime(
         policy = %opts.policy,
         "real-time run started"
     );
+    let sampler = opts.rt.timing_window_ms.and_then(|_| StealSampler::start());
     let result = exec.run();
+    let steal = sampler.map(StealSampler::finish).unwrap_or_default();
     let (summary, halted): (RunSummary, bool) = match result {
         Ok(summary) => (summary, false),
         Err(ExecError::OverrunLimit { summary, .. }) => (*summary, true),
@@ -543,6 +550,10 @@ pub fn run_realtime(
             delivery_latency: (&Distribution::from_histogram(gw.delivery_latency_ns())).into(),
         }
     });
+    let timing_windows = opts.rt.timing_window_ms.map_or_else(Vec::new, |ms| {
+        window_figures(&summary, &steal, ms.saturating_mul(1_000_000))
+    });
+    let quiet_windows = quiet_windows(&timing_windows);
     let figures = RealtimeFigures {
         policy: summary.policy.to_string(),
         wall_time_s: summary.wall_time_s,
@@ -559,7 +570,8 @@ pub fn run_realtime(
         external: devices,
         gateway,
         log_entries_lost: w.run.log_entries_lost(),
-        timing_windows: summary.timing_windows.clone(),
+        timing_windows,
+        quiet_windows,
     };
     for d in &figures.external {
         if d.first_frame_s.is_none() {

@@ -92,6 +92,13 @@ fn sigint_ends_a_realtime_scenario_with_its_files() {
         Some(sum("overruns")),
         result["realtime"]["overruns"].as_u64()
     );
+    // Each window says how much of the tick's CPU the host took (/proc/stat, 0-100 %).
+    let steal: Vec<f64> = windows
+        .iter()
+        .filter_map(|w| w["host_steal_pct"].as_f64())
+        .collect();
+    assert!(!steal.is_empty(), "no window has its steal: {windows:?}");
+    assert!(steal.iter().all(|s| (0.0..=100.0).contains(s)), "{steal:?}");
     for f in ["junit.xml", "telemetry.csv", "can.log", "report.html"] {
         assert!(out.join("rt_long").join(f).exists(), "{f} missing");
     }

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use plant_rt::executive::monotonic_ns;
+use plant_rt::executive::{monotonic_ns, RunSummary, TimingWindow};
 
 /// How often the sampler reads `/proc/stat`.
 const SAMPLE_PERIOD: Duration = Duration::from_millis(250);
@@ -138,6 +138,90 @@ fn read_now() -> std::io::Result<Reading> {
     })
 }
 
+/// One timing window and the host's steal during it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct WindowFigures {
+    #[serde(flatten)]
+    pub window: TimingWindow,
+    /// The hypervisor's share of the tick's CPU in the window, % (`/proc/stat` steal); `None`
+    /// where it was not measured.
+    pub host_steal_pct: Option<f64>,
+}
+
+/// Windows whose host steal was under [`QUIET_STEAL_PCT`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct QuietWindows {
+    /// The steal threshold, %.
+    pub steal_below_pct: f64,
+    /// Windows under it.
+    pub windows: usize,
+    /// Their ticks.
+    pub ticks: u64,
+    /// Their overruns.
+    pub overruns: u64,
+    /// The median of their wake-up latency p99s, us.
+    pub wake_latency_us_p99_median: f64,
+    /// Their largest wake-up latency, us.
+    pub wake_latency_us_max: f64,
+}
+
+/// Steal below which a window counts as quiet, %.
+pub const QUIET_STEAL_PCT: f64 = 1.0;
+
+/// `summary`'s timing windows (of `window_ns` each) with the host's steal of the run's pinned
+/// CPU (all CPUs when not pinned) during each.
+pub fn window_figures(
+    summary: &RunSummary,
+    steal: &StealLog,
+    window_ns: u64,
+) -> Vec<WindowFigures> {
+    let cpu = summary.rt.as_ref().and_then(|r| r.pinned_cpu);
+    summary
+        .timing_windows
+        .iter()
+        .map(|w| WindowFigures {
+            window: *w,
+            host_steal_pct: steal.steal_pct(
+                cpu,
+                w.start_monotonic_ns,
+                w.start_monotonic_ns + window_ns,
+            ),
+        })
+        .collect()
+}
+
+/// The windows with under [`QUIET_STEAL_PCT`] steal, summed; `None` when there are none.
+pub fn quiet_windows(windows: &[WindowFigures]) -> Option<QuietWindows> {
+    let quiet: Vec<&TimingWindow> = windows
+        .iter()
+        .filter(|w| w.host_steal_pct.is_some_and(|s| s < QUIET_STEAL_PCT))
+        .map(|w| &w.window)
+        .collect();
+    if quiet.is_empty() {
+        return None;
+    }
+    let mut p99: Vec<u64> = quiet.iter().map(|w| w.wake_latency_ns_p99).collect();
+    p99.sort_unstable();
+    let median = if p99.len() % 2 == 1 {
+        p99[p99.len() / 2] as f64
+    } else {
+        (p99[p99.len() / 2 - 1] + p99[p99.len() / 2]) as f64 / 2.0
+    };
+    Some(QuietWindows {
+        steal_below_pct: QUIET_STEAL_PCT,
+        windows: quiet.len(),
+        ticks: quiet.iter().map(|w| w.ticks_run).sum(),
+        overruns: quiet.iter().map(|w| w.overruns).sum(),
+        wake_latency_us_p99_median: median * 1e-3,
+        wake_latency_us_max: quiet
+            .iter()
+            .map(|w| w.wake_latency_ns_max)
+            .max()
+            .unwrap_or(0) as f64
+            * 1e-3,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -211,5 +295,33 @@ mod tests {
         );
         let pct = log.steal_pct(None, t0, t1).unwrap();
         assert!((0.0..=100.0).contains(&pct), "{pct}");
+    }
+
+    fn window(p99_ns: u64, overruns: u64, steal: Option<f64>) -> WindowFigures {
+        WindowFigures {
+            window: TimingWindow {
+                ticks_run: 1000 - overruns,
+                overruns,
+                wake_latency_ns_p99: p99_ns,
+                wake_latency_ns_max: 10 * p99_ns,
+                ..TimingWindow::default()
+            },
+            host_steal_pct: steal,
+        }
+    }
+
+    #[test]
+    fn quiet_windows_are_those_the_host_left_alone() {
+        let windows = [
+            window(40_000, 0, Some(0.0)),
+            window(60_000, 2, Some(0.5)),
+            window(900_000, 50, Some(12.0)),
+            window(80_000, 1, None),
+        ];
+        let q = quiet_windows(&windows).unwrap();
+        assert_eq!((q.windows, q.ticks, q.overruns), (2, 1998, 2));
+        assert_eq!(q.wake_latency_us_p99_median, 50.0);
+        assert_eq!(q.wake_latency_us_max, 600.0);
+        assert!(quiet_windows(&windows[2..]).is_none());
     }
 }
