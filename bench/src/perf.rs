@@ -288,7 +288,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     };
     let steal = sampler.map(StealSampler::finish).unwrap_or_default();
     let rt_timing_windows = match (&realtime, args.rt.timing_window_ms) {
-        (Some(summary), Some(ms)) => window_figures(summary, &steal, ms * 1_000_000),
+        (Some(summary), Some(ms)) => window_figures(summary, &steal, ms),
         _ => Vec::new(),
     };
 

@@ -168,13 +168,16 @@ pub struct QuietWindows {
 /// Steal below which a window counts as quiet, %.
 pub const QUIET_STEAL_PCT: f64 = 1.0;
 
-/// `summary`'s timing windows (of `window_ns` each) with the host's steal of the run's pinned
-/// CPU (all CPUs when not pinned) during each.
+/// `summary`'s timing windows (asked for as `window_ms` each) with the host's steal of the
+/// run's pinned CPU (all CPUs when not pinned) during each.
 pub fn window_figures(
     summary: &RunSummary,
     steal: &StealLog,
-    window_ns: u64,
+    window_ms: u64,
 ) -> Vec<WindowFigures> {
+    // Whole ticks per window, as the executive counts them.
+    let window_ticks = window_ms.saturating_mul(1_000_000) / summary.tick_ns.max(1);
+    let window_ns = window_ticks * summary.tick_ns;
     let cpu = summary.rt.as_ref().and_then(|r| r.pinned_cpu);
     summary
         .timing_windows

@@ -550,9 +550,10 @@ pub fn run_realtime(
             delivery_latency: (&Distribution::from_histogram(gw.delivery_latency_ns())).into(),
         }
     });
-    let timing_windows = opts.rt.timing_window_ms.map_or_else(Vec::new, |ms| {
-        window_figures(&summary, &steal, ms.saturating_mul(1_000_000))
-    });
+    let timing_windows = opts
+        .rt
+        .timing_window_ms
+        .map_or_else(Vec::new, |ms| window_figures(&summary, &steal, ms));
     let quiet_windows = quiet_windows(&timing_windows);
     let figures = RealtimeFigures {
         policy: summary.policy.to_string(),

@@ -71,16 +71,17 @@ impl WindowRecorder {
     /// Closes the open window (if it recorded anything) into `closed`, or counts it when
     /// `closed` is full. Never allocates.
     fn close(&mut self, ticks_run: u64, overruns: u64) {
+        let wake = Distribution::from_histogram(&self.wake_latency_ns);
         let window = TimingWindow {
             start_tick: self.index * self.window_ticks,
             start_monotonic_ns: self.start_monotonic_ns,
             ticks_run: ticks_run - self.ticks_run_at_start,
             overruns: overruns - self.overruns_at_start,
-            wake_latency_ns_p50: quantile(&self.wake_latency_ns, 0.50),
-            wake_latency_ns_p99: quantile(&self.wake_latency_ns, 0.99),
-            wake_latency_ns_p999: quantile(&self.wake_latency_ns, 0.999),
-            wake_latency_ns_max: quantile(&self.wake_latency_ns, 1.0),
-            exec_ns_p99: quantile(&self.exec_ns, 0.99),
+            wake_latency_ns_p50: wake.p50_ns,
+            wake_latency_ns_p99: wake.p99_ns,
+            wake_latency_ns_p999: wake.p999_ns,
+            wake_latency_ns_max: wake.max_ns,
+            exec_ns_p99: Distribution::from_histogram(&self.exec_ns).p99_ns,
         };
         if window.ticks_run == 0 && window.overruns == 0 {
             return;
@@ -90,16 +91,6 @@ impl WindowRecorder {
         } else {
             self.not_kept += 1;
         }
-    }
-}
-
-fn quantile(h: &Histogram<u64>, q: f64) -> u64 {
-    if h.is_empty() {
-        0
-    } else if q >= 1.0 {
-        h.max()
-    } else {
-        h.value_at_quantile(q)
     }
 }
 
