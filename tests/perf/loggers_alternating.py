@@ -10,8 +10,9 @@ by what ran during all of it (no logger / three loggers / a transition, left out
 classes see the same host over the same stretch of time, interleaved.
 
 Prints one JSON object: per class the windows, ticks, overruns (and per 100,000 ticks), the
-median and mean of the windows' wake-up latency p99, the host's steal share; the ratio of the
-two classes with a bootstrap 95 % interval over phase pairs; and every logger's summary (lost
+median and mean of the windows' wake-up latency p99, the host's steal of the tick's CPU
+(`host_steal_pct`, measured by bench perf); the ratio of the two classes with a bootstrap 95 %
+interval over phase pairs; the windows grouped by that steal; and every logger's summary (lost
 samples). Nothing here asserts a timing; it measures.
 
     python3 tests/perf/loggers_alternating.py --bench target/release/bench --seconds 1180 \\
@@ -29,20 +30,6 @@ import sys
 import time
 
 FORMATS = [("csv", "csv"), ("candump", "log"), ("mf4", "mf4")]
-
-
-def cpu_steal_jiffies():
-    """{"cpu": (steal, total), "cpu0": ..., ...} jiffies from /proc/stat: all CPUs and each."""
-    out = {}
-    with open("/proc/stat") as f:
-        for line in f:
-            if not line.startswith("cpu"):
-                break
-            name, *fields = line.split()
-            fields = [int(x) for x in fields]
-            # user nice system idle iowait irq softirq steal guest guest_nice; guests are in user.
-            out[name] = (fields[7], sum(fields[:8]))
-    return out
 
 
 def main():
@@ -69,7 +56,6 @@ def main():
     perf_err = open(os.path.join(a.out, "perf.stderr"), "w")
     perf = subprocess.Popen(perf_cmd, stdout=perf_out, stderr=perf_err)
 
-    steal = []  # (monotonic ns, steal jiffies, total jiffies)
     phases = []  # {"loggers": bool, "start_ns", "end_ns"}
     loggers = []  # summaries
     phase = 0
@@ -86,7 +72,6 @@ def main():
                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True))
         deadline = start_ns + int(a.phase_s * 1e9)
         while time.monotonic_ns() < deadline and perf.poll() is None:
-            steal.append((time.monotonic_ns(), cpu_steal_jiffies()))
             time.sleep(0.5)
         for p in procs:
             if p.poll() is None:
@@ -101,21 +86,10 @@ def main():
         phase += 1
     perf_out.close()
     report = json.load(open(os.path.join(a.out, "perf.json")))
-    windows = report["realtime"]["timing_windows"]
+    # Each window with `host_steal_pct`: the host's share of the tick's CPU (of all CPUs when
+    # the tick is not pinned), measured by bench perf itself.
+    windows = report["rt_timing_windows"]
     window_ns = a.window_ms * 1_000_000
-
-    def steal_pct(t0, t1, cpu="cpu"):
-        """The host's share of `cpu` (all CPUs by default) between t0 and t1, %."""
-        inside = [s for s in steal if t0 <= s[0] <= t1]
-        if len(inside) < 2:
-            return None
-        d_steal = inside[-1][1][cpu][0] - inside[0][1][cpu][0]
-        d_total = inside[-1][1][cpu][1] - inside[0][1][cpu][1]
-        return 100.0 * d_steal / d_total if d_total else None
-
-    tick_cpu = None
-    if "--cpu" in a.perf_args:
-        tick_cpu = "cpu" + a.perf_args[a.perf_args.index("--cpu") + 1]
 
     classed = []
     for w in windows:
@@ -124,23 +98,19 @@ def main():
         if not owner:
             continue  # the window spans a phase change
         i = owner[0]
-        classed.append({**w, "phase": i, "loggers": phases[i]["loggers"],
-                        "steal_pct": steal_pct(t0, t1),
-                        "steal_pct_tick_cpu": steal_pct(t0, t1, tick_cpu) if tick_cpu else None})
+        classed.append({**w, "phase": i, "loggers": phases[i]["loggers"]})
 
     def summarise(ws):
         ticks = sum(w["ticks_run"] for w in ws)
         overruns = sum(w["overruns"] for w in ws)
         p99 = [w["wake_latency_ns_p99"] / 1000 for w in ws]
-        st = [w["steal_pct"] for w in ws if w["steal_pct"] is not None]
-        st_tick = [w["steal_pct_tick_cpu"] for w in ws if w["steal_pct_tick_cpu"] is not None]
+        st = [w["host_steal_pct"] for w in ws if w["host_steal_pct"] is not None]
         return {
             "windows": len(ws), "ticks": ticks, "overruns": overruns,
             "overruns_per_100k_ticks": 1e5 * overruns / ticks if ticks else None,
             "wake_p99_us_median": statistics.median(p99) if p99 else None,
             "wake_p99_us_mean": statistics.fmean(p99) if p99 else None,
-            "steal_pct_mean": statistics.fmean(st) if st else None,
-            "steal_pct_tick_cpu_mean": statistics.fmean(st_tick) if st_tick else None,
+            "host_steal_pct_mean": statistics.fmean(st) if st else None,
         }
 
     without = [w for w in classed if not w["loggers"]]
@@ -175,7 +145,7 @@ def main():
 
     # Every window (either class) by the host's steal of the tick's CPU during it: what the
     # run would look like on a host that took nothing.
-    key = "steal_pct_tick_cpu" if tick_cpu else "steal_pct"
+    key = "host_steal_pct"
     by_steal = {}
     for lo, hi in [(0, 1), (1, 5), (5, 15), (15, 101)]:
         ws = [w for w in classed if w[key] is not None and lo <= w[key] < hi]
@@ -196,7 +166,7 @@ def main():
         "ratio_overruns_per_tick_95ci": interval(b[0] for b in boot),
         "ratio_wake_p99_mean": point[1],
         "ratio_wake_p99_mean_95ci": interval(b[1] for b in boot),
-        "by_steal_of_" + (tick_cpu or "all_cpus"): by_steal,
+        "by_host_steal": by_steal,
         "loggers": loggers,
         "windows": classed,
     }
