@@ -27,6 +27,25 @@ fn sample(seq: u64) -> TelemetrySample {
     }
 }
 
+/// Starts `read` on a thread of its own with a subscriber (node `name`) to `cfg`'s telemetry,
+/// and returns once the subscriber exists, so that a publisher created next finds it.
+fn spawn_reader<R: Send + 'static>(
+    cfg: &TelemetryConfig,
+    name: &'static str,
+    read: impl FnOnce(&mut TelemetrySubscriber<TelemetrySample>) -> R + Send + 'static,
+) -> thread::JoinHandle<R> {
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let cfg = cfg.clone();
+    let reader = thread::spawn(move || {
+        let node = TelemetryNode::create(name).unwrap();
+        let mut sub = TelemetrySubscriber::<TelemetrySample>::create(&node, &cfg).unwrap();
+        ready_tx.send(()).unwrap();
+        read(&mut sub)
+    });
+    ready_rx.recv().unwrap();
+    reader
+}
+
 /// Receives until `n` samples arrived or `timeout` passed.
 fn receive_n(
     sub: &mut TelemetrySubscriber<TelemetrySample>,
@@ -47,17 +66,11 @@ fn receive_n(
 #[test]
 fn a_subscriber_in_another_thread_receives_every_sample_in_order() {
     let cfg = TelemetryConfig::with_prefix(&unique_prefix("order"));
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-    let sub_cfg = cfg.clone();
     const N: u64 = 5000;
-    let reader = thread::spawn(move || {
-        let node = TelemetryNode::create("sub").unwrap();
-        let mut sub = TelemetrySubscriber::<TelemetrySample>::create(&node, &sub_cfg).unwrap();
-        ready_tx.send(()).unwrap();
-        let got = receive_n(&mut sub, N, Duration::from_secs(20));
+    let reader = spawn_reader(&cfg, "sub", move |sub| {
+        let got = receive_n(sub, N, Duration::from_secs(20));
         (got, sub.loss())
     });
-    ready_rx.recv().unwrap();
     let mut publisher = TelemetryPublisher::create(&cfg).unwrap();
     for k in 0..N {
         assert!(publisher.publish_telemetry(&sample(k)));
@@ -203,13 +216,8 @@ fn a_lossless_bridge_waits_for_a_slow_subscriber_and_loses_nothing() {
         telemetry_buffer: 50,
         ..TelemetryConfig::with_prefix(&unique_prefix("lossless"))
     };
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-    let sub_cfg = cfg.clone();
     const N: u64 = 3000;
-    let reader = thread::spawn(move || {
-        let node = TelemetryNode::create("sub").unwrap();
-        let mut sub = TelemetrySubscriber::<TelemetrySample>::create(&node, &sub_cfg).unwrap();
-        ready_tx.send(()).unwrap();
+    let reader = spawn_reader(&cfg, "sub", move |sub| {
         let mut got = Vec::new();
         let t0 = Instant::now();
         while (got.len() as u64) < N && t0.elapsed() < Duration::from_secs(60) {
@@ -221,7 +229,6 @@ fn a_lossless_bridge_waits_for_a_slow_subscriber_and_loses_nothing() {
         }
         (got, sub.loss())
     });
-    ready_rx.recv().unwrap();
     let capacity = BridgeCapacity {
         telemetry: 64,
         ..BridgeCapacity::default()
@@ -247,20 +254,14 @@ fn a_lossless_bridge_gives_up_a_subscriber_that_takes_nothing() {
     };
     let node = TelemetryNode::create("sub").unwrap();
     let mut stuck = TelemetrySubscriber::<TelemetrySample>::create(&node, &cfg).unwrap();
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let (done_tx, done_rx) = std::sync::mpsc::channel();
-    let sub_cfg = cfg.clone();
     const N: u64 = 1000;
     // A logger that keeps up: it gets everything although the other one takes nothing.
-    let reader = thread::spawn(move || {
-        let node = TelemetryNode::create("sub2").unwrap();
-        let mut sub = TelemetrySubscriber::<TelemetrySample>::create(&node, &sub_cfg).unwrap();
-        ready_tx.send(()).unwrap();
-        let got = receive_n(&mut sub, N, Duration::from_secs(30));
+    let reader = spawn_reader(&cfg, "sub2", move |sub| {
+        let got = receive_n(sub, N, Duration::from_secs(30));
         done_tx.send(()).unwrap();
         (got.len() as u64, sub.loss())
     });
-    ready_rx.recv().unwrap();
     let delivery = Delivery::WaitForSubscribers {
         give_up_after: Duration::from_millis(100),
     };
@@ -294,19 +295,13 @@ fn a_lossless_bridge_waits_for_a_subscriber_that_has_not_attached_yet() {
         telemetry_buffer: 50,
         ..TelemetryConfig::with_prefix(&unique_prefix("attach"))
     };
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-    let sub_cfg = cfg.clone();
     const N: u64 = 3000;
-    let reader = thread::spawn(move || {
-        let node = TelemetryNode::create("late").unwrap();
-        let mut sub = TelemetrySubscriber::<TelemetrySample>::create(&node, &sub_cfg).unwrap();
-        ready_tx.send(()).unwrap();
+    let reader = spawn_reader(&cfg, "late", move |sub| {
         // Does not look at the service until well after the publisher was created.
         thread::sleep(Duration::from_millis(300));
-        let got = receive_n(&mut sub, N, Duration::from_secs(30));
+        let got = receive_n(sub, N, Duration::from_secs(30));
         (got.len() as u64, sub.loss())
     });
-    ready_rx.recv().unwrap();
     let mut bridge =
         TelemetryBridge::spawn_with(&cfg, BridgeCapacity::default(), Delivery::LOSSLESS).unwrap();
     for k in 0..N {

@@ -71,6 +71,24 @@ pub fn spawn_bench_until(
     .0
 }
 
+/// A `bench log` writing `format` to `out` from the services under `prefix` (and any `extra`
+/// flags), returned once it has subscribed (within 30 s).
+pub fn spawn_logger(
+    format: &str,
+    out: &std::path::Path,
+    prefix: &str,
+    extra: &[&str],
+) -> std::process::Child {
+    let out = out.to_str().expect("a UTF-8 path");
+    let mut args = vec!["log", "--format", format, "--out", out, "--prefix", prefix];
+    args.extend_from_slice(extra);
+    spawn_bench_until(
+        &args,
+        "bench log subscribed",
+        std::time::Duration::from_secs(30),
+    )
+}
+
 /// Waits up to `timeout` for a `bench` started with [`spawn_bench_picking`] to exit with success,
 /// and parses the one JSON object it printed on stdout. Kills it and panics when it is still
 /// running then (a logger that never saw its run's end would otherwise hang the test).

@@ -26,21 +26,6 @@ fn spawn_until(args: &[&str], ready: &str) -> Child {
     tests::spawn_bench_until(args, ready, Duration::from_secs(30))
 }
 
-fn logger(format: &str, out: &Path, p: &str) -> Child {
-    spawn_until(
-        &[
-            "log",
-            "--format",
-            format,
-            "--out",
-            out.to_str().unwrap(),
-            "--prefix",
-            p,
-        ],
-        "bench log subscribed",
-    )
-}
-
 /// A logger's report; it must end within a minute of being asked to (or of its run's end).
 fn json_stdout(child: Child) -> serde_json::Value {
     tests::json_stdout_within(child, Duration::from_secs(60))
@@ -65,16 +50,16 @@ fn a_logger_killed_during_a_real_time_run_does_not_disturb_the_tick_and_a_new_on
     // one logger that stays.
     let dir = std::env::temp_dir();
     let pb = prefix("base");
-    let base_log = logger("csv", &dir.join(format!("{pb}.csv")), &pb);
+    let base_log = tests::spawn_logger("csv", &dir.join(format!("{pb}.csv")), &pb, &[]);
     let p = prefix("kill");
-    let victim = logger("mf4", &dir.join(format!("{p}.mf4")), &p);
+    let victim = tests::spawn_logger("mf4", &dir.join(format!("{p}.mf4")), &p, &[]);
     let base_demo = realtime_demo(&pb, "5");
     let demo = realtime_demo(&p, "5");
     std::thread::sleep(Duration::from_millis(1500));
     signal(&victim, libc::SIGKILL);
     let _ = victim.wait_with_output();
     std::thread::sleep(Duration::from_millis(500));
-    let successor = logger("csv", &dir.join(format!("{p}.csv")), &p);
+    let successor = tests::spawn_logger("csv", &dir.join(format!("{p}.csv")), &p, &[]);
     let run = json_stdout(demo);
     let report = json_stdout(successor);
     let base = json_stdout(base_demo);
@@ -118,7 +103,7 @@ fn a_killed_publishing_bench_is_cleaned_up_by_the_next_run() {
     let lib = root().join("scenarios/library");
     let scenario = lib.join("nedc_hybrid.toml");
     // A logger that holds the lockstep run back now and then keeps it running long enough.
-    let log = logger("mf4", &out.with_extension("mf4"), &p);
+    let log = tests::spawn_logger("mf4", &out.with_extension("mf4"), &p, &[]);
     let victim = spawn_until(
         &[
             "run",
@@ -187,9 +172,9 @@ fn sigterm_to_loggers_leaves_valid_files() {
         dir.join(format!("{p}.csv")),
     );
     let loggers = [
-        logger("mf4", &mf4, &p),
-        logger("candump", &candump, &p),
-        logger("csv", &csv, &p),
+        tests::spawn_logger("mf4", &mf4, &p, &[]),
+        tests::spawn_logger("candump", &candump, &p, &[]),
+        tests::spawn_logger("csv", &csv, &p, &[]),
     ];
     let mut demo = realtime_demo(&p, "60");
     std::thread::sleep(Duration::from_millis(1200));
@@ -238,7 +223,7 @@ fn sigint_to_a_publishing_bench_run_stops_it_with_valid_files_and_tells_the_logg
     let out = std::env::temp_dir().join(&p);
     let _ = std::fs::remove_dir_all(&out);
     let csv = out.with_extension("csv");
-    let log = logger("csv", &csv, &p);
+    let log = tests::spawn_logger("csv", &csv, &p, &[]);
     let scenario = root().join("scenarios/library/nedc_hybrid.toml");
     let run = spawn_until(
         &[

@@ -37,20 +37,6 @@ fn spawn_until(args: &[&str], ready: &str) -> Child {
     tests::spawn_bench_until(args, ready, Duration::from_secs(30))
 }
 
-fn logger(format: &str, out: &Path, p: &str, extra: &[&str]) -> Child {
-    let mut args = vec![
-        "log",
-        "--format",
-        format,
-        "--out",
-        out.to_str().unwrap(),
-        "--prefix",
-        p,
-    ];
-    args.extend_from_slice(extra);
-    spawn_until(&args, "bench log subscribed")
-}
-
 /// A logger's report; it must end within a minute of being asked to (or of its run's end).
 fn json_stdout(child: Child) -> serde_json::Value {
     tests::json_stdout_within(child, Duration::from_secs(60))
@@ -175,8 +161,8 @@ fn a_published_can_loop_run_logs_the_same_files_as_the_run() {
     let dir = tmp(&p);
     let csv = dir.join("log.csv");
     let can = dir.join("log.candump");
-    let csv_logger = logger("csv", &csv, &p, &[]);
-    let can_logger = logger("candump", &can, &p, &["--timestamps", "sim"]);
+    let csv_logger = tests::spawn_logger("csv", &csv, &p, &[]);
+    let can_logger = tests::spawn_logger("candump", &can, &p, &["--timestamps", "sim"]);
     let scenario = root().join("scenarios/library/bms_timeout_safe_state.toml");
     let out = dir.join("run");
     let (run, results) = run_published(&scenario, &p, &out);
@@ -241,7 +227,7 @@ max = 10.0
     )
     .unwrap();
     let csv = dir.join("log.csv");
-    let csv_logger = logger("csv", &csv, &p, &[]);
+    let csv_logger = tests::spawn_logger("csv", &csv, &p, &[]);
     let out = dir.join("run");
     let (run, results) = run_published(&scenario, &p, &out);
     assert_eq!(
@@ -341,7 +327,7 @@ min_hz = 40.0
     )
     .unwrap();
     let mf4 = dir.join("run.mf4");
-    let mf4_logger = logger("mf4", &mf4, &p, &[]);
+    let mf4_logger = tests::spawn_logger("mf4", &mf4, &p, &[]);
     let (run, results) = run_published(&scenario, &p, &dir.join("run"));
     assert!(
         run.status.success(),

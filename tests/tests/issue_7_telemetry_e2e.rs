@@ -55,18 +55,7 @@ fn check_mf4(path: &Path, samples: u64, can_frames: u64) {
 fn bench_log_writes_an_mf4_that_asammdf_and_python_can_read() {
     let p = prefix("mf4");
     let out = std::env::temp_dir().join(format!("{p}.mf4"));
-    let logger = spawn_until(
-        &[
-            "log",
-            "--format",
-            "mf4",
-            "--out",
-            out.to_str().unwrap(),
-            "--prefix",
-            &p,
-        ],
-        "bench log subscribed",
-    );
+    let logger = tests::spawn_logger("mf4", &out, &p, &[]);
     let demo = Command::new(tests::bench_binary())
         .args(["telemetry-demo", "--seconds", "1.5", "--prefix", &p])
         .output()
@@ -88,18 +77,7 @@ fn bench_log_writes_an_mf4_that_asammdf_and_python_can_read() {
 fn sigint_to_bench_log_leaves_a_valid_file() {
     let p = prefix("sigint");
     let out = std::env::temp_dir().join(format!("{p}.mf4"));
-    let logger = spawn_until(
-        &[
-            "log",
-            "--format",
-            "mf4",
-            "--out",
-            out.to_str().unwrap(),
-            "--prefix",
-            &p,
-        ],
-        "bench log subscribed",
-    );
+    let logger = tests::spawn_logger("mf4", &out, &p, &[]);
     let mut demo = spawn_until(
         &["telemetry-demo", "--seconds", "60", "--prefix", &p],
         "publishing",
@@ -127,18 +105,7 @@ fn a_publisher_gone_without_run_stop_ends_the_logger() {
     use io_adapters::telemetry::{Delivery, TelemetryConfig, TelemetryPublisher, TelemetrySample};
     let p = prefix("gone");
     let out = std::env::temp_dir().join(format!("{p}.csv"));
-    let logger = spawn_until(
-        &[
-            "log",
-            "--format",
-            "csv",
-            "--out",
-            out.to_str().unwrap(),
-            "--prefix",
-            &p,
-        ],
-        "bench log subscribed",
-    );
+    let logger = tests::spawn_logger("csv", &out, &p, &[]);
     // Lossless: created once the logger has announced that it is attached.
     let mut publisher =
         TelemetryPublisher::create_with(&TelemetryConfig::with_prefix(&p), Delivery::LOSSLESS)
