@@ -747,6 +747,21 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
     }
 
     #[test]
+    fn the_shipped_sweep_files_parse() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sweeps");
+        let mut seen = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let text = std::fs::read_to_string(&path).unwrap();
+            let sweep = SweepFile::parse(&path.display().to_string(), &text)
+                .unwrap_or_else(|e| panic!("{e}"));
+            assert!(!sweep.combinations().is_empty(), "{}", path.display());
+            seen += 1;
+        }
+        assert!(seen >= 2, "{seen} sweep files in {}", dir.display());
+    }
+
+    #[test]
     fn bad_files_say_where_and_what() {
         let e = SweepFile::parse(
             "s.toml",
