@@ -427,8 +427,15 @@ pub fn climb(
     }
 }
 
-/// The steepest grade the minibus starts on and climbs (bisection between 5 % and 60 %, to
-/// 0.5 %), percent.
+/// Grade step of the climbs that [`gradeability_pct`] makes below its bisection's result, percent.
+pub const GRADEABILITY_CHECK_STEP_PCT: f64 = 5.0;
+
+/// The steepest grade up to which the minibus starts on and climbs every grade, percent:
+/// bisection between 5 % and 60 % (to 0.5 %), then a climb every
+/// [`GRADEABILITY_CHECK_STEP_PCT`] below the result, because a bisection assumes that every
+/// gentler grade holds. (It did not: until the climbing launch followed the accelerator, the
+/// minibus climbed 18-35 % but stayed on the hill-hold brake on 10-15 %.) When one of them
+/// fails, the result is the last grade below it that held.
 pub fn gradeability_pct(
     kind: LoopKind,
     params: &HybridParams,
@@ -446,6 +453,15 @@ pub fn gradeability_pct(
         } else {
             hi = mid;
         }
+    }
+    let mut held = 5.0;
+    let mut grade = 5.0 + GRADEABILITY_CHECK_STEP_PCT;
+    while grade < lo {
+        if !climb(kind, params, strategy, init, grade).holds {
+            return held;
+        }
+        held = grade;
+        grade += GRADEABILITY_CHECK_STEP_PCT;
     }
     lo
 }

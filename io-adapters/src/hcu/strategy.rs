@@ -838,9 +838,17 @@ pub fn reference_strategy(
             speed_target = rpm_to_rad_s(params.climb_launch_speed_rpm);
             let error = speed_target - w_e;
             s.speed_integral_nm = (s.speed_integral_nm + 40.0 * error * dt_s).clamp(0.0, 300.0);
+            // The engine gives at least what the accelerator asks (a fraction of full-load
+            // torque, as in engine-only climbing; the launch clutch keeps the engine at the
+            // launch speed). The speed controller alone left the torque wherever a transient put
+            // it: while the clutch slips at the launch speed it transmits what the engine gives,
+            // so every torque is an equilibrium, and after an overshoot the minibus stayed on
+            // the hill-hold brake on 10-15 % grades with the accelerator floored.
             cmd.engine = EngineCommand {
                 run: true,
-                torque_nm: (2.0 * error + s.speed_integral_nm).clamp(0.0, engine_max(w_e)),
+                torque_nm: (2.0 * error + s.speed_integral_nm)
+                    .max(inputs.pedals.accelerator * engine_max(w_e))
+                    .clamp(0.0, engine_max(w_e)),
             };
             // Hill hold: the friction brake holds the grade until the clutch takes it.
             let grade_nm = cal.mass_kg
