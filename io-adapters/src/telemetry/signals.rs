@@ -66,7 +66,8 @@ pub struct TelemetryInputs<'a> {
     pub cycle_target_m_s: f64,
     /// The BMS, if one takes part (else its signals are NaN).
     pub bms: Option<BmsView>,
-    /// Battery current limits the strategy obeys when there is no BMS (its static calibration).
+    /// Battery current limits the strategy obeys when there is no BMS node (the direct loop's: the
+    /// BMS tables at the plant's true SOC and temperature).
     pub static_limits_a: (f64, f64),
     /// Wheel radius of the vehicle, m (wheel force = wheel torque / radius).
     pub wheel_radius_m: f64,
@@ -225,10 +226,10 @@ signals! {
     /// Battery temperature.
     battery_temp_c ["degC"] "battery temperature" = |i| i.sensors.battery_temp_c;
     /// Discharge current limit.
-    dcl_a ["A"] "discharge current limit obeyed (BMS, else the HCU's static calibration)" =
+    dcl_a ["A"] "discharge current limit obeyed (BMS node, else the BMS tables at the true SOC)" =
         |i| i.bms.map_or(i.static_limits_a.0, |b| b.dcl_a);
     /// Charge current limit.
-    ccl_a ["A"] "charge current limit obeyed (BMS, else the HCU's static calibration)" =
+    ccl_a ["A"] "charge current limit obeyed (BMS node, else the BMS tables at the true SOC)" =
         |i| i.bms.map_or(i.static_limits_a.1, |b| b.ccl_a);
     /// Wheel force.
     wheel_force_n ["N"] "driveline force at the wheels (after gear losses)" =
