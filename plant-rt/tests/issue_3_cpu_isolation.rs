@@ -31,9 +31,11 @@ impl Task<()> for Look {
     fn name(&self) -> &str {
         "look"
     }
-    fn step(&mut self, tick: u64, _w: &mut ()) {
-        if tick == 5 {
-            *self.seen.lock().unwrap() = Some(affinity(self.helper));
+    fn step(&mut self, _tick: u64, _w: &mut ()) {
+        // The first tick that runs: on a loaded machine the `skip` policy may drop any given one.
+        let mut seen = self.seen.lock().unwrap();
+        if seen.is_none() {
+            *seen = Some(affinity(self.helper));
         }
     }
 }
