@@ -224,7 +224,7 @@ impl RunTap for PublishTap {
             },
             cycle_target_m_s: x.target_speed_m_s,
             bms,
-            static_limits_a: (x.discharge_limit_a, x.charge_limit_a),
+            direct_loop_limits_a: (x.discharge_limit_a, x.charge_limit_a),
             wheel_radius_m: self.wheel_radius_m,
             timing: self.timing,
         });

@@ -92,7 +92,7 @@ impl Task<CycleWorld> for PublishingLoop {
             pedals: sim.pedals(),
             cycle_target_m_s: w.cycle.speed_m_s(tick as f64 * TICK_S),
             bms: None,
-            static_limits_a: (limits.discharge_a, limits.charge_a),
+            direct_loop_limits_a: (limits.discharge_a, limits.charge_a),
             wheel_radius_m: sim.plant.params().vehicle.wheel_radius_m,
             timing,
         });

@@ -68,7 +68,7 @@ pub struct TelemetryInputs<'a> {
     pub bms: Option<BmsView>,
     /// Battery current limits the strategy obeys when there is no BMS node (the direct loop's: the
     /// BMS tables at the plant's true SOC and temperature).
-    pub static_limits_a: (f64, f64),
+    pub direct_loop_limits_a: (f64, f64),
     /// Wheel radius of the vehicle, m (wheel force = wheel torque / radius).
     pub wheel_radius_m: f64,
     /// Tick timing.
@@ -227,10 +227,10 @@ signals! {
     battery_temp_c ["degC"] "battery temperature" = |i| i.sensors.battery_temp_c;
     /// Discharge current limit.
     dcl_a ["A"] "discharge current limit obeyed (BMS node, else the BMS tables at the true SOC)" =
-        |i| i.bms.map_or(i.static_limits_a.0, |b| b.dcl_a);
+        |i| i.bms.map_or(i.direct_loop_limits_a.0, |b| b.dcl_a);
     /// Charge current limit.
     ccl_a ["A"] "charge current limit obeyed (BMS node, else the BMS tables at the true SOC)" =
-        |i| i.bms.map_or(i.static_limits_a.1, |b| b.ccl_a);
+        |i| i.bms.map_or(i.direct_loop_limits_a.1, |b| b.ccl_a);
     /// Wheel force.
     wheel_force_n ["N"] "driveline force at the wheels (after gear losses)" =
         |i| i.sensors.wheel_drive_torque_nm / i.wheel_radius_m;
