@@ -74,6 +74,8 @@ pub struct ConventionalSensors {
     pub clutch: RowState,
     /// Driveline torque at the wheels.
     pub wheel_drive_torque_nm: f64,
+    /// Road grade under the vehicle (an inclinometer's reading, as the hybrid's HCU gets it).
+    pub grade_pct: f64,
 }
 
 /// The conventional minibus plant.
@@ -266,8 +268,21 @@ impl ConventionalPlant {
             in_gear: self.gearbox.in_gear(),
             clutch: self.driveline.row_state(CLUTCH),
             wheel_drive_torque_nm: drive_nm,
+            grade_pct: env.grade_pct,
         };
     }
+}
+
+/// The full-load curve's peak: (speed in rpm, torque in Nm).
+fn peak_torque(p: &ConventionalParams) -> (f64, f64) {
+    p.engine
+        .full_load_speed_rpm
+        .iter()
+        .zip(&p.engine.full_load_torque_nm)
+        .fold(
+            (0.0, 0.0),
+            |best, (&n, &t)| if t > best.1 { (n, t) } else { best },
+        )
 }
 
 /// The conventional minibus's transmission control and pedal interpretation: what a good driver
@@ -278,11 +293,14 @@ pub struct ManualShiftControl {
     pedal_map: PedalMap,
     gear: u8,
     since_shift_s: f64,
-    launch_integral_nm: f64,
 }
 
-/// Engine speed the launch holds while the clutch slips.
+/// Engine speed the launch holds while the clutch slips, up to [`LAUNCH_FULL_ACCELERATOR`];
+/// above it the launch speed rises to the engine's peak-torque speed at full accelerator, as a
+/// driver revs higher to start on a steep grade.
 const LAUNCH_SPEED_RPM: f64 = 1300.0;
+/// Accelerator position above which the launch speed rises.
+const LAUNCH_FULL_ACCELERATOR: f64 = 0.6;
 /// Lowest engine speed in gear above first (no lugging).
 const MIN_GEAR_SPEED_RPM: f64 = 1050.0;
 /// Highest engine speed the shift logic uses.
@@ -291,6 +309,10 @@ const MAX_GEAR_SPEED_RPM: f64 = 3800.0;
 const MIN_TIME_IN_GEAR_S: f64 = 2.0;
 /// Below this speed the clutch opens when not accelerating.
 const DECLUTCH_SPEED_M_S: f64 = 3.0;
+/// Below this speed, with the clutch not locked, the hill hold keeps the brake on.
+const HILL_HOLD_SPEED_M_S: f64 = 0.5;
+/// Hill hold: brake torque over the grade's torque not yet carried by the driveline.
+const HILL_HOLD_MARGIN: f64 = 1.2;
 
 impl ManualShiftControl {
     /// A controller for a vehicle whose pedals mean `pedal_map`.
@@ -299,8 +321,48 @@ impl ManualShiftControl {
             pedal_map,
             gear: 0,
             since_shift_s: MIN_TIME_IN_GEAR_S,
-            launch_integral_nm: 0.0,
         }
+    }
+
+    /// What the conventional minibus's accelerator means: full accelerator is the most the
+    /// engine can put on the wheels, as on a diesel whose pedal is a fraction of full-load fuel.
+    /// Full force: the peak full-load torque through first gear, `F = T_max i_1 i_0 eta_1 / r`
+    /// (section 4.1's tractive force); full power: the full-load curve's highest power through
+    /// the most efficient gear; full brake as [`PedalMap::default`]. About 16.2 kN and 83 kW for
+    /// the paper's engine (269 Nm, 87 kW) and the five-speed of `minibus_conventional.toml`. The
+    /// hybrid's pedal map (6.5 kN, 90 kW) would cap the conventional's first gear at 40 % of its
+    /// force.
+    pub fn pedal_map(p: &ConventionalParams) -> PedalMap {
+        let (_, peak_torque_nm) = peak_torque(p);
+        let full_force_n =
+            peak_torque_nm * p.gearbox.overall_ratio(1) * p.gearbox.overall_efficiency(1)
+                / p.vehicle.wheel_radius_m;
+        let best_efficiency = (1..=p.gearbox.gears())
+            .map(|g| p.gearbox.overall_efficiency(g))
+            .fold(0.0, f64::max);
+        let engine_power_w = p
+            .engine
+            .full_load_speed_rpm
+            .iter()
+            .zip(&p.engine.full_load_torque_nm)
+            .map(|(&n, &t)| t * rpm_to_rad_s(n))
+            .fold(0.0, f64::max);
+        PedalMap {
+            full_force_n,
+            full_power_w: engine_power_w * best_efficiency,
+            ..PedalMap::default()
+        }
+    }
+
+    /// The engine speed a launch holds at an accelerator position: [`LAUNCH_SPEED_RPM`] up to
+    /// [`LAUNCH_FULL_ACCELERATOR`], then linear to the peak-torque speed at full accelerator
+    /// (1900 rpm for the paper's engine: 16.2 kN in first gear against 14.7 kN for a 30 % grade
+    /// and rolling, where 1300 rpm gives 15.1 kN and the minibus cannot crawl).
+    fn launch_speed_rad_s(p: &ConventionalParams, accelerator: f64) -> f64 {
+        let (peak_rpm, _) = peak_torque(p);
+        let above = ((accelerator - LAUNCH_FULL_ACCELERATOR) / (1.0 - LAUNCH_FULL_ACCELERATOR))
+            .clamp(0.0, 1.0);
+        rpm_to_rad_s(LAUNCH_SPEED_RPM + above * (peak_rpm - LAUNCH_SPEED_RPM).max(0.0))
     }
 
     /// The gear with the least fuel rate that can deliver `force_n` at `speed_m_s` (engine speed
@@ -402,23 +464,37 @@ impl ManualShiftControl {
         let shifting = sensors.gear != self.gear || !sensors.in_gear;
         let w_e = sensors.engine_speed_rad_s;
         let mut clutch_limit = 0.0;
+        let ratio = p.gearbox.overall_ratio(self.gear.max(1));
+        let eff = p.gearbox.overall_efficiency(self.gear.max(1));
+        // The engine torque the driver's demand asks for in this gear (wheel torque over the
+        // overall ratio and efficiency, plus the auxiliaries).
+        let demand_nm = force.max(0.0) * p.vehicle.wheel_radius_m / (ratio * eff)
+            + p.auxiliary.power_w / w_e.max(1.0);
         let (clutch, torque) = if self.gear == 0 || shifting {
-            self.launch_integral_nm = 0.0;
             (false, 0.0)
         } else if sensors.clutch != RowState::Locked && self.gear == 1 && accelerating {
-            // Launch: slip the clutch, hold the engine near the launch speed.
-            let launch = rpm_to_rad_s(LAUNCH_SPEED_RPM);
-            let error = launch - w_e;
-            self.launch_integral_nm =
-                (self.launch_integral_nm + 40.0 * error * dt_s).clamp(0.0, 250.0);
+            // Launch: slip the clutch, which holds the engine at the launch speed
+            // ([`launch_clutch_torque_nm`]), and give what the driver asks for. A proportional
+            // term raises the engine from idle to the launch speed. (An integral term here wound
+            // up to 227 Nm while the engine rose from idle and stayed there: with the clutch
+            // slipping at the launch speed every engine torque is an equilibrium, so the launch
+            // ignored the accelerator and overshot the cycle's start by 2 km/h.)
+            let launch = Self::launch_speed_rad_s(p, pedals.accelerator);
             clutch_limit = launch_clutch_torque_nm(sensors.engine_torque_nm, w_e, launch);
-            (true, (1.5 * error + self.launch_integral_nm).max(0.0))
+            (true, demand_nm.max(1.5 * (launch - w_e)))
         } else {
-            let ratio = p.gearbox.overall_ratio(self.gear);
-            let eff = p.gearbox.overall_efficiency(self.gear);
-            let t = force.max(0.0) * p.vehicle.wheel_radius_m / (ratio * eff)
-                + p.auxiliary.power_w / w_e.max(1.0);
-            (true, t)
+            (true, demand_nm)
+        };
+        // Hill hold, as the hybrid's HCU does it (a driver's handbrake start): below walking pace
+        // and until the clutch locks, the brake holds the grade's torque that the driveline does
+        // not carry yet, `T_hold = 1.2 max(0, m g sin(alpha) r - T_drive)` (section 4.1's grade
+        // force).
+        let hold_nm = if v < HILL_HOLD_SPEED_M_S && sensors.clutch != RowState::Locked {
+            let grade_nm =
+                road_load::grade_force_n(&p.vehicle, sensors.grade_pct) * p.vehicle.wheel_radius_m;
+            HILL_HOLD_MARGIN * (grade_nm - sensors.wheel_drive_torque_nm).max(0.0)
+        } else {
+            0.0
         };
         ConventionalCommand {
             engine: EngineCommand {
@@ -428,7 +504,7 @@ impl ManualShiftControl {
             gear: self.gear,
             clutch_engage: clutch,
             clutch_torque_limit_nm: clutch_limit,
-            friction_brake_nm: brake_nm,
+            friction_brake_nm: brake_nm.max(hold_nm),
         }
     }
 }

@@ -65,8 +65,7 @@ fn main() {
         let l = sim.plant.ledger();
         println!("{l:#?}\nclosure {:e}", l.closure_error());
     } else {
-        let mut sim =
-            ConventionalDirectLoop::new(ConventionalParams::minibus(), Default::default());
+        let mut sim = ConventionalDirectLoop::new(ConventionalParams::minibus());
         for k in 0..n {
             let t = k as f64 * 1e-3;
             sim.step(input(t), &env);

@@ -85,8 +85,7 @@ pub fn run_conventional(
     };
     let wheel_radius_m = params.vehicle.wheel_radius_m;
     let (density, lhv) = (params.engine.fuel_density_kg_l, params.engine.fuel_lhv_j_kg);
-    let pedal_map = io_adapters::hcu::strategy::StrategyParams::default().pedal_map;
-    let mut sim = ConventionalDirectLoop::new(params, pedal_map);
+    let mut sim = ConventionalDirectLoop::new(params);
     let mut env = Environment {
         grade_pct: 0.0,
         ambient_c: s.initial.ambient_c,

@@ -3,7 +3,7 @@
 //! prints these; `bench sweep` runs them for every design.
 
 use io_adapters::hcu::strategy::StrategyParams;
-use plant_rt::driver::{PedalMap, Pedals};
+use plant_rt::driver::Pedals;
 use plant_rt::energy::EnergyLedger;
 use plant_rt::hybrid::{Environment, HybridInit};
 use plant_rt::params::{ConventionalParams, HybridParams};
@@ -296,10 +296,9 @@ pub fn run_hybrid_cycle(
 /// Drives the conventional minibus over `cycle`.
 pub fn run_conventional_cycle(
     params: &ConventionalParams,
-    pedal_map: PedalMap,
     cycle: &DriveCycle,
 ) -> ConventionalCycleResult {
-    let mut sim = ConventionalDirectLoop::new(params.clone(), pedal_map);
+    let mut sim = ConventionalDirectLoop::new(params.clone());
     let env = Environment::default();
     let mut trace = TraceError {
         worst_kmh: 0.0,
@@ -393,6 +392,26 @@ pub fn climb(
     grade_pct: f64,
 ) -> ClimbResult {
     let mut sim = HybridSim::new(kind, params, init, strategy);
+    climb_with(grade_pct, |input, env| {
+        sim.step(input, env);
+        sim.plant().sensors().vehicle_speed_m_s
+    })
+}
+
+/// [`climb`] for the conventional minibus.
+pub fn climb_conventional(params: &ConventionalParams, grade_pct: f64) -> ClimbResult {
+    let mut sim = ConventionalDirectLoop::new(params.clone());
+    climb_with(grade_pct, |input, env| {
+        sim.step(input, env);
+        sim.plant.sensors().vehicle_speed_m_s
+    })
+}
+
+/// The climb's drive: `step` advances a vehicle by one tick and returns its speed, m/s.
+fn climb_with(
+    grade_pct: f64,
+    mut step: impl FnMut(DriverInput, &Environment) -> f64,
+) -> ClimbResult {
     let env = Environment {
         grade_pct,
         ..Environment::default()
@@ -404,14 +423,13 @@ pub fn climb(
     let mut count = 0u64;
     for k in 0..n {
         let t = k as f64 * TICK_S;
-        sim.step(
+        let v = step(
             DriverInput::Track {
                 target_m_s: target(t),
                 target_ahead_m_s: target(t + 0.5),
             },
             &env,
         );
-        let v = sim.plant().sensors().vehicle_speed_m_s;
         min = min.min(v);
         if t >= 40.0 {
             sum += v;
@@ -584,7 +602,7 @@ pub fn validate(case: &DesignCase) -> DesignReport {
                 run_hybrid_cycle(kind.other(), &case.hybrid, &case.strategy, case.init, &nedc)
             });
             let rest = (
-                run_conventional_cycle(&case.conventional, case.strategy.pedal_map, &nedc),
+                run_conventional_cycle(&case.conventional, &nedc),
                 (
                     top_speed_kmh(kind, &case.hybrid, &case.strategy, case.init),
                     (

@@ -8,7 +8,7 @@ use io_adapters::hcu::strategy::{
 };
 use plant_rt::conventional::{ConventionalPlant, ManualShiftControl};
 use plant_rt::driveline::RowState;
-use plant_rt::driver::{Driver, DriverParams, PedalMap, Pedals};
+use plant_rt::driver::{Driver, DriverParams, Pedals};
 use plant_rt::engine::EngineState;
 use plant_rt::hybrid::{Environment, HybridCommand, HybridInit, HybridPlant};
 use plant_rt::params::{ConventionalParams, HybridParams};
@@ -191,8 +191,10 @@ pub struct ConventionalDirectLoop {
 }
 
 impl ConventionalDirectLoop {
-    /// A loop over the given vehicle, at rest with the engine idling.
-    pub fn new(params: ConventionalParams, pedal_map: PedalMap) -> Self {
+    /// A loop over the given vehicle, at rest with the engine idling; its pedals mean
+    /// [`ManualShiftControl::pedal_map`].
+    pub fn new(params: ConventionalParams) -> Self {
+        let pedal_map = ManualShiftControl::pedal_map(&params);
         let driver = Driver::new(DriverParams::default(), params.vehicle.clone(), pedal_map);
         ConventionalDirectLoop {
             plant: ConventionalPlant::new(params, TICK_S),

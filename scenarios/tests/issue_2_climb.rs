@@ -4,8 +4,8 @@
 
 use io_adapters::hcu::strategy::StrategyParams;
 use plant_rt::hybrid::HybridInit;
-use plant_rt::params::HybridParams;
-use scenarios::design_checks::{climb, LoopKind};
+use plant_rt::params::{ConventionalParams, HybridParams};
+use scenarios::design_checks::{climb, climb_conventional, LoopKind};
 
 #[test]
 fn the_minibus_starts_on_and_climbs_every_grade_from_5_to_30_percent() {
@@ -20,5 +20,21 @@ fn the_minibus_starts_on_and_climbs_every_grade_from_5_to_30_percent() {
                 r.crawl_speed_kmh, r.min_speed_kmh
             );
         }
+    }
+}
+
+/// The conventional baseline starts on a grade as a driver would: the hill hold keeps the brake on
+/// until the clutch carries the grade, and on steep grades the launch revs to the peak-torque
+/// speed. Before, it rolled back 2 km/h on 10 % and could not start on 30 %.
+#[test]
+fn the_conventional_minibus_starts_on_and_climbs_every_grade_from_5_to_30_percent() {
+    let params = ConventionalParams::minibus();
+    for grade_pct in [5.0, 10.0, 15.0, 20.0, 25.0, 30.0] {
+        let r = climb_conventional(&params, grade_pct);
+        assert!(
+            r.holds,
+            "{grade_pct} % grade: crawl {:.2} km/h, lowest {:.2} km/h",
+            r.crawl_speed_kmh, r.min_speed_kmh
+        );
     }
 }

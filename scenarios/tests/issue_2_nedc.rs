@@ -42,7 +42,7 @@ fn hybrid_nedc_energy_closes_and_constraint_holds() {
 #[test]
 fn conventional_nedc_runs_and_closes() {
     let nedc = DriveCycle::named("nedc_100").unwrap();
-    let r = run_conventional_cycle(&ConventionalParams::minibus(), Default::default(), &nedc);
+    let r = run_conventional_cycle(&ConventionalParams::minibus(), &nedc);
     assert!(
         r.ledger.closure_error() < 1e-9,
         "{}",
