@@ -30,8 +30,11 @@ pub struct EngineParams {
     pub loss_torque_b_nm_per_krpm: f64,
     /// See `loss_torque_a_nm`.
     pub loss_torque_c_nm_per_krpm2: f64,
-    /// Torque build-up time constant (turbo lag).
+    /// Torque build-up time constant (turbo lag: the boost pressure limits the fuel).
     pub torque_time_constant_s: f64,
+    /// Torque fall time constant: cutting the injected fuel takes effect within a firing interval
+    /// (15 ms at 2000 rpm for four cylinders), with no turbo lag.
+    pub torque_fall_time_constant_s: f64,
     /// Crankshaft and flywheel inertia.
     pub inertia_kg_m2: f64,
     /// Starter torque while cranking.
@@ -76,6 +79,11 @@ impl EngineParams {
                 0.0..=50.0,
             )?,
             torque_time_constant_s: r.f64("engine", "torque_time_constant_s", 1e-3..=2.0)?,
+            torque_fall_time_constant_s: r.f64(
+                "engine",
+                "torque_fall_time_constant_s",
+                1e-3..=2.0,
+            )?,
             inertia_kg_m2: r.f64("engine", "inertia_kg_m2", 0.01..=5.0)?,
             starter_torque_nm: r.f64("engine", "starter_torque_nm", 0.0..=500.0)?,
             starter_power_w: r.f64("engine", "starter_power_w", 0.0..=10e3)?,
@@ -236,6 +244,7 @@ pub struct Engine {
     indicated_nm: f64,
     governor_integral_nm: f64,
     alpha: f64,
+    fall_alpha: f64,
     dt_s: f64,
     /// Idle speed in rad/s (the parameters do not change).
     idle_rad_s: f64,
@@ -256,6 +265,7 @@ impl Engine {
     /// A stopped engine.
     pub fn new(params: EngineParams, dt_s: f64) -> Self {
         let alpha = 1.0 - (-dt_s / params.torque_time_constant_s).exp();
+        let fall_alpha = 1.0 - (-dt_s / params.torque_fall_time_constant_s).exp();
         let idle_rad_s = rpm_to_rad_s(params.idle_speed_rpm);
         Engine {
             params,
@@ -263,6 +273,7 @@ impl Engine {
             indicated_nm: 0.0,
             governor_integral_nm: 0.0,
             alpha,
+            fall_alpha,
             dt_s,
             idle_rad_s,
         }
@@ -328,20 +339,29 @@ impl Engine {
                 starter_power_w: p.starter_power_w,
             },
             EngineState::Running => {
-                // Idle governor: PI on the speed error below idle, never below the request.
+                // Idle governor: PI on the speed error below idle, a floor under the request.
+                // Above idle it is no floor at all, so a request below zero (the engine's loss
+                // torque: overrun fuel cut) is met with no fuel. (It was a floor of 0 Nm there,
+                // which fuelled every overrun to hold zero brake torque.)
                 let idle = self.idle_rad_s;
                 let error = idle - speed_rad_s;
                 let governor = if error > 0.0 || self.governor_integral_nm > 0.0 {
                     self.governor_integral_nm =
                         (self.governor_integral_nm + 20.0 * error * self.dt_s).clamp(0.0, 150.0);
-                    (2.0 * error + self.governor_integral_nm).max(0.0)
+                    2.0 * error + self.governor_integral_nm
                 } else {
-                    0.0
+                    f64::NEG_INFINITY
                 };
                 let max = p.full_load_torque_at_rpm_nm(n_rpm);
                 let request = cmd.torque_nm.max(governor).clamp(-loss, max);
                 let target_indicated = request + loss;
-                self.indicated_nm += (target_indicated - self.indicated_nm) * self.alpha;
+                // Rising through the turbo lag, falling with the fuel cut.
+                let alpha = if target_indicated >= self.indicated_nm {
+                    self.alpha
+                } else {
+                    self.fall_alpha
+                };
+                self.indicated_nm += (target_indicated - self.indicated_nm) * alpha;
                 self.indicated_nm = self.indicated_nm.clamp(0.0, max + loss);
                 let torque_nm = self.indicated_nm - loss;
                 EngineOutput {
@@ -372,6 +392,7 @@ pub(crate) mod tests {
             loss_torque_b_nm_per_krpm: 3.5,
             loss_torque_c_nm_per_krpm2: 1.3,
             torque_time_constant_s: 0.15,
+            torque_fall_time_constant_s: 0.02,
             inertia_kg_m2: 0.25,
             starter_torque_nm: 80.0,
             starter_power_w: 2500.0,
@@ -405,5 +426,51 @@ pub(crate) mod tests {
         assert!((195.0..215.0).contains(&bsfc), "{bsfc}");
         // Far worse at low load.
         assert!(p.bsfc_g_kwh(30.0, w) > 350.0);
+    }
+
+    /// A running engine at `speed_rpm`, held there, after `request_nm` for `seconds`.
+    fn after(engine: &mut Engine, request_nm: f64, speed_rpm: f64, seconds: f64) -> EngineOutput {
+        let mut out = EngineOutput::default();
+        for _ in 0..(seconds * 1000.0) as usize {
+            out = engine.step(
+                EngineCommand {
+                    run: true,
+                    torque_nm: request_nm,
+                },
+                rpm_to_rad_s(speed_rpm),
+            );
+        }
+        out
+    }
+
+    #[test]
+    fn overrun_is_a_fuel_cut_above_idle_and_the_governor_fuels_it_at_idle() {
+        let p = iveco();
+        let mut e = Engine::new(p.clone(), 1e-3);
+        after(&mut e, 100.0, 2400.0, 1.0);
+        assert_eq!(e.state(), EngineState::Running);
+        // Asked for its loss torque (the pedal released in gear): no fuel, motored.
+        let loss = p.loss_torque_nm(rpm_to_rad_s(2400.0));
+        let out = after(&mut e, -loss, 2400.0, 0.5);
+        // (The fall lag leaves e^-25 of the indicated torque: 2e-14 kg/s.)
+        assert!(out.fuel_rate_kg_s < 1e-9, "{}", out.fuel_rate_kg_s);
+        assert!((out.torque_nm + loss).abs() < 1e-6, "{}", out.torque_nm);
+        // The same request at idle speed: the governor fuels it.
+        let out = after(&mut e, -loss, 800.0, 0.5);
+        assert!(out.fuel_rate_kg_s > 0.0 && out.torque_nm > 0.0, "{out:?}");
+    }
+
+    #[test]
+    fn torque_rises_through_the_turbo_lag_and_falls_with_the_fuel_cut() {
+        let p = iveco();
+        let mut e = Engine::new(p.clone(), 1e-3);
+        after(&mut e, 0.0, 2000.0, 1.0);
+        // 0.1 s after a step to 200 Nm: 1 - exp(-0.1 / 0.15) = 49 % of the way.
+        let up = after(&mut e, 200.0, 2000.0, 0.1).torque_nm;
+        assert!((80.0..120.0).contains(&up), "{up}");
+        after(&mut e, 200.0, 2000.0, 1.0);
+        // 0.1 s after the step back to 0 Nm: 1 - exp(-0.1 / 0.02) = 99 % of the way down.
+        let down = after(&mut e, 0.0, 2000.0, 0.1).torque_nm;
+        assert!(down.abs() < 3.0, "{down}");
     }
 }
