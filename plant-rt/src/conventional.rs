@@ -309,6 +309,8 @@ const MAX_GEAR_SPEED_RPM: f64 = 3800.0;
 const MIN_TIME_IN_GEAR_S: f64 = 2.0;
 /// Below this speed the clutch opens when not accelerating.
 const DECLUTCH_SPEED_M_S: f64 = 3.0;
+/// Time constant of the rev matching during a shift.
+const REV_MATCH_TIME_S: f64 = 0.1;
 /// Below this speed, with the clutch not locked, the hill hold keeps the brake on.
 const HILL_HOLD_SPEED_M_S: f64 = 0.5;
 /// Hill hold: brake torque over the grade's torque not yet carried by the driveline.
@@ -352,6 +354,11 @@ impl ManualShiftControl {
             full_power_w: engine_power_w * best_efficiency,
             ..PedalMap::default()
         }
+    }
+
+    /// The engine's idle speed, rad/s.
+    fn idle_rad_s(p: &ConventionalParams) -> f64 {
+        rpm_to_rad_s(p.engine.idle_speed_rpm)
     }
 
     /// The engine speed a launch holds at an accelerator position: [`LAUNCH_SPEED_RPM`] up to
@@ -470,7 +477,21 @@ impl ManualShiftControl {
         // overall ratio and efficiency, plus the auxiliaries).
         let demand_nm = force.max(0.0) * p.vehicle.wheel_radius_m / (ratio * eff)
             + p.auxiliary.power_w / w_e.max(1.0);
-        let (clutch, torque) = if self.gear == 0 || shifting {
+        let (clutch, torque) = if shifting && self.gear != 0 {
+            // Rev matching, as a good driver shifts: with the clutch open the engine is brought to
+            // the new gear's speed, `w_sync = v / r i_g i_0`, in about [`REV_MATCH_TIME_S`]
+            // (`T = J (w_sync - w_e) / tau`), from the fuel cut (lifting off for an upshift) to
+            // full load (the blip of a downshift). Holding zero torque instead fuelled the engine
+            // at its old speed through every upshift, and the slipping clutch then dumped that
+            // energy into the vehicle.
+            let w_sync = (v / p.vehicle.wheel_radius_m * ratio).max(Self::idle_rad_s(p));
+            let t = p.engine.inertia_kg_m2 * (w_sync - w_e) / REV_MATCH_TIME_S;
+            let t = t.clamp(
+                -p.engine.loss_torque_nm(w_e),
+                p.engine.full_load_torque_nm(w_e),
+            );
+            (false, t)
+        } else if self.gear == 0 || shifting {
             (false, 0.0)
         } else if sensors.clutch != RowState::Locked && self.gear == 1 && accelerating {
             // Launch: slip the clutch, which holds the engine at the launch speed
@@ -482,8 +503,12 @@ impl ManualShiftControl {
             let launch = Self::launch_speed_rad_s(p, pedals.accelerator);
             clutch_limit = launch_clutch_torque_nm(sensors.engine_torque_nm, w_e, launch);
             (true, demand_nm.max(1.5 * (launch - w_e)))
-        } else {
+        } else if accelerating {
             (true, demand_nm)
+        } else {
+            // Accelerator released in gear: overrun fuel cut (the wheels drive the engine and
+            // the auxiliaries); the idle governor fuels it again at idle speed.
+            (true, -p.engine.loss_torque_nm(w_e))
         };
         // Hill hold, as the hybrid's HCU does it (a driver's handbrake start): below walking pace
         // and until the clutch locks, the brake holds the grade's torque that the driveline does
