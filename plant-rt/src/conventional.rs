@@ -8,6 +8,7 @@ use crate::driveline::{Driveline, RowKind, RowState, ShaftVector, ROWS};
 use crate::driver::{PedalMap, Pedals};
 use crate::energy::{ChassisStep, EnergyLedger};
 use crate::engine::{Engine, EngineCommand, EngineState};
+use crate::friction_brake::FrictionBrake;
 use crate::gearbox::{Gearbox, ShiftPhase};
 use crate::hybrid::Environment;
 use crate::params::ConventionalParams;
@@ -86,6 +87,7 @@ pub struct ConventionalPlant {
     driveline: Driveline,
     engine: Engine,
     gearbox: Gearbox,
+    friction_brake: FrictionBrake,
     clutch_x: f64,
     t_s: f64,
     distance_m: f64,
@@ -128,6 +130,12 @@ impl ConventionalPlant {
         ConventionalPlant {
             engine: Engine::running(p.engine.clone(), dt_s),
             gearbox: Gearbox::new(p.gearbox.clone(), 0),
+            friction_brake: FrictionBrake::new(
+                p.shift_elements.friction_brake_max_nm,
+                p.shift_elements.friction_brake_time_constant_s,
+                dt_s,
+                0.0,
+            ),
             clutch_x: 0.0,
             t_s: 0.0,
             distance_m: 0.0,
@@ -137,6 +145,19 @@ impl ConventionalPlant {
             dt_s,
             params,
         }
+    }
+
+    /// The plant held on its friction brake at `brake_nm` to start with (see
+    /// [`crate::hybrid::HybridInit::friction_brake_nm`]).
+    pub fn held_on_brake(mut self, brake_nm: f64) -> Self {
+        let se = &self.params.shift_elements;
+        self.friction_brake = FrictionBrake::new(
+            se.friction_brake_max_nm,
+            se.friction_brake_time_constant_s,
+            self.dt_s,
+            brake_nm,
+        );
+        self
     }
 
     /// Parameters.
@@ -187,9 +208,7 @@ impl ConventionalPlant {
             .set_friction(ENGINE_HOLD, stopped, self.engine.static_friction_nm());
 
         let radius = p.vehicle.wheel_radius_m;
-        let brake_nm = cmd
-            .friction_brake_nm
-            .clamp(0.0, p.shift_elements.friction_brake_max_nm);
+        let brake_nm = self.friction_brake.step(cmd.friction_brake_nm);
         let rolling_nm = road_load::rolling_force_n(&p.vehicle, env.grade_pct) * radius;
         self.driveline
             .set_friction(WHEEL_HOLD, true, rolling_nm + brake_nm);

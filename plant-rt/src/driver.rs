@@ -103,6 +103,13 @@ impl Driver {
         }
     }
 
+    /// The friction-brake torque at the wheels of the driver's foot at standstill
+    /// (`hold_brake` of the full brake force, times the wheel radius): how a start from rest
+    /// finds the vehicle.
+    pub fn standstill_brake_nm(&self) -> f64 {
+        self.params.hold_brake * self.pedal_map.full_brake_force_n * self.vehicle.wheel_radius_m
+    }
+
     /// Pedals for the target speed now and `preview_s` ahead (both from the cycle), the measured
     /// speed and the grade: F = m delta a_target + F_road(v_target) + Kp e + Ki integral(e).
     pub fn step(

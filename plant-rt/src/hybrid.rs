@@ -10,6 +10,7 @@ use crate::battery::Battery;
 use crate::driveline::{Driveline, RowKind, RowState, ShaftVector, ROWS};
 use crate::energy::{ChassisStep, EnergyLedger};
 use crate::engine::{Engine, EngineCommand, EngineState};
+use crate::friction_brake::FrictionBrake;
 use crate::gearbox::{Gearbox, ShiftPhase};
 use crate::motor::{self, Motor};
 use crate::params::HybridParams;
@@ -99,6 +100,24 @@ pub struct HybridInit {
     pub speed_m_s: f64,
     /// Gear engaged at the start.
     pub gear: u8,
+    /// Friction-brake torque applied at the start, at the wheels: a vehicle held on the brake
+    /// (the brake then follows its commands with its lag, [`crate::friction_brake`]).
+    pub friction_brake_nm: f64,
+}
+
+impl HybridInit {
+    /// This start, held on the brake at `brake_nm` (at least) when it is from rest: a driver's
+    /// foot at standstill ([`crate::driver::Driver::standstill_brake_nm`]).
+    pub fn held_at_rest(self, brake_nm: f64) -> Self {
+        if self.speed_m_s == 0.0 {
+            HybridInit {
+                friction_brake_nm: self.friction_brake_nm.max(brake_nm),
+                ..self
+            }
+        } else {
+            self
+        }
+    }
 }
 
 impl Default for HybridInit {
@@ -108,6 +127,7 @@ impl Default for HybridInit {
             battery_temp_c: 25.0,
             speed_m_s: 0.0,
             gear: 2,
+            friction_brake_nm: 0.0,
         }
     }
 }
@@ -240,6 +260,7 @@ pub struct HybridPlant {
     motor: Motor,
     battery: Battery,
     gearbox: Gearbox,
+    friction_brake: FrictionBrake,
     clutch_x: f64,
     sun_brake_x: f64,
     ring_brake_x: f64,
@@ -317,6 +338,12 @@ impl HybridPlant {
             motor: Motor::new(p.motor.clone(), dt_s),
             battery,
             gearbox,
+            friction_brake: FrictionBrake::new(
+                p.shift_elements.friction_brake_max_nm,
+                p.shift_elements.friction_brake_time_constant_s,
+                dt_s,
+                init.friction_brake_nm,
+            ),
             clutch_x: 0.0,
             sun_brake_x: 1.0,
             ring_brake_x: 0.0,
@@ -460,7 +487,7 @@ impl HybridPlant {
 
         // Wheels: rolling resistance and friction brake as one friction hold.
         let radius = p.vehicle.wheel_radius_m;
-        let brake_nm = cmd.friction_brake_nm.clamp(0.0, se.friction_brake_max_nm);
+        let brake_nm = self.friction_brake.step(cmd.friction_brake_nm);
         let (rolling_nm, grade_nm) = self.road_load.at(&p.vehicle, env.grade_pct);
         self.driveline
             .set_friction(row::WHEEL_HOLD, true, rolling_nm + brake_nm);

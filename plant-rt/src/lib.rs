@@ -4,7 +4,7 @@
 //! One module per component, each citing the paper section or textbook equation it implements:
 //! [`road_load`] (4.1), [`planetary`] and [`driveline`] (4.2), [`gearbox`], [`battery`] (4.3),
 //! [`motor`] (4.4), [`engine`] (4.5), [`driver`]; the assembled plants [`hybrid`] and
-//! [`conventional`]; [`energy`] bookkeeping. [`alloc_probe`] is the counting allocator of the
+//! [`conventional`]; [`friction_brake`]; [`energy`] bookkeeping. [`alloc_probe`] is the counting allocator of the
 //! zero-allocation tests.
 
 pub mod alloc_probe;
@@ -15,6 +15,7 @@ pub mod driver;
 pub mod energy;
 pub mod engine;
 pub mod executive;
+pub mod friction_brake;
 pub mod gearbox;
 pub mod hybrid;
 pub mod motor;

@@ -211,7 +211,11 @@ impl CanLoop {
             mcu: Mcu::new(mcu_params, &net)?,
             ecu: Ecu::new(EcuParams::default(), &net)?,
             bms: Bms::new(BmsParams::default().with_initial_soc(init.soc), &net)?,
-            plant: HybridPlant::new(params, init, TICK_S),
+            plant: HybridPlant::new(
+                params,
+                init.held_at_rest(driver.standstill_brake_nm()),
+                TICK_S,
+            ),
             driver,
             pedals: Pedals::default(),
             bus,

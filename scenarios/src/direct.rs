@@ -82,6 +82,7 @@ impl HybridDirectLoop {
             params.vehicle.clone(),
             strategy_params.pedal_map,
         );
+        let init = init.held_at_rest(driver.standstill_brake_nm());
         let plant = HybridPlant::new(params, init, TICK_S);
         HybridDirectLoop {
             plant,
@@ -197,7 +198,8 @@ impl ConventionalDirectLoop {
         let pedal_map = ManualShiftControl::pedal_map(&params);
         let driver = Driver::new(DriverParams::default(), params.vehicle.clone(), pedal_map);
         ConventionalDirectLoop {
-            plant: ConventionalPlant::new(params, TICK_S),
+            plant: ConventionalPlant::new(params, TICK_S)
+                .held_on_brake(driver.standstill_brake_nm()),
             driver,
             control: ManualShiftControl::new(pedal_map),
             pedals: Pedals::default(),

@@ -252,7 +252,7 @@ fn the_conventional_minibus_runs_its_nedc_scenario() {
         .unwrap()["measured"]
         .as_f64()
         .unwrap();
-    // `bench validate`'s conventional figure (docs/model.md, 13.05 l/100 km since the overrun
+    // `bench validate`'s conventional figure (docs/model.md, 13.09 l/100 km since the overrun
     // fuel cut): the same plant and shift control.
     assert!((12.8..13.3).contains(&fuel), "{fuel} l/100 km");
     assert!(result["summary"]["soc_start"].is_null(), "no battery");

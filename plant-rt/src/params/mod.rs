@@ -32,6 +32,8 @@ pub struct ShiftElementParams {
     pub engage_time_s: f64,
     /// Maximum friction-brake torque at the wheels.
     pub friction_brake_max_nm: f64,
+    /// Friction-brake lag ([`crate::friction_brake`]).
+    pub friction_brake_time_constant_s: f64,
 }
 
 impl ShiftElementParams {
@@ -55,6 +57,11 @@ impl ShiftElementParams {
                 "friction_brake_max_nm",
                 100.0..=100_000.0,
             )?,
+            friction_brake_time_constant_s: r.f64(
+                "shift_elements",
+                "friction_brake_time_constant_s",
+                1e-3..=2.0,
+            )?,
         })
     }
 
@@ -69,6 +76,11 @@ impl ShiftElementParams {
                 "shift_elements",
                 "friction_brake_max_nm",
                 100.0..=100_000.0,
+            )?,
+            friction_brake_time_constant_s: r.f64(
+                "shift_elements",
+                "friction_brake_time_constant_s",
+                1e-3..=2.0,
             )?,
         })
     }

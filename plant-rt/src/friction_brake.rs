@@ -1,0 +1,65 @@
+//! The service brakes at the wheels: an actuator (hydraulic or air) whose torque follows its
+//! command with a first-order lag, `dT/dt = (T_cmd - T) / tau`, integrated exactly over a step:
+//! `T += (T_cmd - T) (1 - e^(-dt / tau))`. With tau 0.15 s the brake reaches 75 % of a step in
+//! 0.21 s, inside UN R13's 0.6 s for 75 % of the asymptotic braking.
+
+/// Friction-brake torque state.
+#[derive(Clone, Debug)]
+pub struct FrictionBrake {
+    applied_nm: f64,
+    max_nm: f64,
+    alpha: f64,
+}
+
+impl FrictionBrake {
+    /// A brake of at most `max_nm` with lag `time_constant_s`, stepping at `dt_s`, applied at
+    /// `applied_nm` to start with (a vehicle held on the brake, or 0 when released).
+    pub fn new(max_nm: f64, time_constant_s: f64, dt_s: f64, applied_nm: f64) -> Self {
+        FrictionBrake {
+            applied_nm: applied_nm.clamp(0.0, max_nm),
+            max_nm,
+            alpha: 1.0 - (-dt_s / time_constant_s).exp(),
+        }
+    }
+
+    /// One step towards `command_nm` (clamped to 0 ..= max); returns the torque applied during
+    /// the step.
+    pub fn step(&mut self, command_nm: f64) -> f64 {
+        let target = command_nm.clamp(0.0, self.max_nm);
+        self.applied_nm += (target - self.applied_nm) * self.alpha;
+        self.applied_nm
+    }
+
+    /// Torque applied now.
+    pub fn applied_nm(&self) -> f64 {
+        self.applied_nm
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_step_reaches_75_percent_within_un_r13s_0_6_s_and_never_overshoots() {
+        let mut b = FrictionBrake::new(25_000.0, 0.15, 1e-3, 0.0);
+        let mut t_75 = None;
+        for k in 1..=1000 {
+            let applied = b.step(10_000.0);
+            assert!(applied <= 10_000.0);
+            if t_75.is_none() && applied >= 7_500.0 {
+                t_75 = Some(k as f64 * 1e-3);
+            }
+        }
+        let t_75 = t_75.unwrap();
+        // tau ln 4 = 0.208 s.
+        assert!((0.20..0.22).contains(&t_75), "{t_75}");
+        // Released from an applied start, clamped at both ends.
+        let mut b = FrictionBrake::new(25_000.0, 0.15, 1e-3, 4_000.0);
+        assert!(b.step(-5.0) < 4_000.0);
+        assert_eq!(
+            FrictionBrake::new(100.0, 0.15, 1e-3, 500.0).applied_nm(),
+            100.0
+        );
+    }
+}
