@@ -7,7 +7,7 @@ use nalgebra::SVector;
 use crate::driveline::{Driveline, RowKind, RowState, ShaftVector, ROWS};
 use crate::driver::{PedalMap, Pedals};
 use crate::energy::{ChassisStep, EnergyLedger};
-use crate::engine::{Engine, EngineCommand, EngineState};
+use crate::engine::{Engine, EngineCommand, EngineState, FUEL_CUT_NM};
 use crate::friction_brake::FrictionBrake;
 use crate::gearbox::{Gearbox, ShiftPhase};
 use crate::hybrid::Environment;
@@ -34,7 +34,8 @@ pub struct ConventionalCommand {
     pub clutch_engage: bool,
     /// Torque the clutch may transmit while it slips (launch control); 0 = its full capacity.
     pub clutch_torque_limit_nm: f64,
-    /// Friction brake torque at the wheels.
+    /// Friction-brake torque asked for at the wheels; the brake follows it through its lag
+    /// ([`crate::friction_brake`]).
     pub friction_brake_nm: f64,
 }
 
@@ -77,6 +78,8 @@ pub struct ConventionalSensors {
     pub wheel_drive_torque_nm: f64,
     /// Road grade under the vehicle (an inclinometer's reading, as the hybrid's HCU gets it).
     pub grade_pct: f64,
+    /// Friction-brake torque applied at the wheels (after the brake's lag).
+    pub friction_brake_nm: f64,
 }
 
 /// The conventional minibus plant.
@@ -288,6 +291,7 @@ impl ConventionalPlant {
             clutch: self.driveline.row_state(CLUTCH),
             wheel_drive_torque_nm: drive_nm,
             grade_pct: env.grade_pct,
+            friction_brake_nm: brake_nm,
         };
     }
 }
@@ -349,9 +353,9 @@ impl ManualShiftControl {
     /// engine can put on the wheels, as on a diesel whose pedal is a fraction of full-load fuel.
     /// Full force: the peak full-load torque through first gear, `F = T_max i_1 i_0 eta_1 / r`
     /// (section 4.1's tractive force); full power: the full-load curve's highest power through
-    /// the most efficient gear; full brake as [`PedalMap::default`]. About 16.2 kN and 83 kW for
+    /// the most efficient gear; full brake as [`PedalMap::default`]. About 17.6 kN and 82 kW for
     /// the paper's engine (269 Nm, 87 kW) and the five-speed of `minibus_conventional.toml`. The
-    /// hybrid's pedal map (6.5 kN, 90 kW) would cap the conventional's first gear at 40 % of its
+    /// hybrid's pedal map (6.5 kN, 90 kW) would cap the conventional's first gear at 37 % of its
     /// force.
     pub fn pedal_map(p: &ConventionalParams) -> PedalMap {
         let (_, peak_torque_nm) = peak_torque(p);
@@ -382,8 +386,9 @@ impl ManualShiftControl {
 
     /// The engine speed a launch holds at an accelerator position: [`LAUNCH_SPEED_RPM`] up to
     /// [`LAUNCH_FULL_ACCELERATOR`], then linear to the peak-torque speed at full accelerator
-    /// (1900 rpm for the paper's engine: 16.2 kN in first gear against 14.7 kN for a 30 % grade
-    /// and rolling, where 1300 rpm gives 15.1 kN and the minibus cannot crawl).
+    /// (1900 rpm for the paper's engine: 17.6 kN in first gear against 14.7 kN for a 30 % grade
+    /// and rolling; 1300 rpm gives 15.1 kN, 3 % above the grade, and the minibus could not crawl
+    /// on it).
     fn launch_speed_rad_s(p: &ConventionalParams, accelerator: f64) -> f64 {
         let (peak_rpm, _) = peak_torque(p);
         let above = ((accelerator - LAUNCH_FULL_ACCELERATOR) / (1.0 - LAUNCH_FULL_ACCELERATOR))
@@ -510,7 +515,7 @@ impl ManualShiftControl {
                 p.engine.full_load_torque_nm(w_e),
             );
             (false, t)
-        } else if self.gear == 0 || shifting {
+        } else if self.gear == 0 {
             (false, 0.0)
         } else if sensors.clutch != RowState::Locked && self.gear == 1 && accelerating {
             // Launch: slip the clutch, which holds the engine at the launch speed
@@ -527,7 +532,7 @@ impl ManualShiftControl {
         } else {
             // Accelerator released in gear: overrun fuel cut (the wheels drive the engine and
             // the auxiliaries); the idle governor fuels it again at idle speed.
-            (true, -p.engine.loss_torque_nm(w_e))
+            (true, FUEL_CUT_NM)
         };
         // Hill hold, as the hybrid's HCU does it (a driver's handbrake start): below walking pace
         // and until the clutch locks, the brake holds the grade's torque that the driveline does

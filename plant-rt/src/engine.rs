@@ -235,6 +235,10 @@ pub struct EngineCommand {
     pub torque_nm: f64,
 }
 
+/// A torque request below any loss torque: the engine meets it with no fuel (overrun fuel cut,
+/// brake torque `-T_loss` at the speed of the step), and the idle governor fuels it again at idle.
+pub const FUEL_CUT_NM: f64 = f64::MIN;
+
 /// Engine state: start/stop, actual torque with lag, fuel used.
 #[derive(Clone, Debug)]
 pub struct Engine {

@@ -41,22 +41,32 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_step_reaches_75_percent_within_un_r13s_0_6_s_and_never_overshoots() {
+    fn a_step_reaches_75_percent_within_un_r13s_0_6_s() {
         let mut b = FrictionBrake::new(25_000.0, 0.15, 1e-3, 0.0);
         let mut t_75 = None;
         for k in 1..=1000 {
-            let applied = b.step(10_000.0);
-            assert!(applied <= 10_000.0);
-            if t_75.is_none() && applied >= 7_500.0 {
+            if t_75.is_none() && b.step(10_000.0) >= 7_500.0 {
                 t_75 = Some(k as f64 * 1e-3);
             }
         }
         let t_75 = t_75.unwrap();
         // tau ln 4 = 0.208 s.
         assert!((0.20..0.22).contains(&t_75), "{t_75}");
-        // Released from an applied start, clamped at both ends.
-        let mut b = FrictionBrake::new(25_000.0, 0.15, 1e-3, 4_000.0);
-        assert!(b.step(-5.0) < 4_000.0);
+    }
+
+    #[test]
+    fn the_command_is_clamped_to_the_brakes_range() {
+        // A negative command releases towards zero, never below it.
+        let mut b = FrictionBrake::new(25_000.0, 0.15, 1e-3, 1.0);
+        for _ in 0..2000 {
+            assert!(b.step(-1e6) >= 0.0);
+        }
+        // A command above the maximum builds towards the maximum, never beyond it.
+        let mut b = FrictionBrake::new(100.0, 0.15, 1e-3, 0.0);
+        for _ in 0..2000 {
+            assert!(b.step(1e6) <= 100.0);
+        }
+        assert!(b.applied_nm() > 99.9);
         assert_eq!(
             FrictionBrake::new(100.0, 0.15, 1e-3, 500.0).applied_nm(),
             100.0

@@ -67,7 +67,8 @@ pub struct HybridCommand {
     pub sun_brake_engage: bool,
     /// Ring brake engaged.
     pub ring_brake_engage: bool,
-    /// Friction brake torque at the wheels.
+    /// Friction-brake torque asked for at the wheels; the brake follows it through its lag
+    /// ([`crate::friction_brake`]).
     pub friction_brake_nm: f64,
 }
 

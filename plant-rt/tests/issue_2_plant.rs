@@ -1,10 +1,11 @@
 //! Guards the plant model of issue 2: planetary kinematics and torque ratios, coast-down against
 //! the road-load equation, no NaN or infinity for any input in range.
 
+use plant_rt::conventional::{ConventionalCommand, ConventionalPlant};
 use plant_rt::driveline::RowState;
 use plant_rt::engine::EngineCommand;
 use plant_rt::hybrid::{row, Environment, HybridCommand, HybridInit, HybridPlant};
-use plant_rt::params::HybridParams;
+use plant_rt::params::{ConventionalParams, HybridParams};
 use plant_rt::road_load;
 use proptest::prelude::*;
 
@@ -211,6 +212,50 @@ fn engine_cranked_against_a_locked_clutch_stays_finite() {
         "{s:?}"
     );
     assert!(plant.ledger().closure_error() < 1e-9);
+}
+
+/// Both plants apply their friction brake through its lag (tau 0.15 s), from the state a start
+/// gives them: released at speed, held at rest.
+#[test]
+fn both_plants_apply_the_friction_brake_through_its_lag() {
+    let env = Environment::default();
+    let brake = |friction_brake_nm| HybridCommand {
+        gear: 2,
+        sun_brake_engage: true,
+        friction_brake_nm,
+        ..HybridCommand::default()
+    };
+    let init = HybridInit {
+        speed_m_s: 10.0,
+        ..HybridInit::default()
+    };
+    let mut plant = HybridPlant::new(HybridParams::minibus(), init, DT);
+    plant.step(&brake(4000.0), &env);
+    let first = plant.sensors().friction_brake_nm;
+    // One 1 ms step: 1 - e^(-1/150) of the way.
+    assert!((20.0..35.0).contains(&first), "{first}");
+    for _ in 0..999 {
+        plant.step(&brake(4000.0), &env);
+    }
+    assert!(plant.sensors().friction_brake_nm > 3990.0);
+    // Held at rest: the brake starts applied and releases through the lag.
+    let held = HybridInit {
+        friction_brake_nm: 4000.0,
+        ..HybridInit::default()
+    };
+    let mut plant = HybridPlant::new(HybridParams::minibus(), held, DT);
+    plant.step(&brake(0.0), &env);
+    assert!(plant.sensors().friction_brake_nm > 3960.0);
+
+    let mut conventional =
+        ConventionalPlant::new(ConventionalParams::minibus(), DT).held_on_brake(4000.0);
+    let release = ConventionalCommand::default();
+    conventional.step(&release, &env);
+    assert!(conventional.sensors().friction_brake_nm > 3960.0);
+    for _ in 0..999 {
+        conventional.step(&release, &env);
+    }
+    assert!(conventional.sensors().friction_brake_nm < 10.0);
 }
 
 proptest! {

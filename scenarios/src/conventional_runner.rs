@@ -140,7 +140,7 @@ pub fn run_conventional(
                 &after,
                 acceleration,
                 env.grade_pct,
-                sim.command().friction_brake_nm,
+                after.friction_brake_nm,
                 wheel_radius_m,
             ),
             accelerator: pedals.accelerator,
