@@ -49,6 +49,21 @@ pub fn launch_clutch_torque_nm(
     (engine_torque_nm + 2.0 * (engine_speed_rad_s - launch_speed_rad_s)).max(1.0)
 }
 
+/// Below this speed the hill hold keeps the brake on.
+pub const HILL_HOLD_SPEED_M_S: f64 = 0.5;
+
+/// Hill hold (a driver's handbrake start), the conventional's driver and the hybrid's HCU alike:
+/// below walking pace the brake holds the grade's torque that the driveline does not carry yet,
+/// `T_hold = 1.2 max(0, T_grade - T_drive)` with `T_grade = m g sin(alpha) r` (section 4.1's grade
+/// force); zero at or above [`HILL_HOLD_SPEED_M_S`].
+pub fn hill_hold_brake_nm(speed_m_s: f64, grade_torque_nm: f64, drive_torque_nm: f64) -> f64 {
+    if speed_m_s < HILL_HOLD_SPEED_M_S {
+        (grade_torque_nm - drive_torque_nm).max(0.0) * 1.2
+    } else {
+        0.0
+    }
+}
+
 /// Measurements of the conventional plant after a step.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct ConventionalSensors {
@@ -133,12 +148,7 @@ impl ConventionalPlant {
         ConventionalPlant {
             engine: Engine::running(p.engine.clone(), dt_s),
             gearbox: Gearbox::new(p.gearbox.clone(), 0),
-            friction_brake: FrictionBrake::new(
-                p.shift_elements.friction_brake_max_nm,
-                p.shift_elements.friction_brake_time_constant_s,
-                dt_s,
-                0.0,
-            ),
+            friction_brake: FrictionBrake::new(&p.shift_elements, dt_s, 0.0),
             clutch_x: 0.0,
             t_s: 0.0,
             distance_m: 0.0,
@@ -153,13 +163,7 @@ impl ConventionalPlant {
     /// The plant held on its friction brake at `brake_nm` to start with (see
     /// [`crate::hybrid::HybridInit::friction_brake_nm`]).
     pub fn held_on_brake(mut self, brake_nm: f64) -> Self {
-        let se = &self.params.shift_elements;
-        self.friction_brake = FrictionBrake::new(
-            se.friction_brake_max_nm,
-            se.friction_brake_time_constant_s,
-            self.dt_s,
-            brake_nm,
-        );
+        self.friction_brake = FrictionBrake::new(&self.params.shift_elements, self.dt_s, brake_nm);
         self
     }
 
@@ -296,18 +300,6 @@ impl ConventionalPlant {
     }
 }
 
-/// The full-load curve's peak: (speed in rpm, torque in Nm).
-fn peak_torque(p: &ConventionalParams) -> (f64, f64) {
-    p.engine
-        .full_load_speed_rpm
-        .iter()
-        .zip(&p.engine.full_load_torque_nm)
-        .fold(
-            (0.0, 0.0),
-            |best, (&n, &t)| if t > best.1 { (n, t) } else { best },
-        )
-}
-
 /// The conventional minibus's transmission control and pedal interpretation: what a good driver
 /// of a manual gearbox does. Best-fuel gear choice with hysteresis, clutch-slip launch, clutch
 /// open during shifts and at standstill, friction brakes for braking.
@@ -334,10 +326,6 @@ const MIN_TIME_IN_GEAR_S: f64 = 2.0;
 const DECLUTCH_SPEED_M_S: f64 = 3.0;
 /// Time constant of the rev matching during a shift.
 const REV_MATCH_TIME_S: f64 = 0.1;
-/// Below this speed, with the clutch not locked, the hill hold keeps the brake on.
-const HILL_HOLD_SPEED_M_S: f64 = 0.5;
-/// Hill hold: brake torque over the grade's torque not yet carried by the driveline.
-const HILL_HOLD_MARGIN: f64 = 1.2;
 
 impl ManualShiftControl {
     /// A controller for a vehicle whose pedals mean `pedal_map`.
@@ -358,30 +346,18 @@ impl ManualShiftControl {
     /// hybrid's pedal map (6.5 kN, 90 kW) would cap the conventional's first gear at 37 % of its
     /// force.
     pub fn pedal_map(p: &ConventionalParams) -> PedalMap {
-        let (_, peak_torque_nm) = peak_torque(p);
+        let (_, peak_torque_nm) = p.engine.peak_torque();
         let full_force_n =
             peak_torque_nm * p.gearbox.overall_ratio(1) * p.gearbox.overall_efficiency(1)
                 / p.vehicle.wheel_radius_m;
         let best_efficiency = (1..=p.gearbox.gears())
             .map(|g| p.gearbox.overall_efficiency(g))
             .fold(0.0, f64::max);
-        let engine_power_w = p
-            .engine
-            .full_load_speed_rpm
-            .iter()
-            .zip(&p.engine.full_load_torque_nm)
-            .map(|(&n, &t)| t * rpm_to_rad_s(n))
-            .fold(0.0, f64::max);
         PedalMap {
             full_force_n,
-            full_power_w: engine_power_w * best_efficiency,
+            full_power_w: p.engine.max_power_w() * best_efficiency,
             ..PedalMap::default()
         }
-    }
-
-    /// The engine's idle speed, rad/s.
-    fn idle_rad_s(p: &ConventionalParams) -> f64 {
-        rpm_to_rad_s(p.engine.idle_speed_rpm)
     }
 
     /// The engine speed a launch holds at an accelerator position: [`LAUNCH_SPEED_RPM`] up to
@@ -390,7 +366,7 @@ impl ManualShiftControl {
     /// and rolling; 1300 rpm gives 15.1 kN, 3 % above the grade, and the minibus could not crawl
     /// on it).
     fn launch_speed_rad_s(p: &ConventionalParams, accelerator: f64) -> f64 {
-        let (peak_rpm, _) = peak_torque(p);
+        let (peak_rpm, _) = p.engine.peak_torque();
         let above = ((accelerator - LAUNCH_FULL_ACCELERATOR) / (1.0 - LAUNCH_FULL_ACCELERATOR))
             .clamp(0.0, 1.0);
         rpm_to_rad_s(LAUNCH_SPEED_RPM + above * (peak_rpm - LAUNCH_SPEED_RPM).max(0.0))
@@ -508,7 +484,8 @@ impl ManualShiftControl {
             // full load (the blip of a downshift). Holding zero torque instead fuelled the engine
             // at its old speed through every upshift, and the slipping clutch then dumped that
             // energy into the vehicle.
-            let w_sync = (v / p.vehicle.wheel_radius_m * ratio).max(Self::idle_rad_s(p));
+            let w_sync =
+                (v / p.vehicle.wheel_radius_m * ratio).max(rpm_to_rad_s(p.engine.idle_speed_rpm));
             let t = p.engine.inertia_kg_m2 * (w_sync - w_e) / REV_MATCH_TIME_S;
             let t = t.clamp(
                 -p.engine.loss_torque_nm(w_e),
@@ -534,14 +511,11 @@ impl ManualShiftControl {
             // the auxiliaries); the idle governor fuels it again at idle speed.
             (true, FUEL_CUT_NM)
         };
-        // Hill hold, as the hybrid's HCU does it (a driver's handbrake start): below walking pace
-        // and until the clutch locks, the brake holds the grade's torque that the driveline does
-        // not carry yet, `T_hold = 1.2 max(0, m g sin(alpha) r - T_drive)` (section 4.1's grade
-        // force).
-        let hold_nm = if v < HILL_HOLD_SPEED_M_S && sensors.clutch != RowState::Locked {
+        // Hill hold until the clutch locks.
+        let hold_nm = if sensors.clutch != RowState::Locked {
             let grade_nm =
                 road_load::grade_force_n(&p.vehicle, sensors.grade_pct) * p.vehicle.wheel_radius_m;
-            HILL_HOLD_MARGIN * (grade_nm - sensors.wheel_drive_torque_nm).max(0.0)
+            hill_hold_brake_nm(v, grade_nm, sensors.wheel_drive_torque_nm)
         } else {
             0.0
         };

@@ -119,6 +119,26 @@ impl EngineParams {
         self.full_load_torque_at_rpm_nm(rad_s_to_rpm(speed_rad_s))
     }
 
+    /// The full-load curve's peak torque: (speed in rpm, torque in Nm).
+    pub fn peak_torque(&self) -> (f64, f64) {
+        self.full_load_speed_rpm
+            .iter()
+            .zip(&self.full_load_torque_nm)
+            .fold(
+                (0.0, 0.0),
+                |best, (&n, &t)| if t > best.1 { (n, t) } else { best },
+            )
+    }
+
+    /// The full-load curve's highest power (at one of its points), W.
+    pub fn max_power_w(&self) -> f64 {
+        self.full_load_speed_rpm
+            .iter()
+            .zip(&self.full_load_torque_nm)
+            .map(|(&n, &t)| t * rpm_to_rad_s(n))
+            .fold(0.0, f64::max)
+    }
+
     /// [`full_load_torque_nm`](Self::full_load_torque_nm) at a speed already in rpm.
     fn full_load_torque_at_rpm_nm(&self, speed_rpm: f64) -> f64 {
         if speed_rpm >= self.max_speed_rpm {

@@ -109,7 +109,7 @@ pub struct HybridInit {
 impl HybridInit {
     /// This start, held on the brake at `brake_nm` (at least) when it is from rest: a driver's
     /// foot at standstill ([`crate::driver::Driver::standstill_brake_nm`]).
-    pub fn held_at_rest(self, brake_nm: f64) -> Self {
+    pub fn held_on_brake(self, brake_nm: f64) -> Self {
         if self.speed_m_s == 0.0 {
             HybridInit {
                 friction_brake_nm: self.friction_brake_nm.max(brake_nm),
@@ -339,12 +339,7 @@ impl HybridPlant {
             motor: Motor::new(p.motor.clone(), dt_s),
             battery,
             gearbox,
-            friction_brake: FrictionBrake::new(
-                p.shift_elements.friction_brake_max_nm,
-                p.shift_elements.friction_brake_time_constant_s,
-                dt_s,
-                init.friction_brake_nm,
-            ),
+            friction_brake: FrictionBrake::new(&p.shift_elements, dt_s, init.friction_brake_nm),
             clutch_x: 0.0,
             sun_brake_x: 1.0,
             ring_brake_x: 0.0,

@@ -213,7 +213,7 @@ impl CanLoop {
             bms: Bms::new(BmsParams::default().with_initial_soc(init.soc), &net)?,
             plant: HybridPlant::new(
                 params,
-                init.held_at_rest(driver.standstill_brake_nm()),
+                init.held_on_brake(driver.standstill_brake_nm()),
                 TICK_S,
             ),
             driver,

@@ -82,7 +82,7 @@ impl HybridDirectLoop {
             params.vehicle.clone(),
             strategy_params.pedal_map,
         );
-        let init = init.held_at_rest(driver.standstill_brake_nm());
+        let init = init.held_on_brake(driver.standstill_brake_nm());
         let plant = HybridPlant::new(params, init, TICK_S);
         HybridDirectLoop {
             plant,

@@ -860,11 +860,7 @@ pub fn reference_strategy(
             } else {
                 0.0
             };
-            let hold = if v < 0.5 {
-                (grade_nm - drive_nm).max(0.0) * 1.2
-            } else {
-                0.0
-            };
+            let hold = plant_rt::conventional::hill_hold_brake_nm(v, grade_nm, drive_nm);
             cmd.friction_brake_nm = hold.max((-wheel_torque).max(0.0));
         }
     }
