@@ -12,6 +12,7 @@
 use plant_rt::driver::{PedalMap, Pedals};
 use plant_rt::engine::{EngineCommand, EngineParams};
 use plant_rt::hybrid::HybridCommand;
+use plant_rt::motor::{self, MotorParams};
 use plant_rt::params::HybridParams;
 use plant_rt::units::{kmh_to_m_s, rpm_to_rad_s};
 
@@ -75,8 +76,6 @@ pub struct StrategyParams {
     pub equivalence_factor: f64,
     /// Change of the equivalence factor per unit SOC below the target (charge-sustaining).
     pub equivalence_soc_gain: f64,
-    /// Motor-and-inverter efficiency the HCU assumes when it prices battery power.
-    pub motor_efficiency_estimate: f64,
     /// Lowest engine speed in hybrid operation.
     pub engine_speed_min_rpm: f64,
     /// Highest engine speed in hybrid operation.
@@ -108,7 +107,6 @@ impl Default for StrategyParams {
             soc_target: 0.65,
             equivalence_factor: 2.56,
             equivalence_soc_gain: 60.0,
-            motor_efficiency_estimate: 0.9,
             engine_speed_min_rpm: 1100.0,
             engine_speed_max_rpm: 3600.0,
             climb_launch_speed_rpm: 1900.0,
@@ -142,6 +140,9 @@ pub struct Calibration {
     pub engine: EngineParams,
     /// Motor speed limit.
     pub motor_max_speed_rad_s: f64,
+    /// The motor and controller's loss model, for pricing battery power (an HCU calibration
+    /// carries its motor's efficiency map).
+    pub motor: MotorParams,
     /// Clutch capacity (for hill-hold).
     pub clutch_capacity_nm: f64,
     /// The usable full-load torque on the default capability grid, tabled once.
@@ -218,6 +219,7 @@ impl Calibration {
             gravity_m_s2: p.vehicle.gravity_m_s2,
             engine: p.engine.clone(),
             motor_max_speed_rad_s: rpm_to_rad_s(p.motor.max_speed_rpm),
+            motor: p.motor.clone(),
             clutch_capacity_nm: p.shift_elements.clutch_capacity_nm,
             capability_grid: {
                 let d = StrategyParams::default();
@@ -429,15 +431,32 @@ pub fn hybrid_torque_capability_nm(
     best
 }
 
+/// DC power the motor draws from the battery to react engine torque `engine_torque_nm` on the
+/// ring with the engine at `w` in hybrid operation (negative: it charges). The ring carries
+/// `kp T` (static torque ratio 1 : kp : (1 + kp), section 4.2) and turns at `(w_ring_held - w) /
+/// kp` (`w1 + kp w2 = (1 + kp) w3`), so the motor gives `T_m = kp T / r_m` at `w_m = r_m w_ring`
+/// and draws `P_dc = T_m w_m + P_loss(T_m, w_m)` (the motor's loss model, section 4.4): holding
+/// the ring still costs copper and inverter losses although no shaft power flows.
+pub fn ring_reaction_battery_power_w(
+    cal: &Calibration,
+    engine_torque_nm: f64,
+    w: f64,
+    w_ring_held: f64,
+) -> f64 {
+    let torque_nm = cal.kp * engine_torque_nm / cal.motor_reducer_ratio;
+    let speed_rad_s = cal.motor_reducer_ratio * (w_ring_held - w) / cal.kp;
+    motor::electrical_power_w(&cal.motor, torque_nm, speed_rad_s, true)
+}
+
 /// Cost of each Nm of engine torque the driver asked for but a candidate cannot give, kg/s per
 /// Nm: large against any fuel difference, so drivability comes first.
 const TORQUE_DEFICIT_COST_KG_S_NM: f64 = 1e-4;
 
 /// The ECMS choice of engine speed in hybrid operation, over a 50 rpm grid in [lo, hi]
 /// (Paganelli et al. 2002; Guzzella & Sciarretta, Vehicle Propulsion Systems, ch. 7):
-/// cost(w) = m_fuel(T, w) + s(SOC) P_batt(w) / LHV + c (T_demand - T), with P_batt = T
-/// (w_ring_held - w) the ring power through the motor (divided by its efficiency when motoring,
-/// times it when generating), s(SOC) = s0 + gain (SOC_target - SOC), and T the demanded torque cut
+/// cost(w) = m_fuel(T, w) + s(SOC) P_batt(w) / LHV + c (T_demand - T), with P_batt the motor's
+/// DC power for the ring power `T (w_ring_held - w)` and its losses
+/// ([`ring_reaction_battery_power_w`]), s(SOC) = s0 + gain (SOC_target - SOC), and T the demanded torque cut
 /// to what the engine gives at w and to what the battery window lets the ring pass at w.
 #[allow(clippy::too_many_arguments)]
 pub fn ecms_engine_speed(
@@ -452,7 +471,6 @@ pub fn ecms_engine_speed(
 ) -> EcmsChoice {
     let s = (params.equivalence_factor + params.equivalence_soc_gain * (params.soc_target - soc))
         .max(0.0);
-    let eta = params.motor_efficiency_estimate;
     let step = rpm_to_rad_s(50.0);
     let mut best = (
         f64::INFINITY,
@@ -464,12 +482,7 @@ pub fn ecms_engine_speed(
     let mut w = lo;
     while w <= hi + 1e-9 {
         let torque = usable_engine_torque_nm(cal, demand_nm, w, w_ring_held, window);
-        let ring_w = torque * (w_ring_held - w);
-        let battery_w = if ring_w > 0.0 {
-            ring_w / eta
-        } else {
-            ring_w * eta
-        };
+        let battery_w = ring_reaction_battery_power_w(cal, torque, w, w_ring_held);
         let cost = cal.engine.fuel_rate_kg_s(torque, w)
             + s * battery_w / cal.engine.fuel_lhv_j_kg
             + TORQUE_DEFICIT_COST_KG_S_NM * (demand_nm - torque);
@@ -912,5 +925,36 @@ mod tests {
         changed.engine.full_load_torque_nm[2] += 10.0;
         let g = changed.capability_grid.as_ref().expect("tabled");
         assert!(!g.holds(&changed.engine, lo, hi));
+    }
+
+    #[test]
+    fn holding_the_ring_still_is_priced_at_the_motors_losses() {
+        let cal = Calibration::from_params(&HybridParams::minibus());
+        let m = &cal.motor;
+        let engine_nm = 120.0;
+        let w_ring_held = rpm_to_rad_s(2000.0);
+        // The motor reacts kp x 120 Nm on the ring, through the reducer.
+        let motor_nm = cal.kp * engine_nm / cal.motor_reducer_ratio;
+        let holding_w = m.copper_loss_w_per_nm2 * motor_nm * motor_nm + m.inverter_loss_w;
+        let at_rest = ring_reaction_battery_power_w(&cal, engine_nm, w_ring_held, w_ring_held);
+        assert!(
+            (at_rest - holding_w).abs() < 1e-9,
+            "{at_rest} W, {holding_w} W"
+        );
+        assert!(at_rest > 500.0, "{at_rest} W: no shaft power, but not free");
+        // Engine slower than ring-held: the ring turns forward and the motor draws more than the
+        // ring's shaft power; engine faster: it generates, and returns less than the shaft power.
+        for dw in [5.0, 20.0, 60.0] {
+            let motoring =
+                ring_reaction_battery_power_w(&cal, engine_nm, w_ring_held - dw, w_ring_held);
+            let generating =
+                ring_reaction_battery_power_w(&cal, engine_nm, w_ring_held + dw, w_ring_held);
+            let shaft_w = engine_nm * dw;
+            assert!(motoring > shaft_w, "{dw}: {motoring} W for {shaft_w} W");
+            assert!(
+                generating > -shaft_w,
+                "{dw}: {generating} W for -{shaft_w} W"
+            );
+        }
     }
 }
