@@ -199,12 +199,23 @@ impl EngineParams {
         speed_rpm: f64,
         loss_torque_nm: f64,
     ) -> f64 {
-        let indicated_nm = torque_nm + loss_torque_nm;
-        if indicated_nm <= 0.0 || speed_rad_s <= 0.0 {
-            return 0.0;
+        FuelRateAtSpeed {
+            speed_rad_s,
+            loss_torque_nm,
+            willans_denominator: self.willans_efficiency_at_rpm(speed_rpm) * self.fuel_lhv_j_kg,
         }
-        indicated_nm * speed_rad_s
-            / (self.willans_efficiency_at_rpm(speed_rpm) * self.fuel_lhv_j_kg)
+        .fuel_rate_kg_s(torque_nm)
+    }
+
+    /// The speed-dependent terms of [`fuel_rate_kg_s`](Self::fuel_rate_kg_s) at one speed, for
+    /// a caller that prices many torques at the same few speeds (the HCU's ECMS grid).
+    pub fn fuel_rate_at_speed(&self, speed_rad_s: f64) -> FuelRateAtSpeed {
+        let speed_rpm = rad_s_to_rpm(speed_rad_s);
+        FuelRateAtSpeed {
+            speed_rad_s,
+            loss_torque_nm: self.loss_torque_at_rpm_nm(speed_rpm),
+            willans_denominator: self.willans_efficiency_at_rpm(speed_rpm) * self.fuel_lhv_j_kg,
+        }
     }
 
     /// Brake specific fuel consumption in g/kWh at a running point (infinite at zero power).
@@ -258,6 +269,30 @@ pub struct EngineCommand {
 /// A torque request below any loss torque: the engine meets it with no fuel (overrun fuel cut,
 /// brake torque `-T_loss` at the speed of the step), and the idle governor fuels it again at idle.
 pub const FUEL_CUT_NM: f64 = f64::MIN;
+
+/// The Willans fuel rate's speed-dependent terms at one speed (section 4.5's fuel model):
+/// `m_dot = (T + T_loss(n)) w / (eta_w(n) LHV)`, zero when the indicated torque is not positive.
+/// [`EngineParams::fuel_rate_kg_s`] is this, evaluated at its speed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FuelRateAtSpeed {
+    /// The speed, rad/s.
+    pub speed_rad_s: f64,
+    /// `T_loss(n)` at that speed, Nm.
+    pub loss_torque_nm: f64,
+    /// `eta_w(n) LHV` at that speed, J/kg.
+    pub willans_denominator: f64,
+}
+
+impl FuelRateAtSpeed {
+    /// Fuel mass rate at brake torque `torque_nm`, kg/s.
+    pub fn fuel_rate_kg_s(&self, torque_nm: f64) -> f64 {
+        let indicated_nm = torque_nm + self.loss_torque_nm;
+        if indicated_nm <= 0.0 || self.speed_rad_s <= 0.0 {
+            return 0.0;
+        }
+        indicated_nm * self.speed_rad_s / self.willans_denominator
+    }
+}
 
 /// Engine state: start/stop, actual torque with lag, fuel used.
 #[derive(Clone, Debug)]

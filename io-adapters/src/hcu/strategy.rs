@@ -10,7 +10,7 @@
 //! secret; ours are in [`StrategyParams`] and docs/model.md.
 
 use plant_rt::driver::{PedalMap, Pedals};
-use plant_rt::engine::{EngineCommand, EngineParams};
+use plant_rt::engine::{EngineCommand, EngineParams, FuelRateAtSpeed};
 use plant_rt::hybrid::HybridCommand;
 use plant_rt::motor::{self, MotorParams};
 use plant_rt::params::HybridParams;
@@ -163,7 +163,11 @@ struct FullLoadGrid {
     hi: f64,
     len: usize,
     torque_nm: [f64; GRID_POINTS],
+    /// The fuel rate's speed terms at the same points, for the ECMS on the same grid.
+    fuel: [FuelRateAtSpeed; GRID_POINTS],
     max_speed_rpm: f64,
+    /// The bits of the fuel model's parameters the table was built with ([`fuel_model_bits`]).
+    fuel_model: [u64; 7],
     speed_rpm: Vec<f64>,
     curve_nm: Vec<f64>,
 }
@@ -173,10 +177,12 @@ impl FullLoadGrid {
     fn build(engine: &EngineParams, lo: f64, hi: f64) -> Option<Self> {
         let step = rpm_to_rad_s(50.0);
         let mut torque_nm = [0.0; GRID_POINTS];
+        let mut fuel = [engine.fuel_rate_at_speed(0.0); GRID_POINTS];
         let mut len = 0;
         let mut w = lo;
         while w <= hi + 1e-9 {
             *torque_nm.get_mut(len)? = 0.97 * engine.full_load_torque_nm(w);
+            fuel[len] = engine.fuel_rate_at_speed(w);
             len += 1;
             w += step;
         }
@@ -185,7 +191,9 @@ impl FullLoadGrid {
             hi,
             len,
             torque_nm,
+            fuel,
             max_speed_rpm: engine.max_speed_rpm,
+            fuel_model: fuel_model_bits(engine),
             speed_rpm: engine.full_load_speed_rpm.clone(),
             curve_nm: engine.full_load_torque_nm.clone(),
         })
@@ -199,9 +207,25 @@ impl FullLoadGrid {
         self.lo.to_bits() == lo.to_bits()
             && self.hi.to_bits() == hi.to_bits()
             && self.max_speed_rpm.to_bits() == engine.max_speed_rpm.to_bits()
+            && self.fuel_model == fuel_model_bits(engine)
             && same(&self.speed_rpm, &engine.full_load_speed_rpm)
             && same(&self.curve_nm, &engine.full_load_torque_nm)
     }
+}
+
+/// The bits of the engine parameters the fuel rate depends on (Willans line, loss torque,
+/// heating value), for [`FullLoadGrid::holds`].
+fn fuel_model_bits(engine: &EngineParams) -> [u64; 7] {
+    [
+        engine.willans_efficiency,
+        engine.willans_best_speed_rpm,
+        engine.willans_efficiency_drop,
+        engine.loss_torque_a_nm,
+        engine.loss_torque_b_nm_per_krpm,
+        engine.loss_torque_c_nm_per_krpm2,
+        engine.fuel_lhv_j_kg,
+    ]
+    .map(f64::to_bits)
 }
 
 impl Calibration {
@@ -479,11 +503,25 @@ pub fn ecms_engine_speed(
             torque_nm: 0.0,
         },
     );
+    // The full-load torque and the fuel rate's speed terms from the calibration's table when it
+    // holds this grid (the same values as computing them at each point).
+    let table = match &cal.capability_grid {
+        Some(g) if g.holds(&cal.engine, lo, hi) => Some(g),
+        _ => None,
+    };
     let mut w = lo;
+    let mut k = 0;
     while w <= hi + 1e-9 {
-        let torque = usable_engine_torque_nm(cal, demand_nm, w, w_ring_held, window);
+        let (engine_max_nm, fuel) = match table {
+            Some(g) if k < g.len => (g.torque_nm[k], g.fuel[k]),
+            _ => (
+                0.97 * cal.engine.full_load_torque_nm(w),
+                cal.engine.fuel_rate_at_speed(w),
+            ),
+        };
+        let torque = usable_torque_within(demand_nm, engine_max_nm, w, w_ring_held, window);
         let battery_w = ring_reaction_battery_power_w(cal, torque, w, w_ring_held);
-        let cost = cal.engine.fuel_rate_kg_s(torque, w)
+        let cost = fuel.fuel_rate_kg_s(torque)
             + s * battery_w / cal.engine.fuel_lhv_j_kg
             + TORQUE_DEFICIT_COST_KG_S_NM * (demand_nm - torque);
         if cost < best.0 {
@@ -496,6 +534,7 @@ pub fn ecms_engine_speed(
             );
         }
         w += step;
+        k += 1;
     }
     best.1
 }
@@ -923,6 +962,38 @@ mod tests {
         // A changed engine curve is not taken from the stale table.
         let mut changed = cal.clone();
         changed.engine.full_load_torque_nm[2] += 10.0;
+        let g = changed.capability_grid.as_ref().expect("tabled");
+        assert!(!g.holds(&changed.engine, lo, hi));
+    }
+
+    #[test]
+    fn ecms_from_the_table_is_bit_for_bit_the_computed_one() {
+        let cal = Calibration::from_params(&HybridParams::minibus());
+        let untabled = Calibration {
+            capability_grid: None,
+            ..cal.clone()
+        };
+        let p = StrategyParams::default();
+        let (lo, hi) = (
+            rpm_to_rad_s(p.engine_speed_min_rpm),
+            rpm_to_rad_s(p.engine_speed_max_rpm),
+        );
+        for k in 0..3000 {
+            let w_ring_held = f64::from(k) * 0.17;
+            let demand_nm = f64::from(k % 61) * 5.0 - 20.0;
+            let soc = 0.45 + f64::from(k % 41) * 0.01;
+            let window = PowerWindow {
+                charge_w: f64::from(k % 37) * 1500.0,
+                discharge_w: f64::from(k % 53) * 1200.0,
+            };
+            let a = ecms_engine_speed(&p, &cal, soc, demand_nm, w_ring_held, window, lo, hi);
+            let b = ecms_engine_speed(&p, &untabled, soc, demand_nm, w_ring_held, window, lo, hi);
+            assert_eq!(a.speed_rad_s.to_bits(), b.speed_rad_s.to_bits(), "{k}");
+            assert_eq!(a.torque_nm.to_bits(), b.torque_nm.to_bits(), "{k}");
+        }
+        // A changed fuel model is not taken from the stale table.
+        let mut changed = cal.clone();
+        changed.engine.willans_efficiency += 0.01;
         let g = changed.capability_grid.as_ref().expect("tabled");
         assert!(!g.holds(&changed.engine, lo, hi));
     }
