@@ -591,31 +591,37 @@ pub fn reference_strategy(
         charge_w: inputs.charge_limit_a.max(0.0) * inputs.dc_voltage_v.max(1.0),
         discharge_w: 0.9 * inputs.discharge_limit_a.max(0.0) * inputs.dc_voltage_v.max(1.0),
     };
-    let w_carrier_urban = v / cal.wheel_radius_m * cal.overall_ratio[urban];
-    let hybrid_force_max = (1.0 + cal.kp)
-        * hybrid_torque_capability_nm(
-            cal,
-            (1.0 + cal.kp) * w_carrier_urban,
-            window,
-            rpm_to_rad_s(params.engine_speed_min_rpm),
-            rpm_to_rad_s(params.engine_speed_max_rpm),
-        )
-        * wheel_per_carrier;
-    let electric_power_w = window.discharge_w;
-    let electric_force_max =
-        (inputs.motor_torque_limit_nm * cal.motor_reducer_ratio * (1.0 + cal.kp) / cal.kp
-            * wheel_per_carrier)
-            .min(electric_power_w / v.max(0.1));
-    let electric_stronger = force > hybrid_force_max
-        && electric_force_max > hybrid_force_max
-        && inputs.soc > params.soc_min;
-    let ready_for_engine = (v > kmh_to_m_s(params.electric_max_speed_kmh) && !electric_stronger)
-        || (inputs.soc < params.soc_min && v > kmh_to_m_s(5.0));
+    // Whether the electric drive is the stronger: only a step in electric drive above the
+    // electric speed asks (the capability walks the whole engine-speed grid).
+    let electric_stronger = || {
+        let w_carrier_urban = v / cal.wheel_radius_m * cal.overall_ratio[urban];
+        let hybrid_force_max = (1.0 + cal.kp)
+            * hybrid_torque_capability_nm(
+                cal,
+                (1.0 + cal.kp) * w_carrier_urban,
+                window,
+                rpm_to_rad_s(params.engine_speed_min_rpm),
+                rpm_to_rad_s(params.engine_speed_max_rpm),
+            )
+            * wheel_per_carrier;
+        let electric_power_w = window.discharge_w;
+        let electric_force_max =
+            (inputs.motor_torque_limit_nm * cal.motor_reducer_ratio * (1.0 + cal.kp) / cal.kp
+                * wheel_per_carrier)
+                .min(electric_power_w / v.max(0.1));
+        force > hybrid_force_max
+            && electric_force_max > hybrid_force_max
+            && inputs.soc > params.soc_min
+    };
+    let ready_for_engine = || {
+        (v > kmh_to_m_s(params.electric_max_speed_kmh) && !electric_stronger())
+            || (inputs.soc < params.soc_min && v > kmh_to_m_s(5.0))
+    };
     s.mode = match s.mode {
         Mode::Electric if climbing => Mode::ClimbLaunch,
         Mode::Electric if inputs.limp_home && !braking && force > 0.0 => Mode::ClimbLaunch,
         Mode::EngineStart | Mode::Couple if inputs.limp_home => Mode::ClimbLaunch,
-        Mode::Electric if ready_for_engine && !braking && force > 0.0 => Mode::EngineStart,
+        Mode::Electric if !braking && force > 0.0 && ready_for_engine() => Mode::EngineStart,
         Mode::EngineStart if braking => Mode::Decouple,
         Mode::EngineStart
             if inputs.engine_running
