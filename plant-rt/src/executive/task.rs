@@ -56,6 +56,10 @@ pub(crate) struct Slot<W> {
     pub(crate) period_ticks: u64,
     pub(crate) phase_ticks: u64,
     pub(crate) preprocesses: bool,
+    /// The schedule's first due tick at or after `last_tick` (see [`Slot::is_due`]).
+    next_due_tick: u64,
+    /// The tick of the last [`Slot::is_due`] question.
+    last_tick: u64,
 }
 
 impl<W> Slot<W> {
@@ -68,14 +72,38 @@ impl<W> Slot<W> {
             period_ticks,
             phase_ticks,
             preprocesses,
+            next_due_tick: phase_ticks,
+            last_tick: 0,
         }
     }
 
-    /// Whether the task is due on `tick`.
+    /// Whether the task is due on `tick`: the rule of [`is_due`], kept as the next due tick so
+    /// that the executive's rising tick numbers cost a comparison instead of a 64-bit division
+    /// per task and tick (a division's latency is tens of cycles). Any tick sequence gives the
+    /// rule's answer: a tick past the next due one moves it on (one period, or by division after
+    /// skipped ticks), a tick below the last one starts again from the rule.
     #[inline]
-    #[allow(clippy::manual_is_multiple_of)] // `is_multiple_of` is newer than the workspace MSRV (1.85)
-    pub(crate) fn is_due(&self, tick: u64) -> bool {
-        tick >= self.phase_ticks && (tick - self.phase_ticks) % self.period_ticks == 0
+    pub(crate) fn is_due(&mut self, tick: u64) -> bool {
+        if tick > self.next_due_tick || tick < self.last_tick {
+            self.next_due_tick =
+                if tick > self.next_due_tick && tick - self.next_due_tick <= self.period_ticks {
+                    self.next_due_tick + self.period_ticks
+                } else {
+                    first_due_tick(self.period_ticks, self.phase_ticks, tick)
+                };
+        }
+        self.last_tick = tick;
+        tick == self.next_due_tick
+    }
+}
+
+/// The first tick at or after `tick` on which a task with this period (at least 1) and phase
+/// is due.
+fn first_due_tick(period_ticks: u64, phase_ticks: u64, tick: u64) -> u64 {
+    if tick <= phase_ticks {
+        phase_ticks
+    } else {
+        phase_ticks + (tick - phase_ticks).div_ceil(period_ticks) * period_ticks
     }
 }
 
@@ -85,4 +113,63 @@ impl<W> Slot<W> {
 pub fn is_due(period_ticks: u32, phase_ticks: u32, tick: u64) -> bool {
     let (period, phase) = (u64::from(period_ticks.max(1)), u64::from(phase_ticks));
     tick >= phase && (tick - phase) % period == 0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Every {
+        period: u32,
+        phase: u32,
+    }
+
+    impl Task<()> for Every {
+        fn name(&self) -> &str {
+            "every"
+        }
+        fn period_ticks(&self) -> u32 {
+            self.period
+        }
+        fn phase_ticks(&self) -> u32 {
+            self.phase
+        }
+        fn step(&mut self, _tick: u64, _world: &mut ()) {}
+    }
+
+    #[test]
+    fn the_kept_next_due_tick_answers_as_the_rule_does_for_any_tick_sequence() {
+        // A small deterministic generator (xorshift): rising ticks with repeats, skipped
+        // stretches of every length and, now and then, a restart from a lower tick.
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let mut checked = 0u64;
+        for period in [1u32, 2, 3, 7, 10, 100, 1000] {
+            for phase in [0u32, 1, 3, 9, 250] {
+                let mut slot = Slot::new(Box::new(Every { period, phase }));
+                let mut tick = 0u64;
+                for _ in 0..20_000 {
+                    let r = next();
+                    tick = match r % 16 {
+                        0 => tick,                       // asked twice (preprocess, step)
+                        1 => tick + 1 + (r >> 8) % 3000, // skipped ticks
+                        2 => (r >> 8) % (tick + 1),      // a lower tick: a new run
+                        _ => tick + 1,
+                    };
+                    assert_eq!(
+                        slot.is_due(tick),
+                        is_due(period, phase, tick),
+                        "period {period}, phase {phase}, tick {tick}"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 7 * 5 * 20_000);
+    }
 }
