@@ -193,91 +193,137 @@ const STUFF_7: [[u8; 128]; STUFF_STATES] = {
     table
 };
 
-/// The frame from SOF to the end of the data field as one integer, MSB first (zero above), its
-/// length in bits, and its CRC-15.
-fn stream(frame: &CanFrame) -> (u128, u32, u16) {
-    let mut v: u128 = 0;
-    let mut n: u32 = 0;
-    let mut push = |value: u64, width: u32| {
-        v = (v << width) | u128::from(value & ((1u64 << width) - 1));
-        n += width;
-    };
-    let dlc = u64::from(frame.len.min(8));
-    let data_bytes = if frame.rtr { 0 } else { frame.len.min(8) };
-    push(0, 1);
-    if frame.extended {
-        let id = u64::from(frame.id & EXTENDED_ID_MAX);
-        push(id >> 18, 11);
-        push(1, 1);
-        push(1, 1);
-        push(id & 0x3FFFF, 18);
-        push(u64::from(frame.rtr), 1);
-        push(0, 2);
-    } else {
-        push(u64::from(frame.id & STANDARD_ID_MAX), 11);
-        push(u64::from(frame.rtr), 1);
-        push(0, 1);
-        push(0, 1);
-    }
-    push(dlc, 4);
-    for &byte in &frame.data[..usize::from(data_bytes)] {
-        push(u64::from(byte), 8);
-    }
-    // CRC-15 over the n bits, a byte at a time by table. The register starts at zero, and a zero
-    // bit shifted into a zero register leaves it zero, so the stream is taken as whole bytes from
-    // the top with zeros in front of its first bit (`v` is zero above bit n): the same CRC as bit
-    // by bit over the n bits alone, and no bit-wise remainder.
-    let mut crc: u16 = 0;
-    let mut left = n.div_ceil(8) * 8;
-    while left > 0 {
-        let byte = ((v >> (left - 8)) & 0xFF) as u16;
-        crc = ((crc << 8) ^ CRC15_TABLE[usize::from(((crc >> 7) ^ byte) & 0xFF)]) & 0x7FFF;
-        left -= 8;
-    }
-    (v, n, crc)
+/// The wire state after a frame's header (SOF, arbitration field, control field up to the
+/// DLC): what the CRC-15 register and the stuffing state are when the data field starts. It
+/// depends only on the identifier, its format, RTR and the DLC, which a cyclic message keeps
+/// from frame to frame, so the bus keeps it per memo slot ([`Header::of`] runs once per
+/// identifier) and a frame whose data changed costs only its data bytes and the CRC
+/// ([`Header::frame_bits`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Header {
+    /// CRC-15 register after the header's bits.
+    crc: u16,
+    /// Stuffing state after them (as in [`STUFF_TABLE`]).
+    stuff_state: u8,
+    /// Stuff bits inserted in them.
+    stuff: u8,
+    /// Unstuffed bits of the header (19 standard, 39 extended).
+    header_bits: u8,
+    /// Data bytes on the wire (0 for a remote frame).
+    data_bytes: u8,
 }
 
-/// Stuff bits from SOF to the end of the CRC sequence: over the `n` bits of `v` (MSB first, zero
-/// above) the leading `n mod 8` bits by [`STUFF_HEAD`] and then whole bytes by [`STUFF_TABLE`];
-/// then the CRC's 15 bits from the state reached (7 by [`STUFF_7`], 8 by [`STUFF_TABLE`]). The
-/// count over `v` does not wait for the CRC, so the two table walks can overlap in the CPU.
-fn count_stuff(v: u128, n: u32, crc: u16) -> u32 {
-    let head = n % 8;
-    let mut left = n - head;
-    let e = STUFF_HEAD[head as usize][((v >> left) & 0x7F) as usize];
-    let mut count = u32::from(e >> 4);
-    let mut state = usize::from(e & 0x0F);
-    while left >= 8 {
-        let byte = ((v >> (left - 8)) & 0xFF) as usize;
-        let e = STUFF_TABLE[state][byte];
-        count += u32::from(e >> 4);
-        state = usize::from(e & 0x0F);
-        left -= 8;
+impl Header {
+    /// The header of `frame`: its bits as one integer (MSB first, zero above), the CRC a byte at
+    /// a time by table with zeros in front (a zero-initialised CRC ignores leading zeros), the
+    /// stuff count over the leading `n mod 8` bits by [`STUFF_HEAD`] and whole bytes after.
+    pub fn of(frame: &CanFrame) -> Header {
+        let mut v: u64 = 0;
+        let mut n: u32 = 0;
+        let mut push = |value: u64, width: u32| {
+            v = (v << width) | (value & ((1u64 << width) - 1));
+            n += width;
+        };
+        push(0, 1); // SOF, dominant
+        if frame.extended {
+            let id = u64::from(frame.id & EXTENDED_ID_MAX);
+            push(id >> 18, 11); // base identifier
+            push(1, 1); // SRR, recessive
+            push(1, 1); // IDE, recessive
+            push(id & 0x3FFFF, 18); // identifier extension
+            push(u64::from(frame.rtr), 1);
+            push(0, 2); // r1, r0
+        } else {
+            push(u64::from(frame.id & STANDARD_ID_MAX), 11);
+            push(u64::from(frame.rtr), 1);
+            push(0, 1); // IDE, dominant
+            push(0, 1); // r0
+        }
+        push(u64::from(frame.len.min(8)), 4); // DLC
+        let mut crc: u16 = 0;
+        let mut left = n.div_ceil(8) * 8;
+        while left > 0 {
+            crc = crc15_byte(crc, ((v >> (left - 8)) & 0xFF) as u8);
+            left -= 8;
+        }
+        let head = n % 8;
+        let mut left = n - head;
+        let e = STUFF_HEAD[head as usize][((v >> left) & 0x7F) as usize];
+        let mut stuff = e >> 4;
+        let mut state = e & 0x0F;
+        while left >= 8 {
+            let e = STUFF_TABLE[usize::from(state)][((v >> (left - 8)) & 0xFF) as usize];
+            stuff += e >> 4;
+            state = e & 0x0F;
+            left -= 8;
+        }
+        Header {
+            crc,
+            stuff_state: state,
+            stuff,
+            header_bits: n as u8,
+            data_bytes: if frame.rtr { 0 } else { frame.len.min(8) },
+        }
     }
-    let e = STUFF_7[state][usize::from((crc >> 8) & 0x7F)];
-    count += u32::from(e >> 4);
-    let e = STUFF_TABLE[usize::from(e & 0x0F)][usize::from(crc & 0xFF)];
-    count + u32::from(e >> 4)
+
+    /// Whether frames `a` and `b` have the same header (identifier, format, RTR, DLC), so that
+    /// the [`Header`] of one is that of the other.
+    pub fn same_header(a: &CanFrame, b: &CanFrame) -> bool {
+        a.id == b.id && a.extended == b.extended && a.rtr == b.rtr && a.len == b.len
+    }
+
+    /// Stuff bits of a frame with this header and `frame`'s data, SOF to the end of the CRC
+    /// sequence, and the unstuffed bits in the same span: the data bytes through the CRC and
+    /// stuffing tables from the header's state, then the CRC's 15 bits (7 by [`STUFF_7`], 8 by
+    /// [`STUFF_TABLE`]).
+    fn stuff_and_bits(self, frame: &CanFrame) -> (u32, u32) {
+        let mut crc = self.crc;
+        let mut state = usize::from(self.stuff_state);
+        let mut stuff = u32::from(self.stuff);
+        for &byte in &frame.data[..usize::from(self.data_bytes)] {
+            crc = crc15_byte(crc, byte);
+            let e = STUFF_TABLE[state][usize::from(byte)];
+            stuff += u32::from(e >> 4);
+            state = usize::from(e & 0x0F);
+        }
+        let e = STUFF_7[state][usize::from((crc >> 8) & 0x7F)];
+        stuff += u32::from(e >> 4);
+        let e = STUFF_TABLE[usize::from(e & 0x0F)][usize::from(crc & 0xFF)];
+        stuff += u32::from(e >> 4);
+        let unstuffed = u32::from(self.header_bits) + 8 * u32::from(self.data_bytes) + 15;
+        (stuff, unstuffed)
+    }
+
+    /// [`frame_bits`] of `frame`, which must have this header ([`same_header`](Self::same_header)
+    /// with the frame it was computed from).
+    pub fn frame_bits(self, frame: &CanFrame) -> u32 {
+        let (stuff, unstuffed) = self.stuff_and_bits(frame);
+        unstuffed + stuff + TRAILER_BITS
+    }
+}
+
+/// One byte (MSB first) into the CRC-15 register by [`CRC15_TABLE`], from any register value.
+#[inline]
+fn crc15_byte(crc: u16, byte: u8) -> u16 {
+    ((crc << 8) ^ CRC15_TABLE[usize::from(((crc >> 7) ^ u16::from(byte)) & 0xFF)]) & 0x7FFF
 }
 
 /// Bits of the frame before stuffing, SOF to interframe space (111 for an 8-byte standard data
 /// frame, 131 for an 8-byte extended one).
 pub fn unstuffed_bits(frame: &CanFrame) -> u32 {
-    stream(frame).1 + 15 + TRAILER_BITS
+    Header::of(frame).stuff_and_bits(frame).1 + TRAILER_BITS
 }
 
 /// Stuff bits the transmitter inserts: one after every five equal consecutive bits from SOF to
 /// the end of the CRC sequence (a stuff bit counts towards the next run).
 pub fn stuff_bits(frame: &CanFrame) -> u32 {
-    let (v, n, crc) = stream(frame);
-    count_stuff(v, n, crc)
+    Header::of(frame).stuff_and_bits(frame).0
 }
 
 /// Bits the frame occupies on the bus: stuffed SOF..CRC plus delimiter, ACK, EOF and
 /// interframe space. Allocation free; table-driven CRC and stuff count, a byte at a time.
 pub fn frame_bits(frame: &CanFrame) -> u32 {
-    let (v, n, crc) = stream(frame);
-    n + 15 + count_stuff(v, n, crc) + TRAILER_BITS
+    Header::of(frame).frame_bits(frame)
 }
 
 /// Upper bound of [`frame_bits`] for `data_len` bytes: `n + floor((n - 1) / 4)` over the
@@ -329,6 +375,56 @@ mod tests {
                 "{frame:?}"
             );
             assert_eq!(stuff_bits(&frame), reference.stuff);
+        }
+    }
+
+    #[test]
+    fn a_header_of_one_frame_gives_the_reference_length_of_frames_with_other_data() {
+        // The memo's use: the header state computed once, then frames that differ only in
+        // their data (random bytes, and all-zero / all-one bytes for long runs across the
+        // header's end and the CRC).
+        let mut x: u64 = 0xD1B5_4A32_D192_ED03;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for k in 0..5_000u32 {
+            let r = next();
+            let extended = k % 2 == 0;
+            let id = if extended {
+                (r as u32) & EXTENDED_ID_MAX
+            } else {
+                (r as u32) & STANDARD_ID_MAX
+            };
+            let mut frame = CanFrame {
+                id,
+                extended,
+                rtr: k % 11 == 0,
+                error: false,
+                len: ((r >> 40) % 9) as u8,
+                data: [0; 8],
+            };
+            let header = Header::of(&frame);
+            for j in 0..8u32 {
+                let d = next();
+                for (i, b) in frame.data.iter_mut().enumerate() {
+                    *b = match j % 4 {
+                        0 => 0,
+                        1 => 0xFF,
+                        2 => (d >> (8 * i)) as u8 & 0xF0,
+                        _ => (d >> (8 * i)) as u8,
+                    };
+                }
+                let reference = Scan::of(&frame);
+                assert_eq!(
+                    header.frame_bits(&frame),
+                    reference.len + reference.stuff + TRAILER_BITS,
+                    "{frame:?}"
+                );
+                assert_eq!(unstuffed_bits(&frame), reference.len + TRAILER_BITS);
+            }
         }
     }
 }

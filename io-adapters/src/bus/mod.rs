@@ -49,23 +49,26 @@ pub const LOAD_WINDOW_NS: u64 = 1_000_000_000;
 const BITS_MEMO_ENTRIES: usize = 64;
 
 /// The last frame whose length was computed in each of [`BITS_MEMO_ENTRIES`] slots (picked by
-/// identifier), with that length: cyclic messages often repeat their last frame exactly
-/// (a third of the frames on the minibus network), and the length of an identical frame is the
-/// same, so [`bits::frame_bits`] (CRC-15 and stuff count) runs only for frames that changed.
+/// identifier), with that length and its [`bits::Header`]: cyclic messages often repeat their
+/// last frame exactly (a third of the frames on the minibus network), and the length of an
+/// identical frame is the same, so the CRC-15 and stuff count run only for frames that changed;
+/// and a frame that changed only in its data (identifier, format, RTR and DLC the same, as a
+/// cyclic message's are) starts from the stored header state and walks only its data bytes.
 #[derive(Debug)]
 struct BitsMemo {
-    slots: [(CanFrame, u32); BITS_MEMO_ENTRIES],
+    slots: [(CanFrame, u32, bits::Header); BITS_MEMO_ENTRIES],
 }
 
 impl BitsMemo {
     fn new() -> Self {
-        // An error frame is never queued, so the empty slots match no frame.
+        // An error frame is never queued, so the empty slots match no frame; their header is
+        // the header of that frame, so a frame with the same header may still use it.
         let empty = CanFrame {
             error: true,
             ..CanFrame::standard(0, &[])
         };
         BitsMemo {
-            slots: [(empty, 0); BITS_MEMO_ENTRIES],
+            slots: [(empty, 0, bits::Header::of(&empty)); BITS_MEMO_ENTRIES],
         }
     }
 
@@ -74,7 +77,11 @@ impl BitsMemo {
         let id = frame.id as usize;
         let slot = &mut self.slots[(id ^ (id >> 6) ^ (id >> 12)) % BITS_MEMO_ENTRIES];
         if slot.0 != *frame {
-            *slot = (*frame, bits::frame_bits(frame));
+            if !bits::Header::same_header(&slot.0, frame) {
+                slot.2 = bits::Header::of(frame);
+            }
+            slot.0 = *frame;
+            slot.1 = slot.2.frame_bits(frame);
         }
         slot.1
     }
