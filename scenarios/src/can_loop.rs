@@ -387,13 +387,18 @@ impl CanLoop {
         }
         self.bus.advance(t_ns);
         for i in 0..self.ids.len() {
-            while let Ok(Some(f)) = self.bus.receive(self.ids[i]) {
-                if !self.external[i] {
+            if i == PLANT && (self.external[MCU] || self.external[ECU]) {
+                // The plant also reads an external MCU's or ECU's status (needs `self`).
+                while let Ok(Some(f)) = self.bus.receive(self.ids[i]) {
                     self.inbox[i].push(f.frame);
-                }
-                if i == PLANT && (self.external[MCU] || self.external[ECU]) {
                     self.take_external_status(&f.frame);
                 }
+            } else if self.external[i] {
+                // A real device plays the node: what its emulation would read is discarded.
+                let _ = self.bus.drain_rx(self.ids[i], |_| {});
+            } else {
+                let inbox = &mut self.inbox[i];
+                let _ = self.bus.drain_rx(self.ids[i], |f| inbox.push(f.frame));
             }
         }
         if let Some(gw) = self.gateway.as_mut() {

@@ -45,8 +45,11 @@ pub const BUS_OFF_RECOVERY_BITS: u64 = 128 * 11;
 pub const ERROR_FRAME_BITS: u64 = 6 + 6 + 8;
 /// Length of a bus-load measurement window.
 pub const LOAD_WINDOW_NS: u64 = 1_000_000_000;
-/// Entries of the frame-length memo (a power of two).
-const BITS_MEMO_ENTRIES: usize = 64;
+/// Entries of the frame-length memo (a power of two). 256, not 64: with 64 the minibus network's
+/// `HCU_DrivelineCmd` (0x112) and `ECU_Status` (0x190), both sent every 10 ms, shared a slot and
+/// evicted each other; with 256 its 13 identifiers have a slot each (7 KB, of which only the
+/// used slots are touched).
+const BITS_MEMO_ENTRIES: usize = 256;
 
 /// The last frame whose length was computed in each of [`BITS_MEMO_ENTRIES`] slots (picked by
 /// identifier), with that length and its [`bits::Header`]: cyclic messages often repeat their
@@ -402,6 +405,27 @@ impl VirtualBus {
         Ok(self.get_mut(node)?.rx.pop_front())
     }
 
+    /// Hands every frame in the receive queue of `node` to `take`, oldest first, and empties the
+    /// queue: the same frames in the same order as calling [`receive`](Self::receive) until it
+    /// returns `None`, without a call, a node look-up and a `Result` per frame (the CAN loop
+    /// moves about a million frames a NEDC this way). Allocation free.
+    pub fn drain_rx(
+        &mut self,
+        node: NodeId,
+        mut take: impl FnMut(&TimestampedFrame),
+    ) -> Result<(), BusError> {
+        let rx = &mut self.get_mut(node)?.rx;
+        // Most calls find the queue empty (a node receives a few frames per 10 ms and is
+        // drained every 1 ms tick): no slices and no clear then.
+        if rx.is_empty() {
+            return Ok(());
+        }
+        let (older, newer) = rx.as_slices();
+        older.iter().chain(newer).for_each(&mut take);
+        rx.clear();
+        Ok(())
+    }
+
     /// Frames waiting in the receive queue of `node`.
     pub fn rx_pending(&self, node: NodeId) -> Result<usize, BusError> {
         Ok(self.get(node)?.rx.len())
@@ -658,12 +682,19 @@ impl VirtualBus {
         }
     }
 
+    /// Rejoins the bus-off nodes whose recovery time has come by `t_ns`. Called at every step of
+    /// `advance`: nothing to do (no scan, no division) unless a node is bus-off, and that test is
+    /// inlined into `advance` so that the common case costs no call either (it was 89 M of the
+    /// lockstep NEDC's instructions as a call).
+    #[inline]
     fn recover_nodes(&mut self, t_ns: u64) {
-        // Called at every step of `advance`: nothing to do (no scan, no division) unless a node
-        // is bus-off.
-        if self.bus_off_nodes == 0 {
-            return;
+        if self.bus_off_nodes != 0 {
+            self.recover_bus_off_nodes(t_ns);
         }
+    }
+
+    #[inline(never)]
+    fn recover_bus_off_nodes(&mut self, t_ns: u64) {
         let recovery_ns = self.bits_to_ns(BUS_OFF_RECOVERY_BITS);
         for n in &mut self.nodes {
             if let Some(since) = n.bus_off_since_ns {
