@@ -119,12 +119,10 @@ impl SignalHandle {
         })
     }
 
+    /// The signal's `bit_len` low bits set. One shift without a branch: `bit_len` is 1..=64
+    /// (checked in `new`), so the shift is 0..=63.
     fn mask(self) -> u64 {
-        if self.bit_len == 64 {
-            u64::MAX
-        } else {
-            (1u64 << self.bit_len) - 1
-        }
+        u64::MAX >> (64 - u32::from(self.bit_len))
     }
 
     /// Physical value of one raw step (the factor's magnitude).
@@ -252,13 +250,27 @@ pub fn encode(data: &mut [u8; 8], signal: SignalHandle, physical: f64) -> Clamp 
             (raw, Clamp::None)
         }
     };
-    let bits = if signal.signed {
+    // `raw` is an integer in [raw_lo, raw_hi], inside the field's range as an f64. An unsigned
+    // field of at most 62 bits holds at most 2^62 there (its top value 2^62 - 1 rounds up to
+    // 2^62 as an f64), below 2^63, where `as i64` (one conversion instruction) is exactly
+    // `as u64` (a branchy sequence for values up to 2^64 on x86-64). A 63-bit field's top is
+    // 2^63, where the two differ, so it and 64-bit fields convert out of line, and the common
+    // conversion is not computed beside the wide one and selected (as the compiler did when both
+    // were inline).
+    let bits = if signal.signed || signal.bit_len <= 62 {
         (raw as i64) as u64
     } else {
-        raw as u64
+        unsigned_wide(raw)
     };
     encode_raw(data, signal, bits);
     clamp
+}
+
+/// `raw as u64`, for an unsigned field of 63 or 64 bits (none on the minibus network).
+#[cold]
+#[inline(never)]
+fn unsigned_wide(raw: f64) -> u64 {
+    raw as u64
 }
 
 /// Decodes the physical value of `signal` from `data`: `raw * factor + offset`.
@@ -314,6 +326,100 @@ mod tests {
         for v in values.into_iter().filter(|v| !v.is_nan()) {
             let (ours, std) = (round_half_away(v), v.round());
             assert!(ours == std, "{v:e}: {ours:e} vs {std:e}");
+        }
+    }
+
+    /// `encode` as it was before the branchless mask and the conversion through `i64`.
+    fn encode_reference(data: &mut [u8; 8], signal: SignalHandle, physical: f64) -> Clamp {
+        let reference_mask = if signal.bit_len == 64 {
+            u64::MAX
+        } else {
+            (1u64 << signal.bit_len) - 1
+        };
+        let (raw, clamp) = if physical.is_nan() {
+            let zero = (-signal.offset / signal.factor).round();
+            (zero.clamp(signal.raw_lo, signal.raw_hi), Clamp::NotANumber)
+        } else {
+            let raw = ((physical - signal.offset) / signal.factor).round();
+            if raw < signal.raw_lo {
+                let low = signal.factor > 0.0;
+                (signal.raw_lo, if low { Clamp::Low } else { Clamp::High })
+            } else if raw > signal.raw_hi {
+                let high = signal.factor > 0.0;
+                (signal.raw_hi, if high { Clamp::High } else { Clamp::Low })
+            } else {
+                (raw, Clamp::None)
+            }
+        };
+        let bits = if signal.signed {
+            (raw as i64) as u64
+        } else {
+            raw as u64
+        };
+        let shift = u32::from(signal.shift);
+        let word = signal.read_word(data);
+        let word = (word & !(reference_mask << shift)) | ((bits & reference_mask) << shift);
+        signal.write_word(data, word);
+        clamp
+    }
+
+    #[test]
+    fn encode_is_the_reference_encode_for_every_length_order_and_sign() {
+        // Every field length 1..=64 at random places, both orders, signed and unsigned, with and
+        // without a range, values inside, at and beyond the limits, NaN.
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for k in 0..40_000u32 {
+            let bit_len = 1 + k % 64;
+            let order = if k % 2 == 0 {
+                ByteOrder::Intel
+            } else {
+                ByteOrder::Motorola
+            };
+            let r = next();
+            let start = match order {
+                ByteOrder::Intel => (r % u64::from(65 - bit_len)) as u32,
+                // Motorola: the MSB at a bit that leaves room for the field below it.
+                ByteOrder::Motorola => {
+                    let msb = bit_len - 1 + (r % u64::from(65 - bit_len)) as u32;
+                    (7 - msb / 8) * 8 + msb % 8
+                }
+            };
+            let signed = (r >> 40) % 2 == 0;
+            let factor = [1.0, 0.1, 0.5, -0.25, 0.01, 3.0][(r >> 41) as usize % 6];
+            let offset = [0.0, -40.0, 100.5][(r >> 44) as usize % 3];
+            let (min, max) = if (r >> 46) % 3 == 0 {
+                (-300.0, 250.0)
+            } else {
+                (0.0, 0.0)
+            };
+            let Ok(s) = SignalHandle::new(start, bit_len, order, signed, factor, offset, min, max)
+            else {
+                continue;
+            };
+            let span = 2f64.powi(bit_len as i32 + 1) * factor.abs();
+            let u = (next() >> 11) as f64 / (1u64 << 53) as f64;
+            let physical = match k % 7 {
+                0 => f64::NAN,
+                1 => s.min_physical(),
+                2 => s.max_physical(),
+                3 => (u - 0.5) * 1e30,
+                _ => offset + (u - 0.5) * span,
+            };
+            let data = next().to_le_bytes();
+            let (mut ours, mut reference) = (data, data);
+            let clamp = encode(&mut ours, s, physical);
+            let clamp_reference = encode_reference(&mut reference, s, physical);
+            assert_eq!(
+                (ours, clamp),
+                (reference, clamp_reference),
+                "{s:?} {physical:e}"
+            );
         }
     }
 

@@ -89,13 +89,29 @@ pub struct MessageHandle {
 
 impl MessageHandle {
     /// A data frame of this message carrying the first `dlc` bytes of `data`.
+    ///
+    /// The bytes past the DLC are zeroed by one mask over the payload as a little-endian word
+    /// (byte `i` is bits `8 i .. 8 i + 7`), the same bytes as copying the first `dlc` into zeros
+    /// but without a copy of variable length (a `memcpy` call per frame).
     pub fn frame(self, data: &[u8; 8]) -> CanFrame {
-        let mut frame = CanFrame::standard(self.id, &data[..usize::from(self.dlc)]);
-        if self.extended {
-            frame.id = self.id & EXTENDED_ID_MAX;
-            frame.extended = true;
+        let len = self.dlc.min(8);
+        let keep = if len >= 8 {
+            u64::MAX
+        } else {
+            (1u64 << (8 * u32::from(len))) - 1
+        };
+        CanFrame {
+            id: if self.extended {
+                self.id & EXTENDED_ID_MAX
+            } else {
+                self.id & STANDARD_ID_MAX
+            },
+            extended: self.extended,
+            rtr: false,
+            error: false,
+            len,
+            data: (u64::from_le_bytes(*data) & keep).to_le_bytes(),
         }
-        frame
     }
 
     /// Whether `frame` carries this message (identifier and format match).
@@ -556,6 +572,32 @@ fn near_names<'a>(name: &str, candidates: impl Iterator<Item = &'a str> + Clone)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_message_frame_is_the_standard_constructor_s_frame() {
+        // The masked word against the copy of the first `dlc` bytes into zeros, every DLC,
+        // both formats, random payloads.
+        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        for k in 0..20_000u32 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let extended = k % 2 == 1;
+            let handle = MessageHandle {
+                index: 0,
+                id: (x >> 35) as u32 & if extended { EXTENDED_ID_MAX } else { 0x7FF },
+                extended,
+                dlc: (k % 9) as u8,
+            };
+            let data = x.to_le_bytes();
+            let mut reference = CanFrame::standard(handle.id, &data[..usize::from(handle.dlc)]);
+            if extended {
+                reference.id = handle.id & EXTENDED_ID_MAX;
+                reference.extended = true;
+            }
+            assert_eq!(handle.frame(&data), reference, "{handle:?}");
+        }
+    }
 
     #[test]
     fn minibus_loads_with_metadata() {
