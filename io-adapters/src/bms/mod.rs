@@ -41,7 +41,7 @@
 use plant_rt::battery::{module_emf_v, module_resistance_ohm};
 use plant_rt::engine::interpolate;
 
-use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
+use crate::dbc::{decode, encode, encode_integer, MessageHandle, Network, SignalHandle};
 use crate::device::{dt_s, CanDevice, DeviceError, TxMessage};
 use crate::frame::CanFrame;
 
@@ -592,7 +592,7 @@ impl Bms {
             let f = self.faults;
             let mut d = [0u8; 8];
             encode(&mut d, s.soc, 100.0 * self.soc.unwrap_or(0.0));
-            encode(&mut d, s.contactor, f64::from(self.contactor as u8));
+            encode_integer(&mut d, s.contactor, self.contactor as u8);
             for (sig, bit) in [
                 (s.f_ov, f.over_voltage),
                 (s.f_uv, f.under_voltage),
@@ -600,7 +600,7 @@ impl Bms {
                 (s.f_ot, f.over_temperature),
                 (s.f_sensor, f.sensor),
             ] {
-                encode(&mut d, sig, f64::from(u8::from(bit)));
+                encode_integer(&mut d, sig, u8::from(bit));
             }
             encode(&mut d, s.voltage, self.voltage_v);
             encode(&mut d, s.current, self.current_a);

@@ -273,6 +273,21 @@ fn unsigned_wide(raw: f64) -> u64 {
     raw as u64
 }
 
+/// [`encode`] of a small whole number (a flag, a state, a gear): the same bytes and the same
+/// [`Clamp`]. For a plain integer signal (factor 1, offset 0) whose range holds `value`, that
+/// encode is `raw = value` (`(v - 0) / 1` and the rounding are exact, nothing is clamped, and
+/// `value` fits the field), so the raw bits are written at once, without the division,
+/// rounding, clamps and conversions; any other signal or value goes through [`encode`].
+pub fn encode_integer(data: &mut [u8; 8], signal: SignalHandle, value: u8) -> Clamp {
+    let v = f64::from(value);
+    if signal.factor == 1.0 && signal.offset == 0.0 && signal.raw_lo <= v && v <= signal.raw_hi {
+        encode_raw(data, signal, u64::from(value));
+        Clamp::None
+    } else {
+        encode(data, signal, v)
+    }
+}
+
 /// Decodes the physical value of `signal` from `data`: `raw * factor + offset`.
 pub fn decode(data: &[u8], signal: SignalHandle) -> f64 {
     let bits = decode_raw(data, signal);
@@ -390,7 +405,7 @@ mod tests {
                     (7 - msb / 8) * 8 + msb % 8
                 }
             };
-            let signed = (r >> 40) % 2 == 0;
+            let signed = (r >> 40) & 1 == 0;
             let factor = [1.0, 0.1, 0.5, -0.25, 0.01, 3.0][(r >> 41) as usize % 6];
             let offset = [0.0, -40.0, 100.5][(r >> 44) as usize % 3];
             let (min, max) = if (r >> 46) % 3 == 0 {
@@ -420,6 +435,48 @@ mod tests {
                 (reference, clamp_reference),
                 "{s:?} {physical:e}"
             );
+        }
+    }
+
+    #[test]
+    fn encode_integer_is_encode_of_the_whole_number() {
+        // Plain and scaled signals, signed and unsigned, 1 to 16 bits, ranges that cut some
+        // values off, every value 0..=255.
+        let mut x: u64 = 0xD1B5_4A32_D192_ED03;
+        for k in 0..4_000u32 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let bit_len = 1 + k % 16;
+            let start = (x % u64::from(65 - bit_len)) as u32;
+            let signed = (x >> 20) & 1 == 0;
+            let factor = [1.0, 1.0, 0.5, -1.0, 2.0][(x >> 21) as usize % 5];
+            let offset = [0.0, 0.0, 1.0][(x >> 24) as usize % 3];
+            let (min, max) =
+                [(0.0, 0.0), (0.0, 2.0), (1.0, 7.0), (-3.0, 100.0)][(x >> 26) as usize % 4];
+            let order = if k % 2 == 0 {
+                ByteOrder::Intel
+            } else {
+                ByteOrder::Motorola
+            };
+            let start = match order {
+                ByteOrder::Intel => start,
+                ByteOrder::Motorola => {
+                    let msb = bit_len - 1 + start;
+                    (7 - msb / 8) * 8 + msb % 8
+                }
+            };
+            let Ok(s) = SignalHandle::new(start, bit_len, order, signed, factor, offset, min, max)
+            else {
+                continue;
+            };
+            for value in 0..=255u8 {
+                let data = (x.rotate_left(u32::from(value))).to_le_bytes();
+                let (mut ours, mut reference) = (data, data);
+                let clamp = encode_integer(&mut ours, s, value);
+                let clamp_reference = encode(&mut reference, s, f64::from(value));
+                assert_eq!((ours, clamp), (reference, clamp_reference), "{s:?} {value}");
+            }
         }
     }
 

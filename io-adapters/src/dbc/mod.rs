@@ -20,7 +20,9 @@ mod codec;
 pub mod doc;
 
 pub use checksum::checksum;
-pub use codec::{decode, decode_raw, encode, encode_raw, ByteOrder, Clamp, SignalHandle};
+pub use codec::{
+    decode, decode_raw, encode, encode_integer, encode_raw, ByteOrder, Clamp, SignalHandle,
+};
 
 use crate::frame::{CanFrame, EXTENDED_ID_MAX, STANDARD_ID_MAX};
 

@@ -23,7 +23,7 @@
 use plant_rt::engine::{EngineCommand, EngineState};
 use plant_rt::units::rad_s_to_rpm;
 
-use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
+use crate::dbc::{decode, encode, encode_integer, MessageHandle, Network, SignalHandle};
 use crate::device::{CanDevice, DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
 
@@ -181,11 +181,11 @@ impl Ecu {
             encode(&mut d, s.torque, self.torque_nm);
             encode(&mut d, s.fuel, self.fuel_rate_kg_s * 1000.0);
             let state = match self.state {
-                EngineState::Stopped => 0.0,
-                EngineState::Cranking => 1.0,
-                EngineState::Running => 2.0,
+                EngineState::Stopped => 0,
+                EngineState::Cranking => 1,
+                EngineState::Running => 2,
             };
-            encode(&mut d, s.state, state);
+            encode_integer(&mut d, s.state, state);
             tx(self.status.frame(&mut d));
         }
         self.steps += 1;

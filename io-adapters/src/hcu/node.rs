@@ -41,7 +41,7 @@ use plant_rt::units::{kmh_to_m_s, rpm_to_rad_s};
 use super::strategy::{
     reference_strategy, Calibration, StrategyInputs, StrategyOutputs, StrategyParams, StrategyState,
 };
-use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
+use crate::dbc::{decode, encode, encode_integer, MessageHandle, Network, SignalHandle};
 use crate::device::{CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage, STEP_PERIOD_MS};
 use crate::frame::CanFrame;
 
@@ -420,7 +420,6 @@ impl HcuNode {
     fn transmit(&mut self, valid: bool, tx: &mut impl FnMut(CanFrame)) {
         let c = self.outputs.command;
         let o = self.out;
-        let flag = |b: bool| f64::from(u8::from(b));
         let mut d = [0u8; 8];
         // Enable low while the MCU reports its watchdog latch: that clears it (module docs).
         let clearing = self.mcu_watchdog_fault && !self.switches.skip_mcu_fault_clear;
@@ -430,22 +429,22 @@ impl HcuNode {
             o.m_torque,
             if enable { c.motor_torque_nm } else { 0.0 },
         );
-        encode(&mut d, o.m_enable, flag(enable));
-        encode(&mut d, o.m_direction, 1.0);
+        encode_integer(&mut d, o.m_enable, u8::from(enable));
+        encode_integer(&mut d, o.m_direction, 1);
         encode(&mut d, o.m_dcl, self.inputs.discharge_limit_a);
         encode(&mut d, o.m_ccl, self.inputs.charge_limit_a);
         tx(self.motor_cmd.frame(&mut d));
 
         let mut d = [0u8; 8];
         encode(&mut d, o.e_torque, c.engine.torque_nm);
-        encode(&mut d, o.e_start_stop, if c.engine.run { 1.0 } else { 2.0 });
+        encode_integer(&mut d, o.e_start_stop, if c.engine.run { 1 } else { 2 });
         tx(self.engine_cmd.frame(&mut d));
 
         let mut d = [0u8; 8];
-        encode(&mut d, o.d_gear, f64::from(c.gear));
-        encode(&mut d, o.d_clutch, flag(c.clutch_engage));
-        encode(&mut d, o.d_sun, flag(c.sun_brake_engage));
-        encode(&mut d, o.d_ring, flag(c.ring_brake_engage));
+        encode_integer(&mut d, o.d_gear, c.gear);
+        encode_integer(&mut d, o.d_clutch, u8::from(c.clutch_engage));
+        encode_integer(&mut d, o.d_sun, u8::from(c.sun_brake_engage));
+        encode_integer(&mut d, o.d_ring, u8::from(c.ring_brake_engage));
         encode(&mut d, o.d_friction, c.friction_brake_nm);
         encode(&mut d, o.d_clutch_limit, c.clutch_torque_limit_nm);
         tx(self.driveline_cmd.frame(&mut d));

@@ -44,7 +44,7 @@
 use plant_rt::motor::{torque_limit_nm, MotorParams};
 use plant_rt::units::rad_s_to_rpm;
 
-use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
+use crate::dbc::{decode, encode, encode_integer, MessageHandle, Network, SignalHandle};
 use crate::device::{dt_s, ramp_toward, CanDevice, DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
 
@@ -503,7 +503,7 @@ impl Mcu {
             let mut d = [0u8; 8];
             encode(&mut d, s.torque, self.torque_nm);
             encode(&mut d, s.speed, rad_s_to_rpm(self.meas.speed_rad_s));
-            encode(&mut d, s.state, f64::from(self.state as u8));
+            encode_integer(&mut d, s.state, self.state as u8);
             for (sig, bit) in [
                 (s.f_watchdog, f.watchdog),
                 (s.f_checksum, f.checksum),
@@ -513,7 +513,7 @@ impl Mcu {
                 (s.f_over_current, f.over_current),
                 (s.f_over_temperature, f.over_temperature),
             ] {
-                encode(&mut d, sig, f64::from(u8::from(bit)));
+                encode_integer(&mut d, sig, u8::from(bit));
             }
             tx(self.status.frame(&mut d));
         }

@@ -25,7 +25,7 @@ use plant_rt::engine::EngineCommand;
 use plant_rt::hybrid::{HybridCommand, HybridSensors};
 use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 
-use crate::dbc::{decode, encode, Network, SignalHandle};
+use crate::dbc::{decode, encode, encode_integer, Network, SignalHandle};
 use crate::device::{DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
 
@@ -93,11 +93,11 @@ pub struct PlantNode {
     sensed: SensorOverride,
 }
 
-fn row_state(r: RowState) -> f64 {
+fn row_state(r: RowState) -> u8 {
     match r {
-        RowState::Open => 0.0,
-        RowState::Slipping => 1.0,
-        RowState::Locked => 2.0,
+        RowState::Open => 0,
+        RowState::Slipping => 1,
+        RowState::Locked => 2,
     }
 }
 
@@ -212,10 +212,10 @@ impl PlantNode {
             encode(&mut d, s.accel, 100.0 * pedals.accelerator);
             encode(&mut d, s.brake, 100.0 * pedals.brake);
             let gear = if sensors.in_gear { sensors.gear } else { 0 };
-            encode(&mut d, s.gear, f64::from(gear));
-            encode(&mut d, s.clutch, row_state(sensors.clutch));
-            encode(&mut d, s.sun_brake, row_state(sensors.sun_brake));
-            encode(&mut d, s.ring_brake, row_state(sensors.ring_brake));
+            encode_integer(&mut d, s.gear, gear);
+            encode_integer(&mut d, s.clutch, row_state(sensors.clutch));
+            encode_integer(&mut d, s.sun_brake, row_state(sensors.sun_brake));
+            encode_integer(&mut d, s.ring_brake, row_state(sensors.ring_brake));
             encode(&mut d, s.grade, sensors.grade_pct);
             tx(self.vehicle.frame(&mut d));
         }
