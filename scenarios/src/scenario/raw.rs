@@ -113,7 +113,9 @@ pub struct RawSegment {
 pub struct RawGrade {
     #[serde(default)]
     pub over: Option<S<String>>,
-    pub points: S<Vec<[f64; 2]>>,
+    /// `[x, grade_pct]` pairs; a list, not `[f64; 2]`, so that validation sees a third number
+    /// (serde would drop it).
+    pub points: S<Vec<Vec<f64>>>,
 }
 
 /// `[output]`.

@@ -226,3 +226,67 @@ fn the_conventional_vehicle_is_chosen_by_name_or_powertrain_and_refuses_what_it_
         .iter()
         .all(|x| x.hint.contains("no motor, no battery and no CAN nodes")));
 }
+
+/// `nan` and `inf` are TOML floats: every comparison with NaN is false, so each of these was
+/// accepted and ran (a window to NaN never closed, a NaN check bound never failed).
+#[test]
+fn non_finite_numbers_are_refused_at_their_position() {
+    for (tail, line, key) in [
+        (
+            "[[fault]]\nkind = \"drop\"\nnode = \"BMS\"\nfrom = 1.0\nto = nan\n",
+            8,
+            "`to` = NaN",
+        ),
+        (
+            "[[fault]]\nkind = \"sensor_offset\"\nsensor = \"pack_current\"\nvalue = nan\n",
+            7,
+            "`value` = NaN",
+        ),
+        (
+            "[[fault]]\nkind = \"sensor_stuck\"\nsensor = \"pack_temp\"\nvalue = inf\n",
+            7,
+            "`value` = inf",
+        ),
+        (
+            "[[check]]\nname = \"c\"\nkind = \"signal_range\"\nsignal = \"vehicle_speed_kmh\"\nmin = nan\n",
+            8,
+            "`min` = NaN",
+        ),
+        (
+            "[[check]]\nname = \"c\"\nkind = \"frame_rate\"\nmessage = \"BMS_Limits\"\nmin_hz = -5.0\n",
+            8,
+            "`min_hz` = -5",
+        ),
+        (
+            "[end]\nsignal = \"vehicle_speed_kmh\"\nabove = nan\n",
+            6,
+            "`above` = NaN",
+        ),
+        (
+            "[drive.grade]\npoints = [[0.0, 0.0], [nan, 4.0]]\n",
+            5,
+            "x is not a finite number",
+        ),
+        (
+            "[drive.grade]\npoints = [[0.0, 0.0], [inf, 4.0]]\n",
+            5,
+            "x is not a finite number",
+        ),
+    ] {
+        let e = one(&format!("{BASE}{tail}"));
+        assert_eq!(e.pos.line, line, "{tail}: {e}");
+        assert!(e.message.contains(key), "{tail}: {e}");
+        assert!(!e.hint.is_empty(), "{e}");
+    }
+}
+
+/// serde reads `[f64; 2]` from a longer list and drops the rest: a grade point with a third
+/// number was accepted.
+#[test]
+fn a_grade_point_is_two_numbers() {
+    let e = one(&format!(
+        "{BASE}[drive.grade]\npoints = [[0.0, 0.0], [100.0, 2.0, 5.0]]\n"
+    ));
+    assert_eq!(e.pos.line, 5, "{e}");
+    assert!(e.message.contains("grade point 2 has 3 number(s)"), "{e}");
+}

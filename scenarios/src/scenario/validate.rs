@@ -47,6 +47,18 @@ impl Ctx<'_> {
         }
         x
     }
+    /// A value that must be a finite number (TOML also reads `nan` and `inf`).
+    fn finite(&mut self, key: &str, v: &S<f64>) -> f64 {
+        let x = *v.get_ref();
+        if !x.is_finite() {
+            self.err(
+                v.span(),
+                format!("`{key}` = {x} is not a finite number"),
+                "give a number (`nan` and `inf` are not values here)",
+            );
+        }
+        x
+    }
     fn choice<T: Copy>(&mut self, key: &str, v: &S<String>, options: &[(&str, T)]) -> Option<T> {
         let s = v.get_ref().as_str();
         if let Some((_, t)) = options.iter().find(|(n, _)| *n == s) {
@@ -136,7 +148,13 @@ fn window(
     let from_s = start.map_or(0.0, |v| c.ranged("from", v, 0.0, 1e7));
     let to_s = to.map(|v| *v.get_ref());
     if let (Some(t), Some(tv)) = (to_s, to) {
-        if t <= from_s {
+        if !t.is_finite() {
+            c.err(
+                tv.span(),
+                format!("`to` = {t} is not a finite time"),
+                "give the end in s, or leave `to` out for a window to the end of the run",
+            );
+        } else if t <= from_s {
             c.err(
                 tv.span(),
                 format!("the window ends at {t} s, before it starts at {from_s} s"),
@@ -392,7 +410,7 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
             if let Some(v) = &f.value {
                 let info = net.message(&message).ok()?.signal_info(&signal).ok()?;
                 let (lo, hi) = (info.min_physical, info.max_physical);
-                if hi > lo {
+                if hi > lo && v.get_ref().is_finite() {
                     c.ranged("value", v, lo, hi);
                 }
             }
@@ -520,7 +538,7 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         id,
         period_ms,
         mode,
-        value: f.value.as_ref().map(|v| *v.get_ref()),
+        value: f.value.as_ref().map(|v| c.finite("value", v)),
         temp_c,
         every,
         jitter_ms,
@@ -589,12 +607,14 @@ fn check(c: &mut Ctx, net: &Network, sc: &S<RawCheck>, has_cycle: bool) -> Optio
             );
         }
     }
-    let num = |v: &Option<S<f64>>| v.as_ref().map(|x| *x.get_ref());
     let positive = |c: &mut Ctx, key: &str, v: &Option<S<f64>>, default: f64| -> f64 {
         v.as_ref().map_or(default, |x| c.ranged(key, x, 1e-9, 1e9))
     };
     let min_max = |c: &mut Ctx| {
-        let (min, max) = (num(&r.min), num(&r.max));
+        let (min, max) = (
+            r.min.as_ref().map(|v| c.finite("min", v)),
+            r.max.as_ref().map(|v| c.finite("max", v)),
+        );
         if min.is_none() && max.is_none() {
             c.err(
                 sc.span(),
@@ -647,7 +667,9 @@ fn check(c: &mut Ctx, net: &Network, sc: &S<RawCheck>, has_cycle: bool) -> Optio
         "soc_range" => {
             let (min, max) = min_max(c);
             for v in [&r.min, &r.max].into_iter().flatten() {
-                c.ranged("min/max", v, 0.0, 1.0);
+                if v.get_ref().is_finite() {
+                    c.ranged("min/max", v, 0.0, 1.0);
+                }
             }
             CheckSpec::SocRange { min, max }
         }
@@ -663,7 +685,10 @@ fn check(c: &mut Ctx, net: &Network, sc: &S<RawCheck>, has_cycle: bool) -> Optio
         },
         "frame_rate" => {
             let m = dbc_message(c, net, r.message.as_ref()?)?.name.clone();
-            let (min_hz, max_hz) = (num(&r.min_hz), num(&r.max_hz));
+            let (min_hz, max_hz) = (
+                r.min_hz.as_ref().map(|v| c.ranged("min_hz", v, 0.0, 1e5)),
+                r.max_hz.as_ref().map(|v| c.ranged("max_hz", v, 0.0, 1e5)),
+            );
             if min_hz.is_none() && max_hz.is_none() {
                 c.err(
                     sc.span(),
@@ -723,7 +748,25 @@ fn drive(c: &mut Ctx, raw: &S<super::raw::RawDrive>, dir: &Path) -> Option<Drive
             );
             return None;
         }
-        if pts.windows(2).any(|w| w[1][0] <= w[0][0]) {
+        if let Some((i, p)) = pts.iter().enumerate().find(|(_, p)| p.len() != 2) {
+            c.err(
+                g.get_ref().points.span(),
+                format!(
+                    "grade point {} has {} number(s); each point is [x, grade_pct]",
+                    i + 1,
+                    p.len()
+                ),
+                "give [[x, grade_pct], ...]",
+            );
+            return None;
+        }
+        if pts.iter().any(|p| !p[0].is_finite()) {
+            c.err(
+                g.get_ref().points.span(),
+                "a grade breakpoint's x is not a finite number",
+                "give x in m (or s with `over = \"time\"`); `nan` and `inf` are not values here",
+            );
+        } else if pts.windows(2).any(|w| w[1][0] <= w[0][0]) {
             c.err(
                 g.get_ref().points.span(),
                 "grade breakpoints must increase in x",
@@ -1168,8 +1211,8 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
                         }
                         Some(i) => {
                             let (above, below) = (
-                                r.above.as_ref().map(|v| *v.get_ref()),
-                                r.below.as_ref().map(|v| *v.get_ref()),
+                                r.above.as_ref().map(|v| c.finite("above", v)),
+                                r.below.as_ref().map(|v| c.finite("below", v)),
                             );
                             if above.is_none() && below.is_none() {
                                 c.err(
