@@ -75,6 +75,7 @@ pub struct SweepParameters {
     /// Main reducer ratio (paper's allowed set: 3.62, 3.91, 4.18, 4.44, 4.56, 4.88, 5.22).
     pub main_reducer_ratio: Option<Vec<f64>>,
     /// The three gearbox ratios, each [climbing, 0-80 km/h, 80-100 km/h].
+    #[serde(default, deserialize_with = "exact_lists")]
     pub gearbox_ratios: Option<Vec<[f64; 3]>>,
     /// Battery modules in series.
     pub battery_modules: Option<Vec<u32>>,
@@ -85,8 +86,36 @@ pub struct SweepParameters {
     /// Gear 0.26 above this speed, km/h (paper: 80).
     pub cruise_gear_speed_kmh: Option<Vec<f64>>,
     /// SOC window [min, max] (paper: [0.5, 0.8]); the SOC target is its middle.
+    #[serde(default, deserialize_with = "exact_lists")]
     pub soc_window: Option<Vec<[f64; 2]>>,
 }
+
+/// A list of lists of exactly `N` numbers. serde reads `[f64; N]` from a longer list and drops
+/// the rest without a word; this refuses it.
+fn exact_lists<'de, D, const N: usize>(d: D) -> Result<Option<Vec<[f64; N]>>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+{
+    let lists: Vec<Vec<f64>> = Vec::deserialize(d)?;
+    lists
+        .into_iter()
+        .enumerate()
+        .map(|(i, l)| {
+            <[f64; N]>::try_from(l.as_slice()).map_err(|_| {
+                serde::de::Error::custom(format!(
+                    "entry {} has {} numbers, expected exactly {N}",
+                    i + 1,
+                    l.len()
+                ))
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map(Some)
+}
+
+/// Most combinations a sweep may have: each is a full set of design checks (seconds of CPU),
+/// and all of them are listed before the first runs.
+pub const MAX_COMBINATIONS: usize = 100_000;
 
 /// A sweep file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -189,6 +218,35 @@ impl SweepFile {
             file: file.to_string(),
             message,
         };
+        if sweep.name.is_empty()
+            || !sweep
+                .name
+                .chars()
+                .all(|ch| ch.is_ascii_alphanumeric() || "_-".contains(ch))
+        {
+            return Err(invalid(format!(
+                "name `{}` is not usable as a folder name: use letters, digits, `_` and `-`",
+                sweep.name
+            )));
+        }
+        let req = &sweep.requirements;
+        for (key, v, lo, hi) in [
+            ("top_speed_kmh_min", req.top_speed_kmh_min, 0.0, 300.0),
+            ("accel_0_60_s_max", req.accel_0_60_s_max, 0.0, 1000.0),
+            ("gradeability_pct_min", req.gradeability_pct_min, 0.0, 100.0),
+            (
+                "fuel_improvement_pct_min",
+                req.fuel_improvement_pct_min,
+                -100.0,
+                100.0,
+            ),
+        ] {
+            if !(lo..=hi).contains(&v) {
+                return Err(invalid(format!(
+                    "requirements.{key}: {v} is outside {lo} ..= {hi}"
+                )));
+            }
+        }
         let p = &sweep.parameters;
         let check = |key: &str, values: &[f64], lo: f64, hi: f64| {
             if values.is_empty() {
@@ -230,6 +288,28 @@ impl SweepFile {
                     w[0], w[1]
                 )));
             }
+        }
+        let lens = [
+            p.main_reducer_ratio.as_ref().map(Vec::len),
+            p.gearbox_ratios.as_ref().map(Vec::len),
+            p.battery_modules.as_ref().map(Vec::len),
+            p.battery_capacity_ah.as_ref().map(Vec::len),
+            p.electric_max_speed_kmh.as_ref().map(Vec::len),
+            p.cruise_gear_speed_kmh.as_ref().map(Vec::len),
+            p.soc_window.as_ref().map(Vec::len),
+        ];
+        let total = lens
+            .iter()
+            .flatten()
+            .try_fold(1usize, |acc, &n| acc.checked_mul(n))
+            .filter(|&t| t <= MAX_COMBINATIONS);
+        if total.is_none() {
+            let shown: Vec<String> = lens.iter().flatten().map(|n| n.to_string()).collect();
+            return Err(invalid(format!(
+                "[parameters] make {} combinations, more than {MAX_COMBINATIONS}: fewer values, \
+                 or several sweep files",
+                shown.join(" x ")
+            )));
         }
         Ok(sweep)
     }
@@ -782,6 +862,45 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
         assert!(e.contains("main_reducer_ratio: 40"), "{e}");
         assert!(parse_shard("3/3").is_err() && parse_shard("x").is_err());
         assert_eq!(parse_shard("1/3").unwrap(), (1, 3));
+    }
+
+    fn parse_err(text: &str) -> String {
+        SweepFile::parse("s.toml", text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn bad_values_are_refused_with_their_key() {
+        // A third SOC bound or a fourth gear ratio was dropped without a word.
+        let e = parse_err("name = \"x\"\n[parameters]\nsoc_window = [[0.5, 0.8, 0.9]]\n");
+        assert!(
+            e.contains("s.toml") && e.contains("soc_window") && e.contains("3 numbers"),
+            "{e}"
+        );
+        let e = parse_err("name = \"x\"\n[parameters]\ngearbox_ratios = [[3.0, 1.0, 0.3, 0.2]]\n");
+        assert!(e.contains("gearbox_ratios") && e.contains("line 3"), "{e}");
+        // A NaN requirement was met by every design (every comparison with NaN is false).
+        let e = parse_err("name = \"x\"\n[requirements]\ntop_speed_kmh_min = nan\n");
+        assert!(e.contains("requirements.top_speed_kmh_min: NaN"), "{e}");
+        let e = parse_err("name = \"x\"\n[requirements]\naccel_0_60_s_max = -5.0\n");
+        assert!(e.contains("requirements.accel_0_60_s_max: -5"), "{e}");
+        // The name makes the default output folder.
+        let e = parse_err("name = \"../../x\"\n");
+        assert!(e.contains("name `../../x`"), "{e}");
+        // 200^4 combinations were listed in memory before the first ran (out of memory).
+        let list = |k: &str, lo: f64, step: f64| {
+            let v: Vec<String> = (0..200)
+                .map(|i| format!("{}", lo + step * f64::from(i)))
+                .collect();
+            format!("{k} = [{}]\n", v.join(", "))
+        };
+        let e = parse_err(&format!(
+            "name = \"x\"\n[parameters]\n{}{}{}{}",
+            list("main_reducer_ratio", 3.0, 0.01),
+            list("battery_capacity_ah", 10.0, 0.5),
+            list("electric_max_speed_kmh", 6.0, 0.2),
+            list("cruise_gear_speed_kmh", 21.0, 0.4)
+        ));
+        assert!(e.contains("200 x 200 x 200 x 200 combinations"), "{e}");
     }
 
     fn design(index: usize, accel: f64, fuel: f64, feasible: bool) -> DesignResult {
