@@ -34,7 +34,7 @@ pub struct Args {
     #[arg(long)]
     json: bool,
     /// Length of the real-time run, s (0 skips it).
-    #[arg(long, value_name = "N", default_value_t = 30.0)]
+    #[arg(long, value_name = "N", default_value_t = 30.0, value_parser = crate::rt_args::seconds)]
     rt_seconds: f64,
     #[command(flatten)]
     rt: RtArgs,

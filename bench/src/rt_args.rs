@@ -48,8 +48,22 @@ pub struct HilArgs {
     pub ports: Vec<String>,
     /// Wait up to this long, s, for every external device's first frame before the clock
     /// starts.
-    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = seconds)]
     pub wait_external: f64,
+}
+
+/// A flag's time in seconds: a finite number in 0 ..= 10^9 (`nan`, `inf` and negative times
+/// are refused: `inf` made the wait for external devices panic).
+pub fn seconds(text: &str) -> Result<f64, String> {
+    let v: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{text}` is not a number of seconds"))?;
+    if v.is_finite() && (0.0..=1e9).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} s is not a time in 0 ..= 1e9 s"))
+    }
 }
 
 impl HilArgs {

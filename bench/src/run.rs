@@ -57,14 +57,37 @@ pub struct Args {
     pub(crate) rt: RtArgs,
 }
 
-/// Reads a `--replay` log; an error names the file and line.
+/// Reads a `--replay` log; an error names the file and line. A log without a frame the bench
+/// can replay is an error (it would run as if no `--replay` were given); CAN FD and error frames,
+/// which the replay skips, are counted on stderr.
 pub(crate) fn read_replay(
     path: &std::path::Path,
 ) -> anyhow::Result<Vec<io_adapters::candump::LogEntry>> {
     let f = std::fs::File::open(path).with_context(|| format!("--replay {}", path.display()))?;
-    io_adapters::candump::CandumpReader::new(std::io::BufReader::new(f))
+    let entries = io_adapters::candump::CandumpReader::new(std::io::BufReader::new(f))
         .collect::<Result<Vec<_>, _>>()
-        .with_context(|| format!("--replay {}", path.display()))
+        .with_context(|| format!("--replay {}", path.display()))?;
+    let skipped = entries
+        .iter()
+        .filter(|e| e.classic().map_or(true, |f| f.error))
+        .count();
+    if skipped == entries.len() {
+        anyhow::bail!(
+            "--replay {}: no frame to replay ({} line(s) of CAN FD or error frames, which the \
+             bench skips); give a candump -l log of classic CAN frames",
+            path.display(),
+            entries.len()
+        );
+    }
+    if skipped > 0 {
+        eprintln!(
+            "warning: --replay {}: {skipped} CAN FD or error frame(s) of {} are not replayed \
+             (the bench runs classic CAN)",
+            path.display(),
+            entries.len()
+        );
+    }
+    Ok(entries)
 }
 
 impl Args {
@@ -221,6 +244,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "error: --publish publishes one run at a time: give one scenario (got {})",
             scenarios.len()
         );
+        return Ok(ExitCode::from(2));
+    }
+    // Before anything runs: a run's files must not be lost to an output folder that cannot be
+    // made (an existing file, no permission), least of all after a long real-time run.
+    if let Err(e) = std::fs::create_dir_all(&out_root) {
+        eprintln!(
+            "error: --out {}: cannot create the folder: {e}",
+            out_root.display()
+        );
+        eprintln!("nothing was run");
         return Ok(ExitCode::from(2));
     }
     let (rt_scenarios, scenarios): (Vec<Scenario>, Vec<Scenario>) = scenarios

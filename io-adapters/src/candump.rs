@@ -109,6 +109,14 @@ pub enum CandumpError {
     /// Reading or writing the log failed.
     #[error("I/O error: {0}")]
     Io(#[from] io::Error),
+    /// Reading line `line` (from 1) failed: not UTF-8 text, or not a file.
+    #[error("line {line}: cannot read: {error}")]
+    Read {
+        /// Line number, from 1.
+        line: usize,
+        /// What the read reported.
+        error: io::Error,
+    },
 }
 
 const HEX: &[u8; 16] = b"0123456789ABCDEF";
@@ -386,7 +394,9 @@ fn parse_timestamp_ns(s: &str) -> Result<u64, &'static str> {
         .map_err(|_| "timestamp seconds are not a number")?;
     let frac_v: u64 = frac.parse().map_err(|_| "timestamp fraction is bad")?;
     let frac_ns = frac_v * 10u64.pow(9 - frac.len() as u32);
-    Ok(sec * 1_000_000_000 + frac_ns)
+    sec.checked_mul(1_000_000_000)
+        .and_then(|ns| ns.checked_add(frac_ns))
+        .ok_or("timestamp is beyond what the bench can represent (year 2554)")
 }
 
 /// Reads a candump log line by line: an iterator of `Result<LogEntry, CandumpError>`.
@@ -420,7 +430,12 @@ impl<R: BufRead> Iterator for CandumpReader<R> {
             match self.input.read_line(&mut self.line) {
                 Ok(0) => return None,
                 Ok(_) => {}
-                Err(e) => return Some(Err(e.into())),
+                Err(error) => {
+                    return Some(Err(CandumpError::Read {
+                        line: self.line_no + 1,
+                        error,
+                    }))
+                }
             }
             self.line_no += 1;
             if self.line.trim().is_empty() {
@@ -467,6 +482,17 @@ mod tests {
     }
 
     #[test]
+    fn unreadable_lines_are_named() {
+        let mut bytes = b"(1.000000) can0 123#00\n(2.000000) can0 123#".to_vec();
+        bytes.extend_from_slice(&[0xFF, 0xFE, b'\n']);
+        let e = CandumpReader::new(&bytes[..])
+            .collect::<Result<Vec<_>, _>>()
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("line 2: cannot read:"), "{e}");
+    }
+
+    #[test]
     fn bad_lines_say_what_is_wrong() {
         for (line, what) in [
             ("1.0 can0 123#00", "line does not start with '('"),
@@ -479,6 +505,12 @@ mod tests {
             ("(1.0) can0 123#000102030405060708", "too many data bytes"),
             ("(1.0) can0 123#R9", "remote frame DLC must be 0..8"),
             ("(x.0) can0 123#00", "timestamp seconds are not a number"),
+            // 99999999999 s is 1e20 ns, beyond u64: it wrapped to a wrong time (release) or
+            // panicked (debug).
+            (
+                "(99999999999.000000) can0 123#00",
+                "timestamp is beyond what the bench can represent (year 2554)",
+            ),
         ] {
             assert_eq!(parse_line(line).unwrap_err(), what, "{line}");
         }

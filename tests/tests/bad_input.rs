@@ -1,0 +1,145 @@
+//! Bad input on the command line gets a clear error naming what and where, and nothing runs
+//! (docs/bad-input.md). Each case here was a panic, a silent acceptance or a lost result before.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("bad_input_{tag}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A short lockstep scenario in `d`.
+fn scenario(d: &std::path::Path) -> PathBuf {
+    let p = d.join("short.toml");
+    std::fs::write(
+        &p,
+        "name = \"short\"\n[drive]\ncycle = \"ece15\"\n[end]\ntime_s = 1.0\n",
+    )
+    .unwrap();
+    p
+}
+
+fn bench(args: &[&str]) -> Output {
+    Command::new(tests::bench_binary())
+        .args(args)
+        .env("RUST_BACKTRACE", "1")
+        .output()
+        .expect("run bench")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn assert_refused(o: &Output, needles: &[&str]) {
+    let e = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+    for n in needles {
+        assert!(e.contains(n), "`{n}` not in: {e}");
+    }
+}
+
+/// `--wait-external inf` panicked in `Duration::from_secs_f64` (exit 101); `nan` was taken as 0.
+#[test]
+fn wait_external_must_be_a_finite_time() {
+    let d = dir("wait");
+    let s = scenario(&d);
+    for bad in ["inf", "nan", "1e300"] {
+        let o = bench(&[
+            "run",
+            s.to_str().unwrap(),
+            "--realtime",
+            "--external",
+            "hcu",
+            "--socketcand",
+            "127.0.0.1:0",
+            &format!("--wait-external={bad}"),
+        ]);
+        assert_refused(&o, &["--wait-external", "0 ..= 1e9 s"]);
+    }
+    let o = bench(&["perf", "--rt-seconds=nan"]);
+    assert_refused(&o, &["--rt-seconds", "0 ..= 1e9 s"]);
+}
+
+/// `--out` naming a file: the scenario ran, then its files could not be written and were lost.
+#[test]
+fn an_unusable_out_folder_is_refused_before_the_run() {
+    let d = dir("out");
+    let s = scenario(&d);
+    let o = bench(&["run", s.to_str().unwrap(), "--out", s.to_str().unwrap()]);
+    assert_refused(
+        &o,
+        &[
+            "--out",
+            "short.toml",
+            "cannot create the folder",
+            "nothing was run",
+        ],
+    );
+    assert!(
+        o.stdout.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+}
+
+/// An empty `--replay` log ran as if no replay had been asked for; a log of only CAN FD frames
+/// too. Skipped FD frames among classic ones are counted on stderr.
+#[test]
+fn a_replay_without_frames_is_refused_and_skipped_frames_are_told() {
+    let d = dir("replay");
+    let s = scenario(&d);
+    let log = d.join("r.log");
+    for text in ["", "\n\n", "(0.000000) can0 123##1DEADBEEF\n"] {
+        std::fs::write(&log, text).unwrap();
+        let o = bench(&[
+            "run",
+            s.to_str().unwrap(),
+            "--replay",
+            log.to_str().unwrap(),
+        ]);
+        assert_refused(&o, &["--replay", "r.log", "no frame to replay"]);
+    }
+    std::fs::write(
+        &log,
+        "(0.000000) can0 123#11\n(0.001000) can0 123##1DEADBEEF\n",
+    )
+    .unwrap();
+    let out = d.join("out");
+    let o = bench(&[
+        "run",
+        s.to_str().unwrap(),
+        "--replay",
+        log.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(0), "{e}");
+    assert!(
+        e.contains("warning: --replay") && e.contains("1 CAN FD or error frame(s) of 2"),
+        "{e}"
+    );
+}
+
+/// A log line that is not text names its line, as a parse error does.
+#[test]
+fn a_replay_line_that_is_not_text_names_its_line() {
+    let d = dir("replay_bin");
+    let s = scenario(&d);
+    let log = d.join("bin.log");
+    let mut bytes = b"(0.000000) can0 123#11\n".to_vec();
+    bytes.extend_from_slice(&[0xC3, 0x28, 0xFF, b'\n']);
+    std::fs::write(&log, bytes).unwrap();
+    let o = bench(&[
+        "run",
+        s.to_str().unwrap(),
+        "--replay",
+        log.to_str().unwrap(),
+    ]);
+    assert_refused(&o, &["bin.log", "line 2: cannot read"]);
+}
