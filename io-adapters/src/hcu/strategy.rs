@@ -939,8 +939,8 @@ pub fn reference_strategy(
 mod tests {
     use super::*;
 
-    #[test]
-    fn capability_from_the_table_is_bit_for_bit_the_interpolated_one() {
+    /// The minibus calibration with its table, the same without, and the default grid's bounds.
+    fn tabled_and_untabled() -> (Calibration, Calibration, f64, f64) {
         let cal = Calibration::from_params(&HybridParams::minibus());
         let untabled = Calibration {
             capability_grid: None,
@@ -951,6 +951,12 @@ mod tests {
             rpm_to_rad_s(d.engine_speed_min_rpm),
             rpm_to_rad_s(d.engine_speed_max_rpm),
         );
+        (cal, untabled, lo, hi)
+    }
+
+    #[test]
+    fn capability_from_the_table_is_bit_for_bit_the_interpolated_one() {
+        let (cal, untabled, lo, hi) = tabled_and_untabled();
         assert!(cal
             .capability_grid
             .as_ref()
@@ -974,16 +980,8 @@ mod tests {
 
     #[test]
     fn ecms_from_the_table_is_bit_for_bit_the_computed_one() {
-        let cal = Calibration::from_params(&HybridParams::minibus());
-        let untabled = Calibration {
-            capability_grid: None,
-            ..cal.clone()
-        };
+        let (cal, untabled, lo, hi) = tabled_and_untabled();
         let p = StrategyParams::default();
-        let (lo, hi) = (
-            rpm_to_rad_s(p.engine_speed_min_rpm),
-            rpm_to_rad_s(p.engine_speed_max_rpm),
-        );
         for k in 0..3000 {
             let w_ring_held = f64::from(k) * 0.17;
             let demand_nm = f64::from(k % 61) * 5.0 - 20.0;
