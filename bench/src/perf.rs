@@ -34,7 +34,13 @@ pub struct Args {
     #[arg(long)]
     json: bool,
     /// Length of the real-time run, s (0 skips it).
-    #[arg(long, value_name = "N", default_value_t = 30.0, value_parser = crate::rt_args::seconds)]
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 30.0,
+        value_parser = crate::rt_args::seconds,
+        allow_negative_numbers = true
+    )]
     rt_seconds: f64,
     #[command(flatten)]
     rt: RtArgs,

@@ -48,7 +48,7 @@ pub struct HilArgs {
     pub ports: Vec<String>,
     /// Wait up to this long, s, for every external device's first frame before the clock
     /// starts.
-    #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = seconds)]
+    #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = seconds, allow_negative_numbers = true)]
     pub wait_external: f64,
 }
 

@@ -63,6 +63,21 @@ fn wait_external_must_be_a_finite_time() {
     }
     let o = bench(&["perf", "--rt-seconds=nan"]);
     assert_refused(&o, &["--rt-seconds", "0 ..= 1e9 s"]);
+    // A negative time written as its own argument reaches the same check (clap took `-1` for
+    // an unknown flag and said "unexpected argument").
+    let o = bench(&["perf", "--rt-seconds", "-1"]);
+    assert_refused(&o, &["--rt-seconds", "-1 s is not a time in 0 ..= 1e9 s"]);
+    let o = bench(&[
+        "run",
+        s.to_str().unwrap(),
+        "--realtime",
+        "--wait-external",
+        "-1",
+    ]);
+    assert_refused(
+        &o,
+        &["--wait-external", "-1 s is not a time in 0 ..= 1e9 s"],
+    );
 }
 
 /// `--out` naming a file: the scenario ran, then its files could not be written and were lost.
