@@ -28,6 +28,33 @@ pub struct CanFrame {
 }
 
 impl CanFrame {
+    /// A data frame with a standard (`extended` false) or extended identifier carrying the
+    /// first `len` (at most 8) bytes of `data`. The bytes past `len` are zeroed by one mask over
+    /// the payload as a little-endian word (byte `i` is bits `8 i .. 8 i + 7`): the same frame
+    /// as copying the first `len` bytes into zeros, without a copy of variable length (a
+    /// `memcpy` call per frame on the hot path of every device).
+    pub fn data_frame(id: u32, extended: bool, len: u8, data: &[u8; 8]) -> Self {
+        let len = len.min(8);
+        let keep = if len >= 8 {
+            u64::MAX
+        } else {
+            (1u64 << (8 * u32::from(len))) - 1
+        };
+        CanFrame {
+            id: id
+                & if extended {
+                    EXTENDED_ID_MAX
+                } else {
+                    STANDARD_ID_MAX
+                },
+            extended,
+            rtr: false,
+            error: false,
+            len,
+            data: (u64::from_le_bytes(*data) & keep).to_le_bytes(),
+        }
+    }
+
     /// A data frame with a standard identifier. `data` longer than 8 bytes is cut to 8.
     pub fn standard(id: u32, data: &[u8]) -> Self {
         let len = data.len().min(8);

@@ -496,6 +496,7 @@ impl Driveline {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_rng::Xorshift64;
 
     fn unit(i: usize) -> ShaftVector {
         let mut v = ShaftVector::zeros();
@@ -525,13 +526,8 @@ mod tests {
     #[test]
     fn solve_torque_is_bit_for_bit_the_full_kkt_product() {
         let mut d = two_shafts_and_a_clutch();
-        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
-        let mut next = move || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
+        let mut rng = Xorshift64::new(0x9E37_79B9_7F4A_7C15);
+        let mut next = || rng.next_u64();
         for lock in [false, true] {
             d.rows[0].locked = lock;
             let topo = *d.topology();
@@ -586,13 +582,8 @@ mod tests {
             ],
         );
         d.set_speeds(ShaftVector::zeros());
-        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
-        let mut next = move || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
+        let mut rng = Xorshift64::new(0x2545_F491_4F6C_DD1D);
+        let mut next = || rng.next_u64();
         for _ in 0..20_000 {
             let mut pick = |zero_share: u64| {
                 let r = next();

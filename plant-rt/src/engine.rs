@@ -181,13 +181,8 @@ impl EngineParams {
     /// m_dot = (T_brake + T_loss(n)) w / (eta_w(n) LHV), zero when the indicated torque is not
     /// positive (fuel cut on overrun).
     pub fn fuel_rate_kg_s(&self, torque_nm: f64, speed_rad_s: f64) -> f64 {
-        let speed_rpm = rad_s_to_rpm(speed_rad_s);
-        self.fuel_rate_at_kg_s(
-            torque_nm,
-            speed_rad_s,
-            speed_rpm,
-            self.loss_torque_at_rpm_nm(speed_rpm),
-        )
+        self.fuel_rate_at_speed(speed_rad_s)
+            .fuel_rate_kg_s(torque_nm)
     }
 
     /// [`fuel_rate_kg_s`](Self::fuel_rate_kg_s) with the speed also in rpm and the loss torque

@@ -5,7 +5,8 @@
 //! [`road_load`] (4.1), [`planetary`] and [`driveline`] (4.2), [`gearbox`], [`battery`] (4.3),
 //! [`motor`] (4.4), [`engine`] (4.5), [`driver`]; the assembled plants [`hybrid`] and
 //! [`conventional`]; [`friction_brake`]; [`energy`] bookkeeping. [`alloc_probe`] is the counting allocator of the
-//! zero-allocation tests.
+//! zero-allocation tests, [`test_rng`] the generator of the tests that compare a kernel with its
+//! reference.
 
 pub mod alloc_probe;
 pub mod battery;
@@ -22,4 +23,5 @@ pub mod motor;
 pub mod params;
 pub mod planetary;
 pub mod road_load;
+pub mod test_rng;
 pub mod units;

@@ -336,15 +336,14 @@ pub fn worst_case_frame_bits(extended: bool, data_len: u8) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use plant_rt::test_rng::Xorshift64;
 
     #[test]
     fn table_driven_length_equals_the_bit_by_bit_reference() {
         // A deterministic spread of frames: ids, lengths, data patterns with long runs.
-        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut rng = Xorshift64::new(0x9E37_79B9_7F4A_7C15);
         for k in 0..20_000u32 {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
+            let x = rng.next_u64();
             let extended = k % 3 == 0;
             let id = if extended {
                 (x as u32) & EXTENDED_ID_MAX
@@ -383,13 +382,8 @@ mod tests {
         // The memo's use: the header state computed once, then frames that differ only in
         // their data (random bytes, and all-zero / all-one bytes for long runs across the
         // header's end and the CRC).
-        let mut x: u64 = 0xD1B5_4A32_D192_ED03;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
+        let mut rng = Xorshift64::new(0xD1B5_4A32_D192_ED03);
+        let mut next = || rng.next_u64();
         for k in 0..5_000u32 {
             let r = next();
             let extended = k % 2 == 0;

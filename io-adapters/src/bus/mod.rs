@@ -743,16 +743,15 @@ impl VirtualBus {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use plant_rt::test_rng::Xorshift64;
 
     #[test]
     fn the_length_memo_gives_the_computed_length_of_every_frame() {
         // Repeats, changes in one bit of data, length, flags, and identifiers that share a slot.
         let mut memo = BitsMemo::new();
-        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        let mut rng = Xorshift64::new(0x2545_F491_4F6C_DD1D);
         for k in 0..20_000u32 {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
+            let x = rng.next_u64();
             let extended = k % 5 == 0;
             let id = 0x100 + (x as u32 % 3) * 64 + if extended { 0x1000 } else { 0 };
             let mut frame = CanFrame::standard(0, &(x >> 8).to_le_bytes()[..(k % 9) as usize]);

@@ -305,10 +305,11 @@ pub fn decode(data: &[u8], signal: SignalHandle) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use plant_rt::test_rng::Xorshift64;
 
     #[test]
     fn round_half_away_is_f64_round_up_to_the_sign_of_zero() {
-        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut rng = Xorshift64::new(0x9E37_79B9_7F4A_7C15);
         let mut values = vec![
             0.5,
             -0.5,
@@ -327,9 +328,7 @@ mod tests {
             -0.0,
         ];
         for k in 0..200_000i32 {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
+            let x = rng.next_u64();
             // Uniform bit patterns, and halves and near-halves of every magnitude.
             values.push(f64::from_bits(x));
             let scale = 2f64.powi(k % 60 - 4);
@@ -382,13 +381,8 @@ mod tests {
     fn encode_is_the_reference_encode_for_every_length_order_and_sign() {
         // Every field length 1..=64 at random places, both orders, signed and unsigned, with and
         // without a range, values inside, at and beyond the limits, NaN.
-        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
+        let mut rng = Xorshift64::new(0x9E37_79B9_7F4A_7C15);
+        let mut next = || rng.next_u64();
         for k in 0..40_000u32 {
             let bit_len = 1 + k % 64;
             let order = if k % 2 == 0 {
@@ -442,11 +436,9 @@ mod tests {
     fn encode_integer_is_encode_of_the_whole_number() {
         // Plain and scaled signals, signed and unsigned, 1 to 16 bits, ranges that cut some
         // values off, every value 0..=255.
-        let mut x: u64 = 0xD1B5_4A32_D192_ED03;
+        let mut rng = Xorshift64::new(0xD1B5_4A32_D192_ED03);
         for k in 0..4_000u32 {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
+            let x = rng.next_u64();
             let bit_len = 1 + k % 16;
             let start = (x % u64::from(65 - bit_len)) as u32;
             let signed = (x >> 20) & 1 == 0;

@@ -91,29 +91,8 @@ pub struct MessageHandle {
 
 impl MessageHandle {
     /// A data frame of this message carrying the first `dlc` bytes of `data`.
-    ///
-    /// The bytes past the DLC are zeroed by one mask over the payload as a little-endian word
-    /// (byte `i` is bits `8 i .. 8 i + 7`), the same bytes as copying the first `dlc` into zeros
-    /// but without a copy of variable length (a `memcpy` call per frame).
     pub fn frame(self, data: &[u8; 8]) -> CanFrame {
-        let len = self.dlc.min(8);
-        let keep = if len >= 8 {
-            u64::MAX
-        } else {
-            (1u64 << (8 * u32::from(len))) - 1
-        };
-        CanFrame {
-            id: if self.extended {
-                self.id & EXTENDED_ID_MAX
-            } else {
-                self.id & STANDARD_ID_MAX
-            },
-            extended: self.extended,
-            rtr: false,
-            error: false,
-            len,
-            data: (u64::from_le_bytes(*data) & keep).to_le_bytes(),
-        }
+        CanFrame::data_frame(self.id, self.extended, self.dlc, data)
     }
 
     /// Whether `frame` carries this message (identifier and format match).
@@ -574,16 +553,15 @@ fn near_names<'a>(name: &str, candidates: impl Iterator<Item = &'a str> + Clone)
 #[cfg(test)]
 mod tests {
     use super::*;
+    use plant_rt::test_rng::Xorshift64;
 
     #[test]
     fn a_message_frame_is_the_standard_constructor_s_frame() {
         // The masked word against the copy of the first `dlc` bytes into zeros, every DLC,
         // both formats, random payloads.
-        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        let mut rng = Xorshift64::new(0x2545_F491_4F6C_DD1D);
         for k in 0..20_000u32 {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
+            let x = rng.next_u64();
             let extended = k % 2 == 1;
             let handle = MessageHandle {
                 index: 0,

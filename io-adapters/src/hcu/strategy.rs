@@ -381,25 +381,9 @@ pub struct EcmsChoice {
     pub torque_nm: f64,
 }
 
-/// Engine torque usable at engine speed `w` in hybrid operation: the demand, cut to 97 % of the
-/// full-load curve and to what the battery window lets the ring pass, `P = T (w_ring_held - w)`.
-pub fn usable_engine_torque_nm(
-    cal: &Calibration,
-    demand_nm: f64,
-    w: f64,
-    w_ring_held: f64,
-    window: PowerWindow,
-) -> f64 {
-    usable_torque_within(
-        demand_nm,
-        0.97 * cal.engine.full_load_torque_nm(w),
-        w,
-        w_ring_held,
-        window,
-    )
-}
-
-/// [`usable_engine_torque_nm`] with the engine's usable full-load torque at `w` given.
+/// Engine torque usable at engine speed `w` in hybrid operation: the demand, cut to the engine's
+/// usable full-load torque there (`engine_max_nm`, 97 % of the curve) and to what the battery
+/// window lets the ring pass, `P = T (w_ring_held - w)`.
 fn usable_torque_within(
     demand_nm: f64,
     engine_max_nm: f64,

@@ -118,6 +118,7 @@ pub fn is_due(period_ticks: u32, phase_ticks: u32, tick: u64) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_rng::Xorshift64;
 
     struct Every {
         period: u32,
@@ -141,13 +142,8 @@ mod tests {
     fn the_kept_next_due_tick_answers_as_the_rule_does_for_any_tick_sequence() {
         // A small deterministic generator (xorshift): rising ticks with repeats, skipped
         // stretches of every length and, now and then, a restart from a lower tick.
-        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
+        let mut rng = Xorshift64::new(0x9E37_79B9_7F4A_7C15);
+        let mut next = || rng.next_u64();
         let mut checked = 0u64;
         for period in [1u32, 2, 3, 7, 10, 100, 1000] {
             for phase in [0u32, 1, 3, 9, 250] {
