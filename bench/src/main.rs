@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod error_text;
 mod log;
 mod perf;
 mod publish;
@@ -68,7 +69,7 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(code) => code,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", error_text::error_text(err.as_ref()));
             std::process::ExitCode::from(2)
         }
     }

@@ -66,6 +66,16 @@ pub fn seconds(text: &str) -> Result<f64, String> {
     }
 }
 
+/// A count of workers (`--jobs`, `--threads`): a whole number, at least 1 (`0` was taken as 1
+/// by `bench run`, and would have left `bench serve` with no worker for its queue).
+pub fn worker_count(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(0) => Err("0 workers: give at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(_) => Err(format!("`{text}` is not a whole number of workers")),
+    }
+}
+
 impl HilArgs {
     /// Bench ports given (`--socketcand` and each `--port`).
     pub fn port_count(&self) -> usize {

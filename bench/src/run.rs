@@ -33,8 +33,8 @@ pub struct Args {
     /// Print the results as JSON on stdout instead of the table.
     #[arg(long)]
     json: bool,
-    /// Parallel runs (default: the number of cores).
-    #[arg(long)]
+    /// Parallel runs, at least 1 (default: the number of cores).
+    #[arg(long, value_parser = crate::rt_args::worker_count)]
     jobs: Option<usize>,
     /// Publish the run on the telemetry services (PREFIX/telemetry, PREFIX/can, PREFIX/events)
     /// for `bench log`; in lockstep the run waits for the loggers, so nothing is lost. One
@@ -67,18 +67,8 @@ pub(crate) fn read_replay(
     let entries = io_adapters::candump::CandumpReader::new(std::io::BufReader::new(f))
         .collect::<Result<Vec<_>, _>>()
         .with_context(|| format!("--replay {}", path.display()))?;
-    let skipped = entries
-        .iter()
-        .filter(|e| e.classic().map_or(true, |f| f.error))
-        .count();
-    if skipped == entries.len() {
-        anyhow::bail!(
-            "--replay {}: no frame to replay ({} line(s) of CAN FD or error frames, which the \
-             bench skips); give a candump -l log of classic CAN frames",
-            path.display(),
-            entries.len()
-        );
-    }
+    let skipped =
+        replayable(&entries).map_err(|e| anyhow::anyhow!("--replay {}: {e}", path.display()))?;
     if skipped > 0 {
         eprintln!(
             "warning: --replay {}: {skipped} CAN FD or error frame(s) of {} are not replayed \
@@ -88,6 +78,24 @@ pub(crate) fn read_replay(
         );
     }
     Ok(entries)
+}
+
+/// How many of a replay log's `entries` the replay skips (CAN FD and error frames), or why the
+/// log cannot be a replay: with no classic frame it would run as if no replay were asked for.
+pub(crate) fn replayable(entries: &[io_adapters::candump::LogEntry]) -> Result<usize, String> {
+    let skipped = entries
+        .iter()
+        .filter(|e| e.classic().map_or(true, |f| f.error))
+        .count();
+    if skipped == entries.len() {
+        Err(format!(
+            "no frame to replay ({} line(s) of CAN FD or error frames, which the bench skips); \
+             give a candump -l log of classic CAN frames",
+            entries.len()
+        ))
+    } else {
+        Ok(skipped)
+    }
 }
 
 impl Args {
@@ -232,7 +240,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Some(p) => match read_replay(p) {
             Ok(r) => r,
             Err(e) => {
-                eprintln!("error: {e:#}");
+                eprintln!("error: {}", crate::error_text::error_text(e.as_ref()));
                 eprintln!("nothing was run");
                 return Ok(ExitCode::from(2));
             }

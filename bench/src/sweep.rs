@@ -22,8 +22,8 @@ pub struct Args {
     /// Output folder (default runs/sweep-<name>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Worker threads (default: the machine's cores).
-    #[arg(long)]
+    /// Worker threads, at least 1 (default: the machine's cores).
+    #[arg(long, value_parser = crate::rt_args::worker_count)]
     threads: Option<usize>,
     /// Print the result as one JSON object on stdout.
     #[arg(long)]

@@ -158,3 +158,47 @@ fn a_replay_line_that_is_not_text_names_its_line() {
     ]);
     assert_refused(&o, &["bin.log", "line 2: cannot read"]);
 }
+
+/// A port that cannot be opened is named with its OS error once (it was printed twice: the
+/// socketcand error holds its cause in its message and as its source).
+#[test]
+fn a_port_that_cannot_open_names_its_os_error_once() {
+    let d = dir("ports");
+    let s = scenario(&d);
+    for (flag, value, says) in [
+        (
+            "--socketcand",
+            "192.0.2.1:29536",
+            "cannot listen on 192.0.2.1:29536",
+        ),
+        (
+            "--port",
+            "socketcand://127.0.0.1:1/can0",
+            "cannot connect to socketcand at 127.0.0.1:1",
+        ),
+    ] {
+        let o = bench(&["run", s.to_str().unwrap(), "--realtime", flag, value]);
+        assert_refused(&o, &[value, says, "(os error"]);
+        let e = stderr(&o);
+        assert_eq!(e.matches("(os error").count(), 1, "{e}");
+    }
+}
+
+/// `--jobs 0` was taken as 1 by `bench run` and would have left `bench serve` without a worker;
+/// `--threads 0` likewise for `bench sweep`.
+#[test]
+fn zero_workers_are_refused() {
+    let d = dir("workers");
+    let s = scenario(&d);
+    let o = bench(&["run", s.to_str().unwrap(), "--jobs", "0"]);
+    assert_refused(&o, &["--jobs", "0 workers: give at least 1"]);
+    let o = bench(&[
+        "sweep",
+        "scenarios/sweeps/cruise_gear.toml",
+        "--threads",
+        "0",
+    ]);
+    assert_refused(&o, &["--threads", "0 workers"]);
+    let o = bench(&["serve", "--jobs", "0"]);
+    assert_refused(&o, &["--jobs", "0 workers"]);
+}

@@ -8,7 +8,7 @@ use serde_json::json;
 
 /// `POST /runs` with `replay` (a candump log's text) puts the log's frames on the run's bus at
 /// their recorded times, as `bench run --replay` does; a log that does not parse is a 400 naming
-/// its line, and nothing runs.
+/// its line, a log without a classic frame is a 400 too, and nothing runs.
 #[test]
 fn a_replay_in_the_request_goes_onto_the_runs_bus() {
     let s = Server::start("replay", &[]);
@@ -44,6 +44,13 @@ fn a_replay_in_the_request_goes_onto_the_runs_bus() {
     assert_eq!(r.status, 400, "{}", r.text());
     let msg = r.json()["error"].as_str().unwrap().to_string();
     assert!(msg.contains("replay: line 2"), "{msg}");
+    // A log without a classic frame would run as if no replay had been asked for.
+    for empty in ["", "(1609779922.000000) can0 123##1DEADBEEF\n"] {
+        let r = s.send_json("POST", "/runs", &json!({ "toml": toml, "replay": empty }));
+        assert_eq!(r.status, 400, "{}", r.text());
+        let msg = r.json()["error"].as_str().unwrap().to_string();
+        assert!(msg.contains("replay: no frame to replay"), "{msg}");
+    }
     assert_eq!(
         s.get("/runs").json()["runs"].as_array().unwrap().len(),
         runs_before,

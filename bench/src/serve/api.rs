@@ -624,13 +624,17 @@ fn inline_paths_stay_inside(text: &str) -> Result<(), ScenarioErrors> {
     }
 }
 
-/// The frames of a `replay` log; an error names the line (from 1) and what was wrong.
+/// The frames of a `replay` log; an error names the line (from 1) and what was wrong. A log
+/// without a classic frame is refused, as `bench run --replay` refuses it (`"replay": ""` ran
+/// as if no replay had been asked for).
 fn parse_replay(text: &str) -> Result<Vec<io_adapters::candump::LogEntry>, String> {
-    io_adapters::candump::CandumpReader::new(text.as_bytes())
+    let entries = io_adapters::candump::CandumpReader::new(text.as_bytes())
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| {
             format!("replay: {e}; `replay` is a candump -l log (`(SEC.USEC) IFACE ID#DATA` a line)")
-        })
+        })?;
+    crate::run::replayable(&entries).map_err(|e| format!("replay: {e}"))?;
+    Ok(entries)
 }
 
 async fn create_run(State(s): State<Shared>, body: Result<Bytes, BytesRejection>) -> Response {

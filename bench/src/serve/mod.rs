@@ -42,8 +42,8 @@ pub struct Args {
     /// Where each run's folder (named by its id) is written.
     #[arg(long, default_value = "runs/serve")]
     out: PathBuf,
-    /// Lockstep runs executing at once (default: the number of cores); more queue.
-    #[arg(long)]
+    /// Lockstep runs executing at once, at least 1 (default: the number of cores); more queue.
+    #[arg(long, value_parser = crate::rt_args::worker_count)]
     jobs: Option<usize>,
     #[command(flatten)]
     hil: HilArgs,

@@ -435,7 +435,7 @@ fn realtime_worker(reg: &Registry, rx: &Receiver<Job>, bench: &RtBench) {
             let stop = StopHandle::from_flag(Arc::clone(stop));
             let opts = bench
                 .options(&stop, replay, Some(Box::new(status)))
-                .map_err(|e| format!("{e:#}"))?;
+                .map_err(|e| crate::error_text::error_text(e.as_ref()))?;
             realtime_runner::run_realtime(scenario, TestSwitches::default(), opts, tap)
                 .map_err(|e| e.to_string())
         });
@@ -507,7 +507,7 @@ fn execute(
                 .and_then(|()| {
                     crate::report::write_report(&dir)
                         .map(|_| ())
-                        .map_err(|e| format!("{e:#}"))
+                        .map_err(|e| crate::error_text::error_text(e.as_ref()))
                 });
             reg.update(&id, |v| {
                 v.progress = 1.0;

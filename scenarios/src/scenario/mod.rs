@@ -569,13 +569,36 @@ impl Scenario {
 /// Reads and validates a scenario file.
 pub fn load(path: &Path) -> Result<Scenario, ScenarioErrors> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| {
+    let error = |pos, message, hint: &str| {
         ScenarioErrors(vec![ScenarioError {
             file: file.clone(),
-            pos: Pos { line: 1, column: 1 },
-            message: format!("cannot read the scenario: {e}"),
-            hint: "check the path".into(),
+            pos,
+            message,
+            hint: hint.into(),
         }])
+    };
+    let bytes = std::fs::read(path).map_err(|e| {
+        error(
+            Pos { line: 1, column: 1 },
+            format!("cannot read the scenario: {e}"),
+            "check the path",
+        )
+    })?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        let valid = &e.as_bytes()[..e.utf8_error().valid_up_to()];
+        let bad = e.as_bytes()[valid.len()];
+        // The prefix is valid UTF-8: its lines and characters give the bad byte's position.
+        let prefix = std::str::from_utf8(valid).unwrap_or_default();
+        let line_start = prefix.rfind('\n').map_or(0, |i| i + 1);
+        let pos = Pos {
+            line: prefix.matches('\n').count() + 1,
+            column: prefix[line_start..].chars().count() + 1,
+        };
+        error(
+            pos,
+            format!("the scenario is not UTF-8 text: byte 0x{bad:02X}"),
+            "a scenario is a TOML file, which is UTF-8 text",
+        )
     })?;
     let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
     parse(&file, &text, &dir)

@@ -290,3 +290,21 @@ fn a_grade_point_is_two_numbers() {
     assert_eq!(e.pos.line, 5, "{e}");
     assert!(e.message.contains("grade point 2 has 3 number(s)"), "{e}");
 }
+
+/// A file that is not UTF-8 was reported at 1:1; now at its first bad byte.
+#[test]
+fn a_file_that_is_not_text_names_its_first_bad_byte() {
+    let dir = std::env::temp_dir().join(format!("scn_utf8_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("bad.toml");
+    let mut bytes = "name = \"é\"\n[drive]\ncy".as_bytes().to_vec();
+    bytes.extend_from_slice(&[0xFF, b'\n']);
+    std::fs::write(&path, bytes).unwrap();
+    let e = load(&path).unwrap_err();
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(e.0.len(), 1);
+    let e = &e.0[0];
+    assert_eq!((e.pos.line, e.pos.column), (3, 3), "{e}");
+    assert!(e.message.contains("not UTF-8 text: byte 0xFF"), "{e}");
+    assert!(!e.hint.is_empty(), "{e}");
+}
