@@ -35,11 +35,6 @@ impl CanFrame {
     /// `memcpy` call per frame on the hot path of every device).
     pub fn data_frame(id: u32, extended: bool, len: u8, data: &[u8; 8]) -> Self {
         let len = len.min(8);
-        let keep = if len >= 8 {
-            u64::MAX
-        } else {
-            (1u64 << (8 * u32::from(len))) - 1
-        };
         CanFrame {
             id: id
                 & if extended {
@@ -51,7 +46,7 @@ impl CanFrame {
             rtr: false,
             error: false,
             len,
-            data: (u64::from_le_bytes(*data) & keep).to_le_bytes(),
+            data: first_bytes(data, len),
         }
     }
 
@@ -73,5 +68,46 @@ impl CanFrame {
     /// The payload bytes that are on the wire.
     pub fn payload(&self) -> &[u8] {
         &self.data[..usize::from(self.len.min(8))]
+    }
+
+    /// The [`payload`](Self::payload) in eight bytes, zeros past the DLC (whatever `data` holds
+    /// there): what the codec reads from a shorter payload, as one array, so that each signal of
+    /// a 2- to 7-byte message is decoded without first copying a slice of variable length into
+    /// zeros (a `memcpy` call per signal: the HCU decodes 15 signals of such messages per step).
+    pub fn payload_bytes(&self) -> [u8; 8] {
+        first_bytes(&self.data, self.len.min(8))
+    }
+}
+
+/// The first `len` (0..=8) bytes of `data`, zeros after: one mask over the bytes as a
+/// little-endian word (byte `i` is bits `8 i .. 8 i + 7`), no copy of variable length.
+fn first_bytes(data: &[u8; 8], len: u8) -> [u8; 8] {
+    let keep = if len >= 8 {
+        u64::MAX
+    } else {
+        (1u64 << (8 * u32::from(len))) - 1
+    };
+    (u64::from_le_bytes(*data) & keep).to_le_bytes()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plant_rt::test_rng::Xorshift64;
+
+    #[test]
+    fn payload_bytes_is_the_payload_in_zeros_whatever_lies_past_the_dlc() {
+        let mut rng = Xorshift64::new(0xD1B5_4A32_D192_ED03);
+        for k in 0..20_000u32 {
+            // Any bytes, also past the DLC (a frame from a port need not zero them), DLCs above 8.
+            let frame = CanFrame {
+                len: (k % 11) as u8,
+                data: rng.next_u64().to_le_bytes(),
+                ..CanFrame::standard(0x123, &[])
+            };
+            let mut reference = [0u8; 8];
+            reference[..frame.payload().len()].copy_from_slice(frame.payload());
+            assert_eq!(frame.payload_bytes(), reference, "{frame:?}");
+        }
     }
 }

@@ -420,7 +420,7 @@ impl CanLoop {
 
     fn take_external_status(&mut self, f: &CanFrame) {
         let x = self.ext;
-        let d = f.payload();
+        let d = &f.payload_bytes();
         if self.external[MCU] && x.mcu_status.matches(f) && f.len >= x.mcu_status.dlc {
             self.ext_motor_torque_nm = decode(d, x.motor_torque);
         } else if self.external[ECU] && x.ecu_status.matches(f) && f.len >= x.ecu_status.dlc {

@@ -503,7 +503,7 @@ impl Bms {
         }
         for frame in rx {
             if self.sense.matches(frame) && frame.len >= self.sense.dlc {
-                let d = frame.payload();
+                let d = &frame.payload_bytes();
                 self.voltage_v = decode(d, self.sense_sig.voltage);
                 self.current_a = decode(d, self.sense_sig.current);
                 self.temp_c = decode(d, self.sense_sig.temp);
@@ -588,7 +588,7 @@ impl Bms {
             tx(self.limits.frame(&mut d));
         }
         if self.state_msg.due(step) {
-            let s = self.state_sig;
+            let s = &self.state_sig;
             let f = self.faults;
             let mut d = [0u8; 8];
             encode(&mut d, s.soc, 100.0 * self.soc.unwrap_or(0.0));
@@ -607,7 +607,7 @@ impl Bms {
             tx(self.state_msg.frame(&mut d));
         }
         if self.cells.due(step) {
-            let s = self.cell_sig;
+            let s = &self.cell_sig;
             let p = &self.params;
             let module_v = self.voltage_v / f64::from(p.modules_in_series);
             let mut d = [0u8; 8];

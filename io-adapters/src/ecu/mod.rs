@@ -175,7 +175,7 @@ impl Ecu {
             .last_accepted_ns
             .is_none_or(|t| now_ns.saturating_sub(t) > self.watchdog_ns);
         if self.status.due(self.steps) {
-            let s = self.status_sig;
+            let s = &self.status_sig;
             let mut d = [0u8; 8];
             encode(&mut d, s.speed, rad_s_to_rpm(self.speed_rad_s));
             encode(&mut d, s.torque, self.torque_nm);

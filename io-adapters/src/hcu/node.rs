@@ -314,8 +314,8 @@ impl HcuNode {
     }
 
     fn take(&mut self, now_ns: u64, frame: &CanFrame) {
-        let d = frame.payload();
-        let s = self.sig;
+        let d = &frame.payload_bytes();
+        let s = &self.sig;
         let row = |x: f64| x.round() as u8;
         if self.vehicle.matches(frame) && frame.len >= self.vehicle.dlc {
             let i = &mut self.inputs;
@@ -419,7 +419,7 @@ impl HcuNode {
 
     fn transmit(&mut self, valid: bool, tx: &mut impl FnMut(CanFrame)) {
         let c = self.outputs.command;
-        let o = self.out;
+        let o = &self.out;
         let mut d = [0u8; 8];
         // Enable low while the MCU reports its watchdog latch: that clears it (module docs).
         let clearing = self.mcu_watchdog_fault && !self.switches.skip_mcu_fault_clear;

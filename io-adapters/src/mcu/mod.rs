@@ -385,7 +385,7 @@ impl Mcu {
 
     fn accept(&mut self, now_ns: u64, frame: &CanFrame) {
         let d = frame.payload();
-        let s = self.cmd_sig;
+        let s = &self.cmd_sig;
         let enable = decode(d, s.enable) >= 0.5;
         self.cmd = MotorCommand {
             torque_nm: decode(d, s.torque),
@@ -498,7 +498,7 @@ impl Mcu {
     fn transmit(&mut self, tx: &mut impl FnMut(CanFrame)) {
         let step = self.steps;
         if self.status.due(step) {
-            let s = self.status_sig;
+            let s = &self.status_sig;
             let f = self.faults;
             let mut d = [0u8; 8];
             encode(&mut d, s.torque, self.torque_nm);
@@ -518,7 +518,7 @@ impl Mcu {
             tx(self.status.frame(&mut d));
         }
         if self.electrical.due(step) {
-            let s = self.electrical_sig;
+            let s = &self.electrical_sig;
             let mut d = [0u8; 8];
             encode(&mut d, s.voltage, self.meas.dc_voltage_v);
             encode(&mut d, s.current, self.meas.dc_current_a);
@@ -526,7 +526,7 @@ impl Mcu {
             tx(self.electrical.frame(&mut d));
         }
         if self.thermal.due(step) {
-            let s = self.thermal_sig;
+            let s = &self.thermal_sig;
             let mut d = [0u8; 8];
             encode(&mut d, s.motor, self.meas.winding_c);
             encode(&mut d, s.inverter, self.meas.inverter_c);

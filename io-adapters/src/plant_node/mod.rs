@@ -191,7 +191,7 @@ impl PlantNode {
         rx: &[CanFrame],
         tx: &mut impl FnMut(CanFrame),
     ) {
-        let s = self.sig;
+        let s = &self.sig;
         for frame in rx {
             if self.cmd_guard.accepts(frame) {
                 let d = frame.payload();
