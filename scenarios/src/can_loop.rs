@@ -162,6 +162,9 @@ pub struct CanLoop {
     replay: Option<Replay>,
     ext_motor_torque_nm: f64,
     ext_engine: EngineCommand,
+    /// [`VirtualBus::frames_delivered`] when `frames_in` last emptied the nodes' and the
+    /// monitor's receive queues.
+    delivered_when_drained: u64,
 }
 
 impl CanLoop {
@@ -238,6 +241,7 @@ impl CanLoop {
             replay: None,
             ext_motor_torque_nm: 0.0,
             ext_engine: EngineCommand::default(),
+            delivered_when_drained: 0,
         };
         sim.filter_rx()?;
         Ok(sim)
@@ -386,6 +390,20 @@ impl CanLoop {
             );
         }
         self.bus.advance(t_ns);
+        if self.bus.frames_delivered() != self.delivered_when_drained {
+            self.drain_nodes();
+            self.delivered_when_drained = self.bus.frames_delivered();
+        }
+        if let Some(gw) = self.gateway.as_mut() {
+            gw.bus_to_ports(&mut self.bus, plant_rt::executive::monotonic_ns());
+        }
+    }
+
+    /// The frames the nodes and the monitor received go to the inboxes and to `seen`, leaving
+    /// their receive queues empty. Called only when the bus delivered a frame since the last
+    /// call (`frames_in`): otherwise every queue is still empty and there is nothing to move
+    /// (no frame was delivered in 3 to 4 ticks of 10).
+    fn drain_nodes(&mut self) {
         for i in 0..self.ids.len() {
             if i == PLANT && (self.external[MCU] || self.external[ECU]) {
                 // The plant also reads an external MCU's or ECU's status (needs `self`).
@@ -400,9 +418,6 @@ impl CanLoop {
                 let inbox = &mut self.inbox[i];
                 let _ = self.bus.drain_rx(self.ids[i], |f| inbox.push(f.frame));
             }
-        }
-        if let Some(gw) = self.gateway.as_mut() {
-            gw.bus_to_ports(&mut self.bus, plant_rt::executive::monotonic_ns());
         }
         if let Some(m) = self.monitor {
             while let Ok(Some(f)) = self.bus.receive(m) {

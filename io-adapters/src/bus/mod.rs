@@ -259,6 +259,12 @@ pub struct VirtualBus {
     frames_on_bus: u64,
     /// Nodes that are bus-off now (so that `advance` skips the recovery scan while none is).
     bus_off_nodes: usize,
+    /// Frames in all transmit queues together (so that arbitration with nothing pending, at the
+    /// end of every `advance`, is one test, and the scan stops after the last pending frame).
+    tx_pending_total: usize,
+    /// Frames copied into receive queues since the bus was made (see
+    /// [`frames_delivered`](VirtualBus::frames_delivered)).
+    frames_delivered: u64,
     bits_memo: BitsMemo,
 }
 
@@ -274,6 +280,12 @@ pub fn arbitration_key(frame: &CanFrame) -> u64 {
         // base(11) RTR IDE=0; the rest is never compared against a differing field.
         (u64::from(frame.id & STANDARD_ID_MAX) << 21) | (rtr << 20)
     }
+}
+
+/// ISO 11898-1: a successful reception lowers REC by 1, or from above 127 to 127. Without a
+/// branch: 128 and above become 128, then all fall by 1 (0 stays 0).
+fn rec_after_reception(rec: u16) -> u16 {
+    rec.min(128).saturating_sub(1)
 }
 
 impl VirtualBus {
@@ -293,6 +305,8 @@ impl VirtualBus {
             load_max_pct: 0.0,
             frames_on_bus: 0,
             bus_off_nodes: 0,
+            tx_pending_total: 0,
+            frames_delivered: 0,
             bits_memo: BitsMemo::new(),
         }
     }
@@ -397,6 +411,7 @@ impl VirtualBus {
             key: arbitration_key(frame),
             queued_ns: now_ns,
         });
+        self.tx_pending_total += 1;
         Ok(())
     }
 
@@ -534,6 +549,14 @@ impl VirtualBus {
         self.load_max_pct
     }
 
+    /// Frames copied into the nodes' receive queues so far, all nodes together (the sum of
+    /// their `rx_frames`). Only [`advance`](Self::advance) adds frames to a receive queue, so
+    /// while this count stands still, a queue that was emptied is still empty: the CAN loop
+    /// skips draining its nodes on a tick in which no frame was delivered.
+    pub fn frames_delivered(&self) -> u64 {
+        self.frames_delivered
+    }
+
     /// Frames that completed on the bus (successful transmissions).
     pub fn frames_on_bus(&self) -> u64 {
         self.frames_on_bus
@@ -575,6 +598,7 @@ impl VirtualBus {
             };
             if !fails {
                 self.nodes[node].tx.remove(index);
+                self.tx_pending_total -= 1;
             }
             let end_ns = start_ns + self.bits_to_ns(bits);
             self.account_busy(start_ns, end_ns);
@@ -596,8 +620,14 @@ impl VirtualBus {
     /// `max(idle_at_ns, earliest queued_ns)`, among the frames queued by then, lowest key first
     /// (the first found on a tie). One pass over the queues: if any frame was queued by the
     /// time the bus went idle, arbitration starts then among those; otherwise it starts at the
-    /// earliest queueing time among the frames queued at that very time.
+    /// earliest queueing time among the frames queued at that very time. The scan ends after
+    /// the node that holds the last pending frame (the nodes after it have empty queues and
+    /// could not change the result), and with no frame pending there is nothing to scan.
     fn arbitrate(&self) -> Option<(usize, usize, u64)> {
+        let mut unseen = self.tx_pending_total;
+        if unseen == 0 {
+            return None;
+        }
         let idle_ns = self.idle_at_ns;
         // Lowest key among the frames queued by `idle_ns`.
         let mut waiting: Option<(u64, usize, usize)> = None;
@@ -605,6 +635,10 @@ impl VirtualBus {
         let mut earliest_ns = u64::MAX;
         let mut first: Option<(u64, usize, usize)> = None;
         for (ni, n) in self.nodes.iter().enumerate() {
+            if unseen == 0 {
+                break;
+            }
+            unseen -= n.tx.len();
             if n.bus_off_since_ns.is_some() {
                 continue;
             }
@@ -647,6 +681,7 @@ impl VirtualBus {
                 tx.recovery_requested = tx.auto_recovery;
                 tx.stats.bus_off_count += 1;
                 tx.stats.tx_aborted += tx.tx.len() as u64;
+                self.tx_pending_total -= tx.tx.len();
                 tx.tx.clear();
                 tracing::warn!(node = %tx.name, t_ns = f.end_ns, "node went bus-off");
             }
@@ -661,12 +696,7 @@ impl VirtualBus {
             if i == f.node || n.bus_off_since_ns.is_some() {
                 continue;
             }
-            // ISO 11898-1: a successful reception lowers REC by 1, or from above 127 to 127.
-            n.rec = if n.rec > 127 {
-                127
-            } else {
-                n.rec.saturating_sub(1)
-            };
+            n.rec = rec_after_reception(n.rec);
             if n.rx_filter.as_ref().is_some_and(|r| !r.accepts(&f.frame)) {
                 continue;
             }
@@ -678,6 +708,7 @@ impl VirtualBus {
                     frame: f.frame,
                 });
                 n.stats.rx_frames += 1;
+                self.frames_delivered += 1;
             }
         }
     }
@@ -771,6 +802,98 @@ mod tests {
                 bits::frame_bits(&frame),
                 "{frame:?}"
             );
+        }
+    }
+
+    /// `arbitrate` as it was before the pending-frame count: every node's queue scanned.
+    fn arbitrate_reference(bus: &VirtualBus) -> Option<(usize, usize, u64)> {
+        let idle_ns = bus.idle_at_ns;
+        let mut waiting: Option<(u64, usize, usize)> = None;
+        let mut earliest_ns = u64::MAX;
+        let mut first: Option<(u64, usize, usize)> = None;
+        for (ni, n) in bus.nodes.iter().enumerate() {
+            if n.bus_off_since_ns.is_some() {
+                continue;
+            }
+            for (pi, p) in n.tx.iter().enumerate() {
+                if p.queued_ns <= idle_ns && waiting.is_none_or(|(k, _, _)| p.key < k) {
+                    waiting = Some((p.key, ni, pi));
+                }
+                if p.queued_ns < earliest_ns {
+                    earliest_ns = p.queued_ns;
+                    first = Some((p.key, ni, pi));
+                } else if p.queued_ns == earliest_ns && first.is_none_or(|(k, _, _)| p.key < k) {
+                    first = Some((p.key, ni, pi));
+                }
+            }
+        }
+        match (waiting, first) {
+            (Some((_, ni, pi)), _) => Some((ni, pi, idle_ns)),
+            (None, Some((_, ni, pi))) => Some((ni, pi, earliest_ns)),
+            (None, None) => None,
+        }
+    }
+
+    #[test]
+    fn arbitration_with_the_pending_count_picks_the_reference_frame_in_every_state() {
+        // Six nodes queueing bursts of few identifiers (ties of key across nodes and within a
+        // queue), full queues, injected errors up to bus-off, manual and automatic recovery,
+        // advances short and long; after every operation the kept counts are the queues' and
+        // arbitration picks what the full scan picks.
+        let config = BusConfig {
+            tx_capacity: 6,
+            rx_capacity: 5,
+            ..BusConfig::default()
+        };
+        let mut rng = Xorshift64::new(0x94D0_49BB_1331_11EB);
+        for run in 0..40u64 {
+            let mut bus = VirtualBus::new(config);
+            let nodes: Vec<NodeId> = (0..6).map(|i| bus.attach(&format!("N{i}")).unwrap()).collect();
+            if run % 2 == 0 {
+                bus.set_auto_recovery(nodes[1], false).unwrap();
+            }
+            let mut t_ns = 0u64;
+            for _ in 0..3_000 {
+                let x = rng.next_u64();
+                let node = nodes[(x % 6) as usize];
+                match (x >> 8) % 10 {
+                    0..=4 => {
+                        let id = [0x100, 0x101, 0x180, 0x7FF, 0x48D][((x >> 16) % 5) as usize];
+                        let mut frame = CanFrame::standard(id, &(x >> 24).to_le_bytes()[..((x >> 20) % 9) as usize]);
+                        frame.extended = (x >> 30) % 7 == 0;
+                        frame.rtr = (x >> 33) % 11 == 0;
+                        let _ = bus.queue(node, &frame);
+                    }
+                    5 => {
+                        let _ = bus.inject_tx_errors(node, ((x >> 16) % 40) as u32);
+                    }
+                    6 => {
+                        let _ = bus.request_recovery(node);
+                    }
+                    _ => {
+                        t_ns += (x >> 16) % 3_000_000;
+                        bus.advance(t_ns);
+                        for &n in &nodes {
+                            if (x >> 40) % 3 != 0 {
+                                let _ = bus.drain_rx(n, |_| {});
+                            }
+                        }
+                    }
+                }
+                let queued: usize = bus.nodes.iter().map(|n| n.tx.len()).sum();
+                let delivered: u64 = bus.nodes.iter().map(|n| n.stats.rx_frames).sum();
+                assert_eq!(bus.tx_pending_total, queued);
+                assert_eq!(bus.frames_delivered(), delivered);
+                assert_eq!(bus.arbitrate(), arbitrate_reference(&bus));
+            }
+        }
+    }
+
+    #[test]
+    fn a_reception_lowers_rec_as_the_branchy_rule_does_for_every_count() {
+        for rec in 0..=u16::MAX {
+            let reference = if rec > 127 { 127 } else { rec.saturating_sub(1) };
+            assert_eq!(rec_after_reception(rec), reference, "{rec}");
         }
     }
 
