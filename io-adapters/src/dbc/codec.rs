@@ -175,6 +175,7 @@ impl SignalHandle {
 }
 
 /// Writes the raw bits of `signal` into `data`, leaving the other bits alone.
+#[inline]
 pub fn encode_raw(data: &mut [u8; 8], signal: SignalHandle, raw: u64) {
     let mask = signal.mask();
     let shift = u32::from(signal.shift);
@@ -184,6 +185,7 @@ pub fn encode_raw(data: &mut [u8; 8], signal: SignalHandle, raw: u64) {
 }
 
 /// The raw bits of `signal` in `data` (zero-extended); bytes past `data.len()` read as zero.
+#[inline]
 pub fn decode_raw(data: &[u8], signal: SignalHandle) -> u64 {
     // A whole 8-byte payload (6 of the minibus network's 13 messages, the HCU's busiest inputs)
     // is read as it is; a shorter one is copied into zeros first (a copy of variable length is a
@@ -226,6 +228,7 @@ fn round_half_away(x: f64) -> f64 {
 
 /// Encodes `physical` into `data`: `raw = round((physical - offset) / factor)`, clamped to the
 /// signal's `[min|max]` and to what its bits can hold. Returns what clamping was needed.
+#[inline]
 pub fn encode(data: &mut [u8; 8], signal: SignalHandle, physical: f64) -> Clamp {
     let (raw, clamp) = if physical.is_nan() {
         let zero = (-signal.offset / signal.factor).round();
@@ -278,6 +281,7 @@ fn unsigned_wide(raw: f64) -> u64 {
 /// encode is `raw = value` (`(v - 0) / 1` and the rounding are exact, nothing is clamped, and
 /// `value` fits the field), so the raw bits are written at once, without the division,
 /// rounding, clamps and conversions; any other signal or value goes through [`encode`].
+#[inline]
 pub fn encode_integer(data: &mut [u8; 8], signal: SignalHandle, value: u8) -> Clamp {
     let v = f64::from(value);
     if signal.factor == 1.0 && signal.offset == 0.0 && signal.raw_lo <= v && v <= signal.raw_hi {
@@ -289,6 +293,7 @@ pub fn encode_integer(data: &mut [u8; 8], signal: SignalHandle, value: u8) -> Cl
 }
 
 /// Decodes the physical value of `signal` from `data`: `raw * factor + offset`.
+#[inline]
 pub fn decode(data: &[u8], signal: SignalHandle) -> f64 {
     let bits = decode_raw(data, signal);
     let raw = if signal.signed && signal.bit_len < 64 {
