@@ -557,6 +557,10 @@ impl CanLoop {
         }
         for (i, id) in self.ids.iter().enumerate() {
             let b = &mut self.outbox[i];
+            if b.len == 0 {
+                // Most ticks one node stepped, if any: the other outboxes are empty.
+                continue;
+            }
             if !(i == BMS && drop_bms) {
                 for f in &b.frames[..b.len] {
                     let mut f = *f;

@@ -385,6 +385,7 @@ impl VirtualBus {
     }
 
     /// Queues `frame` for transmission by `node` at the present bus time. Allocation free.
+    #[inline]
     pub fn queue(&mut self, node: NodeId, frame: &CanFrame) -> Result<(), BusError> {
         if frame.error {
             return Err(BusError::InvalidFrame("error frames are not queued"));
