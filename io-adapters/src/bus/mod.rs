@@ -836,6 +836,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::manual_is_multiple_of)] // `is_multiple_of` is newer than the workspace MSRV (1.85)
     fn arbitration_with_the_pending_count_picks_the_reference_frame_in_every_state() {
         // Six nodes queueing bursts of few identifiers (ties of key across nodes and within a
         // queue), full queues, injected errors up to bus-off, manual and automatic recovery,
@@ -849,7 +850,9 @@ mod tests {
         let mut rng = Xorshift64::new(0x94D0_49BB_1331_11EB);
         for run in 0..40u64 {
             let mut bus = VirtualBus::new(config);
-            let nodes: Vec<NodeId> = (0..6).map(|i| bus.attach(&format!("N{i}")).unwrap()).collect();
+            let nodes: Vec<NodeId> = (0..6)
+                .map(|i| bus.attach(&format!("N{i}")).unwrap())
+                .collect();
             if run % 2 == 0 {
                 bus.set_auto_recovery(nodes[1], false).unwrap();
             }
@@ -860,7 +863,10 @@ mod tests {
                 match (x >> 8) % 10 {
                     0..=4 => {
                         let id = [0x100, 0x101, 0x180, 0x7FF, 0x48D][((x >> 16) % 5) as usize];
-                        let mut frame = CanFrame::standard(id, &(x >> 24).to_le_bytes()[..((x >> 20) % 9) as usize]);
+                        let mut frame = CanFrame::standard(
+                            id,
+                            &(x >> 24).to_le_bytes()[..((x >> 20) % 9) as usize],
+                        );
                         frame.extended = (x >> 30) % 7 == 0;
                         frame.rtr = (x >> 33) % 11 == 0;
                         let _ = bus.queue(node, &frame);
@@ -893,7 +899,11 @@ mod tests {
     #[test]
     fn a_reception_lowers_rec_as_the_branchy_rule_does_for_every_count() {
         for rec in 0..=u16::MAX {
-            let reference = if rec > 127 { 127 } else { rec.saturating_sub(1) };
+            let reference = if rec > 127 {
+                127
+            } else {
+                rec.saturating_sub(1)
+            };
             assert_eq!(rec_after_reception(rec), reference, "{rec}");
         }
     }
