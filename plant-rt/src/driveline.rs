@@ -151,6 +151,16 @@ pub struct Driveline {
     /// step, the step computes it anyway).
     kinetic_j: f64,
     geometry_version: u64,
+    /// Bit `j` set when row `j` is locked: the rows' `locked` flags as a mask, kept with them
+    /// (the topology key; folding it from the rows cost more than the rest of the lookup).
+    locked_bits: u64,
+    /// Every row's geometry is finite (so a zero force times it is a signed zero, not NaN).
+    geometry_finite: bool,
+    /// `0.5 J` per shaft, for the kinetic energy (`0.5 J w w` is `((0.5 J) w) w`).
+    half_inertia: [f64; SHAFTS],
+    /// The rows' geometry by shaft: `geometry_by_shaft[i][j]` is `a_j[i]` (rows 7 zero), kept
+    /// with the rows, so that all rows' dot products with one vector run side by side.
+    geometry_by_shaft: [[f64; 8]; SHAFTS],
     /// Topologies by key; an unused slot has key [`EMPTY_SLOT`].
     cache: [Topology; CACHE],
     cache_next: usize,
@@ -177,11 +187,41 @@ impl Driveline {
             speeds: ShaftVector::zeros(),
             kinetic_j: 0.0,
             geometry_version: 0,
+            locked_bits: 0,
+            geometry_finite: false,
+            half_inertia: inertia.map(|j| 0.5 * j),
+            geometry_by_shaft: [[0.0; 8]; SHAFTS],
             cache: [Topology::EMPTY; CACHE],
             cache_next: 0,
             cache_last: 0,
         };
         d.kinetic_j = d.energy_of(&d.speeds);
+        d.locked_bits = d.folded_locked_mask();
+        d.geometry_changed();
+        d
+    }
+
+    /// Derived geometry data, after a row's geometry changed.
+    fn geometry_changed(&mut self) {
+        self.geometry_finite = self.rows.iter().all(|r| r.a.iter().all(|x| x.is_finite()));
+        for (i, by_row) in self.geometry_by_shaft.iter_mut().enumerate() {
+            for (j, row) in self.rows.iter().enumerate() {
+                by_row[j] = row.a[i];
+            }
+        }
+    }
+
+    /// Every row's dot product `a_j . w`, bit for bit `a_j.dot(&w)`: nalgebra's dot of a
+    /// 5-vector is `+0.0 + a0 w0 + a1 w1 + ... + a4 w4` summed left to right, and so is each
+    /// lane here (the rows side by side, which the compiler vectorises).
+    fn row_dots(&self, w: &ShaftVector) -> [f64; 8] {
+        let mut d = [0.0; 8];
+        for (i, by_row) in self.geometry_by_shaft.iter().enumerate() {
+            let wi = w[i];
+            for (dj, &a) in d.iter_mut().zip(by_row) {
+                *dj += a * wi;
+            }
+        }
         d
     }
 
@@ -206,8 +246,10 @@ impl Driveline {
     pub fn set_row_geometry(&mut self, row: usize, a: ShaftVector) {
         if self.rows[row].a != a {
             self.rows[row].a = a;
-            self.rows[row].locked = self.rows[row].kind == RowKind::Rigid;
+            let rigid = self.rows[row].kind == RowKind::Rigid;
+            self.set_locked(row, rigid);
             self.geometry_version += 1;
+            self.geometry_changed();
         }
     }
 
@@ -226,8 +268,8 @@ impl Driveline {
         r.engaged = engaged && capacity > 0.0;
         r.capacity = capacity.max(0.0);
         if !r.engaged {
-            r.locked = false;
             r.force = 0.0;
+            self.set_locked(row, false);
         }
     }
 
@@ -259,11 +301,23 @@ impl Driveline {
         topo.projection.rank(1e-9)
     }
 
-    fn locked_mask(&self) -> u64 {
+    /// Locks or unlocks row `j`, keeping [`Driveline::locked_bits`] with the flag.
+    fn set_locked(&mut self, j: usize, locked: bool) {
+        self.rows[j].locked = locked;
+        self.locked_bits = (self.locked_bits & !(1 << j)) | (u64::from(locked) << j);
+    }
+
+    /// The mask of the locked rows, folded from their flags.
+    fn folded_locked_mask(&self) -> u64 {
         self.rows
             .iter()
             .enumerate()
             .fold(0u64, |m, (i, r)| m | (u64::from(r.locked) << i))
+    }
+
+    fn locked_mask(&self) -> u64 {
+        debug_assert_eq!(self.locked_bits, self.folded_locked_mask());
+        self.locked_bits
     }
 
     /// The cached topology of the current locks (built on first use). Borrowed, not copied:
@@ -274,6 +328,7 @@ impl Driveline {
     }
 
     /// The cache slot of the current locks' topology (built on first use).
+    #[inline]
     fn topology_slot(&mut self) -> usize {
         let key = self.locked_mask() | (self.geometry_version << ROWS);
         let slot = if self.cache[self.cache_last].key == key {
@@ -376,10 +431,14 @@ impl Driveline {
     pub fn step(&mut self, torque_nm: &ShaftVector, dt_s: f64) -> StepWork {
         let mut work = StepWork::default();
         let mut friction = [0.0; ROWS];
+        // Each slipping row's slip at the start of the step, kept for the lock test below (the
+        // same dot product of the same vectors: the speeds change only at the end of the step).
+        let mut slip_before = [0.0; ROWS];
         // Slipping rows push against their slip with their capacity.
         for (j, row) in self.rows.iter().enumerate() {
             if row.engaged && !row.locked {
                 let slip = row.a.dot(&self.speeds);
+                slip_before[j] = slip;
                 if slip.abs() > LOCK_SLIP_RAD_S {
                     friction[j] = -row.capacity * slip.signum();
                 }
@@ -411,10 +470,9 @@ impl Driveline {
             }
             match worst {
                 Some((j, _)) => {
-                    let row = &mut self.rows[j];
-                    row.locked = false;
+                    self.set_locked(j, false);
                     released[j] = true;
-                    friction[j] = row.capacity * lambda[j].signum();
+                    friction[j] = self.rows[j].capacity * lambda[j].signum();
                 }
                 None => break,
             }
@@ -425,24 +483,30 @@ impl Driveline {
         for i in 0..SHAFTS {
             work.mid_rad_s[i] = mid[i];
         }
+        let mid_slip = self.row_dots(&mid);
         for (j, row) in self.rows.iter_mut().enumerate() {
-            work.friction_j[j] = friction[j] * row.a.dot(&mid) * dt_s;
+            work.friction_j[j] = friction[j] * mid_slip[j] * dt_s;
             row.force = if row.locked { lambda[j] } else { friction[j] };
         }
         // Lock rows whose slip reached zero or changed sign during the step.
         let mut locked_any = false;
+        let mut newly_locked = 0u64;
         let independent = self.cache[slot].independent;
         for (j, row) in self.rows.iter_mut().enumerate() {
             if row.engaged && !row.locked && !released[j] {
-                let before = row.a.dot(&old);
+                // Engaged and not locked now and not released in this step: it was engaged and
+                // not locked at the start too, so its slip then is in `slip_before`.
+                let before = slip_before[j];
                 let after = row.a.dot(&new);
                 let crossed = before * after <= 0.0 || after.abs() <= LOCK_SLIP_RAD_S;
                 if crossed && independent[j] {
                     row.locked = true;
                     locked_any = true;
+                    newly_locked |= 1 << j;
                 }
             }
         }
+        self.locked_bits |= newly_locked;
         let ke_before = self.energy_of(&new);
         if locked_any {
             slot = self.topology_slot();
@@ -466,7 +530,10 @@ impl Driveline {
     /// Rows without a force (most of them) are skipped: each would add `a_ij * 0.0`, a signed
     /// zero, which leaves a nonzero partial sum unchanged and a zero one zero; only the sign of
     /// a zero result can depend on them (it is `-0.0` only when every term is), so a component
-    /// that comes out zero is summed again over every row.
+    /// that comes out zero is summed again over every row. The first term is the torque itself:
+    /// unless it is `-0.0` the full sum is `+0.0` (in round-to-nearest a sum is `-0.0` only when
+    /// every term is), and needs no adding up; with finite geometry, so that no skipped term is
+    /// NaN.
     fn shaft_torques(&self, torque_nm: &ShaftVector, friction: &[f64; ROWS]) -> ShaftVector {
         let mut tau = *torque_nm;
         for (row, &f) in self.rows.iter().zip(friction) {
@@ -476,6 +543,10 @@ impl Driveline {
         }
         for i in 0..SHAFTS {
             if tau[i] == 0.0 {
+                if self.geometry_finite && torque_nm[i].to_bits() != (-0.0f64).to_bits() {
+                    tau[i] = 0.0;
+                    continue;
+                }
                 let mut t = torque_nm[i];
                 for (row, &f) in self.rows.iter().zip(friction) {
                     t += row.a[i] * f;
@@ -486,9 +557,11 @@ impl Driveline {
         tau
     }
 
+    /// `0.5 sum J w^2`, each term `0.5 J w w` evaluated left to right as before, with `0.5 J`
+    /// taken from [`Driveline::half_inertia`] (the same product, formed once).
     fn energy_of(&self, w: &ShaftVector) -> f64 {
         (0..SHAFTS)
-            .map(|i| 0.5 * self.inertia[i] * w[i] * w[i])
+            .map(|i| self.half_inertia[i] * w[i] * w[i])
             .sum()
     }
 }
@@ -529,7 +602,7 @@ mod tests {
         let mut rng = Xorshift64::new(0x9E37_79B9_7F4A_7C15);
         let mut next = || rng.next_u64();
         for lock in [false, true] {
-            d.rows[0].locked = lock;
+            d.set_locked(0, lock);
             let topo = *d.topology();
             for k in 0..5000 {
                 let mut tau = ShaftVector::zeros();
@@ -608,6 +681,228 @@ mod tests {
                     fast[i].to_bits(),
                     "{i}: {tau:?} {friction:?}"
                 );
+            }
+        }
+    }
+
+    /// `Driveline::step` as it was before stop 18 (6a519e8): every dot product, the shaft
+    /// torques summed over every row, the full KKT product, `0.5 J w w`; the reference for
+    /// `step_is_bit_for_bit_the_reference_step`.
+    fn reference_step(d: &mut Driveline, torque_nm: &ShaftVector, dt_s: f64) -> StepWork {
+        let mut work = StepWork::default();
+        let mut friction = [0.0; ROWS];
+        for (j, row) in d.rows.iter().enumerate() {
+            if row.engaged && !row.locked {
+                let slip = row.a.dot(&d.speeds);
+                if slip.abs() > LOCK_SLIP_RAD_S {
+                    friction[j] = -row.capacity * slip.signum();
+                }
+            }
+        }
+        let mut accel;
+        let mut lambda;
+        let mut released = [false; ROWS];
+        loop {
+            let mut tau = *torque_nm;
+            for (row, &f) in d.rows.iter().zip(&friction) {
+                tau += row.a * f;
+            }
+            let topo = *d.topology();
+            let mut rhs = SVector::<f64, KKT>::zeros();
+            rhs.fixed_rows_mut::<SHAFTS>(0).copy_from(&tau);
+            let x = topo.kkt_inverse * rhs;
+            accel = x.fixed_rows::<SHAFTS>(0).into_owned();
+            lambda = x.fixed_rows::<ROWS>(SHAFTS).into_owned();
+            let mut worst: Option<(usize, f64)> = None;
+            for (j, row) in d.rows.iter().enumerate() {
+                let capacity = row.capacity.max(1e-12);
+                if row.kind == RowKind::Friction && row.locked && lambda[j].abs() > capacity {
+                    let excess = lambda[j].abs() / capacity;
+                    if excess > 1.0 + 1e-12 && worst.is_none_or(|(_, e)| excess > e) {
+                        worst = Some((j, excess));
+                    }
+                }
+            }
+            match worst {
+                Some((j, _)) => {
+                    d.set_locked(j, false);
+                    released[j] = true;
+                    friction[j] = d.rows[j].capacity * lambda[j].signum();
+                }
+                None => break,
+            }
+        }
+        let old = d.speeds;
+        let mut new = old + accel * dt_s;
+        let mid = (old + new) * 0.5;
+        for i in 0..SHAFTS {
+            work.mid_rad_s[i] = mid[i];
+        }
+        for (j, row) in d.rows.iter_mut().enumerate() {
+            work.friction_j[j] = friction[j] * row.a.dot(&mid) * dt_s;
+            row.force = if row.locked { lambda[j] } else { friction[j] };
+        }
+        let mut locked_any = false;
+        let independent = d.topology().independent;
+        for j in 0..ROWS {
+            let row = d.rows[j];
+            if row.engaged && !row.locked && !released[j] {
+                let before = row.a.dot(&old);
+                let after = row.a.dot(&new);
+                let crossed = before * after <= 0.0 || after.abs() <= LOCK_SLIP_RAD_S;
+                if crossed && independent[j] {
+                    d.set_locked(j, true);
+                    locked_any = true;
+                }
+            }
+        }
+        let inertia = d.inertia;
+        let energy =
+            |w: &ShaftVector| -> f64 { (0..SHAFTS).map(|i| 0.5 * inertia[i] * w[i] * w[i]).sum() };
+        let ke_before = energy(&new);
+        let projection = d.topology().projection;
+        new = projection * new;
+        let ke_after = energy(&new);
+        if locked_any {
+            work.lockup_loss_j = (ke_before - ke_after).max(0.0);
+        } else {
+            work.lockup_loss_j = ke_before - ke_after;
+        }
+        d.speeds = new;
+        d.kinetic_j = ke_after;
+        work
+    }
+
+    /// The hybrid's driveline (its row geometry, with zero entries).
+    fn hybrid_like() -> Driveline {
+        let kp = 2.98;
+        let e = unit;
+        Driveline::new(
+            [0.25, 0.01, 0.4, 0.05, 620.0],
+            [
+                (
+                    ShaftVector::from([0.0, 1.0, kp, -(1.0 + kp), 0.0]),
+                    RowKind::Rigid,
+                ),
+                (e(0) - e(1), RowKind::Friction),
+                (e(1), RowKind::Friction),
+                (e(2), RowKind::Friction),
+                (e(3) - e(4) * 1.7177, RowKind::Friction),
+                (e(4), RowKind::Friction),
+                (e(0), RowKind::Friction),
+            ],
+        )
+    }
+
+    fn assert_same_state(a: &Driveline, b: &Driveline, wa: &StepWork, wb: &StepWork, k: usize) {
+        let bits = |x: f64| x.to_bits();
+        for i in 0..SHAFTS {
+            assert_eq!(bits(a.speeds[i]), bits(b.speeds[i]), "step {k} speed {i}");
+            assert_eq!(
+                bits(wa.mid_rad_s[i]),
+                bits(wb.mid_rad_s[i]),
+                "step {k} mid {i}"
+            );
+        }
+        for j in 0..ROWS {
+            assert_eq!(
+                bits(wa.friction_j[j]),
+                bits(wb.friction_j[j]),
+                "step {k} row {j}"
+            );
+            assert_eq!(
+                bits(a.rows[j].force),
+                bits(b.rows[j].force),
+                "step {k} row {j}"
+            );
+            assert_eq!(a.row_state(j), b.row_state(j), "step {k} row {j}");
+        }
+        assert_eq!(bits(wa.lockup_loss_j), bits(wb.lockup_loss_j), "step {k}");
+        assert_eq!(bits(a.kinetic_j), bits(b.kinetic_j), "step {k}");
+        assert_eq!(a.locked_bits, a.folded_locked_mask(), "step {k}");
+        assert_eq!(b.locked_bits, b.folded_locked_mask(), "step {k}");
+    }
+
+    #[test]
+    fn step_is_bit_for_bit_the_reference_step() {
+        // Random engagements, capacities, torques (signed zeros, exact cancellations), gear
+        // changes, speed resets and zero-length steps on the hybrid's driveline: the step and
+        // the reference agree in every bit of the speeds, forces, work and row states.
+        let mut rng = Xorshift64::new(0xD1B5_4A32_D192_ED03);
+        let mut fast = hybrid_like();
+        let mut reference = fast.clone();
+        let ratios = [1.26 * 4.88, 0.352 * 4.88, 0.26 * 4.88];
+        for k in 0..200_000 {
+            let r = rng.next_u64();
+            if r % 50 == 0 {
+                // A new set of engagements.
+                for row in 1..ROWS {
+                    let r = rng.next_u64();
+                    let capacity = match r % 4 {
+                        0 => 0.0,
+                        1 => 1e7,
+                        _ => (r >> 20) as f64 / (1u64 << 44) as f64 * 400.0,
+                    };
+                    let engaged = r % 3 != 0;
+                    fast.set_friction(row, engaged, capacity);
+                    reference.set_friction(row, engaged, capacity);
+                }
+            }
+            if r % 997 == 1 {
+                let a = unit(3) - unit(4) * ratios[(r >> 32) as usize % 3];
+                let a = if r % 5 == 0 { ShaftVector::zeros() } else { a };
+                fast.set_row_geometry(4, a);
+                reference.set_row_geometry(4, a);
+            }
+            if r % 1999 == 2 {
+                let w = ShaftVector::from_fn(|_, _| {
+                    ((rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 400.0
+                });
+                fast.set_speeds(w);
+                reference.set_speeds(w);
+            }
+            let tau = ShaftVector::from_fn(|_, _| {
+                let r = rng.next_u64();
+                match r % 7 {
+                    0 => 0.0,
+                    1 => -0.0,
+                    2 => 5.0,
+                    3 => -5.0,
+                    _ => ((r >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 600.0,
+                }
+            });
+            let dt = if r % 211 == 3 { 0.0 } else { 1e-3 };
+            let wa = fast.step(&tau, dt);
+            let wb = reference_step(&mut reference, &tau, dt);
+            assert_same_state(&fast, &reference, &wa, &wb, k);
+        }
+    }
+
+    #[test]
+    fn row_dots_are_bit_for_bit_nalgebras_dot() {
+        let mut d = hybrid_like();
+        let mut rng = Xorshift64::new(0x94D0_49BB_1331_11EB);
+        for k in 0..50_000 {
+            if k % 1000 == 0 {
+                let a = ShaftVector::from_fn(|_, _| match rng.next_u64() % 4 {
+                    0 => 0.0,
+                    1 => -0.0,
+                    _ => (rng.next_u64() >> 11) as f64 / (1u64 << 50) as f64 - 4.0,
+                });
+                d.set_row_geometry(k / 1000 % ROWS, a);
+            }
+            let w = ShaftVector::from_fn(|_, _| {
+                let r = rng.next_u64();
+                match r % 6 {
+                    0 => 0.0,
+                    1 => -0.0,
+                    2 => 1.0,
+                    _ => (r >> 11) as f64 / (1u64 << 40) as f64 - 4096.0,
+                }
+            });
+            let dots = d.row_dots(&w);
+            for (j, row) in d.rows.iter().enumerate() {
+                assert_eq!(dots[j].to_bits(), row.a.dot(&w).to_bits(), "{j}: {w:?}");
             }
         }
     }

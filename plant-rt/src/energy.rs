@@ -79,6 +79,7 @@ impl EnergyLedger {
     /// Books the road loads and the driveline's friction rows: the wheel hold's slip work split
     /// between rolling resistance and friction brake by their shares of its capacity; every other
     /// friction row's slip work as shift-element loss; lock-up loss and kinetic energy.
+    #[inline]
     pub fn book_chassis(&mut self, c: ChassisStep<'_>) {
         self.aero_j += c.aero_j;
         self.grade_j += c.grade_j;

@@ -354,7 +354,7 @@ impl HybridPlant {
             dt_s,
             params,
         };
-        plant.sensors = plant.static_sensors(0.0);
+        plant.reset_sensors(0.0);
         plant
     }
 
@@ -591,7 +591,13 @@ impl HybridPlant {
         // Sensors.
         self.t_s += dt;
         self.distance_m += mid[shaft::WHEEL] * radius * dt;
-        let mut sensors = self.static_sensors(env.grade_pct);
+        // Written into `self.sensors` field by field: every field is set here or in
+        // `write_state_sensors` (a struct built aside and copied in cost 37 instructions a step).
+        // The state's motor torque limit and battery voltage are those of this step: the
+        // battery voltage was set above, the limit is the motor's (the state sensors' own
+        // evaluation of `motor::torque_limit_nm`, overwritten before, is not made).
+        self.write_state_sensors(env.grade_pct);
+        let sensors = &mut self.sensors;
         sensors.acceleration_m_s2 = (sensors.vehicle_speed_m_s - v) / dt;
         sensors.engine_torque_nm = t_engine;
         sensors.fuel_rate_kg_s = engine_out.fuel_rate_kg_s;
@@ -603,51 +609,58 @@ impl HybridPlant {
         sensors.battery_power_clipped = solution.clipped;
         sensors.wheel_drive_torque_nm = drive_nm;
         sensors.friction_brake_nm = brake_nm;
-        self.sensors = sensors;
     }
 
-    /// The measurements that follow from the state alone (speeds, temperatures, SOC, the
-    /// open-circuit voltage, element states); the step fills in the rest.
-    fn static_sensors(&self, grade_pct: f64) -> HybridSensors {
+    /// Sets the sensors to the measurements that follow from the state alone (speeds,
+    /// temperatures, SOC, the open-circuit voltage, element states, the motor torque limit);
+    /// the rest zero (a step fills them in).
+    fn reset_sensors(&mut self, grade_pct: f64) {
+        self.sensors = HybridSensors::default();
+        self.write_state_sensors(grade_pct);
+        let p = &self.params;
+        let s = self.driveline.speeds();
+        self.sensors.motor_torque_limit_nm = motor::torque_limit_nm(
+            &p.motor,
+            p.planetary.motor_reducer_ratio * s[shaft::RING],
+            self.battery_voltage_v,
+            self.motor.winding_temp_c(),
+        );
+    }
+
+    /// Writes the measurements that follow from the state alone, except the motor torque
+    /// limit, into `self.sensors`; the other fields are left as they are.
+    fn write_state_sensors(&mut self, grade_pct: f64) {
         let p = &self.params;
         let r_m = p.planetary.motor_reducer_ratio;
         let s = *self.driveline.speeds();
-        HybridSensors {
-            t_s: self.t_s,
-            vehicle_speed_m_s: s[shaft::WHEEL] * p.vehicle.wheel_radius_m,
-            distance_m: self.distance_m,
-            engine_speed_rad_s: s[shaft::ENGINE],
-            sun_speed_rad_s: s[shaft::SUN],
-            ring_speed_rad_s: s[shaft::RING],
-            carrier_speed_rad_s: s[shaft::CARRIER],
-            motor_speed_rad_s: r_m * s[shaft::RING],
-            wheel_speed_rad_s: s[shaft::WHEEL],
-            engine_state: self.engine.state(),
-            motor_torque_limit_nm: motor::torque_limit_nm(
-                &p.motor,
-                r_m * s[shaft::RING],
-                self.battery_voltage_v,
-                self.motor.winding_temp_c(),
-            ),
-            motor_winding_temp_c: self.motor.winding_temp_c(),
-            motor_inverter_temp_c: self.motor.inverter_temp_c(),
-            battery_voltage_v: self.battery_voltage_v,
-            battery_soc: self.battery.soc(),
-            battery_temp_c: self.battery.temp_c(),
-            gear: self.gearbox.gear(),
-            in_gear: self.gearbox.in_gear(),
-            clutch: self.driveline.row_state(row::CLUTCH),
-            sun_brake: self.driveline.row_state(row::SUN_BRAKE),
-            ring_brake: self.driveline.row_state(row::RING_BRAKE),
-            grade_pct,
-            planetary_residual_rad_s: crate::planetary::constraint_residual(
-                p.planetary.kp,
-                s[shaft::SUN],
-                s[shaft::RING],
-                s[shaft::CARRIER],
-            ),
-            ..HybridSensors::default()
-        }
+        let out = &mut self.sensors;
+        out.t_s = self.t_s;
+        out.vehicle_speed_m_s = s[shaft::WHEEL] * p.vehicle.wheel_radius_m;
+        out.distance_m = self.distance_m;
+        out.engine_speed_rad_s = s[shaft::ENGINE];
+        out.sun_speed_rad_s = s[shaft::SUN];
+        out.ring_speed_rad_s = s[shaft::RING];
+        out.carrier_speed_rad_s = s[shaft::CARRIER];
+        out.motor_speed_rad_s = r_m * s[shaft::RING];
+        out.wheel_speed_rad_s = s[shaft::WHEEL];
+        out.engine_state = self.engine.state();
+        out.motor_winding_temp_c = self.motor.winding_temp_c();
+        out.motor_inverter_temp_c = self.motor.inverter_temp_c();
+        out.battery_voltage_v = self.battery_voltage_v;
+        out.battery_soc = self.battery.soc();
+        out.battery_temp_c = self.battery.temp_c();
+        out.gear = self.gearbox.gear();
+        out.in_gear = self.gearbox.in_gear();
+        out.clutch = self.driveline.row_state(row::CLUTCH);
+        out.sun_brake = self.driveline.row_state(row::SUN_BRAKE);
+        out.ring_brake = self.driveline.row_state(row::RING_BRAKE);
+        out.grade_pct = grade_pct;
+        out.planetary_residual_rad_s = crate::planetary::constraint_residual(
+            p.planetary.kp,
+            s[shaft::SUN],
+            s[shaft::RING],
+            s[shaft::CARRIER],
+        );
     }
 }
 
