@@ -328,7 +328,7 @@ impl Driveline {
     }
 
     /// The cache slot of the current locks' topology (built on first use).
-    #[inline]
+    #[inline(always)]
     fn topology_slot(&mut self) -> usize {
         let key = self.locked_mask() | (self.geometry_version << ROWS);
         let slot = if self.cache[self.cache_last].key == key {

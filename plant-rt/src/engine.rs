@@ -151,6 +151,19 @@ impl EngineParams {
         )
     }
 
+    /// [`full_load_torque_at_rpm_nm`](Self::full_load_torque_at_rpm_nm) with the curve's
+    /// bracket of the last call in `bracket` (see [`Bracket`]): the same value.
+    fn full_load_torque_at_rpm_bracketed_nm(&self, speed_rpm: f64, bracket: &mut Bracket) -> f64 {
+        if speed_rpm >= self.max_speed_rpm {
+            return 0.0;
+        }
+        bracket.interpolate(
+            &self.full_load_speed_rpm,
+            &self.full_load_torque_nm,
+            speed_rpm,
+        )
+    }
+
     /// Loss torque (friction, pumping, auxiliaries): the brake torque when motored without fuel is
     /// minus this (a Chen-Flynn-like quadratic in speed).
     pub fn loss_torque_nm(&self, speed_rad_s: f64) -> f64 {
@@ -240,6 +253,52 @@ pub fn interpolate(xs: &[f64], ys: &[f64], x: f64) -> f64 {
     ys[i] + f * (ys[i + 1] - ys[i])
 }
 
+/// [`interpolate`] over a table that does not change, remembering the interval it used last:
+/// the engine speed moves little from one step to the next, so the interval is usually the
+/// same and needs no search. For non-decreasing `xs` the interval `i` with
+/// `xs[i] <= x < xs[i + 1]` is the one `partition_point` finds, so the value is the same bit
+/// for bit; for a table that is not sorted (never accepted by the parameter reader) it always
+/// searches.
+#[derive(Clone, Copy, Debug)]
+pub struct Bracket {
+    last: usize,
+    sorted: bool,
+}
+
+impl Bracket {
+    /// A bracket for the table `xs`.
+    pub fn new(xs: &[f64]) -> Self {
+        Bracket {
+            last: 0,
+            sorted: xs.windows(2).all(|w| w[0] <= w[1]),
+        }
+    }
+
+    /// [`interpolate`]`(xs, ys, x)`, for the `xs` this bracket was made for.
+    pub fn interpolate(&mut self, xs: &[f64], ys: &[f64], x: f64) -> f64 {
+        let n = xs.len();
+        if n == 0 {
+            return 0.0;
+        }
+        if x <= xs[0] {
+            return ys[0];
+        }
+        if x >= xs[n - 1] {
+            return ys[n - 1];
+        }
+        let h = self.last;
+        let i = if self.sorted && h + 1 < n && xs[h] <= x && x < xs[h + 1] {
+            h
+        } else {
+            let i = xs.partition_point(|&v| v <= x).max(1) - 1;
+            self.last = i;
+            i
+        };
+        let f = (x - xs[i]) / (xs[i + 1] - xs[i]);
+        ys[i] + f * (ys[i + 1] - ys[i])
+    }
+}
+
 /// What the engine is doing.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum EngineState {
@@ -302,6 +361,8 @@ pub struct Engine {
     dt_s: f64,
     /// Idle speed in rad/s (the parameters do not change).
     idle_rad_s: f64,
+    /// The full-load curve's interval at the last step's speed.
+    full_load_bracket: Bracket,
 }
 
 /// What the engine did in one step.
@@ -321,7 +382,9 @@ impl Engine {
         let alpha = 1.0 - (-dt_s / params.torque_time_constant_s).exp();
         let fall_alpha = 1.0 - (-dt_s / params.torque_fall_time_constant_s).exp();
         let idle_rad_s = rpm_to_rad_s(params.idle_speed_rpm);
+        let full_load_bracket = Bracket::new(&params.full_load_speed_rpm);
         Engine {
+            full_load_bracket,
             params,
             state: EngineState::Stopped,
             indicated_nm: 0.0,
@@ -406,7 +469,8 @@ impl Engine {
                 } else {
                     f64::NEG_INFINITY
                 };
-                let max = p.full_load_torque_at_rpm_nm(n_rpm);
+                let max =
+                    p.full_load_torque_at_rpm_bracketed_nm(n_rpm, &mut self.full_load_bracket);
                 let request = cmd.torque_nm.max(governor).clamp(-loss, max);
                 let target_indicated = request + loss;
                 // Rising through the turbo lag, falling with the fuel cut.
@@ -453,6 +517,45 @@ pub(crate) mod tests {
             firing_speed_rpm: 300.0,
             fuel_lhv_j_kg: 43e6,
             fuel_density_kg_l: 0.835,
+        }
+    }
+
+    #[test]
+    fn a_bracketed_interpolation_is_bit_for_bit_interpolate() {
+        // The full-load curve, a table with a repeated point and an unsorted one; speeds that
+        // walk, jump, sit on the points and leave the table at both ends.
+        let mut rng = crate::test_rng::Xorshift64::new(0xE703_7ED1_A0B4_28DB);
+        let mut unit = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let p = iveco();
+        let tables: [(Vec<f64>, Vec<f64>); 3] = [
+            (p.full_load_speed_rpm.clone(), p.full_load_torque_nm.clone()),
+            (
+                vec![0.0, 1.0, 1.0, 2.5, 4.0],
+                vec![3.0, -1.0, 7.0, 2.0, 0.5],
+            ),
+            (vec![0.0, 3.0, 1.0, 2.0, 4.0], vec![1.0, 2.0, 3.0, 4.0, 5.0]),
+        ];
+        for (xs, ys) in &tables {
+            let mut bracket = Bracket::new(xs);
+            let (lo, hi) = (xs[0], xs[xs.len() - 1]);
+            let mut x = lo;
+            for k in 0..100_000 {
+                x = match k % 23 {
+                    0 => lo + (hi - lo) * (unit() * 1.4 - 0.2),
+                    1 => xs[k % xs.len()],
+                    2 => f64::NAN,
+                    _ => x + (hi - lo) * (unit() - 0.5) * 0.02,
+                };
+                if x.is_nan() && k % 23 != 2 {
+                    x = lo;
+                }
+                let fast = bracket.interpolate(xs, ys, x);
+                assert_eq!(
+                    fast.to_bits(),
+                    interpolate(xs, ys, x).to_bits(),
+                    "{xs:?} {x}"
+                );
+            }
         }
     }
 

@@ -139,19 +139,62 @@ pub fn torque_limit_nm(
     dc_voltage_v: f64,
     winding_c: f64,
 ) -> f64 {
+    torque_limit_with_nm(p, &Envelope::of(p), speed_rad_s, dc_voltage_v, winding_c)
+}
+
+/// The envelope's terms that depend on the parameters alone, each the same operation on the
+/// same parameters as [`torque_limit_nm`] makes, so the same values: formed once per motor
+/// instead of once per step (inlined into [`torque_limit_nm`], the unused ones are not
+/// computed there).
+#[derive(Clone, Copy, Debug)]
+struct Envelope {
+    /// Speed limit, `max_speed_rpm pi / 30`, rad/s.
+    w_max_rad_s: f64,
+    /// Width of the taper below the speed limit, `0.05 w_max`, rad/s.
+    taper_band_rad_s: f64,
+    /// `full_power_voltage_min_v - cutoff_voltage_min_v`.
+    voltage_span_v: f64,
+    /// `derate_full_temp_c - derate_start_temp_c`.
+    derate_span_c: f64,
+    /// `peak_power_w - continuous_power_w`.
+    derate_power_w: f64,
+}
+
+impl Envelope {
+    #[inline(always)]
+    fn of(p: &MotorParams) -> Self {
+        let w_max_rad_s = p.max_speed_rpm * std::f64::consts::PI / 30.0;
+        Envelope {
+            w_max_rad_s,
+            taper_band_rad_s: 0.05 * w_max_rad_s,
+            voltage_span_v: p.full_power_voltage_min_v - p.cutoff_voltage_min_v,
+            derate_span_c: p.derate_full_temp_c - p.derate_start_temp_c,
+            derate_power_w: p.peak_power_w - p.continuous_power_w,
+        }
+    }
+}
+
+/// [`torque_limit_nm`] with the parameter-only terms `e` of `p` (Table 1 envelope).
+#[inline(always)]
+fn torque_limit_with_nm(
+    p: &MotorParams,
+    e: &Envelope,
+    speed_rad_s: f64,
+    dc_voltage_v: f64,
+    winding_c: f64,
+) -> f64 {
     if dc_voltage_v <= p.cutoff_voltage_min_v || dc_voltage_v >= p.cutoff_voltage_max_v {
         return 0.0;
     }
     let w = speed_rad_s.abs();
-    let w_max = p.max_speed_rpm * std::f64::consts::PI / 30.0;
+    let w_max = e.w_max_rad_s;
     if w >= w_max {
         return 0.0;
     }
     // Below the full-power window the available power falls with the DC voltage (the back-EMF
     // limit moves down); to zero at the cut-off.
     let voltage_factor = if dc_voltage_v < p.full_power_voltage_min_v {
-        (dc_voltage_v - p.cutoff_voltage_min_v)
-            / (p.full_power_voltage_min_v - p.cutoff_voltage_min_v)
+        (dc_voltage_v - p.cutoff_voltage_min_v) / e.voltage_span_v
     } else {
         1.0
     };
@@ -160,16 +203,14 @@ pub fn torque_limit_nm(
     let thermal = if winding_c <= p.derate_start_temp_c {
         0.0
     } else {
-        ((winding_c - p.derate_start_temp_c) / (p.derate_full_temp_c - p.derate_start_temp_c))
-            .clamp(0.0, 1.0)
+        ((winding_c - p.derate_start_temp_c) / e.derate_span_c).clamp(0.0, 1.0)
     };
-    let power_w =
-        (p.peak_power_w - thermal * (p.peak_power_w - p.continuous_power_w)) * voltage_factor;
+    let power_w = (p.peak_power_w - thermal * e.derate_power_w) * voltage_factor;
     let torque = p.peak_torque_nm * voltage_factor.max(0.0);
     // Near the speed limit the torque tapers to zero over the last 5 %. Below that band the
     // quotient is at least 1 (division rounds monotonically) and the taper 1: no division.
     let margin = w_max - w;
-    let band = 0.05 * w_max;
+    let band = e.taper_band_rad_s;
     let taper = if margin >= band {
         1.0
     } else {
@@ -186,6 +227,8 @@ pub struct Motor {
     winding_c: f64,
     inverter_c: f64,
     alpha: f64,
+    /// The envelope's parameter-only terms (the parameters do not change).
+    envelope: Envelope,
     /// DC-link voltage as the controller measures it (20 ms low-pass).
     voltage_filtered_v: f64,
     voltage_alpha: f64,
@@ -207,6 +250,7 @@ impl Motor {
     pub fn new(params: MotorParams, dt_s: f64) -> Self {
         let alpha = 1.0 - (-dt_s / params.torque_time_constant_s).exp();
         Motor {
+            envelope: Envelope::of(&params),
             winding_c: params.coolant_temp_c,
             inverter_c: params.coolant_temp_c,
             params,
@@ -255,8 +299,9 @@ impl Motor {
             self.voltage_filtered_v = dc_voltage_v;
         }
         self.voltage_filtered_v += (dc_voltage_v - self.voltage_filtered_v) * self.voltage_alpha;
-        let limit = torque_limit_nm(
+        let limit = torque_limit_with_nm(
             &self.params,
+            &self.envelope,
             speed_rad_s,
             self.voltage_filtered_v,
             self.winding_c,
@@ -279,5 +324,102 @@ impl Motor {
         self.winding_c += (0.7 * loss_w - to_coolant(self.winding_c)) * dt_s / p.heat_capacity_j_k;
         self.inverter_c +=
             (0.3 * loss_w - to_coolant(self.inverter_c)) * dt_s / (0.5 * p.heat_capacity_j_k);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::HybridParams;
+    use crate::test_rng::Xorshift64;
+
+    /// `torque_limit_nm` as it was before stop 18 (6a519e8), every term from the parameters.
+    fn reference_torque_limit_nm(
+        p: &MotorParams,
+        speed_rad_s: f64,
+        dc_voltage_v: f64,
+        winding_c: f64,
+    ) -> f64 {
+        if dc_voltage_v <= p.cutoff_voltage_min_v || dc_voltage_v >= p.cutoff_voltage_max_v {
+            return 0.0;
+        }
+        let w = speed_rad_s.abs();
+        let w_max = p.max_speed_rpm * std::f64::consts::PI / 30.0;
+        if w >= w_max {
+            return 0.0;
+        }
+        let voltage_factor = if dc_voltage_v < p.full_power_voltage_min_v {
+            (dc_voltage_v - p.cutoff_voltage_min_v)
+                / (p.full_power_voltage_min_v - p.cutoff_voltage_min_v)
+        } else {
+            1.0
+        };
+        let thermal = if winding_c <= p.derate_start_temp_c {
+            0.0
+        } else {
+            ((winding_c - p.derate_start_temp_c) / (p.derate_full_temp_c - p.derate_start_temp_c))
+                .clamp(0.0, 1.0)
+        };
+        let power_w =
+            (p.peak_power_w - thermal * (p.peak_power_w - p.continuous_power_w)) * voltage_factor;
+        let torque = p.peak_torque_nm * voltage_factor.max(0.0);
+        let margin = w_max - w;
+        let band = 0.05 * w_max;
+        let taper = if margin >= band {
+            1.0
+        } else {
+            (margin / band).clamp(0.0, 1.0)
+        };
+        torque.min(power_w / w.max(1.0)) * taper
+    }
+
+    #[test]
+    fn the_envelope_with_its_terms_formed_once_is_bit_for_bit_the_reference() {
+        let mut rng = Xorshift64::new(0xA076_1D64_78BD_642F);
+        let mut unit = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let minibus = HybridParams::minibus().motor;
+        let mut odd = minibus.clone();
+        odd.max_speed_rpm = 7777.7;
+        odd.cutoff_voltage_min_v = 123.4;
+        odd.derate_start_temp_c = 101.3;
+        odd.derate_full_temp_c = 161.7;
+        odd.continuous_power_w = 31_234.5;
+        for p in [minibus, odd] {
+            let envelope = Envelope::of(&p);
+            let w_max = p.max_speed_rpm * std::f64::consts::PI / 30.0;
+            for k in 0..200_000 {
+                // Speeds across the taper band and beyond the limit, either sign, edges exact.
+                let w = match k % 9 {
+                    0 => w_max,
+                    1 => -w_max,
+                    2 => 0.95 * w_max,
+                    3 => 0.0,
+                    4 => -0.0,
+                    _ => (unit() * 2.2 - 1.1) * w_max,
+                };
+                let v = match k % 7 {
+                    0 => p.cutoff_voltage_min_v,
+                    1 => p.full_power_voltage_min_v,
+                    2 => p.cutoff_voltage_max_v,
+                    _ => unit() * 1.2 * p.cutoff_voltage_max_v,
+                };
+                let t = match k % 5 {
+                    0 => p.derate_start_temp_c,
+                    1 => p.derate_full_temp_c,
+                    _ => unit() * 250.0 - 40.0,
+                };
+                let reference = reference_torque_limit_nm(&p, w, v, t).to_bits();
+                assert_eq!(
+                    torque_limit_nm(&p, w, v, t).to_bits(),
+                    reference,
+                    "{w} {v} {t}"
+                );
+                assert_eq!(
+                    torque_limit_with_nm(&p, &envelope, w, v, t).to_bits(),
+                    reference,
+                    "{w} {v} {t}"
+                );
+            }
+        }
     }
 }
