@@ -83,11 +83,11 @@ struct Topology {
     tail_zero: [f64; KKT],
     /// J-orthogonal projection onto the velocities that satisfy the locked rows.
     projection: ShaftMatrix,
-    /// Per row, whether it is independent of the locked rows (`|C a| > 1e-9 |a|`, with `C` the
-    /// Euclidean projection onto the complement of the locked rows' span), so that it may
-    /// lock: the redundancy test the step makes for every slipping row, evaluated once per
+    /// Bit `j` set when row `j` is independent of the locked rows (`|C a| > 1e-9 |a|`, with
+    /// `C` the Euclidean projection onto the complement of the locked rows' span), so that it
+    /// may lock: the redundancy test the step makes for every slipping row, evaluated once per
     /// topology (the key includes the geometry version, so `a` is the same at every use).
-    independent: [bool; ROWS],
+    independent_bits: u64,
 }
 
 impl Topology {
@@ -98,7 +98,7 @@ impl Topology {
         projection: ShaftMatrix::from_array_storage(nalgebra::ArrayStorage(
             [[0.0; SHAFTS]; SHAFTS],
         )),
-        independent: [false; ROWS],
+        independent_bits: 0,
     };
 
     /// The KKT solution for shaft torques `tau` (accelerations, then row forces):
@@ -154,6 +154,8 @@ pub struct Driveline {
     /// Bit `j` set when row `j` is locked: the rows' `locked` flags as a mask, kept with them
     /// (the topology key; folding it from the rows cost more than the rest of the lookup).
     locked_bits: u64,
+    /// Bit `j` set when row `j` is a friction row (the kinds do not change).
+    friction_bits: u64,
     /// Every row's geometry is finite (so a zero force times it is a signed zero, not NaN).
     geometry_finite: bool,
     /// `0.5 J` per shaft, for the kinetic energy (`0.5 J w w` is `((0.5 J) w) w`).
@@ -188,6 +190,7 @@ impl Driveline {
             kinetic_j: 0.0,
             geometry_version: 0,
             locked_bits: 0,
+            friction_bits: 0,
             geometry_finite: false,
             half_inertia: inertia.map(|j| 0.5 * j),
             geometry_by_shaft: [[0.0; 8]; SHAFTS],
@@ -197,6 +200,9 @@ impl Driveline {
         };
         d.kinetic_j = d.energy_of(&d.speeds);
         d.locked_bits = d.folded_locked_mask();
+        for (j, row) in d.rows.iter().enumerate() {
+            d.friction_bits |= u64::from(row.kind == RowKind::Friction) << j;
+        }
         d.geometry_changed();
         d
     }
@@ -423,7 +429,10 @@ impl Driveline {
             kkt_inverse,
             tail_zero,
             projection,
-            independent,
+            independent_bits: independent
+                .iter()
+                .enumerate()
+                .fold(0, |m, (j, &ind)| m | (u64::from(ind) << j)),
         }
     }
 
@@ -434,14 +443,25 @@ impl Driveline {
         // Each slipping row's slip at the start of the step, kept for the lock test below (the
         // same dot product of the same vectors: the speeds change only at the end of the step).
         let mut slip_before = [0.0; ROWS];
-        // Slipping rows push against their slip with their capacity.
-        for (j, row) in self.rows.iter().enumerate() {
-            if row.engaged && !row.locked {
-                let slip = row.a.dot(&self.speeds);
-                slip_before[j] = slip;
-                if slip.abs() > LOCK_SLIP_RAD_S {
-                    friction[j] = -row.capacity * slip.signum();
-                }
+        // Slipping rows push against their slip with their capacity. The rows that are engaged
+        // and not locked, from the masks, in row order as before.
+        // (The engaged mask is folded here: kept with the flags in `set_friction`, six calls a
+        // plant step, it cost more than this.)
+        let engaged = self
+            .rows
+            .iter()
+            .enumerate()
+            .fold(0u64, |m, (j, r)| m | (u64::from(r.engaged) << j));
+        let slipping = engaged & !self.locked_bits;
+        let mut m = slipping;
+        while m != 0 {
+            let j = m.trailing_zeros() as usize;
+            m &= m - 1;
+            let row = &self.rows[j];
+            let slip = row.a.dot(&self.speeds);
+            slip_before[j] = slip;
+            if slip.abs() > LOCK_SLIP_RAD_S {
+                friction[j] = -row.capacity * slip.signum();
             }
         }
         // Solve; break locks whose holding force exceeds their capacity, one at a time.
@@ -449,7 +469,6 @@ impl Driveline {
         let mut lambda;
         // The topology of the current locks: looked up again only when they change.
         let mut slot;
-        let mut released = [false; ROWS];
         loop {
             let tau = self.shaft_torques(torque_nm, &friction);
             slot = self.topology_slot();
@@ -457,11 +476,16 @@ impl Driveline {
             accel = x.fixed_rows::<SHAFTS>(0).into_owned();
             lambda = x.fixed_rows::<ROWS>(SHAFTS).into_owned();
             let mut worst: Option<(usize, f64)> = None;
-            for (j, row) in self.rows.iter().enumerate() {
+            // The locked friction rows, from the masks, in row order as before.
+            let mut m = self.locked_bits & self.friction_bits;
+            while m != 0 {
+                let j = m.trailing_zeros() as usize;
+                m &= m - 1;
+                let row = &self.rows[j];
                 // |lambda| <= capacity gives a quotient of at most 1 (division rounds
                 // monotonically), never above 1 + 1e-12: skip the division, same outcome.
                 let capacity = row.capacity.max(1e-12);
-                if row.kind == RowKind::Friction && row.locked && lambda[j].abs() > capacity {
+                if lambda[j].abs() > capacity {
                     let excess = lambda[j].abs() / capacity;
                     if excess > 1.0 + 1e-12 && worst.is_none_or(|(_, e)| excess > e) {
                         worst = Some((j, excess));
@@ -471,7 +495,6 @@ impl Driveline {
             match worst {
                 Some((j, _)) => {
                     self.set_locked(j, false);
-                    released[j] = true;
                     friction[j] = self.rows[j].capacity * lambda[j].signum();
                 }
                 None => break,
@@ -491,19 +514,22 @@ impl Driveline {
         // Lock rows whose slip reached zero or changed sign during the step.
         let mut locked_any = false;
         let mut newly_locked = 0u64;
-        let independent = self.cache[slot].independent;
-        for (j, row) in self.rows.iter_mut().enumerate() {
-            if row.engaged && !row.locked && !released[j] {
-                // Engaged and not locked now and not released in this step: it was engaged and
-                // not locked at the start too, so its slip then is in `slip_before`.
-                let before = slip_before[j];
-                let after = row.a.dot(&new);
-                let crossed = before * after <= 0.0 || after.abs() <= LOCK_SLIP_RAD_S;
-                if crossed && independent[j] {
-                    row.locked = true;
-                    locked_any = true;
-                    newly_locked |= 1 << j;
-                }
+        let independent = self.cache[slot].independent_bits;
+        // The rows engaged and not locked now that were not released in this step are those
+        // that were engaged and not locked at the start (`slipping`: a step only releases
+        // locks before this point), in row order; their slip then is in `slip_before`.
+        let mut m = slipping;
+        while m != 0 {
+            let j = m.trailing_zeros() as usize;
+            m &= m - 1;
+            let row = &mut self.rows[j];
+            let before = slip_before[j];
+            let after = row.a.dot(&new);
+            let crossed = before * after <= 0.0 || after.abs() <= LOCK_SLIP_RAD_S;
+            if crossed && independent & (1 << j) != 0 {
+                row.locked = true;
+                locked_any = true;
+                newly_locked |= 1 << j;
             }
         }
         self.locked_bits |= newly_locked;
@@ -743,14 +769,14 @@ mod tests {
             row.force = if row.locked { lambda[j] } else { friction[j] };
         }
         let mut locked_any = false;
-        let independent = d.topology().independent;
+        let independent = d.topology().independent_bits;
         for j in 0..ROWS {
             let row = d.rows[j];
             if row.engaged && !row.locked && !released[j] {
                 let before = row.a.dot(&old);
                 let after = row.a.dot(&new);
                 let crossed = before * after <= 0.0 || after.abs() <= LOCK_SLIP_RAD_S;
-                if crossed && independent[j] {
+                if crossed && independent & (1 << j) != 0 {
                     d.set_locked(j, true);
                     locked_any = true;
                 }
