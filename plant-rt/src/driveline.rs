@@ -69,8 +69,6 @@ struct Row {
     engaged: bool,
     capacity: f64,
     locked: bool,
-    /// Generalised force the row applied last step (holding force when locked).
-    force: f64,
 }
 
 #[derive(Clone, Copy)]
@@ -154,6 +152,9 @@ pub struct Driveline {
     /// Bit `j` set when row `j` is locked: the rows' `locked` flags as a mask, kept with them
     /// (the topology key; folding it from the rows cost more than the rest of the lookup).
     locked_bits: u64,
+    /// Generalised force each row applied last step (holding force when locked), by row: one
+    /// array the step writes side by side rather than a field of each row.
+    force: [f64; ROWS],
     /// Bit `j` set when row `j` is a friction row (the kinds do not change).
     friction_bits: u64,
     /// Every row's geometry is finite (so a zero force times it is a signed zero, not NaN).
@@ -181,7 +182,6 @@ impl Driveline {
             engaged: kind == RowKind::Rigid,
             capacity: 0.0,
             locked: kind == RowKind::Rigid,
-            force: 0.0,
         });
         let mut d = Driveline {
             inertia,
@@ -190,6 +190,7 @@ impl Driveline {
             kinetic_j: 0.0,
             geometry_version: 0,
             locked_bits: 0,
+            force: [0.0; ROWS],
             friction_bits: 0,
             geometry_finite: false,
             half_inertia: inertia.map(|j| 0.5 * j),
@@ -274,7 +275,7 @@ impl Driveline {
         r.engaged = engaged && capacity > 0.0;
         r.capacity = capacity.max(0.0);
         if !r.engaged {
-            r.force = 0.0;
+            self.force[row] = 0.0;
             self.set_locked(row, false);
         }
     }
@@ -293,7 +294,7 @@ impl Driveline {
 
     /// The generalised force the row applied in the last step (holding force when locked).
     pub fn row_force(&self, row: usize) -> f64 {
-        self.rows[row].force
+        self.force[row]
     }
 
     /// The row's slip speed a . w.
@@ -507,9 +508,13 @@ impl Driveline {
             work.mid_rad_s[i] = mid[i];
         }
         let mid_slip = self.row_dots(&mid);
-        for (j, row) in self.rows.iter_mut().enumerate() {
+        for j in 0..ROWS {
             work.friction_j[j] = friction[j] * mid_slip[j] * dt_s;
-            row.force = if row.locked { lambda[j] } else { friction[j] };
+            self.force[j] = if self.locked_bits & (1 << j) != 0 {
+                lambda[j]
+            } else {
+                friction[j]
+            };
         }
         // Lock rows whose slip reached zero or changed sign during the step.
         let mut locked_any = false;
@@ -766,7 +771,7 @@ mod tests {
         }
         for (j, row) in d.rows.iter_mut().enumerate() {
             work.friction_j[j] = friction[j] * row.a.dot(&mid) * dt_s;
-            row.force = if row.locked { lambda[j] } else { friction[j] };
+            d.force[j] = if row.locked { lambda[j] } else { friction[j] };
         }
         let mut locked_any = false;
         let independent = d.topology().independent_bits;
@@ -836,11 +841,7 @@ mod tests {
                 bits(wb.friction_j[j]),
                 "step {k} row {j}"
             );
-            assert_eq!(
-                bits(a.rows[j].force),
-                bits(b.rows[j].force),
-                "step {k} row {j}"
-            );
+            assert_eq!(bits(a.force[j]), bits(b.force[j]), "step {k} row {j}");
             assert_eq!(a.row_state(j), b.row_state(j), "step {k} row {j}");
         }
         assert_eq!(bits(wa.lockup_loss_j), bits(wb.lockup_loss_j), "step {k}");
