@@ -775,9 +775,9 @@ mod tests {
         }
         let mut locked_any = false;
         let independent = d.topology().independent_bits;
-        for j in 0..ROWS {
+        for (j, &was_released) in released.iter().enumerate() {
             let row = d.rows[j];
-            if row.engaged && !row.locked && !released[j] {
+            if row.engaged && !row.locked && !was_released {
                 let before = row.a.dot(&old);
                 let after = row.a.dot(&new);
                 let crossed = before * after <= 0.0 || after.abs() <= LOCK_SLIP_RAD_S;
@@ -861,7 +861,7 @@ mod tests {
         let ratios = [1.26 * 4.88, 0.352 * 4.88, 0.26 * 4.88];
         for k in 0..200_000 {
             let r = rng.next_u64();
-            if r % 50 == 0 {
+            if r.is_multiple_of(50) {
                 // A new set of engagements.
                 for row in 1..ROWS {
                     let r = rng.next_u64();
@@ -870,14 +870,18 @@ mod tests {
                         1 => 1e7,
                         _ => (r >> 20) as f64 / (1u64 << 44) as f64 * 400.0,
                     };
-                    let engaged = r % 3 != 0;
+                    let engaged = !r.is_multiple_of(3);
                     fast.set_friction(row, engaged, capacity);
                     reference.set_friction(row, engaged, capacity);
                 }
             }
             if r % 997 == 1 {
                 let a = unit(3) - unit(4) * ratios[(r >> 32) as usize % 3];
-                let a = if r % 5 == 0 { ShaftVector::zeros() } else { a };
+                let a = if r.is_multiple_of(5) {
+                    ShaftVector::zeros()
+                } else {
+                    a
+                };
                 fast.set_row_geometry(4, a);
                 reference.set_row_geometry(4, a);
             }
