@@ -269,6 +269,9 @@ pub struct HybridPlant {
     engage_rate_per_s: f64,
     /// Road load at the wheel for the grade of the last step: see [`RoadLoadAtGrade`].
     road_load: RoadLoadAtGrade,
+    /// The gear whose ratio the driveline's gear row holds (0: the zero row of a start in
+    /// neutral); only the step sets that row.
+    gear_geometry: u8,
     battery_voltage_v: f64,
     t_s: f64,
     distance_m: f64,
@@ -345,6 +348,7 @@ impl HybridPlant {
             ring_brake_x: 0.0,
             engage_rate_per_s: 1.0 / p.shift_elements.engage_time_s,
             road_load: RoadLoadAtGrade::default(),
+            gear_geometry: init.gear,
             battery_voltage_v,
             t_s: 0.0,
             distance_m: 0.0,
@@ -455,11 +459,20 @@ impl HybridPlant {
 
         // Gearbox.
         let gear_row = self.gearbox.step(cmd.gear, dt);
-        if gear_row.gear != 0 {
+        let ratio = if gear_row.gear == 0 {
+            0.0
+        } else {
+            p.gearbox.overall_ratio(gear_row.gear)
+        };
+        // The row already holds this gear's geometry when the gear is the one it was set for
+        // (the same vector, so `set_row_geometry` would change nothing); a NaN ratio, which
+        // never compares equal, is set every step as before.
+        if gear_row.gear != 0 && (gear_row.gear != self.gear_geometry || ratio.is_nan()) {
             let mut a = ShaftVector::zeros();
             a[shaft::CARRIER] = 1.0;
-            a[shaft::WHEEL] = -p.gearbox.overall_ratio(gear_row.gear);
+            a[shaft::WHEEL] = -ratio;
             self.driveline.set_row_geometry(row::GEAR, a);
+            self.gear_geometry = gear_row.gear;
         }
         self.driveline
             .set_friction(row::GEAR, gear_row.engaged, gear_row.capacity_nm);
@@ -494,11 +507,6 @@ impl HybridPlant {
         let sun_torque = self.driveline.row_force(row::PLANETARY);
         let mesh_loss = (1.0 - p.planetary.mesh_efficiency) * sun_torque.abs();
         let mesh_dir = smooth_sign(w[shaft::SUN] - w[shaft::CARRIER]);
-        let ratio = if gear_row.gear == 0 {
-            0.0
-        } else {
-            p.gearbox.overall_ratio(gear_row.gear)
-        };
         let gear_eff = if gear_row.gear == 0 {
             1.0
         } else {
@@ -686,5 +694,64 @@ impl crate::executive::StateHash for HybridPlant {
         ] {
             x.hash_state(h);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_gear_row_holds_the_engaged_gears_geometry_through_shifts() {
+        // The step sets the gear row only when the gear differs from the one it holds: the row
+        // must then always be the vector the step used to set every step, bit for bit.
+        let params = HybridParams::minibus();
+        let mut plant = HybridPlant::new(
+            params.clone(),
+            HybridInit {
+                speed_m_s: 8.0,
+                ..HybridInit::default()
+            },
+            1e-3,
+        );
+        let env = Environment::default();
+        let mut last_set = None;
+        for (k, gear) in [2u8, 3, 1, 0, 2, 2, 3, 0, 0, 1]
+            .iter()
+            .cycle()
+            .take(40)
+            .enumerate()
+        {
+            let cmd = HybridCommand {
+                gear: *gear,
+                sun_brake_engage: true,
+                motor_enable: true,
+                motor_torque_nm: 40.0,
+                ..HybridCommand::default()
+            };
+            for _ in 0..(200 + 37 * k) {
+                plant.step(&cmd, &env);
+                let g = plant.gearbox.gear();
+                if g != 0 {
+                    last_set = Some(g);
+                }
+                let mut expected = ShaftVector::zeros();
+                if let Some(g) = last_set {
+                    expected[shaft::CARRIER] = 1.0;
+                    expected[shaft::WHEEL] = -params.gearbox.overall_ratio(g);
+                } else {
+                    expected = plant.driveline.row_geometry(row::GEAR).clone_owned();
+                }
+                let held = plant.driveline.row_geometry(row::GEAR);
+                for i in 0..5 {
+                    assert_eq!(
+                        held[i].to_bits(),
+                        expected[i].to_bits(),
+                        "gear {g}, shaft {i}"
+                    );
+                }
+            }
+        }
+        assert!(last_set.is_some());
     }
 }
