@@ -269,6 +269,9 @@ pub struct HybridPlant {
     engage_rate_per_s: f64,
     /// Road load at the wheel for the grade of the last step: see [`RoadLoadAtGrade`].
     road_load: RoadLoadAtGrade,
+    /// The gear whose ratio the driveline's gear row holds (0: the zero row of a start in
+    /// neutral); only the step sets that row.
+    gear_geometry: u8,
     battery_voltage_v: f64,
     t_s: f64,
     distance_m: f64,
@@ -345,6 +348,7 @@ impl HybridPlant {
             ring_brake_x: 0.0,
             engage_rate_per_s: 1.0 / p.shift_elements.engage_time_s,
             road_load: RoadLoadAtGrade::default(),
+            gear_geometry: init.gear,
             battery_voltage_v,
             t_s: 0.0,
             distance_m: 0.0,
@@ -354,7 +358,7 @@ impl HybridPlant {
             dt_s,
             params,
         };
-        plant.sensors = plant.static_sensors(0.0);
+        plant.reset_sensors(0.0);
         plant
     }
 
@@ -455,11 +459,20 @@ impl HybridPlant {
 
         // Gearbox.
         let gear_row = self.gearbox.step(cmd.gear, dt);
-        if gear_row.gear != 0 {
+        let ratio = if gear_row.gear == 0 {
+            0.0
+        } else {
+            p.gearbox.overall_ratio(gear_row.gear)
+        };
+        // The row already holds this gear's geometry when the gear is the one it was set for
+        // (the same vector, so `set_row_geometry` would change nothing); a NaN ratio, which
+        // never compares equal, is set every step as before.
+        if gear_row.gear != 0 && (gear_row.gear != self.gear_geometry || ratio.is_nan()) {
             let mut a = ShaftVector::zeros();
             a[shaft::CARRIER] = 1.0;
-            a[shaft::WHEEL] = -p.gearbox.overall_ratio(gear_row.gear);
+            a[shaft::WHEEL] = -ratio;
             self.driveline.set_row_geometry(row::GEAR, a);
+            self.gear_geometry = gear_row.gear;
         }
         self.driveline
             .set_friction(row::GEAR, gear_row.engaged, gear_row.capacity_nm);
@@ -494,11 +507,6 @@ impl HybridPlant {
         let sun_torque = self.driveline.row_force(row::PLANETARY);
         let mesh_loss = (1.0 - p.planetary.mesh_efficiency) * sun_torque.abs();
         let mesh_dir = smooth_sign(w[shaft::SUN] - w[shaft::CARRIER]);
-        let ratio = if gear_row.gear == 0 {
-            0.0
-        } else {
-            p.gearbox.overall_ratio(gear_row.gear)
-        };
         let gear_eff = if gear_row.gear == 0 {
             1.0
         } else {
@@ -591,7 +599,13 @@ impl HybridPlant {
         // Sensors.
         self.t_s += dt;
         self.distance_m += mid[shaft::WHEEL] * radius * dt;
-        let mut sensors = self.static_sensors(env.grade_pct);
+        // Written into `self.sensors` field by field: every field is set here or in
+        // `write_state_sensors` (a struct built aside and copied in cost 37 instructions a step).
+        // The state's motor torque limit and battery voltage are those of this step: the
+        // battery voltage was set above, the limit is the motor's (the state sensors' own
+        // evaluation of `motor::torque_limit_nm`, overwritten before, is not made).
+        self.write_state_sensors(env.grade_pct);
+        let sensors = &mut self.sensors;
         sensors.acceleration_m_s2 = (sensors.vehicle_speed_m_s - v) / dt;
         sensors.engine_torque_nm = t_engine;
         sensors.fuel_rate_kg_s = engine_out.fuel_rate_kg_s;
@@ -603,51 +617,58 @@ impl HybridPlant {
         sensors.battery_power_clipped = solution.clipped;
         sensors.wheel_drive_torque_nm = drive_nm;
         sensors.friction_brake_nm = brake_nm;
-        self.sensors = sensors;
     }
 
-    /// The measurements that follow from the state alone (speeds, temperatures, SOC, the
-    /// open-circuit voltage, element states); the step fills in the rest.
-    fn static_sensors(&self, grade_pct: f64) -> HybridSensors {
+    /// Sets the sensors to the measurements that follow from the state alone (speeds,
+    /// temperatures, SOC, the open-circuit voltage, element states, the motor torque limit);
+    /// the rest zero (a step fills them in).
+    fn reset_sensors(&mut self, grade_pct: f64) {
+        self.sensors = HybridSensors::default();
+        self.write_state_sensors(grade_pct);
+        let p = &self.params;
+        let s = self.driveline.speeds();
+        self.sensors.motor_torque_limit_nm = motor::torque_limit_nm(
+            &p.motor,
+            p.planetary.motor_reducer_ratio * s[shaft::RING],
+            self.battery_voltage_v,
+            self.motor.winding_temp_c(),
+        );
+    }
+
+    /// Writes the measurements that follow from the state alone, except the motor torque
+    /// limit, into `self.sensors`; the other fields are left as they are.
+    fn write_state_sensors(&mut self, grade_pct: f64) {
         let p = &self.params;
         let r_m = p.planetary.motor_reducer_ratio;
         let s = *self.driveline.speeds();
-        HybridSensors {
-            t_s: self.t_s,
-            vehicle_speed_m_s: s[shaft::WHEEL] * p.vehicle.wheel_radius_m,
-            distance_m: self.distance_m,
-            engine_speed_rad_s: s[shaft::ENGINE],
-            sun_speed_rad_s: s[shaft::SUN],
-            ring_speed_rad_s: s[shaft::RING],
-            carrier_speed_rad_s: s[shaft::CARRIER],
-            motor_speed_rad_s: r_m * s[shaft::RING],
-            wheel_speed_rad_s: s[shaft::WHEEL],
-            engine_state: self.engine.state(),
-            motor_torque_limit_nm: motor::torque_limit_nm(
-                &p.motor,
-                r_m * s[shaft::RING],
-                self.battery_voltage_v,
-                self.motor.winding_temp_c(),
-            ),
-            motor_winding_temp_c: self.motor.winding_temp_c(),
-            motor_inverter_temp_c: self.motor.inverter_temp_c(),
-            battery_voltage_v: self.battery_voltage_v,
-            battery_soc: self.battery.soc(),
-            battery_temp_c: self.battery.temp_c(),
-            gear: self.gearbox.gear(),
-            in_gear: self.gearbox.in_gear(),
-            clutch: self.driveline.row_state(row::CLUTCH),
-            sun_brake: self.driveline.row_state(row::SUN_BRAKE),
-            ring_brake: self.driveline.row_state(row::RING_BRAKE),
-            grade_pct,
-            planetary_residual_rad_s: crate::planetary::constraint_residual(
-                p.planetary.kp,
-                s[shaft::SUN],
-                s[shaft::RING],
-                s[shaft::CARRIER],
-            ),
-            ..HybridSensors::default()
-        }
+        let out = &mut self.sensors;
+        out.t_s = self.t_s;
+        out.vehicle_speed_m_s = s[shaft::WHEEL] * p.vehicle.wheel_radius_m;
+        out.distance_m = self.distance_m;
+        out.engine_speed_rad_s = s[shaft::ENGINE];
+        out.sun_speed_rad_s = s[shaft::SUN];
+        out.ring_speed_rad_s = s[shaft::RING];
+        out.carrier_speed_rad_s = s[shaft::CARRIER];
+        out.motor_speed_rad_s = r_m * s[shaft::RING];
+        out.wheel_speed_rad_s = s[shaft::WHEEL];
+        out.engine_state = self.engine.state();
+        out.motor_winding_temp_c = self.motor.winding_temp_c();
+        out.motor_inverter_temp_c = self.motor.inverter_temp_c();
+        out.battery_voltage_v = self.battery_voltage_v;
+        out.battery_soc = self.battery.soc();
+        out.battery_temp_c = self.battery.temp_c();
+        out.gear = self.gearbox.gear();
+        out.in_gear = self.gearbox.in_gear();
+        out.clutch = self.driveline.row_state(row::CLUTCH);
+        out.sun_brake = self.driveline.row_state(row::SUN_BRAKE);
+        out.ring_brake = self.driveline.row_state(row::RING_BRAKE);
+        out.grade_pct = grade_pct;
+        out.planetary_residual_rad_s = crate::planetary::constraint_residual(
+            p.planetary.kp,
+            s[shaft::SUN],
+            s[shaft::RING],
+            s[shaft::CARRIER],
+        );
     }
 }
 
@@ -673,5 +694,64 @@ impl crate::executive::StateHash for HybridPlant {
         ] {
             x.hash_state(h);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_gear_row_holds_the_engaged_gears_geometry_through_shifts() {
+        // The step sets the gear row only when the gear differs from the one it holds: the row
+        // must then always be the vector the step used to set every step, bit for bit.
+        let params = HybridParams::minibus();
+        let mut plant = HybridPlant::new(
+            params.clone(),
+            HybridInit {
+                speed_m_s: 8.0,
+                ..HybridInit::default()
+            },
+            1e-3,
+        );
+        let env = Environment::default();
+        let mut last_set = None;
+        for (k, gear) in [2u8, 3, 1, 0, 2, 2, 3, 0, 0, 1]
+            .iter()
+            .cycle()
+            .take(40)
+            .enumerate()
+        {
+            let cmd = HybridCommand {
+                gear: *gear,
+                sun_brake_engage: true,
+                motor_enable: true,
+                motor_torque_nm: 40.0,
+                ..HybridCommand::default()
+            };
+            for _ in 0..(200 + 37 * k) {
+                plant.step(&cmd, &env);
+                let g = plant.gearbox.gear();
+                if g != 0 {
+                    last_set = Some(g);
+                }
+                let mut expected = ShaftVector::zeros();
+                if let Some(g) = last_set {
+                    expected[shaft::CARRIER] = 1.0;
+                    expected[shaft::WHEEL] = -params.gearbox.overall_ratio(g);
+                } else {
+                    expected = plant.driveline.row_geometry(row::GEAR).clone_owned();
+                }
+                let held = plant.driveline.row_geometry(row::GEAR);
+                for i in 0..5 {
+                    assert_eq!(
+                        held[i].to_bits(),
+                        expected[i].to_bits(),
+                        "gear {g}, shaft {i}"
+                    );
+                }
+            }
+        }
+        assert!(last_set.is_some());
     }
 }
