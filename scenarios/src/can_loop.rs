@@ -25,8 +25,8 @@ use io_adapters::device::DeviceError;
 use io_adapters::ecu::{Ecu, EcuParams};
 use io_adapters::hcu::node::{HcuNode, HcuParams};
 use io_adapters::hcu::strategy::StrategyParams;
-use io_adapters::mcu::{Mcu, McuParams};
-use io_adapters::plant_node::PlantNode;
+use io_adapters::mcu::{Mcu, McuParams, McuState};
+use io_adapters::plant_node::{inverter_switching, PlantNode};
 use io_adapters::CanFrame;
 use plant_rt::driver::{Driver, DriverParams, Pedals};
 use plant_rt::engine::EngineCommand;
@@ -113,6 +113,7 @@ struct Replay {
 struct ExternalDecode {
     mcu_status: MessageHandle,
     motor_torque: SignalHandle,
+    mcu_state: SignalHandle,
     ecu_status: MessageHandle,
     engine_torque: SignalHandle,
     engine_state: SignalHandle,
@@ -161,6 +162,8 @@ pub struct CanLoop {
     ext: ExternalDecode,
     replay: Option<Replay>,
     ext_motor_torque_nm: f64,
+    /// Whether the external MCU's inverter switches, from its last `MCU_Status`.
+    ext_inverter_switching: bool,
     ext_engine: EngineCommand,
     /// [`VirtualBus::frames_delivered`] when `frames_in` last emptied the nodes' and the
     /// monitor's receive queues.
@@ -192,6 +195,7 @@ impl CanLoop {
         let ext = ExternalDecode {
             mcu_status: st.handle,
             motor_torque: st.signal("MotorTorqueActual")?,
+            mcu_state: st.signal("McuState")?,
             ecu_status: ecu_st.handle,
             engine_torque: ecu_st.signal("EngineTorqueActual")?,
             engine_state: ecu_st.signal("EngineState")?,
@@ -240,6 +244,7 @@ impl CanLoop {
             ext,
             replay: None,
             ext_motor_torque_nm: 0.0,
+            ext_inverter_switching: false,
             ext_engine: EngineCommand::default(),
             delivered_when_drained: 0,
         };
@@ -438,6 +443,10 @@ impl CanLoop {
         let d = &f.payload_bytes();
         if self.external[MCU] && x.mcu_status.matches(f) && f.len >= x.mcu_status.dlc {
             self.ext_motor_torque_nm = decode(d, x.motor_torque);
+            // A state the DBC does not define is taken as not switching, unless torque flows.
+            let state = McuState::from_raw(decode(d, x.mcu_state).round() as u8);
+            self.ext_inverter_switching =
+                inverter_switching(state.unwrap_or(McuState::Off), self.ext_motor_torque_nm);
         } else if self.external[ECU] && x.ecu_status.matches(f) && f.len >= x.ecu_status.dlc {
             let state = decode(d, x.engine_state).round() as u8;
             self.ext_engine = EngineCommand {
@@ -530,20 +539,22 @@ impl CanLoop {
         self.inbox[BMS].len = 0;
     }
 
-    /// Tick order 3: the plant steps 1 ms on the MCU's torque, the ECU's engine command and the
-    /// HCU's driveline command.
+    /// Tick order 3: the plant steps 1 ms on the MCU's torque and inverter state (its controller
+    /// loss is paid only while the inverter switches), the ECU's engine command and the HCU's
+    /// driveline command.
     pub fn step_plant(&mut self, env: &Environment) {
-        let torque = if self.external[MCU] {
-            self.ext_motor_torque_nm
+        let (torque, switching) = if self.external[MCU] {
+            (self.ext_motor_torque_nm, self.ext_inverter_switching)
         } else {
-            self.mcu.torque_output_nm()
+            let t = self.mcu.torque_output_nm();
+            (t, inverter_switching(self.mcu.state(), t))
         };
         let engine = if self.external[ECU] {
             self.ext_engine
         } else {
             self.ecu.engine_command()
         };
-        let cmd = self.plant_node.command(torque, engine);
+        let cmd = self.plant_node.command(torque, switching, engine);
         self.plant.step(&cmd, env);
     }
 

@@ -1,7 +1,8 @@
 //! Guards issue 4: the closed loop over CAN frames only. The full NEDC on the CAN loop closes its
 //! energy balance, follows the trace, keeps the battery current inside the BMS's published
 //! limits and burns the same fuel as the direct loop within 2 %; when the BMS falls silent the
-//! HCU goes to its safe state and the minibus drives on with the engine.
+//! HCU goes to its safe state and the minibus drives on with the engine, and the disabled
+//! inverter costs nothing.
 
 use io_adapters::hcu::strategy::{Mode, StrategyParams};
 use plant_rt::driver::DriverParams;
@@ -86,6 +87,8 @@ fn bms_silence_gives_the_safe_state_and_the_engine_drives_on() {
     let mut zero_at = None;
     let mut min_speed_kmh = f64::INFINITY;
     let mut engine_work_j = 0.0;
+    // The motor's loss when the motor torque had been zero for 5 s (the MCU disabled).
+    let mut motor_loss_at_5s_j = None;
     for k in 0..890_000u64 {
         let t = k as f64 * 1e-3;
         sim.step(
@@ -110,6 +113,7 @@ fn bms_silence_gives_the_safe_state_and_the_engine_drives_on() {
             assert_eq!(sim.mcu.torque_output_nm(), 0.0, "motor torque stays zero");
             assert!(!sim.hcu.bms_valid());
             if t > z + 5.0 {
+                motor_loss_at_5s_j.get_or_insert(sim.plant.ledger().motor_loss_j);
                 min_speed_kmh = min_speed_kmh.min(s.vehicle_speed_m_s * 3.6);
                 engine_work_j += s.engine_torque_nm * s.engine_speed_rad_s * 1e-3;
             }
@@ -123,6 +127,13 @@ fn bms_silence_gives_the_safe_state_and_the_engine_drives_on() {
         z - t_fault
     );
     assert_eq!(sim.hcu.strategy_state().mode, Mode::EngineOnly);
+    // Disabled, the inverter does not switch: the plant pays no controller loss (it paid the
+    // 300 W standing loss whatever the MCU's state until stop 18).
+    assert_eq!(
+        sim.plant.ledger().motor_loss_j,
+        motor_loss_at_5s_j.unwrap(),
+        "motor loss grew with the MCU disabled"
+    );
     assert!(min_speed_kmh > 60.0, "limp home at {min_speed_kmh} km/h");
     // 35 s at about 70 km/h: more than 8 kW on average from the engine.
     assert!(engine_work_j > 3e5, "engine work {engine_work_j} J");

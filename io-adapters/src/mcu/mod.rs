@@ -98,6 +98,21 @@ pub enum McuState {
     Derating = 4,
 }
 
+impl McuState {
+    /// The state of a raw `MCU_Status.McuState` value; `None` for a value the DBC does not
+    /// define.
+    pub fn from_raw(raw: u8) -> Option<McuState> {
+        Some(match raw {
+            0 => McuState::Off,
+            1 => McuState::Ready,
+            2 => McuState::Running,
+            3 => McuState::Fault,
+            4 => McuState::Derating,
+            _ => return None,
+        })
+    }
+}
+
 /// The fault bits of `MCU_Status`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub struct McuFaults {
