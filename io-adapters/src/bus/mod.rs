@@ -424,7 +424,10 @@ impl VirtualBus {
     /// Hands every frame in the receive queue of `node` to `take`, oldest first, and empties the
     /// queue: the same frames in the same order as calling [`receive`](Self::receive) until it
     /// returns `None`, without a call, a node look-up and a `Result` per frame (the CAN loop
-    /// moves about a million frames a NEDC this way). Allocation free.
+    /// moves about a million frames a NEDC this way). Allocation free. Inlined: the CAN loop
+    /// calls it for six queues after every tick with a delivery, most of them empty, and the
+    /// call cost more than the empty test.
+    #[inline]
     pub fn drain_rx(
         &mut self,
         node: NodeId,
