@@ -454,6 +454,9 @@ impl Driveline {
             .enumerate()
             .fold(0u64, |m, (j, r)| m | (u64::from(r.engaged) << j));
         let slipping = engaged & !self.locked_bits;
+        // Bit `j` set when `friction[j]` is written: exactly the rows whose force is not zero
+        // (an engaged row's capacity is positive, `signum` is +-1 or NaN), for `shaft_torques`.
+        let mut forced = 0u64;
         let mut m = slipping;
         while m != 0 {
             let j = m.trailing_zeros() as usize;
@@ -463,6 +466,7 @@ impl Driveline {
             slip_before[j] = slip;
             if slip.abs() > LOCK_SLIP_RAD_S {
                 friction[j] = -row.capacity * slip.signum();
+                forced |= 1 << j;
             }
         }
         // Solve; break locks whose holding force exceeds their capacity, one at a time.
@@ -471,7 +475,7 @@ impl Driveline {
         // The topology of the current locks: looked up again only when they change.
         let mut slot;
         loop {
-            let tau = self.shaft_torques(torque_nm, &friction);
+            let tau = self.shaft_torques(torque_nm, &friction, forced);
             slot = self.topology_slot();
             let x = self.cache[slot].solve_torque(&tau);
             accel = x.fixed_rows::<SHAFTS>(0).into_owned();
@@ -497,6 +501,7 @@ impl Driveline {
                 Some((j, _)) => {
                     self.set_locked(j, false);
                     friction[j] = self.rows[j].capacity * lambda[j].signum();
+                    forced |= 1 << j;
                 }
                 None => break,
             }
@@ -565,12 +570,28 @@ impl Driveline {
     /// unless it is `-0.0` the full sum is `+0.0` (in round-to-nearest a sum is `-0.0` only when
     /// every term is), and needs no adding up; with finite geometry, so that no skipped term is
     /// NaN.
-    fn shaft_torques(&self, torque_nm: &ShaftVector, friction: &[f64; ROWS]) -> ShaftVector {
+    ///
+    /// `forced` has bit `j` set for exactly the rows with `friction[j] != 0.0` (NaN included),
+    /// so visiting its bits in order adds the same rows in the same order as testing each force.
+    fn shaft_torques(
+        &self,
+        torque_nm: &ShaftVector,
+        friction: &[f64; ROWS],
+        forced: u64,
+    ) -> ShaftVector {
+        debug_assert_eq!(
+            forced,
+            friction
+                .iter()
+                .enumerate()
+                .fold(0, |m, (j, &f)| m | (u64::from(f != 0.0) << j))
+        );
         let mut tau = *torque_nm;
-        for (row, &f) in self.rows.iter().zip(friction) {
-            if f != 0.0 {
-                tau += row.a * f;
-            }
+        let mut m = forced;
+        while m != 0 {
+            let j = m.trailing_zeros() as usize;
+            m &= m - 1;
+            tau += self.rows[j].a * friction[j];
         }
         for i in 0..SHAFTS {
             if tau[i] == 0.0 {
@@ -705,7 +726,11 @@ mod tests {
             for (row, &f) in d.rows.iter().zip(&friction) {
                 full += row.a * f;
             }
-            let fast = d.shaft_torques(&tau, &friction);
+            let forced = friction
+                .iter()
+                .enumerate()
+                .fold(0, |m, (j, &f)| m | (u64::from(f != 0.0) << j));
+            let fast = d.shaft_torques(&tau, &friction, forced);
             for i in 0..SHAFTS {
                 assert_eq!(
                     full[i].to_bits(),
