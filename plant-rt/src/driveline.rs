@@ -594,11 +594,12 @@ impl Driveline {
             tau += self.rows[j].a * friction[j];
         }
         for i in 0..SHAFTS {
-            if tau[i] == 0.0 {
-                if self.geometry_finite && torque_nm[i].to_bits() != (-0.0f64).to_bits() {
-                    tau[i] = 0.0;
-                    continue;
-                }
+            // With finite geometry, a zero component whose torque is not `-0.0` is already the
+            // full sum's `+0.0` (every partial sum from the torque on is not `-0.0`): only a
+            // `-0.0` torque, tested first as bits, can need the full sum.
+            let maybe_negative_zero =
+                !self.geometry_finite || torque_nm[i].to_bits() == (-0.0f64).to_bits();
+            if maybe_negative_zero && tau[i] == 0.0 {
                 let mut t = torque_nm[i];
                 for (row, &f) in self.rows.iter().zip(friction) {
                     t += row.a[i] * f;
