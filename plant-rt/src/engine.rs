@@ -238,17 +238,31 @@ impl EngineParams {
 
 /// Piecewise-linear interpolation, clamped at both ends.
 pub fn interpolate(xs: &[f64], ys: &[f64], x: f64) -> f64 {
+    if let Some(y) = end_value(xs, ys, x) {
+        return y;
+    }
+    on_interval(xs, ys, xs.partition_point(|&v| v <= x).max(1) - 1, x)
+}
+
+/// The clamped value where `x` is at or beyond an end of the table (0 for an empty table);
+/// `None` inside it (and for a NaN `x`).
+#[inline]
+fn end_value(xs: &[f64], ys: &[f64], x: f64) -> Option<f64> {
     let n = xs.len();
     if n == 0 {
-        return 0.0;
+        Some(0.0)
+    } else if x <= xs[0] {
+        Some(ys[0])
+    } else if x >= xs[n - 1] {
+        Some(ys[n - 1])
+    } else {
+        None
     }
-    if x <= xs[0] {
-        return ys[0];
-    }
-    if x >= xs[n - 1] {
-        return ys[n - 1];
-    }
-    let i = xs.partition_point(|&v| v <= x).max(1) - 1;
+}
+
+/// The straight line through the table's points `i` and `i + 1`, at `x`.
+#[inline]
+fn on_interval(xs: &[f64], ys: &[f64], i: usize, x: f64) -> f64 {
     let f = (x - xs[i]) / (xs[i + 1] - xs[i]);
     ys[i] + f * (ys[i + 1] - ys[i])
 }
@@ -276,26 +290,18 @@ impl Bracket {
 
     /// [`interpolate`]`(xs, ys, x)`, for the `xs` this bracket was made for.
     pub fn interpolate(&mut self, xs: &[f64], ys: &[f64], x: f64) -> f64 {
-        let n = xs.len();
-        if n == 0 {
-            return 0.0;
-        }
-        if x <= xs[0] {
-            return ys[0];
-        }
-        if x >= xs[n - 1] {
-            return ys[n - 1];
+        if let Some(y) = end_value(xs, ys, x) {
+            return y;
         }
         let h = self.last;
-        let i = if self.sorted && h + 1 < n && xs[h] <= x && x < xs[h + 1] {
+        let i = if self.sorted && h + 1 < xs.len() && xs[h] <= x && x < xs[h + 1] {
             h
         } else {
             let i = xs.partition_point(|&v| v <= x).max(1) - 1;
             self.last = i;
             i
         };
-        let f = (x - xs[i]) / (xs[i + 1] - xs[i]);
-        ys[i] + f * (ys[i + 1] - ys[i])
+        on_interval(xs, ys, i, x)
     }
 }
 
