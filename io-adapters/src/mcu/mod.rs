@@ -113,6 +113,14 @@ impl McuState {
     }
 }
 
+/// Whether an MCU in `state` with `torque_actual_nm` on its shaft has its inverter switching,
+/// which is when the motor's controller loss (docs/model.md, PM motor) is paid: while it
+/// produces torque (Running, Derating) and while torque is still ramping down after a
+/// disable, a fault or Neutral. Off, Ready and Fault with no torque do not switch.
+pub fn inverter_switching(state: McuState, torque_actual_nm: f64) -> bool {
+    matches!(state, McuState::Running | McuState::Derating) || torque_actual_nm != 0.0
+}
+
 /// The fault bits of `MCU_Status`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub struct McuFaults {

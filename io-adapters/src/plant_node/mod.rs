@@ -28,7 +28,6 @@ use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 use crate::dbc::{decode, encode, encode_integer, Network, SignalHandle};
 use crate::device::{DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
-use crate::mcu::McuState;
 
 /// Pack sensor readings that replace the plant's truth in `PLANT_PackSense` (plant-side sensor
 /// faults); `None` sends the truth.
@@ -79,14 +78,6 @@ struct Signals {
     c_ring: SignalHandle,
     c_friction: SignalHandle,
     c_clutch_limit: SignalHandle,
-}
-
-/// Whether an MCU in `state` with `torque_actual_nm` on its shaft has its inverter switching,
-/// which is when the motor's controller loss (docs/model.md, PM motor) is paid: while it
-/// produces torque (Running, Derating) and while torque is still ramping down after a
-/// disable, a fault or Neutral. Off, Ready and Fault with no torque do not switch.
-pub fn inverter_switching(state: McuState, torque_actual_nm: f64) -> bool {
-    matches!(state, McuState::Running | McuState::Derating) || torque_actual_nm != 0.0
 }
 
 /// The PLANT node. See the [module documentation](self).
@@ -176,8 +167,8 @@ impl PlantNode {
     }
 
     /// The plant's whole command: the driveline command from the HCU, the motor torque the MCU
-    /// applies, whether its inverter switches (see [`inverter_switching`]) and the engine
-    /// command of the ECU.
+    /// applies, whether its inverter switches (see [`crate::mcu::inverter_switching`]) and the
+    /// engine command of the ECU.
     pub fn command(
         &self,
         motor_torque_nm: f64,
