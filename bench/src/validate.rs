@@ -70,6 +70,31 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             report.wheel_energy_positive_mj,
             report.nedc_hybrid.fuel_raw_l_per_100km
         );
+        let balance = &report.nedc_charge_balance;
+        let runs: Vec<String> = balance
+            .runs
+            .iter()
+            .map(|r| {
+                format!(
+                    "SOC {:.2} -> {:.3}: {:+.2} MJ, {:.2}",
+                    r.soc_start, r.soc_end, r.battery_net_energy_mj, r.fuel_raw_l_per_100km
+                )
+            })
+            .collect();
+        println!(
+            "charge balance ({}): {:.2} l/100 km at zero net battery energy, {:+.3} l/100 km per MJ \
+             drawn (fuel-to-battery efficiency {:.2}), fit within {:.3} l/100 km{}",
+            runs.join("; "),
+            balance.fuel_l_per_100km,
+            balance.fuel_per_battery_energy_l_100km_mj,
+            balance.fuel_to_battery_efficiency,
+            balance.fit_residual_max_l_100km,
+            if balance.extrapolated {
+                " (extrapolated)"
+            } else {
+                ""
+            }
+        );
         println!(
             "hybrid NEDC: direct loop {:.2} l/100 km, CAN loop {:.2} l/100 km ({:+.2} %); bus load max {:.1} %",
             report.nedc_hybrid_direct_l_per_100km,

@@ -116,9 +116,154 @@ pub mod paper {
     pub const BATTERY_CURRENT_A: (f64, f64) = (-165.0, 125.0);
 }
 
-/// Marginal efficiency from fuel to stored battery energy, used to convert a net battery energy
-/// change into fuel: Willans efficiency 0.45 x motor as generator 0.90 x driveline 0.95 = 0.39.
+/// Marginal efficiency from fuel to stored battery energy, used to convert the net battery
+/// energy of a single run into fuel: Willans efficiency 0.45 x motor as generator 0.90 x
+/// driveline 0.95 = 0.39. It is the best path, not the strategy's: `bench validate` measures the
+/// strategy's own (about 0.25) by [`charge_balance_fit`], and reports charge-balanced fuel from
+/// that; this constant serves the single runs of scenarios (`fuel_max` with `soc_corrected`).
 pub const FUEL_TO_BATTERY_EFFICIENCY: f64 = 0.39;
+
+/// Start SOCs of the charge-balance runs, as offsets from the SOC the strategy settles at (the
+/// end SOC of the run from the design's start SOC), each kept inside the strategy's SOC window.
+pub const CHARGE_BALANCE_SOC_OFFSETS: [f64; 3] = [-0.04, 0.0, 0.04];
+
+/// One run of a charge balance.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ChargeBalanceRun {
+    /// SOC at start.
+    pub soc_start: f64,
+    /// SOC at end.
+    pub soc_end: f64,
+    /// Net chemical energy drawn from the battery, `integral(e i dt)`, MJ (positive drawn).
+    pub battery_net_energy_mj: f64,
+    /// Distance driven, m.
+    pub distance_m: f64,
+    /// Fuel, l/100 km, without any correction.
+    pub fuel_raw_l_per_100km: f64,
+}
+
+impl ChargeBalanceRun {
+    /// The figures of one cycle run.
+    pub fn of(run: &HybridCycleResult) -> Self {
+        ChargeBalanceRun {
+            soc_start: run.soc_start,
+            soc_end: run.soc_end,
+            battery_net_energy_mj: run.ledger.battery_chemical_j / 1e6,
+            distance_m: run.distance_m,
+            fuel_raw_l_per_100km: run.fuel_raw_l_per_100km,
+        }
+    }
+}
+
+/// Fuel at zero net battery energy, from runs that end with different battery energy.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ChargeBalance {
+    /// The runs: from the design's start SOC, then from the settled SOC plus each of
+    /// [`CHARGE_BALANCE_SOC_OFFSETS`].
+    pub runs: Vec<ChargeBalanceRun>,
+    /// The regression's slope (the standards' K_fuel): fuel per net battery energy drawn,
+    /// l/100 km per MJ (negative: energy drawn from the battery saves fuel).
+    pub fuel_per_battery_energy_l_100km_mj: f64,
+    /// The marginal fuel-to-battery efficiency that slope implies (compare
+    /// [`FUEL_TO_BATTERY_EFFICIENCY`], the best path's).
+    pub fuel_to_battery_efficiency: f64,
+    /// The regression's intercept: fuel at zero net battery energy, l/100 km (NaN when the runs
+    /// do not differ in battery energy and no line can be fitted).
+    pub fuel_l_per_100km: f64,
+    /// Largest distance of a run from the fitted line, l/100 km.
+    pub fit_residual_max_l_100km: f64,
+    /// Zero net energy lies outside the runs' range: the intercept is extrapolated.
+    pub extrapolated: bool,
+}
+
+/// Charge-balanced fuel by linear regression of each run's fuel against its net battery energy,
+/// `F_i = F_0 + K E_i`, and the intercept `F_0` (the fuel consumption correction coefficient
+/// `K_fuel` of UN GTR 15 (WLTP) Annex 8 Appendix 2 and UN R101 Annex 8, where the tests of a
+/// charge-sustaining hybrid end with different battery energy; here the runs start at different
+/// SOC). `density_kg_l` and `lhv_j_kg` are the fuel's; they turn the slope into an efficiency.
+pub fn charge_balance_fit(
+    runs: Vec<ChargeBalanceRun>,
+    density_kg_l: f64,
+    lhv_j_kg: f64,
+) -> ChargeBalance {
+    let n = runs.len() as f64;
+    let x_mean = runs.iter().map(|r| r.battery_net_energy_mj).sum::<f64>() / n;
+    let y_mean = runs.iter().map(|r| r.fuel_raw_l_per_100km).sum::<f64>() / n;
+    let sxx: f64 = runs
+        .iter()
+        .map(|r| (r.battery_net_energy_mj - x_mean).powi(2))
+        .sum();
+    let sxy: f64 = runs
+        .iter()
+        .map(|r| (r.battery_net_energy_mj - x_mean) * (r.fuel_raw_l_per_100km - y_mean))
+        .sum();
+    let slope = if sxx > 0.0 { sxy / sxx } else { f64::NAN };
+    let intercept = y_mean - slope * x_mean;
+    let residual = runs
+        .iter()
+        .map(|r| (r.fuel_raw_l_per_100km - intercept - slope * r.battery_net_energy_mj).abs())
+        .fold(0.0, f64::max);
+    // l/100 km per MJ -> kg of fuel per MJ of battery energy over the runs' mean distance.
+    let distance_100km = runs.iter().map(|r| r.distance_m).sum::<f64>() / n / 1e5;
+    let fuel_kg_per_mj = -slope * density_kg_l * distance_100km;
+    let (lo, hi) = runs
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| {
+            (
+                lo.min(r.battery_net_energy_mj),
+                hi.max(r.battery_net_energy_mj),
+            )
+        });
+    ChargeBalance {
+        fuel_per_battery_energy_l_100km_mj: slope,
+        fuel_to_battery_efficiency: 1e6 / (fuel_kg_per_mj * lhv_j_kg),
+        fuel_l_per_100km: intercept,
+        fit_residual_max_l_100km: residual,
+        extrapolated: !(lo..=hi).contains(&0.0),
+        runs,
+    }
+}
+
+/// Runs the hybrid over `cycle` from the design's start SOC, then (in parallel) from the SOC that
+/// run ended at and from [`CHARGE_BALANCE_SOC_OFFSETS`] around it, and fits the charge balance
+/// over all four. The first run is the preconditioning of a charge-sustaining test (UN GTR 15
+/// Annex 8: the test starts at the SOC the vehicle's own control reaches), so the balance runs
+/// bracket zero net energy and the intercept is interpolated. Returns the first run as well.
+pub fn run_charge_balance(
+    kind: LoopKind,
+    case: &DesignCase,
+    cycle: &DriveCycle,
+) -> (HybridCycleResult, ChargeBalance) {
+    let first = run_hybrid_cycle(kind, &case.hybrid, &case.strategy, case.init, cycle);
+    let settled_soc = first.soc_end;
+    let window = (case.strategy.soc_min, case.strategy.soc_max);
+    let rest: Vec<HybridCycleResult> = std::thread::scope(|s| {
+        let handles: Vec<_> = CHARGE_BALANCE_SOC_OFFSETS
+            .iter()
+            .map(|offset| {
+                let init = HybridInit {
+                    soc: (settled_soc + offset).clamp(window.0, window.1),
+                    ..case.init
+                };
+                s.spawn(move || run_hybrid_cycle(kind, &case.hybrid, &case.strategy, init, cycle))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("hybrid cycle run panicked"))
+            .collect()
+    });
+    let runs = std::iter::once(&first)
+        .chain(&rest)
+        .map(ChargeBalanceRun::of)
+        .collect();
+    let balance = charge_balance_fit(
+        runs,
+        case.hybrid.engine.fuel_density_kg_l,
+        case.hybrid.engine.fuel_lhv_j_kg,
+    );
+    (first, balance)
+}
 
 /// Result of one hybrid NEDC run.
 #[derive(Clone, Debug, Serialize)]
@@ -512,13 +657,13 @@ pub struct DesignReport {
     pub gradeability_pct: f64,
     /// Climb on the paper's 30 % grade.
     pub climb_30_pct: ClimbResult,
-    /// Hybrid NEDC (100 km/h limited), SOC-corrected, l/100 km.
+    /// Hybrid NEDC (100 km/h limited), charge-balanced (`nedc_charge_balance`), l/100 km.
     pub nedc_hybrid_l_per_100km: f64,
     /// Conventional NEDC, l/100 km.
     pub nedc_conventional_l_per_100km: f64,
-    /// Hybrid NEDC on the direct loop, SOC-corrected, l/100 km.
+    /// Hybrid NEDC on the direct loop, charge-balanced, l/100 km.
     pub nedc_hybrid_direct_l_per_100km: f64,
-    /// Hybrid NEDC on the CAN loop, SOC-corrected, l/100 km.
+    /// Hybrid NEDC on the CAN loop, charge-balanced, l/100 km.
     pub nedc_hybrid_can_l_per_100km: f64,
     /// (CAN - direct) / direct, percent.
     pub loop_fuel_difference_pct: f64,
@@ -544,8 +689,11 @@ pub struct DesignReport {
     pub wheel_energy_positive_mj: f64,
     /// Speed trace error of the hybrid NEDC (regulation tolerance band), km/h.
     pub speed_trace_max_error_kmh: f64,
-    /// The hybrid NEDC run in full.
+    /// The hybrid NEDC run from the design's start SOC in full (its `fuel_l_per_100km` is the
+    /// single run's, corrected at [`FUEL_TO_BATTERY_EFFICIENCY`]).
     pub nedc_hybrid: HybridCycleResult,
+    /// The runs of the charge balance and the fuel fitted to them.
+    pub nedc_charge_balance: ChargeBalance,
     /// The conventional NEDC run in full.
     pub nedc_conventional: ConventionalCycleResult,
     /// Every check with its verdict.
@@ -567,6 +715,10 @@ pub struct DesignCase {
     pub init: HybridInit,
     /// The loop the checks run on.
     pub loop_kind: LoopKind,
+    /// Also charge-balance the hybrid NEDC on the other loop and check that the loops agree
+    /// (default true; sweeps turn it off: it doubles the hybrid NEDC runs and is not a design
+    /// requirement).
+    pub loop_agreement: bool,
 }
 
 impl Default for DesignCase {
@@ -578,6 +730,7 @@ impl Default for DesignCase {
             strategy: StrategyParams::default(),
             init: HybridInit::default(),
             loop_kind: LoopKind::default(),
+            loop_agreement: true,
         }
     }
 }
@@ -590,16 +743,17 @@ pub const SOC_BALANCE_TOLERANCE: f64 = 0.05;
 pub const LOOP_AGREEMENT_PCT: f64 = 2.0;
 
 /// Runs every design check on `case.loop_kind`, and the hybrid NEDC on the other loop too for
-/// the loop agreement (the runs are independent; they run on three threads).
+/// the loop agreement. The hybrid's fuel is charge-balanced on each loop ([`run_charge_balance`],
+/// four runs). The runs are independent; they run on threads.
 pub fn validate(case: &DesignCase) -> DesignReport {
     let nedc = DriveCycle::named("nedc_100").expect("nedc_100 is a named cycle");
     let kind = case.loop_kind;
-    let (hybrid, (other, (conventional, (top, (accel, (grade, climb30)))))) =
+    let ((hybrid, balance), (other_loop, (conventional, (top, (accel, (grade, climb30)))))) =
         std::thread::scope(|s| {
-            let h =
-                s.spawn(|| run_hybrid_cycle(kind, &case.hybrid, &case.strategy, case.init, &nedc));
+            let h = s.spawn(|| run_charge_balance(kind, case, &nedc));
             let o = s.spawn(|| {
-                run_hybrid_cycle(kind.other(), &case.hybrid, &case.strategy, case.init, &nedc)
+                case.loop_agreement
+                    .then(|| run_charge_balance(kind.other(), case, &nedc))
             });
             let rest = (
                 run_conventional_cycle(&case.conventional, &nedc),
@@ -615,24 +769,30 @@ pub fn validate(case: &DesignCase) -> DesignReport {
                 ),
             );
             (
-                h.join().expect("hybrid NEDC run panicked"),
-                (o.join().expect("hybrid NEDC run panicked"), rest),
+                h.join().expect("hybrid NEDC runs panicked"),
+                (o.join().expect("hybrid NEDC runs panicked"), rest),
             )
         });
-    let (direct, can) = match kind {
-        LoopKind::Direct => (&hybrid, &other),
-        LoopKind::Can => (&other, &hybrid),
+    // The loop not run reports NaN.
+    let other_fuel = other_loop
+        .as_ref()
+        .map_or(f64::NAN, |(_, b)| b.fuel_l_per_100km);
+    let (direct_fuel, can_fuel) = match kind {
+        LoopKind::Direct => (balance.fuel_l_per_100km, other_fuel),
+        LoopKind::Can => (other_fuel, balance.fuel_l_per_100km),
     };
-    let loop_diff =
-        (can.fuel_l_per_100km - direct.fuel_l_per_100km) / direct.fuel_l_per_100km * 100.0;
-    let bus_load_pct_max = can.bus_load_max_pct.unwrap_or(f64::NAN);
-    let (direct_fuel, can_fuel) = (direct.fuel_l_per_100km, can.fuel_l_per_100km);
-    let improvement = (conventional.fuel_l_per_100km - hybrid.fuel_l_per_100km)
-        / conventional.fuel_l_per_100km
-        * 100.0;
+    let loop_diff = (can_fuel - direct_fuel) / direct_fuel * 100.0;
+    let bus_load_pct_max = match kind {
+        LoopKind::Can => hybrid.bus_load_max_pct,
+        LoopKind::Direct => other_loop.as_ref().and_then(|(r, _)| r.bus_load_max_pct),
+    }
+    .unwrap_or(f64::NAN);
+    let hybrid_fuel = balance.fuel_l_per_100km;
+    let improvement =
+        (conventional.fuel_l_per_100km - hybrid_fuel) / conventional.fuel_l_per_100km * 100.0;
     let accel_s = accel.unwrap_or(f64::NAN);
     let within = |ours: f64, paper: f64, pct: f64| (ours - paper).abs() <= paper * pct / 100.0;
-    let checks = vec![
+    let mut checks = vec![
         Check {
             name: "top_speed".into(),
             target: ">= 100 km/h on a flat road".into(),
@@ -658,8 +818,8 @@ pub fn validate(case: &DesignCase) -> DesignReport {
             name: "nedc_hybrid_fuel".into(),
             target: "within +-10 % of 10.54 l/100 km".into(),
             paper: paper::NEDC_HYBRID_L_100KM,
-            ours: hybrid.fuel_l_per_100km,
-            pass: within(hybrid.fuel_l_per_100km, paper::NEDC_HYBRID_L_100KM, 10.0),
+            ours: hybrid_fuel,
+            pass: within(hybrid_fuel, paper::NEDC_HYBRID_L_100KM, 10.0),
         },
         Check {
             name: "nedc_conventional_fuel".into(),
@@ -682,11 +842,13 @@ pub fn validate(case: &DesignCase) -> DesignReport {
         Check {
             name: "soc_balance".into(),
             target: format!(
-                "|SOC end - start| <= {SOC_BALANCE_TOLERANCE} (rest converted to fuel)"
+                "|SOC end - start| <= {SOC_BALANCE_TOLERANCE}; fuel charge-balanced by runs that \
+                 bracket zero net battery energy"
             ),
             paper: 0.0,
             ours: hybrid.soc_end - hybrid.soc_start,
-            pass: (hybrid.soc_end - hybrid.soc_start).abs() <= SOC_BALANCE_TOLERANCE,
+            pass: (hybrid.soc_end - hybrid.soc_start).abs() <= SOC_BALANCE_TOLERANCE
+                && !balance.extrapolated,
         },
         Check {
             name: "speed_trace".into(),
@@ -695,14 +857,16 @@ pub fn validate(case: &DesignCase) -> DesignReport {
             ours: hybrid.speed_trace_max_error_kmh,
             pass: hybrid.speed_trace_max_error_kmh <= 2.0,
         },
-        Check {
+    ];
+    if case.loop_agreement {
+        checks.push(Check {
             name: "loop_agreement".into(),
             target: format!("hybrid NEDC fuel, CAN vs direct loop, within {LOOP_AGREEMENT_PCT} %"),
             paper: 0.0,
             ours: loop_diff,
             pass: loop_diff.abs() <= LOOP_AGREEMENT_PCT,
-        },
-    ];
+        });
+    }
     let all_pass = checks.iter().all(|c| c.pass);
     DesignReport {
         loop_kind: kind,
@@ -710,7 +874,7 @@ pub fn validate(case: &DesignCase) -> DesignReport {
         accel_0_60_s: accel_s,
         gradeability_pct: grade,
         climb_30_pct: climb30,
-        nedc_hybrid_l_per_100km: hybrid.fuel_l_per_100km,
+        nedc_hybrid_l_per_100km: hybrid_fuel,
         nedc_conventional_l_per_100km: conventional.fuel_l_per_100km,
         nedc_hybrid_direct_l_per_100km: direct_fuel,
         nedc_hybrid_can_l_per_100km: can_fuel,
@@ -727,8 +891,56 @@ pub fn validate(case: &DesignCase) -> DesignReport {
         wheel_energy_positive_mj: hybrid.ledger.wheel_positive_j / 1e6,
         speed_trace_max_error_kmh: hybrid.speed_trace_max_error_kmh,
         nedc_hybrid: hybrid,
+        nedc_charge_balance: balance,
         nedc_conventional: conventional,
         checks,
         all_pass,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(energy_mj: f64, fuel: f64) -> ChargeBalanceRun {
+        ChargeBalanceRun {
+            soc_start: 0.65,
+            soc_end: 0.62,
+            battery_net_energy_mj: energy_mj,
+            distance_m: 10_000.0,
+            fuel_raw_l_per_100km: fuel,
+        }
+    }
+
+    #[test]
+    fn the_charge_balance_is_the_lines_intercept() {
+        // Runs on the line F = 13 - 1 E: zero net energy gives 13 l/100 km.
+        let b = charge_balance_fit(
+            vec![run(-0.5, 13.5), run(0.5, 12.5), run(1.5, 11.5)],
+            0.835,
+            42.8e6,
+        );
+        assert!((b.fuel_l_per_100km - 13.0).abs() < 1e-12, "{b:?}");
+        assert!((b.fuel_per_battery_energy_l_100km_mj + 1.0).abs() < 1e-12);
+        assert!(b.fit_residual_max_l_100km < 1e-12);
+        assert!(!b.extrapolated);
+        // 1 l/100 km per MJ over 10 km is 0.1 l (0.0835 kg) of fuel per MJ of battery energy,
+        // 3.57 MJ of fuel per MJ: efficiency 0.28.
+        let expected = 1e6 / (0.0835 * 42.8e6);
+        assert!((b.fuel_to_battery_efficiency - expected).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_run_off_the_line_shows_in_the_residual_and_one_sided_runs_are_flagged() {
+        let b = charge_balance_fit(
+            vec![run(0.5, 12.5), run(1.0, 12.1), run(1.5, 11.5)],
+            0.835,
+            42.8e6,
+        );
+        assert!(b.extrapolated, "every run drew the battery: {b:?}");
+        assert!(b.fit_residual_max_l_100km > 0.05, "{b:?}");
+        // Runs that do not differ in energy fit no line.
+        let flat = charge_balance_fit(vec![run(0.5, 12.5), run(0.5, 12.6)], 0.835, 42.8e6);
+        assert!(flat.fuel_l_per_100km.is_nan(), "{flat:?}");
     }
 }

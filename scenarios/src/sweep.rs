@@ -88,6 +88,12 @@ pub struct SweepParameters {
     /// SOC window [min, max] (paper: [0.5, 0.8]); the SOC target is its middle.
     #[serde(default, deserialize_with = "exact_lists")]
     pub soc_window: Option<Vec<[f64; 2]>>,
+    /// ECMS equivalence factor at the SOC target (the strategy's `equivalence_factor`; default
+    /// 2.56): kg of fuel charged per kg-equivalent of battery energy.
+    pub equivalence_factor: Option<Vec<f64>>,
+    /// Change of the equivalence factor per unit SOC below the target (the strategy's
+    /// `equivalence_soc_gain`; default 60): how hard the ECMS holds the charge.
+    pub equivalence_soc_gain: Option<Vec<f64>>,
 }
 
 /// A list of lists of exactly `N` numbers. serde reads `[f64; N]` from a longer list and drops
@@ -289,6 +295,12 @@ impl SweepFile {
                 )));
             }
         }
+        if let Some(v) = &p.equivalence_factor {
+            check("equivalence_factor", v, 0.5, 10.0)?;
+        }
+        if let Some(v) = &p.equivalence_soc_gain {
+            check("equivalence_soc_gain", v, 0.0, 1000.0)?;
+        }
         let lens = [
             p.main_reducer_ratio.as_ref().map(Vec::len),
             p.gearbox_ratios.as_ref().map(Vec::len),
@@ -297,6 +309,8 @@ impl SweepFile {
             p.electric_max_speed_kmh.as_ref().map(Vec::len),
             p.cruise_gear_speed_kmh.as_ref().map(Vec::len),
             p.soc_window.as_ref().map(Vec::len),
+            p.equivalence_factor.as_ref().map(Vec::len),
+            p.equivalence_soc_gain.as_ref().map(Vec::len),
         ];
         let total = lens
             .iter()
@@ -354,6 +368,12 @@ impl SweepFile {
                 v.iter().map(|w| ParamValue::List(w.to_vec())).collect(),
             ));
         }
+        if let Some(v) = num(&p.equivalence_factor) {
+            axes.push(("equivalence_factor", v));
+        }
+        if let Some(v) = num(&p.equivalence_soc_gain) {
+            axes.push(("equivalence_soc_gain", v));
+        }
         let total: usize = axes.iter().map(|(_, v)| v.len()).product();
         (0..total)
             .map(|index| {
@@ -396,6 +416,10 @@ pub fn apply(base: &DesignCase, combination: &Combination) -> DesignCase {
                 case.strategy.soc_target = 0.5 * (w[0] + w[1]);
                 case.init.soc = case.strategy.soc_target;
             }
+            ("equivalence_factor", ParamValue::Number(x)) => case.strategy.equivalence_factor = *x,
+            ("equivalence_soc_gain", ParamValue::Number(x)) => {
+                case.strategy.equivalence_soc_gain = *x
+            }
             _ => unreachable!("combinations() only makes the names matched here"),
         }
     }
@@ -403,7 +427,14 @@ pub fn apply(base: &DesignCase, combination: &Combination) -> DesignCase {
 }
 
 /// The verdict of one design against the requirements.
-pub fn judge(combination: Combination, r: &DesignReport, req: &Requirements) -> DesignResult {
+/// `soc_window` is the design's strategy's [min, max] SOC: the SOC the strategy settles at
+/// (the end of its NEDC from the start SOC) must lie inside it.
+pub fn judge(
+    combination: Combination,
+    r: &DesignReport,
+    req: &Requirements,
+    soc_window: (f64, f64),
+) -> DesignResult {
     let mut reasons = Vec::new();
     if r.top_speed_kmh < req.top_speed_kmh_min {
         reasons.push(format!(
@@ -423,10 +454,24 @@ pub fn judge(combination: Combination, r: &DesignReport, req: &Requirements) -> 
             r.gradeability_pct, req.gradeability_pct_min
         ));
     }
-    if r.fuel_improvement_pct < req.fuel_improvement_pct_min {
+    // A NaN improvement (no charge balance could be fitted) is refused too.
+    if r.fuel_improvement_pct.is_nan() || r.fuel_improvement_pct < req.fuel_improvement_pct_min {
         reasons.push(format!(
             "fuel improvement {:.1} % < {} %",
             r.fuel_improvement_pct, req.fuel_improvement_pct_min
+        ));
+    }
+    if r.nedc_charge_balance.extrapolated {
+        reasons.push(
+            "hybrid fuel extrapolated: the charge-balance runs do not bracket zero net battery \
+             energy"
+                .into(),
+        );
+    }
+    if !(soc_window.0..=soc_window.1).contains(&r.nedc_soc_end) {
+        reasons.push(format!(
+            "SOC settles at {:.3}, outside the strategy's window {} ..= {}",
+            r.nedc_soc_end, soc_window.0, soc_window.1
         ));
     }
     DesignResult {
@@ -479,8 +524,14 @@ pub fn run(
             s.spawn(|| loop {
                 let k = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
                 let Some(c) = mine.get(k) else { break };
-                let report = validate(&apply(base, c));
-                let result = judge(c.clone(), &report, &sweep.requirements);
+                // The loops' agreement is the bench's check, not a design requirement.
+                let case = DesignCase {
+                    loop_agreement: false,
+                    ..apply(base, c)
+                };
+                let report = validate(&case);
+                let window = (case.strategy.soc_min, case.strategy.soc_max);
+                let result = judge(c.clone(), &report, &sweep.requirements, window);
                 results
                     .lock()
                     .expect("no worker panics holding the lock")
@@ -824,6 +875,32 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
         );
         assert_eq!(c[3].values["main_reducer_ratio"], ParamValue::Number(4.88));
         assert!(c.iter().enumerate().all(|(k, c)| c.index == k));
+    }
+
+    #[test]
+    fn the_ecms_tuning_reaches_the_strategy() {
+        let s = SweepFile::parse(
+            "e.toml",
+            "name = \"e\"\n[parameters]\nequivalence_factor = [2.0, 3.0]\n\
+             equivalence_soc_gain = [0.0, 120.0]\n",
+        )
+        .unwrap();
+        let c = s.combinations();
+        assert_eq!(c.len(), 4);
+        let base = DesignCase::default();
+        let last = apply(&base, &c[3]);
+        assert_eq!(last.strategy.equivalence_factor, 3.0);
+        assert_eq!(last.strategy.equivalence_soc_gain, 120.0);
+        let first = apply(&base, &c[0]);
+        assert_eq!(first.strategy.equivalence_factor, 2.0);
+        assert_eq!(first.strategy.equivalence_soc_gain, 0.0);
+        // Nothing else of the design moves.
+        assert_eq!(first.strategy.soc_target, base.strategy.soc_target);
+        assert_eq!(first.hybrid, base.hybrid);
+        let e = parse_err("name = \"x\"\n[parameters]\nequivalence_factor = [0.1]\n");
+        assert!(e.contains("parameters.equivalence_factor: 0.1"), "{e}");
+        let e = parse_err("name = \"x\"\n[parameters]\nequivalence_soc_gain = [-1.0]\n");
+        assert!(e.contains("parameters.equivalence_soc_gain: -1"), "{e}");
     }
 
     #[test]

@@ -71,13 +71,36 @@ fn validate_json_reports_the_paper_checks() {
     assert!(load > 5.0 && load < 40.0, "{load}");
     // NEDC limited to 100 km/h: about 10.86 km.
     assert!((num(&v, "nedc_distance_km") - 10.86).abs() < 0.1);
-    // The fuel figures are physical and ordered: the hybrid burns less than the conventional.
+    // The fuel figures are physical. (Until stop 19 this also asserted that the hybrid burns
+    // less than the conventional; that held only for the single run's SOC correction at the
+    // best path's 0.39 efficiency. Charge-balanced, our hybrid burns about 1 % more:
+    // docs/model.md, "Charge balance".)
     let hybrid = num(&v, "nedc_hybrid_l_per_100km");
     let conventional = num(&v, "nedc_conventional_l_per_100km");
     assert!(
-        hybrid > 5.0 && hybrid < conventional,
+        hybrid > 5.0 && conventional > 5.0 && (hybrid / conventional - 1.0).abs() < 0.5,
         "{hybrid} vs {conventional}"
     );
+    // The charge balance: the run from the design's start SOC and three from around the SOC it
+    // settled at, whose net battery energy brackets zero, on a line (within 0.3 l/100 km), drawing the battery saving fuel at a
+    // plausible marginal efficiency (fuel energy saved per battery energy spent: a diesel's
+    // 0.2-0.45 through a motor's 0.9).
+    let balance = &v["nedc_charge_balance"];
+    let runs = balance["runs"].as_array().expect("charge balance runs");
+    assert_eq!(runs.len(), 4);
+    assert_eq!(balance["extrapolated"].as_bool(), Some(false), "{balance}");
+    assert!(num(balance, "fit_residual_max_l_100km") < 0.3, "{balance}");
+    let efficiency = num(balance, "fuel_to_battery_efficiency");
+    assert!(efficiency > 0.1 && efficiency < 0.6, "{balance}");
+    assert_eq!(num(balance, "fuel_l_per_100km"), hybrid);
+    let fuels: Vec<f64> = runs
+        .iter()
+        .map(|r| num(r, "fuel_raw_l_per_100km"))
+        .collect();
+    let (lo, hi) = fuels
+        .iter()
+        .fold((f64::INFINITY, 0.0_f64), |(l, h), &f| (l.min(f), h.max(f)));
+    assert!(lo < hybrid && hybrid < hi, "{hybrid} outside {fuels:?}");
     // The checks table agrees with the figures.
     let checks = v["checks"].as_array().expect("checks array");
     let fuel = checks
