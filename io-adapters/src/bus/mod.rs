@@ -39,6 +39,9 @@ pub const DEFAULT_TX_CAPACITY: usize = 32;
 pub const DEFAULT_RX_CAPACITY: usize = 256;
 /// Default largest number of attached nodes.
 pub const DEFAULT_MAX_NODES: usize = 16;
+/// Most nodes a bus takes, whatever `max_nodes` says: the bus keeps sets of nodes (receivers of
+/// an identifier, bus-off nodes, nodes with a non-zero REC) as 64-bit masks, bit `i` for node `i`.
+pub const NODES_LIMIT: usize = 64;
 /// Recessive bits a bus-off node must see before it may rejoin (128 x 11, ISO 11898-1).
 pub const BUS_OFF_RECOVERY_BITS: u64 = 128 * 11;
 /// Bits of an error frame (6-bit flag, up to 6 echoed, 8-bit delimiter) as modelled here.
@@ -58,6 +61,7 @@ const BITS_MEMO_ENTRIES: usize = 256;
 /// and a frame that changed only in its data (identifier, format, RTR and DLC the same, as a
 /// cyclic message's are) starts from the stored header state and walks only its data bytes.
 #[derive(Debug)]
+#[cfg_attr(test, derive(Clone))]
 struct BitsMemo {
     slots: [(CanFrame, u32, bits::Header); BITS_MEMO_ENTRIES],
 }
@@ -99,7 +103,7 @@ pub struct BusConfig {
     pub tx_capacity: usize,
     /// Receive queue capacity of each node, in frames.
     pub rx_capacity: usize,
-    /// Largest number of nodes that may attach.
+    /// Largest number of nodes that may attach (at most [`NODES_LIMIT`] whatever this says).
     pub max_nodes: usize,
     /// Whether a bus-off node recovers by itself after 128 x 11 recessive bits.
     pub auto_bus_off_recovery: bool,
@@ -184,8 +188,12 @@ struct Pending {
     queued_ns: u64,
 }
 
+/// Number of standard (11-bit) identifiers.
+const STANDARD_IDS: usize = STANDARD_ID_MAX as usize + 1;
+
 /// A node's acceptance filter: the identifiers whose frames it receives.
 #[derive(Debug)]
+#[cfg_attr(test, derive(Clone))]
 struct RxFilter {
     /// One bit per standard identifier (bit `id % 64` of word `id / 64`).
     standard: [u64; (STANDARD_ID_MAX as usize + 1) / 64],
@@ -205,6 +213,7 @@ impl RxFilter {
 }
 
 #[derive(Debug)]
+#[cfg_attr(test, derive(Clone))]
 struct Node {
     name: String,
     tx: Vec<Pending>,
@@ -245,6 +254,7 @@ struct InFlight {
 
 /// The in-process CAN bus. See the module documentation.
 #[derive(Debug)]
+#[cfg_attr(test, derive(Clone))]
 pub struct VirtualBus {
     config: BusConfig,
     nodes: Vec<Node>,
@@ -257,8 +267,16 @@ pub struct VirtualBus {
     load_pct: f64,
     load_max_pct: f64,
     frames_on_bus: u64,
-    /// Nodes that are bus-off now (so that `advance` skips the recovery scan while none is).
-    bus_off_nodes: usize,
+    /// The nodes that are bus-off now (bit `i`: node `i` has `bus_off_since_ns`), so that
+    /// `advance` skips the recovery scan while none is and `finish` leaves them out by a mask.
+    bus_off_mask: u64,
+    /// The nodes whose REC is not 0: a reception lowers only those (on the minibus network every
+    /// REC is 0 but after injected errors, so `finish` usually has no REC to touch).
+    rec_nonzero_mask: u64,
+    /// For each standard identifier, the nodes whose acceptance filter takes it (a node without
+    /// a filter takes every one): `finish` copies a frame only into those queues instead of
+    /// testing every node's filter. Kept by `attach` and `set_rx_filter`.
+    standard_receivers: Box<[u64; STANDARD_IDS]>,
     /// Frames in all transmit queues together (so that arbitration with nothing pending, at the
     /// end of every `advance`, is one test, and the scan stops after the last pending frame).
     tx_pending_total: usize,
@@ -304,7 +322,9 @@ impl VirtualBus {
             load_pct: 0.0,
             load_max_pct: 0.0,
             frames_on_bus: 0,
-            bus_off_nodes: 0,
+            bus_off_mask: 0,
+            rec_nonzero_mask: 0,
+            standard_receivers: Box::new([0; STANDARD_IDS]),
             tx_pending_total: 0,
             frames_delivered: 0,
             bits_memo: BitsMemo::new(),
@@ -321,7 +341,7 @@ impl VirtualBus {
         if self.nodes.iter().any(|n| n.name == name) {
             return Err(BusError::DuplicateNode);
         }
-        if self.nodes.len() >= self.config.max_nodes || self.nodes.len() > usize::from(u8::MAX) {
+        if self.nodes.len() >= self.config.max_nodes.min(NODES_LIMIT) {
             return Err(BusError::TooManyNodes {
                 max_nodes: self.config.max_nodes,
             });
@@ -339,7 +359,12 @@ impl VirtualBus {
             inject_errors: 0,
             stats: NodeStats::default(),
         });
-        let id = NodeId((self.nodes.len() - 1) as u8);
+        let index = self.nodes.len() - 1;
+        // No filter yet: the node receives every identifier.
+        for receivers in self.standard_receivers.iter_mut() {
+            *receivers |= 1 << index;
+        }
+        let id = NodeId(index as u8);
         tracing::debug!(node = name, ?id, "node attached to the virtual bus");
         Ok(id)
     }
@@ -483,7 +508,18 @@ impl VirtualBus {
                 filter.standard[id as usize / 64] |= 1 << (id % 64);
             }
         }
-        self.get_mut(node)?.rx_filter = Some(filter);
+        let index = usize::from(node.0);
+        let bit = 1u64 << index;
+        self.get_mut(node)?;
+        for (id, receivers) in self.standard_receivers.iter_mut().enumerate() {
+            let accepts = filter.standard[id / 64] & (1 << (id % 64)) != 0;
+            *receivers = if accepts {
+                *receivers | bit
+            } else {
+                *receivers & !bit
+            };
+        }
+        self.nodes[index].rx_filter = Some(filter);
         Ok(())
     }
 
@@ -665,23 +701,40 @@ impl VirtualBus {
         }
     }
 
+    /// The nodes whose acceptance filter takes `frame` (every node without a filter): from the
+    /// per-identifier table for a standard frame, from the nodes' filters for an extended one.
+    fn receivers(&self, frame: &CanFrame) -> u64 {
+        if frame.extended {
+            let mut receivers = 0;
+            for (i, n) in self.nodes.iter().enumerate() {
+                if n.rx_filter.as_ref().is_none_or(|r| r.accepts(frame)) {
+                    receivers |= 1 << i;
+                }
+            }
+            receivers
+        } else {
+            self.standard_receivers[(frame.id & STANDARD_ID_MAX) as usize]
+        }
+    }
+
     fn finish(&mut self, f: InFlight) {
+        // Every node but the transmitter and the bus-off ones takes part in the frame.
+        let others = !self.bus_off_mask & !(1u64 << f.node);
         if f.fails {
             let tx = &mut self.nodes[f.node];
             tx.inject_errors -= 1;
             tx.tec = tx.tec.saturating_add(8);
             tx.stats.tx_errors += 1;
             for (i, n) in self.nodes.iter_mut().enumerate() {
-                if i != f.node && n.bus_off_since_ns.is_none() {
+                if others & (1 << i) != 0 {
                     n.rec = n.rec.saturating_add(1);
+                    self.rec_nonzero_mask |= 1 << i;
                 }
             }
             let tx = &mut self.nodes[f.node];
             if tx.tec > 255 {
-                if tx.bus_off_since_ns.is_none() {
-                    self.bus_off_nodes += 1;
-                }
                 tx.bus_off_since_ns = Some(f.end_ns);
+                self.bus_off_mask |= 1 << f.node;
                 tx.recovery_requested = tx.auto_recovery;
                 tx.stats.bus_off_count += 1;
                 tx.stats.tx_aborted += tx.tx.len() as u64;
@@ -695,15 +748,24 @@ impl VirtualBus {
         let tx = &mut self.nodes[f.node];
         tx.tec = tx.tec.saturating_sub(1);
         tx.stats.tx_frames += 1;
-        let rx_capacity = self.config.rx_capacity;
-        for (i, n) in self.nodes.iter_mut().enumerate() {
-            if i == f.node || n.bus_off_since_ns.is_some() {
-                continue;
-            }
+        // A reception lowers the REC of every node taking part; one at 0 stays at 0.
+        let mut lower = self.rec_nonzero_mask & others;
+        while lower != 0 {
+            let i = lower.trailing_zeros() as usize;
+            lower &= lower - 1;
+            let n = &mut self.nodes[i];
             n.rec = rec_after_reception(n.rec);
-            if n.rx_filter.as_ref().is_some_and(|r| !r.accepts(&f.frame)) {
-                continue;
+            if n.rec == 0 {
+                self.rec_nonzero_mask &= !(1 << i);
             }
+        }
+        // The frame goes into the queues of the nodes taking part whose filter takes it.
+        let rx_capacity = self.config.rx_capacity;
+        let mut deliver = self.receivers(&f.frame) & others;
+        while deliver != 0 {
+            let i = deliver.trailing_zeros() as usize;
+            deliver &= deliver - 1;
+            let n = &mut self.nodes[i];
             if n.rx.len() >= rx_capacity {
                 n.stats.rx_overflow += 1;
             } else {
@@ -723,7 +785,7 @@ impl VirtualBus {
     /// lockstep NEDC's instructions as a call).
     #[inline]
     fn recover_nodes(&mut self, t_ns: u64) {
-        if self.bus_off_nodes != 0 {
+        if self.bus_off_mask != 0 {
             self.recover_bus_off_nodes(t_ns);
         }
     }
@@ -731,14 +793,15 @@ impl VirtualBus {
     #[inline(never)]
     fn recover_bus_off_nodes(&mut self, t_ns: u64) {
         let recovery_ns = self.bits_to_ns(BUS_OFF_RECOVERY_BITS);
-        for n in &mut self.nodes {
+        for (i, n) in self.nodes.iter_mut().enumerate() {
             if let Some(since) = n.bus_off_since_ns {
                 if n.recovery_requested && t_ns >= since + recovery_ns {
                     n.bus_off_since_ns = None;
-                    self.bus_off_nodes -= 1;
+                    self.bus_off_mask &= !(1 << i);
                     n.recovery_requested = false;
                     n.tec = 0;
                     n.rec = 0;
+                    self.rec_nonzero_mask &= !(1 << i);
                     tracing::info!(node = %n.name, t_ns, "node recovered from bus-off");
                 }
             }
@@ -895,6 +958,204 @@ mod tests {
                 assert_eq!(bus.tx_pending_total, queued);
                 assert_eq!(bus.frames_delivered(), delivered);
                 assert_eq!(bus.arbitrate(), arbitrate_reference(&bus));
+                assert_masks_match_the_nodes(&bus);
+            }
+        }
+    }
+
+    /// `finish` as it was before the receiver masks: every node visited, its bus-off state,
+    /// REC and acceptance filter tested one by one. Keeps the bus-off mask as the old count was
+    /// kept, so that the bus stays consistent; the REC mask it does not keep.
+    fn finish_reference(bus: &mut VirtualBus, f: InFlight) {
+        if f.fails {
+            let tx = &mut bus.nodes[f.node];
+            tx.inject_errors -= 1;
+            tx.tec = tx.tec.saturating_add(8);
+            tx.stats.tx_errors += 1;
+            for (i, n) in bus.nodes.iter_mut().enumerate() {
+                if i != f.node && n.bus_off_since_ns.is_none() {
+                    n.rec = n.rec.saturating_add(1);
+                }
+            }
+            let tx = &mut bus.nodes[f.node];
+            if tx.tec > 255 {
+                bus.bus_off_mask |= 1 << f.node;
+                tx.bus_off_since_ns = Some(f.end_ns);
+                tx.recovery_requested = tx.auto_recovery;
+                tx.stats.bus_off_count += 1;
+                tx.stats.tx_aborted += tx.tx.len() as u64;
+                bus.tx_pending_total -= tx.tx.len();
+                tx.tx.clear();
+            }
+            return;
+        }
+        bus.frames_on_bus += 1;
+        let tx = &mut bus.nodes[f.node];
+        tx.tec = tx.tec.saturating_sub(1);
+        tx.stats.tx_frames += 1;
+        let rx_capacity = bus.config.rx_capacity;
+        for (i, n) in bus.nodes.iter_mut().enumerate() {
+            if i == f.node || n.bus_off_since_ns.is_some() {
+                continue;
+            }
+            n.rec = rec_after_reception(n.rec);
+            if n.rx_filter.as_ref().is_some_and(|r| !r.accepts(&f.frame)) {
+                continue;
+            }
+            if n.rx.len() >= rx_capacity {
+                n.stats.rx_overflow += 1;
+            } else {
+                n.rx.push_back(TimestampedFrame {
+                    t_ns: f.end_ns,
+                    frame: f.frame,
+                });
+                n.stats.rx_frames += 1;
+                bus.frames_delivered += 1;
+            }
+        }
+    }
+
+    /// The masks the bus keeps beside its nodes, checked against the nodes.
+    fn assert_masks_match_the_nodes(bus: &VirtualBus) {
+        let mut bus_off = 0u64;
+        let mut rec_nonzero = 0u64;
+        for (i, n) in bus.nodes.iter().enumerate() {
+            bus_off |= u64::from(n.bus_off_since_ns.is_some()) << i;
+            rec_nonzero |= u64::from(n.rec != 0) << i;
+        }
+        assert_eq!(bus.bus_off_mask, bus_off);
+        assert_eq!(bus.rec_nonzero_mask, rec_nonzero);
+    }
+
+    /// Everything `finish` may change, node by node.
+    fn assert_same_after_finish(a: &VirtualBus, b: &VirtualBus) {
+        assert_eq!(a.frames_on_bus, b.frames_on_bus);
+        assert_eq!(a.frames_delivered, b.frames_delivered);
+        assert_eq!(a.tx_pending_total, b.tx_pending_total);
+        assert_eq!(a.bus_off_mask, b.bus_off_mask);
+        for (x, y) in a.nodes.iter().zip(&b.nodes) {
+            assert_eq!(
+                (
+                    x.tec,
+                    x.rec,
+                    x.stats,
+                    x.bus_off_since_ns,
+                    x.recovery_requested
+                ),
+                (
+                    y.tec,
+                    y.rec,
+                    y.stats,
+                    y.bus_off_since_ns,
+                    y.recovery_requested
+                ),
+                "{}",
+                x.name
+            );
+            assert_eq!(x.inject_errors, y.inject_errors);
+            assert_eq!(x.tx.len(), y.tx.len());
+            assert!(x.rx.iter().eq(y.rx.iter()), "{}", x.name);
+        }
+    }
+
+    #[test]
+    fn finish_with_the_receiver_masks_delivers_and_counts_as_the_reference() {
+        // Buses of 1 to 9 nodes (and one of 64), some filtered on a few standard and extended
+        // identifiers, driven through random traffic, injected errors, bus-off and recovery
+        // (non-zero RECs, bus-off receivers, full receive queues); at random points one frame
+        // (standard or extended, on a node's filter or not, failing or not) is finished by
+        // `finish` and, on a copy of the bus, by the reference: the buses must be the same.
+        let config = BusConfig {
+            tx_capacity: 6,
+            rx_capacity: 5,
+            max_nodes: NODES_LIMIT,
+            ..BusConfig::default()
+        };
+        let ids: [(u32, bool); 7] = [
+            (0x100, false),
+            (0x101, false),
+            (0x7FF, false),
+            (0x000, false),
+            (0x101, true),
+            (0x1234_5678, true),
+            (0x1FFF_FFFF, true),
+        ];
+        let mut rng = Xorshift64::new(0x2F7A_61C3_9B0D_4E85);
+        for run in 0..60u64 {
+            let mut bus = VirtualBus::new(config);
+            let count = if run == 0 {
+                NODES_LIMIT
+            } else {
+                1 + (run % 9) as usize
+            };
+            let nodes: Vec<NodeId> = (0..count)
+                .map(|i| bus.attach(&format!("N{i}")).unwrap())
+                .collect();
+            for &n in &nodes {
+                let x = rng.next_u64();
+                if x % 3 != 0 {
+                    let accepted = ids
+                        .iter()
+                        .enumerate()
+                        .filter(|(k, _)| (x >> (8 + k)) & 1 == 1);
+                    bus.set_rx_filter(n, accepted.map(|(_, &id)| id)).unwrap();
+                }
+            }
+            for (id, &receivers) in bus.standard_receivers.iter().enumerate() {
+                let frame = CanFrame::standard(id as u32, &[]);
+                let reference = bus.nodes.iter().enumerate().fold(0u64, |m, (i, n)| {
+                    m | u64::from(n.rx_filter.as_ref().is_none_or(|r| r.accepts(&frame))) << i
+                });
+                assert_eq!(receivers, reference, "identifier {id:#x}");
+            }
+            let mut t_ns = 0u64;
+            for _ in 0..1_500 {
+                let x = rng.next_u64();
+                let node = nodes[(x % count as u64) as usize];
+                let (id, extended) = ids[((x >> 16) % ids.len() as u64) as usize];
+                let frame = CanFrame {
+                    id,
+                    extended,
+                    rtr: (x >> 33) % 11 == 0,
+                    ..CanFrame::standard(0, &(x >> 24).to_le_bytes()[..((x >> 20) % 9) as usize])
+                };
+                match (x >> 8) % 12 {
+                    0..=3 => {
+                        let _ = bus.queue(node, &frame);
+                    }
+                    4 => {
+                        let _ = bus.inject_tx_errors(node, ((x >> 40) % 40) as u32);
+                    }
+                    5 => {
+                        let _ = bus.request_recovery(node);
+                    }
+                    6..=8 => {
+                        t_ns += (x >> 40) % 3_000_000;
+                        bus.advance(t_ns);
+                        for &n in &nodes {
+                            if (x >> 50) % 3 != 0 {
+                                let _ = bus.drain_rx(n, |_| {});
+                            }
+                        }
+                    }
+                    _ => {
+                        let fails = (x >> 45) % 3 == 0;
+                        if fails {
+                            bus.inject_tx_errors(node, 1).unwrap();
+                        }
+                        let f = InFlight {
+                            node: usize::from(node.0),
+                            frame,
+                            end_ns: bus.now_ns,
+                            fails,
+                        };
+                        let mut reference = bus.clone();
+                        bus.finish(f);
+                        finish_reference(&mut reference, f);
+                        assert_same_after_finish(&bus, &reference);
+                    }
+                }
+                assert_masks_match_the_nodes(&bus);
             }
         }
     }
