@@ -119,6 +119,11 @@ const CRC15_TABLE: [u16; 256] = {
 /// (1..=4), or the start of the frame; encoded `last * 5 + run` (run 0 = start).
 const STUFF_STATES: usize = 10;
 
+/// Rows of the stuffing tables: the [`STUFF_STATES`] states and six rows of zeros that no entry
+/// leads to (every state in the tables is below 10, tested). With 16 rows a state taken from an
+/// entry by `& 0x0F` indexes a table without a bounds check: two instructions a data byte.
+const STUFF_ROWS: usize = 16;
+
 /// The stuff bits inserted in the `bits` low bits of `chunk` (MSB first), entered in stuffing
 /// state `state`, and the state after them, packed as `count << 4 | state`.
 const fn stuff_step(state: usize, chunk: usize, bits: usize) -> u8 {
@@ -146,8 +151,8 @@ const fn stuff_step(state: usize, chunk: usize, bits: usize) -> u8 {
 
 /// For each state and byte (MSB first): the stuff bits inserted and the state after it, packed as
 /// `count << 4 | state`.
-const STUFF_TABLE: [[u8; 256]; STUFF_STATES] = {
-    let mut table = [[0u8; 256]; STUFF_STATES];
+const STUFF_TABLE: [[u8; 256]; STUFF_ROWS] = {
+    let mut table = [[0u8; 256]; STUFF_ROWS];
     let mut state = 0;
     while state < STUFF_STATES {
         let mut byte = 0;
@@ -179,8 +184,8 @@ const STUFF_HEAD: [[u8; 128]; 8] = {
 
 /// The last 7 bits of the CRC sequence (15 = 8 + 7), entered in any state:
 /// `STUFF_7[state][chunk]`, packed as in [`STUFF_TABLE`].
-const STUFF_7: [[u8; 128]; STUFF_STATES] = {
-    let mut table = [[0u8; 128]; STUFF_STATES];
+const STUFF_7: [[u8; 128]; STUFF_ROWS] = {
+    let mut table = [[0u8; 128]; STUFF_ROWS];
     let mut state = 0;
     while state < STUFF_STATES {
         let mut chunk = 0;
@@ -278,7 +283,7 @@ impl Header {
     /// [`STUFF_TABLE`]).
     fn stuff_and_bits(self, frame: &CanFrame) -> (u32, u32) {
         let mut crc = self.crc;
-        let mut state = usize::from(self.stuff_state);
+        let mut state = usize::from(self.stuff_state & 0x0F);
         let mut stuff = u32::from(self.stuff);
         for &byte in &frame.data[..usize::from(self.data_bytes)] {
             crc = crc15_byte(crc, byte);
@@ -337,6 +342,28 @@ pub fn worst_case_frame_bits(extended: bool, data_len: u8) -> u32 {
 mod tests {
     use super::*;
     use plant_rt::test_rng::Xorshift64;
+
+    #[test]
+    fn every_stuffing_table_entry_leads_to_one_of_the_ten_states() {
+        // The padding rows (10..16) are never entered, so their zeros are never read.
+        let heads = STUFF_HEAD.iter().flat_map(|row| row.iter());
+        let rows = STUFF_TABLE[..STUFF_STATES]
+            .iter()
+            .flat_map(|row| row.iter())
+            .chain(STUFF_7[..STUFF_STATES].iter().flat_map(|row| row.iter()));
+        for &e in heads.chain(rows) {
+            assert!(usize::from(e & 0x0F) < STUFF_STATES, "{e:#x}");
+        }
+        // And the real rows are the computed ones.
+        for state in 0..STUFF_STATES {
+            for byte in 0..256 {
+                assert_eq!(STUFF_TABLE[state][byte], stuff_step(state, byte, 8));
+            }
+            for chunk in 0..128 {
+                assert_eq!(STUFF_7[state][chunk], stuff_step(state, chunk, 7));
+            }
+        }
+    }
 
     #[test]
     fn table_driven_length_equals_the_bit_by_bit_reference() {
