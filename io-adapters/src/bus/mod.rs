@@ -605,7 +605,26 @@ impl VirtualBus {
     /// Moves bus time to `t_ns`: runs arbitration and transmissions up to then and delivers
     /// every frame whose transmission ended at or before `t_ns`. Allocation free.
     /// A `t_ns` in the past is ignored.
+    ///
+    /// Inlined for its first test: with no frame on the bus or queued and no node bus-off (about
+    /// half the CAN loop's ticks), the loop of [`advance_traffic`](Self::advance_traffic) would
+    /// only find nothing to arbitrate, so only the load windows and the time move.
+    #[inline]
     pub fn advance(&mut self, t_ns: u64) {
+        if self.in_flight.is_none()
+            && self.tx_pending_total == 0
+            && self.bus_off_mask == 0
+            && t_ns >= self.now_ns
+        {
+            self.roll_windows(t_ns);
+            self.now_ns = t_ns;
+        } else {
+            self.advance_traffic(t_ns);
+        }
+    }
+
+    /// [`advance`](Self::advance) with frames on the bus or queued, or a node bus-off.
+    fn advance_traffic(&mut self, t_ns: u64) {
         if t_ns < self.now_ns {
             return;
         }
@@ -820,8 +839,18 @@ impl VirtualBus {
         }
     }
 
-    /// Closes every load window that ended at or before `t_ns`.
+    /// Closes every load window that ended at or before `t_ns`. The test is inlined, the
+    /// closing is not: a window closes once a second of bus time, and `roll_windows` runs at every
+    /// `advance` and every transmission.
+    #[inline]
     fn roll_windows(&mut self, t_ns: u64) {
+        if t_ns >= self.window_start_ns + LOAD_WINDOW_NS {
+            self.close_windows(t_ns);
+        }
+    }
+
+    #[inline(never)]
+    fn close_windows(&mut self, t_ns: u64) {
         while t_ns >= self.window_start_ns + LOAD_WINDOW_NS {
             self.load_pct = self.busy_this_window_ns as f64 / LOAD_WINDOW_NS as f64 * 100.0;
             self.load_max_pct = self.load_max_pct.max(self.load_pct);
@@ -1156,6 +1185,90 @@ mod tests {
                     }
                 }
                 assert_masks_match_the_nodes(&bus);
+            }
+        }
+    }
+
+    /// The whole state of a bus that `advance` may change, for comparing two buses.
+    fn advance_state(bus: &VirtualBus) -> impl PartialEq + std::fmt::Debug {
+        let nodes: Vec<_> = bus
+            .nodes
+            .iter()
+            .map(|n| {
+                let pending: Vec<_> = n.tx.iter().map(|p| (p.frame, p.key, p.queued_ns)).collect();
+                let received: Vec<_> = n.rx.iter().copied().collect();
+                let errors = (n.tec, n.rec, n.bus_off_since_ns, n.recovery_requested);
+                (pending, received, errors, n.inject_errors, n.stats)
+            })
+            .collect();
+        let in_flight = bus.in_flight.map(|f| (f.node, f.frame, f.end_ns, f.fails));
+        let times = (bus.now_ns, bus.idle_at_ns, bus.window_start_ns);
+        let busy = (bus.busy_this_window_ns, bus.busy_next_window_ns);
+        let load = (bus.load_pct.to_bits(), bus.load_max_pct.to_bits());
+        let counts = (
+            bus.frames_on_bus,
+            bus.frames_delivered,
+            bus.tx_pending_total,
+        );
+        let masks = (bus.bus_off_mask, bus.rec_nonzero_mask);
+        (nodes, in_flight, times, busy, load, counts, masks)
+    }
+
+    #[test]
+    fn advance_with_its_idle_test_is_the_full_advance() {
+        // Random traffic with idle stretches (whole load windows), bursts, injected errors,
+        // bus-off with and without automatic recovery, and targets in the past: `advance` (with
+        // its idle fast path) and `advance_traffic` on a copy leave the same bus.
+        let config = BusConfig {
+            tx_capacity: 6,
+            rx_capacity: 5,
+            ..BusConfig::default()
+        };
+        let mut rng = Xorshift64::new(0x9FB2_1C65_1E98_DF25);
+        for run in 0..30u64 {
+            let mut bus = VirtualBus::new(config);
+            let nodes: Vec<NodeId> = (0..4)
+                .map(|i| bus.attach(&format!("N{i}")).unwrap())
+                .collect();
+            if run % 2 == 0 {
+                bus.set_auto_recovery(nodes[2], false).unwrap();
+            }
+            let mut t_ns = 0u64;
+            for _ in 0..2_000 {
+                let x = rng.next_u64();
+                let node = nodes[(x % 4) as usize];
+                match (x >> 8) % 10 {
+                    0..=2 => {
+                        let id = [0x100, 0x101, 0x7FF][((x >> 16) % 3) as usize];
+                        let _ = bus.queue(node, &CanFrame::standard(id, &(x >> 24).to_le_bytes()));
+                    }
+                    3 => {
+                        let _ = bus.inject_tx_errors(node, ((x >> 16) % 40) as u32);
+                    }
+                    4 => {
+                        let _ = bus.request_recovery(node);
+                    }
+                    _ => {
+                        let step_ns = match (x >> 16) % 4 {
+                            0 => (x >> 20) % 4_000_000_000,
+                            _ => (x >> 20) % 1_500_000,
+                        };
+                        // Now and then a target in the past.
+                        let target_ns = if (x >> 60) % 8 == 0 {
+                            t_ns.saturating_sub(step_ns)
+                        } else {
+                            t_ns += step_ns;
+                            t_ns
+                        };
+                        let mut reference = bus.clone();
+                        bus.advance(target_ns);
+                        reference.advance_traffic(target_ns);
+                        assert_eq!(advance_state(&bus), advance_state(&reference));
+                        for &n in &nodes {
+                            let _ = bus.drain_rx(n, |_| {});
+                        }
+                    }
+                }
             }
         }
     }
