@@ -573,17 +573,20 @@ impl CanLoop {
                 continue;
             }
             if !(i == BMS && drop_bms) {
-                for f in &b.frames[..b.len] {
-                    let mut f = *f;
-                    let copies = match self.faults.as_mut() {
-                        Some(fe) => fe.on_tx(t_ns, i, &mut f),
-                        None => 1,
-                    };
-                    for _ in 0..copies {
-                        if self.bus.queue(*id, &f).is_err() {
-                            self.tx_refused += 1;
+                match self.faults.as_mut() {
+                    Some(fe) => {
+                        for f in &b.frames[..b.len] {
+                            let mut f = *f;
+                            for _ in 0..fe.on_tx(t_ns, i, &mut f) {
+                                if self.bus.queue(*id, &f).is_err() {
+                                    self.tx_refused += 1;
+                                }
+                            }
                         }
                     }
+                    // Without CAN faults each frame goes on the bus once, as it is: the whole
+                    // outbox in one call, the node looked up once.
+                    None => self.tx_refused += self.bus.queue_frames(*id, &b.frames[..b.len]),
                 }
             }
             b.len = 0;

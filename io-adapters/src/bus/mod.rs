@@ -232,6 +232,32 @@ struct Node {
 }
 
 impl Node {
+    /// Puts `frame` (a queueable one) at the end of the transmit queue, queued at `now_ns`, or
+    /// counts why it cannot go there: the node is bus-off, or its queue holds `capacity` frames.
+    #[inline]
+    fn push_tx(
+        &mut self,
+        id: NodeId,
+        frame: &CanFrame,
+        now_ns: u64,
+        capacity: usize,
+    ) -> Result<(), BusError> {
+        if self.bus_off_since_ns.is_some() {
+            self.stats.tx_aborted += 1;
+            return Err(BusError::BusOff(id));
+        }
+        if self.tx.len() >= capacity {
+            self.stats.tx_overflow += 1;
+            return Err(BusError::TxQueueFull(id));
+        }
+        self.tx.push(Pending {
+            frame: *frame,
+            key: arbitration_key(frame),
+            queued_ns: now_ns,
+        });
+        Ok(())
+    }
+
     fn state(&self) -> ErrorState {
         if self.bus_off_since_ns.is_some() {
             ErrorState::BusOff
@@ -298,6 +324,21 @@ pub fn arbitration_key(frame: &CanFrame) -> u64 {
         // base(11) RTR IDE=0; the rest is never compared against a differing field.
         (u64::from(frame.id & STANDARD_ID_MAX) << 21) | (rtr << 20)
     }
+}
+
+/// Why `frame` cannot go on a classic CAN bus, if it cannot.
+#[inline]
+fn check_queueable(frame: &CanFrame) -> Result<(), BusError> {
+    if frame.error {
+        return Err(BusError::InvalidFrame("error frames are not queued"));
+    }
+    if frame.len > 8 {
+        return Err(BusError::InvalidFrame("DLC above 8"));
+    }
+    if (!frame.extended && frame.id > STANDARD_ID_MAX) || frame.id > EXTENDED_ID_MAX {
+        return Err(BusError::InvalidFrame("identifier out of range"));
+    }
+    Ok(())
 }
 
 /// ISO 11898-1: a successful reception lowers REC by 1, or from above 127 to 127. Without a
@@ -412,33 +453,37 @@ impl VirtualBus {
     /// Queues `frame` for transmission by `node` at the present bus time. Allocation free.
     #[inline]
     pub fn queue(&mut self, node: NodeId, frame: &CanFrame) -> Result<(), BusError> {
-        if frame.error {
-            return Err(BusError::InvalidFrame("error frames are not queued"));
-        }
-        if frame.len > 8 {
-            return Err(BusError::InvalidFrame("DLC above 8"));
-        }
-        if (!frame.extended && frame.id > STANDARD_ID_MAX) || frame.id > EXTENDED_ID_MAX {
-            return Err(BusError::InvalidFrame("identifier out of range"));
-        }
+        check_queueable(frame)?;
         let now_ns = self.now_ns;
         let capacity = self.config.tx_capacity;
-        let n = self.get_mut(node)?;
-        if n.bus_off_since_ns.is_some() {
-            n.stats.tx_aborted += 1;
-            return Err(BusError::BusOff(node));
-        }
-        if n.tx.len() >= capacity {
-            n.stats.tx_overflow += 1;
-            return Err(BusError::TxQueueFull(node));
-        }
-        n.tx.push(Pending {
-            frame: *frame,
-            key: arbitration_key(frame),
-            queued_ns: now_ns,
-        });
+        self.get_mut(node)?.push_tx(node, frame, now_ns, capacity)?;
         self.tx_pending_total += 1;
         Ok(())
+    }
+
+    /// Queues `frames` for transmission by `node`, in order, as [`queue`](Self::queue) of each
+    /// one would (the same frames queued, the same refusals counted in the node's stats), and
+    /// returns how many were refused. The node is looked up once, not once a frame: the CAN
+    /// loop queues an outbox at a time (about a million frames a NEDC). Allocation free.
+    #[inline]
+    pub fn queue_frames(&mut self, node: NodeId, frames: &[CanFrame]) -> u64 {
+        let now_ns = self.now_ns;
+        let capacity = self.config.tx_capacity;
+        let Some(n) = self.nodes.get_mut(usize::from(node.0)) else {
+            // `queue` refuses each one (`UnknownNode`, or the frame's own fault first).
+            return frames.len() as u64;
+        };
+        let mut queued = 0;
+        for frame in frames {
+            if check_queueable(frame)
+                .and_then(|()| n.push_tx(node, frame, now_ns, capacity))
+                .is_ok()
+            {
+                queued += 1;
+            }
+        }
+        self.tx_pending_total += queued;
+        (frames.len() - queued) as u64
     }
 
     /// Takes the oldest received frame of `node`. Allocation free.
@@ -1268,6 +1313,71 @@ mod tests {
                             let _ = bus.drain_rx(n, |_| {});
                         }
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn queue_frames_queues_and_refuses_as_queue_of_each_frame() {
+        // Random batches (valid frames, error frames, DLCs above 8, identifiers out of range)
+        // for attached and unknown nodes, into queues that fill up, from nodes that go bus-off:
+        // `queue_frames` on the bus and `queue` frame by frame on a copy leave the same queues
+        // and counts, and the refusals are the `queue` errors.
+        let config = BusConfig {
+            tx_capacity: 7,
+            rx_capacity: 5,
+            ..BusConfig::default()
+        };
+        let mut rng = Xorshift64::new(0x5851_F42D_4C95_7F2D);
+        for _ in 0..30 {
+            let mut bus = VirtualBus::new(config);
+            let nodes: Vec<NodeId> = (0..4)
+                .map(|i| bus.attach(&format!("N{i}")).unwrap())
+                .collect();
+            let mut t_ns = 0u64;
+            for _ in 0..400 {
+                let x = rng.next_u64();
+                let node = if x % 13 == 0 {
+                    NodeId(9)
+                } else {
+                    nodes[(x % 4) as usize]
+                };
+                let frames: Vec<CanFrame> = (0..(x >> 4) % 6)
+                    .map(|_| {
+                        let y = rng.next_u64();
+                        CanFrame {
+                            id: [0x100, 0x7FF, 0x800, 0x1FFF_FFFF, 0x2000_0000][(y % 5) as usize],
+                            extended: (y >> 3) % 3 == 0,
+                            rtr: (y >> 5) % 7 == 0,
+                            error: (y >> 8) % 17 == 0,
+                            len: ((y >> 12) % 11) as u8,
+                            data: (y >> 16).to_le_bytes(),
+                        }
+                    })
+                    .collect();
+                let mut reference = bus.clone();
+                let refused = bus.queue_frames(node, &frames);
+                let reference_refused = frames
+                    .iter()
+                    .filter(|f| reference.queue(node, f).is_err())
+                    .count();
+                assert_eq!(refused, reference_refused as u64);
+                assert_eq!(bus.tx_pending_total, reference.tx_pending_total);
+                for (a, b) in bus.nodes.iter().zip(&reference.nodes) {
+                    assert_eq!(a.stats, b.stats);
+                    let fields = |p: &Pending| (p.frame, p.key, p.queued_ns);
+                    assert!(a.tx.iter().map(fields).eq(b.tx.iter().map(fields)));
+                }
+                match (x >> 40) % 4 {
+                    0 => {
+                        let _ = bus.inject_tx_errors(node, ((x >> 44) % 40) as u32);
+                    }
+                    1 => {
+                        t_ns += (x >> 44) % 3_000_000;
+                        bus.advance(t_ns);
+                    }
+                    _ => {}
                 }
             }
         }
