@@ -98,6 +98,30 @@ impl FrameBox {
     }
 }
 
+/// The five nodes' outboxes and which of them hold frames, so that `frames_out` visits only
+/// those (most ticks one node stepped, if any) instead of testing five lengths every tick.
+/// Frames go in only by [`push`](Outboxes::push), which marks the box.
+#[derive(Clone, Copy, Debug)]
+struct Outboxes {
+    boxes: [FrameBox; 5],
+    /// Bit `i`: box `i` was pushed to since `frames_out` last emptied the boxes.
+    filled: u8,
+}
+
+impl Outboxes {
+    fn new() -> Self {
+        Outboxes {
+            boxes: [FrameBox::new(); 5],
+            filled: 0,
+        }
+    }
+
+    fn push(&mut self, node: usize, f: CanFrame) {
+        self.boxes[node].push(f);
+        self.filled |= 1 << node;
+    }
+}
+
 /// A recorded bus replayed onto the bus from its own node at the recorded times.
 #[derive(Clone, Debug)]
 struct Replay {
@@ -129,7 +153,7 @@ pub struct CanLoop {
     pub bus: VirtualBus,
     ids: [NodeId; 5],
     inbox: [FrameBox; 5],
-    outbox: [FrameBox; 5],
+    outbox: Outboxes,
     /// The PLANT node.
     pub plant_node: PlantNode,
     /// The HCU node.
@@ -228,7 +252,7 @@ impl CanLoop {
             bus,
             ids,
             inbox: [FrameBox::new(); 5],
-            outbox: [FrameBox::new(); 5],
+            outbox: Outboxes::new(),
             tick: 0,
             drop_bms_from_ns: None,
             faults: None,
@@ -369,7 +393,7 @@ impl CanLoop {
             + self
                 .inbox
                 .iter()
-                .chain(self.outbox.iter())
+                .chain(self.outbox.boxes.iter())
                 .map(|b| b.overflow)
                 .sum::<u64>()
     }
@@ -474,20 +498,20 @@ impl CanLoop {
             ),
             DriverInput::Pedals(p) => p,
         };
-        let out = &mut self.outbox[PLANT];
+        let out = &mut self.outbox;
         self.plant_node
             .step(&s, self.pedals, self.inbox[PLANT].slice(), &mut |f| {
-                out.push(f)
+                out.push(PLANT, f)
             });
         self.inbox[PLANT].len = 0;
     }
 
     /// Tick order 2, HCU.
     pub fn step_hcu(&mut self, tick: u64) {
-        let out = &mut self.outbox[HCU];
+        let out = &mut self.outbox;
         self.hcu
             .step(tick * TICK_NS, self.inbox[HCU].slice(), &mut |f| {
-                out.push(f)
+                out.push(HCU, f)
             });
         self.inbox[HCU].len = 0;
     }
@@ -504,10 +528,10 @@ impl CanLoop {
             s.motor_winding_temp_c,
             s.motor_inverter_temp_c,
         );
-        let out = &mut self.outbox[MCU];
+        let out = &mut self.outbox;
         self.mcu
             .step(tick * TICK_NS, self.inbox[MCU].slice(), &mut |f| {
-                out.push(f)
+                out.push(MCU, f)
             });
         self.inbox[MCU].len = 0;
     }
@@ -521,20 +545,20 @@ impl CanLoop {
             s.fuel_rate_kg_s,
             s.engine_state,
         );
-        let out = &mut self.outbox[ECU];
+        let out = &mut self.outbox;
         self.ecu
             .step(tick * TICK_NS, self.inbox[ECU].slice(), &mut |f| {
-                out.push(f)
+                out.push(ECU, f)
             });
         self.inbox[ECU].len = 0;
     }
 
     /// Tick order 2, BMS.
     pub fn step_bms(&mut self, tick: u64) {
-        let out = &mut self.outbox[BMS];
+        let out = &mut self.outbox;
         self.bms
             .step(tick * TICK_NS, self.inbox[BMS].slice(), &mut |f| {
-                out.push(f)
+                out.push(BMS, f)
             });
         self.inbox[BMS].len = 0;
     }
@@ -566,12 +590,13 @@ impl CanLoop {
         if let Some(fe) = self.faults.as_mut() {
             self.tx_refused += fe.before_tx(t_ns, &mut self.bus, &self.ids);
         }
-        for (i, id) in self.ids.iter().enumerate() {
-            let b = &mut self.outbox[i];
-            if b.len == 0 {
-                // Most ticks one node stepped, if any: the other outboxes are empty.
-                continue;
-            }
+        // Only the outboxes pushed to since the last tick, in node order; the others are empty.
+        let mut filled = std::mem::take(&mut self.outbox.filled);
+        while filled != 0 {
+            let i = filled.trailing_zeros() as usize;
+            filled &= filled - 1;
+            let id = &self.ids[i];
+            let b = &mut self.outbox.boxes[i];
             if !(i == BMS && drop_bms) {
                 match self.faults.as_mut() {
                     Some(fe) => {
@@ -768,6 +793,42 @@ impl Task<CanCycleWorld> for CanLoopTask {
                 w.sim.step_plant(&env);
             }
             CanLoopStage::FramesOut => w.sim.frames_out(tick),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plant_rt::test_rng::Xorshift64;
+
+    #[test]
+    fn the_filled_mask_names_exactly_the_outboxes_holding_frames() {
+        // Random pushes (none, a few, past a box's capacity) into random boxes: the boxes
+        // `frames_out` visits from the mask, in its order, are the ones the loop over all five
+        // boxes that it replaced found non-empty.
+        let mut rng = Xorshift64::new(0x6A09_E667_F3BC_C908);
+        let mut out = Outboxes::new();
+        for _ in 0..5_000 {
+            for _ in 0..rng.next_u64() % 4 {
+                let x = rng.next_u64();
+                let node = (x % 5) as usize;
+                let count = if x % 17 == 0 { 70 } else { (x >> 8) % 4 };
+                for k in 0..count {
+                    out.push(node, CanFrame::standard(k as u32, &[]));
+                }
+            }
+            let reference: Vec<usize> = (0..5).filter(|&i| out.boxes[i].len != 0).collect();
+            let mut visited = Vec::new();
+            let mut filled = std::mem::take(&mut out.filled);
+            while filled != 0 {
+                let i = filled.trailing_zeros() as usize;
+                filled &= filled - 1;
+                visited.push(i);
+                out.boxes[i].len = 0;
+            }
+            assert_eq!(visited, reference);
+            assert!(out.boxes.iter().all(|b| b.len == 0));
         }
     }
 }
