@@ -21,6 +21,12 @@ pub struct SignalHandle {
     pub(crate) bit_len: u8,
     pub(crate) byte_order: ByteOrder,
     pub(crate) signed: bool,
+    /// Factor 1 and offset 0: [`encode_integer`] writes a whole number in range as it is. Formed
+    /// once here instead of two float comparisons per call (2.3 M calls a NEDC).
+    plain_integer: bool,
+    /// The signal's `bit_len` low bits set (see [`mask`](SignalHandle::mask)), formed once here:
+    /// every encode and decode uses it.
+    field_mask: u64,
     pub(crate) factor: f64,
     pub(crate) offset: f64,
     /// Smallest raw value allowed (signal range intersected with the field range).
@@ -112,6 +118,10 @@ impl SignalHandle {
             bit_len: bit_len as u8,
             byte_order,
             signed,
+            plain_integer: factor == 1.0 && offset == 0.0,
+            // One shift without a branch: `bit_len` is 1..=64 (checked above), so the shift is
+            // 0..=63.
+            field_mask: u64::MAX >> (64 - bit_len),
             factor,
             offset,
             raw_lo,
@@ -119,10 +129,9 @@ impl SignalHandle {
         })
     }
 
-    /// The signal's `bit_len` low bits set. One shift without a branch: `bit_len` is 1..=64
-    /// (checked in `new`), so the shift is 0..=63.
+    /// The signal's `bit_len` low bits set (formed in `new`).
     fn mask(self) -> u64 {
-        u64::MAX >> (64 - u32::from(self.bit_len))
+        self.field_mask
     }
 
     /// Physical value of one raw step (the factor's magnitude).
@@ -284,7 +293,7 @@ fn unsigned_wide(raw: f64) -> u64 {
 #[inline]
 pub fn encode_integer(data: &mut [u8; 8], signal: SignalHandle, value: u8) -> Clamp {
     let v = f64::from(value);
-    if signal.factor == 1.0 && signal.offset == 0.0 && signal.raw_lo <= v && v <= signal.raw_hi {
+    if signal.plain_integer && signal.raw_lo <= v && v <= signal.raw_hi {
         encode_raw(data, signal, u64::from(value));
         Clamp::None
     } else {
@@ -299,7 +308,10 @@ pub fn decode(data: &[u8], signal: SignalHandle) -> f64 {
     let raw = if signal.signed && signal.bit_len < 64 {
         let unused = 64 - u32::from(signal.bit_len);
         (((bits << unused) as i64) >> unused) as f64
-    } else if signal.signed {
+    } else if signal.signed || signal.bit_len < 64 {
+        // A signed 64-bit field as it is; an unsigned field of at most 63 bits holds less than
+        // 2^63, where `i64` is the same integer and its conversion (one instruction) rounds it
+        // as the `u64` one (a longer sequence on x86-64) does.
         bits as i64 as f64
     } else {
         bits as f64
@@ -380,6 +392,70 @@ mod tests {
         let word = (word & !(reference_mask << shift)) | ((bits & reference_mask) << shift);
         signal.write_word(data, word);
         clamp
+    }
+
+    /// `decode` as it was before the mask formed in `new` and the conversion through `i64`.
+    fn decode_reference(data: &[u8], signal: SignalHandle) -> f64 {
+        let mut bytes = [0u8; 8];
+        let n = data.len().min(8);
+        bytes[..n].copy_from_slice(&data[..n]);
+        let mask = u64::MAX >> (64 - u32::from(signal.bit_len));
+        let bits = (signal.read_word(&bytes) >> signal.shift) & mask;
+        let raw = if signal.signed && signal.bit_len < 64 {
+            let unused = 64 - u32::from(signal.bit_len);
+            (((bits << unused) as i64) >> unused) as f64
+        } else if signal.signed {
+            bits as i64 as f64
+        } else {
+            bits as f64
+        };
+        raw * signal.factor + signal.offset
+    }
+
+    #[test]
+    fn decode_is_the_reference_decode_for_every_length_order_and_sign() {
+        // Every field length 1..=64 at random places, both orders, signed and unsigned, factors
+        // and offsets; payloads of random bits (long runs of ones for the top of wide fields)
+        // and of every length 0..=8: the same value in every bit, and the same mask as formed
+        // per call.
+        let mut rng = Xorshift64::new(0xBF58_476D_1CE4_E5B9);
+        let mut next = || rng.next_u64();
+        for k in 0..60_000u32 {
+            let bit_len = 1 + k % 64;
+            let order = if k % 2 == 0 {
+                ByteOrder::Intel
+            } else {
+                ByteOrder::Motorola
+            };
+            let r = next();
+            let start = match order {
+                ByteOrder::Intel => (r % u64::from(65 - bit_len)) as u32,
+                ByteOrder::Motorola => {
+                    let msb = bit_len - 1 + (r % u64::from(65 - bit_len)) as u32;
+                    (7 - msb / 8) * 8 + msb % 8
+                }
+            };
+            let signed = (r >> 40) & 1 == 0;
+            let factor = [1.0, 0.1, 0.5, -0.25, 0.01, 3.0][(r >> 41) as usize % 6];
+            let offset = [0.0, -40.0, 100.5][(r >> 44) as usize % 3];
+            let s =
+                SignalHandle::new(start, bit_len, order, signed, factor, offset, 0.0, 0.0).unwrap();
+            assert_eq!(s.mask(), u64::MAX >> (64 - bit_len));
+            assert_eq!(s.plain_integer, factor == 1.0 && offset == 0.0);
+            let word = match (r >> 50) % 4 {
+                0 => u64::MAX,
+                1 => next() | 0xFF00_0000_0000_00FF,
+                _ => next(),
+            };
+            let bytes = word.to_le_bytes();
+            let len = if (r >> 52) % 3 == 0 {
+                (r >> 54) as usize % 9
+            } else {
+                8
+            };
+            let (ours, reference) = (decode(&bytes[..len], s), decode_reference(&bytes[..len], s));
+            assert_eq!(ours.to_bits(), reference.to_bits(), "{s:?} {word:#x} {len}");
+        }
     }
 
     #[test]
