@@ -115,6 +115,28 @@ const CRC15_TABLE: [u16; 256] = {
     table
 };
 
+/// The CRC-15 register after one byte and then `j` zero bytes, from a zero register:
+/// `CRC15_AFTER[j][byte]` (row 0 is [`CRC15_TABLE`]). The CRC is linear over GF(2), so the
+/// register after a header and `n` data bytes is the register after the header and `n` zero
+/// bytes (kept in the [`Header`]) xor `CRC15_AFTER[n - 1 - k][data[k]]` over the bytes: eight
+/// independent look-ups instead of a chain of eight dependent ones.
+const CRC15_AFTER: [[u16; 256]; 8] = {
+    let mut table = [[0u16; 256]; 8];
+    table[0] = CRC15_TABLE;
+    let mut j = 1;
+    while j < 8 {
+        let mut b = 0;
+        while b < 256 {
+            let c = table[j - 1][b];
+            // One zero byte through the register (`crc15_byte(c, 0)`).
+            table[j][b] = ((c << 8) ^ CRC15_TABLE[((c >> 7) & 0xFF) as usize]) & 0x7FFF;
+            b += 1;
+        }
+        j += 1;
+    }
+    table
+};
+
 /// Stuffing state between bytes: the last bit on the wire (0/1) and the length of its run
 /// (1..=4), or the start of the frame; encoded `last * 5 + run` (run 0 = start).
 const STUFF_STATES: usize = 10;
@@ -206,8 +228,9 @@ const STUFF_7: [[u8; 128]; STUFF_ROWS] = {
 /// ([`Header::frame_bits`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Header {
-    /// CRC-15 register after the header's bits.
-    crc: u16,
+    /// CRC-15 register after the header's bits and then `data_bytes` zero bytes: the data's own
+    /// part is xored in by [`CRC15_AFTER`].
+    crc_zero_data: u16,
     /// Stuffing state after them (as in [`STUFF_TABLE`]).
     stuff_state: u8,
     /// Stuff bits inserted in them.
@@ -251,6 +274,8 @@ impl Header {
             crc = crc15_byte(crc, ((v >> (left - 8)) & 0xFF) as u8);
             left -= 8;
         }
+        let data_bytes = if frame.rtr { 0 } else { frame.len.min(8) };
+        let crc_zero_data = (0..data_bytes).fold(crc, |crc, _| crc15_byte(crc, 0));
         let head = n % 8;
         let mut left = n - head;
         let e = STUFF_HEAD[head as usize][((v >> left) & 0x7F) as usize];
@@ -263,11 +288,11 @@ impl Header {
             left -= 8;
         }
         Header {
-            crc,
+            crc_zero_data,
             stuff_state: state,
             stuff,
             header_bits: n as u8,
-            data_bytes: if frame.rtr { 0 } else { frame.len.min(8) },
+            data_bytes,
         }
     }
 
@@ -282,11 +307,19 @@ impl Header {
     /// stuffing tables from the header's state, then the CRC's 15 bits (7 by [`STUFF_7`], 8 by
     /// [`STUFF_TABLE`]).
     fn stuff_and_bits(self, frame: &CanFrame) -> (u32, u32) {
-        let mut crc = self.crc;
+        let (stuff, unstuffed, _) = self.stuff_bits_crc(frame);
+        (stuff, unstuffed)
+    }
+
+    /// [`stuff_and_bits`](Self::stuff_and_bits) and the CRC-15 of the frame.
+    fn stuff_bits_crc(self, frame: &CanFrame) -> (u32, u32, u16) {
+        let n = usize::from(self.data_bytes);
+        let mut crc = self.crc_zero_data;
         let mut state = usize::from(self.stuff_state & 0x0F);
         let mut stuff = u32::from(self.stuff);
-        for &byte in &frame.data[..usize::from(self.data_bytes)] {
-            crc = crc15_byte(crc, byte);
+        // Byte `k` of `n` is followed by `n - 1 - k` bytes: its row of `CRC15_AFTER`.
+        for (&byte, after) in frame.data[..n].iter().zip(CRC15_AFTER[..n].iter().rev()) {
+            crc ^= after[usize::from(byte)];
             let e = STUFF_TABLE[state][usize::from(byte)];
             stuff += u32::from(e >> 4);
             state = usize::from(e & 0x0F);
@@ -296,7 +329,7 @@ impl Header {
         let e = STUFF_TABLE[usize::from(e & 0x0F)][usize::from(crc & 0xFF)];
         stuff += u32::from(e >> 4);
         let unstuffed = u32::from(self.header_bits) + 8 * u32::from(self.data_bytes) + 15;
-        (stuff, unstuffed)
+        (stuff, unstuffed, crc)
     }
 
     /// [`frame_bits`] of `frame`, which must have this header ([`same_header`](Self::same_header)
@@ -400,6 +433,7 @@ mod tests {
                 reference.len + reference.stuff + TRAILER_BITS,
                 "{frame:?}"
             );
+            assert_eq!(Header::of(&frame).stuff_bits_crc(&frame).2, reference.crc);
             assert_eq!(stuff_bits(&frame), reference.stuff);
         }
     }
@@ -444,6 +478,7 @@ mod tests {
                     reference.len + reference.stuff + TRAILER_BITS,
                     "{frame:?}"
                 );
+                assert_eq!(header.stuff_bits_crc(&frame).2, reference.crc, "{frame:?}");
                 assert_eq!(unstuffed_bits(&frame), reference.len + TRAILER_BITS);
             }
         }
