@@ -803,6 +803,7 @@ mod tests {
     use plant_rt::test_rng::Xorshift64;
 
     #[test]
+    #[allow(clippy::manual_is_multiple_of)] // `is_multiple_of` is newer than the workspace MSRV (1.85)
     fn the_filled_mask_names_exactly_the_outboxes_holding_frames() {
         // Random pushes (none, a few, past a box's capacity) into random boxes: the boxes
         // `frames_out` visits from the mask, in its order, are the ones the loop over all five

@@ -389,11 +389,11 @@ mod tests {
         }
         // And the real rows are the computed ones.
         for state in 0..STUFF_STATES {
-            for byte in 0..256 {
-                assert_eq!(STUFF_TABLE[state][byte], stuff_step(state, byte, 8));
+            for (byte, &e) in STUFF_TABLE[state].iter().enumerate() {
+                assert_eq!(e, stuff_step(state, byte, 8));
             }
-            for chunk in 0..128 {
-                assert_eq!(STUFF_7[state][chunk], stuff_step(state, chunk, 7));
+            for (chunk, &e) in STUFF_7[state].iter().enumerate() {
+                assert_eq!(e, stuff_step(state, chunk, 7));
             }
         }
     }

@@ -1133,6 +1133,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::manual_is_multiple_of)] // `is_multiple_of` is newer than the workspace MSRV (1.85)
     fn finish_with_the_receiver_masks_delivers_and_counts_as_the_reference() {
         // Buses of 1 to 9 nodes (and one of 64), some filtered on a few standard and extended
         // identifiers, driven through random traffic, injected errors, bus-off and recovery
@@ -1260,6 +1261,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::manual_is_multiple_of)] // `is_multiple_of` is newer than the workspace MSRV (1.85)
     fn advance_with_its_idle_test_is_the_full_advance() {
         // Random traffic with idle stretches (whole load windows), bursts, injected errors,
         // bus-off with and without automatic recovery, and targets in the past: `advance` (with
@@ -1319,6 +1321,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::manual_is_multiple_of)] // `is_multiple_of` is newer than the workspace MSRV (1.85)
     fn queue_frames_queues_and_refuses_as_queue_of_each_frame() {
         // Random batches (valid frames, error frames, DLCs above 8, identifiers out of range)
         // for attached and unknown nodes, into queues that fill up, from nodes that go bus-off:
