@@ -493,6 +493,11 @@ pub fn ecms_engine_speed(
         Some(g) if g.holds(&cal.engine, lo, hi) => Some(g),
         _ => None,
     };
+    if let Some(g) = table {
+        if !demand_nm.is_nan() {
+            return ecms_on_table(g, cal, s, demand_nm, w_ring_held, window, lo);
+        }
+    }
     let mut w = lo;
     let mut k = 0;
     while w <= hi + 1e-9 {
@@ -521,6 +526,71 @@ pub fn ecms_engine_speed(
         k += 1;
     }
     best.1
+}
+
+/// `a.min(b)` for an `a` that is not NaN, as one comparison: `f64::min` returns `a` when `b` is
+/// NaN (so does this) and the smaller otherwise. On a tie (`0.0` and `-0.0`) `f64::min` may
+/// return either; in the ECMS loop it was compiled to return `a` (x86-64 `minsd` with `a`
+/// second), and this returns `a` (`ecms_on_the_table_is_bit_for_bit_the_reference_loop` tries
+/// both zeros). What `f64::min` spends on a NaN `a` (5 instructions a call) is left out;
+/// `ecms_on_table` calls it twice per candidate.
+#[inline(always)]
+fn min_of_not_nan(a: f64, b: f64) -> f64 {
+    if b < a {
+        b
+    } else {
+        a
+    }
+}
+
+/// [`ecms_engine_speed`] on the calibration's table `g` (it holds the grid from `lo`) for a
+/// demand that is not NaN: the same candidates in the same order, each priced by the same
+/// operations on the same values, so the same choice bit for bit (ties included: a later
+/// candidate wins only when strictly cheaper). It walks the table's `len` points instead of
+/// testing `w <= hi + 1e-9` and the table's length at each (the table was built by that walk
+/// from the same `lo` and `hi`), and cuts the torque with [`min_of_not_nan`]: the demand is not
+/// NaN, so neither is the demand cut to the full-load torque.
+fn ecms_on_table(
+    g: &FullLoadGrid,
+    cal: &Calibration,
+    s: f64,
+    demand_nm: f64,
+    w_ring_held: f64,
+    window: PowerWindow,
+    lo: f64,
+) -> EcmsChoice {
+    let step = rpm_to_rad_s(50.0);
+    let mut best_cost = f64::INFINITY;
+    let mut best = EcmsChoice {
+        speed_rad_s: lo,
+        torque_nm: 0.0,
+    };
+    let mut w = lo;
+    for (&engine_max_nm, fuel) in g.torque_nm[..g.len].iter().zip(&g.fuel[..g.len]) {
+        // `usable_torque_within`, its two `min`s as `min_of_not_nan`.
+        let slip = w_ring_held - w;
+        let by_battery = if slip > 0.0 {
+            window.discharge_w / slip
+        } else if slip < 0.0 {
+            window.charge_w / -slip
+        } else {
+            f64::INFINITY
+        };
+        let torque = min_of_not_nan(min_of_not_nan(demand_nm, engine_max_nm), by_battery).max(0.0);
+        let battery_w = ring_reaction_battery_power_w(cal, torque, w, w_ring_held);
+        let cost = fuel.fuel_rate_kg_s(torque)
+            + s * battery_w / cal.engine.fuel_lhv_j_kg
+            + TORQUE_DEFICIT_COST_KG_S_NM * (demand_nm - torque);
+        if cost < best_cost {
+            best_cost = cost;
+            best = EcmsChoice {
+                speed_rad_s: w,
+                torque_nm: torque,
+            };
+        }
+        w += step;
+    }
+    best
 }
 
 /// Fastest change of the hybrid engine-speed target.
@@ -984,6 +1054,158 @@ mod tests {
         changed.engine.willans_efficiency += 0.01;
         let g = changed.capability_grid.as_ref().expect("tabled");
         assert!(!g.holds(&changed.engine, lo, hi));
+    }
+
+    /// `ecms_engine_speed` as it was before `ecms_on_table` (one loop for the table and the
+    /// computed grid, `usable_torque_within` with `f64::min`): the reference it must match.
+    #[allow(clippy::too_many_arguments)]
+    fn ecms_engine_speed_reference(
+        params: &StrategyParams,
+        cal: &Calibration,
+        soc: f64,
+        demand_nm: f64,
+        w_ring_held: f64,
+        window: PowerWindow,
+        lo: f64,
+        hi: f64,
+    ) -> EcmsChoice {
+        let s = (params.equivalence_factor
+            + params.equivalence_soc_gain * (params.soc_target - soc))
+            .max(0.0);
+        let step = rpm_to_rad_s(50.0);
+        let mut best = (
+            f64::INFINITY,
+            EcmsChoice {
+                speed_rad_s: lo,
+                torque_nm: 0.0,
+            },
+        );
+        let table = match &cal.capability_grid {
+            Some(g) if g.holds(&cal.engine, lo, hi) => Some(g),
+            _ => None,
+        };
+        let mut w = lo;
+        let mut k = 0;
+        while w <= hi + 1e-9 {
+            let (engine_max_nm, fuel) = match table {
+                Some(g) if k < g.len => (g.torque_nm[k], g.fuel[k]),
+                _ => (
+                    0.97 * cal.engine.full_load_torque_nm(w),
+                    cal.engine.fuel_rate_at_speed(w),
+                ),
+            };
+            let torque = usable_torque_within(demand_nm, engine_max_nm, w, w_ring_held, window);
+            let battery_w = ring_reaction_battery_power_w(cal, torque, w, w_ring_held);
+            let cost = fuel.fuel_rate_kg_s(torque)
+                + s * battery_w / cal.engine.fuel_lhv_j_kg
+                + TORQUE_DEFICIT_COST_KG_S_NM * (demand_nm - torque);
+            if cost < best.0 {
+                best = (
+                    cost,
+                    EcmsChoice {
+                        speed_rad_s: w,
+                        torque_nm: torque,
+                    },
+                );
+            }
+            w += step;
+            k += 1;
+        }
+        best.1
+    }
+
+    #[test]
+    fn ecms_on_the_table_is_bit_for_bit_the_reference_loop() {
+        use plant_rt::test_rng::Xorshift64;
+        let (cal, _, lo, hi) = tabled_and_untabled();
+        let p = StrategyParams::default();
+        let mut rng = Xorshift64::new(0x5DEE_CE66_D1CE_4E5B);
+        // Uniform in [a, b), from the top 53 bits.
+        let mut uniform = |a: f64, b: f64| {
+            let u = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+            a + (b - a) * u
+        };
+        let step = rpm_to_rad_s(50.0);
+        let mut tabled = 0;
+        for k in 0..20_000 {
+            // Now and then a ring-held speed on a grid point (slip exactly 0), a demand of
+            // +-0 or NaN, an empty power window, another grid (computed, not tabled).
+            let w_ring_held = match k % 7 {
+                0 => lo + f64::from(k % 51) * step,
+                _ => uniform(0.0, 700.0),
+            };
+            let demand_nm = match k % 11 {
+                0 => 0.0,
+                1 => -0.0,
+                2 => f64::NAN,
+                3 => uniform(-50.0, 0.0),
+                _ => uniform(0.0, 400.0),
+            };
+            let window = match k % 13 {
+                0 => PowerWindow {
+                    charge_w: 0.0,
+                    discharge_w: 0.0,
+                },
+                _ => PowerWindow {
+                    charge_w: uniform(0.0, 120e3),
+                    discharge_w: uniform(0.0, 120e3),
+                },
+            };
+            let soc = uniform(0.3, 0.95);
+            let (lo_k, hi_k) = match k % 17 {
+                0 => (lo + uniform(0.0, 60.0), hi),
+                _ => (lo, hi),
+            };
+            if cal
+                .capability_grid
+                .as_ref()
+                .is_some_and(|g| g.holds(&cal.engine, lo_k, hi_k))
+            {
+                tabled += 1;
+            }
+            let a = ecms_engine_speed(&p, &cal, soc, demand_nm, w_ring_held, window, lo_k, hi_k);
+            let b = ecms_engine_speed_reference(
+                &p,
+                &cal,
+                soc,
+                demand_nm,
+                w_ring_held,
+                window,
+                lo_k,
+                hi_k,
+            );
+            assert_eq!(a.speed_rad_s.to_bits(), b.speed_rad_s.to_bits(), "{k}");
+            assert_eq!(a.torque_nm.to_bits(), b.torque_nm.to_bits(), "{k}");
+        }
+        // Most cases took the table path.
+        assert!(tabled > 18_000, "{tabled}");
+    }
+
+    #[test]
+    fn min_of_not_nan_is_f64_min_bit_for_bit() {
+        let values = [
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            2.5,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MIN_POSITIVE,
+            f64::NAN,
+        ];
+        for a in values.into_iter().filter(|a| !a.is_nan()) {
+            for b in values {
+                let got = min_of_not_nan(std::hint::black_box(a), b);
+                if a == b {
+                    // A tie (0 and -0): `f64::min` may give either (this test's build gives `b`,
+                    // the strategy's old loop gave `a`, see `min_of_not_nan`); this gives `a`.
+                    assert_eq!(got.to_bits(), a.to_bits(), "{a} {b}");
+                } else {
+                    assert_eq!(got.to_bits(), a.min(b).to_bits(), "{a} {b}");
+                }
+            }
+        }
     }
 
     #[test]
