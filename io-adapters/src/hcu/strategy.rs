@@ -543,13 +543,36 @@ fn min_of_not_nan(a: f64, b: f64) -> f64 {
     }
 }
 
+/// [`usable_torque_within`] for a demand that is not NaN, its two `min`s as
+/// [`min_of_not_nan`] (neither the demand nor the demand cut to the full-load torque is NaN).
+#[inline(always)]
+fn usable_torque_not_nan(
+    demand_nm: f64,
+    engine_max_nm: f64,
+    w: f64,
+    w_ring_held: f64,
+    window: PowerWindow,
+) -> f64 {
+    let slip = w_ring_held - w;
+    let by_battery = if slip > 0.0 {
+        window.discharge_w / slip
+    } else if slip < 0.0 {
+        window.charge_w / -slip
+    } else {
+        f64::INFINITY
+    };
+    min_of_not_nan(min_of_not_nan(demand_nm, engine_max_nm), by_battery).max(0.0)
+}
+
 /// [`ecms_engine_speed`] on the calibration's table `g` (it holds the grid from `lo`) for a
 /// demand that is not NaN: the same candidates in the same order, each priced by the same
 /// operations on the same values, so the same choice bit for bit (ties included: a later
 /// candidate wins only when strictly cheaper). It walks the table's `len` points instead of
 /// testing `w <= hi + 1e-9` and the table's length at each (the table was built by that walk
-/// from the same `lo` and `hi`), and cuts the torque with [`min_of_not_nan`]: the demand is not
-/// NaN, so neither is the demand cut to the full-load torque.
+/// from the same `lo` and `hi`), takes each point's speed from the table (`fuel[k].speed_rad_s`
+/// is the walk's `w`, stored when the table was built), keeps only the best point's index and
+/// cost in the loop and forms its torque again afterwards (the same operations on the same
+/// values give the same bits).
 fn ecms_on_table(
     g: &FullLoadGrid,
     cal: &Calibration,
@@ -559,38 +582,37 @@ fn ecms_on_table(
     window: PowerWindow,
     lo: f64,
 ) -> EcmsChoice {
-    let step = rpm_to_rad_s(50.0);
     let mut best_cost = f64::INFINITY;
-    let mut best = EcmsChoice {
-        speed_rad_s: lo,
-        torque_nm: 0.0,
-    };
-    let mut w = lo;
-    for (&engine_max_nm, fuel) in g.torque_nm[..g.len].iter().zip(&g.fuel[..g.len]) {
-        // `usable_torque_within`, its two `min`s as `min_of_not_nan`.
-        let slip = w_ring_held - w;
-        let by_battery = if slip > 0.0 {
-            window.discharge_w / slip
-        } else if slip < 0.0 {
-            window.charge_w / -slip
-        } else {
-            f64::INFINITY
-        };
-        let torque = min_of_not_nan(min_of_not_nan(demand_nm, engine_max_nm), by_battery).max(0.0);
+    let mut best_k = None;
+    for (k, (&engine_max_nm, fuel)) in g.torque_nm[..g.len]
+        .iter()
+        .zip(&g.fuel[..g.len])
+        .enumerate()
+    {
+        let w = fuel.speed_rad_s;
+        let torque = usable_torque_not_nan(demand_nm, engine_max_nm, w, w_ring_held, window);
         let battery_w = ring_reaction_battery_power_w(cal, torque, w, w_ring_held);
         let cost = fuel.fuel_rate_kg_s(torque)
             + s * battery_w / cal.engine.fuel_lhv_j_kg
             + TORQUE_DEFICIT_COST_KG_S_NM * (demand_nm - torque);
         if cost < best_cost {
             best_cost = cost;
-            best = EcmsChoice {
-                speed_rad_s: w,
-                torque_nm: torque,
-            };
+            best_k = Some(k);
         }
-        w += step;
     }
-    best
+    match best_k {
+        Some(k) => {
+            let w = g.fuel[k].speed_rad_s;
+            EcmsChoice {
+                speed_rad_s: w,
+                torque_nm: usable_torque_not_nan(demand_nm, g.torque_nm[k], w, w_ring_held, window),
+            }
+        }
+        None => EcmsChoice {
+            speed_rad_s: lo,
+            torque_nm: 0.0,
+        },
+    }
 }
 
 /// Fastest change of the hybrid engine-speed target.
