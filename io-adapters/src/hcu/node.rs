@@ -41,9 +41,10 @@ use plant_rt::units::{kmh_to_m_s, rpm_to_rad_s};
 use super::strategy::{
     reference_strategy, Calibration, StrategyInputs, StrategyOutputs, StrategyParams, StrategyState,
 };
-use crate::dbc::{decode, encode, encode_integer, MessageHandle, Network, SignalHandle};
+use crate::dbc::{decode, MessageHandle, Network, SignalHandle};
 use crate::device::{CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage, STEP_PERIOD_MS};
 use crate::frame::CanFrame;
+use crate::plant_node::EncodeMemo;
 
 /// HCU node parameters with documented defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -136,10 +137,16 @@ pub struct HcuNode {
     bms_limits: RxGuard,
     bms_state: RxGuard,
     sig: InSignals,
-    out: OutSignals,
     motor_cmd: TxMessage,
     engine_cmd: TxMessage,
     driveline_cmd: TxMessage,
+    /// `HCU_MotorCmd`'s signals: torque, enable, direction, DCL, CCL (the limits repeat while
+    /// the BMS's do).
+    motor_memo: EncodeMemo<5>,
+    /// `HCU_EngineCmd`'s: torque, start/stop.
+    engine_memo: EncodeMemo<2>,
+    /// `HCU_DrivelineCmd`'s: gear, clutch, sun brake, ring brake, friction brake, clutch limit.
+    driveline_memo: EncodeMemo<6>,
     inputs: StrategyInputs,
     winding_c: f64,
     bms_dcl_a: f64,
@@ -185,6 +192,21 @@ impl HcuNode {
                 return Err(DeviceError::Unprotected(m.name.clone()));
             }
         }
+        let out = OutSignals {
+            m_torque: mc.signal("MotorTorqueCmd")?,
+            m_enable: mc.signal("MotorEnableCmd")?,
+            m_direction: mc.signal("MotorDirectionCmd")?,
+            m_dcl: mc.signal("McuDischargeCurrentLimit")?,
+            m_ccl: mc.signal("McuChargeCurrentLimit")?,
+            e_torque: ec.signal("EngineTorqueReq")?,
+            e_start_stop: ec.signal("EngineStartStopReq")?,
+            d_gear: dc.signal("GearCmd")?,
+            d_clutch: dc.signal("ClutchEngageCmd")?,
+            d_sun: dc.signal("SunBrakeEngageCmd")?,
+            d_ring: dc.signal("RingBrakeEngageCmd")?,
+            d_friction: dc.signal("FrictionBrakeTorqueCmd")?,
+            d_clutch_limit: dc.signal("ClutchTorqueLimitCmd")?,
+        };
         Ok(HcuNode {
             sig: InSignals {
                 speed: v.signal("VehicleSpeed")?,
@@ -207,21 +229,22 @@ impl HcuNode {
                 ccl: lim.signal("ChargeCurrentLimit")?,
                 soc: bst.signal("Soc")?,
             },
-            out: OutSignals {
-                m_torque: mc.signal("MotorTorqueCmd")?,
-                m_enable: mc.signal("MotorEnableCmd")?,
-                m_direction: mc.signal("MotorDirectionCmd")?,
-                m_dcl: mc.signal("McuDischargeCurrentLimit")?,
-                m_ccl: mc.signal("McuChargeCurrentLimit")?,
-                e_torque: ec.signal("EngineTorqueReq")?,
-                e_start_stop: ec.signal("EngineStartStopReq")?,
-                d_gear: dc.signal("GearCmd")?,
-                d_clutch: dc.signal("ClutchEngageCmd")?,
-                d_sun: dc.signal("SunBrakeEngageCmd")?,
-                d_ring: dc.signal("RingBrakeEngageCmd")?,
-                d_friction: dc.signal("FrictionBrakeTorqueCmd")?,
-                d_clutch_limit: dc.signal("ClutchTorqueLimitCmd")?,
-            },
+            motor_memo: EncodeMemo::new([
+                out.m_torque,
+                out.m_enable,
+                out.m_direction,
+                out.m_dcl,
+                out.m_ccl,
+            ]),
+            engine_memo: EncodeMemo::new([out.e_torque, out.e_start_stop]),
+            driveline_memo: EncodeMemo::new([
+                out.d_gear,
+                out.d_clutch,
+                out.d_sun,
+                out.d_ring,
+                out.d_friction,
+                out.d_clutch_limit,
+            ]),
             vehicle: v.handle,
             shafts: sh.handle,
             ecu_status: ecu.handle,
@@ -419,34 +442,33 @@ impl HcuNode {
 
     fn transmit(&mut self, valid: bool, tx: &mut impl FnMut(CanFrame)) {
         let c = self.outputs.command;
-        let o = &self.out;
-        let mut d = [0u8; 8];
         // Enable low while the MCU reports its watchdog latch: that clears it (module docs).
         let clearing = self.mcu_watchdog_fault && !self.switches.skip_mcu_fault_clear;
         let enable = valid && c.motor_enable && !clearing;
-        encode(
-            &mut d,
-            o.m_torque,
+        // The flags, states and the gear go through `encode` when they change: the same bytes as
+        // `encode_integer` (its documentation).
+        let mut d = self.motor_memo.payload([
             if enable { c.motor_torque_nm } else { 0.0 },
-        );
-        encode_integer(&mut d, o.m_enable, u8::from(enable));
-        encode_integer(&mut d, o.m_direction, 1);
-        encode(&mut d, o.m_dcl, self.inputs.discharge_limit_a);
-        encode(&mut d, o.m_ccl, self.inputs.charge_limit_a);
+            f64::from(u8::from(enable)),
+            1.0,
+            self.inputs.discharge_limit_a,
+            self.inputs.charge_limit_a,
+        ]);
         tx(self.motor_cmd.frame(&mut d));
 
-        let mut d = [0u8; 8];
-        encode(&mut d, o.e_torque, c.engine.torque_nm);
-        encode_integer(&mut d, o.e_start_stop, if c.engine.run { 1 } else { 2 });
+        let mut d = self
+            .engine_memo
+            .payload([c.engine.torque_nm, if c.engine.run { 1.0 } else { 2.0 }]);
         tx(self.engine_cmd.frame(&mut d));
 
-        let mut d = [0u8; 8];
-        encode_integer(&mut d, o.d_gear, c.gear);
-        encode_integer(&mut d, o.d_clutch, u8::from(c.clutch_engage));
-        encode_integer(&mut d, o.d_sun, u8::from(c.sun_brake_engage));
-        encode_integer(&mut d, o.d_ring, u8::from(c.ring_brake_engage));
-        encode(&mut d, o.d_friction, c.friction_brake_nm);
-        encode(&mut d, o.d_clutch_limit, c.clutch_torque_limit_nm);
+        let mut d = self.driveline_memo.payload([
+            f64::from(c.gear),
+            f64::from(u8::from(c.clutch_engage)),
+            f64::from(u8::from(c.sun_brake_engage)),
+            f64::from(u8::from(c.ring_brake_engage)),
+            c.friction_brake_nm,
+            c.clutch_torque_limit_nm,
+        ]);
         tx(self.driveline_cmd.frame(&mut d));
     }
 }
