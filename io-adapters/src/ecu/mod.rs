@@ -23,9 +23,10 @@
 use plant_rt::engine::{EngineCommand, EngineState};
 use plant_rt::units::rad_s_to_rpm;
 
-use crate::dbc::{decode, encode, encode_integer, MessageHandle, Network, SignalHandle};
+use crate::dbc::{decode, MessageHandle, Network, SignalHandle};
 use crate::device::{CanDevice, DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
+use crate::plant_node::EncodeMemo;
 
 /// ECU parameters with documented defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -45,14 +46,6 @@ impl Default for EcuParams {
     }
 }
 
-#[derive(Clone, Copy, Debug)]
-struct StatusSignals {
-    speed: SignalHandle,
-    torque: SignalHandle,
-    fuel: SignalHandle,
-    state: SignalHandle,
-}
-
 /// The emulated ECU. See the [module documentation](self).
 #[derive(Clone, Debug)]
 pub struct Ecu {
@@ -61,7 +54,9 @@ pub struct Ecu {
     torque_sig: SignalHandle,
     start_stop_sig: SignalHandle,
     status: TxMessage,
-    status_sig: StatusSignals,
+    /// `ECU_Status`'s signals (speed, torque, fuel rate, state), encoded only when changed: all
+    /// four stand still while the engine is off.
+    status_memo: EncodeMemo<4>,
     watchdog_ns: u64,
     steps: u64,
     last_accepted_ns: Option<u64>,
@@ -89,12 +84,12 @@ impl Ecu {
             torque_sig: cmd.signal("EngineTorqueReq")?,
             start_stop_sig: cmd.signal("EngineStartStopReq")?,
             status: TxMessage::new(net, "ECU_Status")?,
-            status_sig: StatusSignals {
-                speed: st.signal("EngineSpeed")?,
-                torque: st.signal("EngineTorqueActual")?,
-                fuel: st.signal("EngineFuelRate")?,
-                state: st.signal("EngineState")?,
-            },
+            status_memo: EncodeMemo::new([
+                st.signal("EngineSpeed")?,
+                st.signal("EngineTorqueActual")?,
+                st.signal("EngineFuelRate")?,
+                st.signal("EngineState")?,
+            ]),
             watchdog_ns: u64::from(params.watchdog_ms) * 1_000_000,
             steps: 0,
             last_accepted_ns: None,
@@ -175,17 +170,19 @@ impl Ecu {
             .last_accepted_ns
             .is_none_or(|t| now_ns.saturating_sub(t) > self.watchdog_ns);
         if self.status.due(self.steps) {
-            let s = &self.status_sig;
-            let mut d = [0u8; 8];
-            encode(&mut d, s.speed, rad_s_to_rpm(self.speed_rad_s));
-            encode(&mut d, s.torque, self.torque_nm);
-            encode(&mut d, s.fuel, self.fuel_rate_kg_s * 1000.0);
-            let state = match self.state {
+            let state: u8 = match self.state {
                 EngineState::Stopped => 0,
                 EngineState::Cranking => 1,
                 EngineState::Running => 2,
             };
-            encode_integer(&mut d, s.state, state);
+            // The state goes through `encode` when it changes: the same bytes as
+            // `encode_integer` (its documentation).
+            let mut d = self.status_memo.payload([
+                rad_s_to_rpm(self.speed_rad_s),
+                self.torque_nm,
+                self.fuel_rate_kg_s * 1000.0,
+                f64::from(state),
+            ]);
             tx(self.status.frame(&mut d));
         }
         self.steps += 1;

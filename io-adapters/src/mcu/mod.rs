@@ -44,9 +44,10 @@
 use plant_rt::motor::{torque_limit_nm, MotorParams};
 use plant_rt::units::rad_s_to_rpm;
 
-use crate::dbc::{decode, encode, encode_integer, MessageHandle, Network, SignalHandle};
+use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
 use crate::device::{dt_s, ramp_toward, CanDevice, DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
+use crate::plant_node::EncodeMemo;
 
 /// MCU parameters. [`Default`] is the paper's motor (from the embedded minibus parameter file)
 /// with the documented controller numbers.
@@ -177,27 +178,6 @@ struct CmdSignals {
 }
 
 #[derive(Clone, Copy, Debug)]
-struct StatusSignals {
-    torque: SignalHandle,
-    speed: SignalHandle,
-    state: SignalHandle,
-    f_watchdog: SignalHandle,
-    f_checksum: SignalHandle,
-    f_counter: SignalHandle,
-    f_over_voltage: SignalHandle,
-    f_under_voltage: SignalHandle,
-    f_over_current: SignalHandle,
-    f_over_temperature: SignalHandle,
-}
-
-#[derive(Clone, Copy, Debug)]
-struct ElectricalSignals {
-    voltage: SignalHandle,
-    current: SignalHandle,
-    limited_pct: SignalHandle,
-}
-
-#[derive(Clone, Copy, Debug)]
 struct ThermalSignals {
     motor: SignalHandle,
     inverter: SignalHandle,
@@ -220,9 +200,12 @@ pub struct Mcu {
     cmd_guard: RxGuard,
     cmd_sig: CmdSignals,
     status: TxMessage,
-    status_sig: StatusSignals,
+    /// `MCU_Status`'s signals (torque, speed, state, the seven fault flags), encoded only when
+    /// changed: the state and the flags rarely change, the torque and speed not at standstill.
+    status_memo: EncodeMemo<10>,
     electrical: TxMessage,
-    electrical_sig: ElectricalSignals,
+    /// `MCU_Electrical`'s (DC voltage, DC current, limited torque): the last mostly 100 %.
+    electrical_memo: EncodeMemo<3>,
     thermal: TxMessage,
     thermal_sig: ThermalSignals,
     watchdog_ns: u64,
@@ -273,24 +256,24 @@ impl Mcu {
                 charge_limit: cmd.signal("McuChargeCurrentLimit")?,
             },
             status,
-            status_sig: StatusSignals {
-                torque: st.signal("MotorTorqueActual")?,
-                speed: st.signal("MotorSpeed")?,
-                state: st.signal("McuState")?,
-                f_watchdog: st.signal("McuFaultWatchdog")?,
-                f_checksum: st.signal("McuFaultChecksum")?,
-                f_counter: st.signal("McuFaultCounter")?,
-                f_over_voltage: st.signal("McuFaultOverVoltage")?,
-                f_under_voltage: st.signal("McuFaultUnderVoltage")?,
-                f_over_current: st.signal("McuFaultOverCurrent")?,
-                f_over_temperature: st.signal("McuFaultOverTemperature")?,
-            },
+            status_memo: EncodeMemo::new([
+                st.signal("MotorTorqueActual")?,
+                st.signal("MotorSpeed")?,
+                st.signal("McuState")?,
+                st.signal("McuFaultWatchdog")?,
+                st.signal("McuFaultChecksum")?,
+                st.signal("McuFaultCounter")?,
+                st.signal("McuFaultOverVoltage")?,
+                st.signal("McuFaultUnderVoltage")?,
+                st.signal("McuFaultOverCurrent")?,
+                st.signal("McuFaultOverTemperature")?,
+            ]),
             electrical: TxMessage::new(net, "MCU_Electrical")?,
-            electrical_sig: ElectricalSignals {
-                voltage: el.signal("McuDcVoltage")?,
-                current: el.signal("McuDcCurrent")?,
-                limited_pct: el.signal("LimitedTorquePct")?,
-            },
+            electrical_memo: EncodeMemo::new([
+                el.signal("McuDcVoltage")?,
+                el.signal("McuDcCurrent")?,
+                el.signal("LimitedTorquePct")?,
+            ]),
             thermal: TxMessage::new(net, "MCU_Thermal")?,
             thermal_sig: ThermalSignals {
                 motor: th.signal("MotorTemp")?,
@@ -521,31 +504,30 @@ impl Mcu {
     fn transmit(&mut self, tx: &mut impl FnMut(CanFrame)) {
         let step = self.steps;
         if self.status.due(step) {
-            let s = &self.status_sig;
             let f = self.faults;
-            let mut d = [0u8; 8];
-            encode(&mut d, s.torque, self.torque_nm);
-            encode(&mut d, s.speed, rad_s_to_rpm(self.meas.speed_rad_s));
-            encode_integer(&mut d, s.state, self.state as u8);
-            for (sig, bit) in [
-                (s.f_watchdog, f.watchdog),
-                (s.f_checksum, f.checksum),
-                (s.f_counter, f.counter),
-                (s.f_over_voltage, f.over_voltage),
-                (s.f_under_voltage, f.under_voltage),
-                (s.f_over_current, f.over_current),
-                (s.f_over_temperature, f.over_temperature),
-            ] {
-                encode_integer(&mut d, sig, u8::from(bit));
-            }
+            let flag = |bit: bool| f64::from(u8::from(bit));
+            // The state and the flags go through `encode` when they change: the same bytes as
+            // `encode_integer` (its documentation).
+            let mut d = self.status_memo.payload([
+                self.torque_nm,
+                rad_s_to_rpm(self.meas.speed_rad_s),
+                f64::from(self.state as u8),
+                flag(f.watchdog),
+                flag(f.checksum),
+                flag(f.counter),
+                flag(f.over_voltage),
+                flag(f.under_voltage),
+                flag(f.over_current),
+                flag(f.over_temperature),
+            ]);
             tx(self.status.frame(&mut d));
         }
         if self.electrical.due(step) {
-            let s = &self.electrical_sig;
-            let mut d = [0u8; 8];
-            encode(&mut d, s.voltage, self.meas.dc_voltage_v);
-            encode(&mut d, s.current, self.meas.dc_current_a);
-            encode(&mut d, s.limited_pct, self.limited_pct);
+            let mut d = self.electrical_memo.payload([
+                self.meas.dc_voltage_v,
+                self.meas.dc_current_a,
+                self.limited_pct,
+            ]);
             tx(self.electrical.frame(&mut d));
         }
         if self.thermal.due(step) {
