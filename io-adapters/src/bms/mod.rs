@@ -201,9 +201,18 @@ impl BmsParams {
     /// (paper section 4.3 polynomials, scaled from the 27 Ah to the 15 Ah module, more resistance
     /// when cold), from the BMS's own SOC estimate.
     pub fn pack_model(&self, soc: f64, temp_c: f64) -> (f64, f64) {
+        self.pack_model_cold(soc, self.cold_factor(temp_c))
+    }
+
+    /// The cold factor of [`BmsParams::pack_model`]'s resistance,
+    /// `exp(resistance_temp_coeff_per_k x max(reference_temp_c - T, 0))`.
+    fn cold_factor(&self, temp_c: f64) -> f64 {
+        (self.resistance_temp_coeff_per_k * (self.reference_temp_c - temp_c).max(0.0)).exp()
+    }
+
+    /// [`BmsParams::pack_model`] with its cold factor given.
+    fn pack_model_cold(&self, soc: f64, cold: f64) -> (f64, f64) {
         let n = f64::from(self.modules_in_series);
-        let cold =
-            (self.resistance_temp_coeff_per_k * (self.reference_temp_c - temp_c).max(0.0)).exp();
         (
             n * module_emf_v(soc),
             n * module_resistance_ohm(soc) * self.resistance_scale * cold,
@@ -220,12 +229,28 @@ impl BmsParams {
     /// `E - R I` against `V_min`. The predicted pack voltage at the CCL therefore stays below
     /// 400 V and at the DCL above 250 V.
     pub fn limits_a(&self, soc: f64, temp_c: f64) -> (f64, f64) {
-        let (e, r) = self.pack_model(soc, temp_c);
+        self.limits_at(soc, &self.temperature_terms(temp_c))
+    }
+
+    /// The terms of [`BmsParams::limits_a`] that depend on the temperature alone.
+    fn temperature_terms(&self, temp_c: f64) -> TemperatureTerms {
+        TemperatureTerms {
+            temp_bits: temp_c.to_bits(),
+            cold: self.cold_factor(temp_c),
+            dcl_factor: self.dcl_temp_factor.at(temp_c),
+            ccl_factor: self.ccl_temp_factor.at(temp_c),
+        }
+    }
+
+    /// [`BmsParams::limits_a`] with its temperature terms given: the same operations on the
+    /// same values.
+    fn limits_at(&self, soc: f64, t: &TemperatureTerms) -> (f64, f64) {
+        let (e, r) = self.pack_model_cold(soc, t.cold);
         let taper = |l: f64, headroom_v: f64, band_v: f64| {
             (l * headroom_v / (band_v + l * r)).clamp(0.0, l)
         };
-        let dcl = self.dcl_soc_a.at(soc) * self.dcl_temp_factor.at(temp_c);
-        let ccl = self.ccl_soc_a.at(soc) * self.ccl_temp_factor.at(temp_c);
+        let dcl = self.dcl_soc_a.at(soc) * t.dcl_factor;
+        let ccl = self.ccl_soc_a.at(soc) * t.ccl_factor;
         (
             taper(
                 dcl,
@@ -348,6 +373,18 @@ struct CellSignals {
     t_max: SignalHandle,
 }
 
+/// The temperature's terms of the limits ([`BmsParams::limits_a`]): the cold factor of the
+/// resistance and the two temperature factors, at the temperature whose bits are `temp_bits`.
+/// The sensed temperature comes in 1 degC steps, so the BMS forms them again only when it changes
+/// (an `exp` and two interpolations a step before).
+#[derive(Clone, Copy, Debug)]
+struct TemperatureTerms {
+    temp_bits: u64,
+    cold: f64,
+    dcl_factor: f64,
+    ccl_factor: f64,
+}
+
 /// The emulated BMS. See the [module documentation](self).
 #[derive(Clone, Debug)]
 pub struct Bms {
@@ -377,6 +414,8 @@ pub struct Bms {
     faults: BmsFaults,
     dcl_a: f64,
     ccl_a: f64,
+    /// The limits' temperature terms at the last temperature they were formed at.
+    temperature_terms: Option<TemperatureTerms>,
 }
 
 impl Bms {
@@ -437,6 +476,7 @@ impl Bms {
             faults: BmsFaults::default(),
             dcl_a: 0.0,
             ccl_a: 0.0,
+            temperature_terms: None,
             params,
         })
     }
@@ -560,7 +600,12 @@ impl Bms {
             self.dcl_a = 0.0;
             self.ccl_a = 0.0;
         } else if sensing {
-            let (mut dcl, mut ccl) = p.limits_a(self.soc.unwrap_or(0.0), t);
+            // `p.limits_a(soc, t)`, its temperature terms formed again only for a new temperature.
+            let terms = match self.temperature_terms {
+                Some(terms) if terms.temp_bits == t.to_bits() => terms,
+                _ => *self.temperature_terms.insert(p.temperature_terms(t)),
+            };
+            let (mut dcl, mut ccl) = p.limits_at(self.soc.unwrap_or(0.0), &terms);
             if faults.over_voltage {
                 ccl = 0.0;
             }
@@ -623,5 +668,68 @@ impl Bms {
 impl CanDevice for Bms {
     fn step_frames(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut dyn FnMut(CanFrame)) {
         self.step(now_ns, rx, &mut |f| tx(f));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plant_rt::test_rng::Xorshift64;
+
+    /// `BmsParams::limits_a` as it was before its temperature terms were split out: the
+    /// reference they must match.
+    fn limits_reference(p: &BmsParams, soc: f64, temp_c: f64) -> (f64, f64) {
+        let n = f64::from(p.modules_in_series);
+        let cold = (p.resistance_temp_coeff_per_k * (p.reference_temp_c - temp_c).max(0.0)).exp();
+        let (e, r) = (
+            n * module_emf_v(soc),
+            n * module_resistance_ohm(soc) * p.resistance_scale * cold,
+        );
+        let taper = |l: f64, headroom_v: f64, band_v: f64| {
+            (l * headroom_v / (band_v + l * r)).clamp(0.0, l)
+        };
+        let dcl = p.dcl_soc_a.at(soc) * p.dcl_temp_factor.at(temp_c);
+        let ccl = p.ccl_soc_a.at(soc) * p.ccl_temp_factor.at(temp_c);
+        (
+            taper(
+                dcl,
+                e - p.discharge_voltage_min_v,
+                p.dcl_taper_start_v - p.discharge_voltage_min_v,
+            ),
+            taper(
+                ccl,
+                p.charge_voltage_max_v - e,
+                p.charge_voltage_max_v - p.ccl_taper_start_v,
+            ),
+        )
+    }
+
+    #[test]
+    fn limits_from_kept_temperature_terms_are_bit_for_bit_the_reference() {
+        let p = BmsParams::default();
+        let mut rng = Xorshift64::new(0x9E37_79B9_7F4A_7C15);
+        let mut unit = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut kept: Option<TemperatureTerms> = None;
+        let mut temp_c = 25.0;
+        for k in 0..20_000 {
+            let soc = unit() * 1.1 - 0.05;
+            // Whole degrees as sensed, held for a while, now and then any temperature.
+            if k % 9 == 0 {
+                temp_c = (unit() * 100.0 - 40.0).round();
+            } else if k % 31 == 0 {
+                temp_c = unit() * 100.0 - 40.0;
+            }
+            let terms = match kept {
+                Some(terms) if terms.temp_bits == temp_c.to_bits() => terms,
+                _ => *kept.insert(p.temperature_terms(temp_c)),
+            };
+            let (a_dcl, a_ccl) = p.limits_at(soc, &terms);
+            let (b_dcl, b_ccl) = limits_reference(&p, soc, temp_c);
+            assert_eq!(a_dcl.to_bits(), b_dcl.to_bits(), "{soc} {temp_c}");
+            assert_eq!(a_ccl.to_bits(), b_ccl.to_bits(), "{soc} {temp_c}");
+            let (c_dcl, c_ccl) = p.limits_a(soc, temp_c);
+            assert_eq!(c_dcl.to_bits(), b_dcl.to_bits(), "{soc} {temp_c}");
+            assert_eq!(c_ccl.to_bits(), b_ccl.to_bits(), "{soc} {temp_c}");
+        }
     }
 }
