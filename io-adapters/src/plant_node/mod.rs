@@ -138,21 +138,24 @@ impl<const N: usize> EncodeMemo<N> {
     /// [`encode`] at every signal).
     #[inline]
     pub(crate) fn payload(&mut self, values: [f64; N]) -> [u8; 8] {
-        if !self.disjoint {
+        if !self.disjoint || !self.filled {
             let mut d = [0u8; 8];
             for (&s, v) in self.signals.iter().zip(values) {
                 encode(&mut d, s, v);
             }
+            self.value_bits = values.map(f64::to_bits);
+            self.payload = d;
+            self.filled = true;
             return d;
         }
         let mut d = self.payload;
-        for ((&s, bits), v) in self.signals.iter().zip(&mut self.value_bits).zip(values) {
-            if !self.filled || v.to_bits() != *bits {
-                encode(&mut d, s, v);
-                *bits = v.to_bits();
+        // By index: the handle (40 bytes) is read only for a signal that is encoded.
+        for (j, v) in values.into_iter().enumerate() {
+            if v.to_bits() != self.value_bits[j] {
+                encode(&mut d, self.signals[j], v);
+                self.value_bits[j] = v.to_bits();
             }
         }
-        self.filled = true;
         self.payload = d;
         d
     }
