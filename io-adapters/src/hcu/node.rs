@@ -148,6 +148,14 @@ pub struct HcuNode {
     /// `HCU_DrivelineCmd`'s: gear, clutch, sun brake, ring brake, friction brake, clutch limit.
     driveline_memo: EncodeMemo<6>,
     inputs: StrategyInputs,
+    /// The payloads (as [`CanFrame::payload_bytes`]) last decoded into `inputs` from
+    /// `PLANT_Vehicle`, `PLANT_Shafts`, `ECU_Status` and `MCU_Electrical`: a frame with the same
+    /// bytes would decode to the values `inputs` holds (only these frames write those fields),
+    /// so it is not decoded again. They repeat at standstill and while the engine is off.
+    last_vehicle: Option<[u8; 8]>,
+    last_shafts: Option<[u8; 8]>,
+    last_ecu_status: Option<[u8; 8]>,
+    last_mcu_electrical: Option<[u8; 8]>,
     winding_c: f64,
     bms_dcl_a: f64,
     bms_ccl_a: f64,
@@ -263,6 +271,10 @@ impl HcuNode {
                 ring_brake_open: true,
                 ..StrategyInputs::default()
             },
+            last_vehicle: None,
+            last_shafts: None,
+            last_ecu_status: None,
+            last_mcu_electrical: None,
             winding_c: vehicle.motor.coolant_temp_c,
             bms_dcl_a: 0.0,
             bms_ccl_a: 0.0,
@@ -340,7 +352,12 @@ impl HcuNode {
         let d = &frame.payload_bytes();
         let s = &self.sig;
         let row = |x: f64| x.round() as u8;
+        // `Some(*d)` again: the inputs hold this payload's values already.
+        let same = |last: &mut Option<[u8; 8]>| last.replace(*d) == Some(*d);
         if self.vehicle.matches(frame) && frame.len >= self.vehicle.dlc {
+            if same(&mut self.last_vehicle) {
+                return;
+            }
             let i = &mut self.inputs;
             i.vehicle_speed_m_s = kmh_to_m_s(decode(d, s.speed));
             i.pedals = Pedals {
@@ -362,13 +379,22 @@ impl HcuNode {
             i.ring_brake_open = rb == 0;
             i.grade_pct = decode(d, s.grade);
         } else if self.shafts.matches(frame) && frame.len >= self.shafts.dlc {
+            if same(&mut self.last_shafts) {
+                return;
+            }
             self.inputs.ring_speed_rad_s = rpm_to_rad_s(decode(d, s.ring));
             self.inputs.carrier_speed_rad_s = rpm_to_rad_s(decode(d, s.carrier));
         } else if self.ecu_status.matches(frame) && frame.len >= self.ecu_status.dlc {
+            if same(&mut self.last_ecu_status) {
+                return;
+            }
             self.inputs.engine_speed_rad_s = rpm_to_rad_s(decode(d, s.engine_speed));
             self.inputs.engine_torque_nm = decode(d, s.engine_torque);
             self.inputs.engine_running = row(decode(d, s.engine_state)) == 2;
         } else if self.mcu_electrical.matches(frame) && frame.len >= self.mcu_electrical.dlc {
+            if same(&mut self.last_mcu_electrical) {
+                return;
+            }
             self.inputs.dc_voltage_v = decode(d, s.dc_voltage);
         } else if self.mcu_thermal.matches(frame) && frame.len >= self.mcu_thermal.dlc {
             self.winding_c = decode(d, s.winding);
@@ -481,5 +507,56 @@ fn vehicle_start_gear() -> u8 {
 impl CanDevice for HcuNode {
     fn step_frames(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut dyn FnMut(CanFrame)) {
         self.step(now_ns, rx, &mut |f| tx(f));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dbc::encode;
+    use plant_rt::test_rng::Xorshift64;
+
+    /// Frames of the four messages whose repeated payloads `take` skips, their signals from three
+    /// values each (so that payloads repeat, right after each other and later): the inputs are
+    /// those of decoding every frame.
+    #[test]
+    fn a_repeated_payload_leaves_the_inputs_as_decoding_it_again() {
+        let net = Network::minibus().expect("minibus network");
+        let vehicle = HybridParams::minibus();
+        let names = [
+            "PLANT_Vehicle",
+            "PLANT_Shafts",
+            "ECU_Status",
+            "MCU_Electrical",
+        ];
+        let mut rng = Xorshift64::new(0x0123_4567_89AB_CDEF);
+        let mut node = HcuNode::new(
+            HcuParams::default(),
+            StrategyParams::default(),
+            &vehicle,
+            &net,
+        )
+        .expect("hcu");
+        for k in 0..4000 {
+            let m = net.message(names[k % 4]).expect("message");
+            let mut d = [0u8; 8];
+            for s in &m.signals {
+                encode(
+                    &mut d,
+                    s.handle,
+                    f64::from((rng.next_u64() % 3) as u8) * 7.5,
+                );
+            }
+            let frame = m.handle.frame(&d);
+            node.take(0, &frame);
+            // A node that decodes every frame: the same frame taken twice.
+            let mut fresh = node.clone();
+            fresh.last_vehicle = None;
+            fresh.last_shafts = None;
+            fresh.last_ecu_status = None;
+            fresh.last_mcu_electrical = None;
+            fresh.take(0, &frame);
+            assert_eq!(node.inputs, fresh.inputs, "{k}");
+        }
     }
 }
