@@ -41,9 +41,10 @@ use plant_rt::units::{kmh_to_m_s, rpm_to_rad_s};
 use super::strategy::{
     reference_strategy, Calibration, StrategyInputs, StrategyOutputs, StrategyParams, StrategyState,
 };
-use crate::dbc::{decode, encode, encode_integer, MessageHandle, Network, SignalHandle};
+use crate::dbc::{decode, MessageHandle, Network, SignalHandle};
 use crate::device::{CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage, STEP_PERIOD_MS};
 use crate::frame::CanFrame;
+use crate::plant_node::EncodeMemo;
 
 /// HCU node parameters with documented defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -136,11 +137,25 @@ pub struct HcuNode {
     bms_limits: RxGuard,
     bms_state: RxGuard,
     sig: InSignals,
-    out: OutSignals,
     motor_cmd: TxMessage,
     engine_cmd: TxMessage,
     driveline_cmd: TxMessage,
+    /// `HCU_MotorCmd`'s signals: torque, enable, direction, DCL, CCL (the limits repeat while
+    /// the BMS's do).
+    motor_memo: EncodeMemo<5>,
+    /// `HCU_EngineCmd`'s: torque, start/stop.
+    engine_memo: EncodeMemo<2>,
+    /// `HCU_DrivelineCmd`'s: gear, clutch, sun brake, ring brake, friction brake, clutch limit.
+    driveline_memo: EncodeMemo<6>,
     inputs: StrategyInputs,
+    /// The payloads (as [`CanFrame::payload_bytes`]) last decoded into `inputs` from
+    /// `PLANT_Vehicle`, `PLANT_Shafts`, `ECU_Status` and `MCU_Electrical`: a frame with the same
+    /// bytes would decode to the values `inputs` holds (only these frames write those fields),
+    /// so it is not decoded again. They repeat at standstill and while the engine is off.
+    last_vehicle: Option<[u8; 8]>,
+    last_shafts: Option<[u8; 8]>,
+    last_ecu_status: Option<[u8; 8]>,
+    last_mcu_electrical: Option<[u8; 8]>,
     winding_c: f64,
     bms_dcl_a: f64,
     bms_ccl_a: f64,
@@ -185,6 +200,21 @@ impl HcuNode {
                 return Err(DeviceError::Unprotected(m.name.clone()));
             }
         }
+        let out = OutSignals {
+            m_torque: mc.signal("MotorTorqueCmd")?,
+            m_enable: mc.signal("MotorEnableCmd")?,
+            m_direction: mc.signal("MotorDirectionCmd")?,
+            m_dcl: mc.signal("McuDischargeCurrentLimit")?,
+            m_ccl: mc.signal("McuChargeCurrentLimit")?,
+            e_torque: ec.signal("EngineTorqueReq")?,
+            e_start_stop: ec.signal("EngineStartStopReq")?,
+            d_gear: dc.signal("GearCmd")?,
+            d_clutch: dc.signal("ClutchEngageCmd")?,
+            d_sun: dc.signal("SunBrakeEngageCmd")?,
+            d_ring: dc.signal("RingBrakeEngageCmd")?,
+            d_friction: dc.signal("FrictionBrakeTorqueCmd")?,
+            d_clutch_limit: dc.signal("ClutchTorqueLimitCmd")?,
+        };
         Ok(HcuNode {
             sig: InSignals {
                 speed: v.signal("VehicleSpeed")?,
@@ -207,21 +237,22 @@ impl HcuNode {
                 ccl: lim.signal("ChargeCurrentLimit")?,
                 soc: bst.signal("Soc")?,
             },
-            out: OutSignals {
-                m_torque: mc.signal("MotorTorqueCmd")?,
-                m_enable: mc.signal("MotorEnableCmd")?,
-                m_direction: mc.signal("MotorDirectionCmd")?,
-                m_dcl: mc.signal("McuDischargeCurrentLimit")?,
-                m_ccl: mc.signal("McuChargeCurrentLimit")?,
-                e_torque: ec.signal("EngineTorqueReq")?,
-                e_start_stop: ec.signal("EngineStartStopReq")?,
-                d_gear: dc.signal("GearCmd")?,
-                d_clutch: dc.signal("ClutchEngageCmd")?,
-                d_sun: dc.signal("SunBrakeEngageCmd")?,
-                d_ring: dc.signal("RingBrakeEngageCmd")?,
-                d_friction: dc.signal("FrictionBrakeTorqueCmd")?,
-                d_clutch_limit: dc.signal("ClutchTorqueLimitCmd")?,
-            },
+            motor_memo: EncodeMemo::new([
+                out.m_torque,
+                out.m_enable,
+                out.m_direction,
+                out.m_dcl,
+                out.m_ccl,
+            ]),
+            engine_memo: EncodeMemo::new([out.e_torque, out.e_start_stop]),
+            driveline_memo: EncodeMemo::new([
+                out.d_gear,
+                out.d_clutch,
+                out.d_sun,
+                out.d_ring,
+                out.d_friction,
+                out.d_clutch_limit,
+            ]),
             vehicle: v.handle,
             shafts: sh.handle,
             ecu_status: ecu.handle,
@@ -240,6 +271,10 @@ impl HcuNode {
                 ring_brake_open: true,
                 ..StrategyInputs::default()
             },
+            last_vehicle: None,
+            last_shafts: None,
+            last_ecu_status: None,
+            last_mcu_electrical: None,
             winding_c: vehicle.motor.coolant_temp_c,
             bms_dcl_a: 0.0,
             bms_ccl_a: 0.0,
@@ -317,7 +352,12 @@ impl HcuNode {
         let d = &frame.payload_bytes();
         let s = &self.sig;
         let row = |x: f64| x.round() as u8;
+        // `Some(*d)` again: the inputs hold this payload's values already.
+        let same = |last: &mut Option<[u8; 8]>| last.replace(*d) == Some(*d);
         if self.vehicle.matches(frame) && frame.len >= self.vehicle.dlc {
+            if same(&mut self.last_vehicle) {
+                return;
+            }
             let i = &mut self.inputs;
             i.vehicle_speed_m_s = kmh_to_m_s(decode(d, s.speed));
             i.pedals = Pedals {
@@ -339,13 +379,22 @@ impl HcuNode {
             i.ring_brake_open = rb == 0;
             i.grade_pct = decode(d, s.grade);
         } else if self.shafts.matches(frame) && frame.len >= self.shafts.dlc {
+            if same(&mut self.last_shafts) {
+                return;
+            }
             self.inputs.ring_speed_rad_s = rpm_to_rad_s(decode(d, s.ring));
             self.inputs.carrier_speed_rad_s = rpm_to_rad_s(decode(d, s.carrier));
         } else if self.ecu_status.matches(frame) && frame.len >= self.ecu_status.dlc {
+            if same(&mut self.last_ecu_status) {
+                return;
+            }
             self.inputs.engine_speed_rad_s = rpm_to_rad_s(decode(d, s.engine_speed));
             self.inputs.engine_torque_nm = decode(d, s.engine_torque);
             self.inputs.engine_running = row(decode(d, s.engine_state)) == 2;
         } else if self.mcu_electrical.matches(frame) && frame.len >= self.mcu_electrical.dlc {
+            if same(&mut self.last_mcu_electrical) {
+                return;
+            }
             self.inputs.dc_voltage_v = decode(d, s.dc_voltage);
         } else if self.mcu_thermal.matches(frame) && frame.len >= self.mcu_thermal.dlc {
             self.winding_c = decode(d, s.winding);
@@ -419,34 +468,33 @@ impl HcuNode {
 
     fn transmit(&mut self, valid: bool, tx: &mut impl FnMut(CanFrame)) {
         let c = self.outputs.command;
-        let o = &self.out;
-        let mut d = [0u8; 8];
         // Enable low while the MCU reports its watchdog latch: that clears it (module docs).
         let clearing = self.mcu_watchdog_fault && !self.switches.skip_mcu_fault_clear;
         let enable = valid && c.motor_enable && !clearing;
-        encode(
-            &mut d,
-            o.m_torque,
+        // The flags, states and the gear go through `encode` when they change: the same bytes as
+        // `encode_integer` (its documentation).
+        let mut d = self.motor_memo.payload([
             if enable { c.motor_torque_nm } else { 0.0 },
-        );
-        encode_integer(&mut d, o.m_enable, u8::from(enable));
-        encode_integer(&mut d, o.m_direction, 1);
-        encode(&mut d, o.m_dcl, self.inputs.discharge_limit_a);
-        encode(&mut d, o.m_ccl, self.inputs.charge_limit_a);
+            f64::from(u8::from(enable)),
+            1.0,
+            self.inputs.discharge_limit_a,
+            self.inputs.charge_limit_a,
+        ]);
         tx(self.motor_cmd.frame(&mut d));
 
-        let mut d = [0u8; 8];
-        encode(&mut d, o.e_torque, c.engine.torque_nm);
-        encode_integer(&mut d, o.e_start_stop, if c.engine.run { 1 } else { 2 });
+        let mut d = self
+            .engine_memo
+            .payload([c.engine.torque_nm, if c.engine.run { 1.0 } else { 2.0 }]);
         tx(self.engine_cmd.frame(&mut d));
 
-        let mut d = [0u8; 8];
-        encode_integer(&mut d, o.d_gear, c.gear);
-        encode_integer(&mut d, o.d_clutch, u8::from(c.clutch_engage));
-        encode_integer(&mut d, o.d_sun, u8::from(c.sun_brake_engage));
-        encode_integer(&mut d, o.d_ring, u8::from(c.ring_brake_engage));
-        encode(&mut d, o.d_friction, c.friction_brake_nm);
-        encode(&mut d, o.d_clutch_limit, c.clutch_torque_limit_nm);
+        let mut d = self.driveline_memo.payload([
+            f64::from(c.gear),
+            f64::from(u8::from(c.clutch_engage)),
+            f64::from(u8::from(c.sun_brake_engage)),
+            f64::from(u8::from(c.ring_brake_engage)),
+            c.friction_brake_nm,
+            c.clutch_torque_limit_nm,
+        ]);
         tx(self.driveline_cmd.frame(&mut d));
     }
 }
@@ -459,5 +507,56 @@ fn vehicle_start_gear() -> u8 {
 impl CanDevice for HcuNode {
     fn step_frames(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut dyn FnMut(CanFrame)) {
         self.step(now_ns, rx, &mut |f| tx(f));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dbc::encode;
+    use plant_rt::test_rng::Xorshift64;
+
+    /// Frames of the four messages whose repeated payloads `take` skips, their signals from three
+    /// values each (so that payloads repeat, right after each other and later): the inputs are
+    /// those of decoding every frame.
+    #[test]
+    fn a_repeated_payload_leaves_the_inputs_as_decoding_it_again() {
+        let net = Network::minibus().expect("minibus network");
+        let vehicle = HybridParams::minibus();
+        let names = [
+            "PLANT_Vehicle",
+            "PLANT_Shafts",
+            "ECU_Status",
+            "MCU_Electrical",
+        ];
+        let mut rng = Xorshift64::new(0x0123_4567_89AB_CDEF);
+        let mut node = HcuNode::new(
+            HcuParams::default(),
+            StrategyParams::default(),
+            &vehicle,
+            &net,
+        )
+        .expect("hcu");
+        for k in 0..4000 {
+            let m = net.message(names[k % 4]).expect("message");
+            let mut d = [0u8; 8];
+            for s in &m.signals {
+                encode(
+                    &mut d,
+                    s.handle,
+                    f64::from((rng.next_u64() % 3) as u8) * 7.5,
+                );
+            }
+            let frame = m.handle.frame(&d);
+            node.take(0, &frame);
+            // A node that decodes every frame: the same frame taken twice.
+            let mut fresh = node.clone();
+            fresh.last_vehicle = None;
+            fresh.last_shafts = None;
+            fresh.last_ecu_status = None;
+            fresh.last_mcu_electrical = None;
+            fresh.take(0, &frame);
+            assert_eq!(node.inputs, fresh.inputs, "{k}");
+        }
     }
 }
