@@ -382,10 +382,10 @@ impl VirtualBus {
         if self.nodes.iter().any(|n| n.name == name) {
             return Err(BusError::DuplicateNode);
         }
-        if self.nodes.len() >= self.config.max_nodes.min(NODES_LIMIT) {
-            return Err(BusError::TooManyNodes {
-                max_nodes: self.config.max_nodes,
-            });
+        // The error names the limit in force, not a `max_nodes` above what the bus can take.
+        let limit = self.config.max_nodes.min(NODES_LIMIT);
+        if self.nodes.len() >= limit {
+            return Err(BusError::TooManyNodes { max_nodes: limit });
         }
         self.nodes.push(Node {
             name: name.to_string(),
@@ -916,6 +916,22 @@ impl VirtualBus {
 mod tests {
     use super::*;
     use plant_rt::test_rng::Xorshift64;
+
+    #[test]
+    fn a_bus_configured_for_more_nodes_than_it_takes_names_the_limit_in_force() {
+        let mut bus = VirtualBus::new(BusConfig {
+            max_nodes: 100,
+            ..BusConfig::default()
+        });
+        for i in 0..NODES_LIMIT {
+            bus.attach(&format!("N{i}")).unwrap();
+        }
+        let e = bus.attach("one_more").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!("bus full: at most {NODES_LIMIT} nodes")
+        );
+    }
 
     #[test]
     fn the_length_memo_gives_the_computed_length_of_every_frame() {
