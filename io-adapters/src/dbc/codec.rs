@@ -360,6 +360,45 @@ mod tests {
         }
     }
 
+    /// A field for case `k` of the random tests: every length 1..=64 in turn, both byte orders,
+    /// at a start bit (from `r`) that leaves room for it, signed or not, with one of a few
+    /// factors and offsets.
+    struct RandomField {
+        start: u32,
+        bit_len: u32,
+        order: ByteOrder,
+        signed: bool,
+        factor: f64,
+        offset: f64,
+    }
+
+    // MSRV 1.85 has no `is_multiple_of`.
+    #[allow(clippy::manual_is_multiple_of)]
+    fn random_field(k: u32, r: u64) -> RandomField {
+        let bit_len = 1 + k % 64;
+        let order = if k % 2 == 0 {
+            ByteOrder::Intel
+        } else {
+            ByteOrder::Motorola
+        };
+        let start = match order {
+            ByteOrder::Intel => (r % u64::from(65 - bit_len)) as u32,
+            // Motorola: the MSB at a bit that leaves room for the field below it.
+            ByteOrder::Motorola => {
+                let msb = bit_len - 1 + (r % u64::from(65 - bit_len)) as u32;
+                (7 - msb / 8) * 8 + msb % 8
+            }
+        };
+        RandomField {
+            start,
+            bit_len,
+            order,
+            signed: (r >> 40) & 1 == 0,
+            factor: [1.0, 0.1, 0.5, -0.25, 0.01, 3.0][(r >> 41) as usize % 6],
+            offset: [0.0, -40.0, 100.5][(r >> 44) as usize % 3],
+        }
+    }
+
     /// `encode` as it was before the branchless mask and the conversion through `i64`.
     fn encode_reference(data: &mut [u8; 8], signal: SignalHandle, physical: f64) -> Clamp {
         let reference_mask = if signal.bit_len == 64 {
@@ -421,23 +460,15 @@ mod tests {
         let mut rng = Xorshift64::new(0xBF58_476D_1CE4_E5B9);
         let mut next = || rng.next_u64();
         for k in 0..60_000u32 {
-            let bit_len = 1 + k % 64;
-            let order = if k % 2 == 0 {
-                ByteOrder::Intel
-            } else {
-                ByteOrder::Motorola
-            };
             let r = next();
-            let start = match order {
-                ByteOrder::Intel => (r % u64::from(65 - bit_len)) as u32,
-                ByteOrder::Motorola => {
-                    let msb = bit_len - 1 + (r % u64::from(65 - bit_len)) as u32;
-                    (7 - msb / 8) * 8 + msb % 8
-                }
-            };
-            let signed = (r >> 40) & 1 == 0;
-            let factor = [1.0, 0.1, 0.5, -0.25, 0.01, 3.0][(r >> 41) as usize % 6];
-            let offset = [0.0, -40.0, 100.5][(r >> 44) as usize % 3];
+            let RandomField {
+                start,
+                bit_len,
+                order,
+                signed,
+                factor,
+                offset,
+            } = random_field(k, r);
             let s =
                 SignalHandle::new(start, bit_len, order, signed, factor, offset, 0.0, 0.0).unwrap();
             assert_eq!(s.mask(), u64::MAX >> (64 - bit_len));
@@ -465,24 +496,15 @@ mod tests {
         let mut rng = Xorshift64::new(0x9E37_79B9_7F4A_7C15);
         let mut next = || rng.next_u64();
         for k in 0..40_000u32 {
-            let bit_len = 1 + k % 64;
-            let order = if k % 2 == 0 {
-                ByteOrder::Intel
-            } else {
-                ByteOrder::Motorola
-            };
             let r = next();
-            let start = match order {
-                ByteOrder::Intel => (r % u64::from(65 - bit_len)) as u32,
-                // Motorola: the MSB at a bit that leaves room for the field below it.
-                ByteOrder::Motorola => {
-                    let msb = bit_len - 1 + (r % u64::from(65 - bit_len)) as u32;
-                    (7 - msb / 8) * 8 + msb % 8
-                }
-            };
-            let signed = (r >> 40) & 1 == 0;
-            let factor = [1.0, 0.1, 0.5, -0.25, 0.01, 3.0][(r >> 41) as usize % 6];
-            let offset = [0.0, -40.0, 100.5][(r >> 44) as usize % 3];
+            let RandomField {
+                start,
+                bit_len,
+                order,
+                signed,
+                factor,
+                offset,
+            } = random_field(k, r);
             let (min, max) = if (r >> 46) % 3 == 0 {
                 (-300.0, 250.0)
             } else {
