@@ -119,7 +119,7 @@ pub mod paper {
 /// Marginal efficiency from fuel to stored battery energy, used to convert the net battery
 /// energy of a single run into fuel: Willans efficiency 0.45 x motor as generator 0.90 x
 /// driveline 0.95 = 0.39. It is the best path, not the strategy's: `bench validate` measures the
-/// strategy's own (about 0.25) by [`charge_balance_fit`], and reports charge-balanced fuel from
+/// strategy's own (about 0.21) by [`charge_balance_fit`], and reports charge-balanced fuel from
 /// that; this constant serves the single runs of scenarios (`fuel_max` with `soc_corrected`).
 pub const FUEL_TO_BATTERY_EFFICIENCY: f64 = 0.39;
 
@@ -242,7 +242,8 @@ pub fn run_charge_balance(
             .iter()
             .map(|offset| {
                 let init = HybridInit {
-                    soc: (settled_soc + offset).clamp(window.0, window.1),
+                    // max / min rather than clamp: never a panic, whatever the window.
+                    soc: (settled_soc + offset).max(window.0).min(window.1),
                     ..case.init
                 };
                 s.spawn(move || run_hybrid_cycle(kind, &case.hybrid, &case.strategy, init, cycle))
