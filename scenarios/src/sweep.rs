@@ -435,46 +435,7 @@ pub fn judge(
     req: &Requirements,
     soc_window: (f64, f64),
 ) -> DesignResult {
-    let mut reasons = Vec::new();
-    if r.top_speed_kmh < req.top_speed_kmh_min {
-        reasons.push(format!(
-            "top speed {:.1} km/h < {} km/h",
-            r.top_speed_kmh, req.top_speed_kmh_min
-        ));
-    }
-    if r.accel_0_60_s.is_nan() || r.accel_0_60_s > req.accel_0_60_s_max {
-        reasons.push(format!(
-            "0-60 km/h {:.1} s > {} s",
-            r.accel_0_60_s, req.accel_0_60_s_max
-        ));
-    }
-    if r.gradeability_pct < req.gradeability_pct_min {
-        reasons.push(format!(
-            "gradeability {:.1} % < {} %",
-            r.gradeability_pct, req.gradeability_pct_min
-        ));
-    }
-    // A NaN improvement (no charge balance could be fitted) is refused too.
-    if r.fuel_improvement_pct.is_nan() || r.fuel_improvement_pct < req.fuel_improvement_pct_min {
-        reasons.push(format!(
-            "fuel improvement {:.1} % < {} %",
-            r.fuel_improvement_pct, req.fuel_improvement_pct_min
-        ));
-    }
-    if r.nedc_charge_balance.extrapolated {
-        reasons.push(
-            "hybrid fuel extrapolated: the charge-balance runs do not bracket zero net battery \
-             energy"
-                .into(),
-        );
-    }
-    if !(soc_window.0..=soc_window.1).contains(&r.nedc_soc_end) {
-        reasons.push(format!(
-            "SOC settles at {:.3}, outside the strategy's window {} ..= {}",
-            r.nedc_soc_end, soc_window.0, soc_window.1
-        ));
-    }
-    DesignResult {
+    let mut d = DesignResult {
         combination,
         top_speed_kmh: r.top_speed_kmh,
         accel_0_60_s: r.accel_0_60_s.is_finite().then_some(r.accel_0_60_s),
@@ -483,9 +444,63 @@ pub fn judge(
         nedc_conventional_l_per_100km: r.nedc_conventional_l_per_100km,
         fuel_improvement_pct: r.fuel_improvement_pct,
         nedc_soc_end: r.nedc_soc_end,
-        feasible: reasons.is_empty(),
-        reasons,
+        feasible: false,
+        reasons: Vec::new(),
+    };
+    d.reasons = misses(&d, r.nedc_charge_balance.extrapolated, req, soc_window);
+    d.feasible = d.reasons.is_empty();
+    d
+}
+
+/// What a design misses, in words: each requirement, a charge balance that had to be
+/// extrapolated, and a settled SOC outside the strategy's window.
+fn misses(
+    d: &DesignResult,
+    extrapolated: bool,
+    req: &Requirements,
+    soc_window: (f64, f64),
+) -> Vec<String> {
+    let mut reasons = Vec::new();
+    if d.top_speed_kmh < req.top_speed_kmh_min {
+        reasons.push(format!(
+            "top speed {:.1} km/h < {} km/h",
+            d.top_speed_kmh, req.top_speed_kmh_min
+        ));
     }
+    let accel_s = d.accel_0_60_s.unwrap_or(f64::NAN);
+    if accel_s.is_nan() || accel_s > req.accel_0_60_s_max {
+        reasons.push(format!(
+            "0-60 km/h {:.1} s > {} s",
+            accel_s, req.accel_0_60_s_max
+        ));
+    }
+    if d.gradeability_pct < req.gradeability_pct_min {
+        reasons.push(format!(
+            "gradeability {:.1} % < {} %",
+            d.gradeability_pct, req.gradeability_pct_min
+        ));
+    }
+    // A NaN improvement (no charge balance could be fitted) is refused too.
+    if d.fuel_improvement_pct.is_nan() || d.fuel_improvement_pct < req.fuel_improvement_pct_min {
+        reasons.push(format!(
+            "fuel improvement {:.1} % < {} %",
+            d.fuel_improvement_pct, req.fuel_improvement_pct_min
+        ));
+    }
+    if extrapolated {
+        reasons.push(
+            "hybrid fuel extrapolated: the charge-balance runs do not bracket zero net battery \
+             energy"
+                .into(),
+        );
+    }
+    if !(soc_window.0..=soc_window.1).contains(&d.nedc_soc_end) {
+        reasons.push(format!(
+            "SOC settles at {:.3}, outside the strategy's window {} ..= {}",
+            d.nedc_soc_end, soc_window.0, soc_window.1
+        ));
+    }
+    reasons
 }
 
 /// Parses `I/N`.
@@ -996,6 +1011,43 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
             feasible,
             reasons: vec![],
         }
+    }
+
+    #[test]
+    fn a_design_is_refused_for_a_nan_improvement_an_extrapolated_balance_or_its_soc() {
+        let req = Requirements {
+            fuel_improvement_pct_min: -5.0,
+            ..Requirements::default()
+        };
+        let window = (0.5, 0.8);
+        let good = design(0, 21.0, 12.0, true);
+        assert!(misses(&good, false, &req, window).is_empty());
+        let nan = DesignResult {
+            fuel_improvement_pct: f64::NAN,
+            ..good.clone()
+        };
+        let m = misses(&nan, false, &req, window);
+        assert!(
+            m.len() == 1 && m[0].contains("fuel improvement NaN"),
+            "{m:?}"
+        );
+        let m = misses(&good, true, &req, window);
+        assert!(m.len() == 1 && m[0].contains("extrapolated"), "{m:?}");
+        let low = DesignResult {
+            nedc_soc_end: 0.31,
+            ..good.clone()
+        };
+        let m = misses(&low, false, &req, window);
+        assert!(
+            m.len() == 1 && m[0].contains("SOC settles at 0.310"),
+            "{m:?}"
+        );
+        let slow = DesignResult {
+            accel_0_60_s: None,
+            ..good
+        };
+        let m = misses(&slow, false, &req, window);
+        assert!(m.len() == 1 && m[0].contains("0-60 km/h NaN s"), "{m:?}");
     }
 
     #[test]
