@@ -18,11 +18,13 @@
 pub mod checksum;
 mod codec;
 pub mod doc;
+mod memo;
 
 pub use checksum::checksum;
 pub use codec::{
     decode, decode_raw, encode, encode_integer, encode_raw, ByteOrder, Clamp, SignalHandle,
 };
+pub(crate) use memo::EncodeMemo;
 
 use crate::frame::{CanFrame, EXTENDED_ID_MAX, STANDARD_ID_MAX};
 

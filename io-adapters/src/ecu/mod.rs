@@ -23,10 +23,10 @@
 use plant_rt::engine::{EngineCommand, EngineState};
 use plant_rt::units::rad_s_to_rpm;
 
+use crate::dbc::EncodeMemo;
 use crate::dbc::{decode, MessageHandle, Network, SignalHandle};
 use crate::device::{CanDevice, DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
-use crate::plant_node::EncodeMemo;
 
 /// ECU parameters with documented defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -41,10 +41,10 @@ use plant_rt::units::{kmh_to_m_s, rpm_to_rad_s};
 use super::strategy::{
     reference_strategy, Calibration, StrategyInputs, StrategyOutputs, StrategyParams, StrategyState,
 };
+use crate::dbc::EncodeMemo;
 use crate::dbc::{decode, MessageHandle, Network, SignalHandle};
 use crate::device::{CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage, STEP_PERIOD_MS};
 use crate::frame::CanFrame;
-use crate::plant_node::EncodeMemo;
 
 /// HCU node parameters with documented defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -102,23 +102,6 @@ struct InSignals {
     dcl: SignalHandle,
     ccl: SignalHandle,
     soc: SignalHandle,
-}
-
-#[derive(Clone, Copy, Debug)]
-struct OutSignals {
-    m_torque: SignalHandle,
-    m_enable: SignalHandle,
-    m_direction: SignalHandle,
-    m_dcl: SignalHandle,
-    m_ccl: SignalHandle,
-    e_torque: SignalHandle,
-    e_start_stop: SignalHandle,
-    d_gear: SignalHandle,
-    d_clutch: SignalHandle,
-    d_sun: SignalHandle,
-    d_ring: SignalHandle,
-    d_friction: SignalHandle,
-    d_clutch_limit: SignalHandle,
 }
 
 /// The HCU node. See the [module documentation](self).
@@ -200,21 +183,6 @@ impl HcuNode {
                 return Err(DeviceError::Unprotected(m.name.clone()));
             }
         }
-        let out = OutSignals {
-            m_torque: mc.signal("MotorTorqueCmd")?,
-            m_enable: mc.signal("MotorEnableCmd")?,
-            m_direction: mc.signal("MotorDirectionCmd")?,
-            m_dcl: mc.signal("McuDischargeCurrentLimit")?,
-            m_ccl: mc.signal("McuChargeCurrentLimit")?,
-            e_torque: ec.signal("EngineTorqueReq")?,
-            e_start_stop: ec.signal("EngineStartStopReq")?,
-            d_gear: dc.signal("GearCmd")?,
-            d_clutch: dc.signal("ClutchEngageCmd")?,
-            d_sun: dc.signal("SunBrakeEngageCmd")?,
-            d_ring: dc.signal("RingBrakeEngageCmd")?,
-            d_friction: dc.signal("FrictionBrakeTorqueCmd")?,
-            d_clutch_limit: dc.signal("ClutchTorqueLimitCmd")?,
-        };
         Ok(HcuNode {
             sig: InSignals {
                 speed: v.signal("VehicleSpeed")?,
@@ -238,20 +206,23 @@ impl HcuNode {
                 soc: bst.signal("Soc")?,
             },
             motor_memo: EncodeMemo::new([
-                out.m_torque,
-                out.m_enable,
-                out.m_direction,
-                out.m_dcl,
-                out.m_ccl,
+                mc.signal("MotorTorqueCmd")?,
+                mc.signal("MotorEnableCmd")?,
+                mc.signal("MotorDirectionCmd")?,
+                mc.signal("McuDischargeCurrentLimit")?,
+                mc.signal("McuChargeCurrentLimit")?,
             ]),
-            engine_memo: EncodeMemo::new([out.e_torque, out.e_start_stop]),
+            engine_memo: EncodeMemo::new([
+                ec.signal("EngineTorqueReq")?,
+                ec.signal("EngineStartStopReq")?,
+            ]),
             driveline_memo: EncodeMemo::new([
-                out.d_gear,
-                out.d_clutch,
-                out.d_sun,
-                out.d_ring,
-                out.d_friction,
-                out.d_clutch_limit,
+                dc.signal("GearCmd")?,
+                dc.signal("ClutchEngageCmd")?,
+                dc.signal("SunBrakeEngageCmd")?,
+                dc.signal("RingBrakeEngageCmd")?,
+                dc.signal("FrictionBrakeTorqueCmd")?,
+                dc.signal("ClutchTorqueLimitCmd")?,
             ]),
             vehicle: v.handle,
             shafts: sh.handle,

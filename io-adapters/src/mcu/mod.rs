@@ -44,10 +44,10 @@
 use plant_rt::motor::{torque_limit_nm, MotorParams};
 use plant_rt::units::rad_s_to_rpm;
 
+use crate::dbc::EncodeMemo;
 use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
 use crate::device::{dt_s, ramp_toward, CanDevice, DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
-use crate::plant_node::EncodeMemo;
 
 /// MCU parameters. [`Default`] is the paper's motor (from the embedded minibus parameter file)
 /// with the documented controller numbers.
