@@ -79,8 +79,24 @@ impl Hcu {
     }
 }
 
+/// The default MCU, except that it enables at once: the tests that use it are about what an
+/// enabled inverter does. The 20 ms enable time has its own tests (`default_mcu`).
 fn mcu(net: &Network) -> Mcu {
-    let mut m = Mcu::new(McuParams::default(), net).unwrap();
+    mcu_with(
+        net,
+        McuParams {
+            enable_time_ms: 0,
+            ..McuParams::default()
+        },
+    )
+}
+
+fn default_mcu(net: &Network) -> Mcu {
+    mcu_with(net, McuParams::default())
+}
+
+fn mcu_with(net: &Network, params: McuParams) -> Mcu {
+    let mut m = Mcu::new(params, net).unwrap();
     m.set_measurements(100.0, 320.0, 0.0, 60.0, 60.0);
     m
 }
@@ -100,22 +116,55 @@ fn status_torque(net: &Network, frames: &[CanFrame]) -> f64 {
 #[test]
 fn accepts_a_valid_command_and_applies_it() {
     let mut hcu = Hcu::new();
-    let mut m = mcu(&hcu.net);
+    let mut m = default_mcu(&hcu.net);
     assert_eq!(m.state(), McuState::Off);
-    let out = step(&mut m, 0, &[hcu.frame(&Cmd::fwd(100.0))]);
+    // Enabling takes the enable time (20 ms): Ready and no torque until then.
+    assert_eq!(McuParams::default().enable_time_ms, 20);
+    for t_ms in [0, 10] {
+        let out = step(&mut m, t_ms * MS, &[hcu.frame(&Cmd::fwd(100.0))]);
+        assert_eq!(m.torque_output_nm(), 0.0, "torque at {t_ms} ms");
+        assert_eq!(m.state(), McuState::Ready);
+        assert_eq!(status_torque(&hcu.net, &out), 0.0);
+    }
+    let out = step(&mut m, 20 * MS, &[hcu.frame(&Cmd::fwd(100.0))]);
     assert!((m.torque_output_nm() - 100.0).abs() < 0.05);
     assert_eq!(m.state(), McuState::Running);
     assert!((status_torque(&hcu.net, &out) - 100.0).abs() < 0.05);
     // Reverse negates a positive command.
     let mut c = Cmd::fwd(80.0);
     c.direction = 2;
-    step(&mut m, 10 * MS, &[hcu.frame(&c)]);
+    step(&mut m, 30 * MS, &[hcu.frame(&c)]);
     assert!((m.torque_output_nm() + 80.0).abs() < 0.05);
     // Neutral gives no torque.
     c.direction = 0;
-    step(&mut m, 20 * MS, &[hcu.frame(&c)]);
+    step(&mut m, 40 * MS, &[hcu.frame(&c)]);
     assert_eq!(m.torque_output_nm(), 0.0);
     assert_eq!(m.state(), McuState::Ready);
+    // Neutral keeps the inverter enabled: Forward gives torque at once.
+    c.direction = 1;
+    step(&mut m, 50 * MS, &[hcu.frame(&c)]);
+    assert!((m.torque_output_nm() - 80.0).abs() < 0.05);
+    // Disabled, the enable time starts again from the next command with the bit high.
+    c.enable = false;
+    step(&mut m, 60 * MS, &[hcu.frame(&c)]);
+    assert_eq!(m.torque_output_nm(), 0.0);
+    assert_eq!(m.state(), McuState::Ready);
+    c.enable = true;
+    for t_ms in [70, 80] {
+        step(&mut m, t_ms * MS, &[hcu.frame(&c)]);
+        assert_eq!(m.torque_output_nm(), 0.0, "torque at {t_ms} ms");
+    }
+    step(&mut m, 90 * MS, &[hcu.frame(&c)]);
+    assert!((m.torque_output_nm() - 80.0).abs() < 0.05);
+}
+
+#[test]
+fn an_enable_time_of_zero_gives_torque_with_the_first_command() {
+    let mut hcu = Hcu::new();
+    let mut m = mcu(&hcu.net);
+    step(&mut m, 0, &[hcu.frame(&Cmd::fwd(100.0))]);
+    assert!((m.torque_output_nm() - 100.0).abs() < 0.05);
+    assert_eq!(m.state(), McuState::Running);
 }
 
 #[test]
@@ -199,7 +248,7 @@ fn disabled_command_gives_no_torque() {
 #[test]
 fn watchdog_ramps_to_zero_and_latches_until_re_enabled() {
     let mut hcu = Hcu::new();
-    let mut m = mcu(&hcu.net);
+    let mut m = default_mcu(&hcu.net);
     m.set_measurements(50.0, 320.0, 40.0, 60.0, 60.0);
     let mut t = 0;
     for _ in 0..10 {
@@ -240,13 +289,19 @@ fn watchdog_ramps_to_zero_and_latches_until_re_enabled() {
         assert_eq!(m.torque_output_nm(), 0.0);
         assert!(m.faults().watchdog);
     }
-    // Enable low clears it; enable high brings torque back.
+    // Enable low clears it; enable high brings torque back after the 20 ms enable time.
     let mut off = Cmd::fwd(240.0);
     off.enable = false;
     step(&mut m, t, &[hcu.frame(&off)]);
     t += STEP_PERIOD_NS;
     assert!(!m.faults().watchdog);
     assert_eq!(m.torque_output_nm(), 0.0);
+    for _ in 0..2 {
+        step(&mut m, t, &[hcu.frame(&Cmd::fwd(240.0))]);
+        t += STEP_PERIOD_NS;
+        assert_eq!(m.torque_output_nm(), 0.0);
+        assert_eq!(m.state(), McuState::Ready);
+    }
     step(&mut m, t, &[hcu.frame(&Cmd::fwd(240.0))]);
     assert!((m.torque_output_nm() - 240.0).abs() < 0.05);
     assert_eq!(m.state(), McuState::Running);

@@ -88,6 +88,10 @@ pub struct StrategyParams {
     pub speed_ki_nm: f64,
     /// Regeneration fades out below this speed.
     pub regen_fade_speed_kmh: f64,
+    /// The inverter is disabled (`motor_enable` low: no switching, no controller loss) after the
+    /// minibus has stood this long in electric mode with no traction demand; enabled again with
+    /// the first demand. 0.5 s; `f64::INFINITY` keeps it enabled.
+    pub inverter_off_at_rest_s: f64,
     /// The meaning of the pedals.
     pub pedal_map: PedalMap,
 }
@@ -113,6 +117,7 @@ impl Default for StrategyParams {
             speed_kp_nm_s: 2.0,
             speed_ki_nm: 3.0,
             regen_fade_speed_kmh: 4.0,
+            inverter_off_at_rest_s: 0.5,
             pedal_map: PedalMap::default(),
         }
     }
@@ -318,6 +323,8 @@ pub struct StrategyState {
     pub mode_time_s: f64,
     /// Engine speed target of the last step (rate-limited), rad/s; 0 outside hybrid operation.
     pub engine_speed_target_rad_s: f64,
+    /// Time at rest (below [`REST_SPEED_KMH`]) with no traction demand; 0 otherwise.
+    pub rest_time_s: f64,
 }
 
 /// What the strategy decides, besides the actuator commands.
@@ -615,6 +622,9 @@ fn ecms_on_table(
     }
 }
 
+/// Below this speed the minibus is at rest (for the inverter's disable at rest).
+pub const REST_SPEED_KMH: f64 = 0.5;
+
 /// Fastest change of the hybrid engine-speed target.
 const TARGET_RATE_RPM_S: f64 = 1500.0;
 /// Fastest change of the target while the engine torque falls short of the demand.
@@ -638,6 +648,11 @@ pub fn reference_strategy(
     let v = inputs.vehicle_speed_m_s;
     let force = params.pedal_map.demanded_force_n(inputs.pedals, v);
     let braking = force < -100.0 || inputs.pedals.brake > 0.0;
+    s.rest_time_s = if v.abs() < kmh_to_m_s(REST_SPEED_KMH) && force <= 0.0 {
+        s.rest_time_s + dt_s
+    } else {
+        0.0
+    };
     let climbing = inputs.grade_pct >= params.climb_grade_pct && v < kmh_to_m_s(30.0);
 
     // Gear choice.
@@ -831,6 +846,12 @@ pub fn reference_strategy(
             };
             cmd.motor_torque_nm = electric_motor_torque(carrier_torque);
             cmd.friction_brake_nm = friction_for(cmd.motor_torque_nm);
+            // At rest with no demand the inverter stops switching (its controller loss is the
+            // stops' largest electrical load); the first demand enables it again.
+            if s.mode == Mode::Electric && s.rest_time_s >= params.inverter_off_at_rest_s {
+                cmd.motor_enable = false;
+                cmd.motor_torque_nm = 0.0;
+            }
         }
         Mode::Couple | Mode::Hybrid | Mode::RingSync => {
             cmd.sun_brake_engage = false;
@@ -1028,6 +1049,75 @@ mod tests {
             rpm_to_rad_s(d.engine_speed_max_rpm),
         );
         (cal, untabled, lo, hi)
+    }
+
+    #[test]
+    fn the_inverter_is_disabled_at_rest_and_enabled_by_the_first_demand() {
+        let p = StrategyParams::default();
+        let cal = Calibration::from_params(&HybridParams::minibus());
+        let dt = 0.01;
+        let at_rest = StrategyInputs {
+            pedals: Pedals {
+                accelerator: 0.0,
+                brake: 0.3,
+            },
+            soc: 0.65,
+            dc_voltage_v: 320.0,
+            discharge_limit_a: 150.0,
+            charge_limit_a: 100.0,
+            motor_torque_limit_nm: 240.0,
+            gear: gear::URBAN,
+            in_gear: true,
+            sun_brake_locked: true,
+            ring_brake_open: true,
+            ..StrategyInputs::default()
+        };
+        let mut s = StrategyState::default();
+        let mut enabled = Vec::new();
+        for _ in 0..60 {
+            let (next, out) = reference_strategy(&p, &cal, &s, &at_rest, dt);
+            assert_eq!(out.mode, Mode::Electric);
+            enabled.push(out.command.motor_enable);
+            s = next;
+        }
+        // Enabled for the first 0.5 s at rest, disabled from then on.
+        let first_off = enabled.iter().position(|e| !e).expect("never disabled");
+        assert_eq!(first_off, 49, "{enabled:?}");
+        assert!(enabled[first_off..].iter().all(|e| !e));
+        // The accelerator enables it in the same step, with torque.
+        let go = StrategyInputs {
+            pedals: Pedals {
+                accelerator: 0.3,
+                brake: 0.0,
+            },
+            ..at_rest
+        };
+        let (next, out) = reference_strategy(&p, &cal, &s, &go, dt);
+        assert!(out.command.motor_enable);
+        assert!(out.command.motor_torque_nm > 0.0);
+        assert_eq!(next.rest_time_s, 0.0);
+        // Rolling (above the rest speed) with the brake on keeps it enabled for regeneration.
+        let rolling = StrategyInputs {
+            vehicle_speed_m_s: kmh_to_m_s(2.0 * REST_SPEED_KMH),
+            ..at_rest
+        };
+        let mut s = s;
+        for _ in 0..100 {
+            let (next, out) = reference_strategy(&p, &cal, &s, &rolling, dt);
+            assert!(out.command.motor_enable);
+            s = next;
+        }
+        // Never disabled when the time is infinite.
+        let keep = StrategyParams {
+            inverter_off_at_rest_s: f64::INFINITY,
+            ..p
+        };
+        let mut s = StrategyState::default();
+        for _ in 0..100 {
+            let (next, out) = reference_strategy(&keep, &cal, &s, &at_rest, dt);
+            assert!(out.command.motor_enable);
+            s = next;
+        }
     }
 
     #[test]

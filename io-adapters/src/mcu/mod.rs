@@ -13,14 +13,18 @@
 //!   counted; 3 consecutive rejections of one kind set `McuFaultChecksum` / `McuFaultCounter`,
 //!   which clear on the next accepted frame). Rejected frames do not feed the watchdog.
 //! - **Enable and direction.** `MotorEnableCmd = 0` cuts torque at once (gate drive off).
-//!   Direction Neutral gives zero torque; Forward applies the command as sent; Reverse applies
-//!   its negative (a positive command accelerates backwards).
+//!   Enabling takes [`McuParams::enable_time_ms`] (20 ms, an assumption: gate-drive supply and
+//!   the current sensors' offset check before the first switching): torque follows the command
+//!   once an accepted command with the enable bit high is that old, and the state stays Ready
+//!   until then. Direction Neutral gives zero torque; Forward applies the command as sent;
+//!   Reverse applies its negative (a positive command accelerates backwards).
 //! - **Watchdog** ([`McuParams::watchdog_ms`], 50 ms = 5 missed frames). Armed by the first
 //!   accepted command. When the last accepted command is older than 50 ms, `McuFaultWatchdog`
 //!   latches and the torque ramps to zero at peak torque per [`McuParams::ramp_to_zero_s`]
 //!   (0.1 s from 240 Nm, i.e. 2400 Nm/s): zero at most 50 + 100 + 10 (one step) = 160 ms after
 //!   the last valid command. **Re-enable**: the latch clears when an accepted command with the
-//!   enable bit low arrives; torque comes back with the next accepted command with enable high.
+//!   enable bit low arrives; torque comes back the enable time after the next accepted command
+//!   with enable high.
 //! - **Envelope**: [`plant_rt::motor::torque_limit_nm`] (240 Nm, 75 kW, speed limit,
 //!   under-voltage derating 250 to 200 V, shut-off at 200 V and 450 V, thermal derating to the
 //!   30 kW continuous rating between 140 and 160 degC winding): the one definition shared with the
@@ -59,6 +63,9 @@ pub struct McuParams {
     pub watchdog_ms: u32,
     /// After a watchdog trip the torque falls from peak to zero in this time: 0.1 s.
     pub ramp_to_zero_s: f64,
+    /// From the first accepted command with the enable bit high (after a disable) to torque:
+    /// 20 ms (assumed; 0 gives torque at once).
+    pub enable_time_ms: u32,
     /// The inverter's own DC current limit, both directions: 300 A (75 kW at 250 V).
     pub hardware_current_limit_a: f64,
     /// `McuFaultOverCurrent` above this DC current magnitude: 330 A.
@@ -75,6 +82,7 @@ impl Default for McuParams {
             motor: plant_rt::params::HybridParams::minibus().motor,
             watchdog_ms: 50,
             ramp_to_zero_s: 0.1,
+            enable_time_ms: 20,
             hardware_current_limit_a: 300.0,
             overcurrent_a: 330.0,
             overtemp_winding_c: 170.0,
@@ -213,6 +221,8 @@ pub struct Mcu {
     steps: u64,
     last_step_ns: Option<u64>,
     last_accepted_ns: Option<u64>,
+    /// When the enable bit went high (the accepted command that raised it); `None` while low.
+    enabled_since_ns: Option<u64>,
     cmd: MotorCommand,
     watchdog_latched: bool,
     meas: Measurements,
@@ -284,6 +294,7 @@ impl Mcu {
             steps: 0,
             last_step_ns: None,
             last_accepted_ns: None,
+            enabled_since_ns: None,
             cmd: MotorCommand::default(),
             watchdog_latched: false,
             meas: Measurements {
@@ -384,7 +395,11 @@ impl Mcu {
         }
         let dt = dt_s(self.last_step_ns, now_ns);
         self.last_step_ns = Some(now_ns);
-        self.update_torque(dt);
+        let enable_ns = u64::from(self.params.enable_time_ms) * 1_000_000;
+        let enabled = self
+            .enabled_since_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) >= enable_ns);
+        self.update_torque(dt, enabled);
         self.transmit(tx);
         self.steps += 1;
     }
@@ -393,6 +408,11 @@ impl Mcu {
         let d = frame.payload();
         let s = &self.cmd_sig;
         let enable = decode(d, s.enable) >= 0.5;
+        if !enable {
+            self.enabled_since_ns = None;
+        } else if self.enabled_since_ns.is_none() {
+            self.enabled_since_ns = Some(now_ns);
+        }
         self.cmd = MotorCommand {
             torque_nm: decode(d, s.torque),
             enable,
@@ -411,7 +431,8 @@ impl Mcu {
         }
     }
 
-    fn update_torque(&mut self, dt: f64) {
+    /// `enabled`: the enable bit has been high for the enable time.
+    fn update_torque(&mut self, dt: f64, enabled: bool) {
         let p = &self.params;
         let m = &p.motor;
         let me = self.meas;
@@ -430,7 +451,7 @@ impl Mcu {
         };
         let commanded = self.last_accepted_ns.is_some();
         let running = commanded
-            && self.cmd.enable
+            && enabled
             && self.cmd.direction != Direction::Neutral
             && !self.watchdog_latched
             && !over_temp;
