@@ -7,7 +7,6 @@ use plant_rt::hybrid::HybridSensors;
 use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 
 use crate::cycles::DriveCycle;
-use crate::design_checks::FUEL_TO_BATTERY_EFFICIENCY;
 use crate::direct::CONTROL_PERIOD_TICKS;
 use crate::scenario::{Check, CheckSpec, SignalRef, Window};
 use crate::tap::{RunEvent, RunTap};
@@ -485,10 +484,11 @@ impl Evaluator {
             CheckSpec::FuelMax {
                 max_l_per_100km,
                 soc_corrected,
+                fuel_to_battery_efficiency,
             } => {
                 let s = &end.last.s;
                 let correction_kg = if *soc_corrected {
-                    end.battery_chemical_j / (FUEL_TO_BATTERY_EFFICIENCY * end.fuel_lhv_j_kg)
+                    end.battery_chemical_j / (fuel_to_battery_efficiency * end.fuel_lhv_j_kg)
                 } else {
                     0.0
                 };
@@ -506,9 +506,9 @@ impl Evaluator {
                     format!(
                         "<= {max_l_per_100km} l/100km{}",
                         if *soc_corrected {
-                            " (SOC-corrected)"
+                            format!(" (SOC-corrected at {fuel_to_battery_efficiency})")
                         } else {
-                            ""
+                            String::new()
                         }
                     ),
                     None,

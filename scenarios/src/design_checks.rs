@@ -116,12 +116,20 @@ pub mod paper {
     pub const BATTERY_CURRENT_A: (f64, f64) = (-165.0, 125.0);
 }
 
-/// Marginal efficiency from fuel to stored battery energy, used to convert the net battery
-/// energy of a single run into fuel: Willans efficiency 0.45 x motor as generator 0.90 x
-/// driveline 0.95 = 0.39. It is the best path, not the strategy's: `bench validate` measures the
-/// strategy's own (about 0.21) by [`charge_balance_fit`], and reports charge-balanced fuel from
-/// that; this constant serves the single runs of scenarios (`fuel_max` with `soc_corrected`).
+/// Marginal efficiency from fuel to stored battery energy along the best path: Willans
+/// efficiency 0.45 x motor as generator 0.90 x driveline 0.95 = 0.39. It is not the strategy's:
+/// `bench validate` measures the strategy's own (about 0.21) by [`charge_balance_fit`] and
+/// reports charge-balanced fuel from that. This constant corrects the single run reported beside
+/// the balance (`DesignReport::nedc_hybrid`), kept so that figures before stop 19 compare.
 pub const FUEL_TO_BATTERY_EFFICIENCY: f64 = 0.39;
+
+/// The default efficiency at which a scenario's `fuel_max` check with `soc_corrected` converts
+/// a single run's net battery energy into fuel: the marginal fuel-to-battery efficiency that
+/// `bench validate`'s charge balance measures for the embedded minibus and its reference
+/// strategy (0.207 at stop 20, CAN loop). One run cannot measure it; a scenario for another
+/// design or strategy sets its own (`fuel_to_battery_efficiency`). The end-to-end test of
+/// `bench validate` fails when the measurement moves more than 0.03 from this value.
+pub const SCENARIO_FUEL_TO_BATTERY_EFFICIENCY: f64 = 0.21;
 
 /// Start SOCs of the charge-balance runs, as offsets from the SOC the strategy settles at (the
 /// end SOC of the run from the design's start SOC), each kept inside the strategy's SOC window.

@@ -352,9 +352,22 @@ fn paper_rows(result: &Value, t: &Telemetry) -> Vec<[String; 4]> {
     let mut rows = Vec::new();
     if drive.starts_with("nedc") {
         if let Some(c) = check("fuel_max") {
+            // A conventional run has no battery (no SOC in its summary).
+            let hybrid = summary.get("soc_start").is_some_and(|v| !v.is_null());
+            let (label, paper_l_100km) = if hybrid {
+                (
+                    format!("NEDC fuel, hybrid, one run ({})", s(&c, "limit")),
+                    paper::NEDC_HYBRID_L_100KM,
+                )
+            } else {
+                (
+                    "NEDC fuel, conventional".to_string(),
+                    paper::NEDC_CONVENTIONAL_L_100KM,
+                )
+            };
             rows.push([
-                "NEDC fuel, hybrid (SOC-corrected)".into(),
-                num(paper::NEDC_HYBRID_L_100KM, 2),
+                label,
+                num(paper_l_100km, 2),
                 num(f(&c, "measured"), 2),
                 "l/100 km".into(),
             ]);

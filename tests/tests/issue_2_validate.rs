@@ -92,6 +92,13 @@ fn validate_json_reports_the_paper_checks() {
     assert!(num(balance, "fit_residual_max_l_100km") < 0.3, "{balance}");
     let efficiency = num(balance, "fuel_to_battery_efficiency");
     assert!(efficiency > 0.1 && efficiency < 0.6, "{balance}");
+    // Scenarios correct a single run at a default efficiency taken from this measurement: it
+    // must follow when the model or the strategy moves the measurement.
+    let scenario_default = scenarios::design_checks::SCENARIO_FUEL_TO_BATTERY_EFFICIENCY;
+    assert!(
+        (efficiency - scenario_default).abs() <= 0.03,
+        "measured {efficiency}, scenarios assume {scenario_default}: update the constant"
+    );
     assert_eq!(num(balance, "fuel_l_per_100km"), hybrid);
     let fuels: Vec<f64> = runs
         .iter()

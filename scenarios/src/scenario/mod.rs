@@ -410,6 +410,9 @@ pub enum CheckSpec {
         max_l_per_100km: f64,
         /// Convert the net battery energy to fuel.
         soc_corrected: bool,
+        /// At this marginal fuel-to-battery efficiency (default
+        /// [`crate::design_checks::SCENARIO_FUEL_TO_BATTERY_EFFICIENCY`]).
+        fuel_to_battery_efficiency: f64,
     },
     /// At most `max` overruns.
     NoOverruns {

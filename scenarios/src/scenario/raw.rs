@@ -218,6 +218,8 @@ pub struct RawCheck {
     #[serde(default)]
     pub soc_corrected: Option<S<bool>>,
     #[serde(default)]
+    pub fuel_to_battery_efficiency: Option<S<f64>>,
+    #[serde(default)]
     pub max_m_s3: Option<S<f64>>,
     #[serde(default)]
     pub min_hz: Option<S<f64>>,

@@ -308,3 +308,37 @@ fn a_file_that_is_not_text_names_its_first_bad_byte() {
     assert!(e.message.contains("not UTF-8 text: byte 0xFF"), "{e}");
     assert!(!e.hint.is_empty(), "{e}");
 }
+
+#[test]
+fn fuel_to_battery_efficiency_defaults_to_the_measured_one_and_is_range_checked() {
+    let fuel = |extra: &str| {
+        format!("{BASE}[[check]]\nname = \"f\"\nkind = \"fuel_max\"\nmax_l_per_100km = 14\n{extra}")
+    };
+    let s = parse("s.toml", &fuel(""), Path::new(".")).unwrap();
+    let efficiency = |s: &Scenario| match &s.checks[0].spec {
+        CheckSpec::FuelMax {
+            fuel_to_battery_efficiency,
+            ..
+        } => *fuel_to_battery_efficiency,
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(
+        efficiency(&s),
+        crate::design_checks::SCENARIO_FUEL_TO_BATTERY_EFFICIENCY
+    );
+    let s = parse(
+        "s.toml",
+        &fuel("fuel_to_battery_efficiency = 0.39\n"),
+        Path::new("."),
+    )
+    .unwrap();
+    assert_eq!(efficiency(&s), 0.39);
+    let e = one(&fuel("fuel_to_battery_efficiency = 0\n"));
+    assert_eq!(e.pos.line, 8, "{e}");
+    assert!(e.message.contains("fuel_to_battery_efficiency"), "{e}");
+    // Only fuel_max takes it.
+    let e = one(&format!(
+        "{BASE}[[check]]\nname = \"t\"\nkind = \"speed_trace\"\nfuel_to_battery_efficiency = 0.3\n"
+    ));
+    assert!(e.message.contains("fuel_to_battery_efficiency"), "{e}");
+}

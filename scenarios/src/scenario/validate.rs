@@ -11,6 +11,7 @@ use super::raw::{RawCheck, RawFault, RawScenario, S};
 use super::*;
 use crate::checks::{plant_signal, HYBRID_ONLY_SIGNALS, PLANT_SIGNALS};
 use crate::cycles::{DriveCycle, NAMED_CYCLES};
+use crate::design_checks::SCENARIO_FUEL_TO_BATTERY_EFFICIENCY;
 use crate::drive::{Drive, DriveKind, Grade, GradeOver, Segment};
 
 struct Ctx<'a> {
@@ -220,6 +221,7 @@ fn check_keys(f: &RawCheck) -> Vec<(&'static str, Range<usize>)> {
         time_tolerance_s,
         max_l_per_100km,
         soc_corrected,
+        fuel_to_battery_efficiency,
         max_m_s3,
         min_hz,
         max_hz
@@ -269,7 +271,14 @@ fn check_rules(kind: &str) -> (&'static [&'static str], &'static [&'static str])
         "speed_trace" => (&["tolerance_kmh", "time_tolerance_s"], &[]),
         "signal_range" => (&["signal", "min", "max", "at_end"], &["signal"]),
         "soc_range" => (&["min", "max", "at_end"], &[]),
-        "fuel_max" => (&["max_l_per_100km", "soc_corrected"], &["max_l_per_100km"]),
+        "fuel_max" => (
+            &[
+                "max_l_per_100km",
+                "soc_corrected",
+                "fuel_to_battery_efficiency",
+            ],
+            &["max_l_per_100km"],
+        ),
         "no_overruns" => (&["max"], &[]),
         "frame_rate" => (&["message", "min_hz", "max_hz"], &["message"]),
         "jerk_max" => (&["max_m_s3"], &["max_m_s3"]),
@@ -676,6 +685,12 @@ fn check(c: &mut Ctx, net: &Network, sc: &S<RawCheck>, has_cycle: bool) -> Optio
         "fuel_max" => CheckSpec::FuelMax {
             max_l_per_100km: positive(c, "max_l_per_100km", &r.max_l_per_100km, 1.0),
             soc_corrected: r.soc_corrected.as_ref().is_none_or(|b| *b.get_ref()),
+            fuel_to_battery_efficiency: r
+                .fuel_to_battery_efficiency
+                .as_ref()
+                .map_or(SCENARIO_FUEL_TO_BATTERY_EFFICIENCY, |x| {
+                    c.ranged("fuel_to_battery_efficiency", x, 0.05, 1.0)
+                }),
         },
         "no_overruns" => CheckSpec::NoOverruns {
             max: r
