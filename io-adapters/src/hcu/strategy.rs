@@ -1101,7 +1101,6 @@ mod tests {
             vehicle_speed_m_s: kmh_to_m_s(2.0 * REST_SPEED_KMH),
             ..at_rest
         };
-        let mut s = s;
         for _ in 0..100 {
             let (next, out) = reference_strategy(&p, &cal, &s, &rolling, dt);
             assert!(out.command.motor_enable);
