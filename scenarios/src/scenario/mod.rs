@@ -559,6 +559,14 @@ pub struct Scenario {
     pub checks: Vec<Check>,
 }
 
+/// The longest run a scenario may describe, s (8 h): a run keeps its can.log (40 bytes a tick
+/// reserved, about 1.2 GB for 8 h) and its telemetry rows in memory until it ends.
+pub const MAX_RUN_S: f64 = 28_800.0;
+
+/// The most telemetry rows a run keeps (about 0.4 kB each: 0.8 GB): 8 h at the default 100 ms,
+/// 33 min at 1 ms.
+pub const MAX_TELEMETRY_ROWS: u64 = 2_000_000;
+
 impl Scenario {
     /// The run's length bound from `[end] time_s` and the drive (None = unbounded).
     pub fn max_duration_s(&self) -> Option<f64> {

@@ -342,3 +342,57 @@ fn fuel_to_battery_efficiency_defaults_to_the_measured_one_and_is_range_checked(
     ));
     assert!(e.message.contains("fuel_to_battery_efficiency"), "{e}");
 }
+
+#[test]
+fn a_run_longer_than_the_bench_keeps_in_memory_is_refused_with_its_position() {
+    // The newcomer's review: ten idle segments of 1e6 s aborted the process on a 37.6 GB
+    // reservation (and a POST /runs of it killed `bench serve`).
+    let segments = "[[drive.segment]]\nkind = \"idle\"\nduration_s = 1e6\n".repeat(10);
+    let e = one(&format!("name = \"t\"\n[drive]\n{segments}"));
+    assert_eq!(e.pos.line, 2, "{e}");
+    assert!(
+        e.message.contains("longer than a run may last (28800 s"),
+        "{e}"
+    );
+    // `[end] time_s` above the limit is refused at its key.
+    let e = one(&format!("{BASE}[end]\ntime_s = 1e7\n"));
+    assert_eq!(e.pos.line, 5, "{e}");
+    assert!(e.message.contains("time_s"), "{e}");
+    // ... and cuts a long drive to a run that may be kept.
+    let ok = format!("name = \"t\"\n[drive]\n{segments}[end]\ntime_s = 28800\n");
+    assert!(parse("s.toml", &ok, Path::new(".")).is_ok());
+    // Rows: a row every 1 ms for 8 h is too many; the error names the period and the least one.
+    let e = one(&format!(
+        "name = \"t\"\n[output]\ntelemetry_period_ms = 1\n[drive]\n{segments}[end]\ntime_s = 28800\n"
+    ));
+    assert_eq!(e.pos.line, 3, "{e}");
+    assert!(e.message.contains("28800000 telemetry rows"), "{e}");
+    assert!(e.hint.contains("at least 15"), "{e}");
+    // The rows the longest run may keep fit in under 1 GB.
+    assert!(
+        MAX_TELEMETRY_ROWS as usize * std::mem::size_of::<crate::checks::Sample>() < 1 << 30,
+        "{} bytes a row",
+        std::mem::size_of::<crate::checks::Sample>()
+    );
+}
+
+#[test]
+fn a_csv_cycle_longer_than_a_run_may_last_is_refused() {
+    let dir = std::env::temp_dir().join(format!("long_cycle_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("long.csv"), "time_s,speed_kmh\n0,0\n1e7,30\n").unwrap();
+    let e = parse(
+        "s.toml",
+        "name = \"t\"\n[drive]\ncsv = \"long.csv\"\n",
+        &dir,
+    )
+    .unwrap_err()
+    .0;
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert_eq!(e.len(), 1, "{e:?}");
+    assert!(
+        e[0].message.contains("longer than a run may last"),
+        "{}",
+        e[0]
+    );
+}

@@ -202,6 +202,41 @@ fn fault_keys(f: &RawFault) -> Vec<(&'static str, Range<usize>)> {
     v
 }
 
+/// A run keeps its telemetry rows and its can.log in memory until it ends (reserved up front, so
+/// that the tick never reallocates): its length and its number of rows are bounded
+/// ([`MAX_RUN_S`], [`MAX_TELEMETRY_ROWS`]) so that a long drive is refused with its position
+/// instead of aborting the process on a failed allocation.
+fn run_length(c: &mut Ctx, raw: &RawScenario, max_s: f64, period_ms: u64) {
+    let period_span = raw
+        .output
+        .as_ref()
+        .and_then(|o| o.telemetry_period_ms.as_ref())
+        .map(|v| v.span());
+    if max_s > MAX_RUN_S {
+        c.err(
+            raw.drive.span(),
+            format!("the drive lasts {max_s} s, longer than a run may last ({MAX_RUN_S} s, 8 h)"),
+            "a run keeps its telemetry and can.log in memory until it ends: add `[end] time_s` \
+             or split the drive into several runs",
+        );
+        return;
+    }
+    let rows = (max_s * 1000.0 / period_ms as f64).ceil();
+    if rows > MAX_TELEMETRY_ROWS as f64 {
+        let least_ms = (max_s * 1000.0 / MAX_TELEMETRY_ROWS as f64).ceil();
+        c.err(
+            period_span.unwrap_or_else(|| raw.drive.span()),
+            format!(
+                "a row every {period_ms} ms for up to {max_s} s is {rows} telemetry rows, more \
+                 than the {MAX_TELEMETRY_ROWS} a run keeps"
+            ),
+            format!(
+                "give `[output] telemetry_period_ms` of at least {least_ms}, or shorten the run"
+            ),
+        );
+    }
+}
+
 fn check_keys(f: &RawCheck) -> Vec<(&'static str, Range<usize>)> {
     let mut v = Vec::new();
     macro_rules! k {
@@ -1200,7 +1235,10 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
         },
         Some(e) => {
             let r = e.get_ref();
-            let time_s = r.time_s.as_ref().map(|v| c.ranged("time_s", v, 0.001, 1e7));
+            let time_s = r
+                .time_s
+                .as_ref()
+                .map(|v| c.ranged("time_s", v, 0.001, MAX_RUN_S));
             let condition = match &r.signal {
                 None => {
                     for v in [&r.above, &r.below].into_iter().flatten() {
@@ -1317,12 +1355,13 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
         faults,
         checks,
     };
-    if scenario.max_duration_s().is_none() {
-        c.err(
+    match scenario.max_duration_s() {
+        None => c.err(
             raw.drive.span(),
             "the run has no time bound (a `full_accelerator` segment with only `until_kmh`)",
             "add `[end] time_s = ...` or `duration_s` to the segment",
-        );
+        ),
+        Some(max_s) => run_length(&mut c, &raw, max_s, scenario.telemetry_period_ms),
     }
     if c.errors.is_empty() {
         Ok(scenario)
