@@ -232,6 +232,6 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "event_kinds": event_kinds,
     });
     tracing::info!(%summary, "bench log closed its file");
-    println!("{summary}");
+    outln!("{summary}");
     Ok(ExitCode::SUCCESS)
 }

@@ -2,6 +2,32 @@
 
 use clap::{Parser, Subcommand};
 
+/// `println!` that does not panic when stdout is closed (`bench run ... | head`): the command
+/// goes on and writes its files; what the reader no longer takes is dropped.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
+/// `print!` that does not panic when stdout is closed (see `outln!`).
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($arg)*);
+    }};
+}
+
+/// `eprintln!` that does not panic when stderr is closed: a log collector that goes away must
+/// not cost a run its results.
+macro_rules! errln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
+
 mod error_text;
 mod log;
 mod perf;
@@ -54,6 +80,10 @@ fn main() -> std::process::ExitCode {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
+        // Colour only on a terminal (not in CI logs or files), and no panic when stderr is
+        // closed: the subscriber's own report of a failed write would `errln!` and panic.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .log_internal_errors(false)
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
@@ -69,7 +99,7 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(code) => code,
         Err(err) => {
-            eprintln!("error: {}", error_text::error_text(err.as_ref()));
+            errln!("error: {}", error_text::error_text(err.as_ref()));
             std::process::ExitCode::from(2)
         }
     }

@@ -323,7 +323,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         realtime,
     };
     if args.json {
-        println!("{}", serde_json::to_string(&report)?);
+        outln!("{}", serde_json::to_string(&report)?);
     } else {
         print_table(&report);
     }
@@ -348,53 +348,56 @@ fn print_table(r: &PerfReport) {
         Some(v) => format!("{v:.digits$}"),
         None => "-".to_owned(),
     };
-    println!("bench perf");
-    println!("  lockstep ({} ticks of 1 ms)", r.lockstep_ticks);
-    println!(
+    outln!("bench perf");
+    outln!("  lockstep ({} ticks of 1 ms)", r.lockstep_ticks);
+    outln!(
         "    wall time                 {:>12.3} s",
         r.lockstep_nedc_wall_s
     );
-    println!(
+    outln!(
         "    real-time factor          {:>12.0} x",
         r.lockstep_realtime_factor
     );
-    println!(
+    outln!(
         "    tick time p50 / p99       {:>12} / {} ns",
-        r.tick_ns_p50, r.tick_ns_p99
+        r.tick_ns_p50,
+        r.tick_ns_p99
     );
     match &r.realtime {
-        None => println!("  real-time                   not run"),
+        None => outln!("  real-time                   not run"),
         Some(s) => {
             let rt = s.rt.clone().unwrap_or_default();
-            println!("  real-time ({} policy)", s.policy);
-            println!(
+            outln!("  real-time ({} policy)", s.policy);
+            outln!(
                 "    duration                  {:>12.3} s ({})",
-                s.sim_time_s, s.stop_reason
+                s.sim_time_s,
+                s.stop_reason
             );
-            println!(
+            outln!(
                 "    ticks run / skipped       {:>12} / {}",
-                s.ticks_run, s.ticks_skipped
+                s.ticks_run,
+                s.ticks_skipped
             );
-            println!("    overruns                  {:>12}", s.overruns);
-            println!(
+            outln!("    overruns                  {:>12}", s.overruns);
+            outln!(
                 "    wake latency p50/p99/p99.9/max {:>7} / {} / {} / {} us",
                 opt(r.rt_wake_latency_us_p50, 1),
                 opt(r.rt_wake_latency_us_p99, 1),
                 opt(r.rt_wake_latency_us_p999, 1),
                 opt(r.rt_wake_latency_us_max, 1)
             );
-            println!(
+            outln!(
                 "    exec time (TET) p99       {:>12} us",
                 opt(r.rt_exec_us_p99, 1)
             );
             if !s.timing_windows.is_empty() {
-                println!(
+                outln!(
                     "    timing windows            {:>12} (in --json)",
                     s.timing_windows.len()
                 );
             }
             if let Some(q) = &r.rt_quiet_windows {
-                println!(
+                outln!(
                     "    quiet windows (steal < {} %) {:>7}: {} overruns in {} ticks, wake p99 median {:.1} us, max {:.1} us",
                     q.steal_below_pct,
                     q.windows,
@@ -404,7 +407,7 @@ fn print_table(r: &PerfReport) {
                     q.wake_latency_us_max
                 );
             }
-            println!(
+            outln!(
                 "    SCHED_FIFO / CPU / mlock  {:>12} / {} / {}",
                 rt.sched_fifo_priority
                     .map_or("no".to_owned(), |p| p.to_string()),
@@ -414,11 +417,14 @@ fn print_table(r: &PerfReport) {
         }
     }
     if let Some(p) = &r.rt_publish {
-        println!(
+        outln!(
             "  publishing: tap tick p50/p99/p99.9/max {} / {} / {} / {} ns",
-            p.tap_tick_ns_p50, p.tap_tick_ns_p99, p.tap_tick_ns_p999, p.tap_tick_ns_max
+            p.tap_tick_ns_p50,
+            p.tap_tick_ns_p99,
+            p.tap_tick_ns_p999,
+            p.tap_tick_ns_max
         );
-        println!(
+        outln!(
             "    published {} samples, {} frames, {} events; {} dropped, {} failed sends",
             p.published.telemetry,
             p.published.can,
@@ -428,7 +434,7 @@ fn print_table(r: &PerfReport) {
         );
     }
     if let Some(err) = &r.rt_error {
-        println!("  real-time error             {err}");
+        outln!("  real-time error             {err}");
     }
-    println!("  max RSS                     {:>12.1} MB", r.max_rss_mb);
+    outln!("  max RSS                     {:>12.1} MB", r.max_rss_mb);
 }

@@ -62,7 +62,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
     }
     for d in &dirs {
-        println!("{}", write_report(d)?.display());
+        outln!("{}", write_report(d)?.display());
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -70,7 +70,7 @@ pub(crate) fn read_replay(
     let skipped =
         replayable(&entries).map_err(|e| anyhow::anyhow!("--replay {}: {e}", path.display()))?;
     if skipped > 0 {
-        eprintln!(
+        errln!(
             "warning: --replay {}: {skipped} CAN FD or error frame(s) of {} are not replayed \
              (the bench runs classic CAN)",
             path.display(),
@@ -222,9 +222,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Ok(s) => s,
         Err(errors) => {
             for e in errors {
-                eprintln!("error: {e}");
+                errln!("error: {e}");
             }
-            eprintln!("nothing was run");
+            errln!("nothing was run");
             return Ok(ExitCode::from(2));
         }
     };
@@ -240,15 +240,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Some(p) => match read_replay(p) {
             Ok(r) => r,
             Err(e) => {
-                eprintln!("error: {}", crate::error_text::error_text(e.as_ref()));
-                eprintln!("nothing was run");
+                errln!("error: {}", crate::error_text::error_text(e.as_ref()));
+                errln!("nothing was run");
                 return Ok(ExitCode::from(2));
             }
         },
         None => Vec::new(),
     };
     if args.publish && scenarios.len() != 1 {
-        eprintln!(
+        errln!(
             "error: --publish publishes one run at a time: give one scenario (got {})",
             scenarios.len()
         );
@@ -257,11 +257,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     // Before anything runs: a run's files must not be lost to an output folder that cannot be
     // made (an existing file, no permission), least of all after a long real-time run.
     if let Err(e) = std::fs::create_dir_all(&out_root) {
-        eprintln!(
+        errln!(
             "error: --out {}: cannot create the folder: {e}",
             out_root.display()
         );
-        eprintln!("nothing was run");
+        errln!("nothing was run");
         return Ok(ExitCode::from(2));
     }
     let (rt_scenarios, scenarios): (Vec<Scenario>, Vec<Scenario>) = scenarios
@@ -281,7 +281,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         drop(bench);
         if stop.is_stop_requested() && !scenarios.is_empty() {
-            eprintln!("stopped: the lockstep scenarios were not run");
+            errln!("stopped: the lockstep scenarios were not run");
             scenarios.clear();
         }
     }
@@ -358,7 +358,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         match r {
             Ok(o) => {
                 if o.result.summary.end_reason == "overrun limit" {
-                    eprintln!(
+                    errln!(
                         "error: {}: the run halted on its overrun limit (--overrun)",
                         o.result.name
                     );
@@ -367,7 +367,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 results.push(o)
             }
             Err(e) => {
-                eprintln!("error: {e}");
+                errln!("error: {e}");
                 runtime_error = true;
             }
         }
@@ -376,7 +376,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         match r.expect("every scenario ran") {
             Ok(o) => results.push(o),
             Err(e) => {
-                eprintln!("error: {e}");
+                errln!("error: {e}");
                 runtime_error = true;
             }
         }
@@ -396,11 +396,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let combined = serde_json::to_string_pretty(&all)? + "\n";
     std::fs::write(out_root.join("results.json"), &combined)?;
     if args.json {
-        print!("{combined}");
+        out!("{combined}");
     } else {
-        print!("{}", report::summary_table(&all));
+        out!("{}", report::summary_table(&all));
         let failed = all.iter().filter(|r| !r.pass).count();
-        println!(
+        outln!(
             "{} scenario(s), {} failed; results in {}",
             all.len(),
             failed,

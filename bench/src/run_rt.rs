@@ -60,7 +60,7 @@ impl RtBench {
             Some(addr) => {
                 let (srv, port) = SocketcandServer::bind(addr, SOCKETCAND_BUS)
                     .with_context(|| format!("--socketcand {addr}"))?;
-                eprintln!(
+                errln!(
                     "socketcand server listening on {} (bus {SOCKETCAND_BUS})",
                     srv.local_addr()
                 );
@@ -249,7 +249,7 @@ pub fn run_one(
         realtime_runner::run_realtime(s, TestSwitches::default(), opts, &mut NoTap)
     };
     if tty {
-        eprintln!();
+        errln!();
     }
     Ok(out)
 }

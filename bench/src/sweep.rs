@@ -56,7 +56,7 @@ fn write_outputs(dir: &Path, result: &SweepResult, whole: bool) -> anyhow::Resul
 
 fn summary(result: &SweepResult) {
     let feasible = result.designs.iter().filter(|d| d.feasible).count();
-    eprintln!(
+    errln!(
         "{}: {} designs, {} feasible; {}",
         result.name,
         result.designs.len(),
@@ -92,14 +92,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let spec = match SweepFile::parse(&file.display().to_string(), &text) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("error: {e}");
+            errln!("error: {e}");
             return Ok(ExitCode::from(2));
         }
     };
     let shard = match sweep::parse_shard(&args.shard) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("error: {e}");
+            errln!("error: {e}");
             return Ok(ExitCode::from(2));
         }
     };
@@ -134,7 +134,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     write_outputs(&out, &result, shard.1 == 1)?;
     summary(&result);
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&result)?);
+        outln!("{}", serde_json::to_string_pretty(&result)?);
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -175,7 +175,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .context("building the executive")?;
     tracing::info!(prefix = %args.prefix, seconds = args.seconds, "telemetry-demo publishing");
     let summary = exec.run().context("telemetry-demo run")?;
-    println!(
+    outln!(
         "{}",
         serde_json::json!({
             "ticks_run": summary.ticks_run,

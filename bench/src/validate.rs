@@ -31,14 +31,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     };
     let report = validate(&case);
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!(
+        outln!(
             "{:<24} {:>10} {:>10}  {:<6} target",
-            "check", "paper", "ours", "result"
+            "check",
+            "paper",
+            "ours",
+            "result"
         );
         for c in &report.checks {
-            println!(
+            outln!(
                 "{:<24} {:>10.2} {:>10.2}  {:<6} {}",
                 c.name,
                 c.paper,
@@ -47,22 +50,22 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 c.target
             );
         }
-        println!();
-        println!(
+        outln!();
+        outln!(
             "battery voltage on NEDC: {:.0} .. {:.0} V (paper {:.0} .. {:.0} V)",
             report.battery_voltage_min_v,
             report.battery_voltage_max_v,
             scenarios::design_checks::paper::BATTERY_VOLTAGE_V.0,
             scenarios::design_checks::paper::BATTERY_VOLTAGE_V.1
         );
-        println!(
+        outln!(
             "battery current on NEDC: {:.0} .. {:.0} A (paper {:.0} .. {:.0} A)",
             report.battery_current_min_a,
             report.battery_current_max_a,
             scenarios::design_checks::paper::BATTERY_CURRENT_A.0,
             scenarios::design_checks::paper::BATTERY_CURRENT_A.1
         );
-        println!(
+        outln!(
             "NEDC: {:.3} km, SOC {:.3} -> {:.3}, tractive energy {:.2} MJ, raw fuel {:.2} l/100 km",
             report.nedc_distance_km,
             report.nedc_soc_start,
@@ -81,7 +84,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 )
             })
             .collect();
-        println!(
+        outln!(
             "charge balance ({}): {:.2} l/100 km at zero net battery energy, {:+.3} l/100 km per MJ \
              drawn (fuel-to-battery efficiency {:.2}), fit within {:.3} l/100 km{}",
             runs.join("; "),
@@ -95,16 +98,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 ""
             }
         );
-        println!(
+        outln!(
             "hybrid NEDC: direct loop {:.2} l/100 km, CAN loop {:.2} l/100 km ({:+.2} %); bus load max {:.1} %",
             report.nedc_hybrid_direct_l_per_100km,
             report.nedc_hybrid_can_l_per_100km,
             report.loop_fuel_difference_pct,
             report.bus_load_pct_max
         );
-        println!(
+        outln!(
             "all pass: {} (loop: {:?})",
-            report.all_pass, report.loop_kind
+            report.all_pass,
+            report.loop_kind
         );
     }
     Ok(if report.all_pass {

@@ -202,3 +202,34 @@ fn zero_workers_are_refused() {
     let o = bench(&["serve", "--jobs", "0"]);
     assert_refused(&o, &["--jobs", "0 workers"]);
 }
+
+/// `bench run` with its stdout or stderr closed (a `| head` or a log collector that went away)
+/// writes its results and exits 0. Both panicked with exit 101; with stderr closed the tracing
+/// subscriber's own error report panicked a worker and the results were lost.
+#[test]
+fn closed_stdout_or_stderr_does_not_cost_the_results() {
+    use std::process::Stdio;
+    let d = dir("closed_pipes");
+    // A CAN-loop run: the bus-off recovery scenario's first seconds log bus events to stderr.
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios/library/can_bus_off_recovery.toml");
+    for closed in ["stdout", "stderr"] {
+        let out = d.join(format!("out_{closed}"));
+        let mut cmd = Command::new(tests::bench_binary());
+        cmd.args(["run", p.to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .env("RUST_LOG", "debug");
+        // A pipe whose reading end is closed before the bench writes: every write gets EPIPE.
+        if closed == "stdout" {
+            cmd.stdout(Stdio::piped()).stderr(Stdio::null());
+        } else {
+            cmd.stderr(Stdio::piped()).stdout(Stdio::null());
+        }
+        let mut child = cmd.spawn().expect("run bench");
+        drop(child.stdout.take());
+        drop(child.stderr.take());
+        let status = child.wait().unwrap();
+        assert_eq!(status.code(), Some(0), "{closed} closed: {status}");
+        let result = out.join("can_bus_off_recovery").join("result.json");
+        assert!(result.is_file(), "{closed} closed: no {}", result.display());
+    }
+}

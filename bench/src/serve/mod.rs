@@ -54,7 +54,7 @@ pub struct Args {
 /// Runs `bench serve` until SIGINT/SIGTERM.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if !args.bind.ip().is_loopback() && args.token.as_deref().is_none_or(str::is_empty) {
-        eprintln!(
+        errln!(
             "error: refusing to listen on {} without --token: only loopback addresses are served \
              without authentication",
             args.bind
@@ -62,7 +62,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::from(2));
     }
     if !args.scenarios.is_dir() {
-        eprintln!(
+        errln!(
             "error: the scenario directory {} does not exist (give --scenarios DIR)",
             args.scenarios.display()
         );
