@@ -15,8 +15,10 @@ pub struct RtArgs {
     /// Pin the tick thread to CPU N.
     #[arg(long, value_name = "N")]
     pub cpu: Option<usize>,
-    /// Busy-spin the last N microseconds before each deadline (lower wake-up latency, more CPU).
-    #[arg(long, value_name = "N", default_value_t = 0)]
+    /// Busy-spin the last N microseconds before each deadline (lower wake-up latency, more CPU);
+    /// 0-999, less than the 1 ms tick (a spin as long as the tick busy-waits all of it).
+    #[arg(long, value_name = "N", default_value_t = 0,
+          value_parser = clap::value_parser!(u32).range(0..1000))]
     pub spin_us: u32,
     /// What to do when a tick misses its deadline: `skip` (drop missed ticks, keep wall time),
     /// `catch-up` (run them back to back) or `halt-after=N` (stop with an error after N overruns).

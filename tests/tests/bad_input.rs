@@ -203,6 +203,17 @@ fn zero_workers_are_refused() {
     assert_refused(&o, &["--jobs", "0 workers"]);
 }
 
+/// A busy-spin as long as the 1 ms tick busy-waits all of it (215 overruns in 5 s): refused.
+#[test]
+fn a_spin_as_long_as_the_tick_is_refused() {
+    let d = dir("spin");
+    let s = scenario(&d);
+    for spin in ["1000", "999999999"] {
+        let o = bench(&["run", s.to_str().unwrap(), "--realtime", "--spin-us", spin]);
+        assert_refused(&o, &["--spin-us", "not in 0..1000"]);
+    }
+}
+
 /// `bench run` with its stdout or stderr closed (a `| head` or a log collector that went away)
 /// writes its results and exits 0. Both panicked with exit 101; with stderr closed the tracing
 /// subscriber's own error report panicked a worker and the results were lost.
