@@ -804,7 +804,14 @@ impl VirtualBus {
                 tx.stats.tx_aborted += tx.tx.len() as u64;
                 self.tx_pending_total -= tx.tx.len();
                 tx.tx.clear();
-                tracing::warn!(node = %tx.name, t_ns = f.end_ns, "node went bus-off");
+                // The first time and every 100th at warn: an injected fault can send a node
+                // bus-off hundreds of times a run (the count is in the node's statistics).
+                let times = tx.stats.bus_off_count;
+                if times == 1 || times.is_multiple_of(100) {
+                    tracing::warn!(node = %tx.name, t_ns = f.end_ns, times, "node went bus-off");
+                } else {
+                    tracing::debug!(node = %tx.name, t_ns = f.end_ns, times, "node went bus-off");
+                }
             }
             return;
         }
@@ -866,7 +873,11 @@ impl VirtualBus {
                     n.tec = 0;
                     n.rec = 0;
                     self.rec_nonzero_mask &= !(1 << i);
-                    tracing::info!(node = %n.name, t_ns, "node recovered from bus-off");
+                    if n.stats.bus_off_count == 1 {
+                        tracing::info!(node = %n.name, t_ns, "node recovered from bus-off");
+                    } else {
+                        tracing::debug!(node = %n.name, t_ns, "node recovered from bus-off");
+                    }
                 }
             }
         }

@@ -167,6 +167,22 @@ pub struct TelemetryNode {
     cleaned_dead_nodes: u64,
 }
 
+/// iceoryx2's global configuration, loaded once. The bench uses iceoryx2's defaults and ships
+/// no config file, so iceoryx2's warning that it found none ("No config file was loaded")
+/// would be printed by every logger and publisher: it is kept quiet unless `IOX2_LOG_LEVEL` is
+/// set (iceoryx2's own variable: `IOX2_LOG_LEVEL=warn` shows its config-file lookup).
+fn iceoryx2_config() -> &'static Config {
+    static LOADED: std::sync::Once = std::sync::Once::new();
+    LOADED.call_once(|| {
+        if std::env::var_os("IOX2_LOG_LEVEL").is_none() {
+            set_log_level(LogLevel::Error);
+            let _ = Config::global_config();
+            set_log_level_from_env_or_default();
+        }
+    });
+    Config::global_config()
+}
+
 impl TelemetryNode {
     /// Creates a node named `name` (iceoryx2 does not install signal handlers: the bench has its
     /// own). First removes the stale resources of dead nodes (a `kill -9`'d bench), so that the
@@ -174,6 +190,7 @@ impl TelemetryNode {
     pub fn create(name: &str) -> Result<Self, TelemetryError> {
         let node_name = NodeName::new(name).map_err(|e| ipc_err("node name", e))?;
         let node = NodeBuilder::new()
+            .config(iceoryx2_config())
             .name(&node_name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
@@ -196,7 +213,7 @@ impl TelemetryNode {
     pub fn dead_node_pids() -> Result<Vec<i32>, TelemetryError> {
         use iceoryx2::node::NodeView;
         let mut pids = Vec::new();
-        Node::<ipc::Service>::list(Config::global_config(), |state| {
+        Node::<ipc::Service>::list(iceoryx2_config(), |state| {
             if let NodeState::Dead(view) = state {
                 if let Some(details) = view.details() {
                     pids.push(details.process_id().value());
