@@ -139,7 +139,9 @@ impl<'s> CanRun<'s> {
         let logs = RunLogs::spawn(
             LOG_INTERFACE,
             s.faults.iter().map(|f| f.kind.name()).collect(),
-            max_ticks as usize * 40,
+            // About 40 bytes a tick, at most 256 MB up front: the writer thread grows it beyond
+            // (off the tick), so a long run does not ask for its whole log before it starts.
+            (max_ticks as usize).saturating_mul(40).min(256 << 20),
         )
         .map_err(|e| runtime_error(s, format!("cannot start the can.log writer: {e}")))?;
         let first = Sample {

@@ -489,9 +489,9 @@ fn the_pool_gives_up_a_worker_while_a_realtime_run_executes() {
     let rt = s.start_inline(&realtime_toml("rt_long", 300.0));
     s.wait_running(&rt);
     // Two long lockstep crawls: one runs, the other waits for the worker the real-time run has.
-    let a = s.start_inline(&issue_8_common::crawl_toml("crawl_a", 400_000.0));
+    let a = s.start_inline(&issue_8_common::crawl_toml("crawl_a", 80_000.0));
     s.wait_running(&a);
-    let b = s.start_inline(&issue_8_common::crawl_toml("crawl_b", 400_000.0));
+    let b = s.start_inline(&issue_8_common::crawl_toml("crawl_b", 80_000.0));
     for _ in 0..10 {
         assert_eq!(s.get(&format!("/runs/{b}")).json()["state"], "queued");
         std::thread::sleep(Duration::from_millis(100));

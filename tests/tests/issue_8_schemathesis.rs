@@ -19,7 +19,7 @@ use issue_8_common::{crawl_toml, Server};
 #[test]
 fn schemathesis_finds_no_5xx_and_no_response_outside_the_document() {
     let s = Server::start("fuzz", &[]);
-    let id = s.start_inline(&crawl_toml("fuzz_crawl", 360_000.0));
+    let id = s.start_inline(&crawl_toml("fuzz_crawl", 80_000.0));
     s.wait_running(&id);
     let report = std::env::temp_dir().join(format!("issue8_fuzz_{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&report);

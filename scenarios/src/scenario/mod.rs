@@ -559,12 +559,12 @@ pub struct Scenario {
     pub checks: Vec<Check>,
 }
 
-/// The longest run a scenario may describe, s (8 h): a run keeps its can.log (40 bytes a tick
-/// reserved, about 1.2 GB for 8 h) and its telemetry rows in memory until it ends.
-pub const MAX_RUN_S: f64 = 28_800.0;
+/// The longest run a scenario may describe, s (24 h): a run keeps its can.log (about 40 bytes
+/// a tick on the CAN loop: 3.5 GB for 24 h) and its telemetry rows in memory until it ends.
+pub const MAX_RUN_S: f64 = 86_400.0;
 
-/// The most telemetry rows a run keeps (about 0.4 kB each: 0.8 GB): 8 h at the default 100 ms,
-/// 33 min at 1 ms.
+/// The most telemetry rows a run keeps (about 0.4 kB each: 0.8 GB, reserved before the first
+/// tick so that recording never reallocates): 55 h at the default 100 ms, 33 min at 1 ms.
 pub const MAX_TELEMETRY_ROWS: u64 = 2_000_000;
 
 impl Scenario {

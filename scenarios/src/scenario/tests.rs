@@ -351,7 +351,7 @@ fn a_run_longer_than_the_bench_keeps_in_memory_is_refused_with_its_position() {
     let e = one(&format!("name = \"t\"\n[drive]\n{segments}"));
     assert_eq!(e.pos.line, 2, "{e}");
     assert!(
-        e.message.contains("longer than a run may last (28800 s"),
+        e.message.contains("longer than a run may last (86400 s"),
         "{e}"
     );
     // `[end] time_s` above the limit is refused at its key.
@@ -359,7 +359,7 @@ fn a_run_longer_than_the_bench_keeps_in_memory_is_refused_with_its_position() {
     assert_eq!(e.pos.line, 5, "{e}");
     assert!(e.message.contains("time_s"), "{e}");
     // ... and cuts a long drive to a run that may be kept.
-    let ok = format!("name = \"t\"\n[drive]\n{segments}[end]\ntime_s = 28800\n");
+    let ok = format!("name = \"t\"\n[drive]\n{segments}[end]\ntime_s = 86400\n");
     assert!(parse("s.toml", &ok, Path::new(".")).is_ok());
     // Rows: a row every 1 ms for 8 h is too many; the error names the period and the least one.
     let e = one(&format!(

@@ -215,7 +215,7 @@ fn run_length(c: &mut Ctx, raw: &RawScenario, max_s: f64, period_ms: u64) {
     if max_s > MAX_RUN_S {
         c.err(
             raw.drive.span(),
-            format!("the drive lasts {max_s} s, longer than a run may last ({MAX_RUN_S} s, 8 h)"),
+            format!("the drive lasts {max_s} s, longer than a run may last ({MAX_RUN_S} s, 24 h)"),
             "a run keeps its telemetry and can.log in memory until it ends: add `[end] time_s` \
              or split the drive into several runs",
         );
