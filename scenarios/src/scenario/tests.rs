@@ -342,3 +342,48 @@ fn fuel_to_battery_efficiency_defaults_to_the_measured_one_and_is_range_checked(
     ));
     assert!(e.message.contains("fuel_to_battery_efficiency"), "{e}");
 }
+
+#[test]
+fn frame_rate_max_below_min_is_refused_at_max_hz() {
+    let e = one(&format!(
+        "{BASE}[[check]]\nname = \"r\"\nkind = \"frame_rate\"\nmessage = \"BMS_Limits\"\nmin_hz = 20\nmax_hz = 5\n"
+    ));
+    assert_eq!((e.pos.line, e.pos.column), (9, 10), "{e}");
+    assert!(e.message.contains("`max_hz` = 5 is below `min_hz` = 20"), "{e}");
+    assert_eq!(e.hint, "swap them");
+    // Equal bounds stay valid.
+    parse(
+        "s.toml",
+        &format!(
+            "{BASE}[[check]]\nname = \"r\"\nkind = \"frame_rate\"\nmessage = \"BMS_Limits\"\nmin_hz = 10\nmax_hz = 10\n"
+        ),
+        Path::new("."),
+    )
+    .unwrap();
+}
+
+#[test]
+fn a_fault_that_starts_after_the_run_ends_is_refused_at_its_start_key() {
+    // ece15 lasts 195 s.
+    let e = one(&format!(
+        "{BASE}[[fault]]\nkind = \"drop\"\nnode = \"BMS\"\nfrom = 5000\n"
+    ));
+    assert_eq!((e.pos.line, e.pos.column), (7, 8), "{e}");
+    assert!(e.message.contains("fault #1 starts at 5000 s (`from`)"), "{e}");
+    assert!(e.message.contains("195 s"), "{e}");
+    assert!(e.hint.contains("`from`"), "{e}");
+    // `at`, the second fault, bounded by `[end] time_s`.
+    let e = one(&format!(
+        "{BASE}[end]\ntime_s = 30\n[[fault]]\nkind = \"drop\"\nnode = \"BMS\"\nat = 1\n\
+         [[fault]]\nkind = \"drop\"\nnode = \"BMS\"\nat = 30\n"
+    ));
+    assert_eq!((e.pos.line, e.pos.column), (13, 6), "{e}");
+    assert!(e.message.contains("fault #2 starts at 30 s (`at`)"), "{e}");
+    // Inside the run is fine.
+    parse(
+        "s.toml",
+        &format!("{BASE}[[fault]]\nkind = \"drop\"\nnode = \"BMS\"\nfrom = 194\n"),
+        Path::new("."),
+    )
+    .unwrap();
+}

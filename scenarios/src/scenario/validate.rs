@@ -167,6 +167,37 @@ fn window(
     Window { from_s, to_s }
 }
 
+/// A fault whose window starts at or after the run's longest possible end would never open:
+/// refused at its `at`/`from` key. `max_s` is [`Scenario::max_duration_s`] (None = unbounded).
+fn faults_start_within_run(c: &mut Ctx, raw: &[S<RawFault>], max_s: Option<f64>) {
+    let Some(max_s) = max_s else {
+        return;
+    };
+    for (i, f) in raw.iter().enumerate() {
+        let r = f.get_ref();
+        let (key, start) = match (&r.at, &r.from) {
+            (Some(a), _) => ("at", a),
+            (None, Some(f)) => ("from", f),
+            (None, None) => continue,
+        };
+        let t = *start.get_ref();
+        // Out-of-range and non-finite starts have their own error.
+        if (0.0..=1e7).contains(&t) && t >= max_s {
+            c.err(
+                start.span(),
+                format!(
+                    "fault #{} starts at {t} s (`{key}`), but the run ends by {max_s} s",
+                    i + 1
+                ),
+                format!(
+                    "the fault would never open; give `{key}` below {max_s} s \
+                     (the cycle's length or `[end] time_s`), or lengthen the run"
+                ),
+            );
+        }
+    }
+}
+
 /// The present optional keys of a fault, with spans.
 fn fault_keys(f: &RawFault) -> Vec<(&'static str, Range<usize>)> {
     let mut v = Vec::new();
@@ -710,6 +741,15 @@ fn check(c: &mut Ctx, net: &Network, sc: &S<RawCheck>, has_cycle: bool) -> Optio
                     "this `frame_rate` check needs `min_hz`, `max_hz` or both",
                     "add `min_hz = ...`",
                 );
+            }
+            if let (Some(a), Some(b), Some(bs)) = (min_hz, max_hz, &r.max_hz) {
+                if b < a {
+                    c.err(
+                        bs.span(),
+                        format!("`max_hz` = {b} is below `min_hz` = {a}"),
+                        "swap them",
+                    );
+                }
             }
             CheckSpec::FrameRate {
                 message: m,
@@ -1317,6 +1357,7 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
         faults,
         checks,
     };
+    faults_start_within_run(&mut c, &raw.fault, scenario.max_duration_s());
     if scenario.max_duration_s().is_none() {
         c.err(
             raw.drive.span(),
