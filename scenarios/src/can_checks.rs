@@ -251,6 +251,17 @@ impl CanEvaluator {
                 let mut failure: Option<String> = None;
                 for o in openings {
                     match o.latency_ms {
+                        // An end condition can stop the run before a fault's window starts.
+                        None if o.from_s >= end_t_s => {
+                            worst = f64::INFINITY;
+                            worst_at = o.from_s;
+                            failure.get_or_insert(format!(
+                                "{name}: fault #{} never opened (its window starts at {} s; the run ended at {} s)",
+                                o.fault + 1,
+                                seconds(o.from_s),
+                                seconds(end_t_s)
+                            ));
+                        }
                         None => {
                             worst = f64::INFINITY;
                             worst_at = o.from_s;
@@ -419,5 +430,59 @@ fn range_text(min: Option<f64>, max: Option<f64>) -> String {
         (Some(a), None) => format!(">= {a}"),
         (None, Some(b)) => format!("<= {b}"),
         (None, None) => "any".into(),
+    }
+}
+
+/// Seconds to at most 3 decimals, without trailing zeros: 5000, 195, 12.5.
+fn seconds(t_s: f64) -> String {
+    let s = format!("{t_s:.3}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    s.to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+
+    #[test]
+    fn a_fault_the_run_ends_before_is_named_as_never_opened() {
+        // The end condition stops the run long before the fault's window (validation allows it:
+        // the run's time bound, the cycle's 195 s, lies after the fault's start).
+        let s = crate::scenario::parse(
+            "s.toml",
+            "name = \"t\"\n[drive]\ncycle = \"ece15\"\n\
+             [end]\nsignal = \"vehicle_speed_kmh\"\nabove = 10\n\
+             [[fault]]\nkind = \"drop\"\nnode = \"BMS\"\nfrom = 150\n\
+             [[check]]\nname = \"safe\"\nkind = \"safe_state_within\"\nwithin_ms = 100\n",
+            Path::new("."),
+        )
+        .unwrap();
+        let net = Network::minibus().unwrap();
+        let e = CanEvaluator::new(&s.checks[0], &s.faults, &net).unwrap();
+        let r = e.finish(12.5);
+        assert!(!r.pass);
+        assert_eq!(
+            r.message,
+            "safe: fault #1 never opened (its window starts at 150 s; the run ended at 12.5 s)"
+        );
+        // A fault that opened and was never answered keeps its message.
+        let mut e = CanEvaluator::new(&s.checks[0], &s.faults, &net).unwrap();
+        e.observe_tick(150.0, 100.0);
+        let r = e.finish(195.0);
+        assert!(
+            r.message
+                .contains("safe state never reached after fault #1 opened at 150.000 s"),
+            "{}",
+            r.message
+        );
+    }
+
+    #[test]
+    fn seconds_trim_zeros() {
+        assert_eq!(seconds(5000.0), "5000");
+        assert_eq!(seconds(195.000_000_01), "195");
+        assert_eq!(seconds(12.5), "12.5");
     }
 }
