@@ -16,7 +16,9 @@ fn err(file: &str, line: usize, column: usize, message: String, hint: &str) -> S
 }
 
 /// Parses a CSV cycle; `file` names it in errors (line and column of the bad field).
+/// A leading UTF-8 byte order mark (Excel writes one) is skipped.
 pub fn parse_csv_cycle(file: &str, name: &str, text: &str) -> Result<DriveCycle, ScenarioError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut lines = text
         .lines()
         .enumerate()
@@ -133,6 +135,16 @@ mod tests {
         assert!((c.speed_m_s(5.0) - 5.0).abs() < 1e-12);
         let c = parse_csv_cycle("c.csv", "c", "time_s,speed_m_s\n0,0\n10,10\n").unwrap();
         assert_eq!(c.duration_s(), 10.0);
+    }
+
+    #[test]
+    fn a_leading_byte_order_mark_is_skipped() {
+        let c = parse_csv_cycle("c.csv", "c", "\u{feff}time_s,speed_kmh\r\n0,0\r\n10,36\r\n")
+            .unwrap();
+        assert_eq!(c.duration_s(), 10.0);
+        // Columns on the first line count from after the mark.
+        let e = parse_csv_cycle("c.csv", "c", "\u{feff}time_s,speed_kmh\n0,0\n5,x\n").unwrap_err();
+        assert_eq!((e.pos.line, e.pos.column), (3, 3), "{e}");
     }
 
     #[test]
