@@ -383,6 +383,9 @@ pub fn parse_line(line: &str) -> Result<LogEntry, &'static str> {
 
 fn parse_timestamp_ns(s: &str) -> Result<u64, &'static str> {
     let (sec, frac) = s.split_once('.').ok_or("timestamp has no '.'")?;
+    if sec.starts_with('-') {
+        return Err("timestamp is negative (candump times are seconds since 0 or the epoch)");
+    }
     if sec.is_empty() || sec.len() > 11 || !sec.bytes().all(|c| c.is_ascii_digit()) {
         return Err("timestamp seconds are not a number");
     }
@@ -401,7 +404,8 @@ fn parse_timestamp_ns(s: &str) -> Result<u64, &'static str> {
 
 /// Reads a candump log line by line: an iterator of `Result<LogEntry, CandumpError>`.
 ///
-/// Blank lines are skipped. A bad line gives an error naming its number and what was wrong, and
+/// Blank lines are skipped, and so is a UTF-8 byte order mark at the start (an editor may save
+/// one). A bad line gives an error naming its number and what was wrong, and
 /// reading goes on with the next line.
 #[derive(Debug)]
 pub struct CandumpReader<R: BufRead> {
@@ -442,7 +446,12 @@ impl<R: BufRead> Iterator for CandumpReader<R> {
                 continue;
             }
             let line = self.line_no;
-            return Some(parse_line(&self.line).map_err(|what| CandumpError::Parse { line, what }));
+            let text = if line == 1 {
+                self.line.strip_prefix('\u{feff}').unwrap_or(&self.line)
+            } else {
+                &self.line
+            };
+            return Some(parse_line(text).map_err(|what| CandumpError::Parse { line, what }));
         }
     }
 }
@@ -493,6 +502,23 @@ mod tests {
     }
 
     #[test]
+    fn a_leading_byte_order_mark_is_skipped() {
+        let text = "\u{feff}(1.000000) can0 123#00\r\n(2.000000) can0 124#01\r\n";
+        let entries = CandumpReader::new(text.as_bytes())
+            .collect::<Result<Vec<_>, _>>()
+            .unwrap();
+        assert_eq!(entries.len(), 2);
+        assert_eq!(entries[0].t_ns, 1_000_000_000);
+        // Only at the start of the file.
+        let text = "(1.000000) can0 123#00\n\u{feff}(2.000000) can0 124#01\n";
+        let e = CandumpReader::new(text.as_bytes())
+            .collect::<Result<Vec<_>, _>>()
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("line 2:"), "{e}");
+    }
+
+    #[test]
     fn bad_lines_say_what_is_wrong() {
         for (line, what) in [
             ("1.0 can0 123#00", "line does not start with '('"),
@@ -505,6 +531,10 @@ mod tests {
             ("(1.0) can0 123#000102030405060708", "too many data bytes"),
             ("(1.0) can0 123#R9", "remote frame DLC must be 0..8"),
             ("(x.0) can0 123#00", "timestamp seconds are not a number"),
+            (
+                "(-1.000000) can0 123#00",
+                "timestamp is negative (candump times are seconds since 0 or the epoch)",
+            ),
             // 99999999999 s is 1e20 ns, beyond u64: it wrapped to a wrong time (release) or
             // panicked (debug).
             (
