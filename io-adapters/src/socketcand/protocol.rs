@@ -198,6 +198,11 @@ fn parse_hex(s: &str) -> Option<u32> {
 }
 
 fn parse_id(s: &str) -> Result<(u32, bool), ProtocolError> {
+    if s.len() > 8 && s.bytes().all(|c| c.is_ascii_hexdigit()) {
+        return Err(ProtocolError::BadArguments(
+            "id has more than 8 hex digits (an extended id is at most 1FFFFFFF)",
+        ));
+    }
     let id = parse_hex(s).ok_or(ProtocolError::BadArguments("id is not hex"))?;
     if s.len() == 8 {
         if id > EXTENDED_ID_MAX {
@@ -481,6 +486,20 @@ mod tests {
                 Ok("echo".to_owned())
             ]
         );
+    }
+
+    #[test]
+    fn a_too_long_id_is_named_as_too_long_not_as_not_hex() {
+        let bad = |text| match parse_client_command(text) {
+            Err(ProtocolError::BadArguments(what)) => what,
+            other => panic!("{text}: {other:?}"),
+        };
+        assert_eq!(
+            bad("send 1FFFFFFFF 1 00"),
+            "id has more than 8 hex digits (an extended id is at most 1FFFFFFF)"
+        );
+        assert_eq!(bad("send 20000000 1 00"), "extended id above 1FFFFFFF");
+        assert_eq!(bad("send 12G 1 00"), "id is not hex");
     }
 
     #[test]
