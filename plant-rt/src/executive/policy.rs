@@ -38,8 +38,16 @@ impl fmt::Display for OverrunPolicy {
 
 /// The error of parsing an [`OverrunPolicy`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown overrun policy `{0}`: expected `skip`, `catch-up` or `halt-after=N`")]
-pub struct ParsePolicyError(pub String);
+pub enum ParsePolicyError {
+    /// Not a policy name.
+    #[error("unknown overrun policy `{0}`: expected `skip`, `catch-up` or `halt-after=N`")]
+    Unknown(String),
+    /// `halt-after` with a count that is not a whole number >= 0.
+    #[error(
+        "overrun policy `{0}`: N in `halt-after=N` must be a whole number >= 0 (e.g. `halt-after=0` halts on the first overrun)"
+    )]
+    BadCount(String),
+}
 
 impl FromStr for OverrunPolicy {
     type Err = ParsePolicyError;
@@ -51,12 +59,17 @@ impl FromStr for OverrunPolicy {
             "catch-up" | "catchup" | "catch_up" => return Ok(OverrunPolicy::CatchUp),
             _ => {}
         }
-        let n = t
-            .strip_prefix("halt-after")
-            .map(|rest| rest.trim_start_matches(['=', ':', ' ']))
-            .and_then(|n| n.parse::<u64>().ok());
-        n.map(OverrunPolicy::HaltAfter)
-            .ok_or_else(|| ParsePolicyError(s.to_owned()))
+        let Some(rest) = t.strip_prefix("halt-after") else {
+            return Err(ParsePolicyError::Unknown(s.to_owned()));
+        };
+        let n = rest.trim_start_matches(['=', ':', ' ']);
+        // `halt-afterx` is no policy; `halt-after=-1`, `halt-after=x`, `halt-after` lack a count.
+        if !(rest.is_empty() || rest.starts_with(['=', ':', ' '])) {
+            return Err(ParsePolicyError::Unknown(s.to_owned()));
+        }
+        n.parse::<u64>()
+            .map(OverrunPolicy::HaltAfter)
+            .map_err(|_| ParsePolicyError::BadCount(s.to_owned()))
     }
 }
 
@@ -80,5 +93,22 @@ mod tests {
         );
         assert!("halt-after=x".parse::<OverrunPolicy>().is_err());
         assert!("sometimes".parse::<OverrunPolicy>().is_err());
+    }
+
+    #[test]
+    fn a_bad_halt_after_count_says_what_n_must_be() {
+        for text in ["halt-after=-1", "halt-after=x", "halt-after=1.5", "halt-after"] {
+            let e = text.parse::<OverrunPolicy>().unwrap_err();
+            assert_eq!(e, ParsePolicyError::BadCount(text.to_owned()));
+            assert!(
+                e.to_string().contains("must be a whole number >= 0"),
+                "{e}"
+            );
+        }
+        for text in ["sometimes", "halt-afterwards"] {
+            let e = text.parse::<OverrunPolicy>().unwrap_err();
+            assert_eq!(e, ParsePolicyError::Unknown(text.to_owned()));
+            assert!(e.to_string().starts_with("unknown overrun policy"), "{e}");
+        }
     }
 }
