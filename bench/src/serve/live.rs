@@ -166,9 +166,26 @@ pub fn writable(name: &str) -> Option<usize> {
     WRITABLE.iter().position(|w| w.name == name)
 }
 
-/// The known name closest to `name` (edit distance) among `names`.
+/// At most this many names containing the asked one make it a substring match (more, as for
+/// `_`, say nothing).
+const SUBSTRING_MATCHES_MAX: usize = 5;
+
+/// The known name closest to `name` among `names`: the first (in `names`' order) that contains
+/// `name` when a few do (`speed` -> `vehicle_speed_kmh`), else the one at the smallest edit
+/// distance.
 pub fn closest<'a>(name: &str, names: impl Iterator<Item = &'a str>) -> Option<&'a str> {
-    names.min_by_key(|n| plant_rt::params::edit_distance(name, n))
+    let names: Vec<&'a str> = names.collect();
+    if !name.is_empty() {
+        let mut within = names.iter().filter(|n| n.contains(name));
+        if let Some(first) = within.next() {
+            if within.count() < SUBSTRING_MATCHES_MAX {
+                return Some(first);
+            }
+        }
+    }
+    names
+        .into_iter()
+        .min_by_key(|n| plant_rt::params::edit_distance(name, n))
 }
 
 /// One decimated sample: every column of [`signals`].
@@ -659,6 +676,19 @@ mod tests {
         assert_eq!(c, Some("battery_temp_c"));
         let c = closest("grade", WRITABLE.iter().map(|w| w.name));
         assert_eq!(c, Some("grade_pct"));
+    }
+
+    #[test]
+    fn a_part_of_a_few_names_beats_edit_distance() {
+        // By edit distance alone `speed` is nearest `gear`.
+        let c = closest("speed", signals().map(|s| s.1));
+        assert_eq!(c, Some("vehicle_speed_kmh"));
+        let c = closest("soc", signals().map(|s| s.1));
+        assert!(c.is_some_and(|n| n.contains("soc")), "{c:?}");
+        // A part of many names says nothing: edit distance decides.
+        let names = ["ab_1", "ab_2", "ab_3", "ab_4", "ab_5", "ab_6", "b"];
+        assert_eq!(closest("ab", names.iter().copied()), Some("b"));
+        assert_eq!(closest("ab", names[..5].iter().copied()), Some("ab_1"));
     }
 
     #[test]
