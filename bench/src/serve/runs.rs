@@ -52,6 +52,25 @@ pub enum RunState {
     Failed,
 }
 
+impl RunState {
+    /// The lowercase name the API shows (as in JSON): `queued`, `running`, `finished`, ...
+    pub fn name(self) -> &'static str {
+        match self {
+            RunState::Queued => "queued",
+            RunState::Running => "running",
+            RunState::Finished => "finished",
+            RunState::Stopped => "stopped",
+            RunState::Failed => "failed",
+        }
+    }
+}
+
+impl std::fmt::Display for RunState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// One run as the API shows it.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct RunView {

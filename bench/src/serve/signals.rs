@@ -265,13 +265,15 @@ fn writable_run(s: &AppState, run: Option<String>) -> Result<(RunView, Arc<Live>
     if !matches!(run.0.state, RunState::Queued | RunState::Running) {
         return Err(error(
             StatusCode::CONFLICT,
-            format!(
-                "run `{}` has ended ({:?}); overrides act on queued or running runs",
-                run.0.id, run.0.state
-            ),
+            ended(&run.0.id, run.0.state),
         ));
     }
     Ok(run)
+}
+
+/// Why a write to the ended run `id` (in `state`) is refused.
+fn ended(id: &str, state: RunState) -> String {
+    format!("run `{id}` has ended ({state}); overrides act on queued or running runs")
 }
 
 /// `PUT /signals/{name}`.
@@ -366,4 +368,27 @@ pub async fn clear(
     run.1.note_override(WRITABLE[i].name, None);
     tracing::info!(run = %run.0.id, signal = WRITABLE[i].name, "override cleared");
     one(&run, live::column(&name).expect("checked"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_write_to_an_ended_run_names_its_state_as_the_api_does() {
+        assert_eq!(
+            ended("r1", RunState::Finished),
+            "run `r1` has ended (finished); overrides act on queued or running runs"
+        );
+        for state in [
+            RunState::Queued,
+            RunState::Running,
+            RunState::Finished,
+            RunState::Stopped,
+            RunState::Failed,
+        ] {
+            let json = serde_json::to_value(state).unwrap();
+            assert_eq!(json.as_str(), Some(state.name()), "{state:?}");
+        }
+    }
 }
