@@ -40,7 +40,7 @@ pub struct HilArgs {
     pub external: Vec<String>,
     /// Serve the bench's bus over socketcand (raw mode) on this address, e.g. 127.0.0.1:29536
     /// (port 0 picks a free one; the address is printed on stderr). Real-time runs only.
-    #[arg(long, value_name = "ADDR:PORT")]
+    #[arg(long, value_name = "ADDR:PORT", value_parser = socket_addr)]
     pub socketcand: Option<std::net::SocketAddr>,
     /// A bench port joined to the bus: socketcan://IFACE or socketcand://HOST:PORT/BUS (repeat
     /// for several). Real-time runs only.
@@ -64,6 +64,17 @@ pub fn seconds(text: &str) -> Result<f64, String> {
     } else {
         Err(format!("{v} s is not a time in 0 ..= 1e9 s"))
     }
+}
+
+/// A flag's listening address: an IP address and a port (host names are not resolved; the
+/// standard parser's "invalid socket address syntax" said neither).
+pub fn socket_addr(text: &str) -> Result<std::net::SocketAddr, String> {
+    text.trim().parse().map_err(|_| {
+        format!(
+            "`{text}` is not an IP address and port; give e.g. 127.0.0.1:29536 \
+             (port 0 picks a free one; host names such as `localhost` are not resolved)"
+        )
+    })
 }
 
 /// A count of workers (`--jobs`, `--threads`): a whole number, at least 1 (`0` was taken as 1
@@ -121,4 +132,30 @@ pub fn stop_on_signals() -> anyhow::Result<StopHandle> {
             .with_context(|| format!("installing the handler for signal {signal}"))?;
     }
     Ok(stop)
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser, Debug)]
+    struct Cli {
+        #[command(flatten)]
+        hil: HilArgs,
+    }
+
+    #[test]
+    fn a_socketcand_address_without_an_ip_names_the_flag_and_says_what_is_needed() {
+        let e = Cli::try_parse_from(["bench", "--socketcand", "localhost:0"])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--socketcand"), "{e}");
+        assert!(e.contains("`localhost:0` is not an IP address and port"), "{e}");
+        assert!(e.contains("127.0.0.1:29536"), "{e}");
+        let cli = Cli::try_parse_from(["bench", "--socketcand", "127.0.0.1:0"]).unwrap();
+        assert_eq!(cli.hil.socketcand, Some("127.0.0.1:0".parse().unwrap()));
+        assert!(socket_addr("[::1]:29536").is_ok());
+    }
 }
