@@ -7,12 +7,88 @@ use plant_rt::params::{ConventionalParams, HybridParams};
 use scenarios::cycles::DriveCycle;
 use scenarios::direct::{ConventionalDirectLoop, DriverInput, HybridDirectLoop};
 
+const USAGE: &str = "usage: trace [hybrid|conventional] [accel|nedc|climb] [GRADE_PCT] [EVERY_MS]
+  defaults: hybrid accel 0 500; EVERY_MS (a whole number >= 1) is the print interval";
+
+/// The run the arguments ask for.
+#[derive(Debug, PartialEq)]
+struct Args {
+    hybrid: bool,
+    what: &'static str,
+    grade_pct: f64,
+    every: u64,
+}
+
+/// Reads the arguments (without the program name); an unknown one is an error naming it (they
+/// fell back to a default: `trace hybrid nedc2` ran `accel`, `trace banana` the conventional).
+fn parse_args(args: &[String]) -> Result<Args, String> {
+    let mut a = Args {
+        hybrid: true,
+        what: "accel",
+        grade_pct: 0.0,
+        every: 500,
+    };
+    if let Some(v) = args.first() {
+        a.hybrid = match v.as_str() {
+            "hybrid" => true,
+            "conventional" => false,
+            _ => {
+                return Err(format!(
+                    "unknown vehicle `{v}`: expected `hybrid` or `conventional`"
+                ))
+            }
+        };
+    }
+    if let Some(w) = args.get(1) {
+        a.what = match w.as_str() {
+            "accel" => "accel",
+            "nedc" => "nedc",
+            "climb" => "climb",
+            _ => {
+                return Err(format!(
+                    "unknown run `{w}`: expected `accel`, `nedc` or `climb`"
+                ))
+            }
+        };
+    }
+    if let Some(g) = args.get(2) {
+        a.grade_pct = g
+            .parse()
+            .ok()
+            .filter(|g: &f64| g.is_finite())
+            .ok_or_else(|| format!("GRADE_PCT `{g}` is not a number"))?;
+    }
+    if let Some(e) = args.get(3) {
+        a.every = e
+            .parse()
+            .ok()
+            .filter(|&e| e >= 1)
+            .ok_or_else(|| format!("EVERY_MS `{e}` is not a whole number >= 1"))?;
+    }
+    if let Some(extra) = args.get(4) {
+        return Err(format!("unexpected argument `{extra}`"));
+    }
+    Ok(a)
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let vehicle = args.get(1).map(String::as_str).unwrap_or("hybrid");
-    let what = args.get(2).map(String::as_str).unwrap_or("accel");
-    let grade: f64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(0.0);
-    let every: u64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(500);
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.iter().any(|a| a == "-h" || a == "--help") {
+        println!("{USAGE}");
+        return;
+    }
+    let Args {
+        hybrid,
+        what,
+        grade_pct: grade,
+        every,
+    } = match parse_args(&args) {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("error: {e}\n{USAGE}");
+            std::process::exit(2);
+        }
+    };
     let nedc = DriveCycle::named("nedc_100").unwrap();
     let env = Environment {
         grade_pct: grade,
@@ -41,7 +117,7 @@ fn main() {
         }),
     };
     let n = (duration * 1000.0) as u64;
-    if vehicle == "hybrid" {
+    if hybrid {
         let mut sim = HybridDirectLoop::new(
             HybridParams::minibus(),
             HybridInit::default(),
@@ -80,5 +156,50 @@ fn main() {
         }
         let l = sim.plant.ledger();
         println!("{l:#?}\nclosure {:e}", l.closure_error());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(args: &[&str]) -> Result<Args, String> {
+        parse_args(&args.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+    }
+
+    #[test]
+    fn known_arguments_and_defaults() {
+        assert_eq!(
+            parse(&[]).unwrap(),
+            Args {
+                hybrid: true,
+                what: "accel",
+                grade_pct: 0.0,
+                every: 500
+            }
+        );
+        assert_eq!(
+            parse(&["conventional", "climb", "8", "100"]).unwrap(),
+            Args {
+                hybrid: false,
+                what: "climb",
+                grade_pct: 8.0,
+                every: 100
+            }
+        );
+    }
+
+    #[test]
+    fn unknown_arguments_are_refused_by_name() {
+        for (args, what) in [
+            (&["hybrid", "nedc2"][..], "unknown run `nedc2`"),
+            (&["banana"][..], "unknown vehicle `banana`"),
+            (&["hybrid", "nedc", "steep"][..], "GRADE_PCT `steep`"),
+            (&["hybrid", "nedc", "0", "0"][..], "EVERY_MS `0`"),
+            (&["hybrid", "nedc", "0", "10", "x"][..], "unexpected argument `x`"),
+        ] {
+            let e = parse(args).unwrap_err();
+            assert!(e.contains(what), "{args:?}: {e}");
+        }
     }
 }
