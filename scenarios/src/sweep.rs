@@ -13,6 +13,26 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::design_checks::{validate, DesignCase, DesignReport};
+use crate::scenario::Pos;
+
+/// `:line:column`, or nothing.
+fn at(pos: &Option<Pos>) -> String {
+    pos.map_or_else(String::new, |p| format!(":{}:{}", p.line, p.column))
+}
+
+/// Where the value at `keys` (then array `indices`) starts in `text`, if it is there.
+fn position(text: &str, keys: &[&str], indices: &[usize]) -> Option<Pos> {
+    let root = toml::de::DeTable::parse(text).ok()?;
+    let (first, rest) = keys.split_first()?;
+    let mut v = root.get_ref().get(*first)?;
+    for k in rest {
+        v = v.get_ref().get(*k)?;
+    }
+    for &i in indices {
+        v = v.get_ref().get(i)?;
+    }
+    Some(Pos::of(text, v.span().start))
+}
 
 /// What was wrong with a sweep file or a set of shard results.
 #[derive(Debug, Error)]
@@ -26,12 +46,15 @@ pub enum SweepError {
         /// The parser's message (it names the line, column and key).
         message: String,
     },
-    /// A value outside what the model accepts.
-    #[error("{file}: {message}")]
+    /// A value outside what the model accepts, with the value's line and column when the file
+    /// shows it.
+    #[error("{file}{}: {message}", at(.pos))]
     Invalid {
         /// The file.
         file: String,
-        /// What was wrong.
+        /// Where the value is (None: no one value is to blame, e.g. too many combinations).
+        pos: Option<Pos>,
+        /// What was wrong (it names the key).
         message: String,
     },
     /// A shard specification that is not `I/N` with I < N.
@@ -220,8 +243,16 @@ impl SweepFile {
             file: file.to_string(),
             message: e.to_string().trim().to_string(),
         })?;
+        let invalid_at = |keys: &[&str], indices: &[usize], message: String| {
+            SweepError::Invalid {
+                file: file.to_string(),
+                pos: position(text, keys, indices),
+                message,
+            }
+        };
         let invalid = |message: String| SweepError::Invalid {
             file: file.to_string(),
+            pos: None,
             message,
         };
         if sweep.name.is_empty()
@@ -230,10 +261,14 @@ impl SweepFile {
                 .chars()
                 .all(|ch| ch.is_ascii_alphanumeric() || "_-".contains(ch))
         {
-            return Err(invalid(format!(
-                "name `{}` is not usable as a folder name: use letters, digits, `_` and `-`",
-                sweep.name
-            )));
+            return Err(invalid_at(
+                &["name"],
+                &[],
+                format!(
+                    "name `{}` is not usable as a folder name: use letters, digits, `_` and `-`",
+                    sweep.name
+                ),
+            ));
         }
         let req = &sweep.requirements;
         for (key, v, lo, hi) in [
@@ -248,58 +283,79 @@ impl SweepFile {
             ),
         ] {
             if !(lo..=hi).contains(&v) {
-                return Err(invalid(format!(
-                    "requirements.{key}: {v} is outside {lo} ..= {hi}"
-                )));
+                return Err(invalid_at(
+                    &["requirements", key],
+                    &[],
+                    format!("requirements.{key}: {v} is outside {lo} ..= {hi}"),
+                ));
             }
         }
         let p = &sweep.parameters;
-        let check = |key: &str, values: &[f64], lo: f64, hi: f64| {
+        // `width` numbers an entry (1, or the length of the lists in a list of lists): the
+        // position is the bad number's.
+        let check = |key: &str, values: &[f64], width: usize, lo: f64, hi: f64| {
             if values.is_empty() {
-                return Err(invalid(format!("parameters.{key} is an empty list")));
+                return Err(invalid_at(
+                    &["parameters", key],
+                    &[],
+                    format!("parameters.{key} is an empty list"),
+                ));
             }
-            match values.iter().find(|v| !(lo..=hi).contains(*v)) {
-                Some(v) => Err(invalid(format!(
-                    "parameters.{key}: {v} is outside {lo} ..= {hi}"
-                ))),
+            match values.iter().position(|v| !(lo..=hi).contains(v)) {
+                Some(i) => {
+                    let indices: &[usize] = if width == 1 {
+                        &[i]
+                    } else {
+                        &[i / width, i % width]
+                    };
+                    Err(invalid_at(
+                        &["parameters", key],
+                        indices,
+                        format!("parameters.{key}: {} is outside {lo} ..= {hi}", values[i]),
+                    ))
+                }
                 None => Ok(()),
             }
         };
         if let Some(v) = &p.main_reducer_ratio {
-            check("main_reducer_ratio", v, 1.0, 15.0)?;
+            check("main_reducer_ratio", v, 1, 1.0, 15.0)?;
         }
         if let Some(v) = &p.gearbox_ratios {
             let flat: Vec<f64> = v.iter().flatten().copied().collect();
-            check("gearbox_ratios", &flat, 0.05, 20.0)?;
+            check("gearbox_ratios", &flat, 3, 0.05, 20.0)?;
         }
         if let Some(v) = &p.battery_modules {
             let f: Vec<f64> = v.iter().map(|&m| f64::from(m)).collect();
-            check("battery_modules", &f, 1.0, 100.0)?;
+            check("battery_modules", &f, 1, 1.0, 100.0)?;
         }
         if let Some(v) = &p.battery_capacity_ah {
-            check("battery_capacity_ah", v, 1.0, 200.0)?;
+            check("battery_capacity_ah", v, 1, 1.0, 200.0)?;
         }
         if let Some(v) = &p.electric_max_speed_kmh {
-            check("electric_max_speed_kmh", v, 5.0, 60.0)?;
+            check("electric_max_speed_kmh", v, 1, 5.0, 60.0)?;
         }
         if let Some(v) = &p.cruise_gear_speed_kmh {
-            check("cruise_gear_speed_kmh", v, 20.0, 120.0)?;
+            check("cruise_gear_speed_kmh", v, 1, 20.0, 120.0)?;
         }
         if let Some(v) = &p.soc_window {
             let flat: Vec<f64> = v.iter().flatten().copied().collect();
-            check("soc_window", &flat, 0.05, 0.95)?;
-            if let Some(w) = v.iter().find(|w| w[0] >= w[1]) {
-                return Err(invalid(format!(
-                    "parameters.soc_window: [{}, {}] must have min < max",
-                    w[0], w[1]
-                )));
+            check("soc_window", &flat, 2, 0.05, 0.95)?;
+            if let Some(i) = v.iter().position(|w| w[0] >= w[1]) {
+                return Err(invalid_at(
+                    &["parameters", "soc_window"],
+                    &[i],
+                    format!(
+                        "parameters.soc_window: [{}, {}] must have min < max",
+                        v[i][0], v[i][1]
+                    ),
+                ));
             }
         }
         if let Some(v) = &p.equivalence_factor {
-            check("equivalence_factor", v, 0.5, 10.0)?;
+            check("equivalence_factor", v, 1, 0.5, 10.0)?;
         }
         if let Some(v) = &p.equivalence_soc_gain {
-            check("equivalence_soc_gain", v, 0.0, 1000.0)?;
+            check("equivalence_soc_gain", v, 1, 0.0, 1000.0)?;
         }
         let lens = [
             p.main_reducer_ratio.as_ref().map(Vec::len),
@@ -958,6 +1014,25 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
 
     fn parse_err(text: &str) -> String {
         SweepFile::parse("s.toml", text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn bad_values_name_their_line_and_column() {
+        let e = parse_err("name = \"x\"\n[parameters]\nmain_reducer_ratio = [4.44, -4.88]\n");
+        assert_eq!(
+            e,
+            "s.toml:3:29: parameters.main_reducer_ratio: -4.88 is outside 1 ..= 15"
+        );
+        let e = parse_err("name = \"x\"\n[parameters]\ngearbox_ratios = [[3.0, 1.0, 0.3], [3.0, 99.0, 0.3]]\n");
+        assert!(e.starts_with("s.toml:3:42: parameters.gearbox_ratios: 99"), "{e}");
+        let e = parse_err("name = \"x\"\n[parameters]\nsoc_window = [[0.5, 0.8],\n  [0.8, 0.5]]\n");
+        assert!(e.starts_with("s.toml:4:3: parameters.soc_window: [0.8, 0.5]"), "{e}");
+        let e = parse_err("name = \"x\"\n[parameters]\nbattery_modules = []\n");
+        assert!(e.starts_with("s.toml:3:19: parameters.battery_modules is an empty list"), "{e}");
+        let e = parse_err("name = \"x\"\n[requirements]\naccel_0_60_s_max = -5.0\n");
+        assert!(e.starts_with("s.toml:3:20: requirements.accel_0_60_s_max"), "{e}");
+        let e = parse_err("name = \"../x\"\n");
+        assert!(e.starts_with("s.toml:1:8: name"), "{e}");
     }
 
     #[test]
