@@ -152,7 +152,10 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("--socketcand"), "{e}");
-        assert!(e.contains("`localhost:0` is not an IP address and port"), "{e}");
+        assert!(
+            e.contains("`localhost:0` is not an IP address and port"),
+            "{e}"
+        );
         assert!(e.contains("127.0.0.1:29536"), "{e}");
         let cli = Cli::try_parse_from(["bench", "--socketcand", "127.0.0.1:0"]).unwrap();
         assert_eq!(cli.hil.socketcand, Some("127.0.0.1:0".parse().unwrap()));

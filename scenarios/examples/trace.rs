@@ -196,7 +196,10 @@ mod tests {
             (&["banana"][..], "unknown vehicle `banana`"),
             (&["hybrid", "nedc", "steep"][..], "GRADE_PCT `steep`"),
             (&["hybrid", "nedc", "0", "0"][..], "EVERY_MS `0`"),
-            (&["hybrid", "nedc", "0", "10", "x"][..], "unexpected argument `x`"),
+            (
+                &["hybrid", "nedc", "0", "10", "x"][..],
+                "unexpected argument `x`",
+            ),
         ] {
             let e = parse(args).unwrap_err();
             assert!(e.contains(what), "{args:?}: {e}");

@@ -243,12 +243,10 @@ impl SweepFile {
             file: file.to_string(),
             message: e.to_string().trim().to_string(),
         })?;
-        let invalid_at = |keys: &[&str], indices: &[usize], message: String| {
-            SweepError::Invalid {
-                file: file.to_string(),
-                pos: position(text, keys, indices),
-                message,
-            }
+        let invalid_at = |keys: &[&str], indices: &[usize], message: String| SweepError::Invalid {
+            file: file.to_string(),
+            pos: position(text, keys, indices),
+            message,
         };
         let invalid = |message: String| SweepError::Invalid {
             file: file.to_string(),
@@ -1023,14 +1021,28 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
             e,
             "s.toml:3:29: parameters.main_reducer_ratio: -4.88 is outside 1 ..= 15"
         );
-        let e = parse_err("name = \"x\"\n[parameters]\ngearbox_ratios = [[3.0, 1.0, 0.3], [3.0, 99.0, 0.3]]\n");
-        assert!(e.starts_with("s.toml:3:42: parameters.gearbox_ratios: 99"), "{e}");
+        let e = parse_err(
+            "name = \"x\"\n[parameters]\ngearbox_ratios = [[3.0, 1.0, 0.3], [3.0, 99.0, 0.3]]\n",
+        );
+        assert!(
+            e.starts_with("s.toml:3:42: parameters.gearbox_ratios: 99"),
+            "{e}"
+        );
         let e = parse_err("name = \"x\"\n[parameters]\nsoc_window = [[0.5, 0.8],\n  [0.8, 0.5]]\n");
-        assert!(e.starts_with("s.toml:4:3: parameters.soc_window: [0.8, 0.5]"), "{e}");
+        assert!(
+            e.starts_with("s.toml:4:3: parameters.soc_window: [0.8, 0.5]"),
+            "{e}"
+        );
         let e = parse_err("name = \"x\"\n[parameters]\nbattery_modules = []\n");
-        assert!(e.starts_with("s.toml:3:19: parameters.battery_modules is an empty list"), "{e}");
+        assert!(
+            e.starts_with("s.toml:3:19: parameters.battery_modules is an empty list"),
+            "{e}"
+        );
         let e = parse_err("name = \"x\"\n[requirements]\naccel_0_60_s_max = -5.0\n");
-        assert!(e.starts_with("s.toml:3:20: requirements.accel_0_60_s_max"), "{e}");
+        assert!(
+            e.starts_with("s.toml:3:20: requirements.accel_0_60_s_max"),
+            "{e}"
+        );
         let e = parse_err("name = \"../x\"\n");
         assert!(e.starts_with("s.toml:1:8: name"), "{e}");
     }

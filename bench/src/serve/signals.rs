@@ -263,10 +263,7 @@ struct SignalWrite {
 fn writable_run(s: &AppState, run: Option<String>) -> Result<(RunView, Arc<Live>), Response> {
     let run = need_run(s, run)?;
     if !matches!(run.0.state, RunState::Queued | RunState::Running) {
-        return Err(error(
-            StatusCode::CONFLICT,
-            ended(&run.0.id, run.0.state),
-        ));
+        return Err(error(StatusCode::CONFLICT, ended(&run.0.id, run.0.state)));
     }
     Ok(run)
 }

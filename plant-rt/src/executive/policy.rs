@@ -97,13 +97,15 @@ mod tests {
 
     #[test]
     fn a_bad_halt_after_count_says_what_n_must_be() {
-        for text in ["halt-after=-1", "halt-after=x", "halt-after=1.5", "halt-after"] {
+        for text in [
+            "halt-after=-1",
+            "halt-after=x",
+            "halt-after=1.5",
+            "halt-after",
+        ] {
             let e = text.parse::<OverrunPolicy>().unwrap_err();
             assert_eq!(e, ParsePolicyError::BadCount(text.to_owned()));
-            assert!(
-                e.to_string().contains("must be a whole number >= 0"),
-                "{e}"
-            );
+            assert!(e.to_string().contains("must be a whole number >= 0"), "{e}");
         }
         for text in ["sometimes", "halt-afterwards"] {
             let e = text.parse::<OverrunPolicy>().unwrap_err();

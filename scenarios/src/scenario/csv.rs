@@ -139,8 +139,8 @@ mod tests {
 
     #[test]
     fn a_leading_byte_order_mark_is_skipped() {
-        let c = parse_csv_cycle("c.csv", "c", "\u{feff}time_s,speed_kmh\r\n0,0\r\n10,36\r\n")
-            .unwrap();
+        let c =
+            parse_csv_cycle("c.csv", "c", "\u{feff}time_s,speed_kmh\r\n0,0\r\n10,36\r\n").unwrap();
         assert_eq!(c.duration_s(), 10.0);
         // Columns on the first line count from after the mark.
         let e = parse_csv_cycle("c.csv", "c", "\u{feff}time_s,speed_kmh\n0,0\n5,x\n").unwrap_err();

@@ -349,7 +349,10 @@ fn frame_rate_max_below_min_is_refused_at_max_hz() {
         "{BASE}[[check]]\nname = \"r\"\nkind = \"frame_rate\"\nmessage = \"BMS_Limits\"\nmin_hz = 20\nmax_hz = 5\n"
     ));
     assert_eq!((e.pos.line, e.pos.column), (9, 10), "{e}");
-    assert!(e.message.contains("`max_hz` = 5 is below `min_hz` = 20"), "{e}");
+    assert!(
+        e.message.contains("`max_hz` = 5 is below `min_hz` = 20"),
+        "{e}"
+    );
     assert_eq!(e.hint, "swap them");
     // Equal bounds stay valid.
     parse(
@@ -369,7 +372,10 @@ fn a_fault_that_starts_after_the_run_ends_is_refused_at_its_start_key() {
         "{BASE}[[fault]]\nkind = \"drop\"\nnode = \"BMS\"\nfrom = 5000\n"
     ));
     assert_eq!((e.pos.line, e.pos.column), (7, 8), "{e}");
-    assert!(e.message.contains("fault #1 starts at 5000 s (`from`)"), "{e}");
+    assert!(
+        e.message.contains("fault #1 starts at 5000 s (`from`)"),
+        "{e}"
+    );
     assert!(e.message.contains("195 s"), "{e}");
     assert!(e.hint.contains("`from`"), "{e}");
     // `at`, the second fault, bounded by `[end] time_s`.
