@@ -1,10 +1,11 @@
 //! Parameter sets for the hybrid and the conventional minibus, read from TOML files
 //! (`plant-rt/params/*.toml`). Every key is required and range-checked; errors name the file,
-//! the key and the allowed range.
+//! the line and column, the key and the allowed range, and a key no model reads is reported
+//! before any other error (with the closest known key).
 
 mod reader;
 
-pub use reader::{closest, edit_distance, ParamError, ParamReader};
+pub use reader::{closest, edit_distance, ParamError, ParamReader, Pos};
 
 use crate::battery::BatteryParams;
 use crate::engine::EngineParams;
@@ -128,18 +129,24 @@ impl HybridParams {
     /// Parses a hybrid parameter file; `file` names it in errors.
     pub fn from_toml(file: &str, text: &str) -> Result<Self, ParamError> {
         let mut r = ParamReader::parse(file, text)?;
-        let p = HybridParams {
-            vehicle: VehicleParams::read(&mut r)?,
-            planetary: PlanetaryParams::read(&mut r)?,
-            gearbox: GearboxParams::read(&mut r, 1..=6)?,
-            shift_elements: ShiftElementParams::read(&mut r)?,
-            battery: BatteryParams::read(&mut r)?,
-            motor: MotorParams::read(&mut r)?,
-            engine: EngineParams::read(&mut r)?,
-            auxiliary: AuxiliaryParams::read(&mut r)?,
-        };
-        r.finish()?;
-        Ok(p)
+        let p = Self::read(&mut r);
+        r.finish(p, || {
+            ParamReader::keys_read_by(MINIBUS_HYBRID_TOML, Self::read)
+        })
+    }
+
+    /// Reads every section, stopping at the first error.
+    fn read(r: &mut ParamReader) -> Result<Self, ParamError> {
+        Ok(HybridParams {
+            vehicle: VehicleParams::read(r)?,
+            planetary: PlanetaryParams::read(r)?,
+            gearbox: GearboxParams::read(r, 1..=6)?,
+            shift_elements: ShiftElementParams::read(r)?,
+            battery: BatteryParams::read(r)?,
+            motor: MotorParams::read(r)?,
+            engine: EngineParams::read(r)?,
+            auxiliary: AuxiliaryParams::read(r)?,
+        })
     }
 
     /// The embedded default: the paper's minibus.
@@ -170,16 +177,22 @@ impl ConventionalParams {
     /// Parses a conventional parameter file; `file` names it in errors.
     pub fn from_toml(file: &str, text: &str) -> Result<Self, ParamError> {
         let mut r = ParamReader::parse(file, text)?;
-        let p = ConventionalParams {
-            vehicle: VehicleParams::read(&mut r)?,
-            gearbox: GearboxParams::read(&mut r, 1..=8)?,
-            engine: EngineParams::read(&mut r)?,
-            shift_elements: ShiftElementParams::read_clutch_only(&mut r)?,
-            auxiliary: AuxiliaryParams::read(&mut r)?,
+        let p = Self::read(&mut r);
+        r.finish(p, || {
+            ParamReader::keys_read_by(MINIBUS_CONVENTIONAL_TOML, Self::read)
+        })
+    }
+
+    /// Reads every section, stopping at the first error.
+    fn read(r: &mut ParamReader) -> Result<Self, ParamError> {
+        Ok(ConventionalParams {
+            vehicle: VehicleParams::read(r)?,
+            gearbox: GearboxParams::read(r, 1..=8)?,
+            engine: EngineParams::read(r)?,
+            shift_elements: ShiftElementParams::read_clutch_only(r)?,
+            auxiliary: AuxiliaryParams::read(r)?,
             clutch_disc_inertia_kg_m2: r.f64("gearbox", "input_inertia_kg_m2", 1e-4..=5.0)?,
-        };
-        r.finish()?;
-        Ok(p)
+        })
     }
 
     /// The embedded default: the same chassis and engine with a five-speed manual gearbox.
@@ -191,3 +204,6 @@ impl ConventionalParams {
         .expect("the embedded conventional parameter file is valid")
     }
 }
+
+#[cfg(test)]
+mod tests;

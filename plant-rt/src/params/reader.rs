@@ -1,43 +1,92 @@
 //! Reading parameter files: every value is looked up by its key, range-checked, and every
-//! error names the file, the key and the allowed range.
+//! error names the file, the line and column, the key and the allowed range.
+//!
+//! Keys that no model reads are reported before any other error (a typo that replaces a
+//! required key, `mass_kgs` for `mass_kg` or `[batery]` for `[battery]`, is then reported as
+//! the typo with a did-you-mean rather than as the key it replaced going missing).
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeSet, HashMap};
+use std::fmt;
 use std::ops::RangeInclusive;
 
 use thiserror::Error;
 
-/// What was wrong with a parameter file.
+/// A position in a parameter file, 1-based; the column counts characters.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Pos {
+    /// Line, from 1.
+    pub line: usize,
+    /// Column (characters), from 1.
+    pub column: usize,
+}
+
+impl Pos {
+    /// The start of the file: where errors that belong to no key present in the file point.
+    pub const START: Pos = Pos { line: 1, column: 1 };
+
+    /// The position of byte `offset` in `text`.
+    pub fn of(text: &str, offset: usize) -> Pos {
+        let mut offset = offset.min(text.len());
+        while !text.is_char_boundary(offset) {
+            offset -= 1;
+        }
+        let before = &text[..offset];
+        let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+        Pos {
+            line: before.matches('\n').count() + 1,
+            column: before[line_start..].chars().count() + 1,
+        }
+    }
+}
+
+impl fmt::Display for Pos {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}:{}", self.line, self.column)
+    }
+}
+
+/// What was wrong with a parameter file. `pos` is where: the offending value or key, or for a
+/// missing key the header of its section (1:1 when the section is absent too).
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum ParamError {
     /// The text is not valid TOML.
-    #[error("{file}: not valid TOML: {message}")]
-    Syntax { file: String, message: String },
+    #[error("{file}:{pos}: not valid TOML: {message}")]
+    Syntax {
+        file: String,
+        pos: Pos,
+        message: String,
+    },
     /// A required key is absent.
-    #[error("{file}: missing key `{key}` (allowed range {range})")]
+    #[error("{file}:{pos}: missing key `{key}` (allowed range {range})")]
     Missing {
         file: String,
+        pos: Pos,
         key: String,
         range: String,
     },
     /// A key has the wrong type.
-    #[error("{file}: key `{key}` must be {expected}")]
+    #[error("{file}:{pos}: key `{key}` must be {expected}")]
     WrongType {
         file: String,
+        pos: Pos,
         key: String,
         expected: String,
     },
     /// A value lies outside its physical range.
-    #[error("{file}: key `{key}` = {value} is outside the allowed range {range}")]
+    #[error("{file}:{pos}: key `{key}` = {value} is outside the allowed range {range}")]
     OutOfRange {
         file: String,
+        pos: Pos,
         key: String,
         value: String,
         range: String,
     },
-    /// A key that no model reads (often a typo).
-    #[error("{file}: unknown key `{key}`{hint}")]
+    /// A key that no model reads (often a typo), or a section no model reads (`key` is then
+    /// the section's name).
+    #[error("{file}:{pos}: unknown key `{key}`{hint}")]
     Unknown {
         file: String,
+        pos: Pos,
         key: String,
         hint: String,
     },
@@ -46,15 +95,81 @@ pub enum ParamError {
     Inconsistent { file: String, message: String },
 }
 
+impl ParamError {
+    /// Where in the file the error is (none for values that do not fit together).
+    pub fn pos(&self) -> Option<Pos> {
+        match self {
+            ParamError::Syntax { pos, .. }
+            | ParamError::Missing { pos, .. }
+            | ParamError::WrongType { pos, .. }
+            | ParamError::OutOfRange { pos, .. }
+            | ParamError::Unknown { pos, .. } => Some(*pos),
+            ParamError::Inconsistent { .. } => None,
+        }
+    }
+}
+
 fn range_text(range: &RangeInclusive<f64>) -> String {
     format!("{} ..= {}", range.start(), range.end())
+}
+
+/// Byte offsets of a key present in the file: the key itself and its value.
+#[derive(Clone, Copy, Debug)]
+struct Span {
+    key: usize,
+    value: usize,
+}
+
+/// Where every section, key and array element of `text` is, by its dotted name
+/// (`vehicle`, `vehicle.mass_kg`, `gearbox.ratios[1]`). Empty if `toml` cannot parse it.
+fn spans(text: &str) -> HashMap<String, Span> {
+    let mut out = HashMap::new();
+    let Ok(root) = toml::de::DeTable::parse(text) else {
+        return out;
+    };
+    for (section, value) in root.get_ref() {
+        let name = section.get_ref().to_string();
+        out.insert(
+            name.clone(),
+            Span {
+                key: section.span().start,
+                value: value.span().start,
+            },
+        );
+        let Some(table) = value.get_ref().as_table() else {
+            continue;
+        };
+        for (key, value) in table {
+            let full = format!("{name}.{}", key.get_ref());
+            if let Some(items) = value.get_ref().as_array() {
+                for (i, item) in items.iter().enumerate() {
+                    let start = item.span().start;
+                    let span = Span {
+                        key: start,
+                        value: start,
+                    };
+                    out.insert(format!("{full}[{i}]"), span);
+                }
+            }
+            out.insert(
+                full,
+                Span {
+                    key: key.span().start,
+                    value: value.span().start,
+                },
+            );
+        }
+    }
+    out
 }
 
 /// Walks a parsed TOML document, remembering which keys were read so that unknown keys can be
 /// reported at the end.
 pub struct ParamReader {
     file: String,
+    text: String,
     root: toml::Table,
+    spans: HashMap<String, Span>,
     read: BTreeSet<String>,
 }
 
@@ -65,13 +180,51 @@ impl ParamReader {
             .parse()
             .map_err(|e: toml::de::Error| ParamError::Syntax {
                 file: file.to_string(),
-                message: e.to_string().trim().replace('\n', " "),
+                pos: e.span().map_or(Pos::START, |s| Pos::of(text, s.start)),
+                message: e.message().trim().replace('\n', " "),
             })?;
         Ok(ParamReader {
             file: file.to_string(),
+            text: text.to_string(),
             root,
+            spans: spans(text),
             read: BTreeSet::new(),
         })
+    }
+
+    /// The keys that reading the (valid) `text` with `read` looks up: every key a model reads.
+    pub fn keys_read_by<T>(
+        text: &str,
+        read: impl FnOnce(&mut ParamReader) -> Result<T, ParamError>,
+    ) -> BTreeSet<String> {
+        let Ok(mut r) = ParamReader::parse("", text) else {
+            return BTreeSet::new();
+        };
+        let _ = read(&mut r);
+        r.read
+    }
+
+    /// Where the value of `full` (`section.key` or `section.key[i]`) starts, if it is present.
+    fn value_pos(&self, full: &str) -> Pos {
+        self.spans
+            .get(full)
+            .map_or(Pos::START, |s| Pos::of(&self.text, s.value))
+    }
+
+    /// Where the name `full` (a section or `section.key`) starts, if it is present.
+    fn key_pos(&self, full: &str) -> Pos {
+        self.spans
+            .get(full)
+            .map_or(Pos::START, |s| Pos::of(&self.text, s.key))
+    }
+
+    fn missing(&self, section: &str, key: &str, range: String) -> ParamError {
+        ParamError::Missing {
+            file: self.file.clone(),
+            pos: self.key_pos(section),
+            key: format!("{section}.{key}"),
+            range,
+        }
     }
 
     fn lookup(&mut self, section: &str, key: &str) -> Option<&toml::Value> {
@@ -94,23 +247,22 @@ impl ParamReader {
         key: &str,
         range: RangeInclusive<f64>,
     ) -> Result<f64, ParamError> {
-        let file = self.file.clone();
         let full = format!("{section}.{key}");
-        let value = self
-            .lookup(section, key)
-            .ok_or_else(|| ParamError::Missing {
-                file: file.clone(),
-                key: full.clone(),
-                range: range_text(&range),
-            })?;
-        let x = Self::number(value).ok_or_else(|| ParamError::WrongType {
-            file: file.clone(),
-            key: full.clone(),
-            expected: format!("a number in {}", range_text(&range)),
-        })?;
+        let Some(value) = self.lookup(section, key) else {
+            return Err(self.missing(section, key, range_text(&range)));
+        };
+        let Some(x) = Self::number(value) else {
+            return Err(ParamError::WrongType {
+                file: self.file.clone(),
+                pos: self.value_pos(&full),
+                key: full,
+                expected: format!("a number in {}", range_text(&range)),
+            });
+        };
         if !x.is_finite() || !range.contains(&x) {
             return Err(ParamError::OutOfRange {
-                file,
+                file: self.file.clone(),
+                pos: self.value_pos(&full),
                 key: full,
                 value: x.to_string(),
                 range: range_text(&range),
@@ -128,9 +280,11 @@ impl ParamReader {
     ) -> Result<u32, ParamError> {
         let x = self.f64(section, key, range)?;
         if x.fract() != 0.0 {
+            let full = format!("{section}.{key}");
             return Err(ParamError::WrongType {
                 file: self.file.clone(),
-                key: format!("{section}.{key}"),
+                pos: self.value_pos(&full),
+                key: full,
                 expected: "a whole number".to_string(),
             });
         }
@@ -145,7 +299,6 @@ impl ParamReader {
         len: RangeInclusive<usize>,
         range: RangeInclusive<f64>,
     ) -> Result<Vec<f64>, ParamError> {
-        let file = self.file.clone();
         let full = format!("{section}.{key}");
         let expected = format!(
             "an array of {} to {} numbers, each in {}",
@@ -153,36 +306,36 @@ impl ParamReader {
             len.end(),
             range_text(&range)
         );
-        let value = self
-            .lookup(section, key)
-            .ok_or_else(|| ParamError::Missing {
-                file: file.clone(),
-                key: full.clone(),
-                range: expected.clone(),
-            })?;
-        let array = value.as_array().ok_or_else(|| ParamError::WrongType {
-            file: file.clone(),
-            key: full.clone(),
-            expected: expected.clone(),
-        })?;
-        if !len.contains(&array.len()) {
-            return Err(ParamError::WrongType {
-                file,
-                key: full,
-                expected,
-            });
-        }
+        let Some(value) = self.lookup(section, key) else {
+            return Err(self.missing(section, key, expected));
+        };
+        let array = match value.as_array() {
+            Some(a) if len.contains(&a.len()) => a.clone(),
+            _ => {
+                return Err(ParamError::WrongType {
+                    file: self.file.clone(),
+                    pos: self.value_pos(&full),
+                    key: full,
+                    expected,
+                })
+            }
+        };
         let mut out = Vec::with_capacity(array.len());
         for (i, item) in array.iter().enumerate() {
-            let x = Self::number(item).ok_or_else(|| ParamError::WrongType {
-                file: file.clone(),
-                key: format!("{full}[{i}]"),
-                expected: format!("a number in {}", range_text(&range)),
-            })?;
+            let element = format!("{full}[{i}]");
+            let Some(x) = Self::number(item) else {
+                return Err(ParamError::WrongType {
+                    file: self.file.clone(),
+                    pos: self.value_pos(&element),
+                    key: element,
+                    expected: format!("a number in {}", range_text(&range)),
+                });
+            };
             if !x.is_finite() || !range.contains(&x) {
                 return Err(ParamError::OutOfRange {
-                    file: file.clone(),
-                    key: format!("{full}[{i}]"),
+                    file: self.file.clone(),
+                    pos: self.value_pos(&element),
+                    key: element,
                     value: x.to_string(),
                     range: range_text(&range),
                 });
@@ -200,31 +353,67 @@ impl ParamReader {
         }
     }
 
-    /// Fails on the first key in the file that was never read, suggesting the closest known key.
-    pub fn finish(self) -> Result<(), ParamError> {
+    /// Ends reading: `read` is what reading the file gave. A key (or section) in the file that
+    /// no model reads is reported first, the earliest in the file, with the closest known key:
+    /// it is often a typo that replaced a required key, which `read` then reports missing.
+    /// `known` lists every key the models read (see [`ParamReader::keys_read_by`]); it is only
+    /// needed when `read` failed, since reading stopped before looking up the remaining keys.
+    pub fn finish<T>(
+        self,
+        read: Result<T, ParamError>,
+        known: impl FnOnce() -> BTreeSet<String>,
+    ) -> Result<T, ParamError> {
+        let known = if read.is_ok() {
+            self.read.clone()
+        } else {
+            let mut k = known();
+            k.extend(self.read.iter().cloned());
+            k
+        };
+        match self.first_unknown(&known) {
+            Some(e) => Err(e),
+            None => read,
+        }
+    }
+
+    /// The unknown key that comes first in the file, if any.
+    fn first_unknown(&self, known: &BTreeSet<String>) -> Option<ParamError> {
+        let sections: BTreeSet<String> = known
+            .iter()
+            .filter_map(|k| k.split_once('.').map(|(s, _)| s.to_string()))
+            .collect();
+        let mut unknown: Vec<(Pos, String, String)> = Vec::new();
         for (section, value) in &self.root {
             let Some(table) = value.as_table() else {
-                return Err(ParamError::Unknown {
-                    file: self.file.clone(),
-                    key: section.clone(),
-                    hint: " (top-level keys must be [sections])".to_string(),
-                });
+                let hint = " (top-level keys must be [sections])".to_string();
+                unknown.push((self.key_pos(section), section.clone(), hint));
+                continue;
             };
+            if !sections.contains(section) && !table.is_empty() {
+                let hint = match closest(section, &sections) {
+                    Some(s) => format!(" (did you mean section `[{s}]`?)"),
+                    None => format!(" (no model reads a `[{section}]` section)"),
+                };
+                unknown.push((self.key_pos(section), section.clone(), hint));
+                continue;
+            }
             for key in table.keys() {
                 let full = format!("{section}.{key}");
-                if !self.read.contains(&full) {
-                    let hint = closest(&full, &self.read)
+                if !known.contains(&full) {
+                    let hint = closest(&full, known)
                         .map(|k| format!(" (did you mean `{k}`?)"))
                         .unwrap_or_default();
-                    return Err(ParamError::Unknown {
-                        file: self.file.clone(),
-                        key: full,
-                        hint,
-                    });
+                    unknown.push((self.key_pos(&full), full, hint));
                 }
             }
         }
-        Ok(())
+        let (pos, key, hint) = unknown.into_iter().min_by_key(|(pos, _, _)| *pos)?;
+        Some(ParamError::Unknown {
+            file: self.file.clone(),
+            pos,
+            key,
+            hint,
+        })
     }
 }
 

@@ -447,3 +447,37 @@ fn a_fault_that_starts_after_the_run_ends_is_refused_at_its_start_key() {
     )
     .unwrap();
 }
+
+#[test]
+fn a_vehicle_file_error_names_the_file_line_column_and_the_typo() {
+    let dir = std::env::temp_dir().join(format!("scn_vehicle_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let hybrid = plant_rt::params::MINIBUS_HYBRID_TOML;
+    let cases = [
+        (
+            "p_typo.toml",
+            hybrid.replace("mass_kg = 5000.0", "mass_kgs = 5000.0"),
+            ":6:1: unknown key `vehicle.mass_kgs` (did you mean `vehicle.mass_kg`?)",
+        ),
+        (
+            "p_neg.toml",
+            hybrid.replace("mass_kg = 5000.0", "mass_kg = -5000"),
+            ":6:11: key `vehicle.mass_kg` = -5000 is outside the allowed range 500 ..= 40000",
+        ),
+    ];
+    for (name, text, expected) in cases {
+        std::fs::write(dir.join(name), text).unwrap();
+        let scenario = format!("name = \"v\"\nvehicle = \"{name}\"\n[drive]\ncycle = \"ece15\"\n");
+        let e = parse("s.toml", &scenario, &dir).unwrap_err().0;
+        assert_eq!(e.len(), 1, "{e:?}");
+        assert_eq!(e[0].pos.line, 2);
+        let shown = dir.join(name).display().to_string();
+        assert_eq!(
+            e[0].message,
+            format!("vehicle parameters: {shown}{expected}"),
+            "{}",
+            e[0]
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
