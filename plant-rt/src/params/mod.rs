@@ -130,9 +130,15 @@ impl HybridParams {
     pub fn from_toml(file: &str, text: &str) -> Result<Self, ParamError> {
         let mut r = ParamReader::parse(file, text)?;
         let p = Self::read(&mut r);
-        r.finish(p, || {
-            ParamReader::keys_read_by(MINIBUS_HYBRID_TOML, Self::read)
-        })
+        r.finish(
+            p,
+            || ParamReader::keys_read_by(MINIBUS_HYBRID_TOML, Self::read),
+            || {
+                let keys =
+                    ParamReader::keys_read_by(MINIBUS_CONVENTIONAL_TOML, ConventionalParams::read);
+                (keys, "only the conventional minibus reads it: is this a conventional parameter file?")
+            },
+        )
     }
 
     /// Reads every section, stopping at the first error.
@@ -178,9 +184,17 @@ impl ConventionalParams {
     pub fn from_toml(file: &str, text: &str) -> Result<Self, ParamError> {
         let mut r = ParamReader::parse(file, text)?;
         let p = Self::read(&mut r);
-        r.finish(p, || {
-            ParamReader::keys_read_by(MINIBUS_CONVENTIONAL_TOML, Self::read)
-        })
+        r.finish(
+            p,
+            || ParamReader::keys_read_by(MINIBUS_CONVENTIONAL_TOML, Self::read),
+            || {
+                let keys = ParamReader::keys_read_by(MINIBUS_HYBRID_TOML, HybridParams::read);
+                (
+                    keys,
+                    "only the hybrid minibus reads it: is this a hybrid parameter file?",
+                )
+            },
+        )
     }
 
     /// Reads every section, stopping at the first error.

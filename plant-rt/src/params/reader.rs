@@ -358,10 +358,13 @@ impl ParamReader {
     /// it is often a typo that replaced a required key, which `read` then reports missing.
     /// `known` lists every key the models read (see [`ParamReader::keys_read_by`]); it is only
     /// needed when `read` failed, since reading stopped before looking up the remaining keys.
+    /// `other` lists the keys of the other powertrain's files and a note on them (a
+    /// conventional file read as a hybrid one); it is only needed when a key is unknown.
     pub fn finish<T>(
         self,
         read: Result<T, ParamError>,
         known: impl FnOnce() -> BTreeSet<String>,
+        other: impl FnOnce() -> (BTreeSet<String>, &'static str),
     ) -> Result<T, ParamError> {
         let known = if read.is_ok() {
             self.read.clone()
@@ -370,44 +373,61 @@ impl ParamReader {
             k.extend(self.read.iter().cloned());
             k
         };
-        match self.first_unknown(&known) {
+        match self.first_unknown(&known, other) {
             Some(e) => Err(e),
             None => read,
         }
     }
 
     /// The unknown key that comes first in the file, if any.
-    fn first_unknown(&self, known: &BTreeSet<String>) -> Option<ParamError> {
-        let sections: BTreeSet<String> = known
-            .iter()
-            .filter_map(|k| k.split_once('.').map(|(s, _)| s.to_string()))
-            .collect();
-        let mut unknown: Vec<(Pos, String, String)> = Vec::new();
+    fn first_unknown(
+        &self,
+        known: &BTreeSet<String>,
+        other: impl FnOnce() -> (BTreeSet<String>, &'static str),
+    ) -> Option<ParamError> {
+        let sections = |keys: &BTreeSet<String>| -> BTreeSet<String> {
+            keys.iter()
+                .filter_map(|k| k.split_once('.').map(|(s, _)| s.to_string()))
+                .collect()
+        };
+        let known_sections = sections(known);
+        let mut unknown: Vec<(Pos, String, bool)> = Vec::new();
         for (section, value) in &self.root {
             let Some(table) = value.as_table() else {
-                let hint = " (top-level keys must be [sections])".to_string();
-                unknown.push((self.key_pos(section), section.clone(), hint));
+                unknown.push((self.key_pos(section), section.clone(), false));
                 continue;
             };
-            if !sections.contains(section) && !table.is_empty() {
-                let hint = match closest(section, &sections) {
-                    Some(s) => format!(" (did you mean section `[{s}]`?)"),
-                    None => format!(" (no model reads a `[{section}]` section)"),
-                };
-                unknown.push((self.key_pos(section), section.clone(), hint));
+            if !known_sections.contains(section) && !table.is_empty() {
+                unknown.push((self.key_pos(section), section.clone(), true));
                 continue;
             }
             for key in table.keys() {
                 let full = format!("{section}.{key}");
                 if !known.contains(&full) {
-                    let hint = closest(&full, known)
-                        .map(|k| format!(" (did you mean `{k}`?)"))
-                        .unwrap_or_default();
-                    unknown.push((self.key_pos(&full), full, hint));
+                    unknown.push((self.key_pos(&full), full, false));
                 }
             }
         }
-        let (pos, key, hint) = unknown.into_iter().min_by_key(|(pos, _, _)| *pos)?;
+        let (pos, key, is_section) = unknown.into_iter().min_by_key(|(pos, _, _)| *pos)?;
+        let (other_keys, note) = other();
+        let hint = if is_section {
+            if sections(&other_keys).contains(&key) {
+                format!(" ({note})")
+            } else {
+                match closest(&key, &known_sections) {
+                    Some(s) => format!(" (did you mean section `[{s}]`?)"),
+                    None => format!(" (no model reads a `[{key}]` section)"),
+                }
+            }
+        } else if !key.contains('.') {
+            " (top-level keys must be [sections])".to_string()
+        } else if other_keys.contains(&key) {
+            format!(" ({note})")
+        } else {
+            closest(&key, known)
+                .map(|k| format!(" (did you mean `{k}`?)"))
+                .unwrap_or_default()
+        };
         Some(ParamError::Unknown {
             file: self.file.clone(),
             pos,

@@ -84,10 +84,26 @@ fn a_hybrid_section_in_a_conventional_file_is_unknown() {
     let e = ConventionalParams::from_toml("c.toml", &text).unwrap_err();
     let (line, column) = line_col(&text, "[motor]");
     let column = column + 1;
-    assert!(
-        e.to_string()
-            .starts_with(&format!("c.toml:{line}:{column}: unknown key `motor`")),
-        "{e}"
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "c.toml:{line}:{column}: unknown key `motor` \
+             (only the hybrid minibus reads it: is this a hybrid parameter file?)"
+        )
+    );
+}
+
+#[test]
+fn a_conventional_file_read_as_a_hybrid_one_says_so() {
+    let text = MINIBUS_CONVENTIONAL_TOML;
+    let e = HybridParams::from_toml("c.toml", text).unwrap_err();
+    let (line, column) = line_col(text, "input_inertia_kg_m2");
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "c.toml:{line}:{column}: unknown key `gearbox.input_inertia_kg_m2` \
+             (only the conventional minibus reads it: is this a conventional parameter file?)"
+        )
     );
 }
 
