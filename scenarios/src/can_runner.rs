@@ -42,7 +42,7 @@ pub const LOG_INTERFACE: &str = "can0";
 fn runtime_error(s: &Scenario, message: String) -> ScenarioErrors {
     ScenarioErrors(vec![ScenarioError {
         file: s.file.clone(),
-        pos: Pos { line: 1, column: 1 },
+        pos: Pos::START,
         message,
         hint: "a bug in the bench: please report it with the scenario".into(),
     }])

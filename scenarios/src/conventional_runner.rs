@@ -78,7 +78,7 @@ pub fn run_conventional(
     let Some(params) = s.conventional.clone() else {
         return Err(ScenarioErrors(vec![ScenarioError {
             file: s.file.clone(),
-            pos: Pos { line: 1, column: 1 },
+            pos: Pos::START,
             message: "not a conventional-minibus scenario".into(),
             hint: "a bug in the bench: please report it with the scenario".into(),
         }]));

@@ -391,7 +391,7 @@ fn publish(w: &mut RtWorld<'_, '_>) {
 fn error(s: &Scenario, message: String, hint: &str) -> ScenarioErrors {
     ScenarioErrors(vec![ScenarioError {
         file: s.file.clone(),
-        pos: Pos { line: 1, column: 1 },
+        pos: Pos::START,
         message,
         hint: hint.into(),
     }])

@@ -166,26 +166,16 @@ pub fn writable(name: &str) -> Option<usize> {
     WRITABLE.iter().position(|w| w.name == name)
 }
 
-/// At most this many names containing the asked one make it a substring match (more, as for
-/// `_`, say nothing).
-const SUBSTRING_MATCHES_MAX: usize = 5;
-
-/// The known name closest to `name` among `names`: the first (in `names`' order) that contains
-/// `name` when a few do (`speed` -> `vehicle_speed_kmh`), else the one at the smallest edit
-/// distance.
+/// The known name closest to `name` among `names`: the first that contains `name` when a few
+/// do (`plant_rt::params::part_of_few`: `speed` -> `vehicle_speed_kmh`), else the one at the
+/// smallest edit distance, however far (the API always proposes a name).
 pub fn closest<'a>(name: &str, names: impl Iterator<Item = &'a str>) -> Option<&'a str> {
     let names: Vec<&'a str> = names.collect();
-    if !name.is_empty() {
-        let mut within = names.iter().filter(|n| n.contains(name));
-        if let Some(first) = within.next() {
-            if within.count() < SUBSTRING_MATCHES_MAX {
-                return Some(first);
-            }
-        }
-    }
-    names
-        .into_iter()
-        .min_by_key(|n| plant_rt::params::edit_distance(name, n))
+    plant_rt::params::part_of_few(name, &names).or_else(|| {
+        names
+            .into_iter()
+            .min_by_key(|n| plant_rt::params::edit_distance(name, n))
+    })
 }
 
 /// One decimated sample: every column of [`signals`].

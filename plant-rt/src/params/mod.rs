@@ -5,7 +5,7 @@
 
 mod reader;
 
-pub use reader::{closest, edit_distance, ParamError, ParamReader, Pos};
+pub use reader::{closest, edit_distance, part_of_few, ParamError, ParamReader, Pos};
 
 use crate::battery::BatteryParams;
 use crate::engine::EngineParams;

@@ -11,8 +11,9 @@ use std::ops::RangeInclusive;
 
 use thiserror::Error;
 
-/// A position in a parameter file, 1-based; the column counts characters.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+/// A position in a text file (a parameter file, a scenario, a sweep), 1-based; the column
+/// counts characters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
 pub struct Pos {
     /// Line, from 1.
     pub line: usize,
@@ -437,14 +438,34 @@ impl ParamReader {
     }
 }
 
-/// The known key with the smallest edit distance to `key`, if it is close.
+/// The known key closest to `key`: the first that contains it when a few do
+/// ([`part_of_few`]), else the one with the smallest edit distance, if that is close.
 pub fn closest<'a>(key: &str, known: impl IntoIterator<Item = &'a String>) -> Option<&'a str> {
-    known
-        .into_iter()
-        .map(|k| (edit_distance(key, k), k))
-        .filter(|(d, k)| *d <= 3.max(k.len() / 4))
-        .min_by_key(|(d, _)| *d)
-        .map(|(_, k)| k.as_str())
+    let known: Vec<&'a str> = known.into_iter().map(String::as_str).collect();
+    part_of_few(key, &known).or_else(|| {
+        known
+            .iter()
+            .map(|k| (edit_distance(key, k), *k))
+            .filter(|(d, k)| *d <= 3.max(k.len() / 4))
+            .min_by_key(|(d, _)| *d)
+            .map(|(_, k)| k)
+    })
+}
+
+/// At most this many names containing the given one make it a hint (more, as for `_`, say
+/// nothing about which was meant).
+const PART_OF_FEW_MAX: usize = 5;
+
+/// The first of `names` (in their order) that contains `part`, when 1 to [`PART_OF_FEW_MAX`]
+/// do: `speed` -> `vehicle_speed_kmh`, where edit distance alone would say `gear`. Part of
+/// every "did you mean" hint of the workspace, beside [`edit_distance`].
+pub fn part_of_few<'a>(part: &str, names: &[&'a str]) -> Option<&'a str> {
+    if part.is_empty() {
+        return None;
+    }
+    let mut within = names.iter().filter(|n| n.contains(part));
+    let first = within.next()?;
+    (within.count() < PART_OF_FEW_MAX).then_some(*first)
 }
 
 /// Levenshtein distance between `a` and `b`, over characters (case-sensitive): the one measure

@@ -213,3 +213,18 @@ fn columns_count_characters() {
     assert_eq!(Pos::of("a\nµµx", 5), Pos { line: 2, column: 2 });
     assert_eq!(Pos::of("", 0), Pos::START);
 }
+
+#[test]
+fn a_part_of_a_few_keys_is_the_hint_before_edit_distance() {
+    let known: Vec<String> = ["gear", "vehicle_speed_kmh", "engine_speed_rpm"]
+        .map(String::from)
+        .to_vec();
+    // By edit distance alone `speed` is nearest `gear` (and too far for a hint).
+    assert_eq!(closest("speed", &known), Some("vehicle_speed_kmh"));
+    assert_eq!(closest("gaer", &known), Some("gear"));
+    // A part of more than five names is no hint.
+    let many: Vec<&str> = vec!["a_1", "a_2", "a_3", "a_4", "a_5", "a_6"];
+    assert_eq!(part_of_few("a_", &many), None);
+    assert_eq!(part_of_few("a_", &many[..5]), Some("a_1"));
+    assert_eq!(part_of_few("", &many), None);
+}

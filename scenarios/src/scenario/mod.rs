@@ -21,28 +21,8 @@ pub use csv::parse_csv_cycle;
 
 use crate::drive::Drive;
 
-/// A position in a file, 1-based.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
-pub struct Pos {
-    /// Line, from 1.
-    pub line: usize,
-    /// Column (characters), from 1.
-    pub column: usize,
-}
-
-impl Pos {
-    /// The position of byte `offset` in `text`.
-    pub fn of(text: &str, offset: usize) -> Pos {
-        let offset = offset.min(text.len());
-        let before = &text[..offset];
-        let line = before.matches('\n').count() + 1;
-        let line_start = before.rfind('\n').map_or(0, |i| i + 1);
-        Pos {
-            line,
-            column: before[line_start..].chars().count() + 1,
-        }
-    }
-}
+/// A position in a file, 1-based: the one definition, shared with the parameter files.
+pub use plant_rt::params::Pos;
 
 /// One error in a scenario (or a file it names), with where it is and what to do.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error, serde::Serialize)]
@@ -590,7 +570,7 @@ pub fn load(path: &Path) -> Result<Scenario, ScenarioErrors> {
     };
     let bytes = std::fs::read(path).map_err(|e| {
         error(
-            Pos { line: 1, column: 1 },
+            Pos::START,
             format!("cannot read the scenario: {e}"),
             "check the path",
         )

@@ -84,9 +84,7 @@ fn hint_for(word: &str, known: &[String]) -> String {
 
 /// Turns serde's message into the project's: unknown keys get the closest known key.
 fn serde_error(file: &str, text: &str, e: &toml::de::Error) -> ScenarioError {
-    let pos = e
-        .span()
-        .map_or(Pos { line: 1, column: 1 }, |s| Pos::of(text, s.start));
+    let pos = e.span().map_or(Pos::START, |s| Pos::of(text, s.start));
     let msg = e.message().trim().to_string();
     let (message, hint) = if let Some(rest) = msg.strip_prefix("unknown field `") {
         let key = rest.split('`').next().unwrap_or("").to_string();
@@ -1196,10 +1194,7 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
             )
         })
         .unwrap_or(Clock::Lockstep);
-    let clock_pos = raw
-        .clock
-        .as_ref()
-        .map_or(Pos { line: 1, column: 1 }, |v| c.pos(&v.span()));
+    let clock_pos = raw.clock.as_ref().map_or(Pos::START, |v| c.pos(&v.span()));
     let modes = [
         ("emulated", DeviceMode::Emulated),
         ("external", DeviceMode::External),
@@ -1210,7 +1205,7 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
         bms: DeviceMode::Emulated,
         ecu: DeviceMode::Emulated,
     };
-    let mut devices_pos = Pos { line: 1, column: 1 };
+    let mut devices_pos = Pos::START;
     if let Some(d) = &raw.devices {
         devices_pos = c.pos(&d.span());
         let r = d.get_ref();
@@ -1362,10 +1357,7 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
         }
     }
     if powertrain == Powertrain::Conventional {
-        let end_pos = raw
-            .end
-            .as_ref()
-            .map_or(Pos { line: 1, column: 1 }, |e| c.pos(&e.span()));
+        let end_pos = raw.end.as_ref().map_or(Pos::START, |e| c.pos(&e.span()));
         conventional_limits(&mut c, &end, end_pos, &faults, &checks);
     }
     let Some(drive) = drive else {
