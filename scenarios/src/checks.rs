@@ -72,9 +72,9 @@ pub const PLANT_SIGNALS: &[PlantSignal] = &[
     )),
     sig!("acceleration_m_s2", "m/s^2", |x| x.s.acceleration_m_s2),
     sig!("distance_m", "m", |x| x.s.distance_m),
-    sig!("accelerator", "0..1", |x| x.accelerator),
-    sig!("brake", "0..1", |x| x.brake),
-    sig!("gear", "-", |x| f64::from(x.s.gear)),
+    sig!("accelerator_pedal", "1", |x| x.accelerator),
+    sig!("brake_pedal", "1", |x| x.brake),
+    sig!("gear", "", |x| f64::from(x.s.gear)),
     sig!("grade_pct", "%", |x| x.s.grade_pct),
     sig!("engine_speed_rpm", "rpm", |x| rad_s_to_rpm(
         x.s.engine_speed_rad_s
@@ -95,7 +95,7 @@ pub const PLANT_SIGNALS: &[PlantSignal] = &[
     sig!("battery_current_a", "A", |x| x.s.battery_current_a),
     sig!("battery_current_sensed_a", "A", |x| x
         .battery_current_sensed_a),
-    sig!("battery_soc", "0..1", |x| x.s.battery_soc),
+    sig!("battery_soc", "1", |x| x.s.battery_soc),
     sig!("battery_temp_c", "degC", |x| x.s.battery_temp_c),
     sig!("battery_temp_sensed_c", "degC", |x| x.battery_temp_sensed_c),
     sig!("discharge_limit_a", "A", |x| x.discharge_limit_a),
@@ -107,7 +107,7 @@ pub const PLANT_SIGNALS: &[PlantSignal] = &[
     sig!("wheel_speed_rpm", "rpm", |x| rad_s_to_rpm(
         x.s.wheel_speed_rad_s
     )),
-    sig!("bms_soc_estimate", "0..1", |x| x.bms_soc_estimate),
+    sig!("bms_soc_estimate", "1", |x| x.bms_soc_estimate),
     sig!("external_silent_ms", "ms", |x| x.external_silent_ms),
 ];
 
@@ -129,6 +129,13 @@ pub const HYBRID_ONLY_SIGNALS: &[&str] = &[
     "charge_limit_a",
     "planetary_residual_rad_s",
     "bms_soc_estimate",
+];
+
+/// Plant signals renamed (old name, new name) so that a quantity has one name in scenario files,
+/// `telemetry.csv` and the loggers' files (stop 21); an old name is refused with its new one.
+pub const RENAMED_SIGNALS: &[(&str, &str)] = &[
+    ("accelerator", "accelerator_pedal"),
+    ("brake", "brake_pedal"),
 ];
 
 /// Index of a plant signal by name.
@@ -480,7 +487,7 @@ impl Evaluator {
                 min,
                 max,
             } => self.range(*min, *max, PLANT_SIGNALS[*i].unit),
-            CheckSpec::SocRange { min, max } => self.range(*min, *max, "0..1"),
+            CheckSpec::SocRange { min, max } => self.range(*min, *max, "1"),
             CheckSpec::FuelMax {
                 max_l_per_100km,
                 soc_corrected,

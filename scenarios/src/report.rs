@@ -153,9 +153,8 @@ pub fn junit(results: &[&ScenarioResult]) -> String {
                     "      <failure type=\"{}\" message=\"{}\">{}</failure>\n",
                     xml_escape(&c.kind),
                     xml_escape(&format!(
-                        "measured {} {} (limit {})",
-                        num(c.measured),
-                        c.unit,
+                        "measured {} (limit {})",
+                        with_unit(c.measured, &c.unit),
                         c.limit
                     )),
                     xml_escape(&c.message)
@@ -181,6 +180,15 @@ fn num(v: f64) -> String {
     }
 }
 
+/// A measured value with its unit for people to read: a ratio's unit `1` and a code's empty
+/// unit are left out (`0.583`, not `0.583 1`).
+fn with_unit(value: f64, unit: &str) -> String {
+    match unit {
+        "" | "1" => num(value),
+        u => format!("{} {u}", num(value)),
+    }
+}
+
 /// The summary table: scenario, check, pass/fail, measured worst value.
 pub fn summary_table(results: &[&ScenarioResult]) -> String {
     let mut rows: Vec<[String; 5]> = vec![[
@@ -196,7 +204,7 @@ pub fn summary_table(results: &[&ScenarioResult]) -> String {
                 r.name.clone(),
                 c.name.clone(),
                 if c.pass { "pass" } else { "FAIL" }.into(),
-                format!("{} {}", num(c.measured), c.unit),
+                with_unit(c.measured, &c.unit),
                 c.limit.clone(),
             ]);
         }

@@ -510,7 +510,11 @@ pub fn build(
             xml_escape(s(c, "kind")),
             verdict(c.get("pass").and_then(Value::as_bool) == Some(true)),
             num(f(c, "measured"), 3),
-            xml_escape(s(c, "unit")),
+            // A ratio's unit `1` is left out, as in the summary table.
+            xml_escape(match s(c, "unit") {
+                "1" => "",
+                u => u,
+            }),
             at.map_or("end".into(), |a| format!("{a:.2} s")),
             xml_escape(s(c, "limit")),
         );

@@ -172,11 +172,12 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
     out
 }
 
-/// Telemetry CSV header: every plant signal as `name [unit]`.
+/// Telemetry CSV header: every plant signal as `name [unit]` (`name` alone without a unit), as
+/// the loggers write theirs.
 pub fn telemetry_header() -> String {
     let cols: Vec<String> = PLANT_SIGNALS
         .iter()
-        .map(|p| format!("{} [{}]", p.name, p.unit))
+        .map(|p| io_adapters::telemetry::csv::header_cell(p.name, p.unit))
         .collect();
     cols.join(",") + "\n"
 }

@@ -6,9 +6,9 @@
 //!   run's `can.log` (same frames, same order, same simulated timestamps).
 //! - Telemetry: the logger's CSV has one row per tick of the run (`seq` 0 .. ticks-1, no gap),
 //!   and at every row of the run's `telemetry.csv` (one every `telemetry_period_ms`, plus the
-//!   last tick) the logger's row with the same `t_s` prints the same decimal text for every
-//!   signal both files carry (a NaN, printed empty by the run and `NaN` by the logger, counts as
-//!   the same).
+//!   last tick) the logger's row with the same `t_s` prints the same text (decimal, or empty for
+//!   NaN) for every signal both files carry; a quantity has one name and unit in both files, so
+//!   the signals both carry are the header cells they share: all 23 that are in both lists.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -42,7 +42,7 @@ fn json_stdout(child: Child) -> serde_json::Value {
     tests::json_stdout_within(child, Duration::from_secs(60))
 }
 
-/// A CSV file as its header and rows of text cells.
+/// A CSV file as its header cells (`name [unit]`) and rows of text cells.
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
@@ -50,7 +50,7 @@ fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
         .next()
         .unwrap()
         .split(',')
-        .map(|c| c.split(" [").next().unwrap().to_owned())
+        .map(str::to_owned)
         .collect();
     let rows = lines
         .map(|l| l.split(',').map(str::to_owned).collect())
@@ -58,37 +58,15 @@ fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     (header, rows)
 }
 
-/// Columns of the run's telemetry.csv and the logger's CSV that carry the same signal.
-const SAME_SIGNALS: &[(&str, &str)] = &[
-    ("t_s", "t_s"),
-    ("vehicle_speed_kmh", "vehicle_speed_kmh"),
-    ("target_speed_kmh", "cycle_target_kmh"),
-    ("acceleration_m_s2", "acceleration_m_s2"),
-    ("distance_m", "distance_m"),
-    ("accelerator", "accelerator_pedal"),
-    ("brake", "brake_pedal"),
-    ("gear", "gear"),
-    ("grade_pct", "grade_pct"),
-    ("engine_speed_rpm", "engine_speed_rpm"),
-    ("engine_torque_nm", "engine_torque_nm"),
-    ("fuel_rate_g_s", "fuel_rate_g_s"),
-    ("motor_speed_rpm", "motor_speed_rpm"),
-    ("motor_torque_nm", "motor_torque_nm"),
-    ("motor_winding_temp_c", "motor_winding_temp_c"),
-    ("battery_voltage_v", "battery_voltage_v"),
-    ("battery_current_a", "battery_current_a"),
-    ("battery_soc", "battery_soc"),
-    ("battery_temp_c", "battery_temp_c"),
-    ("discharge_limit_a", "dcl_a"),
-    ("charge_limit_a", "ccl_a"),
-    ("friction_brake_nm", "friction_brake_nm"),
-    ("bms_soc_estimate", "bms_soc"),
-];
+/// The number of quantities both `scenarios::checks::PLANT_SIGNALS` (the run's telemetry.csv)
+/// and the loggers' signal list carry (docs/telemetry.md).
+const SHARED_SIGNALS: usize = 23;
 
+/// The column whose header cell's name (before ` [unit]`) is `name`.
 fn col(header: &[String], name: &str) -> usize {
     header
         .iter()
-        .position(|h| h == name)
+        .position(|h| h.split(" [").next() == Some(name))
         .unwrap_or_else(|| panic!("no column `{name}` in {header:?}"))
 }
 
@@ -104,17 +82,32 @@ fn assert_same_telemetry(run_csv: &Path, log_csv: &Path, ticks: u64) -> usize {
     }
     let lt = col(&lh, "t_s");
     let by_t: HashMap<&str, &Vec<String>> = lrows.iter().map(|r| (r[lt].as_str(), r)).collect();
-    let pairs: Vec<(usize, usize, &str)> = SAME_SIGNALS
+    // A quantity has one name and one unit in both files: the shared header cells.
+    let pairs: Vec<(usize, usize, &str)> = rh
         .iter()
-        .map(|(a, b)| (col(&rh, a), col(&lh, b), *a))
+        .enumerate()
+        .filter_map(|(ri, cell)| {
+            let li = lh.iter().position(|l| l == cell)?;
+            Some((ri, li, cell.as_str()))
+        })
         .collect();
-    let norm = |s: &str| {
-        if s == "NaN" {
-            String::new()
-        } else {
-            s.to_owned()
-        }
+    let names = |h: &[String]| -> Vec<String> {
+        h.iter()
+            .map(|c| c.split(" [").next().unwrap().to_owned())
+            .collect()
     };
+    let (rn, ln) = (names(&rh), names(&lh));
+    for (ri, name) in rn.iter().enumerate() {
+        if let Some(li) = ln.iter().position(|l| l == name) {
+            assert_eq!(rh[ri], lh[li], "`{name}` has two units");
+        }
+    }
+    assert_eq!(
+        pairs.len(),
+        SHARED_SIGNALS,
+        "signals both files carry: {:?}",
+        pairs.iter().map(|p| p.2).collect::<Vec<_>>()
+    );
     for r in &rrows {
         let t = &r[col(&rh, "t_s")];
         let l = by_t
@@ -122,11 +115,9 @@ fn assert_same_telemetry(run_csv: &Path, log_csv: &Path, ticks: u64) -> usize {
             .unwrap_or_else(|| panic!("the logger has no row at t_s = {t}"));
         for &(ri, li, name) in &pairs {
             assert_eq!(
-                norm(&r[ri]),
-                norm(&l[li]),
+                r[ri], l[li],
                 "{name} at t_s = {t}: run {:?}, logger {:?}",
-                r[ri],
-                l[li]
+                r[ri], l[li]
             );
         }
     }

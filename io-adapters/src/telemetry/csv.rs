@@ -12,14 +12,18 @@ pub fn header_columns() -> Vec<String> {
         "wall_ns [ns]".to_owned(),
         "t_s [s]".to_owned(),
     ];
-    cols.extend(SIGNALS.iter().map(|s| {
-        if s.unit.is_empty() {
-            s.name.to_owned()
-        } else {
-            format!("{} [{}]", s.name, s.unit)
-        }
-    }));
+    cols.extend(SIGNALS.iter().map(|s| header_cell(s.name, s.unit)));
     cols
+}
+
+/// One header cell: `name [unit]`, or `name` alone when the signal has no unit (codes). The
+/// loggers' CSV and `bench run`'s `telemetry.csv` both use it.
+pub fn header_cell(name: &str, unit: &str) -> String {
+    if unit.is_empty() {
+        name.to_owned()
+    } else {
+        format!("{name} [{unit}]")
+    }
 }
 
 /// Writes telemetry samples as CSV (wrap files in a `BufWriter`).
@@ -34,11 +38,17 @@ impl<W: Write> CsvWriter<W> {
         Ok(CsvWriter { out })
     }
 
-    /// One line: the shortest decimal that reads back as the same `f64`; NaN as `NaN`.
+    /// One line: the shortest decimal that reads back as the same `f64`; a value that is not
+    /// finite (NaN: no such quantity, e.g. no BMS) as an empty cell, as in `telemetry.csv`.
     pub fn write_sample(&mut self, s: &TelemetrySample) -> io::Result<()> {
         write!(self.out, "{},{},{}", s.seq, s.wall_ns, s.t_s)?;
         for sig in SIGNALS {
-            write!(self.out, ",{}", (sig.get)(s))?;
+            let v = (sig.get)(s);
+            if v.is_finite() {
+                write!(self.out, ",{v}")?;
+            } else {
+                write!(self.out, ",")?;
+            }
         }
         writeln!(self.out)
     }

@@ -166,7 +166,7 @@ signals! {
     /// Vehicle speed.
     vehicle_speed_kmh ["km/h"] "vehicle speed" = |i| m_s_to_kmh(i.sensors.vehicle_speed_m_s);
     /// Drive-cycle target speed.
-    cycle_target_kmh ["km/h"] "drive-cycle target speed (NaN without a cycle)" =
+    target_speed_kmh ["km/h"] "drive-cycle target speed (NaN without a cycle)" =
         |i| m_s_to_kmh(i.cycle_target_m_s);
     /// Longitudinal acceleration.
     acceleration_m_s2 ["m/s^2"] "longitudinal acceleration" = |i| i.sensors.acceleration_m_s2;
@@ -221,15 +221,15 @@ signals! {
     /// Battery SOC (plant truth).
     battery_soc ["1"] "battery state of charge, plant truth, 0..1" = |i| i.sensors.battery_soc;
     /// Battery SOC (BMS estimate).
-    bms_soc ["1"] "battery state of charge, BMS estimate, 0..1 (NaN without a BMS)" =
+    bms_soc_estimate ["1"] "battery state of charge, BMS estimate, 0..1 (NaN without a BMS)" =
         |i| i.bms.map_or(f64::NAN, |b| b.soc_estimate);
     /// Battery temperature.
     battery_temp_c ["degC"] "battery temperature" = |i| i.sensors.battery_temp_c;
     /// Discharge current limit.
-    dcl_a ["A"] "discharge current limit obeyed (BMS node, else the BMS tables at the true SOC)" =
+    discharge_limit_a ["A"] "discharge current limit obeyed (BMS node, else the BMS tables at the true SOC)" =
         |i| i.bms.map_or(i.direct_loop_limits_a.0, |b| b.dcl_a);
     /// Charge current limit.
-    ccl_a ["A"] "charge current limit obeyed (BMS node, else the BMS tables at the true SOC)" =
+    charge_limit_a ["A"] "charge current limit obeyed (BMS node, else the BMS tables at the true SOC)" =
         |i| i.bms.map_or(i.direct_loop_limits_a.1, |b| b.ccl_a);
     /// Wheel force.
     wheel_force_n ["N"] "driveline force at the wheels (after gear losses)" =

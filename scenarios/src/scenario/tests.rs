@@ -481,3 +481,18 @@ fn a_vehicle_file_error_names_the_file_line_column_and_the_typo() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_renamed_signal_is_refused_with_its_new_name() {
+    let e = one(&format!(
+        "{BASE}[[check]]\nname = \"c\"\nkind = \"signal_range\"\nsignal = \"brake\"\nmax = 1\n"
+    ));
+    assert_eq!((e.pos.line, e.pos.column), (7, 10), "{e}");
+    assert_eq!(e.message, "signal `brake` was renamed");
+    assert!(e.hint.starts_with("use `brake_pedal`"), "{e}");
+    // The new name loads.
+    let ok = format!(
+        "{BASE}[[check]]\nname = \"c\"\nkind = \"signal_range\"\nsignal = \"brake_pedal\"\nmax = 1\n"
+    );
+    assert!(parse("s.toml", &ok, Path::new(".")).is_ok());
+}

@@ -9,7 +9,7 @@ use plant_rt::units::kmh_to_m_s;
 
 use super::raw::{RawCheck, RawFault, RawScenario, S};
 use super::*;
-use crate::checks::{plant_signal, HYBRID_ONLY_SIGNALS, PLANT_SIGNALS};
+use crate::checks::{plant_signal, HYBRID_ONLY_SIGNALS, PLANT_SIGNALS, RENAMED_SIGNALS};
 use crate::cycles::{DriveCycle, NAMED_CYCLES};
 use crate::design_checks::SCENARIO_FUEL_TO_BATTERY_EFFICIENCY;
 use crate::drive::{Drive, DriveKind, Grade, GradeOver, Segment};
@@ -631,6 +631,14 @@ fn plant_or_dbc(c: &mut Ctx, net: &Network, v: &S<String>) -> Option<SignalRef> 
     if s.contains('.') {
         let (message, signal) = dbc_signal(c, net, v)?;
         return Some(SignalRef::Dbc { message, signal });
+    }
+    if let Some((_, new)) = RENAMED_SIGNALS.iter().find(|(old, _)| *old == s) {
+        c.err(
+            v.span(),
+            format!("signal `{s}` was renamed"),
+            format!("use `{new}` (the name `telemetry.csv` and `bench log` give it too)"),
+        );
+        return None;
     }
     let names: Vec<String> = PLANT_SIGNALS.iter().map(|p| p.name.to_string()).collect();
     c.err(
