@@ -6,7 +6,7 @@ use io_adapters::dbc::{checksum, decode, encode, Network};
 use io_adapters::device::STEP_PERIOD_NS;
 use io_adapters::mcu::{Mcu, McuParams, McuState};
 use io_adapters::CanFrame;
-use plant_rt::motor::torque_limit_nm;
+use plant_rt::motor::{electrical_power_w, torque_limit_nm};
 
 const MS: u64 = 1_000_000;
 
@@ -366,25 +366,48 @@ fn dc_voltage_window_derates_and_shuts_off() {
 fn dc_current_limit_by_command_in_both_directions() {
     let mut hcu = Hcu::new();
     let mut m = mcu(&hcu.net);
-    // 300 rad/s at 300 V: 50 A allows 50 x 300 / 300 = 50 Nm motoring.
+    let p = McuParams::default().motor;
+    // The DC-link current, P_dc / V with the motor's losses in P_dc.
+    let dc_a = |torque_nm: f64, speed_rad_s: f64| {
+        electrical_power_w(&p, torque_nm, speed_rad_s, true) / 300.0
+    };
+    // 300 rad/s at 300 V with a 50 A discharge limit: the torque that draws exactly 50 A
+    // (below the 50 Nm of shaft power alone, 50 x 300 / 300: the losses take their share).
     m.set_measurements(300.0, 300.0, 0.0, 60.0, 60.0);
     let mut c = Cmd::fwd(200.0);
     c.discharge_a = 50.0;
     c.charge_a = 20.0;
     step(&mut m, 0, &[hcu.frame(&c)]);
-    assert!((m.torque_output_nm() - 50.0).abs() < 0.05);
+    let t = m.torque_output_nm();
+    assert!(
+        (dc_a(t, 300.0) - 50.0).abs() < 1e-6,
+        "{t} Nm: {} A",
+        dc_a(t, 300.0)
+    );
+    assert!(t > 40.0 && t < 50.0, "{t}");
     assert_eq!(m.state(), McuState::Derating);
     assert!(m.limited_torque_pct() < 25.0);
-    let t = m.torque_output_nm();
-    assert!(t * 300.0 / 300.0 <= 50.0 + 1e-6);
-    // Regeneration: 20 A charge limit -> 20 Nm.
+    // Regeneration: the torque that charges with exactly 20 A (more than 20 Nm: the losses
+    // lower the charge current).
     c.torque_nm = -200.0;
     step(&mut m, 10 * MS, &[hcu.frame(&c)]);
-    assert!((m.torque_output_nm() + 20.0).abs() < 0.05);
+    let t = m.torque_output_nm();
+    assert!(
+        (dc_a(t, 300.0) + 20.0).abs() < 1e-6,
+        "{t} Nm: {} A",
+        dc_a(t, 300.0)
+    );
+    assert!(t < -20.0 && t > -30.0, "{t}");
     // Turning backwards the signs swap: negative torque at negative speed is motoring.
     m.set_measurements(-300.0, 300.0, 0.0, 60.0, 60.0);
     step(&mut m, 20 * MS, &[hcu.frame(&c)]);
-    assert!((m.torque_output_nm() + 50.0).abs() < 0.05);
+    let t = m.torque_output_nm();
+    assert!(t < 0.0);
+    assert!(
+        (dc_a(t, -300.0) - 50.0).abs() < 1e-6,
+        "{t} Nm: {} A",
+        dc_a(t, -300.0)
+    );
 }
 
 #[test]

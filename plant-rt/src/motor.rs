@@ -117,6 +117,45 @@ pub fn electrical_power_w(p: &MotorParams, torque_nm: f64, speed_rad_s: f64, ena
     torque_nm * speed_rad_s + loss_w(p, torque_nm, speed_rad_s, enabled)
 }
 
+/// The largest torque magnitudes that keep the DC power inside a window, from the loss model:
+/// `P_dc = k_cu T^2 + T w + P_0(w)` with `P_0` the speed-only losses (iron, windage, inverter).
+/// Motoring (`T w >= 0`): `P_dc <= motoring_w` holds for `|T| <= 2 (motoring_w - P_0) /
+/// (|w| + sqrt(w^2 + 4 k_cu (motoring_w - P_0)))`, the positive root of the quadratic in the form
+/// that stays exact at `k_cu = 0` and `w = 0` (0 when the losses alone exceed the window).
+/// Generating (`T w < 0`): `-P_dc <= generating_w` holds for `|T|` up to the smaller root of
+/// `k_cu T^2 - |w| |T| + P_0 + generating_w = 0`; with no real root the motor cannot deliver that
+/// much at this speed and the window sets no bound (infinity). A generating window of 0 (or
+/// less) allows no generating torque at all, though the motor could brake at zero DC current by
+/// covering its own losses: a zero charge limit is a BMS's stop (over-temperature, contactor
+/// open), not a request to brake at zero current. Returns `(motoring_nm, generating_nm)`, both
+/// >= 0.
+pub fn torque_within_dc_power_nm(
+    p: &MotorParams,
+    speed_rad_s: f64,
+    motoring_w: f64,
+    generating_w: f64,
+) -> (f64, f64) {
+    let w = speed_rad_s.abs();
+    let k = p.copper_loss_w_per_nm2;
+    let p0 = loss_w(p, 0.0, w, true);
+    let room_w = motoring_w - p0;
+    let motoring_nm = if room_w <= 0.0 {
+        0.0
+    } else {
+        2.0 * room_w / (w + (w * w + 4.0 * k * room_w).sqrt())
+    };
+    let need_w = generating_w.max(0.0) + p0;
+    let discriminant = w * w - 4.0 * k * need_w;
+    let generating_nm = if generating_w <= 0.0 {
+        0.0
+    } else if discriminant < 0.0 || w == 0.0 {
+        f64::INFINITY
+    } else {
+        2.0 * need_w / (w + discriminant.sqrt())
+    };
+    (motoring_nm, generating_nm)
+}
+
 /// Efficiency at an operating point: shaft over DC power when motoring, DC over shaft power when
 /// generating; 0 where no power flows.
 pub fn efficiency(p: &MotorParams, torque_nm: f64, speed_rad_s: f64) -> f64 {
@@ -332,6 +371,44 @@ mod tests {
     use super::*;
     use crate::params::HybridParams;
     use crate::test_rng::Xorshift64;
+
+    #[test]
+    fn the_torque_within_a_dc_power_window_draws_exactly_that_power() {
+        let p = HybridParams::minibus().motor;
+        for rpm in [0.0, 50.0, 800.0, 1535.0, 3000.0, 6000.0] {
+            let w = rpm * std::f64::consts::PI / 30.0;
+            let (motoring_w, generating_w) = (33_000.0, 30_000.0);
+            let (drive, regen) = torque_within_dc_power_nm(&p, w, motoring_w, generating_w);
+            let at = |t: f64| electrical_power_w(&p, t, w, true);
+            assert!(
+                (at(drive) - motoring_w).abs() < 1e-6,
+                "{rpm} rpm: {}",
+                at(drive)
+            );
+            assert!(at(drive + 0.01) > motoring_w, "{rpm} rpm");
+            if regen.is_finite() {
+                assert!(
+                    (at(-regen) + generating_w).abs() < 1e-6,
+                    "{rpm} rpm: {}",
+                    at(-regen)
+                );
+                assert!(at(-regen - 0.01) < -generating_w, "{rpm} rpm");
+            } else {
+                // No torque generates that much at this speed.
+                let most = at(-w / (2.0 * p.copper_loss_w_per_nm2));
+                assert!(most > -generating_w, "{rpm} rpm: {most}");
+            }
+        }
+        // Negative speed: the same magnitudes (the loss model is symmetric).
+        let w = 1535.0 * std::f64::consts::PI / 30.0;
+        assert_eq!(
+            torque_within_dc_power_nm(&p, -w, 33_000.0, 30_000.0),
+            torque_within_dc_power_nm(&p, w, 33_000.0, 30_000.0)
+        );
+        // Losses alone above the window: no motoring torque; a zero window: no torque.
+        assert_eq!(torque_within_dc_power_nm(&p, w, 100.0, 0.0).0, 0.0);
+        assert_eq!(torque_within_dc_power_nm(&p, w, 0.0, 0.0), (0.0, 0.0));
+    }
 
     /// `torque_limit_nm` as it was before stop 18 (6a519e8), every term from the parameters.
     fn reference_torque_limit_nm(

@@ -150,6 +150,12 @@ pub struct Calibration {
     pub motor: MotorParams,
     /// Clutch capacity (for hill-hold).
     pub clutch_capacity_nm: f64,
+    /// The auxiliaries' constant load on the pack (DC/DC, pumps), W: part of the DCL.
+    pub auxiliary_power_w: f64,
+    /// The starter's electrical power while it cranks, W.
+    pub starter_power_w: f64,
+    /// Time a clutch or brake takes to engage fully, s.
+    pub shift_element_engage_time_s: f64,
     /// The usable full-load torque on the default capability grid, tabled once.
     capability_grid: Option<FullLoadGrid>,
 }
@@ -250,6 +256,9 @@ impl Calibration {
             motor_max_speed_rad_s: rpm_to_rad_s(p.motor.max_speed_rpm),
             motor: p.motor.clone(),
             clutch_capacity_nm: p.shift_elements.clutch_capacity_nm,
+            auxiliary_power_w: p.auxiliary.power_w,
+            starter_power_w: p.engine.starter_power_w,
+            shift_element_engage_time_s: p.shift_elements.engage_time_s,
             capability_grid: {
                 let d = StrategyParams::default();
                 FullLoadGrid::build(
@@ -344,28 +353,38 @@ pub struct StrategyOutputs {
     pub motor_torque_max_nm: f64,
 }
 
-/// Motor torque bounds that keep the DC current inside the BMS limits:
-/// P_dc = T w + losses, so T <= DCL u / w and T >= -CCL u / w (losses only lower the charge
-/// current, so the bound is conservative on charge).
+/// Motor torque bounds that keep the pack current inside the BMS limits. The pack gives the
+/// motor's DC power and `other_loads_w` (auxiliaries, the starter while it cranks), so the motor
+/// may draw `DCL u - other_loads_w` and charge with `CCL u` (the auxiliaries' share of a charge
+/// is not counted on: conservative); the torques that keep its DC power inside that window come
+/// from its loss model ([`motor::torque_within_dc_power_nm`]: `P_dc = k_cu T^2 + T w + P_0(w)`).
+/// `u` is the present voltage: above the limit it is lower than at the limit, below it higher,
+/// so the bound settles at the limit. Until stop 21 the bound was `0.9 DCL u / w`, whose 10 %
+/// left for losses was too little at high torque (18 % at 187 Nm and 1535 rpm): 16 A over
+/// the DCL in every ECE's third acceleration.
 pub fn motor_torque_bounds_nm(
+    cal: &Calibration,
     inputs: &StrategyInputs,
     motor_speed_rad_s: f64,
     motor_limit_nm: f64,
+    other_loads_w: f64,
 ) -> (f64, f64) {
-    let w = motor_speed_rad_s.abs().max(1.0);
     let u = inputs.dc_voltage_v.max(1.0);
-    // 0.9: allowance for the losses on the discharge side.
-    let max_by_dcl = 0.9 * inputs.discharge_limit_a.max(0.0) * u / w;
-    let max_by_ccl = inputs.charge_limit_a.max(0.0) * u / w;
-    let (max_drive, max_regen) = if motor_speed_rad_s >= 0.0 {
-        (max_by_dcl, max_by_ccl)
+    let discharge_w = inputs.discharge_limit_a.max(0.0) * u - other_loads_w;
+    let charge_w = inputs.charge_limit_a.max(0.0) * u;
+    let (max_drive, max_regen) =
+        motor::torque_within_dc_power_nm(&cal.motor, motor_speed_rad_s, discharge_w, charge_w);
+    if motor_speed_rad_s >= 0.0 {
+        (
+            -motor_limit_nm.min(max_regen),
+            motor_limit_nm.min(max_drive),
+        )
     } else {
-        (max_by_ccl, max_by_dcl)
-    };
-    (
-        -motor_limit_nm.min(max_regen),
-        motor_limit_nm.min(max_drive),
-    )
+        (
+            -motor_limit_nm.min(max_drive),
+            motor_limit_nm.min(max_regen),
+        )
+    }
 }
 
 /// The battery's power window as the strategy sees it: the largest charging and discharging
@@ -634,6 +653,14 @@ const TARGET_RATE_LIMITED_RPM_S: f64 = 600.0;
 const SYNC_GAIN_NM_S: f64 = 5.0;
 /// Largest motor torque used to synchronise during a shift.
 const SYNC_TORQUE_MAX_NM: f64 = 60.0;
+/// Share of the clutch torque the motor's ring reaction may take while the clutch couples the
+/// engine to the free sun; the rest accelerates the sun to the engine's speed.
+const COUPLE_REACTION_SHARE: f64 = 0.8;
+/// Time from the decision to start the engine to the starter's first current, s: the motor's
+/// torque (time constant 5 ms) first comes down to its bound less the starter's power, so the
+/// pack current stays inside the DCL when the starter draws (cranking at once put the starter's
+/// 9.5 A on top of a pack at its DCL for about 10 ms: 10.4 A over it, stop 21).
+const STARTER_DELAY_S: f64 = 0.02;
 
 /// One step of the reference strategy: pure, `(state, inputs) -> (state, outputs)`.
 pub fn reference_strategy(
@@ -793,7 +820,18 @@ pub fn reference_strategy(
     let kp = cal.kp;
     let r_m = cal.motor_reducer_ratio;
     let motor_speed = r_m * inputs.ring_speed_rad_s;
-    let (t_min, t_max) = motor_torque_bounds_nm(inputs, motor_speed, inputs.motor_torque_limit_nm);
+    // The pack also feeds the auxiliaries, and the starter while it cranks the engine.
+    // The bound is lowered for the starter from the decision on; the starter draws after
+    // STARTER_DELAY_S.
+    let cranking = s.mode == Mode::EngineStart && !inputs.engine_running;
+    let other_loads_w = cal.auxiliary_power_w + if cranking { cal.starter_power_w } else { 0.0 };
+    let (t_min, t_max) = motor_torque_bounds_nm(
+        cal,
+        inputs,
+        motor_speed,
+        inputs.motor_torque_limit_nm,
+        other_loads_w,
+    );
     let wheel_torque = force * cal.wheel_radius_m;
     // Carrier torque for the wheel torque (efficiency against the power flow).
     let carrier_torque = if shifting {
@@ -841,7 +879,8 @@ pub fn reference_strategy(
             cmd.clutch_engage = false;
             cmd.ring_brake_engage = false;
             cmd.engine = EngineCommand {
-                run: s.mode == Mode::EngineStart,
+                run: s.mode == Mode::EngineStart
+                    && (s.mode_time_s >= STARTER_DELAY_S || inputs.engine_running),
                 torque_nm: 0.0,
             };
             cmd.motor_torque_nm = electric_motor_torque(carrier_torque);
@@ -926,6 +965,24 @@ pub fn reference_strategy(
             } else {
                 engine_torque
             };
+            // Coupling (the clutch slips): launch control holds the engine at its idle speed, so
+            // the clutch never drags it towards the sun's speed (it dragged it to 100-200 rpm into
+            // the still-braked sun until stop 21: a real diesel stalls there). The sun brake holds
+            // for the clutch's engage time, then opens; from then the sun's only reaction is the
+            // clutch torque, so the motor gives at most COUPLE_REACTION_SHARE of what the clutch
+            // lets the ring carry (kp T_clutch / r_m) and the rest of the clutch torque speeds the
+            // sun up to the engine, where the clutch locks.
+            let coupling = s.mode == Mode::Couple && !locked;
+            let clutch_limit_nm = plant_rt::conventional::launch_clutch_torque_nm(
+                inputs.engine_torque_nm,
+                w_e,
+                rpm_to_rad_s(cal.engine.idle_speed_rpm),
+            );
+            let sun_held = coupling && s.mode_time_s < cal.shift_element_engage_time_s;
+            if coupling {
+                cmd.clutch_torque_limit_nm = clutch_limit_nm;
+                cmd.sun_brake_engage = sun_held;
+            }
             cmd.motor_torque_nm = if locked && shifting {
                 // Gear shift with the carrier out of gear: the motor brings the ring to the speed
                 // at which the carrier matches the new gear (w3 = (w1 + kp w2) / (1 + kp)), gently,
@@ -937,9 +994,13 @@ pub fn reference_strategy(
                     .clamp(t_min, t_max)
             } else if locked {
                 (kp * sun_torque / r_m).clamp(t_min, t_max)
-            } else {
-                // Coupling: the motor keeps driving; the slipping clutch gives the sun its reaction.
+            } else if sun_held {
+                // Coupling, the sun still braked: the motor drives as in electric mode.
                 electric_motor_torque(carrier_torque)
+            } else {
+                // Coupling, the sun free: the slipping clutch gives it its reaction.
+                electric_motor_torque(carrier_torque)
+                    .min(COUPLE_REACTION_SHARE * kp * clutch_limit_nm / r_m)
             };
             cmd.engine = EngineCommand {
                 run: true,
@@ -1049,6 +1110,70 @@ mod tests {
             rpm_to_rad_s(d.engine_speed_max_rpm),
         );
         (cal, untabled, lo, hi)
+    }
+
+    #[test]
+    fn coupling_holds_the_engine_at_idle_and_the_sun_until_the_clutch_has_engaged() {
+        let p = StrategyParams::default();
+        let cal = Calibration::from_params(&HybridParams::minibus());
+        let dt = 0.01;
+        let v = kmh_to_m_s(24.0);
+        let carrier = v / cal.wheel_radius_m * cal.overall_ratio[1];
+        let w_e = rpm_to_rad_s(930.0);
+        let idle = rpm_to_rad_s(cal.engine.idle_speed_rpm);
+        let mut inputs = StrategyInputs {
+            pedals: Pedals {
+                accelerator: 1.0,
+                brake: 0.0,
+            },
+            vehicle_speed_m_s: v,
+            engine_speed_rad_s: w_e,
+            engine_torque_nm: 120.0,
+            engine_running: true,
+            // The sun still braked: the ring carries the carrier's speed alone.
+            ring_speed_rad_s: (1.0 + cal.kp) * carrier / cal.kp,
+            carrier_speed_rad_s: carrier,
+            soc: 0.62,
+            dc_voltage_v: 320.0,
+            discharge_limit_a: 150.0,
+            charge_limit_a: 100.0,
+            motor_torque_limit_nm: 240.0,
+            gear: gear::URBAN,
+            in_gear: true,
+            sun_brake_locked: true,
+            ring_brake_open: true,
+            ..StrategyInputs::default()
+        };
+        let mut s = StrategyState {
+            mode: Mode::Couple,
+            gear: gear::URBAN,
+            ..StrategyState::default()
+        };
+        let launch = plant_rt::conventional::launch_clutch_torque_nm(120.0, w_e, idle);
+        let mut held_steps = 0;
+        for _ in 0..40 {
+            let (next, out) = reference_strategy(&p, &cal, &s, &inputs, dt);
+            assert_eq!(out.mode, Mode::Couple);
+            let c = out.command;
+            // Launch control at idle: the engine's torque plus 2 Nm per rad/s above idle.
+            assert!((c.clutch_torque_limit_nm - launch).abs() < 1e-9, "{c:?}");
+            assert!(c.clutch_engage);
+            assert!(c.motor_torque_nm >= 0.0, "{c:?}");
+            if c.sun_brake_engage {
+                held_steps += 1;
+                // The sun braked: the motor drives as in electric mode.
+                assert!(c.motor_torque_nm > 150.0, "{c:?}");
+            } else {
+                // The sun free: the motor's ring reaction stays under the clutch's.
+                let most = COUPLE_REACTION_SHARE * cal.kp * launch / cal.motor_reducer_ratio;
+                assert!(c.motor_torque_nm <= most + 1e-9, "{c:?}");
+                inputs.sun_brake_locked = false;
+            }
+            s = next;
+        }
+        // Held for the clutch's engage time (0.25 s), then released for good: the state is in
+        // Couple already, so its mode time is 0.01 s at the first step, 0.24 s at the 24th.
+        assert_eq!(held_steps, 24);
     }
 
     #[test]

@@ -485,11 +485,17 @@ impl Mcu {
             self.cmd.discharge_limit_a
         };
         let current_limit_a = cmd_limit_a.min(p.hardware_current_limit_a).max(0.0);
-        // |T w| / V <= I_limit  =>  |T| <= I_limit V / |w| (no limit at standstill).
-        let current_torque = if w.abs() > 1e-3 {
-            current_limit_a * v.max(0.0) / w.abs()
+        // The DC-link current I = P_dc / V with P_dc from the motor's loss model (its own
+        // losses, which the controller knows): motoring P_dc <= I_limit V, generating
+        // -P_dc <= I_limit V (`motor::torque_within_dc_power_nm`). Until stop 21 this was
+        // |T w| / V <= I_limit, which let the losses (up to 18 % at high torque) through.
+        let window_w = current_limit_a * v.max(0.0);
+        let (motoring_nm, generating_nm) =
+            plant_rt::motor::torque_within_dc_power_nm(m, w, window_w, window_w);
+        let current_torque = if generating {
+            generating_nm
         } else {
-            f64::INFINITY
+            motoring_nm
         };
         let available = if over_temp {
             0.0
