@@ -130,7 +130,7 @@ impl CanEvaluator {
                     return;
                 }
                 while t_s >= *block_start_s + 1.0 {
-                    close_block(block_start_s, count, lo, hi, blocks);
+                    close_block(w.from_s, block_start_s, count, lo, hi, blocks);
                 }
                 *count += 1;
             }
@@ -148,7 +148,11 @@ impl CanEvaluator {
         }
     }
 
-    /// One tick at `t_s` with the motor torque the MCU applies. No allocation.
+    /// One tick ending at `t_s` with the motor torque the MCU applies. No allocation.
+    ///
+    /// `t_s` must lie on the tick grid (`k * TICK_S`), not be a sum of tick lengths: a
+    /// `frame_rate` block closes at the first tick at or after its end, and a summed clock that
+    /// lags the grid misses the end of the run's last second.
     pub fn observe_tick(&mut self, t_s: f64, motor_torque_nm: f64) {
         let w = self.check.window;
         let at_end = self.check.at_end;
@@ -180,7 +184,7 @@ impl CanEvaluator {
                     && t_s >= *block_start_s + 1.0
                     && w.to_s.is_none_or(|to| *block_start_s + 1.0 <= to + 1e-9)
                 {
-                    close_block(block_start_s, count, lo, hi, blocks);
+                    close_block(w.from_s, block_start_s, count, lo, hi, blocks);
                 }
             }
             State::Dbc {
@@ -405,7 +409,11 @@ impl CanEvaluator {
     }
 }
 
+/// Judges the block from `block_start_s` and starts the next. Its start is counted from the
+/// window's `from_s` (`from_s + blocks`), not summed, so a fractional start (10.3 s) does not
+/// drift off its whole seconds over a long window.
 fn close_block(
+    from_s: f64,
     block_start_s: &mut f64,
     count: &mut u64,
     lo: &mut (f64, f64),
@@ -421,7 +429,7 @@ fn close_block(
     }
     *blocks += 1;
     *count = 0;
-    *block_start_s += 1.0;
+    *block_start_s = from_s + *blocks as f64;
 }
 
 fn range_text(min: Option<f64>, max: Option<f64>) -> String {

@@ -374,8 +374,12 @@ impl<'s> CanRun<'s> {
                 self.violations.note(i, e, sensors.t_s, tap);
             }
         }
+        // The tick's end on the tick grid, not the plant's clock: that clock sums 1 ms steps and
+        // lags (13.99999999999768 s after 14 000 ticks), so a frame_rate block ending with the
+        // run would never see a tick at its end and never be judged.
+        let tick_end_s = (k + 1) as f64 * TICK_S;
         for e in self.bus_evals.iter_mut().flatten() {
-            e.observe_tick(sensors.t_s, torque);
+            e.observe_tick(tick_end_s, torque);
         }
         if let Some(rt) = rt {
             let now_ns = plant_rt::executive::monotonic_ns();
