@@ -243,6 +243,9 @@ pub struct Evaluator {
     jerk_n: u32,
     jerk_prev: f64,
     ticks: u64,
+    /// Ticks whose value was not NaN (`signal_range` on a plant signal, `soc_range`): a check
+    /// that saw none measured nothing and must not pass.
+    finite: u64,
 }
 
 /// Ticks averaged for one acceleration sample of `jerk_max` (100 ms).
@@ -268,6 +271,7 @@ impl Evaluator {
             jerk_n: 0,
             jerk_prev: f64::NAN,
             ticks: 0,
+            finite: 0,
         }
     }
 
@@ -368,6 +372,9 @@ impl Evaluator {
     }
 
     fn observe_value(&mut self, v: f64, t: f64) {
+        if !v.is_nan() {
+            self.finite += 1;
+        }
         if self.check.at_end {
             self.last = v;
             self.lo = Extreme { value: v, t_s: t };
@@ -378,7 +385,7 @@ impl Evaluator {
         }
     }
 
-    fn range(&self, min: Option<f64>, max: Option<f64>, unit: &str) -> CheckResult {
+    fn range(&self, min: Option<f64>, max: Option<f64>, signal: &str, unit: &str) -> CheckResult {
         let name = &self.check.name;
         if self.ticks == 0 {
             return self.result(
@@ -388,6 +395,26 @@ impl Evaluator {
                 range_text(min, max),
                 None,
                 format!("{name}: no sample inside the check's window"),
+            );
+        }
+        // NaN never moves an extreme, so a signal that is NaN throughout would leave both
+        // margins infinite and pass having measured nothing.
+        let nothing = if self.check.at_end {
+            self.lo.value.is_nan().then_some("at the end of the run")
+        } else {
+            (self.finite == 0).then_some("in the check's window")
+        };
+        if let Some(when) = nothing {
+            return self.result(
+                false,
+                f64::NAN,
+                unit,
+                range_text(min, max),
+                None,
+                format!(
+                    "{name}: `{signal}` had no finite value {when} ({})",
+                    why_nan(signal)
+                ),
             );
         }
         // The worst value: the extreme with the smallest (most negative) margin to its bound.
@@ -486,8 +513,8 @@ impl Evaluator {
                 signal: SignalRef::Plant(i),
                 min,
                 max,
-            } => self.range(*min, *max, PLANT_SIGNALS[*i].unit),
-            CheckSpec::SocRange { min, max } => self.range(*min, *max, "1"),
+            } => self.range(*min, *max, PLANT_SIGNALS[*i].name, PLANT_SIGNALS[*i].unit),
+            CheckSpec::SocRange { min, max } => self.range(*min, *max, "battery_soc", "1"),
             CheckSpec::FuelMax {
                 max_l_per_100km,
                 soc_corrected,
@@ -575,6 +602,20 @@ impl Evaluator {
                 ),
             ),
         }
+    }
+}
+
+/// Why a plant signal can be NaN, for the message of a check that saw only NaN.
+fn why_nan(signal: &str) -> &'static str {
+    match signal {
+        "bms_soc_estimate" => {
+            "it is NaN without a BMS: on the direct loop, which runs a scenario without CAN \
+             faults, sensor faults or bus checks"
+        }
+        "target_speed_kmh" => {
+            "it is NaN where the drive has no target speed: `full_accelerator` segments"
+        }
+        _ => "the signal is NaN in this run",
     }
 }
 

@@ -27,7 +27,8 @@ use crate::direct::{HybridDirectLoop, TICK_S};
 use crate::faults::SensorFaults;
 use crate::report::{ScenarioResult, Summary};
 use crate::scenario::{
-    Clock, Component, Fault, FaultKind, FaultTarget, Pos, Scenario, ScenarioError, ScenarioErrors,
+    CheckSpec, Clock, Component, Fault, FaultKind, FaultTarget, Pos, Scenario, ScenarioError,
+    ScenarioErrors, SignalRef,
 };
 use crate::tap::{FaultWindows, RunEvent, RunTap, StopFlag};
 
@@ -130,6 +131,9 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
             "run it without --realtime, with `clock = \"lockstep\"`",
         ));
     }
+    if clock == RunClock::Lockstep && s.conventional.is_none() && !uses_can_loop(s) {
+        out.extend(direct_loop_nan(s));
+    }
     for f in &s.faults {
         if f.kind.is_can() && !crate::faults::implemented(f.kind) {
             out.push(refuse(
@@ -165,6 +169,49 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
                     "run with `bench run --realtime --socketcand ADDR:PORT` (port `socketcand`) \
                      or `--port URI` (port named by its interface or bus, or `port1`, `port2`, \
                      ...)",
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// What a hybrid scenario on the direct loop reads that is NaN there throughout: the direct loop
+/// has no BMS, so `bms_soc_estimate` never has a value; a check on it would measure nothing and
+/// an end condition on it would never hold. (The refusal lives here, not in the scenario's
+/// validation, because `bench run --realtime` and `--replay` run the same file on the CAN loop.)
+fn direct_loop_nan(s: &Scenario) -> Vec<ScenarioError> {
+    const SIGNAL: &str = "bms_soc_estimate";
+    const HINT: &str = "the direct loop has no BMS: a CAN fault, a sensor fault or a bus check \
+                        runs the scenario on the CAN loop, whose BMS estimates the SOC; or check \
+                        `battery_soc`, the plant's own";
+    let mut out = Vec::new();
+    let on_signal = |i: usize| PLANT_SIGNALS[i].name == SIGNAL;
+    if let Some(c) = s.end.condition.filter(|c| on_signal(c.signal)) {
+        out.push(refuse(
+            s,
+            c.pos,
+            format!(
+                "end condition on `{SIGNAL}`, which is NaN on the direct loop: it would never hold"
+            ),
+            HINT,
+        ));
+    }
+    for ch in &s.checks {
+        if let CheckSpec::SignalRange {
+            signal: SignalRef::Plant(i),
+            ..
+        } = ch.spec
+        {
+            if on_signal(i) {
+                out.push(refuse(
+                    s,
+                    ch.pos,
+                    format!(
+                        "check `{}` on `{SIGNAL}`, which is NaN on the direct loop: it would measure nothing",
+                        ch.name
+                    ),
+                    HINT,
                 ));
             }
         }

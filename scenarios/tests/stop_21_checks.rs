@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use scenarios::checks::CheckResult;
-use scenarios::runner::run;
+use scenarios::runner::{refusals, run};
 use scenarios::scenario::{parse, Scenario};
 
 fn scenario(text: &str) -> Scenario {
@@ -57,4 +57,87 @@ fn frame_rate_does_not_judge_a_partial_last_second() {
         "{}",
         results[0].message
     );
+}
+
+#[test]
+fn signal_range_on_a_signal_that_is_nan_throughout_fails_and_says_why() {
+    let results = checks(
+        "name = \"n\"\n[drive]\n[[drive.segment]]\nkind = \"full_accelerator\"\n\
+         duration_s = 10.0\n\
+         [[check]]\nname = \"target\"\nkind = \"signal_range\"\n\
+         signal = \"target_speed_kmh\"\nmax = 1.0\n\
+         [[check]]\nname = \"target_end\"\nkind = \"signal_range\"\n\
+         signal = \"target_speed_kmh\"\nmax = 1.0\nat_end = true\n",
+    );
+    let c = &results[0];
+    assert!(!c.pass, "{}", c.message);
+    assert_eq!(
+        c.message,
+        "target: `target_speed_kmh` had no finite value in the check's window (it is NaN where \
+         the drive has no target speed: `full_accelerator` segments)"
+    );
+    assert!(!results[1].pass, "{}", results[1].message);
+    assert!(
+        results[1]
+            .message
+            .contains("had no finite value at the end of the run"),
+        "{}",
+        results[1].message
+    );
+}
+
+#[test]
+fn signal_range_skips_nan_samples_among_finite_ones() {
+    // Idle 2 s (target 0), then floored (target NaN): the finite samples are judged.
+    let results = checks(
+        "name = \"n\"\n[drive]\n[[drive.segment]]\nkind = \"idle\"\nduration_s = 2.0\n\
+         [[drive.segment]]\nkind = \"full_accelerator\"\nduration_s = 2.0\n\
+         [[check]]\nname = \"target\"\nkind = \"signal_range\"\n\
+         signal = \"target_speed_kmh\"\nmax = 1.0\n",
+    );
+    assert!(results[0].pass, "{}", results[0].message);
+    assert_eq!(results[0].measured, 0.0, "{}", results[0].message);
+}
+
+#[test]
+fn bms_soc_estimate_on_the_direct_loop_is_refused_at_its_position() {
+    let s = scenario(
+        "name = \"b\"\n[drive]\ncycle = \"ece15\"\n[end]\nsignal = \"bms_soc_estimate\"\n\
+         below = 0.5\n\
+         [[check]]\nname = \"bms_soc\"\nkind = \"signal_range\"\n\
+         signal = \"bms_soc_estimate\"\nmin = 0.99\n",
+    );
+    let e = refusals(&s);
+    assert_eq!(e.len(), 2, "{e:?}");
+    assert_eq!((e[0].pos.line, e[0].pos.column), (5, 10), "{}", e[0]);
+    assert!(
+        e[0].message.contains("end condition on `bms_soc_estimate`"),
+        "{}",
+        e[0]
+    );
+    assert_eq!((e[1].pos.line, e[1].pos.column), (7, 1), "{}", e[1]);
+    assert!(
+        e[1].message
+            .contains("check `bms_soc` on `bms_soc_estimate`, which is NaN on the direct loop"),
+        "{}",
+        e[1]
+    );
+    assert!(e[1].hint.contains("no BMS"), "{}", e[1]);
+    // On the CAN loop (a bus check) the BMS estimates it: not refused.
+    let s = scenario(
+        "name = \"b\"\n[drive]\ncycle = \"ece15\"\n[end]\ntime_s = 5.0\n\
+         [[check]]\nname = \"bms_soc\"\nkind = \"signal_range\"\n\
+         signal = \"bms_soc_estimate\"\nmin = 0.5\n\
+         [[check]]\nname = \"rate\"\nkind = \"frame_rate\"\nmessage = \"BMS_Limits\"\n\
+         min_hz = 49\n",
+    );
+    assert!(refusals(&s).is_empty(), "{:?}", refusals(&s));
+    let results = checks(
+        "name = \"b\"\n[drive]\ncycle = \"ece15\"\n[end]\ntime_s = 5.0\n\
+         [[check]]\nname = \"bms_soc\"\nkind = \"signal_range\"\n\
+         signal = \"bms_soc_estimate\"\nmin = 0.5\n\
+         [[check]]\nname = \"rate\"\nkind = \"frame_rate\"\nmessage = \"BMS_Limits\"\n\
+         min_hz = 49\n",
+    );
+    assert!(results[0].pass, "{}", results[0].message);
 }

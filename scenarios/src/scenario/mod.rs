@@ -120,6 +120,9 @@ pub struct EndCondition {
     pub above: Option<f64>,
     /// End when the signal is at or below this.
     pub below: Option<f64>,
+    /// Where its `signal` is in the file.
+    #[serde(skip)]
+    pub pos: Pos,
 }
 
 impl EndCondition {

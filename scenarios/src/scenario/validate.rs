@@ -1321,6 +1321,7 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
                                 signal: i,
                                 above,
                                 below,
+                                pos: c.pos(&s.span()),
                             })
                         }
                     }
