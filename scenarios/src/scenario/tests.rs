@@ -496,3 +496,22 @@ fn a_renamed_signal_is_refused_with_its_new_name() {
     );
     assert!(parse("s.toml", &ok, Path::new(".")).is_ok());
 }
+
+#[test]
+fn a_name_longer_than_a_folder_name_should_be_is_refused_at_its_position() {
+    let long = "a".repeat(300);
+    let e = one(&format!("name = \"{long}\"\n[drive]\ncycle = \"ece15\"\n"));
+    assert_eq!((e.pos.line, e.pos.column), (1, 8), "{e}");
+    assert!(
+        e.message.contains("300 characters long, more than 100"),
+        "{e}"
+    );
+    assert!(e.hint.contains("folder name"), "{e}");
+    let just = "a".repeat(super::validate::MAX_NAME_LEN);
+    parse(
+        "s.toml",
+        &format!("name = \"{just}\"\n[drive]\ncycle = \"ece15\"\n"),
+        Path::new("."),
+    )
+    .unwrap();
+}

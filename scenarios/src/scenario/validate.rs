@@ -14,6 +14,13 @@ use crate::cycles::{DriveCycle, NAMED_CYCLES};
 use crate::design_checks::SCENARIO_FUEL_TO_BATTERY_EFFICIENCY;
 use crate::drive::{Drive, DriveKind, Grade, GradeOver, Segment};
 
+/// The longest scenario name, in characters (ASCII, so also bytes). The name is the folder a
+/// run writes its results into: the file system refuses one longer than 255 bytes only when
+/// the run has ended and writes them, and they are lost. The default output folder of a
+/// one-scenario run, `runs/<timestamp>-<name>/`, adds 16 bytes to it; 100 keeps well inside
+/// 255 and the tables of results readable.
+pub const MAX_NAME_LEN: usize = 100;
+
 struct Ctx<'a> {
     file: &'a str,
     text: &'a str,
@@ -1188,6 +1195,15 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
             raw.name.span(),
             format!("name `{name}` is not usable as a folder name"),
             "use letters, digits, `_` and `-`",
+        );
+    } else if name.len() > MAX_NAME_LEN {
+        c.err(
+            raw.name.span(),
+            format!(
+                "name is {} characters long, more than {MAX_NAME_LEN}",
+                name.len()
+            ),
+            "the name is the run's folder name; shorten it (the description can say more)",
         );
     }
     let (vehicle, powertrain, params, conventional) = vehicle(&mut c, &raw, dir);
