@@ -164,7 +164,7 @@ struct Held {
 /// The payload bits of a protected message that a corruption may flip and still re-seal into
 /// a different frame: bytes 0..6 without the rolling counter (re-sealing restores the counter
 /// and rewrites the checksum byte).
-fn resealable_bits(id: u32, pr: Protection) -> u64 {
+pub(crate) fn resealable_bits(id: u32, pr: Protection) -> u64 {
     let mut base = [0u8; 8];
     pr.seal(id, &mut base, 0);
     let mut mask = 0u64;
@@ -644,8 +644,26 @@ impl FaultEngine {
     }
 
     /// Flips `n` distinct bits of `frame` chosen among `mask` (payload bits) from the stream.
+    ///
+    /// Validation holds `n` to the bits of the target message's (or node's shortest) frames,
+    /// but a frame may still have fewer (a port's, or one a `dlc` fault shortened): all of its
+    /// bits are flipped then, and the process warns once (not at every frame of a 100 Hz
+    /// message) rather than doing less than asked in silence.
     fn flip_bits(&mut self, frame: &mut CanFrame, mask: u64, n: u32) {
         let mut left = mask & payload_bits(frame.len);
+        let have = left.count_ones();
+        if have < n {
+            static WARNED: std::sync::atomic::AtomicBool =
+                std::sync::atomic::AtomicBool::new(false);
+            if !WARNED.swap(true, std::sync::atomic::Ordering::Relaxed) {
+                tracing::warn!(
+                    id = frame.id,
+                    bits = n,
+                    have,
+                    "corrupt: a frame has fewer bits than `bits`; all of them are flipped"
+                );
+            }
+        }
         for _ in 0..n {
             let c = left.count_ones();
             if c == 0 {

@@ -515,3 +515,46 @@ fn a_name_longer_than_a_folder_name_should_be_is_refused_at_its_position() {
     )
     .unwrap();
 }
+fn corrupt_with_more_bits_than_the_frame_has_is_refused_at_bits() {
+    // MCU_Thermal has 2 bytes: 16 bits.
+    let fault = |target: &str, extra: &str| {
+        format!("{BASE}[[fault]]\nkind = \"corrupt\"\n{target}\n{extra}from = 10.0\n")
+    };
+    let e = one(&fault("message = \"MCU_Thermal\"", "bits = 30\n"));
+    assert_eq!((e.pos.line, e.pos.column), (7, 8), "{e}");
+    assert!(
+        e.message
+            .contains("`bits` = 30 is more than the 16 payload bits `MCU_Thermal` has (2 bytes)"),
+        "{e}"
+    );
+    assert_eq!(e.hint, "give `bits` between 1 and 16");
+    parse(
+        "s.toml",
+        &fault("message = \"MCU_Thermal\"", "bits = 16\n"),
+        Path::new("."),
+    )
+    .unwrap();
+    // With `valid_checksum` only the bits the engine can re-seal count: 52 of 64.
+    let e = one(&fault(
+        "message = \"MCU_Status\"",
+        "valid_checksum = true\nbits = 53\n",
+    ));
+    assert!(
+        e.message
+            .contains("more than the 52 bits it can flip and still re-seal"),
+        "{e}"
+    );
+    parse(
+        "s.toml",
+        &fault(
+            "message = \"MCU_Status\"",
+            "valid_checksum = true\nbits = 52\n",
+        ),
+        Path::new("."),
+    )
+    .unwrap();
+    // A node is held to its shortest frame.
+    let e = one(&fault("node = \"MCU\"", "bits = 17\n"));
+    assert!(e.message.contains("`MCU`'s shortest frame"), "{e}");
+}
+

@@ -606,6 +606,10 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         )
         .map(str::to_string)
     });
+    if let (FaultKind::Corrupt, Some(n), Some(v)) = (kind, bits, f.bits.as_ref()) {
+        let keep_valid = f.valid_checksum.as_ref().is_some_and(|v| *v.get_ref());
+        corrupt_bits_fit(c, net, &target, n, keep_valid, v.span());
+    }
     Some(Fault {
         kind,
         window: win,
@@ -628,6 +632,63 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         recovery: f.recovery.as_ref().map(|v| *v.get_ref()),
         pos: c.pos(&sf.span()),
     })
+}
+
+/// The payload bits `corrupt` may flip in frames of `m`: all of its DBC length, or with
+/// `valid_checksum` on a protected message only those it can re-seal (bytes 0..6 without the
+/// rolling counter: 52 of 64), as the fault engine chooses them.
+fn corruptible_bits(m: &io_adapters::dbc::MessageInfo, keep_valid: bool) -> u32 {
+    let len_bits = u32::from(m.dlc().min(8)) * 8;
+    match m.protection.filter(|_| keep_valid) {
+        Some(pr) => crate::faults::resealable_bits(m.id(), pr)
+            .count_ones()
+            .min(len_bits),
+        None => len_bits,
+    }
+}
+
+/// `corrupt`'s `bits` are distinct bits of one frame: more than the target's frames have would
+/// flip every bit there is, a different fault from the one asked for. A node's frames are held
+/// to its shortest message. (A port's frames come from external devices, whose lengths the DBC
+/// does not fix: at run time such a frame has all its bits flipped when it has fewer.)
+fn corrupt_bits_fit(
+    c: &mut Ctx,
+    net: &Network,
+    target: &FaultTarget,
+    bits: u32,
+    keep_valid: bool,
+    span: Range<usize>,
+) {
+    let fewest = net
+        .messages()
+        .iter()
+        .filter(|m| match target {
+            FaultTarget::Message(name) => m.name == *name,
+            FaultTarget::Node(node) => m.sender == *node,
+            _ => false,
+        })
+        .map(|m| (corruptible_bits(m, keep_valid), m))
+        .min_by_key(|(n, _)| *n);
+    let Some((have, m)) = fewest else { return };
+    if bits > have {
+        let which = match target {
+            FaultTarget::Node(node) => format!("`{node}`'s shortest frame, `{}`,", m.name),
+            _ => format!("`{}`", m.name),
+        };
+        let what = if keep_valid && m.protection.is_some() {
+            "bits it can flip and still re-seal"
+        } else {
+            "payload bits"
+        };
+        c.err(
+            span,
+            format!(
+                "`bits` = {bits} is more than the {have} {what} {which} has ({} bytes)",
+                m.dlc()
+            ),
+            format!("give `bits` between 1 and {have}"),
+        );
+    }
 }
 
 fn plant_or_dbc(c: &mut Ctx, net: &Network, v: &S<String>) -> Option<SignalRef> {
