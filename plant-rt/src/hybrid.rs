@@ -397,6 +397,21 @@ impl HybridPlant {
         &mut self.motor
     }
 
+    /// Holds the motor winding and / or the pack at a temperature (plant-side over-temperature
+    /// faults): sets the state and the sensors' reading of it. Called before a step (the step
+    /// derates from the held value) and after it (the step's thermal model moved it by its
+    /// heating and cooling, and a held temperature must read exactly what was held).
+    pub fn hold_temperatures(&mut self, winding_c: Option<f64>, battery_c: Option<f64>) {
+        if let Some(t) = winding_c {
+            self.motor.set_winding_temp_c(t);
+            self.sensors.motor_winding_temp_c = t;
+        }
+        if let Some(t) = battery_c {
+            self.battery.set_temp_c(t);
+            self.sensors.battery_temp_c = t;
+        }
+    }
+
     /// The generalised force a driveline row applied in the last step ([`row`] indices): the
     /// sun torque for the planetary row, the holding torque of a locked clutch or brake, the
     /// carrier torque for the gear row.

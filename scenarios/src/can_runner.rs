@@ -20,10 +20,9 @@ use crate::direct::TICK_S;
 use crate::faults::{FaultEngine, SensorFaults};
 use crate::report::ScenarioResult;
 use crate::run_logs::RunLogs;
+use crate::runner::held_temperatures;
 use crate::runner::{RunOutput, RunRecord};
-use crate::scenario::{
-    Component, FaultKind, FaultTarget, Pos, Scenario, ScenarioError, ScenarioErrors,
-};
+use crate::scenario::{Pos, Scenario, ScenarioError, ScenarioErrors};
 use crate::tap::{FaultWindows, FrameOrigin, RunEvent, RunTap, TickTiming};
 
 /// Deliberate defects of the reference controllers, for negative-control tests only ("a check
@@ -272,26 +271,8 @@ impl<'s> CanRun<'s> {
             .grade_pct
             .unwrap_or_else(|| src.grade_pct(t, before.distance_m));
         self.env.ambient_c = ov.ambient_c.unwrap_or(s.initial.ambient_c);
-        if let Some(temp) = ov.battery_temp_c {
-            sim.plant.battery_mut().set_temp_c(temp);
-        }
-        if let Some(temp) = ov.motor_winding_temp_c {
-            sim.plant.motor_mut().set_winding_temp_c(temp);
-        }
-        for (i, f) in s.faults.iter().enumerate() {
-            if f.kind == FaultKind::OverTemperature && ov.faults.is_active(i, &f.window, t) {
-                let temp = f.temp_c.unwrap_or(0.0);
-                match f.target {
-                    FaultTarget::Component(Component::Motor) => {
-                        sim.plant.motor_mut().set_winding_temp_c(temp)
-                    }
-                    FaultTarget::Component(Component::Battery) => {
-                        sim.plant.battery_mut().set_temp_c(temp)
-                    }
-                    _ => {}
-                }
-            }
-        }
+        let (winding_c, battery_c) = held_temperatures(&s.faults, &ov, t);
+        sim.plant.hold_temperatures(winding_c, battery_c);
         if !self.sensor_faults.is_empty() {
             // What the PLANT node reads from the pack sensors at this tick.
             let o = self.sensor_faults.apply(
@@ -303,6 +284,7 @@ impl<'s> CanRun<'s> {
             sim.plant_node.set_sensor_override(o);
         }
         sim.step(d.input, &self.env);
+        sim.plant.hold_temperatures(winding_c, battery_c);
         let (seen_frames, mut faults) = sim.seen_with_faults();
         for seen in seen_frames {
             let ts = seen.t_ns as f64 * 1e-9;

@@ -259,6 +259,18 @@ fn fmt_num(v: f64) -> String {
     }
 }
 
+/// `v` as [`fmt_num`] does, but in full when it lies outside `min` or `max` by less than 0.0005:
+/// to 3 decimals 169.9997 against a minimum of 170 reads "170.000", which hides why it failed.
+fn fmt_against(v: f64, min: Option<f64>, max: Option<f64>) -> String {
+    let close_outside =
+        min.is_some_and(|m| v < m && m - v < 5e-4) || max.is_some_and(|m| v > m && v - m < 5e-4);
+    if close_outside {
+        format!("{v}")
+    } else {
+        fmt_num(v)
+    }
+}
+
 impl Evaluator {
     /// A fresh evaluator; the check must be one the runner executes.
     pub fn new(check: &Check) -> Self {
@@ -431,13 +443,14 @@ impl Evaluator {
         } else {
             "at"
         };
+        let num = |v| fmt_against(v, min, max);
         let message = format!(
             "{name}: {} {unit} {when} {:.3} s ({}; seen {} .. {})",
-            fmt_num(worst.value),
+            num(worst.value),
             worst.t_s,
             if pass { "within" } else { "outside" }.to_string() + " " + &range_text(min, max),
-            fmt_num(self.lo.value),
-            fmt_num(self.hi.value),
+            num(self.lo.value),
+            num(self.hi.value),
         );
         self.result(
             pass,
@@ -625,5 +638,21 @@ fn range_text(min: Option<f64>, max: Option<f64>) -> String {
         (Some(a), None) => format!(">= {a}"),
         (None, Some(b)) => format!("<= {b}"),
         (None, None) => "any".into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_value_just_outside_its_bound_is_printed_in_full() {
+        let v = 169.999_7;
+        assert_eq!(fmt_against(v, Some(170.0), Some(170.0)), "169.9997");
+        assert_eq!(fmt_against(170.000_3, None, Some(170.0)), "170.0003");
+        // Inside, or outside by more than the 3 decimals show: as before.
+        assert_eq!(fmt_against(170.0, Some(170.0), Some(170.0)), "170.000");
+        assert_eq!(fmt_against(169.9, Some(170.0), None), "169.900");
+        assert_eq!(fmt_against(f64::NAN, Some(170.0), None), "none");
     }
 }

@@ -14,8 +14,8 @@
 //!   PLANT_PackSense, so the BMS (and through it the HCU) reacts to them: the direct loop has no
 //!   BMS, and there they would show in telemetry only.
 //! - `over_temperature` holds the motor winding or the battery pack at `temp_c` through
-//!   `HybridPlant::motor_mut` / `battery_mut` each tick of its window: the motor derates and the
-//!   strategy sees the lower torque limit.
+//!   `HybridPlant::hold_temperatures` each tick of its window, before and after the step: the
+//!   motor derates, the strategy sees the lower torque limit and the reading is `temp_c`.
 
 use std::sync::atomic::AtomicBool;
 
@@ -174,6 +174,28 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
         }
     }
     out
+}
+
+/// The temperatures held at tick time `t`: the motor winding's and the pack's, from the
+/// overrides and then the open `over_temperature` faults (later ones win). The runners hold
+/// them on both sides of the plant step, so that telemetry and checks read exactly `temp_c`.
+pub(crate) fn held_temperatures(
+    faults: &[Fault],
+    ov: &crate::tap::Overrides,
+    t: f64,
+) -> (Option<f64>, Option<f64>) {
+    let (mut winding_c, mut battery_c) = (ov.motor_winding_temp_c, ov.battery_temp_c);
+    for (i, f) in faults.iter().enumerate() {
+        if f.kind == FaultKind::OverTemperature && ov.faults.is_active(i, &f.window, t) {
+            let temp = f.temp_c.unwrap_or(0.0);
+            match f.target {
+                FaultTarget::Component(Component::Motor) => winding_c = Some(temp),
+                FaultTarget::Component(Component::Battery) => battery_c = Some(temp),
+                _ => {}
+            }
+        }
+    }
+    (winding_c, battery_c)
 }
 
 /// What a hybrid scenario on the direct loop reads that is NaN there throughout: the direct loop
@@ -379,7 +401,6 @@ pub fn run_tapped(
         .max_duration_s()
         .expect("validation guarantees a time bound");
     let max_ticks = (max_s / TICK_S).round() as u64;
-    let faults: Vec<&Fault> = s.faults.iter().collect();
     let mut sensor_faults = SensorFaults::new(&s.faults);
     let mut evals: Vec<Evaluator> = s.checks.iter().map(Evaluator::new).collect();
     let mut watch = ViolationWatch::new(evals.len());
@@ -410,27 +431,10 @@ pub fn run_tapped(
             .grade_pct
             .unwrap_or_else(|| src.grade_pct(t, before.distance_m));
         env.ambient_c = ov.ambient_c.unwrap_or(s.initial.ambient_c);
-        if let Some(temp) = ov.battery_temp_c {
-            sim.plant.battery_mut().set_temp_c(temp);
-        }
-        if let Some(temp) = ov.motor_winding_temp_c {
-            sim.plant.motor_mut().set_winding_temp_c(temp);
-        }
-        for (i, f) in faults.iter().enumerate() {
-            if f.kind == FaultKind::OverTemperature && ov.faults.is_active(i, &f.window, t) {
-                let temp = f.temp_c.unwrap_or(0.0);
-                match f.target {
-                    FaultTarget::Component(Component::Motor) => {
-                        sim.plant.motor_mut().set_winding_temp_c(temp)
-                    }
-                    FaultTarget::Component(Component::Battery) => {
-                        sim.plant.battery_mut().set_temp_c(temp)
-                    }
-                    _ => {}
-                }
-            }
-        }
+        let (winding_c, battery_c) = held_temperatures(&s.faults, &ov, t);
+        sim.plant.hold_temperatures(winding_c, battery_c);
         sim.step(d.input, &env);
+        sim.plant.hold_temperatures(winding_c, battery_c);
         let sensors = *sim.plant.sensors();
         let pedals = sim.pedals();
         let (current, temp) = (sensors.battery_current_a, sensors.battery_temp_c);

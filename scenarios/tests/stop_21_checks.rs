@@ -141,3 +141,34 @@ fn bms_soc_estimate_on_the_direct_loop_is_refused_at_its_position() {
     );
     assert!(results[0].pass, "{}", results[0].message);
 }
+
+/// `over_temperature` holding `temp_c`, on the loop `extra` (a fault or nothing) puts it on.
+fn held(extra: &str) -> Vec<CheckResult> {
+    checks(&format!(
+        "name = \"o\"\n[drive]\ncycle = \"ece15\"\n[end]\ntime_s = 12.0\n\
+         [[fault]]\nkind = \"over_temperature\"\ncomponent = \"motor\"\nfrom = 10.0\n\
+         temp_c = 170.0\n\
+         [[fault]]\nkind = \"over_temperature\"\ncomponent = \"battery\"\nfrom = 10.0\n\
+         temp_c = 55.0\n{extra}\
+         [[check]]\nname = \"winding\"\nkind = \"signal_range\"\n\
+         signal = \"motor_winding_temp_c\"\nfrom = 10.0\nmin = 170\nmax = 170\n\
+         [[check]]\nname = \"pack\"\nkind = \"signal_range\"\n\
+         signal = \"battery_temp_c\"\nfrom = 10.0\nmin = 55\nmax = 55\n"
+    ))
+}
+
+#[test]
+fn over_temperature_holds_exactly_temp_c_on_both_loops() {
+    for (loop_name, extra) in [
+        ("direct", ""),
+        (
+            "can",
+            "[[fault]]\nkind = \"sensor_offset\"\nsensor = \"pack_current\"\nfrom = 11.0\n\
+             value = 0.0\n",
+        ),
+    ] {
+        for c in held(extra) {
+            assert!(c.pass, "{loop_name} loop: {}", c.message);
+        }
+    }
+}
