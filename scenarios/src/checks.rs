@@ -555,7 +555,7 @@ impl Evaluator {
                         if *soc_corrected {
                             format!(" (SOC-corrected at {fuel_to_battery_efficiency})")
                         } else {
-                            String::new()
+                            " (no SOC correction)".to_string()
                         }
                     ),
                     None,

@@ -515,6 +515,8 @@ fn a_name_longer_than_a_folder_name_should_be_is_refused_at_its_position() {
     )
     .unwrap();
 }
+
+#[test]
 fn corrupt_with_more_bits_than_the_frame_has_is_refused_at_bits() {
     // MCU_Thermal has 2 bytes: 16 bits.
     let fault = |target: &str, extra: &str| {
@@ -558,3 +560,24 @@ fn corrupt_with_more_bits_than_the_frame_has_is_refused_at_bits() {
     assert!(e.message.contains("`MCU`'s shortest frame"), "{e}");
 }
 
+#[test]
+fn fuel_max_on_the_conventional_claims_no_soc_correction() {
+    let s = parse(
+        "s.toml",
+        "name = \"c\"\nvehicle = \"minibus_conventional\"\n[drive]\ncycle = \"ece15\"\n\
+         [[check]]\nname = \"fuel\"\nkind = \"fuel_max\"\nmax_l_per_100km = 20\n",
+        Path::new("."),
+    )
+    .unwrap();
+    assert!(
+        matches!(
+            s.checks[0].spec,
+            CheckSpec::FuelMax {
+                soc_corrected: false,
+                ..
+            }
+        ),
+        "{:?}",
+        s.checks[0].spec
+    );
+}

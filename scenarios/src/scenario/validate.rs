@@ -1175,6 +1175,16 @@ fn vehicle(
     }
 }
 
+/// The conventional minibus has no battery, so `fuel_max` has no SOC correction to make: it is
+/// turned off, so that the limit and the message do not claim one ("SOC-corrected at 0.21").
+fn no_soc_correction(checks: &mut [Check]) {
+    for ch in checks {
+        if let CheckSpec::FuelMax { soc_corrected, .. } = &mut ch.spec {
+            *soc_corrected = false;
+        }
+    }
+}
+
 /// What the conventional minibus cannot run: it has no motor, no battery and no CAN nodes.
 fn conventional_limits(c: &mut Ctx, end: &End, end_pos: Pos, faults: &[Fault], checks: &[Check]) {
     const WHY: &str = "the conventional minibus has no motor, no battery and no CAN nodes \
@@ -1445,6 +1455,7 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
     if powertrain == Powertrain::Conventional {
         let end_pos = raw.end.as_ref().map_or(Pos::START, |e| c.pos(&e.span()));
         conventional_limits(&mut c, &end, end_pos, &faults, &checks);
+        no_soc_correction(&mut checks);
     }
     let Some(drive) = drive else {
         return Err(ScenarioErrors(c.errors));
