@@ -243,6 +243,9 @@ pub struct Evaluator {
     jerk_n: u32,
     jerk_prev: f64,
     ticks: u64,
+    /// Ticks whose value was not NaN (`signal_range` on a plant signal, `soc_range`): a check
+    /// that saw none measured nothing and must not pass.
+    finite: u64,
 }
 
 /// Ticks averaged for one acceleration sample of `jerk_max` (100 ms).
@@ -253,6 +256,18 @@ fn fmt_num(v: f64) -> String {
         format!("{v:.3}")
     } else {
         "none".into()
+    }
+}
+
+/// `v` as [`fmt_num`] does, but in full when it lies outside `min` or `max` by less than 0.0005:
+/// to 3 decimals 169.9997 against a minimum of 170 reads "170.000", which hides why it failed.
+fn fmt_against(v: f64, min: Option<f64>, max: Option<f64>) -> String {
+    let close_outside =
+        min.is_some_and(|m| v < m && m - v < 5e-4) || max.is_some_and(|m| v > m && v - m < 5e-4);
+    if close_outside {
+        format!("{v}")
+    } else {
+        fmt_num(v)
     }
 }
 
@@ -268,6 +283,7 @@ impl Evaluator {
             jerk_n: 0,
             jerk_prev: f64::NAN,
             ticks: 0,
+            finite: 0,
         }
     }
 
@@ -368,6 +384,9 @@ impl Evaluator {
     }
 
     fn observe_value(&mut self, v: f64, t: f64) {
+        if !v.is_nan() {
+            self.finite += 1;
+        }
         if self.check.at_end {
             self.last = v;
             self.lo = Extreme { value: v, t_s: t };
@@ -378,7 +397,7 @@ impl Evaluator {
         }
     }
 
-    fn range(&self, min: Option<f64>, max: Option<f64>, unit: &str) -> CheckResult {
+    fn range(&self, min: Option<f64>, max: Option<f64>, signal: &str, unit: &str) -> CheckResult {
         let name = &self.check.name;
         if self.ticks == 0 {
             return self.result(
@@ -388,6 +407,26 @@ impl Evaluator {
                 range_text(min, max),
                 None,
                 format!("{name}: no sample inside the check's window"),
+            );
+        }
+        // NaN never moves an extreme, so a signal that is NaN throughout would leave both
+        // margins infinite and pass having measured nothing.
+        let nothing = if self.check.at_end {
+            self.lo.value.is_nan().then_some("at the end of the run")
+        } else {
+            (self.finite == 0).then_some("in the check's window")
+        };
+        if let Some(when) = nothing {
+            return self.result(
+                false,
+                f64::NAN,
+                unit,
+                range_text(min, max),
+                None,
+                format!(
+                    "{name}: `{signal}` had no finite value {when} ({})",
+                    why_nan(signal)
+                ),
             );
         }
         // The worst value: the extreme with the smallest (most negative) margin to its bound.
@@ -404,13 +443,14 @@ impl Evaluator {
         } else {
             "at"
         };
+        let num = |v| fmt_against(v, min, max);
         let message = format!(
             "{name}: {} {unit} {when} {:.3} s ({}; seen {} .. {})",
-            fmt_num(worst.value),
+            num(worst.value),
             worst.t_s,
             if pass { "within" } else { "outside" }.to_string() + " " + &range_text(min, max),
-            fmt_num(self.lo.value),
-            fmt_num(self.hi.value),
+            num(self.lo.value),
+            num(self.hi.value),
         );
         self.result(
             pass,
@@ -486,8 +526,8 @@ impl Evaluator {
                 signal: SignalRef::Plant(i),
                 min,
                 max,
-            } => self.range(*min, *max, PLANT_SIGNALS[*i].unit),
-            CheckSpec::SocRange { min, max } => self.range(*min, *max, "1"),
+            } => self.range(*min, *max, PLANT_SIGNALS[*i].name, PLANT_SIGNALS[*i].unit),
+            CheckSpec::SocRange { min, max } => self.range(*min, *max, "battery_soc", "1"),
             CheckSpec::FuelMax {
                 max_l_per_100km,
                 soc_corrected,
@@ -515,7 +555,7 @@ impl Evaluator {
                         if *soc_corrected {
                             format!(" (SOC-corrected at {fuel_to_battery_efficiency})")
                         } else {
-                            String::new()
+                            " (no SOC correction)".to_string()
                         }
                     ),
                     None,
@@ -578,11 +618,41 @@ impl Evaluator {
     }
 }
 
+/// Why a plant signal can be NaN, for the message of a check that saw only NaN.
+fn why_nan(signal: &str) -> &'static str {
+    match signal {
+        "bms_soc_estimate" => {
+            "it is NaN without a BMS: on the direct loop, which runs a scenario without CAN \
+             faults, sensor faults or bus checks"
+        }
+        "target_speed_kmh" => {
+            "it is NaN where the drive has no target speed: `full_accelerator` segments"
+        }
+        _ => "the signal is NaN in this run",
+    }
+}
+
 fn range_text(min: Option<f64>, max: Option<f64>) -> String {
     match (min, max) {
         (Some(a), Some(b)) => format!("{a} ..= {b}"),
         (Some(a), None) => format!(">= {a}"),
         (None, Some(b)) => format!("<= {b}"),
         (None, None) => "any".into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_value_just_outside_its_bound_is_printed_in_full() {
+        let v = 169.999_7;
+        assert_eq!(fmt_against(v, Some(170.0), Some(170.0)), "169.9997");
+        assert_eq!(fmt_against(170.000_3, None, Some(170.0)), "170.0003");
+        // Inside, or outside by more than the 3 decimals show: as before.
+        assert_eq!(fmt_against(170.0, Some(170.0), Some(170.0)), "170.000");
+        assert_eq!(fmt_against(169.9, Some(170.0), None), "169.900");
+        assert_eq!(fmt_against(f64::NAN, Some(170.0), None), "none");
     }
 }

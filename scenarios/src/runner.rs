@@ -14,8 +14,8 @@
 //!   PLANT_PackSense, so the BMS (and through it the HCU) reacts to them: the direct loop has no
 //!   BMS, and there they would show in telemetry only.
 //! - `over_temperature` holds the motor winding or the battery pack at `temp_c` through
-//!   `HybridPlant::motor_mut` / `battery_mut` each tick of its window: the motor derates and the
-//!   strategy sees the lower torque limit.
+//!   `HybridPlant::hold_temperatures` each tick of its window, before and after the step: the
+//!   motor derates, the strategy sees the lower torque limit and the reading is `temp_c`.
 
 use std::sync::atomic::AtomicBool;
 
@@ -27,7 +27,8 @@ use crate::direct::{HybridDirectLoop, TICK_S};
 use crate::faults::SensorFaults;
 use crate::report::{ScenarioResult, Summary};
 use crate::scenario::{
-    Clock, Component, Fault, FaultKind, FaultTarget, Pos, Scenario, ScenarioError, ScenarioErrors,
+    CheckSpec, Clock, Component, Fault, FaultKind, FaultTarget, Pos, Scenario, ScenarioError,
+    ScenarioErrors, SignalRef,
 };
 use crate::tap::{FaultWindows, RunEvent, RunTap, StopFlag};
 
@@ -130,6 +131,9 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
             "run it without --realtime, with `clock = \"lockstep\"`",
         ));
     }
+    if clock == RunClock::Lockstep && s.conventional.is_none() && !uses_can_loop(s) {
+        out.extend(direct_loop_nan(s));
+    }
     for f in &s.faults {
         if f.kind.is_can() && !crate::faults::implemented(f.kind) {
             out.push(refuse(
@@ -165,6 +169,71 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
                     "run with `bench run --realtime --socketcand ADDR:PORT` (port `socketcand`) \
                      or `--port URI` (port named by its interface or bus, or `port1`, `port2`, \
                      ...)",
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// The temperatures held at tick time `t`: the motor winding's and the pack's, from the
+/// overrides and then the open `over_temperature` faults (later ones win). The runners hold
+/// them on both sides of the plant step, so that telemetry and checks read exactly `temp_c`.
+pub(crate) fn held_temperatures(
+    faults: &[Fault],
+    ov: &crate::tap::Overrides,
+    t: f64,
+) -> (Option<f64>, Option<f64>) {
+    let (mut winding_c, mut battery_c) = (ov.motor_winding_temp_c, ov.battery_temp_c);
+    for (i, f) in faults.iter().enumerate() {
+        if f.kind == FaultKind::OverTemperature && ov.faults.is_active(i, &f.window, t) {
+            let temp = f.temp_c.unwrap_or(0.0);
+            match f.target {
+                FaultTarget::Component(Component::Motor) => winding_c = Some(temp),
+                FaultTarget::Component(Component::Battery) => battery_c = Some(temp),
+                _ => {}
+            }
+        }
+    }
+    (winding_c, battery_c)
+}
+
+/// What a hybrid scenario on the direct loop reads that is NaN there throughout: the direct loop
+/// has no BMS, so `bms_soc_estimate` never has a value; a check on it would measure nothing and
+/// an end condition on it would never hold. (The refusal lives here, not in the scenario's
+/// validation, because `bench run --realtime` and `--replay` run the same file on the CAN loop.)
+fn direct_loop_nan(s: &Scenario) -> Vec<ScenarioError> {
+    const SIGNAL: &str = "bms_soc_estimate";
+    const HINT: &str = "the direct loop has no BMS: a CAN fault, a sensor fault or a bus check \
+                        runs the scenario on the CAN loop, whose BMS estimates the SOC; or check \
+                        `battery_soc`, the plant's own";
+    let mut out = Vec::new();
+    let on_signal = |i: usize| PLANT_SIGNALS[i].name == SIGNAL;
+    if let Some(c) = s.end.condition.filter(|c| on_signal(c.signal)) {
+        out.push(refuse(
+            s,
+            c.pos,
+            format!(
+                "end condition on `{SIGNAL}`, which is NaN on the direct loop: it would never hold"
+            ),
+            HINT,
+        ));
+    }
+    for ch in &s.checks {
+        if let CheckSpec::SignalRange {
+            signal: SignalRef::Plant(i),
+            ..
+        } = ch.spec
+        {
+            if on_signal(i) {
+                out.push(refuse(
+                    s,
+                    ch.pos,
+                    format!(
+                        "check `{}` on `{SIGNAL}`, which is NaN on the direct loop: it would measure nothing",
+                        ch.name
+                    ),
+                    HINT,
                 ));
             }
         }
@@ -332,7 +401,6 @@ pub fn run_tapped(
         .max_duration_s()
         .expect("validation guarantees a time bound");
     let max_ticks = (max_s / TICK_S).round() as u64;
-    let faults: Vec<&Fault> = s.faults.iter().collect();
     let mut sensor_faults = SensorFaults::new(&s.faults);
     let mut evals: Vec<Evaluator> = s.checks.iter().map(Evaluator::new).collect();
     let mut watch = ViolationWatch::new(evals.len());
@@ -363,27 +431,10 @@ pub fn run_tapped(
             .grade_pct
             .unwrap_or_else(|| src.grade_pct(t, before.distance_m));
         env.ambient_c = ov.ambient_c.unwrap_or(s.initial.ambient_c);
-        if let Some(temp) = ov.battery_temp_c {
-            sim.plant.battery_mut().set_temp_c(temp);
-        }
-        if let Some(temp) = ov.motor_winding_temp_c {
-            sim.plant.motor_mut().set_winding_temp_c(temp);
-        }
-        for (i, f) in faults.iter().enumerate() {
-            if f.kind == FaultKind::OverTemperature && ov.faults.is_active(i, &f.window, t) {
-                let temp = f.temp_c.unwrap_or(0.0);
-                match f.target {
-                    FaultTarget::Component(Component::Motor) => {
-                        sim.plant.motor_mut().set_winding_temp_c(temp)
-                    }
-                    FaultTarget::Component(Component::Battery) => {
-                        sim.plant.battery_mut().set_temp_c(temp)
-                    }
-                    _ => {}
-                }
-            }
-        }
+        let (winding_c, battery_c) = held_temperatures(&s.faults, &ov, t);
+        sim.plant.hold_temperatures(winding_c, battery_c);
         sim.step(d.input, &env);
+        sim.plant.hold_temperatures(winding_c, battery_c);
         let sensors = *sim.plant.sensors();
         let pedals = sim.pedals();
         let (current, temp) = (sensors.battery_current_a, sensors.battery_temp_c);

@@ -496,3 +496,88 @@ fn a_renamed_signal_is_refused_with_its_new_name() {
     );
     assert!(parse("s.toml", &ok, Path::new(".")).is_ok());
 }
+
+#[test]
+fn a_name_longer_than_a_folder_name_should_be_is_refused_at_its_position() {
+    let long = "a".repeat(300);
+    let e = one(&format!("name = \"{long}\"\n[drive]\ncycle = \"ece15\"\n"));
+    assert_eq!((e.pos.line, e.pos.column), (1, 8), "{e}");
+    assert!(
+        e.message.contains("300 characters long, more than 100"),
+        "{e}"
+    );
+    assert!(e.hint.contains("folder name"), "{e}");
+    let just = "a".repeat(super::validate::MAX_NAME_LEN);
+    parse(
+        "s.toml",
+        &format!("name = \"{just}\"\n[drive]\ncycle = \"ece15\"\n"),
+        Path::new("."),
+    )
+    .unwrap();
+}
+
+#[test]
+fn corrupt_with_more_bits_than_the_frame_has_is_refused_at_bits() {
+    // MCU_Thermal has 2 bytes: 16 bits.
+    let fault = |target: &str, extra: &str| {
+        format!("{BASE}[[fault]]\nkind = \"corrupt\"\n{target}\n{extra}from = 10.0\n")
+    };
+    let e = one(&fault("message = \"MCU_Thermal\"", "bits = 30\n"));
+    assert_eq!((e.pos.line, e.pos.column), (7, 8), "{e}");
+    assert!(
+        e.message
+            .contains("`bits` = 30 is more than the 16 payload bits `MCU_Thermal` has (2 bytes)"),
+        "{e}"
+    );
+    assert_eq!(e.hint, "give `bits` between 1 and 16");
+    parse(
+        "s.toml",
+        &fault("message = \"MCU_Thermal\"", "bits = 16\n"),
+        Path::new("."),
+    )
+    .unwrap();
+    // With `valid_checksum` only the bits the engine can re-seal count: 52 of 64.
+    let e = one(&fault(
+        "message = \"MCU_Status\"",
+        "valid_checksum = true\nbits = 53\n",
+    ));
+    assert!(
+        e.message
+            .contains("more than the 52 bits it can flip and still re-seal"),
+        "{e}"
+    );
+    parse(
+        "s.toml",
+        &fault(
+            "message = \"MCU_Status\"",
+            "valid_checksum = true\nbits = 52\n",
+        ),
+        Path::new("."),
+    )
+    .unwrap();
+    // A node is held to its shortest frame.
+    let e = one(&fault("node = \"MCU\"", "bits = 17\n"));
+    assert!(e.message.contains("`MCU`'s shortest frame"), "{e}");
+}
+
+#[test]
+fn fuel_max_on_the_conventional_claims_no_soc_correction() {
+    let s = parse(
+        "s.toml",
+        "name = \"c\"\nvehicle = \"minibus_conventional\"\n[drive]\ncycle = \"ece15\"\n\
+         [[check]]\nname = \"fuel\"\nkind = \"fuel_max\"\nmax_l_per_100km = 20\n",
+        Path::new("."),
+    )
+    .unwrap();
+    assert!(
+        matches!(
+            s.checks[0].spec,
+            CheckSpec::FuelMax {
+                soc_corrected: false,
+                ..
+            }
+        ),
+        "{:?}",
+        s.checks[0].spec
+    );
+}

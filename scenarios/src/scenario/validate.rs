@@ -14,6 +14,13 @@ use crate::cycles::{DriveCycle, NAMED_CYCLES};
 use crate::design_checks::SCENARIO_FUEL_TO_BATTERY_EFFICIENCY;
 use crate::drive::{Drive, DriveKind, Grade, GradeOver, Segment};
 
+/// The longest scenario name, in characters (ASCII, so also bytes). The name is the folder a
+/// run writes its results into: the file system refuses one longer than 255 bytes only when
+/// the run has ended and writes them, and they are lost. The default output folder of a
+/// one-scenario run, `runs/<timestamp>-<name>/`, adds 16 bytes to it; 100 keeps well inside
+/// 255 and the tables of results readable.
+pub const MAX_NAME_LEN: usize = 100;
+
 struct Ctx<'a> {
     file: &'a str,
     text: &'a str,
@@ -599,6 +606,10 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         )
         .map(str::to_string)
     });
+    if let (FaultKind::Corrupt, Some(n), Some(v)) = (kind, bits, f.bits.as_ref()) {
+        let keep_valid = f.valid_checksum.as_ref().is_some_and(|v| *v.get_ref());
+        corrupt_bits_fit(c, net, &target, n, keep_valid, v.span());
+    }
     Some(Fault {
         kind,
         window: win,
@@ -621,6 +632,63 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         recovery: f.recovery.as_ref().map(|v| *v.get_ref()),
         pos: c.pos(&sf.span()),
     })
+}
+
+/// The payload bits `corrupt` may flip in frames of `m`: all of its DBC length, or with
+/// `valid_checksum` on a protected message only those it can re-seal (bytes 0..6 without the
+/// rolling counter: 52 of 64), as the fault engine chooses them.
+fn corruptible_bits(m: &io_adapters::dbc::MessageInfo, keep_valid: bool) -> u32 {
+    let len_bits = u32::from(m.dlc().min(8)) * 8;
+    match m.protection.filter(|_| keep_valid) {
+        Some(pr) => crate::faults::resealable_bits(m.id(), pr)
+            .count_ones()
+            .min(len_bits),
+        None => len_bits,
+    }
+}
+
+/// `corrupt`'s `bits` are distinct bits of one frame: more than the target's frames have would
+/// flip every bit there is, a different fault from the one asked for. A node's frames are held
+/// to its shortest message. (A port's frames come from external devices, whose lengths the DBC
+/// does not fix: at run time such a frame has all its bits flipped when it has fewer.)
+fn corrupt_bits_fit(
+    c: &mut Ctx,
+    net: &Network,
+    target: &FaultTarget,
+    bits: u32,
+    keep_valid: bool,
+    span: Range<usize>,
+) {
+    let fewest = net
+        .messages()
+        .iter()
+        .filter(|m| match target {
+            FaultTarget::Message(name) => m.name == *name,
+            FaultTarget::Node(node) => m.sender == *node,
+            _ => false,
+        })
+        .map(|m| (corruptible_bits(m, keep_valid), m))
+        .min_by_key(|(n, _)| *n);
+    let Some((have, m)) = fewest else { return };
+    if bits > have {
+        let which = match target {
+            FaultTarget::Node(node) => format!("`{node}`'s shortest frame, `{}`,", m.name),
+            _ => format!("`{}`", m.name),
+        };
+        let what = if keep_valid && m.protection.is_some() {
+            "bits it can flip and still re-seal"
+        } else {
+            "payload bits"
+        };
+        c.err(
+            span,
+            format!(
+                "`bits` = {bits} is more than the {have} {what} {which} has ({} bytes)",
+                m.dlc()
+            ),
+            format!("give `bits` between 1 and {have}"),
+        );
+    }
 }
 
 fn plant_or_dbc(c: &mut Ctx, net: &Network, v: &S<String>) -> Option<SignalRef> {
@@ -1107,6 +1175,16 @@ fn vehicle(
     }
 }
 
+/// The conventional minibus has no battery, so `fuel_max` has no SOC correction to make: it is
+/// turned off, so that the limit and the message do not claim one ("SOC-corrected at 0.21").
+fn no_soc_correction(checks: &mut [Check]) {
+    for ch in checks {
+        if let CheckSpec::FuelMax { soc_corrected, .. } = &mut ch.spec {
+            *soc_corrected = false;
+        }
+    }
+}
+
 /// What the conventional minibus cannot run: it has no motor, no battery and no CAN nodes.
 fn conventional_limits(c: &mut Ctx, end: &End, end_pos: Pos, faults: &[Fault], checks: &[Check]) {
     const WHY: &str = "the conventional minibus has no motor, no battery and no CAN nodes \
@@ -1188,6 +1266,15 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
             raw.name.span(),
             format!("name `{name}` is not usable as a folder name"),
             "use letters, digits, `_` and `-`",
+        );
+    } else if name.len() > MAX_NAME_LEN {
+        c.err(
+            raw.name.span(),
+            format!(
+                "name is {} characters long, more than {MAX_NAME_LEN}",
+                name.len()
+            ),
+            "the name is the run's folder name; shorten it (the description can say more)",
         );
     }
     let (vehicle, powertrain, params, conventional) = vehicle(&mut c, &raw, dir);
@@ -1321,6 +1408,7 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
                                 signal: i,
                                 above,
                                 below,
+                                pos: c.pos(&s.span()),
                             })
                         }
                     }
@@ -1367,6 +1455,7 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
     if powertrain == Powertrain::Conventional {
         let end_pos = raw.end.as_ref().map_or(Pos::START, |e| c.pos(&e.span()));
         conventional_limits(&mut c, &end, end_pos, &faults, &checks);
+        no_soc_correction(&mut checks);
     }
     let Some(drive) = drive else {
         return Err(ScenarioErrors(c.errors));
