@@ -202,11 +202,15 @@ impl Gateway {
     }
 
     /// Port -> bus: every frame waiting on a port is queued on the bus from the gateway node and
-    /// copied to the other ports; `seen(frame)` is called for each (e.g. to tell which external
-    /// device is alive). `faults(port, frame)` may change the frame in place (fault injection on
-    /// the port's wire) and returns how many times it goes on: 0 drops it (neither the bus nor
-    /// the other ports get it), 1 as it is, more duplicates it. Frames are queued at the bus's
-    /// present time. Never blocks.
+    /// copied to the other ports. `faults(port, frame)` may change the frame in place (fault
+    /// injection on the port's wire) and returns how many times it goes on: 0 drops it (neither
+    /// the bus nor the other ports get it), 1 as it is, more duplicates it. `seen(frame)` is
+    /// called for each copy that goes on, as the faults left it (e.g. to tell which external
+    /// device is alive): a port fault is a fault on the wire between the device and the bench,
+    /// so a frame it dropped never arrived and must not count as the device being there. The
+    /// port log notes the frame as it came in on the port, before the faults (what the device
+    /// sent; `faults.log` says what a fault did to it), and each copy sent to another port as
+    /// sent. Frames are queued at the bus's present time. Never blocks.
     pub fn ports_to_bus(
         &mut self,
         bus: &mut VirtualBus,
@@ -238,7 +242,6 @@ impl Gateway {
                     // Error frames from a real interface are not data for the virtual bus.
                     continue;
                 }
-                seen(&f.frame);
                 note(
                     &mut self.port_log,
                     &mut self.port_log_lost,
@@ -251,6 +254,7 @@ impl Gateway {
                     self.stats.dropped_by_faults += 1;
                 }
                 for _ in 0..copies {
+                    seen(&f.frame);
                     self.port_frame_to_bus(bus, i, &f, now_ns);
                 }
             }
@@ -457,5 +461,47 @@ mod tests {
         gw.clear_port_frames();
         assert!(gw.port_frames().is_empty());
         assert_eq!(gw.port_frames_lost(), 0);
+    }
+
+    #[test]
+    fn presence_sees_the_frames_a_port_fault_leaves_and_the_port_log_what_came_in() {
+        let mut bus = VirtualBus::new(BusConfig::default());
+        let dev = bus.attach("DEV").unwrap();
+        let mut a = FakePort::default();
+        let (dropped, changed, doubled) = (
+            CanFrame::standard(0x110, &[1]),
+            CanFrame::standard(0x111, &[2]),
+            CanFrame::standard(0x112, &[3]),
+        );
+        for (t_ns, frame) in [(1, dropped), (2, changed), (3, doubled)] {
+            a.inbound.push_back(TimestampedFrame { t_ns, frame });
+        }
+        let mut gw =
+            Gateway::attach(&mut bus, "GW", vec![Gateway::port("a", Box::new(a))]).unwrap();
+        let mut seen = Vec::new();
+        // The port's wire drops 0x110, flips 0x111's byte, doubles 0x112.
+        gw.ports_to_bus(&mut bus, &mut |f| seen.push(*f), &mut |_, f| match f.id {
+            0x110 => 0,
+            0x111 => {
+                f.data[0] = 0xFF;
+                1
+            }
+            _ => 2,
+        });
+        let changed_to = CanFrame::standard(0x111, &[0xFF]);
+        // Presence: not the dropped frame, the changed one as changed, each copy of the doubled.
+        assert_eq!(seen, vec![changed_to, doubled, doubled]);
+        // The port log: the three as they came in on the wire.
+        let log: Vec<CanFrame> = gw.port_frames().iter().map(|p| p.frame).collect();
+        assert_eq!(log, vec![dropped, changed, doubled]);
+        assert!(gw.port_frames().iter().all(|p| p.rx && p.port == 0));
+        assert_eq!(gw.stats().dropped_by_faults, 1);
+        assert_eq!(gw.stats().to_bus, 3);
+        bus.advance(1_000_000);
+        let mut got = Vec::new();
+        while let Ok(Some(f)) = bus.receive(dev) {
+            got.push(f.frame);
+        }
+        assert_eq!(got, vec![changed_to, doubled, doubled]);
     }
 }
