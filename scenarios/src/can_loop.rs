@@ -67,6 +67,37 @@ pub struct Seen {
     pub frame: CanFrame,
 }
 
+/// Whose a frame from a port is, by the DBC ([`sender_of_frame`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DbcSender {
+    /// Node `0`'s DBC message, as the DBC defines it.
+    Its(usize),
+    /// One of node `0`'s identifiers, but not its message: an extended identifier for a
+    /// standard one, a remote frame, or a DLC other than the DBC's.
+    NotIts(usize),
+}
+
+/// Whose DBC message `frame` is: a data frame with the message's identifier, in its format
+/// (standard or extended), with its DLC. Only such a frame tells that an external device is
+/// there: a real HCU_MotorCmd is a standard 0x110 data frame of 8 bytes, and an extended
+/// 0x00000110, a remote frame or a 2-byte 0x110 is something else on the wire (the emulated
+/// devices do not take them either: [`MessageHandle::matches`] and their DLC checks). A frame
+/// with a node's identifier that is not its message is [`DbcSender::NotIts`], to be reported;
+/// `None` for an identifier of no DBC message.
+pub fn sender_of_frame(senders: &[(MessageHandle, usize)], frame: &CanFrame) -> Option<DbcSender> {
+    if let Some(&(m, node)) = senders.iter().find(|(m, _)| m.matches(frame)) {
+        return Some(if frame.len == m.dlc {
+            DbcSender::Its(node)
+        } else {
+            DbcSender::NotIts(node)
+        });
+    }
+    senders
+        .iter()
+        .find(|(m, _)| m.id == frame.id)
+        .map(|&(_, node)| DbcSender::NotIts(node))
+}
+
 /// A fixed-size frame buffer.
 #[derive(Clone, Copy, Debug)]
 struct FrameBox {
@@ -181,8 +212,12 @@ pub struct CanLoop {
     /// Bus time of the last frame from the ports sent by each node (by the DBC's senders).
     ext_last_ns: [Option<u64>; 5],
     ext_frames: [u64; 5],
-    /// Identifier -> sending node index, from the DBC.
-    senders: Vec<(u32, usize)>,
+    /// Frames from the ports with one of a node's identifiers that are not its DBC message
+    /// ([`sender_of_frame`]), and the first of them.
+    ext_not_its: [u64; 5],
+    ext_first_not_its: [Option<CanFrame>; 5],
+    /// Each DBC message and its sending node index.
+    senders: Vec<(MessageHandle, usize)>,
     ext: ExternalDecode,
     replay: Option<Replay>,
     ext_motor_torque_nm: f64,
@@ -229,7 +264,7 @@ impl CanLoop {
             .iter()
             .filter_map(|m| {
                 let node = NODE_NAMES.iter().position(|n| *n == m.sender)?;
-                Some((m.handle.id, node))
+                Some((m.handle, node))
             })
             .collect();
         let mcu_params = McuParams {
@@ -264,6 +299,8 @@ impl CanLoop {
             gateway: None,
             ext_last_ns: [None; 5],
             ext_frames: [0; 5],
+            ext_not_its: [0; 5],
+            ext_first_not_its: [None; 5],
             senders,
             ext,
             replay: None,
@@ -331,17 +368,28 @@ impl CanLoop {
         Ok(())
     }
 
-    /// The node (index) that sends identifier `id` by the DBC, if any.
-    pub fn sender_of(&self, id: u32) -> Option<usize> {
-        self.senders
-            .iter()
-            .find(|(i, _)| *i == id)
-            .map(|&(_, node)| node)
+    /// The node (index) whose DBC message `frame` is, if it is one exactly
+    /// ([`sender_of_frame`]): what tells that an external device is there.
+    pub fn sender_of(&self, frame: &CanFrame) -> Option<usize> {
+        match sender_of_frame(&self.senders, frame) {
+            Some(DbcSender::Its(node)) => Some(node),
+            _ => None,
+        }
     }
 
-    /// Frames the ports delivered from node `node` (by the DBC's sender of their identifier).
+    /// Frames the ports delivered from node `node` (its DBC messages, [`sender_of_frame`]).
     pub fn external_frames(&self, node: usize) -> u64 {
         self.ext_frames.get(node).copied().unwrap_or(0)
+    }
+
+    /// Frames the ports delivered with one of node `node`'s identifiers that are not its DBC
+    /// message (an extended identifier for a standard one, a remote frame, another DLC): they
+    /// do not count as the device being there. With the first of them, to show.
+    pub fn external_not_its(&self, node: usize) -> (u64, Option<CanFrame>) {
+        (
+            self.ext_not_its.get(node).copied().unwrap_or(0),
+            self.ext_first_not_its.get(node).copied().flatten(),
+        )
     }
 
     /// Bus time of the last frame a port delivered from node `node` (by the DBC's sender of
@@ -406,14 +454,20 @@ impl CanLoop {
         if let Some(gw) = self.gateway.as_mut() {
             let (senders, last, count) =
                 (&self.senders, &mut self.ext_last_ns, &mut self.ext_frames);
+            let (not_its, first_not_its) = (&mut self.ext_not_its, &mut self.ext_first_not_its);
             let faults = &mut self.faults;
             gw.ports_to_bus(
                 &mut self.bus,
-                &mut |f: &CanFrame| {
-                    if let Some(&(_, node)) = senders.iter().find(|(id, _)| *id == f.id) {
+                &mut |f: &CanFrame| match sender_of_frame(senders, f) {
+                    Some(DbcSender::Its(node)) => {
                         last[node] = Some(t_ns);
                         count[node] += 1;
                     }
+                    Some(DbcSender::NotIts(node)) => {
+                        not_its[node] += 1;
+                        first_not_its[node].get_or_insert(*f);
+                    }
+                    None => {}
                 },
                 &mut |port, f| faults.as_mut().map_or(1, |fe| fe.on_port_rx(t_ns, port, f)),
             );

@@ -156,8 +156,15 @@ pub struct MissingInterval {
 pub struct ExternalDevice {
     /// `hcu`, `mcu`, `ecu` or `bms`.
     pub device: String,
-    /// Frames from the ports that this device's DBC node sends.
+    /// Frames from the ports that are this device's DBC messages (standard or extended
+    /// identifier as the DBC's, data frames, the DBC's DLC).
     pub frames: u64,
+    /// Frames from the ports with one of this device's identifiers that are not its DBC
+    /// messages (an extended identifier for a standard one, a remote frame, another DLC): the
+    /// bus carries them, but they do not count as the device being there.
+    pub frames_not_counted: u64,
+    /// The first of them in candump form (`00000110#`, `110#R`, `110#0102`), if any.
+    pub first_not_counted: Option<String>,
     /// Simulated time of its first frame, s (None: it never sent one).
     pub first_frame_s: Option<f64>,
     /// When it was missing (no frame for `missing_after_ms`).
@@ -388,6 +395,18 @@ fn publish(w: &mut RtWorld<'_, '_>) {
     }
 }
 
+/// `frame` as candump writes it (`110#0102`, `00000110#`, `110#R`).
+fn candump_text(frame: &io_adapters::CanFrame) -> String {
+    let mut out = Vec::new();
+    match io_adapters::candump::format_frame(
+        &mut out,
+        &io_adapters::candump::LogFrame::Classic(*frame),
+    ) {
+        Ok(()) => String::from_utf8_lossy(&out).into_owned(),
+        Err(_) => format!("{frame:?}"),
+    }
+}
+
 fn error(s: &Scenario, message: String, hint: &str) -> ScenarioErrors {
     ScenarioErrors(vec![ScenarioError {
         file: s.file.clone(),
@@ -531,11 +550,16 @@ pub fn run_realtime(
         .external
         .iter()
         .zip(&w.transitions)
-        .map(|(&n, tr)| ExternalDevice {
-            device: device_name(n).into(),
-            frames: w.run.sim.external_frames(n),
-            first_frame_s: w.first_frame_ns[n].map(|t| t as f64 * 1e-9),
-            missing: tr.intervals.clone(),
+        .map(|(&n, tr)| {
+            let (not_counted, first) = w.run.sim.external_not_its(n);
+            ExternalDevice {
+                device: device_name(n).into(),
+                frames: w.run.sim.external_frames(n),
+                frames_not_counted: not_counted,
+                first_not_counted: first.map(|f| candump_text(&f)),
+                first_frame_s: w.first_frame_ns[n].map(|t| t as f64 * 1e-9),
+                missing: tr.intervals.clone(),
+            }
         })
         .collect();
     let gateway = w.run.sim.gateway.as_ref().map(|gw| {
@@ -578,6 +602,16 @@ pub fn run_realtime(
         if d.first_frame_s.is_none() {
             tracing::warn!(device = %d.device, "external device sent no frame in the whole run");
         }
+        if let Some(first) = &d.first_not_counted {
+            tracing::warn!(
+                device = %d.device,
+                frames = d.frames_not_counted,
+                first = %first,
+                "frames with the external device's identifiers that are not its DBC messages \
+                 (extended identifier, remote frame or another DLC): not counted as the device \
+                 being there"
+            );
+        }
     }
     let timing = RunTiming {
         overruns: summary.overruns,
@@ -606,7 +640,7 @@ fn wait_for_devices(
         };
         let mut got = [false; 5];
         gw.drain_ports(&mut |f| {
-            if let Some(n) = run.sim.sender_of(f.id) {
+            if let Some(n) = run.sim.sender_of(f) {
                 got[n] = true;
             }
         });

@@ -2,7 +2,9 @@
 //! time is asserted, only what is logically forced: every tick that ran reported its timing
 //! before its samples, the overruns in the result are the executive's, a stop request ends the
 //! run with its files, a silent external device is reported missing and the check on
-//! `external_silent_ms` judges it, lockstep with an external device is refused with the reason.
+//! `external_silent_ms` judges it, lockstep with an external device is refused with the reason,
+//! a port fault that silences the device makes it missing, and frames with its identifier that
+//! are not its DBC message do not make it present.
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -282,4 +284,110 @@ fn real_time_and_lockstep_share_one_tick_the_same_run_gives_the_same_bytes() {
     assert_eq!(lock.can_log, rt.can_log);
     assert_eq!(lock.result.summary.ticks, rt.result.summary.ticks);
     assert_eq!(lock.result.checks.len(), rt.result.checks.len());
+}
+
+/// A port that delivers `frames` in turn, one each time the gateway polls it (once a tick).
+struct SendingPort {
+    frames: Vec<CanFrame>,
+    next: usize,
+    gave: bool,
+}
+
+impl SendingPort {
+    fn boxed(frames: Vec<CanFrame>) -> Box<dyn Transport> {
+        Box::new(SendingPort {
+            frames,
+            next: 0,
+            gave: false,
+        })
+    }
+}
+
+impl Transport for SendingPort {
+    fn send(&mut self, _f: &CanFrame) -> Result<(), TransportError> {
+        Ok(())
+    }
+    fn try_recv(&mut self) -> Result<Option<TimestampedFrame>, TransportError> {
+        // One frame per poll: Some, then None to end the gateway's loop for this tick.
+        self.gave = !self.gave;
+        if !self.gave {
+            return Ok(None);
+        }
+        let frame = self.frames[self.next % self.frames.len()];
+        self.next += 1;
+        Ok(Some(TimestampedFrame { t_ns: 0, frame }))
+    }
+}
+
+fn run_with_port(s: &Scenario, frames: Vec<CanFrame>) -> scenarios::runner::RunOutput {
+    let opts = RealtimeOptions {
+        ports: vec![Gateway::port("sending", SendingPort::boxed(frames))],
+        ..RealtimeOptions::default()
+    };
+    run_realtime(s, TestSwitches::default(), opts, &mut scenarios::tap::NoTap).unwrap()
+}
+
+#[test]
+fn a_silence_fault_on_the_port_makes_the_external_device_missing() {
+    let s = scenario(
+        "clock = \"realtime\"\n[devices]\nhcu = \"external\"\n\n[[fault]]\nkind = \"silence\"\n\
+         port = \"port1\"\nfrom = 0.5\nto = 1.5\n",
+        2.5,
+    );
+    // A well-formed HCU_MotorCmd (standard 0x110, 8 bytes) every tick.
+    let out = run_with_port(&s, vec![CanFrame::standard(0x110, &[0; 8])]);
+    let rt = out.result.realtime.as_ref().unwrap();
+    let hcu = &rt.external[0];
+    // The port's wire is silent for 1 s: missing 500 ms after its last frame, back at 1.5 s.
+    assert_eq!(hcu.missing.len(), 1, "{hcu:?}");
+    let gap = hcu.missing[0];
+    assert!((gap.from_s - 1.0).abs() < 0.01, "{hcu:?}");
+    assert!(gap.to_s.is_some_and(|t| (t - 1.5).abs() < 0.01), "{hcu:?}");
+    assert!(!rt.external_ok);
+    let present = out
+        .result
+        .checks
+        .iter()
+        .find(|c| c.name == "present")
+        .unwrap();
+    assert!(!present.pass && present.measured >= 990.0, "{present:?}");
+    // What the fault did is in faults.log; the frames after the window count again.
+    assert!(out.fault_log.contains("kind=silence action=dropped"));
+    assert!(hcu.frames > 500, "{hcu:?}");
+}
+
+#[test]
+fn frames_with_the_devices_identifier_that_are_not_its_message_do_not_make_it_present() {
+    let s = scenario("clock = \"realtime\"\n[devices]\nhcu = \"external\"", 1.5);
+    // 0x110 is HCU_MotorCmd, a standard data frame of 8 bytes: an extended 0x00000110, a remote
+    // frame 0x110 and a 2-byte 0x110 are not it.
+    let extended = CanFrame::data_frame(0x110, true, 0, &[0; 8]);
+    let mut remote = CanFrame::standard(0x110, &[]);
+    remote.rtr = true;
+    remote.len = 8;
+    let short = CanFrame::standard(0x110, &[1, 2]);
+    let out = run_with_port(&s, vec![extended, remote, short]);
+    let rt = out.result.realtime.as_ref().unwrap();
+    let hcu = &rt.external[0];
+    assert_eq!(hcu.frames, 0, "{hcu:?}");
+    assert_eq!(hcu.first_frame_s, None, "{hcu:?}");
+    assert!(hcu.frames_not_counted > 100, "{hcu:?}");
+    assert_eq!(
+        hcu.first_not_counted.as_deref(),
+        Some("00000110#"),
+        "{hcu:?}"
+    );
+    assert_eq!(hcu.missing.len(), 1, "{hcu:?}");
+    assert!((hcu.missing[0].from_s - 0.5).abs() < 1e-9, "{hcu:?}");
+    assert!(!rt.external_ok);
+    let present = out
+        .result
+        .checks
+        .iter()
+        .find(|c| c.name == "present")
+        .unwrap();
+    assert!(!present.pass, "{present:?}");
+    // The gateway still carried them: the bus is the wire, whatever is on it.
+    let log = String::from_utf8_lossy(&out.can_log);
+    assert!(log.contains(" 00000110#") && log.contains(" 110#R8") && log.contains(" 110#0102"));
 }
