@@ -338,7 +338,7 @@ impl<'s> CanRun<'s> {
                     touched.t_ns,
                     &touched.frame,
                     touched.fault,
-                    touched.action.name(),
+                    touched.action.log_text(),
                 );
             }
             fe.clear_touched();
@@ -417,6 +417,17 @@ impl<'s> CanRun<'s> {
                 "fault marks lost: some touched frames are not flagged in the telemetry"
             );
         }
+        let fault_frames = self.fault_frames();
+        let lost: u64 = fault_frames.iter().map(|f| f.lost).sum();
+        if lost > 0 {
+            // Once, after the run (the tick does not log): the frames are in faults.log as
+            // `action=lost` and in result.json's `fault_frames`.
+            tracing::warn!(
+                lost,
+                held_at_most = crate::faults::DELAY_SLOTS,
+                "delay line full: frames a `delay` fault could not hold were lost"
+            );
+        }
         if self.sim.seen_lost() > 0 {
             tracing::warn!(
                 lost = self.sim.seen_lost(),
@@ -453,6 +464,7 @@ impl<'s> CanRun<'s> {
             .summary(end_reason, ledger.fuel_kg, timing.overruns);
         let mut result = ScenarioResult::new(s, summary, checks, pass);
         result.loop_kind = "can".into();
+        result.fault_frames = fault_frames;
         let (can_log, fault_log) = self.logs.finish();
         RunOutput {
             result,
@@ -460,6 +472,27 @@ impl<'s> CanRun<'s> {
             can_log,
             fault_log,
         }
+    }
+}
+
+impl CanRun<'_> {
+    /// What each CAN fault of the scenario did, in the file's order.
+    fn fault_frames(&self) -> Vec<crate::report::FaultFrames> {
+        let Some(fe) = self.sim.faults.as_ref() else {
+            return Vec::new();
+        };
+        self.s
+            .faults
+            .iter()
+            .enumerate()
+            .filter(|(_, f)| f.kind.is_can())
+            .map(|(i, f)| crate::report::FaultFrames {
+                fault: i + 1,
+                kind: f.kind.name().into(),
+                touched: fe.touched_by(i),
+                lost: fe.lost_by(i),
+            })
+            .collect()
     }
 }
 

@@ -119,6 +119,8 @@ pub enum Action {
     /// The bench asked a node it kept bus-off to recover (`bus_off` with `recovery = false`,
     /// at the window's end).
     Recovery,
+    /// Neither sent nor held: a `delay` found its line full ([`DELAY_SLOTS`] frames held).
+    Lost,
 }
 
 impl Action {
@@ -133,6 +135,16 @@ impl Action {
             Action::BusOff => "bus_off",
             Action::Reordered => "reordered",
             Action::Recovery => "recovery",
+            Action::Lost => "lost",
+        }
+    }
+
+    /// What follows `action=` in `faults.log`: the word, and why for a frame lost (nothing may
+    /// be lost without saying so).
+    pub fn log_text(self) -> &'static str {
+        match self {
+            Action::Lost => "lost reason=delay_line_full",
+            other => other.name(),
         }
     }
 }
@@ -240,6 +252,8 @@ struct Armed {
     depth: usize,
     group: Vec<(usize, CanFrame)>,
     touched: u64,
+    /// Frames this fault lost (a `delay` with its line full), counted in `touched` too.
+    lost: u64,
 }
 
 impl Armed {
@@ -395,6 +409,7 @@ impl FaultEngine {
                     Vec::new()
                 },
                 touched: 0,
+                lost: 0,
             });
         }
         let released_slots = armed
@@ -441,6 +456,16 @@ impl FaultEngine {
             .iter()
             .filter(|a| a.index == index)
             .map(|a| a.touched)
+            .sum()
+    }
+
+    /// Frames scenario fault `index` lost (a `delay` whose line was full), among those it
+    /// touched.
+    pub fn lost_by(&self, index: usize) -> u64 {
+        self.faults
+            .iter()
+            .filter(|a| a.index == index)
+            .map(|a| a.lost)
             .sum()
     }
 
@@ -826,6 +851,7 @@ impl FaultEngine {
                         0
                     };
                     let due_ns = t_ns + a.delay_ns + jitter;
+                    copies = 0;
                     if self.delayed.len() < DELAY_SLOTS {
                         self.delayed.push(Held {
                             due_ns,
@@ -834,10 +860,13 @@ impl FaultEngine {
                             frame: *frame,
                         });
                         self.delay_seq += 1;
+                        Some(Action::Delayed)
+                    } else {
+                        // A full delay line loses the frame: logged and counted as lost, not
+                        // as delayed (it never reaches the bus).
+                        a.lost += 1;
+                        Some(Action::Lost)
                     }
-                    // A full delay line loses the frame (counted as touched all the same).
-                    copies = 0;
-                    Some(Action::Delayed)
                 }
                 FaultKind::Reorder if copies > 0 => {
                     // They hold frames for a node to send later; never armed on a port.
@@ -1134,6 +1163,25 @@ mod tests {
         );
         let spread = a.iter().max().unwrap() - a.iter().min().unwrap();
         assert!(spread > 6_000_000, "jitter spreads the delays: {a:?}");
+    }
+
+    #[test]
+    fn a_frame_a_full_delay_line_cannot_hold_is_logged_and_counted_as_lost_not_delayed() {
+        let net = Network::minibus().unwrap();
+        let mut f = fault(FaultKind::Delay, FaultTarget::Message("BMS_Limits".into()));
+        f.delay_ms = Some(5000.0);
+        let mut e = engine(f, 0);
+        let extra = 7;
+        for k in 0..(DELAY_SLOTS + extra) as u64 {
+            assert_eq!(e.on_tx(IN_WINDOW_NS + k, 4, &mut limits_frame(&net, 0)), 0);
+        }
+        assert_eq!(e.delayed.len(), DELAY_SLOTS);
+        let count = |a: Action| e.touched().iter().filter(|x| x.action == a).count();
+        assert_eq!(count(Action::Delayed), DELAY_SLOTS);
+        assert_eq!(count(Action::Lost), extra);
+        assert_eq!(e.lost_by(0), extra as u64);
+        assert_eq!(e.touched_by(0), (DELAY_SLOTS + extra) as u64);
+        assert_eq!(Action::Lost.log_text(), "lost reason=delay_line_full");
     }
 
     /// A bus with the five loop nodes and a listen-only logger.

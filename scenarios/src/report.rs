@@ -49,6 +49,22 @@ pub struct PublishedTelemetry {
     pub failed_sends: u64,
 }
 
+/// What one CAN fault did to the frames (`result.json`'s `fault_frames`): the counts behind
+/// its `faults.log` lines.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct FaultFrames {
+    /// The fault's number in the file's `[[fault]]` order, from 1 (as `fault=N` in faults.log).
+    pub fault: usize,
+    /// Its kind.
+    pub kind: String,
+    /// Frames it touched (changed, dropped, delayed, duplicated, injected, reordered, lost) and
+    /// the bus-offs and recoveries it caused: its lines in faults.log.
+    pub touched: u64,
+    /// Of them, frames it lost without meaning to: a `delay` whose line was full
+    /// (`action=lost reason=delay_line_full`). 0 in a run that lost nothing.
+    pub lost: u64,
+}
+
 /// One scenario's result (`result.json`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct ScenarioResult {
@@ -78,6 +94,9 @@ pub struct ScenarioResult {
     /// What the run published (`bench run --publish`); absent when it did not publish.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub telemetry: Option<PublishedTelemetry>,
+    /// CAN-loop runs with CAN faults: what each did to the frames (absent otherwise).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub fault_frames: Vec<FaultFrames>,
     /// Real-time runs only: timing, gateway and external devices (absent in lockstep, so
     /// lockstep results stay byte-identical).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -100,6 +119,7 @@ impl ScenarioResult {
             checks,
             pass,
             telemetry: None,
+            fault_frames: Vec::new(),
             realtime: None,
         }
     }
