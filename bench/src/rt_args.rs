@@ -90,6 +90,16 @@ pub fn worker_count(text: &str) -> Result<usize, String> {
 }
 
 impl HilArgs {
+    /// The gateway names the bench's ports get, in order (`--socketcand` first, then each
+    /// `--port`): what a scenario's port faults are checked against before anything runs.
+    pub fn port_names(&self) -> Vec<String> {
+        self.socketcand
+            .map(crate::run_rt::socketcand_port_name)
+            .into_iter()
+            .chain(self.ports.iter().cloned())
+            .collect()
+    }
+
     /// Bench ports given (`--socketcand` and each `--port`).
     pub fn port_count(&self) -> usize {
         self.ports.len() + usize::from(self.socketcand.is_some())

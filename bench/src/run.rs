@@ -189,6 +189,14 @@ fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
                     refused =
                         runner::refusals_for(&s, runner::RunClock::Realtime { ports: 1 }, &extra);
                 }
+                if matches!(args.clock_of(&s), runner::RunClock::Realtime { ports } if ports > 0) {
+                    // Port fault names against the command line's ports, now: a bad one found
+                    // when its scenario's turn came refused it after others had run.
+                    refused.extend(scenarios::realtime_runner::port_refusals(
+                        &s,
+                        &args.hil.port_names(),
+                    ));
+                }
                 if !refused.is_empty() {
                     errors.push(ScenarioErrors(refused));
                 } else if let Some(other) = loaded.iter().find(|o| o.name == s.name) {

@@ -29,6 +29,12 @@ use crate::run::Args;
 /// The bus name the socketcand server offers.
 pub const SOCKETCAND_BUS: &str = "can0";
 
+/// The gateway name of the socketcand server's port on `addr` (a port fault names it
+/// `socketcand`: `realtime_runner::port_fault_names`).
+pub fn socketcand_port_name(addr: SocketAddr) -> String {
+    format!("socketcand server {addr}")
+}
+
 /// The socketcand server's tick-side port while no run holds it.
 type PortSlot = Arc<Mutex<Option<SocketcandPort>>>;
 
@@ -44,6 +50,7 @@ type PortSlot = Arc<Mutex<Option<SocketcandPort>>>;
 pub struct RtBench {
     server: Option<(SocketcandServer, PortSlot)>,
     uris: Vec<String>,
+    port_names: Vec<String>,
     external: Vec<usize>,
     rt: RtArgs,
     wait_external: Duration,
@@ -69,6 +76,7 @@ impl RtBench {
             None => None,
         };
         Ok(RtBench {
+            port_names: hil.port_names(),
             server,
             uris: hil.ports.clone(),
             external,
@@ -80,6 +88,11 @@ impl RtBench {
     /// Where the socketcand server listens, if there is one.
     pub fn socketcand_addr(&self) -> Option<SocketAddr> {
         self.server.as_ref().map(|(srv, _)| srv.local_addr())
+    }
+
+    /// The gateway names of the ports, in order (what port faults are checked against).
+    pub fn port_names(&self) -> &[String] {
+        &self.port_names
     }
 
     /// The `--external` devices (node indices).
@@ -112,7 +125,7 @@ impl RtBench {
             // What clients sent while no run was on the bus: not this run's.
             while let Ok(Some(_)) = port.try_recv() {}
             ports.push(Gateway::port(
-                format!("socketcand server {}", srv.local_addr()),
+                socketcand_port_name(srv.local_addr()),
                 Box::new(LentPort {
                     port: Some(port),
                     home: Arc::clone(slot),

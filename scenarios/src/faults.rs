@@ -51,6 +51,26 @@ pub fn port_kind_names() -> String {
         .join(", ")
 }
 
+/// Whether `want` names one of the ports (`names[i]`: the names port `i` answers to).
+pub fn is_port(want: &str, names: &[Vec<String>]) -> bool {
+    names.iter().any(|n| n.iter().any(|x| x == want))
+}
+
+/// The error for a port target `want` that none of the ports answers to, naming the ports there
+/// are (`names[i]`: the names port `i` answers to).
+pub fn unknown_port(want: &str, names: &[Vec<String>]) -> String {
+    let there = names
+        .iter()
+        .map(|n| n.join(" or "))
+        .collect::<Vec<_>>()
+        .join(", ");
+    if there.is_empty() {
+        format!("port `{want}`: this run has no bench ports")
+    } else {
+        format!("port `{want}` is not a bench port of this run (ports: {there})")
+    }
+}
+
 /// Frames a `delay` fault can hold at once (all delay faults together).
 pub const DELAY_SLOTS: usize = 512;
 /// Touched-frame events kept between two drains.
@@ -708,23 +728,7 @@ impl FaultEngine {
             };
             match names.iter().position(|n| n.iter().any(|x| x == want)) {
                 Some(i) => a.port = Some(i),
-                None => {
-                    let there = names
-                        .iter()
-                        .map(|n| n.join(" or "))
-                        .collect::<Vec<_>>()
-                        .join(", ");
-                    return Err((
-                        a.index,
-                        if there.is_empty() {
-                            format!("port `{want}`: this run has no bench ports")
-                        } else {
-                            format!(
-                                "port `{want}` is not a bench port of this run (ports: {there})"
-                            )
-                        },
-                    ));
-                }
+                None => return Err((a.index, unknown_port(want, names))),
             }
         }
         Ok(())
@@ -997,6 +1001,7 @@ mod tests {
             load_pct: None,
             recovery: None,
             pos: Default::default(),
+            target_pos: Default::default(),
         }
     }
 

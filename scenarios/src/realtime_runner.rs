@@ -453,14 +453,13 @@ pub fn run_realtime(
         .map(|(i, p)| port_fault_names(i, &p.name))
         .collect();
     if let Some(fe) = run.sim.faults.as_mut() {
+        // The callers check this before anything runs (`port_refusals`); kept as the guard.
         fe.bind_ports(&fault_names).map_err(|(index, message)| {
             ScenarioErrors(vec![ScenarioError {
                 file: s.file.clone(),
-                pos: s.faults[index].pos,
+                pos: s.faults[index].target_pos,
                 message,
-                hint: "name a port `socketcand` (--socketcand), by the interface or bus of its \
-                       --port URI, or `port1`, `port2`, ... in the order given"
-                    .into(),
+                hint: PORT_NAME_HINT.into(),
             }])
         })?;
     }
@@ -663,6 +662,36 @@ fn wait_for_devices(
         .map(|&n| device_name(n))
         .collect();
     tracing::warn!(devices = ?absent, "external devices not heard from before the start; starting anyway");
+}
+
+/// The hint of an unknown port name.
+const PORT_NAME_HINT: &str = "name a port `socketcand` (--socketcand), by the interface or bus \
+                              of its --port URI, or `port1`, `port2`, ... in the order given";
+
+/// The faults of `s` on a bench port that none of `ports` answers to, each at its
+/// `port = "..."` (`ports`: the gateway names of the run's ports in order, as
+/// [`port_fault_names`] reads them). For the commands to check every scenario before anything
+/// runs: a batch with a bad port name is refused whole, not when its turn comes.
+pub fn port_refusals(s: &Scenario, ports: &[String]) -> Vec<ScenarioError> {
+    let names: Vec<Vec<String>> = ports
+        .iter()
+        .enumerate()
+        .map(|(i, p)| port_fault_names(i, p))
+        .collect();
+    s.faults
+        .iter()
+        .filter_map(|f| match &f.target {
+            crate::scenario::FaultTarget::Port(want) if !crate::faults::is_port(want, &names) => {
+                Some(ScenarioError {
+                    file: s.file.clone(),
+                    pos: f.target_pos,
+                    message: crate::faults::unknown_port(want, &names),
+                    hint: PORT_NAME_HINT.into(),
+                })
+            }
+            _ => None,
+        })
+        .collect()
 }
 
 /// The names a scenario's `port` fault target may give the `i`-th bench port (gateway port

@@ -13,8 +13,8 @@ use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{on, MethodFilter, MethodRouter};
 use axum::{Json, Router};
-use scenarios::runner;
 use scenarios::scenario::{self, Clock, Pos, Scenario, ScenarioError, ScenarioErrors};
+use scenarios::{realtime_runner, runner};
 use serde_json::{json, Value};
 
 use super::runs::{Refused, Registry, RunState, ARTIFACTS};
@@ -47,7 +47,14 @@ impl AppState {
         let refused = match s.clock {
             Clock::Lockstep => return crate::run::runnable(s),
             Clock::Realtime => {
-                runner::refusals_for(s, self.realtime.clock(), self.realtime.external())
+                let mut refused =
+                    runner::refusals_for(s, self.realtime.clock(), self.realtime.external());
+                if refused.is_empty() {
+                    // A port fault's name against the server's ports: a 400 now, not a failed
+                    // run later.
+                    refused = realtime_runner::port_refusals(s, self.realtime.port_names());
+                }
+                refused
             }
         };
         if refused.is_empty() {

@@ -330,6 +330,10 @@ pub struct Fault {
     /// Where it is in the file.
     #[serde(skip)]
     pub pos: Pos,
+    /// Where its target is in the file (the value of `port = "..."` for a port): what an error
+    /// about the target points at.
+    #[serde(skip)]
+    pub target_pos: Pos,
 }
 
 /// A signal a check reads.

@@ -447,6 +447,7 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         );
         return None;
     }
+    let mut target_pos = c.pos(&given[0].1);
     let target = match given[0].0 {
         "message" => {
             let m = dbc_message(c, net, f.message.as_ref()?)?;
@@ -502,6 +503,7 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         }
         "port" => {
             let p = f.port.as_ref()?;
+            target_pos = c.pos(&p.span());
             let ok = !p.get_ref().is_empty()
                 && p.get_ref()
                     .chars()
@@ -620,6 +622,7 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         load_pct,
         recovery: f.recovery.as_ref().map(|v| *v.get_ref()),
         pos: c.pos(&sf.span()),
+        target_pos,
     })
 }
 

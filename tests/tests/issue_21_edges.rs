@@ -1,0 +1,80 @@
+//! Stop 21, edges of the command line: what was ignored or half done is refused or finished.
+//!
+//! - An unknown port name in any scenario's fault is refused before anything runs (a batch
+//!   with it ran the others, then lost the refused one from junit.xml).
+//! - Real-time flags (`--port`, `--socketcand`, `--rt-priority`, ...) in a run where every
+//!   scenario is lockstep are refused, not ignored.
+//! - `bench report` on a batch folder rebuilds every scenario folder it can, reports each one it
+//!   cannot, exits 2 at the end, and names a sub-folder without result.json.
+//! - `bench log` refuses services and timestamps its format does not write.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn temp(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("issue21_edges_{tag}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn bench(args: &[&str]) -> Output {
+    Command::new(tests::bench_binary())
+        .args(args)
+        .output()
+        .expect("run bench")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A 2 s lockstep scenario `name` in `dir`.
+fn tiny(dir: &Path, name: &str) -> String {
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &p,
+        format!("name = \"{name}\"\n[drive]\ncycle = \"ece15\"\n[end]\ntime_s = 2.0\n"),
+    )
+    .unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+#[test]
+fn an_unknown_port_name_in_a_batch_is_refused_before_any_scenario_runs() {
+    let dir = temp("port");
+    let rt = dir.join("rt_bad_port.toml");
+    std::fs::write(
+        &rt,
+        "name = \"rt_bad_port\"\nclock = \"realtime\"\n[drive]\ncycle = \"ece15\"\n[end]\n\
+         time_s = 2.0\n[[fault]]\nkind = \"drop\"\nport = \"nosuch\"\nat = 1.0\n",
+    )
+    .unwrap();
+    let lockstep = tiny(&dir, "tiny");
+    let out = dir.join("out");
+    let r = bench(&[
+        "run",
+        rt.to_str().unwrap(),
+        &lockstep,
+        "--socketcand",
+        "127.0.0.1:0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = stderr(&r);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    // At the name, line 9 column 8 (`port = "nosuch"`), with the ports there are.
+    assert!(
+        err.contains(
+            "rt_bad_port.toml:9:8: port `nosuch` is not a bench port of this run \
+                      (ports: port1 or socketcand)"
+        ),
+        "{err}"
+    );
+    assert!(err.contains("nothing was run"), "{err}");
+    assert!(
+        !out.join("tiny/result.json").exists(),
+        "the lockstep scenario ran"
+    );
+    assert!(!out.join("junit.xml").exists());
+}
