@@ -1,6 +1,6 @@
 //! The `bench` command: thin wiring over the library crates.
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 /// `println!` that does not panic when stdout is closed (`bench run ... | head`): the command
 /// goes on and writes its files; what the reader no longer takes is dropped.
@@ -85,12 +85,21 @@ fn main() -> std::process::ExitCode {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .log_internal_errors(false)
         .init();
-    let cli = Cli::parse();
+    // The matches as well as the arguments: which flags were typed, not only their values (a
+    // real-time flag in a lockstep `bench run` is refused, even when it gives the default).
+    let matches = Cli::command().get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let result = match cli.command {
         Command::Validate(args) => validate::run(args),
         Command::Perf(args) => perf::run(args),
         Command::Sweep(args) => sweep::run(args),
-        Command::Run(args) => run::run(args),
+        Command::Run(args) => {
+            let typed = matches
+                .subcommand_matches("run")
+                .map(rt_args::realtime_flags_given)
+                .unwrap_or_default();
+            run::run(args, &typed)
+        }
         Command::Report(args) => report::run(args),
         Command::Serve(args) => serve::run(args),
         Command::Log(args) => log::run(args),

@@ -89,6 +89,34 @@ pub fn worker_count(text: &str) -> Result<usize, String> {
     }
 }
 
+/// The flags that only a real-time run uses, by clap id and as typed: the ports and the
+/// executive's real-time settings (`--external` is refused by each scenario's own check).
+const REALTIME_FLAGS: &[(&str, &str)] = &[
+    ("socketcand", "--socketcand"),
+    ("ports", "--port"),
+    ("wait_external", "--wait-external"),
+    ("rt_priority", "--rt-priority"),
+    ("cpu", "--cpu"),
+    ("spin_us", "--spin-us"),
+    ("overrun", "--overrun"),
+    ("no_mlock", "--no-mlock"),
+    ("timing_window_ms", "--timing-window-ms"),
+];
+
+/// The real-time flags typed on the command line of `m` (a command with [`RtArgs`] and
+/// [`HilArgs`]), as typed: for a command to refuse them where nothing runs in real time,
+/// rather than ignore them (a `--port` that is never opened looks like a bench test that ran).
+pub fn realtime_flags_given(m: &clap::ArgMatches) -> Vec<&'static str> {
+    REALTIME_FLAGS
+        .iter()
+        .filter(|(id, _)| {
+            m.try_contains_id(id).unwrap_or(false)
+                && m.value_source(id) == Some(clap::parser::ValueSource::CommandLine)
+        })
+        .map(|&(_, flag)| flag)
+        .collect()
+}
+
 impl HilArgs {
     /// The gateway names the bench's ports get, in order (`--socketcand` first, then each
     /// `--port`): what a scenario's port faults are checked against before anything runs.
@@ -156,6 +184,53 @@ mod tests {
     struct Cli {
         #[command(flatten)]
         hil: HilArgs,
+    }
+
+    #[derive(Parser, Debug)]
+    struct RtCli {
+        #[command(flatten)]
+        hil: HilArgs,
+        #[command(flatten)]
+        rt: RtArgs,
+    }
+
+    fn given(args: &[&str]) -> Vec<&'static str> {
+        use clap::CommandFactory;
+        let m = RtCli::command().try_get_matches_from(args).unwrap();
+        realtime_flags_given(&m)
+    }
+
+    #[test]
+    fn the_real_time_flags_typed_are_found_even_when_they_give_the_default() {
+        assert!(given(&["bench"]).is_empty());
+        assert!(given(&["bench", "--external", "hcu"]).is_empty());
+        assert_eq!(
+            given(&["bench", "--port", "socketcan://vcan0", "--spin-us", "0"]),
+            ["--port", "--spin-us"]
+        );
+        assert_eq!(
+            given(&[
+                "bench",
+                "--socketcand",
+                "127.0.0.1:0",
+                "--overrun",
+                "skip",
+                "--cpu",
+                "1"
+            ]),
+            ["--socketcand", "--cpu", "--overrun"]
+        );
+        assert_eq!(
+            given(&[
+                "bench",
+                "--rt-priority",
+                "50",
+                "--no-mlock",
+                "--wait-external",
+                "1"
+            ]),
+            ["--wait-external", "--rt-priority", "--no-mlock"]
+        );
     }
 
     #[test]

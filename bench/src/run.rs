@@ -224,8 +224,28 @@ fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
     }
 }
 
-/// Runs `bench run`.
-pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+/// What is wrong with the real-time flags `typed` (as typed, e.g. `--port`) when none of
+/// `scenarios` runs in real time: they would be ignored, and a lockstep run that looks like a
+/// bench test with a port (`--port socketcan://can0` opening nothing) must not pass for one.
+fn realtime_flags_unused(args: &Args, scenarios: &[Scenario], typed: &[&str]) -> Option<String> {
+    let realtime = scenarios
+        .iter()
+        .any(|s| args.clock_of(s) != runner::RunClock::Lockstep);
+    if realtime || typed.is_empty() {
+        return None;
+    }
+    Some(format!(
+        "{} need{} a real-time run, and every scenario here runs in lockstep: add --realtime \
+         (or run a scenario with `clock = \"realtime\"`), or leave {} out",
+        typed.join(", "),
+        if typed.len() == 1 { "s" } else { "" },
+        if typed.len() == 1 { "it" } else { "them" },
+    ))
+}
+
+/// Runs `bench run`; `typed` are the real-time flags given on its command line
+/// ([`crate::rt_args::realtime_flags_given`]).
+pub fn run(args: Args, typed: &[&str]) -> anyhow::Result<ExitCode> {
     let scenarios = match load_all(&args) {
         Ok(s) => s,
         Err(errors) => {
@@ -236,6 +256,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(2));
         }
     };
+    if let Some(e) = realtime_flags_unused(&args, &scenarios, typed) {
+        errln!("error: {e}");
+        errln!("nothing was run");
+        return Ok(ExitCode::from(2));
+    }
     let out_root = args.out.clone().unwrap_or_else(|| {
         let name = if scenarios.len() == 1 {
             scenarios[0].name.clone()

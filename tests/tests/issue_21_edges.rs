@@ -78,3 +78,38 @@ fn an_unknown_port_name_in_a_batch_is_refused_before_any_scenario_runs() {
     );
     assert!(!out.join("junit.xml").exists());
 }
+
+#[test]
+fn real_time_flags_in_a_lockstep_run_are_refused_and_nothing_runs() {
+    let dir = temp("rtflags");
+    let s = tiny(&dir, "tiny");
+    let out = dir.join("out");
+    let o = out.to_str().unwrap();
+    for (flags, named) in [
+        (
+            vec!["--port", "socketcan://vcan0"],
+            "--port needs a real-time run",
+        ),
+        (vec!["--socketcand", "127.0.0.1:0"], "--socketcand needs"),
+        (vec!["--rt-priority", "50"], "--rt-priority needs"),
+        (
+            vec!["--cpu", "1", "--spin-us", "0"],
+            "--cpu, --spin-us need",
+        ),
+        (vec!["--overrun", "catch-up"], "--overrun needs"),
+    ] {
+        let mut args = vec!["run", s.as_str(), "--out", o];
+        args.extend(&flags);
+        let r = bench(&args);
+        let err = stderr(&r);
+        assert_eq!(r.status.code(), Some(2), "{flags:?}: {err}");
+        assert!(
+            err.contains(named) && err.contains("add --realtime"),
+            "{err}"
+        );
+        assert!(!out.join("tiny/result.json").exists(), "{flags:?} ran");
+    }
+    // With --realtime they are a real-time run's (here: --overrun).
+    let r = bench(&["run", &s, "--out", o, "--realtime", "--overrun", "catch-up"]);
+    assert_eq!(r.status.code(), Some(0), "{}", stderr(&r));
+}
