@@ -1,5 +1,10 @@
 //! `bench report RUN_DIR`: rebuild `report.html` from a run folder's `result.json` and
 //! `telemetry.csv` (a scenario folder, or a `bench run --out` folder holding several).
+//!
+//! In a batch folder every scenario folder is rebuilt that can be: one that cannot (a file
+//! missing or broken) is reported with the reason and the others still get their report; the
+//! exit status is 2 at the end if any failed. A sub-folder without `result.json` is named in a
+//! note, not passed over in silence.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -38,31 +43,69 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
     Ok(out)
 }
 
+/// The sub-folders of `dir`, sorted: those with a `result.json` (scenario folders) and those
+/// without.
+fn sub_folders(dir: &Path) -> anyhow::Result<(Vec<PathBuf>, Vec<PathBuf>)> {
+    let mut sub: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    sub.sort();
+    Ok(sub
+        .into_iter()
+        .partition(|p| p.join("result.json").is_file()))
+}
+
+/// Rebuilds the report of every folder of `dirs`, printing each one written and each error;
+/// returns how many failed.
+fn rebuild_each(dirs: &[PathBuf]) -> usize {
+    let mut failed = 0;
+    for d in dirs {
+        match write_report(d) {
+            Ok(path) => outln!("{}", path.display()),
+            Err(e) => {
+                errln!("error: {}", crate::error_text::error_text(e.as_ref()));
+                failed += 1;
+            }
+        }
+    }
+    failed
+}
+
 /// Runs `bench report`.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let dir = &args.run_dir;
     if !dir.is_dir() {
         bail!("{} is not a directory", dir.display());
     }
-    let dirs: Vec<PathBuf> = if dir.join("result.json").is_file() {
-        vec![dir.clone()]
-    } else {
-        let mut sub: Vec<PathBuf> = std::fs::read_dir(dir)
-            .with_context(|| format!("reading {}", dir.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.join("result.json").is_file())
-            .collect();
-        sub.sort();
-        sub
-    };
+    if dir.join("result.json").is_file() {
+        outln!("{}", write_report(dir)?.display());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let (dirs, others) = sub_folders(dir)?;
     if dirs.is_empty() {
         bail!(
             "no result.json in {} nor in its sub-folders: give a folder written by `bench run`",
             dir.display()
         );
     }
-    for d in &dirs {
-        outln!("{}", write_report(d)?.display());
+    for o in &others {
+        errln!(
+            "note: {} has no result.json: not a scenario folder, no report rebuilt there",
+            o.display()
+        );
+    }
+    let failed = rebuild_each(&dirs);
+    if failed > 0 {
+        errln!(
+            "error: {failed} of {} scenario folder(s) in {} could not be rebuilt (reasons \
+             above); the other {} were",
+            dirs.len(),
+            dir.display(),
+            dirs.len() - failed
+        );
+        return Ok(ExitCode::from(2));
     }
     Ok(ExitCode::SUCCESS)
 }

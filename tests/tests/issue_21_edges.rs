@@ -113,3 +113,29 @@ fn real_time_flags_in_a_lockstep_run_are_refused_and_nothing_runs() {
     let r = bench(&["run", &s, "--out", o, "--realtime", "--overrun", "catch-up"]);
     assert_eq!(r.status.code(), Some(0), "{}", stderr(&r));
 }
+
+#[test]
+fn bench_report_rebuilds_every_folder_it_can_and_names_the_ones_it_cannot() {
+    let dir = temp("report");
+    let out = dir.join("out");
+    let (a, b, c) = (tiny(&dir, "a"), tiny(&dir, "b"), tiny(&dir, "c"));
+    let r = bench(&["run", &a, &b, &c, "--out", out.to_str().unwrap()]);
+    assert_eq!(r.status.code(), Some(0), "{}", stderr(&r));
+    for n in ["a", "b", "c"] {
+        std::fs::remove_file(out.join(n).join("report.html")).unwrap();
+    }
+    // `a` sorts first and is broken; `b` and `c` must still be rebuilt.
+    std::fs::remove_file(out.join("a/telemetry.csv")).unwrap();
+    std::fs::create_dir_all(out.join("notes")).unwrap();
+    let r = bench(&["report", out.to_str().unwrap()]);
+    let err = stderr(&r);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(
+        out.join("b/report.html").exists() && out.join("c/report.html").exists(),
+        "{err}"
+    );
+    assert!(!out.join("a/report.html").exists());
+    assert!(err.contains("a/telemetry.csv"), "{err}");
+    assert!(err.contains("1 of 3 scenario folder(s)"), "{err}");
+    assert!(err.contains("notes has no result.json"), "{err}");
+}
