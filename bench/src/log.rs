@@ -45,9 +45,86 @@ pub struct Args {
     #[arg(long, value_name = "P", default_value = "minibus")]
     prefix: String,
     /// Timestamps of the candump lines: `wall` (Unix time the frame was published, as candump
-    /// prints) or `sim` (simulated time since the run started, as `bench run`'s can.log).
-    #[arg(long, value_enum, default_value_t = TimeBase::Wall)]
-    timestamps: TimeBase,
+    /// prints; the default) or `sim` (simulated time since the run started, as `bench run`'s
+    /// can.log). `--format candump` only: the CSV and MF4 files carry both times.
+    #[arg(long, value_enum)]
+    timestamps: Option<TimeBase>,
+}
+
+impl Format {
+    fn name(self) -> &'static str {
+        match self {
+            Format::Csv => "csv",
+            Format::Candump => "candump",
+            Format::Mf4 => "mf4",
+        }
+    }
+
+    /// The services whose samples the format writes into the file (`events` are logged, and
+    /// end the file at the run's stop, whatever the format).
+    fn writes(self) -> &'static [Stream] {
+        match self {
+            Format::Csv => &[Stream::Telemetry],
+            Format::Candump => &[Stream::Can],
+            Format::Mf4 => &[Stream::Telemetry, Stream::Can],
+        }
+    }
+}
+
+fn names(streams: &[Stream]) -> String {
+    streams
+        .iter()
+        .map(|s| s.name())
+        .collect::<Vec<_>>()
+        .join(" and ")
+}
+
+/// What contradicts the format in `--services` (`streams`, as given; empty: not given) and
+/// `--timestamps`: a service the format does not write (it would be subscribed to and thrown
+/// away), a list without any the format writes (the file would stay empty), `--timestamps`
+/// with a file that has both times. Checked before subscribing: such a logger records nothing
+/// of what was asked.
+fn contradiction(
+    format: Format,
+    streams: &[Stream],
+    timestamps: Option<TimeBase>,
+) -> Option<String> {
+    let writes = format.writes();
+    let f = format.name();
+    if let Some(s) = streams
+        .iter()
+        .find(|s| **s != Stream::Events && !writes.contains(s))
+    {
+        return Some(format!(
+            "--format {f} writes the {} service{}, not {}: --services {} would be received and \
+             not written; leave it out, or use --format {}",
+            names(writes),
+            if writes.len() == 1 { "" } else { "s" },
+            s.name(),
+            s.name(),
+            if *s == Stream::Can {
+                "candump or mf4"
+            } else {
+                "csv or mf4"
+            },
+        ));
+    }
+    if !streams.is_empty() && !streams.iter().any(|s| writes.contains(s)) {
+        return Some(format!(
+            "--services {}: --format {f} writes {}, which is not among them, so the file would \
+             stay empty; add {} (or leave --services out)",
+            names(streams),
+            names(writes),
+            names(writes),
+        ));
+    }
+    if timestamps.is_some() && format != Format::Candump {
+        return Some(format!(
+            "--timestamps is for --format candump: a {f} file carries both times (t_s, the \
+             simulated time, and wall_ns); leave it out"
+        ));
+    }
+    None
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -127,7 +204,6 @@ fn report(name: &str, loss: Option<LossCounter>) -> serde_json::Value {
 const IDLE_SLEEP: Duration = Duration::from_millis(5);
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let stop = stop_on_signals()?;
     let mut streams = Vec::new();
     for s in &args.services {
         match Stream::parse(s.trim()) {
@@ -135,6 +211,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             None => bail!("unknown service `{s}`: expected telemetry, can or events"),
         }
     }
+    if let Some(e) = contradiction(args.format, &streams, args.timestamps) {
+        bail!(e);
+    }
+    let stop = stop_on_signals()?;
     if streams.is_empty() {
         streams = match args.format {
             Format::Csv => vec![Stream::Telemetry, Stream::Events],
@@ -162,7 +242,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let out = BufWriter::with_capacity(1 << 16, file);
     let mut writer = match args.format {
         Format::Csv => Writer::Csv(CsvWriter::new(out)?),
-        Format::Candump => Writer::Candump(CandumpWriter::new(out), args.timestamps),
+        Format::Candump => Writer::Candump(
+            CandumpWriter::new(out),
+            args.timestamps.unwrap_or(TimeBase::Wall),
+        ),
         Format::Mf4 => Writer::Mf4(Box::new(Mdf4Writer::new(out, wall_ns())?)),
     };
     tracing::info!(prefix = %args.prefix, out = %args.out.display(), "bench log subscribed");
@@ -234,4 +317,55 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     tracing::info!(%summary, "bench log closed its file");
     outln!("{summary}");
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_service_the_format_does_not_write_is_refused_with_the_ones_it_does() {
+        let e = contradiction(Format::Candump, &[Stream::Telemetry], None).unwrap();
+        assert!(
+            e.contains("--format candump writes the can service, not telemetry"),
+            "{e}"
+        );
+        let e = contradiction(Format::Csv, &[Stream::Can], None).unwrap();
+        assert!(
+            e.contains("--format csv writes the telemetry service, not can"),
+            "{e}"
+        );
+        assert!(e.contains("--format candump or mf4"), "{e}");
+        let e = contradiction(Format::Csv, &[Stream::Events], None).unwrap();
+        assert!(
+            e.contains("the file would stay empty; add telemetry"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn timestamps_are_refused_for_a_file_that_carries_both_times() {
+        for f in [Format::Csv, Format::Mf4] {
+            let e = contradiction(f, &[], Some(TimeBase::Sim)).unwrap();
+            assert!(e.contains("--timestamps is for --format candump"), "{e}");
+        }
+        assert_eq!(
+            contradiction(Format::Candump, &[], Some(TimeBase::Sim)),
+            None
+        );
+    }
+
+    #[test]
+    fn the_services_each_format_writes_are_accepted() {
+        let ok = [
+            (Format::Csv, vec![Stream::Telemetry, Stream::Events]),
+            (Format::Candump, vec![Stream::Can]),
+            (Format::Mf4, vec![Stream::Telemetry]),
+            (Format::Mf4, Stream::ALL.to_vec()),
+            (Format::Csv, vec![]),
+        ];
+        for (f, s) in ok {
+            assert_eq!(contradiction(f, &s, None), None, "{f:?} {s:?}");
+        }
+    }
 }

@@ -139,3 +139,32 @@ fn bench_report_rebuilds_every_folder_it_can_and_names_the_ones_it_cannot() {
     assert!(err.contains("1 of 3 scenario folder(s)"), "{err}");
     assert!(err.contains("notes has no result.json"), "{err}");
 }
+
+#[test]
+fn bench_log_refuses_services_and_timestamps_its_format_does_not_write() {
+    let dir = temp("log");
+    let file = dir.join("x.log");
+    let f = file.to_str().unwrap();
+    for (args, says) in [
+        (
+            vec!["--format", "candump", "--services", "telemetry"],
+            "--format candump writes the can service, not telemetry",
+        ),
+        (
+            vec!["--format", "csv", "--services", "can"],
+            "--format csv writes the telemetry service, not can",
+        ),
+        (
+            vec!["--format", "csv", "--timestamps", "sim"],
+            "--timestamps is for --format candump",
+        ),
+    ] {
+        let mut all = vec!["log", "--out", f];
+        all.extend(&args);
+        let r = bench(&all);
+        let err = stderr(&r);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(!file.exists(), "{args:?} created its file");
+    }
+}
