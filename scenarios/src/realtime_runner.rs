@@ -6,9 +6,9 @@
 //! - **External devices**: each node in [`RealtimeOptions::external`] is not stepped; the
 //!   [`Gateway`] queues the frames from the ports on the virtual bus and sends every bus frame
 //!   out on the ports (see `io_adapters::bus::gateway`).
-//! - **A missing external device**: one is *missing* while none of the frames its DBC node
-//!   sends has arrived on the ports for [`MISSING_AFTER_MS`] (from the start of the run when it
-//!   never sent one). The monitor thread logs a `tracing` warning within 100 ms of that, each
+//! - **A missing external device**: one is *missing* while none of its DBC messages (exactly:
+//!   `can_loop::sender_of_frame`) has come through the ports' faults for [`MISSING_AFTER_MS`]
+//!   (from the start of the run when it never sent one). The monitor thread logs a `tracing` warning within 100 ms of that, each
 //!   time the device goes missing (and an info line when it is back); `result.json` lists every
 //!   interval under `realtime.external[].missing`, and the plant signal `external_silent_ms`
 //!   (the longest silence of any external device so far, per tick) lets a scenario's checks
