@@ -6,9 +6,9 @@
 //! - **External devices**: each node in [`RealtimeOptions::external`] is not stepped; the
 //!   [`Gateway`] queues the frames from the ports on the virtual bus and sends every bus frame
 //!   out on the ports (see `io_adapters::bus::gateway`).
-//! - **A missing external device**: one is *missing* while none of the frames its DBC node
-//!   sends has arrived on the ports for [`MISSING_AFTER_MS`] (from the start of the run when it
-//!   never sent one). The monitor thread logs a `tracing` warning within 100 ms of that, each
+//! - **A missing external device**: one is *missing* while none of its DBC messages (exactly:
+//!   `can_loop::sender_of_frame`) has come through the ports' faults for [`MISSING_AFTER_MS`]
+//!   (from the start of the run when it never sent one). The monitor thread logs a `tracing` warning within 100 ms of that, each
 //!   time the device goes missing (and an info line when it is back); `result.json` lists every
 //!   interval under `realtime.external[].missing`, and the plant signal `external_silent_ms`
 //!   (the longest silence of any external device so far, per tick) lets a scenario's checks
@@ -156,8 +156,15 @@ pub struct MissingInterval {
 pub struct ExternalDevice {
     /// `hcu`, `mcu`, `ecu` or `bms`.
     pub device: String,
-    /// Frames from the ports that this device's DBC node sends.
+    /// Frames from the ports that are this device's DBC messages (standard or extended
+    /// identifier as the DBC's, data frames, the DBC's DLC).
     pub frames: u64,
+    /// Frames from the ports with one of this device's identifiers that are not its DBC
+    /// messages (an extended identifier for a standard one, a remote frame, another DLC): the
+    /// bus carries them, but they do not count as the device being there.
+    pub frames_not_counted: u64,
+    /// The first of them in candump form (`00000110#`, `110#R`, `110#0102`), if any.
+    pub first_not_counted: Option<String>,
     /// Simulated time of its first frame, s (None: it never sent one).
     pub first_frame_s: Option<f64>,
     /// When it was missing (no frame for `missing_after_ms`).
@@ -388,6 +395,18 @@ fn publish(w: &mut RtWorld<'_, '_>) {
     }
 }
 
+/// `frame` as candump writes it (`110#0102`, `00000110#`, `110#R`).
+fn candump_text(frame: &io_adapters::CanFrame) -> String {
+    let mut out = Vec::new();
+    match io_adapters::candump::format_frame(
+        &mut out,
+        &io_adapters::candump::LogFrame::Classic(*frame),
+    ) {
+        Ok(()) => String::from_utf8_lossy(&out).into_owned(),
+        Err(_) => format!("{frame:?}"),
+    }
+}
+
 fn error(s: &Scenario, message: String, hint: &str) -> ScenarioErrors {
     ScenarioErrors(vec![ScenarioError {
         file: s.file.clone(),
@@ -434,14 +453,13 @@ pub fn run_realtime(
         .map(|(i, p)| port_fault_names(i, &p.name))
         .collect();
     if let Some(fe) = run.sim.faults.as_mut() {
+        // The callers check this before anything runs (`port_refusals`); kept as the guard.
         fe.bind_ports(&fault_names).map_err(|(index, message)| {
             ScenarioErrors(vec![ScenarioError {
                 file: s.file.clone(),
-                pos: s.faults[index].pos,
+                pos: s.faults[index].target_pos,
                 message,
-                hint: "name a port `socketcand` (--socketcand), by the interface or bus of its \
-                       --port URI, or `port1`, `port2`, ... in the order given"
-                    .into(),
+                hint: PORT_NAME_HINT.into(),
             }])
         })?;
     }
@@ -531,11 +549,16 @@ pub fn run_realtime(
         .external
         .iter()
         .zip(&w.transitions)
-        .map(|(&n, tr)| ExternalDevice {
-            device: device_name(n).into(),
-            frames: w.run.sim.external_frames(n),
-            first_frame_s: w.first_frame_ns[n].map(|t| t as f64 * 1e-9),
-            missing: tr.intervals.clone(),
+        .map(|(&n, tr)| {
+            let (not_counted, first) = w.run.sim.external_not_its(n);
+            ExternalDevice {
+                device: device_name(n).into(),
+                frames: w.run.sim.external_frames(n),
+                frames_not_counted: not_counted,
+                first_not_counted: first.map(|f| candump_text(&f)),
+                first_frame_s: w.first_frame_ns[n].map(|t| t as f64 * 1e-9),
+                missing: tr.intervals.clone(),
+            }
         })
         .collect();
     let gateway = w.run.sim.gateway.as_ref().map(|gw| {
@@ -578,6 +601,16 @@ pub fn run_realtime(
         if d.first_frame_s.is_none() {
             tracing::warn!(device = %d.device, "external device sent no frame in the whole run");
         }
+        if let Some(first) = &d.first_not_counted {
+            tracing::warn!(
+                device = %d.device,
+                frames = d.frames_not_counted,
+                first = %first,
+                "frames with the external device's identifiers that are not its DBC messages \
+                 (extended identifier, remote frame or another DLC): not counted as the device \
+                 being there"
+            );
+        }
     }
     let timing = RunTiming {
         overruns: summary.overruns,
@@ -606,7 +639,7 @@ fn wait_for_devices(
         };
         let mut got = [false; 5];
         gw.drain_ports(&mut |f| {
-            if let Some(n) = run.sim.sender_of(f.id) {
+            if let Some(n) = run.sim.sender_of(f) {
                 got[n] = true;
             }
         });
@@ -629,6 +662,36 @@ fn wait_for_devices(
         .map(|&n| device_name(n))
         .collect();
     tracing::warn!(devices = ?absent, "external devices not heard from before the start; starting anyway");
+}
+
+/// The hint of an unknown port name.
+const PORT_NAME_HINT: &str = "name a port `socketcand` (--socketcand), by the interface or bus \
+                              of its --port URI, or `port1`, `port2`, ... in the order given";
+
+/// The faults of `s` on a bench port that none of `ports` answers to, each at its
+/// `port = "..."` (`ports`: the gateway names of the run's ports in order, as
+/// [`port_fault_names`] reads them). For the commands to check every scenario before anything
+/// runs: a batch with a bad port name is refused whole, not when its turn comes.
+pub fn port_refusals(s: &Scenario, ports: &[String]) -> Vec<ScenarioError> {
+    let names: Vec<Vec<String>> = ports
+        .iter()
+        .enumerate()
+        .map(|(i, p)| port_fault_names(i, p))
+        .collect();
+    s.faults
+        .iter()
+        .filter_map(|f| match &f.target {
+            crate::scenario::FaultTarget::Port(want) if !crate::faults::is_port(want, &names) => {
+                Some(ScenarioError {
+                    file: s.file.clone(),
+                    pos: f.target_pos,
+                    message: crate::faults::unknown_port(want, &names),
+                    hint: PORT_NAME_HINT.into(),
+                })
+            }
+            _ => None,
+        })
+        .collect()
 }
 
 /// The names a scenario's `port` fault target may give the `i`-th bench port (gateway port
