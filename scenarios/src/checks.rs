@@ -399,35 +399,26 @@ impl Evaluator {
 
     fn range(&self, min: Option<f64>, max: Option<f64>, signal: &str, unit: &str) -> CheckResult {
         let name = &self.check.name;
-        if self.ticks == 0 {
-            return self.result(
-                false,
-                f64::NAN,
-                unit,
-                range_text(min, max),
-                None,
-                format!("{name}: no sample inside the check's window"),
-            );
-        }
-        // NaN never moves an extreme, so a signal that is NaN throughout would leave both
-        // margins infinite and pass having measured nothing.
-        let nothing = if self.check.at_end {
-            self.lo.value.is_nan().then_some("at the end of the run")
+        // Nothing measured fails: no sample in the window, or (NaN never moves an extreme, so
+        // a signal that is NaN throughout would leave both margins infinite and pass) no finite
+        // one.
+        let nothing = if self.ticks == 0 {
+            Some(format!("{name}: no sample inside the check's window"))
         } else {
-            (self.finite == 0).then_some("in the check's window")
-        };
-        if let Some(when) = nothing {
-            return self.result(
-                false,
-                f64::NAN,
-                unit,
-                range_text(min, max),
-                None,
+            let when = if self.check.at_end {
+                self.lo.value.is_nan().then_some("at the end of the run")
+            } else {
+                (self.finite == 0).then_some("in the check's window")
+            };
+            when.map(|when| {
                 format!(
                     "{name}: `{signal}` had no finite value {when} ({})",
                     why_nan(signal)
-                ),
-            );
+                )
+            })
+        };
+        if let Some(message) = nothing {
+            return self.result(false, f64::NAN, unit, range_text(min, max), None, message);
         }
         // The worst value: the extreme with the smallest (most negative) margin to its bound.
         let lo_margin = min.map_or(f64::INFINITY, |m| self.lo.value - m);

@@ -1,4 +1,4 @@
-//! Stop 21, edges of the command line: what was ignored or half done is refused or finished.
+//! Edges of the command line (a review at stop 21): what was ignored or half done is refused or finished.
 //!
 //! - An unknown port name in any scenario's fault is refused before anything runs (a batch
 //!   with it ran the others, then lost the refused one from junit.xml).
