@@ -107,6 +107,8 @@ pub struct ConventionalPlant {
     gearbox: Gearbox,
     friction_brake: FrictionBrake,
     clutch_x: f64,
+    /// Steps taken; the time is `steps x dt` (see `HybridPlant`).
+    steps: u64,
     t_s: f64,
     distance_m: f64,
     ledger: EnergyLedger,
@@ -150,6 +152,7 @@ impl ConventionalPlant {
             gearbox: Gearbox::new(p.gearbox.clone(), 0),
             friction_brake: FrictionBrake::new(&p.shift_elements, dt_s, 0.0),
             clutch_x: 0.0,
+            steps: 0,
             t_s: 0.0,
             distance_m: 0.0,
             ledger: EnergyLedger::default(),
@@ -278,7 +281,8 @@ impl ConventionalPlant {
         {
             self.gearbox.synchronized();
         }
-        self.t_s += dt;
+        self.steps += 1;
+        self.t_s = self.steps as f64 * dt;
         self.distance_m += mid[WHEEL] * radius * dt;
         let s = *self.driveline.speeds();
         self.sensors = ConventionalSensors {

@@ -273,6 +273,9 @@ pub struct HybridPlant {
     /// neutral); only the step sets that row.
     gear_geometry: u8,
     battery_voltage_v: f64,
+    /// Steps taken; the time is `steps x dt` (summing dt drifted: 13.99999999999768 s after
+    /// 14 s of 1 ms steps, so a window ending at 14 s missed its last tick).
+    steps: u64,
     t_s: f64,
     distance_m: f64,
     ledger: EnergyLedger,
@@ -350,6 +353,7 @@ impl HybridPlant {
             road_load: RoadLoadAtGrade::default(),
             gear_geometry: init.gear,
             battery_voltage_v,
+            steps: 0,
             t_s: 0.0,
             distance_m: 0.0,
             ledger: EnergyLedger::default(),
@@ -612,7 +616,8 @@ impl HybridPlant {
         }
 
         // Sensors.
-        self.t_s += dt;
+        self.steps += 1;
+        self.t_s = self.steps as f64 * dt;
         self.distance_m += mid[shaft::WHEEL] * radius * dt;
         // Written into `self.sensors` field by field: every field is set here or in
         // `write_state_sensors` (a struct built aside and copied in cost 37 instructions a step).

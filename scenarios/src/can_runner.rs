@@ -284,6 +284,9 @@ impl<'s> CanRun<'s> {
             sim.plant_node.set_sensor_override(o);
         }
         sim.step(d.input, &self.env);
+        // The state the step ends in is held when the fault is open at the step's end (a window
+        // from 10 s holds the state at 10.000 s, the sample the check window from 10 s sees).
+        let (winding_c, battery_c) = held_temperatures(&s.faults, &ov, sim.plant.sensors().t_s);
         sim.plant.hold_temperatures(winding_c, battery_c);
         let (seen_frames, mut faults) = sim.seen_with_faults();
         for seen in seen_frames {

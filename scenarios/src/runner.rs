@@ -434,6 +434,9 @@ pub fn run_tapped(
         let (winding_c, battery_c) = held_temperatures(&s.faults, &ov, t);
         sim.plant.hold_temperatures(winding_c, battery_c);
         sim.step(d.input, &env);
+        // The state the step ends in is held when the fault is open at the step's end (a window
+        // from 10 s holds the state at 10.000 s, the sample the check window from 10 s sees).
+        let (winding_c, battery_c) = held_temperatures(&s.faults, &ov, sim.plant.sensors().t_s);
         sim.plant.hold_temperatures(winding_c, battery_c);
         let sensors = *sim.plant.sensors();
         let pedals = sim.pedals();
