@@ -178,6 +178,26 @@ fn babbling_node_frame_rates_fail_when_the_babble_floods_the_bus() {
 }
 
 #[test]
+fn babbling_node_starvation_checks_fail_without_the_babble() {
+    // The lowest-priority frames starve because of the babble: with a 1 ms babble they keep
+    // their 10 Hz, and the starvation checks see it.
+    let s = variant(
+        "babbling_node",
+        "from = 100.0\nto = 160.0",
+        "from = 100.0\nto = 100.001",
+    );
+    let r = checks(&s, TestSwitches::default());
+    for name in ["thermal_starved", "cells_starved"] {
+        let c = check(&r, name);
+        assert!(!c.pass, "{}", c.message);
+        assert!(c.message.contains("outside"), "{}", c.message);
+    }
+    for name in ["thermal_back", "cells_back"] {
+        assert!(check(&r, name).pass, "{}", check(&r, name).message);
+    }
+}
+
+#[test]
 fn signal_override_pack_current_soc_check_fails_without_the_override() {
     // The frozen BMS estimate is the fault's doing: with true sensing the estimate moves.
     let s = variant(
