@@ -7,7 +7,7 @@ use plant_rt::hybrid::HybridSensors;
 use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 
 use crate::cycles::DriveCycle;
-use crate::direct::CONTROL_PERIOD_TICKS;
+use crate::direct::{CONTROL_PERIOD_TICKS, TICK_S};
 use crate::scenario::{Check, CheckSpec, SignalRef, Window};
 use crate::tap::{RunEvent, RunTap};
 
@@ -246,6 +246,11 @@ pub struct Evaluator {
     /// Ticks whose value was not NaN (`signal_range` on a plant signal, `soc_range`): a check
     /// that saw none measured nothing and must not pass.
     finite: u64,
+    /// `speed_trace`: samples not judged because the accelerator was floored (the vehicle at its
+    /// limit), and the worst error among them, reported so that an underpowered vehicle does not
+    /// hide behind the exclusion.
+    floored_samples: u64,
+    floored_worst: Extreme,
 }
 
 /// Ticks averaged for one acceleration sample of `jerk_max` (100 ms).
@@ -284,7 +289,23 @@ impl Evaluator {
             jerk_prev: f64::NAN,
             ticks: 0,
             finite: 0,
+            floored_samples: 0,
+            floored_worst: Extreme::MAX,
         }
+    }
+
+    /// `speed_trace`'s note on what it did not judge: "; not judged with the accelerator
+    /// floored: 80.0 s, worst 8.7 km/h at 115.8 s", empty when nothing was floored.
+    fn floored_note(&self) -> String {
+        if self.floored_samples == 0 {
+            return String::new();
+        }
+        let seconds = self.floored_samples as f64 * CONTROL_PERIOD_TICKS as f64 * TICK_S;
+        format!(
+            "; not judged with the accelerator floored (the vehicle at its limit): {seconds:.1} s, \
+             worst {:.3} km/h at {:.3} s",
+            self.floored_worst.value, self.floored_worst.t_s
+        )
     }
 
     fn window(&self) -> Window {
@@ -315,7 +336,7 @@ impl Evaluator {
             } => {
                 // Evaluated at the controller period: the closest the cycle comes to the speed
                 // within t +- time_tolerance_s (sampled every 50 ms), outside floored accelerator.
-                if !self.ticks.is_multiple_of(CONTROL_PERIOD_TICKS) || x.accelerator >= 0.999 {
+                if !self.ticks.is_multiple_of(CONTROL_PERIOD_TICKS) {
                     return;
                 }
                 let Some(c) = cycle else { return };
@@ -326,7 +347,12 @@ impl Evaluator {
                     let target = m_s_to_kmh(c.speed_m_s(t + f64::from(k) * 0.05));
                     best = best.min((v - target).abs());
                 }
-                self.hi.above(best, t);
+                if x.accelerator >= 0.999 {
+                    self.floored_samples += 1;
+                    self.floored_worst.above(best, t);
+                } else {
+                    self.hi.above(best, t);
+                }
             }
             CheckSpec::SignalRange {
                 signal: SignalRef::Plant(i),
@@ -508,8 +534,9 @@ impl Evaluator {
                     format!("within +-{tolerance_kmh} km/h, +-{time_tolerance_s} s of the cycle"),
                     Some(self.hi.t_s),
                     format!(
-                        "{name}: worst speed error {worst:.3} km/h at {:.3} s, allowed {tolerance_kmh} km/h",
-                        self.hi.t_s
+                        "{name}: worst speed error {worst:.3} km/h at {:.3} s, allowed {tolerance_kmh} km/h{}",
+                        self.hi.t_s,
+                        self.floored_note()
                     ),
                 )
             }

@@ -172,3 +172,46 @@ fn over_temperature_holds_exactly_temp_c_on_both_loops() {
         }
     }
 }
+
+#[test]
+fn speed_trace_says_how_long_it_did_not_judge_a_floored_accelerator() {
+    // On a 30 % grade from 40 s the minibus cannot follow the ECE's accelerations: the
+    // accelerator is floored and those samples are not judged, but the message says how long and
+    // how far the speed fell short then.
+    let c = checks(
+        "name = \"t\"\n[drive]\ncycle = \"ece15\"\n\
+         [drive.grade]\nover = \"time\"\npoints = [[0.0, 0.0], [40.0, 0.0], [45.0, 30.0]]\n\
+         [[check]]\nname = \"trace\"\nkind = \"speed_trace\"\n",
+    );
+    let m = &c[0].message;
+    let note = m
+        .split("not judged with the accelerator floored (the vehicle at its limit): ")
+        .nth(1)
+        .unwrap_or_else(|| panic!("no note: {m}"));
+    let seconds: f64 = note.split(" s,").next().unwrap().parse().unwrap();
+    assert!(seconds > 1.0, "{m}");
+    let worst: f64 = note
+        .split("worst ")
+        .nth(1)
+        .and_then(|w| w.split(' ').next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(worst > 2.0, "the floored samples fell short: {m}");
+    // On the flat the accelerator is floored for a few seconds of the third acceleration, and
+    // the speed keeps to the cycle then too.
+    let flat = checks(
+        "name = \"t\"\n[drive]\ncycle = \"ece15\"\n\
+         [[check]]\nname = \"trace\"\nkind = \"speed_trace\"\n",
+    );
+    let m = &flat[0].message;
+    assert!(flat[0].pass, "{m}");
+    let flat_worst: f64 = m
+        .split("worst ")
+        .nth(2)
+        .and_then(|w| w.split(' ').next())
+        .unwrap_or_else(|| panic!("no note: {m}"))
+        .parse()
+        .unwrap();
+    assert!(flat_worst < 2.0, "{m}");
+}
