@@ -150,9 +150,9 @@ impl CanEvaluator {
 
     /// One tick ending at `t_s` with the motor torque the MCU applies. No allocation.
     ///
-    /// `t_s` must lie on the tick grid (`k * TICK_S`), not be a sum of tick lengths: a
-    /// `frame_rate` block closes at the first tick at or after its end, and a summed clock that
-    /// lags the grid misses the end of the run's last second.
+    /// `t_s` must lie on the tick grid (`k * TICK_S`, as the plants' clock is), not be a sum of
+    /// tick lengths: a `frame_rate` block closes at the first tick at or after its end, and a
+    /// summed clock that lags the grid misses the end of the run's last second.
     pub fn observe_tick(&mut self, t_s: f64, motor_torque_nm: f64) {
         let w = self.check.window;
         let at_end = self.check.at_end;

@@ -359,12 +359,8 @@ impl<'s> CanRun<'s> {
                 self.violations.note(i, e, sensors.t_s, tap);
             }
         }
-        // The tick's end on the tick grid, not the plant's clock: that clock sums 1 ms steps and
-        // lags (13.99999999999768 s after 14 000 ticks), so a frame_rate block ending with the
-        // run would never see a tick at its end and never be judged.
-        let tick_end_s = (k + 1) as f64 * TICK_S;
         for e in self.bus_evals.iter_mut().flatten() {
-            e.observe_tick(tick_end_s, torque);
+            e.observe_tick(sensors.t_s, torque);
         }
         if let Some(rt) = rt {
             let now_ns = plant_rt::executive::monotonic_ns();
@@ -415,6 +411,18 @@ impl<'s> CanRun<'s> {
                 lost,
                 held_at_most = crate::faults::DELAY_SLOTS,
                 "delay line full: frames a `delay` fault could not hold were lost"
+            );
+        }
+        let short = self
+            .sim
+            .faults
+            .as_ref()
+            .map_or(0, |fe| fe.short_corruptions());
+        if short > 0 {
+            // Once, after the run (the tick does not log).
+            tracing::warn!(
+                frames = short,
+                "corrupt: frames with fewer bits than the fault's `bits`; all of theirs were flipped"
             );
         }
         if self.sim.seen_lost() > 0 {

@@ -294,8 +294,9 @@ impl Evaluator {
         }
     }
 
-    /// `speed_trace`'s note on what it did not judge: "; not judged with the accelerator
-    /// floored: 80.0 s, worst 8.7 km/h at 115.8 s", empty when nothing was floored.
+    /// `speed_trace`'s note on what it did not judge ("; not judged with the accelerator
+    /// floored (the vehicle at its limit): 88.0 s, worst 9.409 km/h at 113.120 s"), empty when
+    /// nothing was floored.
     fn floored_note(&self) -> String {
         if self.floored_samples == 0 {
             return String::new();

@@ -51,9 +51,9 @@ pub fn port_kind_names() -> String {
         .join(", ")
 }
 
-/// Whether `want` names one of the ports (`names[i]`: the names port `i` answers to).
-pub fn is_port(want: &str, names: &[Vec<String>]) -> bool {
-    names.iter().any(|n| n.iter().any(|x| x == want))
+/// The port that `want` names (`names[i]`: the names port `i` answers to), if any.
+pub fn port_index(want: &str, names: &[Vec<String>]) -> Option<usize> {
+    names.iter().position(|n| n.iter().any(|x| x == want))
 }
 
 /// The error for a port target `want` that none of the ports answers to, naming the ports there
@@ -321,6 +321,8 @@ pub struct FaultEngine {
     /// (queued at ns, frame) of every touched frame queued on the bus, oldest first.
     marks: Vec<(u64, CanFrame)>,
     marks_lost: u64,
+    /// Frames a `corrupt` fault flipped fewer bits of than its `bits` (the frame had fewer).
+    short_corruptions: u64,
 }
 
 fn s_to_ns(t_s: f64) -> u64 {
@@ -457,6 +459,7 @@ impl FaultEngine {
             frames_touched: 0,
             marks: Vec::with_capacity(MARK_SLOTS),
             marks_lost: 0,
+            short_corruptions: 0,
         })
     }
 
@@ -492,6 +495,11 @@ impl FaultEngine {
     /// Touched-frame events lost because the ring was full between two drains.
     pub fn touched_lost(&self) -> u64 {
         self.touched_lost
+    }
+
+    /// Frames a `corrupt` fault could flip fewer bits of than its `bits` (see `flip_bits`).
+    pub fn short_corruptions(&self) -> u64 {
+        self.short_corruptions
     }
 
     /// The touched-frame events since the last [`clear_touched`](Self::clear_touched).
@@ -692,22 +700,13 @@ impl FaultEngine {
     ///
     /// Validation holds `n` to the bits of the target message's (or node's shortest) frames,
     /// but a frame may still have fewer (a port's, or one a `dlc` fault shortened): all of its
-    /// bits are flipped then, and the process warns once (not at every frame of a 100 Hz
-    /// message) rather than doing less than asked in silence.
+    /// bits are flipped then, and counted ([`short_corruptions`](Self::short_corruptions)), so
+    /// the run warns after the tick loop rather than doing less than asked in silence (the tick
+    /// does not log).
     fn flip_bits(&mut self, frame: &mut CanFrame, mask: u64, n: u32) {
         let mut left = mask & payload_bits(frame.len);
-        let have = left.count_ones();
-        if have < n {
-            static WARNED: std::sync::atomic::AtomicBool =
-                std::sync::atomic::AtomicBool::new(false);
-            if !WARNED.swap(true, std::sync::atomic::Ordering::Relaxed) {
-                tracing::warn!(
-                    id = frame.id,
-                    bits = n,
-                    have,
-                    "corrupt: a frame has fewer bits than `bits`; all of them are flipped"
-                );
-            }
+        if left.count_ones() < n {
+            self.short_corruptions += 1;
         }
         for _ in 0..n {
             let c = left.count_ones();
@@ -744,7 +743,7 @@ impl FaultEngine {
             let Some(want) = a.port_name.as_deref() else {
                 continue;
             };
-            match names.iter().position(|n| n.iter().any(|x| x == want)) {
+            match port_index(want, names) {
                 Some(i) => a.port = Some(i),
                 None => return Err((a.index, unknown_port(want, names))),
             }

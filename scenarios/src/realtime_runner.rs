@@ -8,9 +8,10 @@
 //!   out on the ports (see `io_adapters::bus::gateway`).
 //! - **A missing external device**: one is *missing* while none of its DBC messages (exactly:
 //!   `can_loop::sender_of_frame`) has come through the ports' faults for [`MISSING_AFTER_MS`]
-//!   (from the start of the run when it never sent one). The monitor thread logs a `tracing` warning within 100 ms of that, each
-//!   time the device goes missing (and an info line when it is back); `result.json` lists every
-//!   interval under `realtime.external[].missing`, and the plant signal `external_silent_ms`
+//!   (from the start of the run when it never sent one). The monitor thread logs a `tracing`
+//!   warning within 100 ms of that, each time the device goes missing (and an info line when
+//!   it is back); `result.json` lists every interval under `realtime.external[].missing`, and
+//!   the plant signal `external_silent_ms`
 //!   (the longest silence of any external device so far, per tick) lets a scenario's checks
 //!   judge it, e.g. `signal_range` with `max = 500`.
 //! - **Timing**: each tick's wake-up latency, execution time and overruns go to the tap
@@ -681,7 +682,9 @@ pub fn port_refusals(s: &Scenario, ports: &[String]) -> Vec<ScenarioError> {
     s.faults
         .iter()
         .filter_map(|f| match &f.target {
-            crate::scenario::FaultTarget::Port(want) if !crate::faults::is_port(want, &names) => {
+            crate::scenario::FaultTarget::Port(want)
+                if crate::faults::port_index(want, &names).is_none() =>
+            {
                 Some(ScenarioError {
                     file: s.file.clone(),
                     pos: f.target_pos,
