@@ -15,6 +15,9 @@ pub struct EnergyLedger {
     pub battery_chemical_j: f64,
     /// DC power asked of the battery but not delivered (demand above e^2 / 4r).
     pub battery_shortfall_j: f64,
+    /// Energy the 12 V battery gave the auxiliaries and the starter while the main contactor was
+    /// not closed ([`crate::hv_bus`]).
+    pub low_voltage_battery_j: f64,
     /// Engine: fuel (and starter) energy not delivered at the crankshaft.
     pub engine_loss_j: f64,
     /// Battery ohmic heat, i^2 r.
@@ -23,6 +26,9 @@ pub struct EnergyLedger {
     pub motor_loss_j: f64,
     /// Auxiliary loads.
     pub auxiliary_j: f64,
+    /// Energy the pack delivered into the precharge circuit: the resistor's heat and the DC-link
+    /// capacitor's charge ([`crate::hv_bus`]).
+    pub precharge_j: f64,
     /// Gear meshes, motor reducer and bearing drag.
     pub driveline_loss_j: f64,
     /// Slip in clutch, brakes, synchroniser and engine hold.
@@ -104,9 +110,13 @@ impl EnergyLedger {
     }
 
     /// Energy supplied: fuel plus battery chemical energy (plus any shortfall, booked so that the
-    /// balance stays exact when the battery could not deliver).
+    /// balance stays exact when the battery could not deliver), plus what the 12 V battery gave
+    /// while the main contactor was not closed.
     pub fn supplied_j(&self) -> f64 {
-        self.fuel_j + self.battery_chemical_j + self.battery_shortfall_j
+        self.fuel_j
+            + self.battery_chemical_j
+            + self.battery_shortfall_j
+            + self.low_voltage_battery_j
     }
 
     /// Energy accounted for: every loss, the road loads and the kinetic energy gained.
@@ -115,6 +125,7 @@ impl EnergyLedger {
             + self.battery_loss_j
             + self.motor_loss_j
             + self.auxiliary_j
+            + self.precharge_j
             + self.driveline_loss_j
             + self.shift_element_loss_j
             + self.lockup_loss_j
@@ -138,10 +149,12 @@ impl EnergyLedger {
             self.fuel_j,
             self.battery_chemical_j,
             self.battery_shortfall_j,
+            self.low_voltage_battery_j,
             self.engine_loss_j,
             self.battery_loss_j,
             self.motor_loss_j,
             self.auxiliary_j,
+            self.precharge_j,
             self.driveline_loss_j,
             self.shift_element_loss_j,
             self.lockup_loss_j,

@@ -12,6 +12,7 @@ use crate::energy::{ChassisStep, EnergyLedger};
 use crate::engine::{Engine, EngineCommand, EngineState};
 use crate::friction_brake::FrictionBrake;
 use crate::gearbox::{Gearbox, ShiftPhase};
+use crate::hv_bus::{self, MainContactor};
 use crate::motor::{self, Motor};
 use crate::params::HybridParams;
 use crate::road_load;
@@ -70,6 +71,8 @@ pub struct HybridCommand {
     /// Friction-brake torque asked for at the wheels; the brake follows it through its lag
     /// ([`crate::friction_brake`]).
     pub friction_brake_nm: f64,
+    /// Main contactor position ([`crate::hv_bus`]); closed by default (no BMS).
+    pub main_contactor: MainContactor,
 }
 
 /// Conditions outside the vehicle.
@@ -104,6 +107,10 @@ pub struct HybridInit {
     /// Friction-brake torque applied at the start, at the wheels: a vehicle held on the brake
     /// (the brake then follows its commands with its lag, [`crate::friction_brake`]).
     pub friction_brake_nm: f64,
+    /// The main contactor is closed and the DC link at the pack's voltage. `false` is a key-on:
+    /// the contactor open and the link discharged (0 V), for a BMS to precharge and close it
+    /// ([`crate::hv_bus`]).
+    pub main_contactor_closed: bool,
 }
 
 impl HybridInit {
@@ -129,6 +136,7 @@ impl Default for HybridInit {
             speed_m_s: 0.0,
             gear: 2,
             friction_brake_nm: 0.0,
+            main_contactor_closed: true,
         }
     }
 }
@@ -174,6 +182,11 @@ pub struct HybridSensors {
     pub motor_inverter_temp_c: f64,
     /// Battery terminal voltage.
     pub battery_voltage_v: f64,
+    /// DC-link voltage, what the inverter sees ([`crate::hv_bus`]): the terminal voltage with the
+    /// main contactor closed.
+    pub hv_link_voltage_v: f64,
+    /// Main contactor position.
+    pub main_contactor: MainContactor,
     /// Battery current (positive discharging).
     pub battery_current_a: f64,
     /// Battery state of charge (truth).
@@ -273,6 +286,10 @@ pub struct HybridPlant {
     /// neutral); only the step sets that row.
     gear_geometry: u8,
     battery_voltage_v: f64,
+    /// DC-link voltage at the end of the last step.
+    hv_link_voltage_v: f64,
+    /// Main contactor position in the last step.
+    main_contactor: MainContactor,
     /// Steps taken; the time is `steps x dt` (summing dt drifted: 13.99999999999768 s after
     /// 14 s of 1 ms steps, so a window ending at 14 s missed its last tick).
     steps: u64,
@@ -353,6 +370,16 @@ impl HybridPlant {
             road_load: RoadLoadAtGrade::default(),
             gear_geometry: init.gear,
             battery_voltage_v,
+            hv_link_voltage_v: if init.main_contactor_closed {
+                battery_voltage_v
+            } else {
+                0.0
+            },
+            main_contactor: if init.main_contactor_closed {
+                MainContactor::Closed
+            } else {
+                MainContactor::Open
+            },
             steps: 0,
             t_s: 0.0,
             distance_m: 0.0,
@@ -502,16 +529,19 @@ impl HybridPlant {
         self.driveline
             .set_friction(row::ENGINE_HOLD, stopped, self.engine.static_friction_nm());
 
-        // Motor.
+        // Motor: behind the high-voltage interlock, it switches only with the main contactor
+        // closed ([`crate::hv_bus`]), on the DC link's voltage.
+        let hv_closed = cmd.main_contactor == MainContactor::Closed;
+        let motor_enable = cmd.motor_enable && hv_closed;
         let motor_speed = r_m * w[shaft::RING];
-        let motor_cmd = if cmd.motor_enable {
+        let motor_cmd = if motor_enable {
             cmd.motor_torque_nm
         } else {
             0.0
         };
         let motor_out = self
             .motor
-            .step_torque(motor_cmd, motor_speed, self.battery_voltage_v);
+            .step_torque(motor_cmd, motor_speed, self.hv_link_voltage_v);
 
         // Wheels: rolling resistance and friction brake as one friction hold.
         let radius = p.vehicle.wheel_radius_m;
@@ -562,17 +592,33 @@ impl HybridPlant {
         // P_dc = T w + P_loss as `motor::electrical_power_w`, written out so that the loss (with
         // its square root) is computed once for both the DC power and the motor's heating.
         let motor_mid_rad_s = r_m * mid[shaft::RING];
-        let motor_loss_w = motor::loss_w(
-            &p.motor,
-            motor_out.torque_nm,
-            motor_mid_rad_s,
-            cmd.motor_enable,
-        );
+        let motor_loss_w =
+            motor::loss_w(&p.motor, motor_out.torque_nm, motor_mid_rad_s, motor_enable);
         let motor_dc_w = motor_out.torque_nm * motor_mid_rad_s + motor_loss_w;
         let motor_shaft_j = ring_motor_nm * mid[shaft::RING] * dt;
-        let dc_w = motor_dc_w + engine_out.starter_power_w + p.auxiliary.power_w;
+        // The 12 V net (auxiliaries, starter) is on the pack through the DC/DC converter only with
+        // the contactor closed; otherwise the 12 V battery carries it.
+        let low_voltage_w = engine_out.starter_power_w + p.auxiliary.power_w;
+        let (dc_w, precharge_to_v) = match cmd.main_contactor {
+            MainContactor::Closed => (motor_dc_w + low_voltage_w, None),
+            MainContactor::Precharge => {
+                // The precharge current at the pack's terminals, u i = (e - i r) i.
+                let (e, r) = (self.battery.emf_v(), self.battery.resistance_ohm());
+                let from_v = self.hv_link_voltage_v;
+                let to_v = hv_bus::precharged_v(&p.hv_bus, from_v, e, r, dt);
+                let i = hv_bus::charging_current_a(&p.hv_bus, from_v, to_v, dt);
+                ((e - i * r) * i, Some(to_v))
+            }
+            MainContactor::Open => (0.0, None),
+        };
         let (solution, battery_heat_w, emf) = self.battery.solve_and_step(dc_w, env.ambient_c, dt);
         self.battery_voltage_v = solution.voltage_v;
+        self.hv_link_voltage_v = match cmd.main_contactor {
+            MainContactor::Closed => solution.voltage_v,
+            MainContactor::Precharge => precharge_to_v.unwrap_or(solution.voltage_v),
+            MainContactor::Open => hv_bus::bled_v(&p.hv_bus, self.hv_link_voltage_v, dt),
+        };
+        self.main_contactor = cmd.main_contactor;
         self.motor.step_thermal(motor_loss_w, dt);
 
         // Energy bookkeeping (every term is a torque times its mid-step speed).
@@ -586,10 +632,15 @@ impl HybridPlant {
             t_engine * mid[shaft::ENGINE] * dt,
         );
         l.battery_chemical_j += emf * solution.current_a * dt;
-        l.battery_shortfall_j += (dc_w - solution.power_w) * dt;
         l.battery_loss_j += battery_heat_w * dt;
         l.motor_loss_j += motor_dc_w * dt - motor_shaft_j;
         l.auxiliary_j += p.auxiliary.power_w * dt;
+        if hv_closed {
+            l.battery_shortfall_j += (dc_w - solution.power_w) * dt;
+        } else {
+            l.low_voltage_battery_j += low_voltage_w * dt;
+            l.precharge_j += solution.power_w * dt;
+        }
         l.driveline_loss_j -= (t_mesh_sun * mid[shaft::SUN]
             + t_mesh_carrier * mid[shaft::CARRIER]
             + t_reducer * mid[shaft::RING]
@@ -650,7 +701,7 @@ impl HybridPlant {
         self.sensors.motor_torque_limit_nm = motor::torque_limit_nm(
             &p.motor,
             p.planetary.motor_reducer_ratio * s[shaft::RING],
-            self.battery_voltage_v,
+            self.hv_link_voltage_v,
             self.motor.winding_temp_c(),
         );
     }
@@ -675,6 +726,8 @@ impl HybridPlant {
         out.motor_winding_temp_c = self.motor.winding_temp_c();
         out.motor_inverter_temp_c = self.motor.inverter_temp_c();
         out.battery_voltage_v = self.battery_voltage_v;
+        out.hv_link_voltage_v = self.hv_link_voltage_v;
+        out.main_contactor = self.main_contactor;
         out.battery_soc = self.battery.soc();
         out.battery_temp_c = self.battery.temp_c();
         out.gear = self.gearbox.gear();
@@ -707,6 +760,7 @@ impl crate::executive::StateHash for HybridPlant {
             s.motor_torque_nm,
             s.battery_current_a,
             s.battery_voltage_v,
+            s.hv_link_voltage_v,
             s.battery_soc,
             s.battery_temp_c,
             s.motor_winding_temp_c,

@@ -4,6 +4,7 @@
 use plant_rt::conventional::{ConventionalCommand, ConventionalPlant};
 use plant_rt::driveline::RowState;
 use plant_rt::engine::EngineCommand;
+use plant_rt::hv_bus::MainContactor;
 use plant_rt::hybrid::{row, Environment, HybridCommand, HybridInit, HybridPlant};
 use plant_rt::params::{ConventionalParams, HybridParams};
 use plant_rt::road_load;
@@ -271,14 +272,17 @@ proptest! {
         ambient in -30.0f64..50.0,
         soc in 0.0f64..1.0,
         speed in -5.0f64..35.0,
+        contactor in 0usize..3,
+        key_on: bool,
     ) {
-        let init = HybridInit { soc, speed_m_s: speed, ..HybridInit::default() };
+        let main_contactor = [MainContactor::Open, MainContactor::Precharge, MainContactor::Closed][contactor];
+        let init = HybridInit { soc, speed_m_s: speed, main_contactor_closed: !key_on, ..HybridInit::default() };
         let mut plant = HybridPlant::new(HybridParams::minibus(), init, DT);
         let cmd = HybridCommand {
             motor_torque_nm: motor, motor_enable: enable,
             engine: EngineCommand { run, torque_nm: engine },
             gear, clutch_engage: clutch, sun_brake_engage: sun, ring_brake_engage: ring,
-            friction_brake_nm: brake, clutch_torque_limit_nm: 0.0,
+            friction_brake_nm: brake, clutch_torque_limit_nm: 0.0, main_contactor,
         };
         let env = Environment { grade_pct: grade, ambient_c: ambient };
         for _ in 0..2000 {
@@ -286,7 +290,7 @@ proptest! {
             let s = plant.sensors();
             for x in [s.vehicle_speed_m_s, s.engine_speed_rad_s, s.ring_speed_rad_s, s.battery_current_a,
                       s.battery_voltage_v, s.battery_soc, s.motor_torque_nm, s.engine_torque_nm,
-                      s.battery_temp_c, s.motor_winding_temp_c] {
+                      s.battery_temp_c, s.motor_winding_temp_c, s.hv_link_voltage_v] {
                 prop_assert!(x.is_finite(), "non-finite value in {:?}", s);
             }
             // Judged on all the energy that flowed: in these short runs fuel and battery can both

@@ -277,9 +277,14 @@ impl CanLoop {
             mcu: Mcu::new(mcu_params, &net)?,
             ecu: Ecu::new(EcuParams::default(), &net)?,
             bms: Bms::new(BmsParams::default().with_initial_soc(init.soc), &net)?,
+            // Key-on: the contactor open and the DC link discharged; the BMS precharges and
+            // closes it (`PlantNode`'s module documentation).
             plant: HybridPlant::new(
                 params,
-                init.held_on_brake(driver.standstill_brake_nm()),
+                HybridInit {
+                    main_contactor_closed: false,
+                    ..init.held_on_brake(driver.standstill_brake_nm())
+                },
                 TICK_S,
             ),
             driver,
@@ -320,8 +325,10 @@ impl CanLoop {
     /// MCU's or ECU's output. Set-up; allocates.
     fn filter_rx(&mut self) -> Result<(), DeviceError> {
         let key = |m: MessageHandle| (m.id, m.extended);
+        let [driveline_cmd, bms_state] = self.plant_node.received_messages();
         let plant = [
-            self.plant_node.command_guard().handle,
+            driveline_cmd,
+            bms_state,
             self.ext.mcu_status,
             self.ext.ecu_status,
         ];
@@ -573,7 +580,7 @@ impl CanLoop {
     /// Tick order 2, MCU (measurements from the plant first).
     pub fn step_mcu(&mut self, tick: u64) {
         let s = self.plant.sensors();
-        let v = s.battery_voltage_v;
+        let v = s.hv_link_voltage_v;
         let i_dc = if v > 1.0 { s.motor_dc_power_w / v } else { 0.0 };
         self.mcu.set_measurements(
             s.motor_speed_rad_s,

@@ -3,6 +3,8 @@
 //! [`PLANT_SIGNALS`] (documented in `docs/scenarios.md`).
 
 use io_adapters::hcu::strategy::StrategyOutputs;
+use io_adapters::telemetry::signals::main_contactor_code;
+use plant_rt::hv_bus::MainContactor;
 use plant_rt::hybrid::HybridSensors;
 use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 
@@ -92,6 +94,8 @@ pub const PLANT_SIGNALS: &[PlantSignal] = &[
         .s
         .motor_inverter_temp_c),
     sig!("battery_voltage_v", "V", |x| x.s.battery_voltage_v),
+    sig!("hv_link_voltage_v", "V", |x| x.s.hv_link_voltage_v),
+    sig!("main_contactor", "", |x| main_contactor_code(&x.s)),
     sig!("battery_current_a", "A", |x| x.s.battery_current_a),
     sig!("battery_current_sensed_a", "A", |x| x
         .battery_current_sensed_a),
@@ -120,6 +124,8 @@ pub const HYBRID_ONLY_SIGNALS: &[&str] = &[
     "motor_winding_temp_c",
     "motor_inverter_temp_c",
     "battery_voltage_v",
+    "hv_link_voltage_v",
+    "main_contactor",
     "battery_current_a",
     "battery_current_sensed_a",
     "battery_soc",
@@ -251,6 +257,11 @@ pub struct Evaluator {
     /// hide behind the exclusion.
     floored_samples: u64,
     floored_worst: Extreme,
+    /// `bms_current_limit`: ticks not judged because the main contactor was not closed (the
+    /// limits bound the loads, which draw only with it closed; the current then is the BMS's own
+    /// precharge), and the largest current among them, reported beside the result.
+    contactor_open_ticks: u64,
+    contactor_open_worst: Extreme,
 }
 
 /// Ticks averaged for one acceleration sample of `jerk_max` (100 ms).
@@ -290,6 +301,11 @@ impl Evaluator {
             ticks: 0,
             finite: 0,
             floored_samples: 0,
+            contactor_open_ticks: 0,
+            contactor_open_worst: Extreme {
+                value: 0.0,
+                t_s: f64::NAN,
+            },
             floored_worst: Extreme::MAX,
         }
     }
@@ -309,6 +325,20 @@ impl Evaluator {
         )
     }
 
+    fn contactor_open_note(&self) -> String {
+        if self.contactor_open_ticks == 0 {
+            return String::new();
+        }
+        let w = self.contactor_open_worst;
+        format!(
+            "; not judged with the main contactor open or precharging: {:.3} s, largest current \
+             {} A at {:.3} s",
+            self.contactor_open_ticks as f64 * TICK_S,
+            fmt_num(w.value),
+            w.t_s
+        )
+    }
+
     fn window(&self) -> Window {
         self.check.window
     }
@@ -323,6 +353,16 @@ impl Evaluator {
         match &self.check.spec {
             CheckSpec::BmsCurrentLimit { .. } => {
                 let i = x.s.battery_current_a;
+                if x.s.main_contactor != MainContactor::Closed {
+                    self.contactor_open_ticks += 1;
+                    if i.abs() > self.contactor_open_worst.value {
+                        self.contactor_open_worst = Extreme {
+                            value: i.abs(),
+                            t_s: t,
+                        };
+                    }
+                    return;
+                }
                 let excess = (i - x.discharge_limit_a).max(-x.charge_limit_a - i);
                 if excess > self.hi.value {
                     self.hi = Extreme {
@@ -506,19 +546,37 @@ impl Evaluator {
         let name = &self.check.name;
         match &self.check.spec {
             CheckSpec::BmsCurrentLimit { margin_a } => {
+                let limit = format!(
+                    "battery current inside -charge_limit .. discharge_limit + {margin_a} A"
+                );
+                if self.ticks > 0 && self.ticks == self.contactor_open_ticks {
+                    return self.result(
+                        false,
+                        f64::NAN,
+                        "A",
+                        limit,
+                        None,
+                        format!(
+                            "{name}: judged nothing: the main contactor was never closed in the \
+                             window{}",
+                            self.contactor_open_note()
+                        ),
+                    );
+                }
                 let worst = self.hi.value;
                 let pass = worst <= *margin_a;
                 self.result(
                     pass,
                     worst,
                     "A",
-                    format!("battery current inside -charge_limit .. discharge_limit + {margin_a} A"),
+                    limit,
                     Some(self.hi.t_s),
                     format!(
-                        "{name}: worst excess over the limits {} A (current {} A) at {:.3} s, allowed {margin_a} A",
+                        "{name}: worst excess over the limits {} A (current {} A) at {:.3} s, allowed {margin_a} A{}",
                         fmt_num(worst),
                         fmt_num(self.last),
-                        self.hi.t_s
+                        self.hi.t_s,
+                        self.contactor_open_note()
                     ),
                 )
             }

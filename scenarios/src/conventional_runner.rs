@@ -13,6 +13,7 @@
 //! speed over the wheel radius, the friction brake the shift control's command.
 
 use plant_rt::driveline::RowState;
+use plant_rt::hv_bus::MainContactor;
 use plant_rt::hybrid::{Environment, HybridSensors};
 
 use crate::checks::{Evaluator, RunEnd, Sample, ViolationWatch};
@@ -51,6 +52,8 @@ fn hybrid_view(
         motor_winding_temp_c: nan,
         motor_inverter_temp_c: nan,
         battery_voltage_v: nan,
+        hv_link_voltage_v: nan,
+        main_contactor: MainContactor::Open,
         battery_current_a: nan,
         battery_soc: nan,
         battery_temp_c: nan,

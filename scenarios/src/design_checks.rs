@@ -5,6 +5,7 @@
 use io_adapters::hcu::strategy::StrategyParams;
 use plant_rt::driver::Pedals;
 use plant_rt::energy::EnergyLedger;
+use plant_rt::hv_bus::MainContactor;
 use plant_rt::hybrid::{Environment, HybridInit};
 use plant_rt::params::{ConventionalParams, HybridParams};
 use plant_rt::units::{kmh_to_m_s, m_s_to_kmh};
@@ -317,6 +318,9 @@ pub struct HybridCycleResult {
     pub current_limit_excess_max_a: f64,
     /// Time the battery current was more than [`CURRENT_LIMIT_TOLERANCE_A`] beyond its limit, s.
     pub current_over_limit_s: f64,
+    /// Largest battery current while the main contactor was not closed (the BMS precharging the
+    /// DC link; 0 on the direct loop, which has no contactor to close), A.
+    pub precharge_current_max_a: f64,
     /// Highest bus load of the run (CAN loop only), percent.
     pub bus_load_max_pct: Option<f64>,
     /// Energy bookkeeping.
@@ -394,16 +398,23 @@ pub fn run_hybrid_cycle(
     let mut residual_max: f64 = 0.0;
     let mut excess_max = f64::NEG_INFINITY;
     let mut over_s = 0.0;
+    let mut precharge_max: f64 = 0.0;
     let soc_start = sim.plant().battery().soc();
     for k in 0..ticks(cycle.duration_s()) {
         let t = k as f64 * TICK_S;
         let (dcl, ccl) = sim.limits_a();
         sim.step(track(cycle, t), &env);
         let s = sim.plant().sensors();
-        let excess = (s.battery_current_a - dcl).max(-s.battery_current_a - ccl);
-        excess_max = excess_max.max(excess);
-        if excess > CURRENT_LIMIT_TOLERANCE_A {
-            over_s += TICK_S;
+        // The limits bound the loads, which draw only with the main contactor closed; the
+        // current before is the BMS's precharge (`precharge_current_max_a`).
+        if s.main_contactor == MainContactor::Closed {
+            let excess = (s.battery_current_a - dcl).max(-s.battery_current_a - ccl);
+            excess_max = excess_max.max(excess);
+            if excess > CURRENT_LIMIT_TOLERANCE_A {
+                over_s += TICK_S;
+            }
+        } else {
+            precharge_max = precharge_max.max(s.battery_current_a.abs());
         }
         let floored = sim.pedals().accelerator >= 0.999;
         if floored {
@@ -442,6 +453,7 @@ pub fn run_hybrid_cycle(
         planetary_residual_max_rad_s: residual_max,
         current_limit_excess_max_a: excess_max,
         current_over_limit_s: over_s,
+        precharge_current_max_a: precharge_max,
         bus_load_max_pct: sim.bus_load_max_pct(),
         ledger,
     }

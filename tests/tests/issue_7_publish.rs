@@ -60,7 +60,7 @@ fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
 
 /// The number of quantities both `scenarios::checks::PLANT_SIGNALS` (the run's telemetry.csv)
 /// and the loggers' signal list carry (docs/telemetry.md).
-const SHARED_SIGNALS: usize = 23;
+const SHARED_SIGNALS: usize = 25;
 
 /// The column whose header cell's name (before ` [unit]`) is `name`.
 fn col(header: &[String], name: &str) -> usize {

@@ -13,6 +13,12 @@
 //! - The last accepted command holds when commands stop (the actuators stay where they are; the
 //!   MCU and ECU watchdogs take the torques away).
 //! - `GearActual` is the gear engaged and locked, 0 (Neutral) while shifting.
+//! - **Main contactor**: the plant's contactor follows `BMS_State.ContactorState` (0x1A0,
+//!   counter and checksum checked): Precharge precharges the DC link, Closed and Welded connect the
+//!   pack, Open and Fault disconnect it ([`plant_rt::hv_bus`]). A real BMS drives the contactor
+//!   coils by wire; the bench has no such wire, so it takes what the BMS reports it drives. It is
+//!   open at key-on, until the first accepted `BMS_State`; it holds its position when the frames
+//!   stop (the coils stay as the BMS left them) or carry a value outside the DBC's table.
 //! - **Sensor faults** ([`PlantNode::set_sensor_override`]): `PLANT_PackSense` carries what the
 //!   pack current and temperature sensors read; by default the plant's truth, under a plant-side
 //!   sensor fault (offset, stuck) the faulty reading the scenario runner computes. The BMS senses
@@ -22,10 +28,11 @@
 use plant_rt::driveline::RowState;
 use plant_rt::driver::Pedals;
 use plant_rt::engine::EngineCommand;
+use plant_rt::hv_bus::MainContactor;
 use plant_rt::hybrid::{HybridCommand, HybridSensors};
 use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 
-use crate::dbc::{decode, encode, EncodeMemo, Network, SignalHandle};
+use crate::dbc::{decode, encode, EncodeMemo, MessageHandle, Network, SignalHandle};
 use crate::device::{DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
 
@@ -68,12 +75,15 @@ struct Signals {
     c_ring: SignalHandle,
     c_friction: SignalHandle,
     c_clutch_limit: SignalHandle,
+    contactor: SignalHandle,
 }
 
 /// The PLANT node. See the [module documentation](self).
 #[derive(Clone, Debug)]
 pub struct PlantNode {
     cmd_guard: RxGuard,
+    bms_state_guard: RxGuard,
+    contactor: MainContactor,
     sig: Signals,
     vehicle: TxMessage,
     shafts: TxMessage,
@@ -102,6 +112,7 @@ impl PlantNode {
         let sh = net.message("PLANT_Shafts")?;
         let p = net.message("PLANT_PackSense")?;
         let c = net.message("HCU_DrivelineCmd")?;
+        let bms = net.message("BMS_State")?;
         let sig = Signals {
             pack_v: p.signal("PackVoltageSensed")?,
             pack_i: p.signal("PackCurrentSensed")?,
@@ -112,9 +123,12 @@ impl PlantNode {
             c_ring: c.signal("RingBrakeEngageCmd")?,
             c_friction: c.signal("FrictionBrakeTorqueCmd")?,
             c_clutch_limit: c.signal("ClutchTorqueLimitCmd")?,
+            contactor: bms.signal("ContactorState")?,
         };
         Ok(PlantNode {
             cmd_guard: RxGuard::new(c)?,
+            bms_state_guard: RxGuard::new(bms)?,
+            contactor: MainContactor::Open,
             sig,
             vehicle_memo: EncodeMemo::new([
                 v.signal("VehicleSpeed")?,
@@ -160,6 +174,16 @@ impl PlantNode {
         self.cmd
     }
 
+    /// The messages the node reads: `HCU_DrivelineCmd` and `BMS_State`.
+    pub fn received_messages(&self) -> [MessageHandle; 2] {
+        [self.cmd_guard.handle, self.bms_state_guard.handle]
+    }
+
+    /// The main contactor position the plant follows.
+    pub fn main_contactor(&self) -> MainContactor {
+        self.contactor
+    }
+
     /// Counter/checksum statistics of the received driveline commands.
     pub fn command_guard(&self) -> &RxGuard {
         &self.cmd_guard
@@ -185,10 +209,12 @@ impl PlantNode {
             sun_brake_engage: c.sun_brake_engage,
             ring_brake_engage: c.ring_brake_engage,
             friction_brake_nm: c.friction_brake_nm,
+            main_contactor: self.contactor,
         }
     }
 
-    /// One 10 ms step: takes `HCU_DrivelineCmd` from `rx`, sends the sensor messages due.
+    /// One 10 ms step: takes `HCU_DrivelineCmd` and `BMS_State` from `rx`, sends the sensor
+    /// messages due.
     pub fn step(
         &mut self,
         sensors: &HybridSensors,
@@ -207,6 +233,13 @@ impl PlantNode {
                     sun_brake_engage: decode(d, s.c_sun) >= 0.5,
                     ring_brake_engage: decode(d, s.c_ring) >= 0.5,
                     friction_brake_nm: decode(d, s.c_friction),
+                };
+            } else if self.bms_state_guard.accepts(frame) {
+                self.contactor = match decode(frame.payload(), s.contactor) as u8 {
+                    0 | 4 => MainContactor::Open,
+                    1 => MainContactor::Precharge,
+                    2 | 3 => MainContactor::Closed,
+                    _ => self.contactor,
                 };
             }
         }

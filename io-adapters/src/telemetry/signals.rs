@@ -9,6 +9,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use plant_rt::driveline::RowState;
 use plant_rt::driver::Pedals;
 use plant_rt::engine::EngineState;
+use plant_rt::hv_bus::MainContactor;
 use plant_rt::hybrid::HybridSensors;
 // The same conversions as the scenario runner's telemetry.csv, so that both print the same values.
 use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
@@ -95,6 +96,19 @@ pub fn row_state_code(s: RowState) -> f64 {
         RowState::Open => 0.0,
         RowState::Slipping => 1.0,
         RowState::Locked => 2.0,
+    }
+}
+
+/// Numeric code of the main contactor: 0 open, 1 precharge, 2 closed; NaN for a plant without
+/// a high-voltage bus (the conventional minibus, whose DC-link voltage is NaN).
+pub fn main_contactor_code(s: &HybridSensors) -> f64 {
+    if s.hv_link_voltage_v.is_nan() {
+        return f64::NAN;
+    }
+    match s.main_contactor {
+        MainContactor::Open => 0.0,
+        MainContactor::Precharge => 1.0,
+        MainContactor::Closed => 2.0,
     }
 }
 
@@ -210,12 +224,18 @@ signals! {
     motor_dc_power_kw ["kW"] "motor DC power (positive motoring)" =
         |i| i.sensors.motor_dc_power_w * 1e-3;
     /// Motor DC current.
-    motor_dc_current_a ["A"] "motor DC current (DC power over battery voltage)" =
-        |i| i.sensors.motor_dc_power_w / i.sensors.battery_voltage_v.max(1.0);
+    motor_dc_current_a ["A"] "motor DC current (DC power over DC-link voltage)" =
+        |i| i.sensors.motor_dc_power_w / i.sensors.hv_link_voltage_v.max(1.0);
     /// Motor winding temperature.
     motor_winding_temp_c ["degC"] "motor winding temperature" = |i| i.sensors.motor_winding_temp_c;
     /// Battery terminal voltage.
     battery_voltage_v ["V"] "battery terminal voltage" = |i| i.sensors.battery_voltage_v;
+    /// DC-link voltage.
+    hv_link_voltage_v ["V"] "DC-link voltage at the inverter (the battery's with the main contactor closed)" =
+        |i| i.sensors.hv_link_voltage_v;
+    /// Main contactor code.
+    main_contactor [""] "main contactor: 0 open, 1 precharge, 2 closed" =
+        |i| main_contactor_code(i.sensors);
     /// Battery current.
     battery_current_a ["A"] "battery current (positive discharging)" = |i| i.sensors.battery_current_a;
     /// Battery SOC (plant truth).

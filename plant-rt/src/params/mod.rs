@@ -10,6 +10,7 @@ pub use reader::{closest, edit_distance, part_of_few, ParamError, ParamReader, P
 use crate::battery::BatteryParams;
 use crate::engine::EngineParams;
 use crate::gearbox::GearboxParams;
+use crate::hv_bus::HvBusParams;
 use crate::motor::MotorParams;
 use crate::planetary::PlanetaryParams;
 use crate::road_load::VehicleParams;
@@ -117,6 +118,8 @@ pub struct HybridParams {
     pub shift_elements: ShiftElementParams,
     /// Battery pack.
     pub battery: BatteryParams,
+    /// Main contactor, precharge and DC link.
+    pub hv_bus: HvBusParams,
     /// PM motor and controller.
     pub motor: MotorParams,
     /// Diesel engine.
@@ -149,6 +152,7 @@ impl HybridParams {
             gearbox: GearboxParams::read(r, 1..=6)?,
             shift_elements: ShiftElementParams::read(r)?,
             battery: BatteryParams::read(r)?,
+            hv_bus: HvBusParams::read(r)?,
             motor: MotorParams::read(r)?,
             engine: EngineParams::read(r)?,
             auxiliary: AuxiliaryParams::read(r)?,

@@ -1,0 +1,130 @@
+//! The high-voltage bus between the pack and its loads: the main contactor, its precharge
+//! circuit and the inverter's DC-link capacitor.
+//!
+//! The paper has no contactor (its pack is always connected). A pack behind a BMS is not: at
+//! key-on the contactor is open and the DC link is discharged, the BMS precharges the link
+//! through a resistor and then closes the contactor. The bench's plant follows the contactor
+//! position it is given (in the CAN loop, the `ContactorState` the BMS reports):
+//!
+//! - **Closed** (or welded): the link is the pack's terminals, `V_link = u`.
+//! - **Precharge**: the pack charges the link capacitor `C` through the precharge resistor
+//!   `R_pre`; with the pack's EMF `e` and resistance `r` (section 4.3) this is the RC circuit
+//!   `C dV/dt = (e - V) / (R_pre + r)`, solved exactly over a step:
+//!   `V(t + dt) = e - (e - V(t)) exp(-dt / ((R_pre + r) C))` ([`precharged_v`]); the pack
+//!   delivers the step's mean current `C (V(t + dt) - V(t)) / dt`.
+//! - **Open**: no pack current; the link discharges through its bleeder resistor,
+//!   `V(t + dt) = V(t) exp(-dt / (R_bleed C))` ([`bled_v`]).
+//!
+//! The loads (the inverter, the DC/DC converter of the 12 V net, the starter that the 12 V net
+//! feeds) are on the pack only with the contactor closed: the inverter's high-voltage interlock
+//! and the DC/DC converter's enable wait for it (an assumption; a real vehicle's sequence is
+//! the same in effect). While the contactor is open or precharging the 12 V battery carries the
+//! auxiliaries and the starter; [`crate::energy::EnergyLedger::low_voltage_battery_j`] books what
+//! it gave.
+
+use crate::params::{ParamError, ParamReader};
+
+/// Main contactor position, as the plant is told it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub enum MainContactor {
+    /// Open: the pack is disconnected, the link bleeds down.
+    Open,
+    /// The precharge contactor is closed: the pack charges the link through the resistor.
+    Precharge,
+    /// Closed: the pack feeds the loads. A plant without a BMS (the direct loop) runs closed.
+    #[default]
+    Closed,
+}
+
+/// Parameters of the high-voltage bus (the `[hv_bus]` section).
+#[derive(Clone, Debug, PartialEq)]
+pub struct HvBusParams {
+    /// DC-link capacitance of the inverter.
+    pub link_capacitance_f: f64,
+    /// Precharge resistor.
+    pub precharge_resistance_ohm: f64,
+    /// Bleeder resistor across the link.
+    pub bleed_resistance_ohm: f64,
+}
+
+impl HvBusParams {
+    /// Reads the `[hv_bus]` section.
+    pub fn read(r: &mut ParamReader) -> Result<Self, ParamError> {
+        Ok(HvBusParams {
+            link_capacitance_f: r.f64("hv_bus", "link_capacitance_f", 1e-6..=0.1)?,
+            precharge_resistance_ohm: r.f64(
+                "hv_bus",
+                "precharge_resistance_ohm",
+                1.0..=10_000.0,
+            )?,
+            bleed_resistance_ohm: r.f64("hv_bus", "bleed_resistance_ohm", 100.0..=1e7)?,
+        })
+    }
+}
+
+/// One step of the precharge circuit: `V(t + dt) = e - (e - V) exp(-dt / ((R_pre + r) C))`, the
+/// exact solution of `C dV/dt = (e - V) / (R_pre + r)` (module documentation).
+pub fn precharged_v(p: &HvBusParams, link_v: f64, emf_v: f64, pack_r_ohm: f64, dt_s: f64) -> f64 {
+    let tau_s = (p.precharge_resistance_ohm + pack_r_ohm) * p.link_capacitance_f;
+    emf_v - (emf_v - link_v) * (-dt_s / tau_s).exp()
+}
+
+/// One step of the bleeder: `V(t + dt) = V exp(-dt / (R_bleed C))` (module documentation).
+pub fn bled_v(p: &HvBusParams, link_v: f64, dt_s: f64) -> f64 {
+    link_v * (-dt_s / (p.bleed_resistance_ohm * p.link_capacitance_f)).exp()
+}
+
+/// The mean current that moves the link capacitor from `from_v` to `to_v` in `dt_s`:
+/// `C (V(t + dt) - V(t)) / dt`.
+pub fn charging_current_a(p: &HvBusParams, from_v: f64, to_v: f64, dt_s: f64) -> f64 {
+    p.link_capacitance_f * (to_v - from_v) / dt_s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> HvBusParams {
+        HvBusParams {
+            link_capacitance_f: 1.0e-3,
+            precharge_resistance_ohm: 50.0,
+            bleed_resistance_ohm: 10_000.0,
+        }
+    }
+
+    #[test]
+    fn precharge_follows_the_rc_curve_and_the_charge_is_the_capacitors() {
+        let p = params();
+        let (e, r, dt) = (300.0, 0.5, 1e-3);
+        let tau = (p.precharge_resistance_ohm + r) * p.link_capacitance_f;
+        let (mut v, mut charge_c) = (0.0, 0.0);
+        for k in 1..=300 {
+            let next = precharged_v(&p, v, e, r, dt);
+            charge_c += charging_current_a(&p, v, next, dt) * dt;
+            v = next;
+            let t = k as f64 * dt;
+            let exact = e * (1.0 - (-t / tau).exp());
+            assert!((v - exact).abs() < 1e-9, "{t} s: {v} V, exact {exact} V");
+        }
+        // After 300 ms, about 5.9 time constants: within 0.3 % of the EMF.
+        assert!(v > 0.997 * e && v < e, "{v} V");
+        assert!((charge_c - p.link_capacitance_f * v).abs() < 1e-12);
+        // The first step's current is about e / (R_pre + r).
+        let i0 = charging_current_a(&p, 0.0, precharged_v(&p, 0.0, e, r, dt), dt);
+        assert!(
+            (i0 - e / (p.precharge_resistance_ohm + r)).abs() < 0.1,
+            "{i0} A"
+        );
+    }
+
+    #[test]
+    fn an_open_link_bleeds_down_with_its_time_constant() {
+        let p = params();
+        let mut v = 300.0;
+        for _ in 0..10_000 {
+            v = bled_v(&p, v, 1e-3);
+        }
+        // 10 s is one time constant (10 kOhm x 1 mF).
+        assert!((v - 300.0 / std::f64::consts::E).abs() < 1e-6, "{v} V");
+    }
+}

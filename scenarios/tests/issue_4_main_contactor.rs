@@ -1,0 +1,138 @@
+//! Issue 4 (BMS contactor state): on the CAN loop the plant's main contactor follows the BMS's
+//! `BMS_State.ContactorState`. At key-on it is open and the pack gives nothing; the BMS's precharge
+//! charges the DC link through the resistor; only once it is closed do the loads draw. Without
+//! a BMS on the bus it never closes.
+
+use io_adapters::hcu::strategy::StrategyParams;
+use plant_rt::driver::Pedals;
+use plant_rt::engine::EngineState;
+use plant_rt::hv_bus::MainContactor;
+use plant_rt::hybrid::{Environment, HybridInit};
+use plant_rt::params::HybridParams;
+use scenarios::can_loop::CanLoop;
+use scenarios::direct::DriverInput;
+
+const FLOORED: DriverInput = DriverInput::Pedals(Pedals {
+    accelerator: 1.0,
+    brake: 0.0,
+});
+
+fn key_on() -> CanLoop {
+    CanLoop::new(
+        HybridParams::minibus(),
+        HybridInit::default(),
+        StrategyParams::default(),
+    )
+    .unwrap()
+}
+
+#[test]
+fn the_bms_precharges_the_link_and_closes_the_contactor_before_the_loads_draw() {
+    let mut sim = key_on();
+    let p = HybridParams::minibus().hv_bus;
+    let env = Environment::default();
+    let emf_v = sim.plant.battery().emf_v();
+    let (mut precharge_from, mut closed_at) = (None, None);
+    let mut link_before_v = 0.0;
+    let mut cranked_before_closing = false;
+    for k in 0..3000u64 {
+        let t = (k + 1) as f64 * 1e-3;
+        sim.step(FLOORED, &env);
+        let s = *sim.plant.sensors();
+        if closed_at.is_none() && s.engine_state != EngineState::Stopped {
+            cranked_before_closing = true;
+        }
+        match s.main_contactor {
+            MainContactor::Open => {
+                assert!(precharge_from.is_none(), "opened again at {t} s");
+                assert_eq!(
+                    s.battery_current_a, 0.0,
+                    "pack current with the contactor open"
+                );
+                assert!(
+                    s.hv_link_voltage_v < 1e-9,
+                    "{t} s: link {} V",
+                    s.hv_link_voltage_v
+                );
+            }
+            MainContactor::Precharge => {
+                assert!(closed_at.is_none(), "precharge after closing, at {t} s");
+                precharge_from.get_or_insert(t);
+                // The RC charging current: at most e / R_pre, decaying; no load draws.
+                let i_max = emf_v / p.precharge_resistance_ohm;
+                assert!(
+                    s.battery_current_a > 0.0 && s.battery_current_a <= i_max,
+                    "{t} s: {} A",
+                    s.battery_current_a
+                );
+                assert!(s.hv_link_voltage_v > link_before_v, "the link charges");
+                assert_eq!(
+                    s.motor_torque_nm, 0.0,
+                    "the inverter waits for the contactor"
+                );
+            }
+            MainContactor::Closed => {
+                closed_at.get_or_insert(t);
+                assert_eq!(s.hv_link_voltage_v, s.battery_voltage_v);
+            }
+        }
+        link_before_v = s.hv_link_voltage_v;
+    }
+    let from = precharge_from.expect("the BMS precharged");
+    let closed = closed_at.expect("the BMS closed the contactor");
+    // The BMS's first BMS_State and its 300 ms of precharge, each seen within one PLANT step.
+    assert!(from <= 0.02, "precharge from {from} s");
+    let precharge_s = closed - from;
+    assert!(
+        (0.28..=0.32).contains(&precharge_s),
+        "precharge {precharge_s} s"
+    );
+    let s = sim.plant.sensors();
+    assert!(
+        s.vehicle_speed_m_s > 1.0,
+        "drives once closed: {} m/s",
+        s.vehicle_speed_m_s
+    );
+    let l = sim.plant.ledger();
+    assert!(l.closure_error() < 1e-9, "{}", l.closure_error());
+    // An RC charge to the fraction f draws C e^2 f from the source (half stored, half burnt);
+    // about 6 time constants give f = 0.997, less the pack's own share of the heat.
+    let c_e2 = p.link_capacitance_f * emf_v * emf_v;
+    assert!(
+        l.precharge_j > 0.97 * c_e2 && l.precharge_j < c_e2,
+        "{} J against C e^2 = {c_e2} J",
+        l.precharge_j
+    );
+    // The 12 V battery carried the auxiliaries until the contactor closed, and the starter if
+    // the HCU cranked the engine before (a floored accelerator with DCL = 0 asks for it).
+    let params = HybridParams::minibus();
+    let aux_j = params.auxiliary.power_w * closed;
+    let starter_j = if cranked_before_closing {
+        params.engine.starter_power_w * closed
+    } else {
+        0.0
+    };
+    assert!(
+        l.low_voltage_battery_j >= aux_j - 1.0 && l.low_voltage_battery_j <= aux_j + starter_j + 1.0,
+        "12 V battery {} J until {closed} s (auxiliaries {aux_j} J, cranked: {cranked_before_closing})",
+        l.low_voltage_battery_j
+    );
+}
+
+#[test]
+fn without_a_bms_on_the_bus_the_contactor_stays_open_and_the_pack_gives_nothing() {
+    let mut sim = key_on();
+    sim.drop_bms_from_ns = Some(0);
+    let env = Environment::default();
+    for k in 0..3000u64 {
+        sim.step(FLOORED, &env);
+        let s = sim.plant.sensors();
+        assert_eq!(s.main_contactor, MainContactor::Open, "at tick {k}");
+        assert_eq!(s.battery_current_a, 0.0, "at tick {k}");
+        assert_eq!(s.motor_torque_nm, 0.0, "at tick {k}");
+        assert_eq!(s.hv_link_voltage_v, 0.0, "at tick {k}");
+    }
+    let l = sim.plant.ledger();
+    assert_eq!(l.precharge_j, 0.0);
+    assert!(l.closure_error() < 1e-9, "{}", l.closure_error());
+}
