@@ -142,6 +142,35 @@ where
         .map(Some)
 }
 
+/// The gearbox's convention (`plant_rt::gearbox`): a ratio is input speed over output speed, and
+/// first gear is the lowest gear, with the highest ratio (Table 1: 1.26 / 0.352 / 0.26), each
+/// next gear a lower one. The shift control and the paper's gear roles (climbing, 0-80 km/h,
+/// 80-100 km/h) take gear 1 as the one that multiplies the torque most; a set in another order
+/// (or with two equal ratios) would run and give figures for a gearbox that is not one. Returns
+/// the entry and gear index (0-based) of the first ratio out of order, with the message.
+fn gearbox_ratios_in_order(sets: &[[f64; 3]]) -> Result<(), (usize, usize, String)> {
+    for (i, set) in sets.iter().enumerate() {
+        if let Some(g) = (1..set.len()).find(|&g| set[g] >= set[g - 1]) {
+            return Err((
+                i,
+                g,
+                format!(
+                    "parameters.gearbox_ratios: entry {} {:?}: gear {} has ratio {}, not below \
+                     gear {}'s {}: ratios are input over output speed, first gear the highest \
+                     and each next gear lower (as 1.26, 0.352, 0.26)",
+                    i + 1,
+                    set,
+                    g + 1,
+                    set[g],
+                    g,
+                    set[g - 1]
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Most combinations a sweep may have: each is a full set of design checks (seconds of CPU),
 /// and all of them are listed before the first runs.
 pub const MAX_COMBINATIONS: usize = 100_000;
@@ -321,6 +350,9 @@ impl SweepFile {
         if let Some(v) = &p.gearbox_ratios {
             let flat: Vec<f64> = v.iter().flatten().copied().collect();
             check("gearbox_ratios", &flat, 3, 0.05, 20.0)?;
+            gearbox_ratios_in_order(v).map_err(|(entry, gear, message)| {
+                invalid_at(&["parameters", "gearbox_ratios"], &[entry, gear], message)
+            })?;
         }
         if let Some(v) = &p.battery_modules {
             let f: Vec<f64> = v.iter().map(|&m| f64::from(m)).collect();
@@ -694,6 +726,17 @@ fn value_text(v: &ParamValue) -> String {
     }
 }
 
+/// One figure of `sweep.csv` with `decimals` decimals; a value that is not finite (NaN: no such
+/// figure, e.g. a 0-60 km/h never reached or a charge balance that could not be fitted) is an
+/// empty cell, as `telemetry.csv` and `bench log --format csv` write it.
+fn csv_cell(v: f64, decimals: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.decimals$}")
+    } else {
+        String::new()
+    }
+}
+
 /// `sweep.csv`: one row per design, every figure, feasible or not and why.
 pub fn to_csv(result: &SweepResult) -> String {
     let names: Vec<String> = result
@@ -714,20 +757,16 @@ pub fn to_csv(result: &SweepResult) -> String {
         for n in &names {
             let _ = write!(out, ",{}", value_text(&d.combination.values[n]));
         }
-        let accel = d
-            .accel_0_60_s
-            .map(|a| format!("{a:.3}"))
-            .unwrap_or_default();
         let _ = writeln!(
             out,
-            ",{:.3},{},{:.2},{:.3},{:.3},{:.2},{:.4},{},\"{}\"",
-            d.top_speed_kmh,
-            accel,
-            d.gradeability_pct,
-            d.nedc_hybrid_l_per_100km,
-            d.nedc_conventional_l_per_100km,
-            d.fuel_improvement_pct,
-            d.nedc_soc_end,
+            ",{},{},{},{},{},{},{},{},\"{}\"",
+            csv_cell(d.top_speed_kmh, 3),
+            csv_cell(d.accel_0_60_s.unwrap_or(f64::NAN), 3),
+            csv_cell(d.gradeability_pct, 2),
+            csv_cell(d.nedc_hybrid_l_per_100km, 3),
+            csv_cell(d.nedc_conventional_l_per_100km, 3),
+            csv_cell(d.fuel_improvement_pct, 2),
+            csv_cell(d.nedc_soc_end, 4),
             d.feasible,
             d.reasons.join("; ")
         );
@@ -1135,6 +1174,80 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
         };
         let m = misses(&slow, false, &req, window);
         assert!(m.len() == 1 && m[0].contains("0-60 km/h NaN s"), "{m:?}");
+    }
+
+    #[test]
+    fn gearbox_ratios_out_of_order_are_refused_at_the_gear() {
+        // Stop 22: a set with first gear the tallest ran and gave figures for a gearbox that is
+        // not one. Ratios are input over output speed (plant_rt::gearbox): gear 1 highest.
+        let e = parse_err(
+            "name = \"x\"\n[parameters]\ngearbox_ratios = [[1.26, 0.352, 0.26],\n  [0.26, 0.352, 1.26]]\n",
+        );
+        assert_eq!(
+            e,
+            "s.toml:4:10: parameters.gearbox_ratios: entry 2 [0.26, 0.352, 1.26]: gear 2 has \
+             ratio 0.352, not below gear 1's 0.26: ratios are input over output speed, first \
+             gear the highest and each next gear lower (as 1.26, 0.352, 0.26)"
+        );
+        // Two equal gears are one gear twice.
+        let e = parse_err("name = \"x\"\n[parameters]\ngearbox_ratios = [[1.26, 0.352, 0.352]]\n");
+        assert!(
+            e.starts_with("s.toml:3:33: parameters.gearbox_ratios: entry 1") && e.contains("gear 3"),
+            "{e}"
+        );
+        // The paper's set and a shorter variant still parse.
+        SweepFile::parse(
+            "s.toml",
+            "name = \"x\"\n[parameters]\ngearbox_ratios = [[1.26, 0.352, 0.26], [1.3, 0.4, 0.28]]\n",
+        )
+        .unwrap();
+    }
+
+    #[test]
+    fn gearbox_ratios_must_be_three_positive_numbers() {
+        // The minibus's gearbox has three gears: two or four ratios are refused on their line.
+        for set in ["[1.26, 0.352]", "[1.26, 0.352, 0.26, 0.2]", "[]"] {
+            let e = parse_err(&format!(
+                "name = \"x\"\n[parameters]\ngearbox_ratios = [{set}]\n"
+            ));
+            assert!(
+                e.contains("line 3") && e.contains("gearbox_ratios") && e.contains("expected exactly 3"),
+                "{set}: {e}"
+            );
+        }
+        // Zero and negative ratios are outside the model's range, at the number.
+        for (set, col, v) in [("[1.26, 0.0, -0.26]", 26, "0"), ("[-1.26, 0.352, 0.26]", 20, "-1.26")] {
+            let e = parse_err(&format!(
+                "name = \"x\"\n[parameters]\ngearbox_ratios = [{set}]\n"
+            ));
+            assert_eq!(
+                e,
+                format!("s.toml:3:{col}: parameters.gearbox_ratios: {v} is outside 0.05 ..= 20"),
+                "{set}"
+            );
+        }
+    }
+
+    #[test]
+    fn sweep_csv_writes_a_figure_that_is_not_finite_as_an_empty_cell() {
+        // Stop 22: a NaN improvement was `NaN` while a 0-60 never reached was empty.
+        let mut d = design(0, 21.0, 12.0, false);
+        d.accel_0_60_s = None;
+        d.fuel_improvement_pct = f64::NAN;
+        d.nedc_soc_end = f64::INFINITY;
+        let r = SweepResult {
+            name: "t".into(),
+            fingerprint: "a".into(),
+            total: 1,
+            shard: "0/1".into(),
+            requirements: Requirements::default(),
+            designs: vec![d],
+            chosen: None,
+        };
+        let csv = to_csv(&r);
+        let row = csv.lines().nth(1).unwrap();
+        assert_eq!(row, "0,100.000,,30.00,12.000,14.000,,,false,\"\"", "{csv}");
+        assert!(!csv.to_lowercase().contains("nan") && !csv.contains("inf"), "{csv}");
     }
 
     #[test]
