@@ -30,6 +30,11 @@ pub struct Summary {
     pub soc_end: f64,
     /// Overruns (0 in lockstep).
     pub overruns: u64,
+    /// Set when the end condition held at the first tick: it is armed only once it has not
+    /// held, and this says when that was, or that it never was (absent otherwise, so results
+    /// without such a condition are unchanged).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub end_condition_note: Option<String>,
 }
 
 /// What a publishing run (`bench run --publish`) sent on the telemetry services. `dropped` and
@@ -244,6 +249,21 @@ pub fn summary_table(results: &[&ScenarioResult]) -> String {
             .collect();
         out.push_str(cells.join("  ").trim_end());
         out.push('\n');
+    }
+    for r in results {
+        for n in notes(r) {
+            out.push_str(&format!("note: {}: {n}\n", r.name));
+        }
+    }
+    out
+}
+
+/// What a result says beside its verdicts that a reader of the summary must not miss: an end
+/// condition that held at the start, and what replayed into the run.
+pub fn notes(r: &ScenarioResult) -> Vec<String> {
+    let mut out = Vec::new();
+    if let Some(n) = &r.summary.end_condition_note {
+        out.push(n.clone());
     }
     out
 }

@@ -134,6 +134,7 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
     if clock == RunClock::Lockstep && s.conventional.is_none() && !uses_can_loop(s) {
         out.extend(direct_loop_nan(s));
     }
+    out.extend(check_refusals(s));
     for f in &s.faults {
         if f.kind.is_can() && !crate::faults::implemented(f.kind) {
             out.push(refuse(
@@ -171,6 +172,56 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
                      ...)",
                 ));
             }
+        }
+    }
+    out
+}
+
+/// What in `s`'s checks no run can judge or report, each at its `[[check]]`: a name that is
+/// blank or holds a control character (a newline split the summary table's row, junit.xml's
+/// test case and report.html's table), and a window that starts at or after the run's longest
+/// possible end ([`Scenario::max_duration_s`]), which would only fail once the whole run had
+/// run, having judged nothing. (Here with the other refusals that every command checks before
+/// anything runs; the same rule as a fault's window, refused at validation.)
+pub fn check_refusals(s: &Scenario) -> Vec<ScenarioError> {
+    let mut out = Vec::new();
+    let max_s = s.max_duration_s();
+    for (i, ch) in s.checks.iter().enumerate() {
+        let n = i + 1;
+        if ch.name.trim().is_empty() {
+            out.push(refuse(
+                s,
+                ch.pos,
+                format!("check #{n} has a blank name ({:?})", ch.name),
+                "name it: the name is its row in the summary and its test case in junit.xml",
+            ));
+        } else if let Some(c) = ch.name.chars().find(|c| c.is_control()) {
+            out.push(refuse(
+                s,
+                ch.pos,
+                format!(
+                    "check #{n}'s name {:?} holds a control character (U+{:04X})",
+                    ch.name,
+                    u32::from(c)
+                ),
+                "a check name is one line of printable text: it is a row of the summary and a \
+                 test case of junit.xml (use the description for more)",
+            ));
+        }
+        if let Some(max_s) = max_s.filter(|&m| ch.window.from_s >= m) {
+            out.push(refuse(
+                s,
+                ch.pos,
+                format!(
+                    "check `{}` (#{n}) starts at {} s (`from`), but the run ends by {max_s} s",
+                    ch.name.escape_debug(),
+                    ch.window.from_s
+                ),
+                &format!(
+                    "the check would judge nothing; give `from` below {max_s} s (the drive's \
+                     length or `[end] time_s`), or lengthen the run"
+                ),
+            ));
         }
     }
     out
@@ -280,6 +331,24 @@ pub(crate) struct RunRecord {
     soc_start: f64,
     /// The last tick's sample (before the first tick: the initial state).
     pub(crate) last: Sample,
+    /// The end condition may end the run: it has not held at some tick (see [`EndArming`]).
+    end: EndArming,
+}
+
+/// Whether the scenario's end condition may end the run. A condition is armed once it has not
+/// held at a tick: one that already holds when the run starts (`below = 1` on the speed of a bus
+/// at rest) would otherwise end the run at its first tick, and every check would pass having
+/// judged one millisecond. Armed, the run ends at the first tick where it holds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum EndArming {
+    /// No tick yet.
+    Start,
+    /// It held at every tick so far, from the first.
+    HeldFromStart,
+    /// It held at the first tick and first did not at the tick ending at this time, s.
+    ArmedLate(f64),
+    /// It did not hold at the first tick (or there is no end condition).
+    Armed,
 }
 
 impl RunRecord {
@@ -294,6 +363,7 @@ impl RunRecord {
             speed_max_m_s: 0.0,
             soc_start,
             last: first,
+            end: EndArming::Start,
         }
     }
 
@@ -313,7 +383,34 @@ impl RunRecord {
         if k.is_multiple_of(self.period) {
             self.rows.push(self.last);
         }
-        s.end.condition.is_some_and(|c| c.reached(&self.last))
+        let Some(cond) = s.end.condition else {
+            return false;
+        };
+        let held = cond.reached(&self.last);
+        self.end = match (self.end, held) {
+            (EndArming::Start, true) => EndArming::HeldFromStart,
+            (EndArming::Start, false) => EndArming::Armed,
+            (EndArming::HeldFromStart, false) => EndArming::ArmedLate(self.last.s.t_s),
+            (state, _) => state,
+        };
+        held && matches!(self.end, EndArming::Armed | EndArming::ArmedLate(_))
+    }
+
+    /// What `result.json` and the summary say of an end condition that held when the run
+    /// started (None when it did not, or there is none).
+    fn end_condition_note(&self) -> Option<String> {
+        match self.end {
+            EndArming::HeldFromStart => Some(format!(
+                "the end condition held from the start to the end ({:.3} s), so it never ended \
+                 the run: it is armed only once it has not held",
+                self.last.s.t_s
+            )),
+            EndArming::ArmedLate(t) => Some(format!(
+                "the end condition held at the start; it was armed at {t:.3} s, when it first \
+                 did not hold"
+            )),
+            EndArming::Start | EndArming::Armed => None,
+        }
     }
 
     /// `telemetry.csv`: the header and a row for each recorded sample.
@@ -342,6 +439,7 @@ impl RunRecord {
             soc_start: self.soc_start,
             soc_end: self.last.s.battery_soc,
             overruns,
+            end_condition_note: self.end_condition_note(),
         }
     }
 }
