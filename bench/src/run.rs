@@ -417,6 +417,18 @@ pub fn run(args: Args, typed: &[&str]) -> anyhow::Result<ExitCode> {
     if let (Some((counts, _)), Some(o)) = (published, results.first_mut()) {
         o.result.telemetry = Some(counts);
     }
+    if let Some(path) = &args.replay {
+        // Every scenario of the command ran with the replay (lockstep and real time alike).
+        let skipped = replayable(&replay).unwrap_or(0);
+        let recorded = report::Replay {
+            file: path.display().to_string(),
+            frames: (replay.len() - skipped) as u64,
+            skipped: skipped as u64,
+        };
+        for o in &mut results {
+            o.result.replay = Some(recorded.clone());
+        }
+    }
     for o in &results {
         let dir = out_root.join(&o.result.name);
         report::write_outputs(&dir, o).with_context(|| format!("writing {}", dir.display()))?;

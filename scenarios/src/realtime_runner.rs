@@ -168,6 +168,12 @@ pub struct ExternalDevice {
     pub first_not_counted: Option<String>,
     /// Simulated time of its first frame, s (None: it never sent one).
     pub first_frame_s: Option<f64>,
+    /// It sent no frame in the whole run (then it was missing from `missing_after_ms` to the
+    /// end).
+    pub never_seen: bool,
+    /// How long it was missing in all, s: the sum of the `missing` intervals, an open one up
+    /// to the end of the run.
+    pub missing_s: f64,
     /// When it was missing (no frame for `missing_after_ms`).
     pub missing: Vec<MissingInterval>,
 }
@@ -238,6 +244,10 @@ pub struct RealtimeFigures {
     pub external: Vec<ExternalDevice>,
     /// No external device missing for [`MISSING_AFTER_MS`] at any time.
     pub external_ok: bool,
+    /// The external devices that sent no frame in the whole run (names): the run's checks
+    /// decide what that means, but a result must not look like a bench test with a
+    /// controller when none was there.
+    pub never_seen: Vec<String>,
     /// The gateway, when the run had ports.
     pub gateway: Option<GatewayFigures>,
     /// Entries of `can.log` and `faults.log` the writer thread had no room for: the files are
@@ -558,6 +568,9 @@ pub fn run_realtime(
                 frames_not_counted: not_counted,
                 first_not_counted: first.map(|f| candump_text(&f)),
                 first_frame_s: w.first_frame_ns[n].map(|t| t as f64 * 1e-9),
+                never_seen: w.first_frame_ns[n].is_none(),
+                // Set from the intervals once the run's end is known (below).
+                missing_s: 0.0,
                 missing: tr.intervals.clone(),
             }
         })
@@ -592,6 +605,11 @@ pub fn run_realtime(
         exec: (&summary.exec).into(),
         granted: summary.rt.clone().unwrap_or_default(),
         external_ok: devices.iter().all(|d| d.missing.is_empty()),
+        never_seen: devices
+            .iter()
+            .filter(|d| d.never_seen)
+            .map(|d| d.device.clone())
+            .collect(),
         external: devices,
         gateway,
         log_entries_lost: w.run.log_entries_lost(),
@@ -617,9 +635,22 @@ pub fn run_realtime(
         overruns: summary.overruns,
     };
     let mut out = w.run.finish(end_reason, timing, w.tap);
+    let mut figures = figures;
+    let end_t_s = out.result.summary.end_t_s;
+    for d in &mut figures.external {
+        d.missing_s = missing_s(&d.missing, end_t_s);
+    }
     out.result.clock = crate::scenario::Clock::Realtime;
     out.result.realtime = Some(figures);
     Ok(out)
+}
+
+/// How long the `intervals` last in all, s, an open one up to `end_t_s`.
+pub fn missing_s(intervals: &[MissingInterval], end_t_s: f64) -> f64 {
+    intervals
+        .iter()
+        .map(|i| (i.to_s.unwrap_or(end_t_s) - i.from_s).max(0.0))
+        .sum()
 }
 
 /// Polls the ports (every ms) until a frame from each external device came, `timeout` passed

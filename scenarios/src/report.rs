@@ -70,6 +70,18 @@ pub struct FaultFrames {
     pub lost: u64,
 }
 
+/// The recorded bus log a run replayed onto its bus (`bench run --replay FILE`), so that a
+/// result says how it was produced.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Replay {
+    /// The log's path, as given on the command line.
+    pub file: String,
+    /// Its classic CAN frames: the ones queued on the bus.
+    pub frames: u64,
+    /// Its lines the replay skipped (CAN FD and error frames: the bench runs classic CAN).
+    pub skipped: u64,
+}
+
 /// One scenario's result (`result.json`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct ScenarioResult {
@@ -106,6 +118,9 @@ pub struct ScenarioResult {
     /// lockstep results stay byte-identical).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub realtime: Option<crate::realtime_runner::RealtimeFigures>,
+    /// The bus log replayed into the run (absent without a replay).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub replay: Option<Replay>,
 }
 
 impl ScenarioResult {
@@ -126,6 +141,7 @@ impl ScenarioResult {
             telemetry: None,
             fault_frames: Vec::new(),
             realtime: None,
+            replay: None,
         }
     }
 }
@@ -259,11 +275,42 @@ pub fn summary_table(results: &[&ScenarioResult]) -> String {
 }
 
 /// What a result says beside its verdicts that a reader of the summary must not miss: an end
-/// condition that held at the start, and what replayed into the run.
+/// condition that held at the start, an external device that was never seen or went missing
+/// (the checks decide the verdict; this says it happened), and the log replayed into the run.
 pub fn notes(r: &ScenarioResult) -> Vec<String> {
     let mut out = Vec::new();
     if let Some(n) = &r.summary.end_condition_note {
         out.push(n.clone());
+    }
+    for d in r.realtime.iter().flat_map(|rt| &rt.external) {
+        let first_from = d.missing.first().map_or(0.0, |i| i.from_s);
+        if d.never_seen {
+            out.push(format!(
+                "external device `{}` was never seen: no frame in the whole run ({:.3} s), \
+                 missing from {first_from:.3} s to the end ({:.3} s)",
+                d.device, r.summary.end_t_s, d.missing_s
+            ));
+        } else if !d.missing.is_empty() {
+            out.push(format!(
+                "external device `{}` was missing {} time(s), {:.3} s in all (first from \
+                 {first_from:.3} s)",
+                d.device,
+                d.missing.len(),
+                d.missing_s
+            ));
+        }
+    }
+    if let Some(rp) = &r.replay {
+        out.push(format!(
+            "replayed {} frame(s) of {}{}",
+            rp.frames,
+            rp.file,
+            if rp.skipped > 0 {
+                format!(" ({} CAN FD or error frame(s) skipped)", rp.skipped)
+            } else {
+                String::new()
+            }
+        ));
     }
     out
 }
