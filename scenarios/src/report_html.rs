@@ -437,6 +437,46 @@ fn verdict(pass: bool) -> &'static str {
     }
 }
 
+/// What `result.json` says beside the verdicts, as the summary table's notes
+/// (`report::notes`) say it: an end condition that held at the start, external devices never
+/// seen or missing, the log replayed into the run.
+fn notes(result: &Value) -> Vec<String> {
+    let mut out = Vec::new();
+    let summary = result.get("summary").unwrap_or(&Value::Null);
+    if let Some(n) = summary.get("end_condition_note").and_then(Value::as_str) {
+        out.push(n.to_string());
+    }
+    let external = result
+        .get("realtime")
+        .and_then(|r| r.get("external"))
+        .and_then(Value::as_array);
+    for d in external.into_iter().flatten() {
+        let missing = d.get("missing").and_then(Value::as_array).map_or(0, Vec::len);
+        if d.get("never_seen").and_then(Value::as_bool) == Some(true) {
+            out.push(format!(
+                "external device `{}` was never seen: no frame in the whole run, missing {} s",
+                s(d, "device"),
+                num(f(d, "missing_s"), 3)
+            ));
+        } else if missing > 0 {
+            out.push(format!(
+                "external device `{}` was missing {missing} time(s), {} s in all",
+                s(d, "device"),
+                num(f(d, "missing_s"), 3)
+            ));
+        }
+    }
+    if let Some(r) = result.get("replay") {
+        out.push(format!(
+            "replayed {} frame(s) of {} ({} skipped)",
+            f(r, "frames"),
+            s(r, "file"),
+            f(r, "skipped")
+        ));
+    }
+    out
+}
+
 /// Builds `report.html` from the contents of `result.json` and `telemetry.csv`; the maps are
 /// drawn from `params` (the vehicle the run used).
 pub fn build(
@@ -494,6 +534,15 @@ pub fn build(
         num(f(summary, "soc_start"), 3),
         num(f(summary, "soc_end"), 3),
     );
+
+    let notes = notes(&result);
+    if !notes.is_empty() {
+        o.push_str("<ul>");
+        for n in &notes {
+            let _ = write!(o, "<li>{}</li>", xml_escape(n));
+        }
+        o.push_str("</ul>");
+    }
 
     o.push_str("<h2>Checks</h2><table><tr><th>check</th><th>kind</th><th>verdict</th><th>worst value</th><th>at</th><th>requirement</th></tr>");
     for c in result
@@ -710,6 +759,29 @@ mod tests {
             .filter(|v| v.is_finite())
             .fold(f64::INFINITY, f64::min);
         assert!((180.0..260.0).contains(&best), "best BSFC {best} g/kWh");
+    }
+
+    #[test]
+    fn the_report_tells_a_replay_a_device_never_seen_and_an_end_condition_held_at_the_start() {
+        let r: Value = serde_json::from_str(
+            r#"{"summary": {"end_condition_note": "the end condition held at the start; it was armed at 11.000 s, when it first did not hold"},
+                "realtime": {"external": [{"device": "hcu", "never_seen": true, "missing_s": 1.5,
+                                           "missing": [{"from_s": 0.5, "to_s": null}]},
+                                          {"device": "bms", "never_seen": false, "missing_s": 0.25,
+                                           "missing": [{"from_s": 2.0, "to_s": 2.25}]}]},
+                "replay": {"file": "r.log", "frames": 3, "skipped": 1}}"#,
+        )
+        .unwrap();
+        assert_eq!(
+            notes(&r),
+            [
+                "the end condition held at the start; it was armed at 11.000 s, when it first did not hold",
+                "external device `hcu` was never seen: no frame in the whole run, missing 1.500 s",
+                "external device `bms` was missing 1 time(s), 0.250 s in all",
+                "replayed 3 frame(s) of r.log (1 skipped)",
+            ]
+        );
+        assert!(notes(&serde_json::json!({"summary": {}})).is_empty());
     }
 
     #[test]
