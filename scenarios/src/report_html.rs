@@ -451,7 +451,10 @@ fn notes(result: &Value) -> Vec<String> {
         .and_then(|r| r.get("external"))
         .and_then(Value::as_array);
     for d in external.into_iter().flatten() {
-        let missing = d.get("missing").and_then(Value::as_array).map_or(0, Vec::len);
+        let missing = d
+            .get("missing")
+            .and_then(Value::as_array)
+            .map_or(0, Vec::len);
         if d.get("never_seen").and_then(Value::as_bool) == Some(true) {
             out.push(format!(
                 "external device `{}` was never seen: no frame in the whole run, missing {} s",

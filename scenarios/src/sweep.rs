@@ -1192,7 +1192,8 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
         // Two equal gears are one gear twice.
         let e = parse_err("name = \"x\"\n[parameters]\ngearbox_ratios = [[1.26, 0.352, 0.352]]\n");
         assert!(
-            e.starts_with("s.toml:3:33: parameters.gearbox_ratios: entry 1") && e.contains("gear 3"),
+            e.starts_with("s.toml:3:33: parameters.gearbox_ratios: entry 1")
+                && e.contains("gear 3"),
             "{e}"
         );
         // The paper's set and a shorter variant still parse.
@@ -1211,12 +1212,17 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
                 "name = \"x\"\n[parameters]\ngearbox_ratios = [{set}]\n"
             ));
             assert!(
-                e.contains("line 3") && e.contains("gearbox_ratios") && e.contains("expected exactly 3"),
+                e.contains("line 3")
+                    && e.contains("gearbox_ratios")
+                    && e.contains("expected exactly 3"),
                 "{set}: {e}"
             );
         }
         // Zero and negative ratios are outside the model's range, at the number.
-        for (set, col, v) in [("[1.26, 0.0, -0.26]", 26, "0"), ("[-1.26, 0.352, 0.26]", 20, "-1.26")] {
+        for (set, col, v) in [
+            ("[1.26, 0.0, -0.26]", 26, "0"),
+            ("[-1.26, 0.352, 0.26]", 20, "-1.26"),
+        ] {
             let e = parse_err(&format!(
                 "name = \"x\"\n[parameters]\ngearbox_ratios = [{set}]\n"
             ));
@@ -1247,7 +1253,10 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
         let csv = to_csv(&r);
         let row = csv.lines().nth(1).unwrap();
         assert_eq!(row, "0,100.000,,30.00,12.000,14.000,,,false,\"\"", "{csv}");
-        assert!(!csv.to_lowercase().contains("nan") && !csv.contains("inf"), "{csv}");
+        assert!(
+            !csv.to_lowercase().contains("nan") && !csv.contains("inf"),
+            "{csv}"
+        );
     }
 
     #[test]

@@ -24,8 +24,7 @@ fn bench(cwd: &Path, args: &[&str]) -> Output {
 }
 
 fn result(path: &Path) -> Value {
-    let text = std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).unwrap()
 }
 
@@ -47,11 +46,7 @@ fn result_json_records_the_replayed_log_and_its_frames() {
     )
     .unwrap();
     let o = bench(&d, &["run", "s.toml", "--replay", "r.log", "--out", "out"]);
-    assert!(
-        o.status.success(),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let r = result(&d.join("out/replayed/result.json"));
     assert_eq!(
         r["replay"],
