@@ -144,6 +144,14 @@ pub const RENAMED_SIGNALS: &[(&str, &str)] = &[
     ("brake", "brake_pedal"),
 ];
 
+/// Whether the speed trace may leave a sample unjudged: the accelerator floored and the vehicle
+/// still gaining speed, at its limit (the cycle regulations allow a vehicle at full load to fall
+/// behind the trace). A vehicle that stands or slows with the accelerator floored has lost its
+/// drive, not met its limit, and is judged.
+pub fn at_its_limit(accelerator: f64, acceleration_m_s2: f64) -> bool {
+    accelerator >= 0.999 && acceleration_m_s2 > 0.0
+}
+
 /// Index of a plant signal by name.
 pub fn plant_signal(name: &str) -> Option<usize> {
     PLANT_SIGNALS.iter().position(|s| s.name == name)
@@ -319,8 +327,8 @@ impl Evaluator {
         }
         let seconds = self.floored_samples as f64 * CONTROL_PERIOD_TICKS as f64 * TICK_S;
         format!(
-            "; not judged with the accelerator floored (the vehicle at its limit): {seconds:.1} s, \
-             worst {:.3} km/h at {:.3} s",
+            "; not judged with the accelerator floored and the speed rising (the vehicle at its \
+             limit): {seconds:.1} s, worst {:.3} km/h at {:.3} s",
             self.floored_worst.value, self.floored_worst.t_s
         )
     }
@@ -388,7 +396,7 @@ impl Evaluator {
                     let target = m_s_to_kmh(c.speed_m_s(t + f64::from(k) * 0.05));
                     best = best.min((v - target).abs());
                 }
-                if x.accelerator >= 0.999 {
+                if at_its_limit(x.accelerator, x.s.acceleration_m_s2) {
                     self.floored_samples += 1;
                     self.floored_worst.above(best, t);
                 } else {

@@ -12,6 +12,7 @@ use plant_rt::units::{kmh_to_m_s, m_s_to_kmh};
 use serde::Serialize;
 
 use crate::can_loop::CanLoop;
+use crate::checks::at_its_limit;
 use crate::cycles::DriveCycle;
 use crate::direct::{ConventionalDirectLoop, DriverInput, HybridDirectLoop, TICK_S};
 
@@ -349,11 +350,11 @@ struct TraceError {
 }
 
 impl TraceError {
-    fn observe(&mut self, cycle: &DriveCycle, t_s: f64, speed_m_s: f64, floored: bool) {
+    fn observe(&mut self, cycle: &DriveCycle, t_s: f64, speed_m_s: f64, at_its_limit: bool) {
         let v = m_s_to_kmh(speed_m_s);
         let abs = (v - m_s_to_kmh(cycle.speed_m_s(t_s))).abs();
         self.worst_abs_kmh = self.worst_abs_kmh.max(abs);
-        if floored {
+        if at_its_limit {
             return;
         }
         // Closest the trace comes to v within t +- 1 s (sampled every 50 ms).
@@ -420,7 +421,8 @@ pub fn run_hybrid_cycle(
         if floored {
             floored_s += TICK_S;
         }
-        trace.observe(cycle, s.t_s, s.vehicle_speed_m_s, floored);
+        let limit = at_its_limit(sim.pedals().accelerator, s.acceleration_m_s2);
+        trace.observe(cycle, s.t_s, s.vehicle_speed_m_s, limit);
         v_min = v_min.min(s.battery_voltage_v);
         v_max = v_max.max(s.battery_voltage_v);
         i_min = i_min.min(s.battery_current_a);
@@ -470,12 +472,15 @@ pub fn run_conventional_cycle(
         worst_kmh: 0.0,
         worst_abs_kmh: 0.0,
     };
+    let mut speed_before_m_s = sim.plant.sensors().vehicle_speed_m_s;
     for k in 0..ticks(cycle.duration_s()) {
         let t = k as f64 * TICK_S;
         sim.step(track(cycle, t), &env);
         let s = sim.plant.sensors();
-        let floored = sim.pedals().accelerator >= 0.999;
-        trace.observe(cycle, s.t_s, s.vehicle_speed_m_s, floored);
+        let acceleration_m_s2 = (s.vehicle_speed_m_s - speed_before_m_s) / TICK_S;
+        speed_before_m_s = s.vehicle_speed_m_s;
+        let limit = at_its_limit(sim.pedals().accelerator, acceleration_m_s2);
+        trace.observe(cycle, s.t_s, s.vehicle_speed_m_s, limit);
     }
     let s = *sim.plant.sensors();
     let ledger = *sim.plant.ledger();

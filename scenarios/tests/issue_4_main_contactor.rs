@@ -136,3 +136,34 @@ fn without_a_bms_on_the_bus_the_contactor_stays_open_and_the_pack_gives_nothing(
     assert_eq!(l.precharge_j, 0.0);
     assert!(l.closure_error() < 1e-9, "{}", l.closure_error());
 }
+
+/// The contactor opens under load (BMS_State.ContactorState overridden to Open at 60 s, the
+/// ECE-15 accelerating on the motor): the pack gives nothing from then on, and the minibus,
+/// whose HCU does not read the contactor, loses its drive. The driver floors the accelerator
+/// and the speed falls: `speed_trace` must judge that and fail (until stop 22 a floored
+/// accelerator was never judged, and a minibus standing 100 s against a target of 50 km/h
+/// passed).
+#[test]
+fn a_contactor_opened_under_load_cuts_the_pack_and_the_speed_trace_judges_the_loss_of_drive() {
+    let text = "name = \"open_under_load\"\n[drive]\ncycle = \"ece15\"\n\
+        [[fault]]\nkind = \"signal_override\"\nsignal = \"BMS_State.ContactorState\"\n\
+        value = 0.0\nfrom = 60.0\n\
+        [[check]]\nname = \"open\"\nkind = \"signal_range\"\nsignal = \"main_contactor\"\n\
+        from = 60.2\nmax = 0.0\n\
+        [[check]]\nname = \"no_pack_current\"\nkind = \"signal_range\"\n\
+        signal = \"battery_current_a\"\nfrom = 60.2\nmin = 0.0\nmax = 0.0\n\
+        [[check]]\nname = \"trace\"\nkind = \"speed_trace\"\ntolerance_kmh = 4.5\n";
+    let s = scenarios::scenario::parse("s.toml", text, std::path::Path::new("."))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let checks = scenarios::runner::run(&s, &|_| {})
+        .unwrap_or_else(|e| panic!("{e}"))
+        .result
+        .checks;
+    let by_name = |n: &str| checks.iter().find(|c| c.name == n).unwrap();
+    assert!(by_name("open").pass, "{}", by_name("open").message);
+    let pack = by_name("no_pack_current");
+    assert!(pack.pass, "{}", pack.message);
+    let trace = by_name("trace");
+    assert!(!trace.pass, "{}", trace.message);
+    assert!(trace.measured > 40.0, "{}", trace.message);
+}
