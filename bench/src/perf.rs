@@ -11,7 +11,7 @@ use io_adapters::telemetry::{Delivery, TelemetryConfig};
 use plant_rt::executive::{
     monotonic_ns, Clock, ExecError, ExecutiveBuilder, RunSummary, StopHandle, StopReason, Task,
 };
-use scenarios::can_loop::{CanCycleWorld, CanLoopTask};
+use scenarios::can_loop::{CanCycleWorld, CanLoopTickTask};
 use scenarios::checks::Sample;
 use scenarios::cycles::DriveCycle;
 use scenarios::host_steal::{
@@ -158,12 +158,16 @@ impl Task<CanCycleWorld> for PublishTask {
     }
 }
 
-/// The world and the task list of the closed loop, in tick order: the CAN loop (frames in; the
-/// driver and PLANT node, HCU, MCU, ECU and BMS at their phases; plant step; frames out) on the
-/// NEDC limited to 100 km/h.
+/// The world and the task list of the closed loop: the CAN loop (frames in; the driver and
+/// PLANT node, HCU, MCU, ECU and BMS at their phases; plant step; frames out) on the NEDC
+/// limited to 100 km/h, as one task ([`CanLoopTickTask`]: the stages of `CanLoopTask::all` in
+/// the same order and schedule, without eight task slots a tick).
 fn closed_loop_tasks() -> (CanCycleWorld, Vec<Box<dyn Task<CanCycleWorld>>>) {
     let cycle = DriveCycle::named("nedc_100").expect("nedc_100 is a named cycle");
-    (CanCycleWorld::minibus(cycle), CanLoopTask::all())
+    (
+        CanCycleWorld::minibus(cycle),
+        vec![Box::new(CanLoopTickTask)],
+    )
 }
 
 /// The `bench perf` report (`--json` prints it as one object).

@@ -781,8 +781,7 @@ pub struct CanLoopTask(pub CanLoopStage);
 impl CanLoopTask {
     /// The whole CAN loop, in tick order.
     pub fn all() -> Vec<Box<dyn Task<CanCycleWorld>>> {
-        use CanLoopStage::*;
-        [FramesIn, Plant, Hcu, Mcu, Ecu, Bms, PlantStep, FramesOut]
+        STAGES
             .into_iter()
             .map(|s| Box::new(CanLoopTask(s)) as Box<dyn Task<CanCycleWorld>>)
             .collect()
@@ -797,6 +796,57 @@ impl CanLoopTask {
             CanLoopStage::Bms => Some(BMS),
             _ => None,
         }
+    }
+}
+
+/// The stages of the CAN loop's tick, in tick order ([`CanLoopTask::all`]).
+const STAGES: [CanLoopStage; 8] = {
+    use CanLoopStage::*;
+    [FramesIn, Plant, Hcu, Mcu, Ecu, Bms, PlantStep, FramesOut]
+};
+
+/// The node stage whose phase is each tick of the 10 ms period (`None`: no node's).
+const NODE_STAGE_AT_PHASE: [Option<CanLoopStage>; CONTROL_PERIOD_TICKS as usize] = {
+    let nodes = [
+        (PLANT, CanLoopStage::Plant),
+        (HCU, CanLoopStage::Hcu),
+        (MCU, CanLoopStage::Mcu),
+        (ECU, CanLoopStage::Ecu),
+        (BMS, CanLoopStage::Bms),
+    ];
+    let mut table = [None; CONTROL_PERIOD_TICKS as usize];
+    let mut i = 0;
+    while i < nodes.len() {
+        let phase = PHASE_TICKS[nodes[i].0] as usize;
+        // Distinct phases below the period: one node a tick at most.
+        assert!(phase < CONTROL_PERIOD_TICKS as usize && table[phase].is_none());
+        table[phase] = Some(nodes[i].1);
+        i += 1;
+    }
+    table
+};
+
+/// The whole CAN loop as one executive task: every tick, the stages of [`CanLoopTask::all`] in
+/// the same order, each on the ticks its task is due, by the same [`CanLoopTask::step`]. A
+/// node's task (period 10 ticks, phase `p` below 10) is due on the ticks with `tick % 10 == p`
+/// ([`is_due`]), and the phases differ, so each tick steps at most one node: the one
+/// [`NODE_STAGE_AT_PHASE`] names. The same tick as the eight tasks, without the executive's
+/// walk over eight task slots and eight indirect calls a tick; `bench perf` registers it (the
+/// test `the_fused_task_is_the_eight_tasks_tick_by_tick` compares the two).
+pub struct CanLoopTickTask;
+
+impl Task<CanCycleWorld> for CanLoopTickTask {
+    fn name(&self) -> &str {
+        "can-loop"
+    }
+
+    fn step(&mut self, tick: u64, w: &mut CanCycleWorld) {
+        CanLoopTask(CanLoopStage::FramesIn).step(tick, w);
+        if let Some(node) = NODE_STAGE_AT_PHASE[(tick % CONTROL_PERIOD_TICKS) as usize] {
+            CanLoopTask(node).step(tick, w);
+        }
+        CanLoopTask(CanLoopStage::PlantStep).step(tick, w);
+        CanLoopTask(CanLoopStage::FramesOut).step(tick, w);
     }
 }
 
@@ -854,7 +904,54 @@ impl Task<CanCycleWorld> for CanLoopTask {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use plant_rt::executive::ExecutiveBuilder;
     use plant_rt::test_rng::Xorshift64;
+
+    /// The state hash after every tick of a lockstep run of the first 200 s of the NEDC, with
+    /// the given tasks, and the plant's sensors at the end.
+    fn hashes_with(
+        tasks: Vec<Box<dyn Task<CanCycleWorld>>>,
+    ) -> (Vec<u64>, plant_rt::hybrid::HybridSensors) {
+        const TICKS: u64 = 200_000;
+        let cycle = crate::cycles::DriveCycle::named("nedc_100").unwrap();
+        let mut exec = ExecutiveBuilder::new(CanCycleWorld::minibus(cycle))
+            .tasks(tasks)
+            .end_tick(TICKS)
+            .hash_each_tick(TICKS as usize)
+            .build()
+            .unwrap();
+        exec.run().unwrap();
+        let sensors = *exec.world().sim.plant.sensors();
+        (exec.tick_hashes().to_vec(), sensors)
+    }
+
+    #[test]
+    fn the_fused_schedule_is_the_executive_rule_for_every_stage() {
+        for tick in 0..1_000u64 {
+            for stage in STAGES {
+                let task = CanLoopTask(stage);
+                let rule = is_due(task.period_ticks(), task.phase_ticks(), tick);
+                let fused = match task.node() {
+                    None => true,
+                    Some(_) => {
+                        NODE_STAGE_AT_PHASE[(tick % CONTROL_PERIOD_TICKS) as usize] == Some(stage)
+                    }
+                };
+                assert_eq!(rule, fused, "{stage:?} at tick {tick}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_fused_task_is_the_eight_tasks_tick_by_tick() {
+        let (staged, staged_end) = hashes_with(CanLoopTask::all());
+        let (fused, fused_end) = hashes_with(vec![Box::new(CanLoopTickTask)]);
+        assert_eq!(staged.len(), 200_000);
+        assert_eq!(staged, fused);
+        // The run went somewhere: the bus carried frames and the minibus moved.
+        assert!(staged_end.distance_m > 100.0, "{}", staged_end.distance_m);
+        assert_eq!(format!("{staged_end:?}"), format!("{fused_end:?}"));
+    }
 
     #[test]
     #[allow(clippy::manual_is_multiple_of)] // `is_multiple_of` is newer than the workspace MSRV (1.85)
