@@ -109,21 +109,28 @@ impl Topology {
     /// `tail_zero[i]`, the same terms summed in the same order, does exactly that. 60
     /// multiply-adds instead of 144 (the full product was the largest single cost of the
     /// driveline step).
+    ///
+    /// Column by column over the inverse's column-major storage (each column 12 contiguous
+    /// entries), so the compiler multiplies and adds two rows at a time; each `x[i]` is still
+    /// `K[i,0] t0`, then `+ K[i,j] tj` for `j` = 1..4 in order, then `+ tail_zero[i]`: the same
+    /// operations on the same values. Indexed `k[(i, j)]`, the loops were compiled row by row
+    /// into scalar code.
     fn solve_torque(&self, tau: &ShaftVector) -> SVector<f64, KKT> {
-        let k = &self.kkt_inverse;
-        let mut x = SVector::<f64, KKT>::zeros();
-        for i in 0..KKT {
-            x[i] = k[(i, 0)] * tau[0];
+        let k = self.kkt_inverse.as_slice();
+        let mut x = [0.0; KKT];
+        for (xi, &kij) in x.iter_mut().zip(&k[..KKT]) {
+            *xi = kij * tau[0];
         }
-        for j in 1..SHAFTS {
-            for i in 0..KKT {
-                x[i] += k[(i, j)] * tau[j];
+        for (j, column) in k.chunks_exact(KKT).enumerate().take(SHAFTS).skip(1) {
+            let tj = tau[j];
+            for (xi, &kij) in x.iter_mut().zip(column) {
+                *xi += kij * tj;
             }
         }
-        for i in 0..KKT {
-            x[i] += self.tail_zero[i];
+        for (xi, &z) in x.iter_mut().zip(&self.tail_zero) {
+            *xi += z;
         }
-        x
+        SVector::from(x)
     }
 }
 
