@@ -875,6 +875,10 @@ impl Task<CanCycleWorld> for CanLoopTask {
         self.node().map_or(0, |n| PHASE_TICKS[n])
     }
 
+    // Inlined into `CanLoopTickTask::step`, where three of its four stages are constants and
+    // the `match` folds away: called out of line, its jump table's indirect jump, to a
+    // different stage four times a tick, drew a third of this function's perf samples.
+    #[inline(always)]
     fn step(&mut self, tick: u64, w: &mut CanCycleWorld) {
         match self.0 {
             CanLoopStage::FramesIn => w.sim.frames_in(tick),
