@@ -26,9 +26,10 @@ pub struct EnergyLedger {
     pub motor_loss_j: f64,
     /// Auxiliary loads.
     pub auxiliary_j: f64,
-    /// Energy the pack delivered into the precharge circuit: the resistor's heat and the DC-link
-    /// capacitor's charge ([`crate::hv_bus`]).
-    pub precharge_j: f64,
+    /// Energy the pack delivered to charge the DC link, through the precharge resistor or, closed
+    /// onto a link not at its voltage, as inrush: the link capacitor's charge and the resistor's
+    /// heat ([`crate::hv_bus`]).
+    pub link_charge_j: f64,
     /// Gear meshes, motor reducer and bearing drag.
     pub driveline_loss_j: f64,
     /// Slip in clutch, brakes, synchroniser and engine hold.
@@ -125,7 +126,7 @@ impl EnergyLedger {
             + self.battery_loss_j
             + self.motor_loss_j
             + self.auxiliary_j
-            + self.precharge_j
+            + self.link_charge_j
             + self.driveline_loss_j
             + self.shift_element_loss_j
             + self.lockup_loss_j
@@ -154,7 +155,7 @@ impl EnergyLedger {
             self.battery_loss_j,
             self.motor_loss_j,
             self.auxiliary_j,
-            self.precharge_j,
+            self.link_charge_j,
             self.driveline_loss_j,
             self.shift_element_loss_j,
             self.lockup_loss_j,

@@ -14,6 +14,12 @@
 //!   delivers the step's mean current `C (V(t + dt) - V(t)) / dt`.
 //! - **Open**: no pack current; the link discharges through its bleeder resistor,
 //!   `V(t + dt) = V(t) exp(-dt / (R_bleed C))` ([`bled_v`]).
+//! - **Closing onto a link not at the pack's voltage** (a BMS that skipped or cut short the
+//!   precharge, or closed again after the link bled down): the pack charges the link through its
+//!   own resistance `r`, the inrush, `V(t + dt) = u_0 - (u_0 - V) exp(-dt / (r C))` with
+//!   `u_0 = e - r i_load` ([`charged_v`]), its mean current `C dV / dt` on top of the loads', step
+//!   after step until the link is within [`LINK_SETTLED_V`] of the terminal voltage. From 0 V the
+//!   first step's mean is about 220 A (`r C` = 0.46 ms), the peak `e / r` about 700 A.
 //!
 //! The loads (the inverter, the DC/DC converter of the 12 V net, the starter that the 12 V net
 //! feeds) are on the pack only with the contactor closed: the inverter's high-voltage interlock
@@ -62,12 +68,31 @@ impl HvBusParams {
     }
 }
 
-/// One step of the precharge circuit: `V(t + dt) = e - (e - V) exp(-dt / ((R_pre + r) C))`, the
-/// exact solution of `C dV/dt = (e - V) / (R_pre + r)` (module documentation).
-pub fn precharged_v(p: &HvBusParams, link_v: f64, emf_v: f64, pack_r_ohm: f64, dt_s: f64) -> f64 {
-    let tau_s = (p.precharge_resistance_ohm + pack_r_ohm) * p.link_capacitance_f;
-    emf_v - (emf_v - link_v) * (-dt_s / tau_s).exp()
+/// One step of the link capacitor charged from a source `V_s` through `R`:
+/// `V(t + dt) = V_s - (V_s - V) exp(-dt / (R C))`, the exact solution of `C dV/dt = (V_s - V) / R`.
+pub fn charged_v(p: &HvBusParams, link_v: f64, source_v: f64, series_ohm: f64, dt_s: f64) -> f64 {
+    let tau_s = series_ohm * p.link_capacitance_f;
+    source_v - (source_v - link_v) * (-dt_s / tau_s).exp()
 }
+
+/// One step of the precharge circuit: [`charged_v`] from the pack's EMF through `R_pre + r`
+/// (module documentation).
+pub fn precharged_v(p: &HvBusParams, link_v: f64, emf_v: f64, pack_r_ohm: f64, dt_s: f64) -> f64 {
+    charged_v(
+        p,
+        link_v,
+        emf_v,
+        p.precharge_resistance_ohm + pack_r_ohm,
+        dt_s,
+    )
+}
+
+/// A closed link within this of the pack's terminal voltage has settled: from the next step it
+/// is the terminal voltage (the charge left, at most `C x 0.1 V` = 0.1 mC, is not booked). Not
+/// finer: while the loads change, the link lags the terminal voltage by a tenth of each step's
+/// change (`exp(-dt / (r C))` = 0.11), the capacitor's share of a load step, which the plant of
+/// a settled link does not follow (the direct loop's plant never does).
+pub const LINK_SETTLED_V: f64 = 0.1;
 
 /// One step of the bleeder: `V(t + dt) = V exp(-dt / (R_bleed C))` (module documentation).
 pub fn bled_v(p: &HvBusParams, link_v: f64, dt_s: f64) -> f64 {

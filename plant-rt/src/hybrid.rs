@@ -290,6 +290,8 @@ pub struct HybridPlant {
     hv_link_voltage_v: f64,
     /// Main contactor position in the last step.
     main_contactor: MainContactor,
+    /// The contactor is closed and the link at the terminal voltage (no inrush flowing).
+    hv_link_settled: bool,
     /// Steps taken; the time is `steps x dt` (summing dt drifted: 13.99999999999768 s after
     /// 14 s of 1 ms steps, so a window ending at 14 s missed its last tick).
     steps: u64,
@@ -375,6 +377,7 @@ impl HybridPlant {
             } else {
                 0.0
             },
+            hv_link_settled: init.main_contactor_closed,
             main_contactor: if init.main_contactor_closed {
                 MainContactor::Closed
             } else {
@@ -599,25 +602,41 @@ impl HybridPlant {
         // The 12 V net (auxiliaries, starter) is on the pack through the DC/DC converter only with
         // the contactor closed; otherwise the 12 V battery carries it.
         let low_voltage_w = engine_out.starter_power_w + p.auxiliary.power_w;
-        let (dc_w, precharge_to_v) = match cmd.main_contactor {
-            MainContactor::Closed => (motor_dc_w + low_voltage_w, None),
+        // The power asked of the pack, the part of it that charges the DC link, and the link's
+        // voltage at the step's end (`None`: the terminal voltage).
+        let loads_w = motor_dc_w + low_voltage_w;
+        let (dc_w, link_w, link_to_v) = match cmd.main_contactor {
+            MainContactor::Closed if self.hv_link_settled => (loads_w, 0.0, None),
+            MainContactor::Closed => {
+                // Closed onto a link not at the pack's voltage: the inrush through the pack's
+                // resistance, on top of the loads' current; at the terminals u i = (e - i r) i.
+                let (e, r) = (self.battery.emf_v(), self.battery.resistance_ohm());
+                let load_a = self.battery.solve_power(loads_w).current_a;
+                let from_v = self.hv_link_voltage_v;
+                let to_v = hv_bus::charged_v(&p.hv_bus, from_v, e - r * load_a, r, dt);
+                let i = load_a + hv_bus::charging_current_a(&p.hv_bus, from_v, to_v, dt);
+                let w = (e - i * r) * i;
+                (w, w - loads_w, Some(to_v))
+            }
             MainContactor::Precharge => {
                 // The precharge current at the pack's terminals, u i = (e - i r) i.
                 let (e, r) = (self.battery.emf_v(), self.battery.resistance_ohm());
                 let from_v = self.hv_link_voltage_v;
                 let to_v = hv_bus::precharged_v(&p.hv_bus, from_v, e, r, dt);
                 let i = hv_bus::charging_current_a(&p.hv_bus, from_v, to_v, dt);
-                ((e - i * r) * i, Some(to_v))
+                let w = (e - i * r) * i;
+                (w, w, Some(to_v))
             }
-            MainContactor::Open => (0.0, None),
+            MainContactor::Open => (0.0, 0.0, None),
         };
         let (solution, battery_heat_w, emf) = self.battery.solve_and_step(dc_w, env.ambient_c, dt);
         self.battery_voltage_v = solution.voltage_v;
         self.hv_link_voltage_v = match cmd.main_contactor {
-            MainContactor::Closed => solution.voltage_v,
-            MainContactor::Precharge => precharge_to_v.unwrap_or(solution.voltage_v),
             MainContactor::Open => hv_bus::bled_v(&p.hv_bus, self.hv_link_voltage_v, dt),
+            _ => link_to_v.unwrap_or(solution.voltage_v),
         };
+        self.hv_link_settled = hv_closed
+            && (self.hv_link_voltage_v - solution.voltage_v).abs() < hv_bus::LINK_SETTLED_V;
         self.main_contactor = cmd.main_contactor;
         self.motor.step_thermal(motor_loss_w, dt);
 
@@ -637,9 +656,10 @@ impl HybridPlant {
         l.auxiliary_j += p.auxiliary.power_w * dt;
         if hv_closed {
             l.battery_shortfall_j += (dc_w - solution.power_w) * dt;
+            l.link_charge_j += link_w * dt;
         } else {
             l.low_voltage_battery_j += low_voltage_w * dt;
-            l.precharge_j += solution.power_w * dt;
+            l.link_charge_j += solution.power_w * dt;
         }
         l.driveline_loss_j -= (t_mesh_sun * mid[shaft::SUN]
             + t_mesh_carrier * mid[shaft::CARRIER]

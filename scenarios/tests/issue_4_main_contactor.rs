@@ -72,8 +72,12 @@ fn the_bms_precharges_the_link_and_closes_the_contactor_before_the_loads_draw() 
                 );
             }
             MainContactor::Closed => {
-                closed_at.get_or_insert(t);
-                assert_eq!(s.hv_link_voltage_v, s.battery_voltage_v);
+                let at = *closed_at.get_or_insert(t);
+                // The precharged link is within 0.3 % of the pack: the small inrush settles it
+                // in a few steps (`plant_rt::hv_bus`), and from then it is the terminal voltage.
+                if t > at + 0.01 {
+                    assert_eq!(s.hv_link_voltage_v, s.battery_voltage_v, "at {t} s");
+                }
             }
         }
         link_before_v = s.hv_link_voltage_v;
@@ -99,9 +103,9 @@ fn the_bms_precharges_the_link_and_closes_the_contactor_before_the_loads_draw() 
     // about 6 time constants give f = 0.997, less the pack's own share of the heat.
     let c_e2 = p.link_capacitance_f * emf_v * emf_v;
     assert!(
-        l.precharge_j > 0.97 * c_e2 && l.precharge_j < c_e2,
+        l.link_charge_j > 0.97 * c_e2 && l.link_charge_j < c_e2,
         "{} J against C e^2 = {c_e2} J",
-        l.precharge_j
+        l.link_charge_j
     );
     // The 12 V battery carried the auxiliaries until the contactor closed, and the starter if
     // the HCU cranked the engine before (a floored accelerator with DCL = 0 asks for it).
@@ -133,7 +137,7 @@ fn without_a_bms_on_the_bus_the_contactor_stays_open_and_the_pack_gives_nothing(
         assert_eq!(s.hv_link_voltage_v, 0.0, "at tick {k}");
     }
     let l = sim.plant.ledger();
-    assert_eq!(l.precharge_j, 0.0);
+    assert_eq!(l.link_charge_j, 0.0);
     assert!(l.closure_error() < 1e-9, "{}", l.closure_error());
 }
 
@@ -166,4 +170,32 @@ fn a_contactor_opened_under_load_cuts_the_pack_and_the_speed_trace_judges_the_lo
     let trace = by_name("trace");
     assert!(!trace.pass, "{}", trace.message);
     assert!(trace.measured > 40.0, "{}", trace.message);
+}
+
+/// A BMS that skips the precharge (BMS_State.ContactorState overridden to Closed from key-on):
+/// the pack charges the empty link through its own 0.46 ohm, an inrush of hundreds of amperes
+/// that a current check sees (a real contactor would weld).
+#[test]
+fn closing_onto_an_empty_link_draws_the_inrush_through_the_pack() {
+    let text = "name = \"no_precharge\"\n[drive]\ncycle = \"ece15\"\n[end]\ntime_s = 1.0\n\
+        [output]\ntelemetry_period_ms = 1\n\
+        [[fault]]\nkind = \"signal_override\"\nsignal = \"BMS_State.ContactorState\"\n\
+        value = 2.0\nat = 0.0\n\
+        [[check]]\nname = \"current\"\nkind = \"signal_range\"\nsignal = \"battery_current_a\"\n\
+        max = 50.0\n\
+        [[check]]\nname = \"settled\"\nkind = \"signal_range\"\nsignal = \"hv_link_voltage_v\"\n\
+        from = 0.05\nmin = 315.0\n";
+    let s = scenarios::scenario::parse("s.toml", text, std::path::Path::new("."))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let out = scenarios::runner::run(&s, &|_| {}).unwrap_or_else(|e| panic!("{e}"));
+    let by_name = |n: &str| out.result.checks.iter().find(|c| c.name == n).unwrap();
+    let current = by_name("current");
+    assert!(!current.pass, "{}", current.message);
+    // 1 mF charged by about 285 V in the first 1 ms step: a mean of about 290 A.
+    assert!(
+        current.measured > 200.0 && current.measured < 400.0,
+        "{}",
+        current.message
+    );
+    assert!(by_name("settled").pass, "{}", by_name("settled").message);
 }
