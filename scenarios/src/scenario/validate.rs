@@ -736,6 +736,18 @@ fn check(c: &mut Ctx, net: &Network, sc: &S<RawCheck>, has_cycle: bool) -> Optio
         return None;
     }
     let win = window(c, None, r.from.as_ref(), r.to.as_ref(), sc.span());
+    if kind == "fuel_max" {
+        // The figure is the run's fuel (SOC-corrected by the run's net battery energy) over the
+        // run's distance; a window was accepted and ignored before stop 22's review.
+        for v in [&r.from, &r.to].into_iter().flatten() {
+            c.err(
+                v.span(),
+                "a `fuel_max` check takes no window: it judges the whole run's fuel over the \
+                 whole run's distance",
+                "remove `from`/`to`; to judge part of a drive, make a scenario of that part",
+            );
+        }
+    }
     let (allowed, required) = check_rules(kind);
     let present = check_keys(r);
     for (k, span) in &present {
