@@ -10,7 +10,7 @@ use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 
 use crate::cycles::DriveCycle;
 use crate::direct::{CONTROL_PERIOD_TICKS, TICK_S};
-use crate::scenario::{Check, CheckSpec, SignalRef, Window};
+use crate::scenario::{Check, CheckSpec, Clock, SignalRef, Window};
 use crate::tap::{RunEvent, RunTap};
 
 /// Everything a check can read after one tick.
@@ -664,10 +664,7 @@ impl Evaluator {
                     "overruns",
                     format!("<= {max} overruns"),
                     None,
-                    format!(
-                        "{name}: {n} overruns, allowed {max} (a lockstep run never overruns: \
-                         virtual time has no deadline to miss)"
-                    ),
+                    no_overruns_message(name, n, *max, Clock::Lockstep),
                 )
             }
             CheckSpec::JerkMax { max_m_s3 } => {
@@ -701,6 +698,17 @@ impl Evaluator {
             ),
         }
     }
+}
+
+/// `no_overruns`'s message for a run on `clock`: a lockstep run (what [`Evaluator::finish`]
+/// assumes) says why it has none; a real-time run (`realtime_runner` gives its checks this
+/// message) says what an overrun is.
+pub fn no_overruns_message(name: &str, overruns: f64, max: f64, clock: Clock) -> String {
+    let why = match clock {
+        Clock::Lockstep => "a lockstep run never overruns: virtual time has no deadline to miss",
+        Clock::Realtime => "ticks whose wall-clock deadline passed before they could start",
+    };
+    format!("{name}: {overruns} overruns, allowed {max} ({why})")
 }
 
 /// Why a plant signal can be NaN, for the message of a check that saw only NaN.
