@@ -338,13 +338,45 @@ impl Evaluator {
             return String::new();
         }
         let w = self.contactor_open_worst;
+        // The worst starts at 0 A with no time: a current that never left 0 A leaves it so.
+        let largest = if w.t_s.is_finite() {
+            format!("largest current {} A at {:.3} s", fmt_num(w.value), w.t_s)
+        } else {
+            "no current flowed (0 A throughout)".to_string()
+        };
         format!(
-            "; not judged with the main contactor open or precharging: {:.3} s, largest current \
-             {} A at {:.3} s",
+            "; not judged with the main contactor open or precharging: {:.3} s, {largest}",
             self.contactor_open_ticks as f64 * TICK_S,
-            fmt_num(w.value),
-            w.t_s
         )
+    }
+
+    /// Why a check judged nothing: the run ended before its window opened, or the window held
+    /// less of the run than the check needs (`needs`, e.g. "a tick (1 ms)").
+    fn why_nothing(&self, end_t_s: f64, needs: &str) -> String {
+        let w = self.window();
+        let window = match w.to_s {
+            Some(to) => format!("{} .. {to} s", w.from_s),
+            None => format!("from {} s", w.from_s),
+        };
+        if self.ticks == 0 && end_t_s < w.from_s {
+            format!("the run ended at {end_t_s:.3} s, before the check's window ({window}) opens")
+        } else if self.ticks == 0 {
+            format!(
+                "the check's window ({window}) held no tick of the run (ticks are 1 ms apart); \
+                 it needs {needs}"
+            )
+        } else {
+            format!(
+                "the check's window ({window}) held {:.3} s of the run; it needs {needs}",
+                self.ticks as f64 * TICK_S
+            )
+        }
+    }
+
+    /// The verdict of a check that judged nothing: it fails, measured null.
+    fn judged_nothing(&self, unit: &str, limit: String, why: String) -> CheckResult {
+        let message = format!("{}: judged nothing: {why}", self.check.name);
+        self.result(false, f64::NAN, unit, limit, None, message)
     }
 
     fn window(&self) -> Window {
@@ -557,7 +589,11 @@ impl Evaluator {
                 let limit = format!(
                     "battery current inside -charge_limit .. discharge_limit + {margin_a} A"
                 );
-                if self.ticks > 0 && self.ticks == self.contactor_open_ticks {
+                if self.ticks == 0 {
+                    let why = self.why_nothing(end.last.s.t_s, "at least one tick (1 ms)");
+                    return self.judged_nothing("A", limit, why);
+                }
+                if self.ticks == self.contactor_open_ticks {
                     return self.result(
                         false,
                         f64::NAN,
@@ -592,13 +628,32 @@ impl Evaluator {
                 tolerance_kmh,
                 time_tolerance_s,
             } => {
+                let limit =
+                    format!("within +-{tolerance_kmh} km/h, +-{time_tolerance_s} s of the cycle");
+                if self.hi.value == f64::NEG_INFINITY {
+                    // No sample judged: none in the window, or every one excused at its limit
+                    // (a window the vehicle spent floored and accelerating says nothing about
+                    // how it follows the trace).
+                    let why = if self.floored_samples > 0 {
+                        format!(
+                            "every speed-trace sample in the window was excused{}",
+                            self.floored_note()
+                        )
+                    } else {
+                        self.why_nothing(
+                            end.last.s.t_s,
+                            "a whole controller period (10 ms) for one speed-trace sample",
+                        )
+                    };
+                    return self.judged_nothing("km/h", limit, why);
+                }
                 let worst = self.hi.value.max(0.0);
                 let pass = worst <= *tolerance_kmh;
                 self.result(
                     pass,
                     worst,
                     "km/h",
-                    format!("within +-{tolerance_kmh} km/h, +-{time_tolerance_s} s of the cycle"),
+                    limit,
                     Some(self.hi.t_s),
                     format!(
                         "{name}: worst speed error {worst:.3} km/h at {:.3} s, allowed {tolerance_kmh} km/h{}",
@@ -668,12 +723,20 @@ impl Evaluator {
                 )
             }
             CheckSpec::JerkMax { max_m_s3 } => {
+                let limit = format!("|jerk| <= {max_m_s3} m/s^3 (100 ms mean accelerations)");
+                if self.hi.value == f64::NEG_INFINITY {
+                    let why = self.why_nothing(
+                        end.last.s.t_s,
+                        "two whole 100 ms blocks of acceleration (0.200 s) for one jerk",
+                    );
+                    return self.judged_nothing("m/s^3", limit, why);
+                }
                 let worst = self.hi.value.max(0.0);
                 self.result(
                     worst <= *max_m_s3,
                     worst,
                     "m/s^3",
-                    format!("|jerk| <= {max_m_s3} m/s^3 (100 ms mean accelerations)"),
+                    limit,
                     Some(self.hi.t_s),
                     format!(
                         "{name}: worst |jerk| {worst:.3} m/s^3 at {:.3} s, allowed {max_m_s3}",
