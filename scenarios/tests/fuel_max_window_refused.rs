@@ -15,10 +15,10 @@ const FUELWIN: &str = "name = \"fuelwin\"\n[drive]\ncycle = \"ece15\"\n\
 
 #[test]
 fn a_fuel_max_window_is_refused_at_its_from_and_its_to() {
-    let e = parse("fuelwin.toml", FUELWIN, Path::new("."))
-        .err()
-        .expect("a fuel_max window must be refused")
-        .to_string();
+    let Err(e) = parse("fuelwin.toml", FUELWIN, Path::new(".")) else {
+        panic!("a fuel_max window must be refused");
+    };
+    let e = e.to_string();
     for at in ["fuelwin.toml:12:8: ", "fuelwin.toml:13:6: "] {
         assert!(
             e.contains(&format!(
