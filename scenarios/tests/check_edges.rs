@@ -185,7 +185,7 @@ fn speed_trace_says_how_long_it_did_not_judge_a_floored_accelerator() {
     );
     let m = &c[0].message;
     let note = m
-        .split("not judged with the accelerator floored (the vehicle at its limit): ")
+        .split("not judged with the accelerator floored and the speed rising (the vehicle at its limit): ")
         .nth(1)
         .unwrap_or_else(|| panic!("no note: {m}"));
     let seconds: f64 = note.split(" s,").next().unwrap().parse().unwrap();
