@@ -538,6 +538,10 @@ pub fn judge(
     d
 }
 
+/// How long the 0-60 km/h run lasts before it gives up, s
+/// (`design_checks::accel_0_60_s`: "None when 60 km/h is not reached within 60 s").
+const ACCEL_0_60_RUN_S: f64 = 60.0;
+
 /// What a design misses, in words: each requirement, a charge balance that had to be
 /// extrapolated, and a settled SOC outside the strategy's window.
 fn misses(
@@ -553,12 +557,17 @@ fn misses(
             d.top_speed_kmh, req.top_speed_kmh_min
         ));
     }
-    let accel_s = d.accel_0_60_s.unwrap_or(f64::NAN);
-    if accel_s.is_nan() || accel_s > req.accel_0_60_s_max {
-        reasons.push(format!(
-            "0-60 km/h {:.1} s > {} s",
-            accel_s, req.accel_0_60_s_max
-        ));
+    match d.accel_0_60_s {
+        // Not a figure to compare: say what happened (stop 22: the reason read "NaN s > 25 s").
+        None => reasons.push(format!(
+            "0-60 km/h not reached in {ACCEL_0_60_RUN_S} s (top speed {:.1} km/h)",
+            d.top_speed_kmh
+        )),
+        Some(s) if s > req.accel_0_60_s_max => reasons.push(format!(
+            "0-60 km/h {s:.1} s > {} s",
+            req.accel_0_60_s_max
+        )),
+        Some(_) => {}
     }
     if d.gradeability_pct < req.gradeability_pct_min {
         reasons.push(format!(
@@ -566,8 +575,14 @@ fn misses(
             d.gradeability_pct, req.gradeability_pct_min
         ));
     }
-    // A NaN improvement (no charge balance could be fitted) is refused too.
-    if d.fuel_improvement_pct.is_nan() || d.fuel_improvement_pct < req.fuel_improvement_pct_min {
+    // A NaN improvement (no charge balance could be fitted) is refused too, in words.
+    if d.fuel_improvement_pct.is_nan() {
+        reasons.push(
+            "fuel improvement unknown: no charge balance could be fitted (the NEDC runs do not \
+             differ in net battery energy)"
+                .into(),
+        );
+    } else if d.fuel_improvement_pct < req.fuel_improvement_pct_min {
         reasons.push(format!(
             "fuel improvement {:.1} % < {} %",
             d.fuel_improvement_pct, req.fuel_improvement_pct_min
@@ -1154,7 +1169,7 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
         };
         let m = misses(&nan, false, &req, window);
         assert!(
-            m.len() == 1 && m[0].contains("fuel improvement NaN"),
+            m.len() == 1 && m[0].starts_with("fuel improvement unknown: no charge balance"),
             "{m:?}"
         );
         let m = misses(&good, true, &req, window);
@@ -1173,7 +1188,11 @@ electric_max_speed_kmh = [15.0, 17.0, 20.0]
             ..good
         };
         let m = misses(&slow, false, &req, window);
-        assert!(m.len() == 1 && m[0].contains("0-60 km/h NaN s"), "{m:?}");
+        assert_eq!(
+            m,
+            ["0-60 km/h not reached in 60 s (top speed 100.0 km/h)"],
+            "{m:?}"
+        );
     }
 
     #[test]
