@@ -47,31 +47,33 @@ const HISTORY_EVENTS: usize = 10_000;
 /// `f64` bits that mean "no override" (a NaN payload no validated value has).
 pub const NO_OVERRIDE: u64 = u64::MAX;
 
-/// Signals the server adds to [`PLANT_SIGNALS`]: name, unit, description.
+/// Signals the server adds to [`PLANT_SIGNALS`]: name, unit, description. A code (a state, a
+/// mode) has no unit, as `gear` and `main_contactor` and the loggers' columns (docs/telemetry.md,
+/// "One name and unit per quantity").
 pub const EXTRA_SIGNALS: &[(&str, &str, &str)] = &[
     (
         "engine_state",
-        "code",
+        "",
         "engine: 0 stopped, 1 cranking, 2 running",
     ),
     (
         "clutch_state",
-        "code",
+        "",
         "clutch: 0 open, 1 slipping, 2 locked",
     ),
     (
         "sun_brake_state",
-        "code",
+        "",
         "sun brake: 0 open, 1 slipping, 2 locked",
     ),
     (
         "ring_brake_state",
-        "code",
+        "",
         "ring brake: 0 open, 1 slipping, 2 locked",
     ),
     (
         "driveline_mode",
-        "code",
+        "",
         "the mode as the plant's clutch and brakes show it: 0 electric (sun braked, clutch \
          open), 1 hybrid (clutch locked, brakes open), 2 engine only (clutch and ring brake \
          locked), 3 in transition",
