@@ -217,7 +217,12 @@ pub static ROUTES: &[Route] = &[
         body: None,
         query: &[],
         media: JSON,
-        responses: &[(202, "stop requested; poll the run"), E401, E404],
+        responses: &[
+            (202, "stop requested; poll the run"),
+            E401,
+            E404,
+            (409, "the run already ended: nothing to stop"),
+        ],
         handler: || on(MethodFilter::DELETE, delete_run),
     },
     Route {
@@ -758,7 +763,18 @@ async fn delete_run(State(s): State<Shared>, id: Result<Path<String>, PathReject
         Err(r) => return path_rejection(r),
     };
     match s.registry.stop(&id) {
-        Some(v) => (StatusCode::ACCEPTED, Json(v)).into_response(),
+        Some(Ok(v)) => (StatusCode::ACCEPTED, Json(v)).into_response(),
+        // Stop 22: an ended run answered 202 again, as if a stop had been accepted.
+        Some(Err(v)) => error(
+            StatusCode::CONFLICT,
+            format!(
+                "run `{id}` already ended ({}): nothing to stop",
+                serde_json::to_value(v.state)
+                    .ok()
+                    .and_then(|s| s.as_str().map(str::to_string))
+                    .unwrap_or_default()
+            ),
+        ),
         None => no_run(&id),
     }
 }

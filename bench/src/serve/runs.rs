@@ -296,12 +296,16 @@ impl Registry {
             .collect()
     }
 
-    /// Asks run `id` to stop (a queued run will not start); `None` if there is no such run.
-    pub fn stop(&self, id: &str) -> Option<RunView> {
+    /// Asks run `id` to stop (a queued run will not start): `Ok` with its view; `Err` with its
+    /// view when it had already ended (nothing to stop); `None` if there is no such run.
+    pub fn stop(&self, id: &str) -> Option<Result<RunView, RunView>> {
         let runs = self.runs.lock().expect("not poisoned");
         let e = runs.get(id)?;
+        if !matches!(e.view.state, RunState::Queued | RunState::Running) {
+            return Some(Err(Self::view_of(e)));
+        }
         e.stop.store(true, Ordering::Relaxed);
-        Some(Self::view_of(e))
+        Some(Ok(Self::view_of(e)))
     }
 
     /// The folder of run `id`'s files.
@@ -528,8 +532,14 @@ fn execute(
                         .map(|_| ())
                         .map_err(|e| crate::error_text::error_text(e.as_ref()))
                 });
+            // A stopped run's progress is how much of its bound ran, not 1 (stop 22).
+            let progress = if o.result.summary.end_reason == "stopped" {
+                ran_fraction(&scenario, o.result.summary.end_t_s, &progress_bits)
+            } else {
+                1.0
+            };
             reg.update(&id, |v| {
-                v.progress = 1.0;
+                v.progress = progress;
                 match written {
                     Ok(()) => {
                         v.state = if o.result.summary.end_reason == "stopped" {
@@ -548,6 +558,7 @@ fn execute(
             });
         }
         Err(e) => reg.update(&id, |v| {
+            v.progress = f64::from_bits(progress_bits.load(Ordering::Relaxed));
             v.state = if stopped {
                 RunState::Stopped
             } else {
@@ -558,4 +569,13 @@ fn execute(
     }
     reg.finish(&id, &live);
     tracing::info!(id = %id, "run ended");
+}
+
+/// The share of `scenario`'s time bound that ran until `end_t_s`, 0..=1 (the last progress the
+/// runner reported when the scenario has no bound).
+fn ran_fraction(scenario: &Scenario, end_t_s: f64, progress_bits: &AtomicU64) -> f64 {
+    match scenario.max_duration_s() {
+        Some(max_s) if max_s > 0.0 && end_t_s.is_finite() => (end_t_s / max_s).clamp(0.0, 1.0),
+        _ => f64::from_bits(progress_bits.load(Ordering::Relaxed)),
+    }
 }
