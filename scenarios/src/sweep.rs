@@ -563,10 +563,9 @@ fn misses(
             "0-60 km/h not reached in {ACCEL_0_60_RUN_S} s (top speed {:.1} km/h)",
             d.top_speed_kmh
         )),
-        Some(s) if s > req.accel_0_60_s_max => reasons.push(format!(
-            "0-60 km/h {s:.1} s > {} s",
-            req.accel_0_60_s_max
-        )),
+        Some(s) if s > req.accel_0_60_s_max => {
+            reasons.push(format!("0-60 km/h {s:.1} s > {} s", req.accel_0_60_s_max))
+        }
         Some(_) => {}
     }
     if d.gradeability_pct < req.gradeability_pct_min {

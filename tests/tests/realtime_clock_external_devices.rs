@@ -28,7 +28,10 @@ fn bench_run(args: &[&str]) -> (Option<i32>, String) {
         .args(args)
         .output()
         .unwrap();
-    (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
 }
 
 #[test]
@@ -56,7 +59,10 @@ fn bench_run_realtime_flag_counts_for_external_devices_in_the_file() {
     .unwrap();
     assert_eq!(result["clock"], "realtime", "{result}");
     let external = &result["realtime"]["external"];
-    assert_eq!(external[0]["device"], "hcu", "the HCU ran as external: {external}");
+    assert_eq!(
+        external[0]["device"], "hcu",
+        "the HCU ran as external: {external}"
+    );
 
     // No real-time clock from anywhere: refused, with the reason, nothing run.
     let out2 = dir.join("out2");
@@ -98,7 +104,10 @@ fn other_errors_keep_their_positions_under_the_realtime_flag() {
     assert_eq!(code, Some(2), "{stderr}");
     assert!(!stderr.contains("lockstep"), "{stderr}");
     // toml reports the first serde error (the unknown key); its line and column are the file's.
-    assert!(stderr.contains("bad.toml:9:1: unknown key `bogus`"), "{stderr}");
+    assert!(
+        stderr.contains("bad.toml:9:1: unknown key `bogus`"),
+        "{stderr}"
+    );
     std::fs::write(
         &file,
         "name = \"bad\"\n[drive]\ncycle = \"ece15\"\n[devices]\nhcu = 'external'\n\
@@ -133,7 +142,10 @@ fn bench_serve_request_clock_counts_for_external_devices_in_the_file() {
     let id = r.json()["id"].as_str().unwrap().to_string();
     let v = s.wait_until_ended(&id);
     assert_eq!(v["result"]["clock"], "realtime", "{v}");
-    assert_eq!(v["result"]["realtime"]["external"][0]["device"], "hcu", "{v}");
+    assert_eq!(
+        v["result"]["realtime"]["external"][0]["device"], "hcu",
+        "{v}"
+    );
 
     // Without a real-time clock: 400 with the reason at `[devices]`.
     for body in [

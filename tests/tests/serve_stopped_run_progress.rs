@@ -48,6 +48,10 @@ fn a_stopped_run_shows_what_ran_and_an_ended_run_cannot_be_stopped_again() {
     assert_eq!(v["progress"], 1.0, "{v}");
     let r = s.request("DELETE", &format!("/runs/{id}"), None).unwrap();
     assert_eq!(r.status, 409, "{}", r.text());
-    assert!(r.text().contains("already ended (finished)"), "{}", r.text());
+    assert!(
+        r.text().contains("already ended (finished)"),
+        "{}",
+        r.text()
+    );
     assert_eq!(s.request("DELETE", "/runs/nope", None).unwrap().status, 404);
 }

@@ -36,14 +36,24 @@ fn signals_have_the_units_of_the_telemetry_csv_and_the_loggers() {
     let mut shared = 0;
     for (where_, name, unit) in elsewhere {
         if let Some(u) = served.get(name) {
-            assert_eq!(u, unit, "`{name}`: unit `{u}` in /signals, `{unit}` in {where_}");
+            assert_eq!(
+                u, unit,
+                "`{name}`: unit `{u}` in /signals, `{unit}` in {where_}"
+            );
             shared += 1;
         }
     }
     // The state codes the loggers carry are among them (not a test that compares nothing).
-    for name in ["engine_state", "clutch_state", "sun_brake_state", "ring_brake_state"] {
+    for name in [
+        "engine_state",
+        "clutch_state",
+        "sun_brake_state",
+        "ring_brake_state",
+    ] {
         assert!(
-            io_adapters::telemetry::SIGNALS.iter().any(|p| p.name == name),
+            io_adapters::telemetry::SIGNALS
+                .iter()
+                .any(|p| p.name == name),
             "{name}"
         );
     }

@@ -11,7 +11,11 @@ fn a_0_60_never_reached_is_said_in_words_in_every_sweep_file() {
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("mr1.toml");
     // A main reducer of 1.0: the minibus tops out near 55 km/h, so 60 km/h is never reached.
-    std::fs::write(&file, "name = \"mr1\"\n[parameters]\nmain_reducer_ratio = [1.0]\n").unwrap();
+    std::fs::write(
+        &file,
+        "name = \"mr1\"\n[parameters]\nmain_reducer_ratio = [1.0]\n",
+    )
+    .unwrap();
     let out = dir.join("out");
     let o = Command::new(tests::bench_binary())
         .arg("sweep")

@@ -56,11 +56,7 @@ pub const EXTRA_SIGNALS: &[(&str, &str, &str)] = &[
         "",
         "engine: 0 stopped, 1 cranking, 2 running",
     ),
-    (
-        "clutch_state",
-        "",
-        "clutch: 0 open, 1 slipping, 2 locked",
-    ),
+    ("clutch_state", "", "clutch: 0 open, 1 slipping, 2 locked"),
     (
         "sun_brake_state",
         "",
