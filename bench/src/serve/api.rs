@@ -217,7 +217,12 @@ pub static ROUTES: &[Route] = &[
         body: None,
         query: &[],
         media: JSON,
-        responses: &[(202, "stop requested; poll the run"), E401, E404],
+        responses: &[
+            (202, "stop requested; poll the run"),
+            E401,
+            E404,
+            (409, "the run already ended: nothing to stop"),
+        ],
         handler: || on(MethodFilter::DELETE, delete_run),
     },
     Route {
@@ -663,13 +668,21 @@ async fn create_run(State(s): State<Shared>, body: Result<Bytes, BytesRejection>
             )
         }
     };
+    // `"clock": "realtime"` counts for `[devices]` as the file's own `clock = "realtime"` does.
+    let realtime = matches!(req.clock, Some(RequestClock::Realtime));
     let loaded = match (req.scenario, req.toml) {
         (Some(name), None) => match library_file(&s.scenarios, &name) {
+            Ok(f) if realtime => crate::run::load_realtime(&f),
             Ok(f) => scenario::load(&f),
             Err(r) => return r,
         },
-        (None, Some(text)) => inline_paths_stay_inside(&text)
-            .and_then(|()| scenario::parse(INLINE_FILE, &text, &s.scenarios)),
+        (None, Some(text)) => inline_paths_stay_inside(&text).and_then(|()| {
+            if realtime {
+                crate::run::parse_realtime(INLINE_FILE, &text, &s.scenarios)
+            } else {
+                scenario::parse(INLINE_FILE, &text, &s.scenarios)
+            }
+        }),
         _ => {
             return error(
                 StatusCode::BAD_REQUEST,
@@ -750,7 +763,18 @@ async fn delete_run(State(s): State<Shared>, id: Result<Path<String>, PathReject
         Err(r) => return path_rejection(r),
     };
     match s.registry.stop(&id) {
-        Some(v) => (StatusCode::ACCEPTED, Json(v)).into_response(),
+        Some(Ok(v)) => (StatusCode::ACCEPTED, Json(v)).into_response(),
+        // Stop 22: an ended run answered 202 again, as if a stop had been accepted.
+        Some(Err(v)) => error(
+            StatusCode::CONFLICT,
+            format!(
+                "run `{id}` already ended ({}): nothing to stop",
+                serde_json::to_value(v.state)
+                    .ok()
+                    .and_then(|s| s.as_str().map(str::to_string))
+                    .unwrap_or_default()
+            ),
+        ),
         None => no_run(&id),
     }
 }
