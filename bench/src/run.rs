@@ -147,87 +147,6 @@ pub(crate) fn runnable(s: &Scenario) -> Result<(), ScenarioErrors> {
     }
 }
 
-/// Reads and validates the scenario file `path` for a run on the real-time clock (`--realtime`,
-/// or a request's `"clock": "realtime"`), whatever its own `clock`: see [`parse_realtime`].
-pub(crate) fn load_realtime(path: &std::path::Path) -> Result<Scenario, ScenarioErrors> {
-    match std::fs::read_to_string(path) {
-        Ok(text) => parse_realtime(
-            &path.display().to_string(),
-            &text,
-            path.parent().unwrap_or(std::path::Path::new(".")),
-        ),
-        // Unreadable or not UTF-8: `load` says which, at its position.
-        Err(_) => scenario::load(path),
-    }
-}
-
-/// Parses scenario text for a run on the real-time clock whatever the file's own `clock`.
-///
-/// The scenario parser refuses `[devices] X = "external"` unless the file itself says `clock =
-/// "realtime"`: it judges the file's clock, before `--realtime` or the request's clock is
-/// applied, and told a `--realtime` run to do what it already did. Here each `"external"`
-/// value is read as `"emulated"` (the same length, so every position in an error stays the
-/// file's) and switched back after the parse; the refusals of the run's actual clock
-/// (`runner::refusals_for`, with the ports) then judge the external devices. Without
-/// `"external"` values this is [`scenario::parse`].
-pub(crate) fn parse_realtime(
-    file: &str,
-    text: &str,
-    dir: &std::path::Path,
-) -> Result<Scenario, ScenarioErrors> {
-    let Some((masked, external)) = external_devices_masked(text) else {
-        return scenario::parse(file, text, dir);
-    };
-    let mut s = scenario::parse(file, &masked, dir)?;
-    for (device, is_external) in [
-        (&mut s.devices.hcu, external[0]),
-        (&mut s.devices.mcu, external[1]),
-        (&mut s.devices.bms, external[2]),
-        (&mut s.devices.ecu, external[3]),
-    ] {
-        if is_external {
-            *device = scenario::DeviceMode::External;
-        }
-    }
-    Ok(s)
-}
-
-/// `text` with every `[devices]` value `"external"` replaced by `"emulated"` padded to the
-/// same bytes, and which devices (hcu, mcu, bms, ecu) were external; None when none is, when
-/// the file does not read as TOML (the parse then says why) or when a value spans lines.
-fn external_devices_masked(text: &str) -> Option<(String, [bool; 4])> {
-    type V = Option<toml::Spanned<String>>;
-    #[derive(serde::Deserialize)]
-    struct Devices {
-        hcu: V,
-        mcu: V,
-        bms: V,
-        ecu: V,
-    }
-    #[derive(serde::Deserialize)]
-    struct Top {
-        devices: Option<Devices>,
-    }
-    let d = toml::from_str::<Top>(text).ok()?.devices?;
-    const EMULATED: &str = "\"emulated\"";
-    let mut masked = text.to_string();
-    let mut external = [false; 4];
-    for (i, v) in [d.hcu, d.mcu, d.bms, d.ecu].into_iter().enumerate() {
-        let Some(v) = v.filter(|v| v.get_ref() == "external") else {
-            continue;
-        };
-        let span = v.span();
-        let raw = text.get(span.clone())?;
-        if raw.len() < EMULATED.len() || raw.contains('\n') || !raw.is_ascii() {
-            return None;
-        }
-        let pad = " ".repeat(raw.len() - EMULATED.len());
-        masked.replace_range(span, &format!("{EMULATED}{pad}"));
-        external[i] = true;
-    }
-    external.contains(&true).then_some((masked, external))
-}
-
 fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
     let extra = match args.hil.external_devices() {
         Ok(e) => e,
@@ -261,13 +180,9 @@ fn load_all(args: &Args) -> Result<Vec<Scenario>, Vec<ScenarioErrors>> {
     }
     let mut loaded: Vec<Scenario> = Vec::new();
     for f in &files {
-        // `--realtime` counts for `[devices]` as the file's own `clock = "realtime"` does.
-        let loaded_file = if args.realtime {
-            load_realtime(f)
-        } else {
-            scenario::load(f)
-        };
-        match loaded_file {
+        // External devices are judged by `refusals_for` against the clock the run uses (the
+        // file's or `--realtime`).
+        match scenario::load(f) {
             Ok(s) => {
                 let mut refused = runner::refusals_for(&s, args.clock_of(&s), &extra);
                 if args.replay.is_some() && refused.is_empty() {

@@ -668,21 +668,13 @@ async fn create_run(State(s): State<Shared>, body: Result<Bytes, BytesRejection>
             )
         }
     };
-    // `"clock": "realtime"` counts for `[devices]` as the file's own `clock = "realtime"` does.
-    let realtime = matches!(req.clock, Some(RequestClock::Realtime));
     let loaded = match (req.scenario, req.toml) {
         (Some(name), None) => match library_file(&s.scenarios, &name) {
-            Ok(f) if realtime => crate::run::load_realtime(&f),
             Ok(f) => scenario::load(&f),
             Err(r) => return r,
         },
-        (None, Some(text)) => inline_paths_stay_inside(&text).and_then(|()| {
-            if realtime {
-                crate::run::parse_realtime(INLINE_FILE, &text, &s.scenarios)
-            } else {
-                scenario::parse(INLINE_FILE, &text, &s.scenarios)
-            }
-        }),
+        (None, Some(text)) => inline_paths_stay_inside(&text)
+            .and_then(|()| scenario::parse(INLINE_FILE, &text, &s.scenarios)),
         _ => {
             return error(
                 StatusCode::BAD_REQUEST,

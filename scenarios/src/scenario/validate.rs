@@ -1331,15 +1331,8 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
                 }
             }
         }
-        let any_external =
-            [devices.hcu, devices.mcu, devices.bms, devices.ecu].contains(&DeviceMode::External);
-        if any_external && clock == Clock::Lockstep {
-            c.err(
-                d.span(),
-                "an external device cannot take part in a lockstep run (it lives in wall time)",
-                "set `clock = \"realtime\"`",
-            );
-        }
+        // External devices are judged against the clock the run uses (the file's, or
+        // `--realtime` / a request's clock, applied after parsing): `runner::refusals_for`.
     }
     let initial = {
         let i = raw.initial.as_ref();
