@@ -277,7 +277,13 @@ pub const JERK_BLOCK_TICKS: u32 = 100;
 
 fn fmt_num(v: f64) -> String {
     if v.is_finite() {
-        format!("{v:.3}")
+        // A negative zero, or a value that rounds to zero from below, reads "0.000", not "-0.000".
+        let text = format!("{v:.3}");
+        if text == "-0.000" {
+            "0.000".into()
+        } else {
+            text
+        }
     } else {
         "none".into()
     }
@@ -800,6 +806,20 @@ fn range_text(min: Option<f64>, max: Option<f64>) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn zero_is_printed_without_a_sign() {
+        assert_eq!(fmt_num(-0.0), "0.000");
+        assert_eq!(fmt_num(-0.0004), "0.000");
+        assert_eq!(fmt_num(-0.0006), "-0.001");
+        assert_eq!(fmt_num(0.0), "0.000");
+    }
+
+    #[test]
+    fn no_missing_interval_is_a_positive_zero() {
+        let total = crate::realtime_runner::missing_s(&[], 10.0);
+        assert!(total == 0.0 && total.is_sign_positive(), "{total}");
+    }
 
     #[test]
     fn a_value_just_outside_its_bound_is_printed_in_full() {

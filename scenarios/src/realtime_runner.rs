@@ -658,7 +658,8 @@ pub fn missing_s(intervals: &[MissingInterval], end_t_s: f64) -> f64 {
     intervals
         .iter()
         .map(|i| (i.to_s.unwrap_or(end_t_s) - i.from_s).max(0.0))
-        .sum()
+        // From +0.0: the float `sum` of no interval is -0.0, which JSON printed as `-0`.
+        .fold(0.0, |total, s| total + s)
 }
 
 /// Polls the ports (every ms) until a frame from each external device came, `timeout` passed

@@ -40,3 +40,22 @@ fn a_fuel_max_check_without_a_window_is_accepted() {
     let s = parse("fuelwin.toml", first, Path::new(".")).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(s.checks.len(), 1);
 }
+
+/// The same review's helper found `no_overruns` taking a window it ignored too: the overrun
+/// count is the clock's at the run's end.
+#[test]
+fn a_no_overruns_window_is_refused_at_its_from() {
+    let text = "name = \"ov\"\n[drive]\ncycle = \"ece15\"\n\
+                [[check]]\nname = \"ov\"\nkind = \"no_overruns\"\nfrom = 5.0\n";
+    let Err(e) = parse("ov.toml", text, Path::new(".")) else {
+        panic!("a no_overruns window must be refused");
+    };
+    let e = e.to_string();
+    assert!(
+        e.contains(
+            "ov.toml:7:8: a `no_overruns` check takes no window: it judges the overruns the \
+             clock counted over the whole run"
+        ),
+        "{e}"
+    );
+}

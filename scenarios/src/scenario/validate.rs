@@ -736,14 +736,19 @@ fn check(c: &mut Ctx, net: &Network, sc: &S<RawCheck>, has_cycle: bool) -> Optio
         return None;
     }
     let win = window(c, None, r.from.as_ref(), r.to.as_ref(), sc.span());
-    if kind == "fuel_max" {
-        // The figure is the run's fuel (SOC-corrected by the run's net battery energy) over the
-        // run's distance; a window was accepted and ignored before stop 22's review.
+    // Checks of a whole-run figure: a window was accepted and ignored before stop 22's review.
+    // `fuel_max`: the run's fuel (SOC-corrected by the run's net battery energy) over the run's
+    // distance; `no_overruns`: the clock's overrun count at the run's end.
+    let whole_run = match kind {
+        "fuel_max" => Some("the whole run's fuel over the whole run's distance"),
+        "no_overruns" => Some("the overruns the clock counted over the whole run"),
+        _ => None,
+    };
+    if let Some(figure) = whole_run {
         for v in [&r.from, &r.to].into_iter().flatten() {
             c.err(
                 v.span(),
-                "a `fuel_max` check takes no window: it judges the whole run's fuel over the \
-                 whole run's distance",
+                format!("a `{kind}` check takes no window: it judges {figure}"),
                 "remove `from`/`to`; to judge part of a drive, make a scenario of that part",
             );
         }
