@@ -22,7 +22,7 @@ use crate::report::ScenarioResult;
 use crate::run_logs::RunLogs;
 use crate::runner::held_temperatures;
 use crate::runner::{RunOutput, RunRecord};
-use crate::scenario::{Pos, Scenario, ScenarioError, ScenarioErrors};
+use crate::scenario::{Clock, Pos, Scenario, ScenarioError, ScenarioErrors};
 use crate::tap::{FaultWindows, FrameOrigin, RunEvent, RunTap, TickTiming};
 
 /// Deliberate defects of the reference controllers, for negative-control tests only ("a check
@@ -383,9 +383,10 @@ impl<'s> CanRun<'s> {
     pub fn finish(
         mut self,
         end_reason: &'static str,
-        timing: RunTiming,
+        timing: Option<RunTiming>,
         tap: &mut dyn RunTap,
     ) -> RunOutput {
+        let overruns = timing.map_or(0, |t| t.overruns);
         let s = self.s;
         let sample = self.record.last;
         self.windows.close_all(sample.s.t_s, tap);
@@ -443,7 +444,12 @@ impl<'s> CanRun<'s> {
             battery_chemical_j: ledger.battery_chemical_j,
             fuel_density_kg_l: s.params.engine.fuel_density_kg_l,
             fuel_lhv_j_kg: s.params.engine.fuel_lhv_j_kg,
-            overruns: timing.overruns,
+            overruns,
+            clock: if timing.is_some() {
+                Clock::Realtime
+            } else {
+                Clock::Lockstep
+            },
         };
         let checks: Vec<_> = self
             .evals
@@ -456,9 +462,7 @@ impl<'s> CanRun<'s> {
             })
             .collect();
         let pass = checks.iter().all(|c| c.pass);
-        let summary = self
-            .record
-            .summary(end_reason, ledger.fuel_kg, timing.overruns);
+        let summary = self.record.summary(end_reason, ledger.fuel_kg, overruns);
         let mut result = ScenarioResult::new(s, summary, checks, pass);
         result.loop_kind = "can".into();
         result.fault_frames = fault_frames;
@@ -535,5 +539,5 @@ pub fn run_can_replay(
         }
     }
     progress(1.0);
-    Ok(run.finish(end_reason, RunTiming::default(), tap))
+    Ok(run.finish(end_reason, None, tap))
 }

@@ -170,6 +170,8 @@ pub struct RunEnd {
     pub fuel_lhv_j_kg: f64,
     /// Overruns counted by the clock (0 in lockstep).
     pub overruns: u64,
+    /// The clock the run ran on (what `no_overruns` says an overrun is).
+    pub clock: Clock,
 }
 
 /// One check's verdict.
@@ -600,18 +602,11 @@ impl Evaluator {
                     return self.judged_nothing("A", limit, why);
                 }
                 if self.ticks == self.contactor_open_ticks {
-                    return self.result(
-                        false,
-                        f64::NAN,
-                        "A",
-                        limit,
-                        None,
-                        format!(
-                            "{name}: judged nothing: the main contactor was never closed in the \
-                             window{}",
-                            self.contactor_open_note()
-                        ),
+                    let why = format!(
+                        "the main contactor was never closed in the window{}",
+                        self.contactor_open_note()
                     );
+                    return self.judged_nothing("A", limit, why);
                 }
                 let worst = self.hi.value;
                 let pass = worst <= *margin_a;
@@ -725,7 +720,7 @@ impl Evaluator {
                     "overruns",
                     format!("<= {max} overruns"),
                     None,
-                    no_overruns_message(name, n, *max, Clock::Lockstep),
+                    no_overruns_message(name, n, *max, end.clock),
                 )
             }
             CheckSpec::JerkMax { max_m_s3 } => {
@@ -769,10 +764,9 @@ impl Evaluator {
     }
 }
 
-/// `no_overruns`'s message for a run on `clock`: a lockstep run (what [`Evaluator::finish`]
-/// assumes) says why it has none; a real-time run (`realtime_runner` gives its checks this
-/// message) says what an overrun is.
-pub fn no_overruns_message(name: &str, overruns: f64, max: f64, clock: Clock) -> String {
+/// `no_overruns`'s message for a run on `clock`: a lockstep run says why it has none; a
+/// real-time run says what an overrun is.
+fn no_overruns_message(name: &str, overruns: f64, max: f64, clock: Clock) -> String {
     let why = match clock {
         Clock::Lockstep => "a lockstep run never overruns: virtual time has no deadline to miss",
         Clock::Realtime => "ticks whose wall-clock deadline passed before they could start",

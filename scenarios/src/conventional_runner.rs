@@ -20,7 +20,7 @@ use crate::checks::{Evaluator, RunEnd, Sample, ViolationWatch};
 use crate::direct::{ConventionalDirectLoop, TICK_S};
 use crate::report::ScenarioResult;
 use crate::runner::{RunOutput, RunRecord};
-use crate::scenario::{Pos, Scenario, ScenarioError, ScenarioErrors};
+use crate::scenario::{Clock, Pos, Scenario, ScenarioError, ScenarioErrors};
 use crate::tap::{RunEvent, RunTap};
 
 /// The conventional plant's sensors in the hybrid's shape; what it does not have is NaN.
@@ -173,6 +173,7 @@ pub fn run_conventional(
         fuel_density_kg_l: density,
         fuel_lhv_j_kg: lhv,
         overruns: 0,
+        clock: Clock::Lockstep,
     };
     let checks: Vec<_> = evals.iter().map(|e| e.finish(&end)).collect();
     let pass = checks.iter().all(|c| c.pass);

@@ -520,8 +520,11 @@ pub fn top_speed_kmh(
     m_s_to_kmh(sum / last as f64)
 }
 
+/// How long [`accel_0_60_s`] runs before it gives up, s.
+pub const ACCEL_0_60_RUN_S: f64 = 60.0;
+
 /// 0-60 km/h with full accelerator from rest on a flat road (pure electric start), s; None when
-/// 60 km/h is not reached within 60 s.
+/// 60 km/h is not reached within [`ACCEL_0_60_RUN_S`].
 pub fn accel_0_60_s(
     kind: LoopKind,
     params: &HybridParams,
@@ -530,7 +533,7 @@ pub fn accel_0_60_s(
 ) -> Option<f64> {
     let mut sim = HybridSim::new(kind, params, init, strategy);
     let env = Environment::default();
-    for _ in 0..ticks(60.0) {
+    for _ in 0..ticks(ACCEL_0_60_RUN_S) {
         sim.step(FULL_ACCELERATOR, &env);
         let s = sim.plant().sensors();
         if s.vehicle_speed_m_s >= kmh_to_m_s(60.0) {

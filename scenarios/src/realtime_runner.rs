@@ -37,10 +37,9 @@ use plant_rt::executive::{
 
 use crate::can_loop::{BMS, ECU, HCU, MCU, NODE_NAMES};
 use crate::can_runner::{CanRun, RtTickStart, RunTiming, TestSwitches};
-use crate::checks::no_overruns_message;
 use crate::host_steal::{quiet_windows, window_figures, QuietWindows, StealSampler, WindowFigures};
 use crate::runner::RunOutput;
-use crate::scenario::{CheckSpec, DeviceMode, Pos, Scenario, ScenarioError, ScenarioErrors};
+use crate::scenario::{DeviceMode, Pos, Scenario, ScenarioError, ScenarioErrors};
 use crate::tap::RunTap;
 
 /// An external device is missing after this long without a frame from it, ms.
@@ -635,20 +634,13 @@ pub fn run_realtime(
     let timing = RunTiming {
         overruns: summary.overruns,
     };
-    let mut out = w.run.finish(end_reason, timing, w.tap);
+    let mut out = w.run.finish(end_reason, Some(timing), w.tap);
     let mut figures = figures;
     let end_t_s = out.result.summary.end_t_s;
     for d in &mut figures.external {
         d.missing_s = missing_s(&d.missing, end_t_s);
     }
     out.result.clock = crate::scenario::Clock::Realtime;
-    // The checks were finished as in lockstep; `no_overruns` says what an overrun is here.
-    for (c, r) in s.checks.iter().zip(&mut out.result.checks) {
-        if let CheckSpec::NoOverruns { max } = c.spec {
-            r.message =
-                no_overruns_message(&c.name, r.measured, max, crate::scenario::Clock::Realtime);
-        }
-    }
     out.result.realtime = Some(figures);
     Ok(out)
 }

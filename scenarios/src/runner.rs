@@ -581,6 +581,7 @@ pub fn run_tapped(
         fuel_density_kg_l: s.params.engine.fuel_density_kg_l,
         fuel_lhv_j_kg: s.params.engine.fuel_lhv_j_kg,
         overruns: 0,
+        clock: Clock::Lockstep,
     };
     let checks: Vec<_> = evals.iter().map(|e| e.finish(&end)).collect();
     let pass = checks.iter().all(|c| c.pass);

@@ -12,7 +12,7 @@ use std::fmt::Write as _;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::design_checks::{validate, DesignCase, DesignReport};
+use crate::design_checks::{validate, DesignCase, DesignReport, ACCEL_0_60_RUN_S};
 use crate::scenario::Pos;
 
 /// `:line:column`, or nothing.
@@ -537,10 +537,6 @@ pub fn judge(
     d.feasible = d.reasons.is_empty();
     d
 }
-
-/// How long the 0-60 km/h run lasts before it gives up, s
-/// (`design_checks::accel_0_60_s`: "None when 60 km/h is not reached within 60 s").
-const ACCEL_0_60_RUN_S: f64 = 60.0;
 
 /// What a design misses, in words: each requirement, a charge balance that had to be
 /// extrapolated, and a settled SOC outside the strategy's window.
