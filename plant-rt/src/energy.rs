@@ -13,7 +13,9 @@ pub struct EnergyLedger {
     pub fuel_j: f64,
     /// Chemical energy drawn from the battery, integral of e(k) i dt (negative when charged).
     pub battery_chemical_j: f64,
-    /// DC power asked of the battery but not delivered (demand above e^2 / 4r).
+    /// DC power asked of the battery but not delivered (demand above e^2 / 4r), or, with the main
+    /// contactor not closed, asked of the DC link beyond what its capacitor held
+    /// ([`crate::hv_bus`]).
     pub battery_shortfall_j: f64,
     /// Energy the 12 V battery gave the auxiliaries and the starter while the main contactor was
     /// not closed ([`crate::hv_bus`]).
@@ -28,7 +30,8 @@ pub struct EnergyLedger {
     pub auxiliary_j: f64,
     /// Energy the pack delivered to charge the DC link, through the precharge resistor or, closed
     /// onto a link not at its voltage, as inrush: the link capacitor's charge and the resistor's
-    /// heat ([`crate::hv_bus`]).
+    /// heat ([`crate::hv_bus`]); less what the link gave the inverter with the contactor not
+    /// closed.
     pub link_charge_j: f64,
     /// Gear meshes, motor reducer and bearing drag.
     pub driveline_loss_j: f64,

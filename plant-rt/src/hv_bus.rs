@@ -21,12 +21,22 @@
 //!   after step until the link is within [`LINK_SETTLED_V`] of the terminal voltage. From 0 V the
 //!   first step's mean is about 220 A (`r C` = 0.46 ms), the peak `e / r` about 700 A.
 //!
-//! The loads (the inverter, the DC/DC converter of the 12 V net, the starter that the 12 V net
-//! feeds) are on the pack only with the contactor closed: the inverter's high-voltage interlock
-//! and the DC/DC converter's enable wait for it (an assumption; a real vehicle's sequence is
-//! the same in effect). While the contactor is open or precharging the 12 V battery carries the
-//! auxiliaries and the starter; [`crate::energy::EnergyLedger::low_voltage_battery_j`] books what
-//! it gave.
+//! - **The inverter on the link alone** (contactor open or precharging, e.g. a BMS that opens it
+//!   under load): the inverter keeps switching on what the link capacitor holds while its voltage
+//!   is inside the window `(V_min, V_max)` (the motor's cutoff voltages, 200 and 450 V); its
+//!   hardware protection gates it off outside. Within a step it can give at most what takes the
+//!   capacitor to the window's edge ([`link_power_window_w`]), so the motor's torque is cut to
+//!   that DC power at once (an inverter's current limit acts within microseconds), and the link
+//!   moves by the energy it gave, `C V'^2 / 2 = C V^2 / 2 - P_dc dt` ([`drained_v`]). Motoring at
+//!   30 kW from 320 V empties the link to 200 V within 2 ms; regenerating holds it at 450 V
+//!   (the inverter regulates its DC link by cutting the generating torque). Precharging, the RC
+//!   step comes first, then the inverter's draw (one after the other within the step).
+//!
+//! The DC/DC converter of the 12 V net (and the starter that the 12 V net feeds) is on the pack
+//! only with the contactor closed: its enable waits for it (an assumption; a real vehicle's
+//! sequence is the same in effect). While the contactor is open or precharging the 12 V battery
+//! carries the auxiliaries and the starter;
+//! [`crate::energy::EnergyLedger::low_voltage_battery_j`] books what it gave.
 
 use crate::params::{ParamError, ParamReader};
 
@@ -97,6 +107,36 @@ pub const LINK_SETTLED_V: f64 = 0.1;
 /// One step of the bleeder: `V(t + dt) = V exp(-dt / (R_bleed C))` (module documentation).
 pub fn bled_v(p: &HvBusParams, link_v: f64, dt_s: f64) -> f64 {
     link_v * (-dt_s / (p.bleed_resistance_ohm * p.link_capacitance_f)).exp()
+}
+
+/// The DC power the link capacitor alone can give the inverter, and take from it, in one step
+/// before its voltage leaves the inverter's window `(v_min, v_max)`: from the capacitor's energy
+/// `C V^2 / 2`, `P_give = C (V^2 - V_min^2) / (2 dt)` and `P_take = C (V_max^2 - V^2) / (2 dt)`,
+/// each at least 0. Returns `(give_w, take_w)`.
+pub fn link_power_window_w(
+    p: &HvBusParams,
+    link_v: f64,
+    v_min: f64,
+    v_max: f64,
+    dt_s: f64,
+) -> (f64, f64) {
+    let c_per_2dt = p.link_capacitance_f / (2.0 * dt_s);
+    let v2 = link_v * link_v;
+    (
+        (c_per_2dt * (v2 - v_min * v_min)).max(0.0),
+        (c_per_2dt * (v_max * v_max - v2)).max(0.0),
+    )
+}
+
+/// The link voltage after the inverter drew `dc_w` from the capacitor alone for `dt_s` (negative:
+/// fed it), from its energy: `C V'^2 / 2 = C V^2 / 2 - P dt`, at least 0 V (the capacitor cannot
+/// give more than it holds). Returns `(voltage, energy given)`, the energy `C (V^2 - V'^2) / 2`
+/// in joules (negative when it was charged).
+pub fn drained_v(p: &HvBusParams, link_v: f64, dc_w: f64, dt_s: f64) -> (f64, f64) {
+    let half_c = 0.5 * p.link_capacitance_f;
+    let before_j = half_c * link_v * link_v;
+    let after_j = (before_j - dc_w * dt_s).max(0.0);
+    ((after_j / half_c).sqrt(), before_j - after_j)
 }
 
 /// The mean current that moves the link capacitor from `from_v` to `to_v` in `dt_s`:

@@ -532,19 +532,36 @@ impl HybridPlant {
         self.driveline
             .set_friction(row::ENGINE_HOLD, stopped, self.engine.static_friction_nm());
 
-        // Motor: behind the high-voltage interlock, it switches only with the main contactor
-        // closed ([`crate::hv_bus`]), on the DC link's voltage.
+        // Motor, on the DC link's voltage. With the main contactor closed the pack feeds it;
+        // otherwise the inverter switches on the link capacitor alone while the link is inside
+        // its window, its torque cut to the DC power the capacitor can give or take in this step
+        // ([`crate::hv_bus`]).
         let hv_closed = cmd.main_contactor == MainContactor::Closed;
-        let motor_enable = cmd.motor_enable && hv_closed;
+        let link_v = self.hv_link_voltage_v;
+        let (v_min, v_max) = (p.motor.cutoff_voltage_min_v, p.motor.cutoff_voltage_max_v);
+        let inverter_on = hv_closed || (link_v > v_min && link_v < v_max);
+        let motor_enable = cmd.motor_enable && inverter_on;
         let motor_speed = r_m * w[shaft::RING];
         let motor_cmd = if motor_enable {
             cmd.motor_torque_nm
         } else {
             0.0
         };
-        let motor_out = self
-            .motor
-            .step_torque(motor_cmd, motor_speed, self.hv_link_voltage_v);
+        let mut motor_out = self.motor.step_torque(motor_cmd, motor_speed, link_v);
+        if !hv_closed {
+            // Gated off (outside the window, or disabled) the inverter carries no current: no
+            // torque at once, not through the torque response.
+            let (motoring_nm, generating_nm) = if motor_enable {
+                let (give_w, take_w) =
+                    hv_bus::link_power_window_w(&p.hv_bus, link_v, v_min, v_max, dt);
+                motor::torque_within_dc_power_nm(&p.motor, motor_speed, give_w, take_w)
+            } else {
+                (0.0, 0.0)
+            };
+            motor_out = self
+                .motor
+                .cut_torque(motor_out, motor_speed, motoring_nm, generating_nm);
+        }
 
         // Wheels: rolling resistance and friction brake as one friction hold.
         let radius = p.vehicle.wheel_radius_m;
@@ -627,14 +644,20 @@ impl HybridPlant {
                 let w = (e - i * r) * i;
                 (w, w, Some(to_v))
             }
-            MainContactor::Open => (0.0, 0.0, None),
+            MainContactor::Open => (0.0, 0.0, Some(hv_bus::bled_v(&p.hv_bus, link_v, dt))),
+        };
+        // With the contactor not closed, the inverter's DC power comes out of the link
+        // capacitor (`link_gave_j`; at most what it holds).
+        let (link_to_v, link_gave_j) = match link_to_v {
+            Some(v) if !hv_closed => {
+                let (v, gave_j) = hv_bus::drained_v(&p.hv_bus, v, motor_dc_w, dt);
+                (Some(v), gave_j)
+            }
+            v => (v, 0.0),
         };
         let (solution, battery_heat_w, emf) = self.battery.solve_and_step(dc_w, env.ambient_c, dt);
         self.battery_voltage_v = solution.voltage_v;
-        self.hv_link_voltage_v = match cmd.main_contactor {
-            MainContactor::Open => hv_bus::bled_v(&p.hv_bus, self.hv_link_voltage_v, dt),
-            _ => link_to_v.unwrap_or(solution.voltage_v),
-        };
+        self.hv_link_voltage_v = link_to_v.unwrap_or(solution.voltage_v);
         self.hv_link_settled = hv_closed
             && (self.hv_link_voltage_v - solution.voltage_v).abs() < hv_bus::LINK_SETTLED_V;
         self.main_contactor = cmd.main_contactor;
@@ -659,7 +682,8 @@ impl HybridPlant {
             l.link_charge_j += link_w * dt;
         } else {
             l.low_voltage_battery_j += low_voltage_w * dt;
-            l.link_charge_j += solution.power_w * dt;
+            l.link_charge_j += solution.power_w * dt - link_gave_j;
+            l.battery_shortfall_j += motor_dc_w * dt - link_gave_j;
         }
         l.driveline_loss_j -= (t_mesh_sun * mid[shaft::SUN]
             + t_mesh_carrier * mid[shaft::CARRIER]

@@ -355,6 +355,32 @@ impl Motor {
         }
     }
 
+    /// Cuts the torque at once to at most `motoring_nm` when it drives (`T w >= 0`) or
+    /// `generating_nm` when it brakes, keeping `out`'s limit: the inverter's current limit on a DC
+    /// power it cannot exceed ([`torque_within_dc_power_nm`]), faster than the torque response.
+    pub fn cut_torque(
+        &mut self,
+        out: MotorOutput,
+        speed_rad_s: f64,
+        motoring_nm: f64,
+        generating_nm: f64,
+    ) -> MotorOutput {
+        let bound = if self.torque_nm * speed_rad_s >= 0.0 {
+            motoring_nm
+        } else {
+            generating_nm
+        };
+        if self.torque_nm.abs() <= bound {
+            return out;
+        }
+        self.torque_nm = bound.copysign(self.torque_nm);
+        MotorOutput {
+            torque_nm: self.torque_nm,
+            limited: true,
+            ..out
+        }
+    }
+
     /// Thermal step: C dT/dt = P_loss_share - (T - T_coolant)/R_th; 70 % of the losses heat the
     /// winding, 30 % the inverter (which has half the heat capacity, same resistance).
     pub fn step_thermal(&mut self, loss_w: f64, dt_s: f64) {

@@ -48,8 +48,15 @@ fn run(clock: Clock) -> World {
     .unwrap();
     let summary = exec.run().unwrap();
     let w = exec.into_world();
-    if !w.starts.is_empty() {
-        assert_eq!(w.starts.last().unwrap().overruns, summary.overruns);
+    if let Some(last) = w.starts.last() {
+        // Overruns counted after the last tick that ran are those of a late wake-up whose
+        // skipped ticks reached the end tick (`Skip` counts one overrun per skipped tick): on a
+        // loaded machine, the final tick's window can pass too.
+        assert_eq!(
+            summary.overruns - last.overruns,
+            summary.ticks_skipped - last.ticks_skipped,
+            "{last:?}, {summary:?}"
+        );
     }
     w
 }

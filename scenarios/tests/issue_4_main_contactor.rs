@@ -141,28 +141,54 @@ fn without_a_bms_on_the_bus_the_contactor_stays_open_and_the_pack_gives_nothing(
     assert!(l.closure_error() < 1e-9, "{}", l.closure_error());
 }
 
-/// The contactor opens under load (BMS_State.ContactorState overridden to Open at 60 s, the
-/// ECE-15 accelerating on the motor): the pack gives nothing from then on, and the minibus,
-/// whose HCU does not read the contactor, loses its drive. The driver floors the accelerator
-/// and the speed falls: `speed_trace` must judge that and fail (until stop 22 a floored
-/// accelerator was never judged, and a minibus standing 100 s against a target of 50 km/h
-/// passed).
-#[test]
-fn a_contactor_opened_under_load_cuts_the_pack_and_the_speed_trace_judges_the_loss_of_drive() {
-    let text = "name = \"open_under_load\"\n[drive]\ncycle = \"ece15\"\n\
+/// Runs the ECE-15 with `BMS_State.ContactorState` overridden to Open from 60 s (the cycle
+/// accelerating on the motor), plus `faults`, and returns the checks' results.
+fn opened_under_load(faults: &str) -> Vec<scenarios::checks::CheckResult> {
+    let text = format!(
+        "name = \"open_under_load\"\n[drive]\ncycle = \"ece15\"\n\
         [[fault]]\nkind = \"signal_override\"\nsignal = \"BMS_State.ContactorState\"\n\
-        value = 0.0\nfrom = 60.0\n\
+        value = 0.0\nfrom = 60.0\n{faults}\
         [[check]]\nname = \"open\"\nkind = \"signal_range\"\nsignal = \"main_contactor\"\n\
         from = 60.2\nmax = 0.0\n\
         [[check]]\nname = \"no_pack_current\"\nkind = \"signal_range\"\n\
         signal = \"battery_current_a\"\nfrom = 60.2\nmin = 0.0\nmax = 0.0\n\
-        [[check]]\nname = \"trace\"\nkind = \"speed_trace\"\ntolerance_kmh = 4.5\n";
-    let s = scenarios::scenario::parse("s.toml", text, std::path::Path::new("."))
+        [[check]]\nname = \"no_motor_torque\"\nkind = \"signal_range\"\n\
+        signal = \"motor_torque_nm\"\nfrom = 60.2\nmin = 0.0\nmax = 0.0\n\
+        [[check]]\nname = \"engine_held\"\nkind = \"signal_range\"\n\
+        signal = \"engine_speed_rpm\"\nmax = 4100.0\n\
+        [[check]]\nname = \"trace\"\nkind = \"speed_trace\"\ntolerance_kmh = 4.5\n"
+    );
+    let s = scenarios::scenario::parse("s.toml", &text, std::path::Path::new("."))
         .unwrap_or_else(|e| panic!("{e}"));
-    let checks = scenarios::runner::run(&s, &|_| {})
+    scenarios::runner::run(&s, &|_| {})
         .unwrap_or_else(|e| panic!("{e}"))
         .result
-        .checks;
+        .checks
+}
+
+/// The contactor opens under load: the pack gives nothing from then on, the HCU sees high
+/// voltage lost and goes to its engine-only limp home, and the minibus finishes the ECE-15 on its
+/// engine. Until stop 23 the HCU did not read the contactor: it kept the planetary in hybrid
+/// operation without the motor's reaction torque, the engine ran away to about 3900 rpm and the
+/// minibus lost its drive.
+#[test]
+fn a_contactor_opened_under_load_sends_the_hcu_to_its_engine_only_limp_home() {
+    let checks = opened_under_load("");
+    for c in &checks {
+        assert!(c.pass, "{}: {}", c.name, c.message);
+    }
+}
+
+/// The same with the engine stopped too (`HCU_EngineCmd.EngineStartStopReq` overridden to stop
+/// from 60 s): the minibus has no drive left. The driver floors the accelerator and the speed
+/// falls: `speed_trace` must judge that and fail (until stop 22 a floored accelerator was never
+/// judged, and a minibus standing 100 s against a target of 50 km/h passed).
+#[test]
+fn a_minibus_without_any_drive_fails_the_speed_trace() {
+    let checks = opened_under_load(
+        "[[fault]]\nkind = \"signal_override\"\nsignal = \"HCU_EngineCmd.EngineStartStopReq\"\n\
+         value = 2.0\nfrom = 60.0\n",
+    );
     let by_name = |n: &str| checks.iter().find(|c| c.name == n).unwrap();
     assert!(by_name("open").pass, "{}", by_name("open").message);
     let pack = by_name("no_pack_current");

@@ -32,6 +32,15 @@
 //!   a fault). While the last accepted `MCU_Status` reports `McuFaultWatchdog`, the HCU
 //!   therefore sends enable 0 and torque 0; once the MCU reports the latch clear, enable follows
 //!   the strategy again. Torque is back about two 10 ms steps after valid commands reach the MCU.
+//! - **High voltage ready**: the motor enable waits for the main contactor. While the last
+//!   accepted `BMS_State` does not report `ContactorState` Closed (or Welded), the motor command
+//!   goes out with enable 0 and torque 0: an inverter switching during the precharge would draw
+//!   its controller loss through the precharge resistor (300 W holds a 50 ohm precharge at about
+//!   262 V instead of the pack's 320 V, `plant_rt::hv_bus`). **High voltage lost**: with the
+//!   contactor reported Fault, or reported not closed after it had closed (the BMS opened it
+//!   under way), `StrategyInputs::limp_home` forces engine-only operation as in the safe state:
+//!   without the motor's reaction torque on the ring, hybrid operation cannot carry the engine's
+//!   torque to the wheels, and the engine would run away.
 
 use plant_rt::driver::Pedals;
 use plant_rt::motor::{torque_limit_nm, MotorParams};
@@ -45,6 +54,11 @@ use crate::dbc::EncodeMemo;
 use crate::dbc::{decode, MessageHandle, Network, SignalHandle};
 use crate::device::{CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage, STEP_PERIOD_MS};
 use crate::frame::CanFrame;
+
+/// `BMS_State.ContactorState` values (the DBC's value table).
+const CONTACTOR_CLOSED: u8 = 2;
+const CONTACTOR_WELDED: u8 = 3;
+const CONTACTOR_FAULT: u8 = 4;
 
 /// HCU node parameters with documented defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -102,6 +116,7 @@ struct InSignals {
     dcl: SignalHandle,
     ccl: SignalHandle,
     soc: SignalHandle,
+    contactor: SignalHandle,
 }
 
 /// The HCU node. See the [module documentation](self).
@@ -145,6 +160,12 @@ pub struct HcuNode {
     last_limits_ns: Option<u64>,
     last_state_ns: Option<u64>,
     bms_valid: bool,
+    /// The last accepted `BMS_State` reported the main contactor Closed or Welded.
+    contactor_closed: bool,
+    /// The last accepted `BMS_State` reported the contactor Fault.
+    contactor_fault: bool,
+    /// Some accepted `BMS_State` reported the contactor Closed (or Welded).
+    contactor_was_closed: bool,
     mcu_watchdog_fault: bool,
     state: StrategyState,
     outputs: StrategyOutputs,
@@ -204,6 +225,7 @@ impl HcuNode {
                 dcl: lim.signal("DischargeCurrentLimit")?,
                 ccl: lim.signal("ChargeCurrentLimit")?,
                 soc: bst.signal("Soc")?,
+                contactor: bst.signal("ContactorState")?,
             },
             motor_memo: EncodeMemo::new([
                 mc.signal("MotorTorqueCmd")?,
@@ -252,6 +274,9 @@ impl HcuNode {
             last_limits_ns: None,
             last_state_ns: None,
             bms_valid: false,
+            contactor_closed: false,
+            contactor_fault: false,
+            contactor_was_closed: false,
             mcu_watchdog_fault: false,
             state: StrategyState::default(),
             outputs: StrategyOutputs::default(),
@@ -291,6 +316,12 @@ impl HcuNode {
     /// BMS data was valid at the last step (false: safe state, engine-only limp home).
     pub fn bms_valid(&self) -> bool {
         self.bms_valid
+    }
+
+    /// The last accepted `BMS_State` reported the main contactor Closed or Welded: the motor may
+    /// be enabled.
+    pub fn contactor_closed(&self) -> bool {
+        self.contactor_closed
     }
 
     /// The last accepted `MCU_Status` reported `McuFaultWatchdog`: the HCU sends enable 0 to
@@ -381,6 +412,10 @@ impl HcuNode {
             self.last_limits_ns = Some(now_ns);
         } else if self.bms_state.accepts(frame) {
             self.inputs.soc = decode(d, s.soc) / 100.0;
+            let contactor = decode(d, s.contactor) as u8;
+            self.contactor_closed = matches!(contactor, CONTACTOR_CLOSED | CONTACTOR_WELDED);
+            self.contactor_fault = contactor == CONTACTOR_FAULT;
+            self.contactor_was_closed |= self.contactor_closed;
             self.last_state_ns = Some(now_ns);
         }
     }
@@ -423,7 +458,9 @@ impl HcuNode {
         } else {
             (0.0, 0.0)
         };
-        i.limp_home = !valid;
+        // High voltage lost: the contactor reported Fault, or not closed after it had closed.
+        let hv_lost = self.contactor_fault || (self.contactor_was_closed && !self.contactor_closed);
+        i.limp_home = !valid || hv_lost;
         let dt = f64::from(STEP_PERIOD_MS) * 1e-3;
         let (state, outputs) = reference_strategy(
             &self.strategy_params,
@@ -441,7 +478,7 @@ impl HcuNode {
         let c = self.outputs.command;
         // Enable low while the MCU reports its watchdog latch: that clears it (module docs).
         let clearing = self.mcu_watchdog_fault && !self.switches.skip_mcu_fault_clear;
-        let enable = valid && c.motor_enable && !clearing;
+        let enable = valid && self.contactor_closed && c.motor_enable && !clearing;
         // The flags, states and the gear go through `encode` when they change: the same bytes as
         // `encode_integer` (its documentation).
         let mut d = self.motor_memo.payload([
