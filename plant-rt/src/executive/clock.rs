@@ -85,6 +85,82 @@ pub fn monotonic_ns() -> u64 {
     (ts.tv_sec as u64) * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// What lockstep ticks are timed with. A lockstep tick reads it once (its time runs from the
+/// end of the previous tick), and on these virtual machines `clock_gettime` costs about 50 ns a
+/// read, a tenth of a tick of the CAN loop; the CPU's time-stamp counter costs about 20 ns.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum TickCounter {
+    /// The time-stamp counter (`rdtsc`), where it is invariant (CPUID 0x8000_0007 EDX bit 8:
+    /// constant rate in every power state) and the kernel's own clock source is `tsc` (so the
+    /// kernel found it synchronised across CPUs). Counts are converted to ns by the rate
+    /// measured against CLOCK_MONOTONIC over the run ([`TickCounter::ns_per_count`]).
+    Tsc,
+    /// CLOCK_MONOTONIC itself, in ns.
+    Monotonic,
+}
+
+impl TickCounter {
+    /// The time-stamp counter where it qualifies, else CLOCK_MONOTONIC (set-up; reads sysfs).
+    pub(crate) fn detect() -> Self {
+        if invariant_tsc() && kernel_clock_source_is_tsc() {
+            TickCounter::Tsc
+        } else {
+            TickCounter::Monotonic
+        }
+    }
+
+    /// The counter now.
+    #[inline(always)]
+    pub(crate) fn read(self) -> u64 {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `rdtsc` has no preconditions; `detect` chose it only where it exists.
+            TickCounter::Tsc => unsafe { core::arch::x86_64::_rdtsc() },
+            #[cfg(not(target_arch = "x86_64"))]
+            TickCounter::Tsc => monotonic_ns(),
+            TickCounter::Monotonic => monotonic_ns(),
+        }
+    }
+
+    /// Nanoseconds per count, from the counter and CLOCK_MONOTONIC read together at
+    /// `(start_ns, start_count)`: 1 for CLOCK_MONOTONIC. For the time-stamp counter the rate is
+    /// measured over the run, and over at least [`TSC_CALIBRATION_NS`] (a shorter run waits out
+    /// the rest), so that the two clocks' read-out spread (tens of ns) is at most 1e-4 of it.
+    pub(crate) fn ns_per_count(self, start_ns: u64, start_count: u64) -> f64 {
+        if self == TickCounter::Monotonic {
+            return 1.0;
+        }
+        let mut now_ns = monotonic_ns();
+        while now_ns.saturating_sub(start_ns) < TSC_CALIBRATION_NS {
+            std::hint::spin_loop();
+            now_ns = monotonic_ns();
+        }
+        let counts = self.read().saturating_sub(start_count).max(1);
+        (now_ns - start_ns) as f64 / counts as f64
+    }
+}
+
+/// The shortest interval over which the time-stamp counter's rate is measured: 1 ms.
+pub(crate) const TSC_CALIBRATION_NS: u64 = 1_000_000;
+
+#[cfg(target_arch = "x86_64")]
+fn invariant_tsc() -> bool {
+    use core::arch::x86_64::__cpuid;
+    // Leaf 0x8000_0000 gives the highest extended leaf: 0x8000_0007 is queried only where it
+    // exists.
+    __cpuid(0x8000_0000).eax >= 0x8000_0007 && __cpuid(0x8000_0007).edx & (1 << 8) != 0
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn invariant_tsc() -> bool {
+    false
+}
+
+fn kernel_clock_source_is_tsc() -> bool {
+    std::fs::read_to_string("/sys/devices/system/clocksource/clocksource0/current_clocksource")
+        .is_ok_and(|s| s.trim() == "tsc")
+}
+
 /// Sleeps until `deadline_ns` on CLOCK_MONOTONIC (`clock_nanosleep` with TIMER_ABSTIME, resumed
 /// after signals), the last `spin_ns` of it spinning on the clock. Returns the wake-up time in ns.
 #[inline]

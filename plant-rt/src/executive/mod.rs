@@ -44,6 +44,7 @@ pub use stats::{
 pub use stop::StopHandle;
 pub use task::{is_due, Task};
 
+use clock::TickCounter;
 use task::Slot;
 
 /// The default tick: 1 ms.
@@ -305,6 +306,7 @@ impl<W> ExecutiveBuilder<W> {
             tick_hashes: Vec::with_capacity(keep),
             keep_hashes: keep,
             stats,
+            tick_counter: TickCounter::detect(),
             has_run: false,
         })
     }
@@ -336,6 +338,8 @@ pub struct Executive<W> {
     tick_hashes: Vec<u64>,
     keep_hashes: usize,
     stats: TimingStats,
+    /// What lockstep ticks are timed with (chosen when the executive is built).
+    tick_counter: TickCounter,
     has_run: bool,
 }
 
@@ -519,23 +523,30 @@ impl<W> Executive<W> {
     /// Virtual time: ticks back to back. Returns how the loop ended and the next tick.
     fn run_lockstep(&mut self) -> (LoopEnd, u64) {
         let mut k = 0u64;
-        // One clock read per tick: a tick's time runs from the end of the previous one, so it
+        // One counter read per tick: a tick's time runs from the end of the previous one, so it
         // also holds the loop's own few nanoseconds (stop check, recording). Two reads per tick
-        // were 6 % of the CAN loop's lockstep NEDC.
-        let mut t0 = monotonic_ns();
-        loop {
+        // were 6 % of the CAN loop's lockstep NEDC. The counter is the time-stamp counter where
+        // it qualifies ([`TickCounter`]); the execution times are recorded in its counts and
+        // converted to ns at the end, at the rate measured over the run.
+        let counter = self.tick_counter;
+        let (start_ns, start_count) = (monotonic_ns(), counter.read());
+        let mut t0 = start_count;
+        let end = loop {
             if k >= self.end_tick {
-                return (LoopEnd::EndTick, k);
+                break LoopEnd::EndTick;
             }
             if self.stop.is_stop_requested() {
-                return (LoopEnd::StopRequested, k);
+                break LoopEnd::StopRequested;
             }
             self.tick(k);
-            let t1 = monotonic_ns();
+            let t1 = counter.read();
             self.stats.record_exec(k, t1.saturating_sub(t0));
             t0 = t1;
             k += 1;
-        }
+        };
+        self.stats
+            .rescale_exec(counter.ns_per_count(start_ns, start_count));
+        (end, k)
     }
 
     /// Wall time: tick `k` starts at `t0 + k * tick_ns`, `t0` one tick after the loop starts.

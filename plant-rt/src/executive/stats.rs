@@ -225,6 +225,23 @@ impl TimingStats {
         self.ticks_run += 1;
     }
 
+    /// Converts the execution times recorded so far from counts to ns at `ns_per_count` (a
+    /// lockstep run timed on the time-stamp counter, [`super::clock::TickCounter`]); 1 leaves
+    /// them as they are. Each bucket's count moves to its value times the rate, rounded, so the
+    /// quantiles keep the histogram's 0.1 % resolution. The windows are not converted: only
+    /// real-time runs, which time on CLOCK_MONOTONIC, keep them.
+    pub(crate) fn rescale_exec(&mut self, ns_per_count: f64) {
+        if ns_per_count == 1.0 || self.exec_ns.is_empty() {
+            return;
+        }
+        let mut ns = new_histogram();
+        for v in self.exec_ns.iter_recorded() {
+            let value_ns = (v.value_iterated_to() as f64 * ns_per_count).round() as u64;
+            ns.saturating_record_n(value_ns.max(1), v.count_at_value());
+        }
+        self.exec_ns = ns;
+    }
+
     /// Counts `n` ticks whose window passed before they could start, the first of them `tick`.
     #[inline]
     pub(crate) fn record_overruns(&mut self, tick: u64, n: u64) {
