@@ -11,10 +11,12 @@ use plant_rt::params::HybridParams;
 
 const MS: u64 = 1_000_000;
 
+/// A PLANT_PackSense frame whose DC link is at the pack's voltage (a completed precharge).
 fn sense(net: &Network, voltage_v: f64, current_a: f64, temp_c: f64) -> CanFrame {
     let m = net.message("PLANT_PackSense").unwrap();
     let mut d = [0u8; 8];
     encode(&mut d, m.signal("PackVoltageSensed").unwrap(), voltage_v);
+    encode(&mut d, m.signal("LinkVoltageSensed").unwrap(), voltage_v);
     encode(&mut d, m.signal("PackCurrentSensed").unwrap(), current_a);
     encode(&mut d, m.signal("PackTempSensed").unwrap(), temp_c);
     m.handle.frame(&d)
@@ -188,10 +190,12 @@ fn initial_soc_from_open_circuit_voltage() {
 
 #[test]
 fn contactor_closes_after_precharge_and_limits_wait_for_it() {
+    // The sensed link is at the pack's voltage from the start: the contactor closes after the
+    // 100 ms minimum precharge time (the link's rise is judged in the module's unit tests).
     let net = Network::minibus().unwrap();
     let mut bms = Bms::new(BmsParams::default().with_initial_soc(0.5), &net).unwrap();
     let mut t = 0;
-    run(&mut bms, &net, &mut t, 290, Some((330.0, 0.0, 25.0)));
+    run(&mut bms, &net, &mut t, 100, Some((330.0, 0.0, 25.0)));
     assert_eq!(bms.contactor(), ContactorState::Precharge);
     assert_eq!((bms.dcl_a(), bms.ccl_a()), (0.0, 0.0));
     run(&mut bms, &net, &mut t, 20, Some((330.0, 0.0, 25.0)));
@@ -232,10 +236,15 @@ fn sensor_timeout_sets_the_fault_and_limits_go_to_zero_after_the_grace_time() {
     // No integration without sensing: only the last current up to the 100 ms timeout
     // (10 A x 0.1 s = 1.9e-5 of SOC).
     assert!((bms.soc_estimate().unwrap() - soc_before).abs() < 2.5e-5);
-    // Sensing back: fault clears.
+    // Beyond the grace time the BMS cannot watch its cells: it trips, and opens the contactor
+    // 300 ms later (it cannot see the current fall). Sensing back clears the sensor fault; the
+    // contactor stays open (Fault, latched) and the limits stay 0.
+    run(&mut bms, &net, &mut t, 200, None);
+    assert_eq!(bms.contactor(), ContactorState::Fault);
     run(&mut bms, &net, &mut t, 20, Some((330.0, 0.0, 25.0)));
     assert!(!bms.faults().sensor);
-    assert!(bms.dcl_a() > 100.0);
+    assert_eq!(bms.contactor(), ContactorState::Fault);
+    assert_eq!((bms.dcl_a(), bms.ccl_a()), (0.0, 0.0));
 }
 
 #[test]

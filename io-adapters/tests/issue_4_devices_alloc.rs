@@ -31,10 +31,11 @@ fn device_steps_allocate_nothing() {
     let direction = motor_cmd.signal("MotorDirectionCmd").unwrap();
     let dis = motor_cmd.signal("McuDischargeCurrentLimit").unwrap();
     let eng_torque = engine_cmd.signal("EngineTorqueReq").unwrap();
-    let (sv, si, st) = (
+    let (sv, si, st, sl) = (
         sense.signal("PackVoltageSensed").unwrap(),
         sense.signal("PackCurrentSensed").unwrap(),
         sense.signal("PackTempSensed").unwrap(),
+        sense.signal("LinkVoltageSensed").unwrap(),
     );
     let mut mcu = Mcu::new(McuParams::default(), &net).unwrap();
     let mut ecu = Ecu::new(EcuParams::default(), &net).unwrap();
@@ -80,6 +81,8 @@ fn device_steps_allocate_nothing() {
             encode(&mut d, sv, 330.0 - (k % 100) as f64);
             encode(&mut d, si, (k % 300) as f64 - 150.0);
             encode(&mut d, st, 25.0);
+            // The link precharged: the BMS closes, then its protection trips it open.
+            encode(&mut d, sl, 330.0 - (k % 100) as f64);
             let rx = [sense.handle.frame(&d)];
             bms.step(
                 now,
@@ -89,6 +92,10 @@ fn device_steps_allocate_nothing() {
         }
     });
     assert!(sent > 3000);
+    assert!(
+        bms.trip().is_some_and(|t| t.opened_ns.is_some()),
+        "the trip paths ran"
+    );
     assert!(mcu.command_guard().accepted() > 2000);
     assert_eq!(allocations, 0, "allocations in the device steps");
 }

@@ -72,6 +72,13 @@ fn the_bms_precharges_the_link_and_closes_the_contactor_before_the_loads_draw() 
                 );
             }
             MainContactor::Closed => {
+                if closed_at.is_none() {
+                    // The BMS closes on the link voltage (stop 23): 95 % of the pack's.
+                    assert!(
+                        link_before_v >= 0.95 * (emf_v - 1.0),
+                        "closed onto a link at {link_before_v} V, EMF {emf_v} V"
+                    );
+                }
                 let at = *closed_at.get_or_insert(t);
                 // The precharged link is within 0.3 % of the pack: the small inrush settles it
                 // in a few steps (`plant_rt::hv_bus`), and from then it is the terminal voltage.
@@ -84,11 +91,17 @@ fn the_bms_precharges_the_link_and_closes_the_contactor_before_the_loads_draw() 
     }
     let from = precharge_from.expect("the BMS precharged");
     let closed = closed_at.expect("the BMS closed the contactor");
-    // The BMS's first BMS_State and its 300 ms of precharge, each seen within one PLANT step.
+    // The BMS's first BMS_State, seen within one PLANT step.
     assert!(from <= 0.02, "precharge from {from} s");
+    // Since stop 23 the BMS closes when the sensed link is at 95 % of the pack: 3 time constants
+    // of the precharge, (R_pre + r) C with the pack's r of about 0.46 ohm. It sees the link
+    // through PLANT_PackSense (10 ms) and sends BMS_State at once; the PLANT node reads it at
+    // its next step: 0 to 30 ms later. (Until stop 23: a 300 ms timer.)
+    let three_tau_s =
+        |r_ohm: f64| 3.0 * (p.precharge_resistance_ohm + r_ohm) * p.link_capacitance_f;
     let precharge_s = closed - from;
     assert!(
-        (0.28..=0.32).contains(&precharge_s),
+        precharge_s >= three_tau_s(0.0) && precharge_s <= three_tau_s(1.0) + 0.03,
         "precharge {precharge_s} s"
     );
     let s = sim.plant.sensors();

@@ -2,8 +2,9 @@
 //! as a CAN node.
 //!
 //! The BMS senses the pack **only** through `PLANT_PackSense` (0x202: voltage, current, one
-//! temperature) and sends `BMS_Limits` (0x100, 20 ms), `BMS_State` (0x1A0, 100 ms), both with a
-//! rolling counter and checksum, and `BMS_Cells` (0x310, 100 ms).
+//! temperature, and the DC-link voltage beyond the contactor) and sends `BMS_Limits` (0x100,
+//! 20 ms), `BMS_State` (0x1A0, 100 ms), both with a rolling counter and checksum, and
+//! `BMS_Cells` (0x310, 100 ms).
 //!
 //! Behaviour (numbers are the [`BmsParams`] defaults):
 //!
@@ -14,8 +15,28 @@
 //!   of the first sensed voltage: the smallest SOC on a 0.001 grid where
 //!   `n x plant_rt::battery::module_emf_v(soc)` reaches it (the pack is assumed at rest; the
 //!   curve is flat between SOC 0.6 and 0.8, where the look-up is coarse).
-//! - **Contactor**: Open until the first step, then Precharge for [`BmsParams::precharge_ms`]
-//!   (300 ms), then Closed. While not Closed both limits are 0.
+//! - **Precharge** (stop 23): Open until the first step, then Precharge. The BMS closes the
+//!   contactor when the DC-link voltage it senses (`PLANT_PackSense.LinkVoltageSensed`, the
+//!   plant's `hv_link_voltage_v`) is at least [`BmsParams::precharge_link_fraction`] (95 %) of the
+//!   sensed pack voltage, after at least [`BmsParams::precharge_min_ms`] (100 ms), with fresh
+//!   sensing and a pack above its critical under-voltage. With the bench's 50 ohm x 1 mF that is
+//!   about 150 ms. Not reached within [`BmsParams::precharge_timeout_ms`] (1 s): precharge
+//!   failure, the contactor state is Fault and `BmsFaultPrecharge` is set. While not Closed both
+//!   limits are 0.
+//! - **Contactor protection** (stop 23): a critical fault trips the BMS: over-current still there
+//!   [`BmsParams::over_current_open_ms`] (500 ms) after `BmsFaultOverCurrent` was set (1 s over
+//!   DCL/CCL + 20 A in all), the pack above 65 degC for 1 s, above 425 V or below 225 V for
+//!   200 ms, or the sensing lost beyond its timeout and grace time (300 ms: the BMS cannot watch
+//!   its cells). On the trip both limits go to 0 (the HCU is asked to take the current away);
+//!   the contactor opens once the sensed current is at most [`BmsParams::break_current_a`]
+//!   (20 A: a contactor broken under load arcs, wears and may weld) and at the latest
+//!   [`BmsParams::open_emergency_ms`] (300 ms) after the trip, whatever the current (also when it
+//!   cannot be sensed). A trip in the precharge opens at once (the resistor limits the current).
+//!   The state is then Fault and stays latched for the run: the bench has no key cycle, and a
+//!   real BMS clears such a fault only at the next key-on. [`Bms::trip`] says what tripped it,
+//!   when, and whether it opened under load. Welded (3) is never reported.
+//! - **BMS_State** is sent every 100 ms and also at once when the contactor state changes: the
+//!   plant's contactor follows this message, since the bench has no coil wire.
 //! - **Limits** (see [`BmsParams`] for the tables): `L_dis = dcl_soc(soc) x dcl_temp(T)`,
 //!   `L_chg = ccl_soc(soc) x ccl_temp(T)` (CCL: 100 A up to SOC 0.7, 20 A at 0.85, 0 at 0.95;
 //!   x 1 at 10-40 degC, 0.3 at -10 degC, 0.2 at 55 degC), then a voltage taper: the CCL falls
@@ -29,11 +50,12 @@
 //! - **Faults** (set after the condition holds for its persistence, cleared after it is absent as
 //!   long): over-voltage above 410 V for 100 ms (CCL = 0 while set), under-voltage below 240 V for
 //!   100 ms (DCL = 0), over-current when the discharge current exceeds DCL + 20 A or the charge
-//!   current exceeds CCL + 20 A for 500 ms (reported only), over-temperature above 60 degC for
-//!   1 s (both limits 0).
+//!   current exceeds CCL + 20 A for 500 ms (the limits unchanged; the contactor opens if it
+//!   persists, above), over-temperature above 60 degC for 1 s (both limits 0).
 //! - **Sensor fault**: no `PLANT_PackSense` for more than 100 ms (or none yet, after the
 //!   precharge) sets `BmsFaultSensor`; the limits keep their last values for a grace time of
-//!   200 ms more and are 0 after it; SOC is not integrated without sensing. A new frame clears it.
+//!   200 ms more and are 0 after it, when the BMS trips (above); SOC is not integrated without
+//!   sensing. A new frame clears the flag (not the trip).
 //! - **Cells** are derived from the one pack measurement: module voltage min/max =
 //!   V / n -/+ half of [`BmsParams::module_voltage_spread_v`] (50 mV), temperature min/max =
 //!   T -/+ half of [`BmsParams::module_temp_spread_c`] (2 K): an assumed, fixed imbalance.
@@ -92,8 +114,18 @@ pub struct BmsParams {
     pub capacity_ah: f64,
     /// Start SOC estimate; `None`: open-circuit-voltage look-up of the first sensed voltage.
     pub initial_soc: Option<f64>,
-    /// Precharge time before the contactor closes: 300 ms.
-    pub precharge_ms: u32,
+    /// Precharge lasts at least this before the contactor may close: 100 ms (assumed: a few
+    /// sensing frames of the link voltage rising, so one reading does not close it).
+    pub precharge_min_ms: u32,
+    /// The contactor closes once the sensed link voltage is at least this fraction of the sensed
+    /// pack voltage: 0.95 (typical BMS practice is 90-95 %; the inrush of the last 5 %, about
+    /// 16 V through the pack's 0.46 ohm into 1 mF, is a few amperes over a 1 ms step).
+    pub precharge_link_fraction: f64,
+    /// Precharge failure (contactor Fault, `BmsFaultPrecharge`, limits 0) when the link has not
+    /// reached [`BmsParams::precharge_link_fraction`] after this: 1000 ms (assumed; the 50 ohm x
+    /// 1 mF precharge reaches 95 % in about 150 ms, so this is about 6 times the expected time:
+    /// a shorted link or an open precharge resistor ends here).
+    pub precharge_timeout_ms: u32,
     /// DCL over SOC (A): 0 up to SOC 0.1, 75 A at 0.2, 150 A (10C) from 0.3.
     pub dcl_soc_a: Table,
     /// CCL over SOC (A): 100 A up to SOC 0.7, 20 A at 0.85, 0 from 0.95.
@@ -131,9 +163,35 @@ pub struct BmsParams {
     pub over_temp_c: f64,
     /// Over-temperature persists: 1000 ms.
     pub over_temp_fault_ms: u32,
+    /// The contactor opens when the over-current condition still holds this long after
+    /// `BmsFaultOverCurrent` was set: 500 ms (assumed: 1 s over DCL/CCL + 20 A in all; the
+    /// HCU has had the 20 ms limits frames all along and ignored them).
+    pub over_current_open_ms: u32,
+    /// The contactor opens when the pack is above this (critical over-temperature): 65 degC
+    /// (assumed: 5 K above [`BmsParams::over_temp_c`], where the limits are already 0; NiMH
+    /// packs are specified to about 60 degC in discharge).
+    pub over_temp_open_c: f64,
+    /// Critical over-temperature persists: 1000 ms.
+    pub over_temp_open_ms: u32,
+    /// The contactor opens above this pack voltage (critical over-voltage): 425 V (17 V per
+    /// module, 1.7 V per NiMH cell; assumed).
+    pub over_voltage_open_v: f64,
+    /// The contactor opens below this pack voltage (critical under-voltage): 225 V (9 V per
+    /// module, 0.9 V per NiMH cell; assumed).
+    pub under_voltage_open_v: f64,
+    /// Critical voltages persist: 200 ms.
+    pub voltage_open_ms: u32,
+    /// After a trip (a critical fault) the limits are 0 at once and the contactor opens as soon
+    /// as the sensed current is at most this (magnitude): 20 A (assumed: a main contactor breaks
+    /// a small current without arcing; breaking a few hundred amperes wears or welds it).
+    pub break_current_a: f64,
+    /// ... and at the latest this long after the trip, whatever the current (or when the BMS
+    /// cannot sense it): 300 ms (assumed: the HCU sees the 0 limits within one 20 ms frame and
+    /// a 10 ms step, the MCU ramps peak torque to zero in 100 ms; twice that).
+    pub open_emergency_ms: u32,
     /// Sensor fault when no `PLANT_PackSense` for longer than: 100 ms.
     pub sensor_timeout_ms: u32,
-    /// After the sensor fault the limits go to 0 after: 200 ms.
+    /// After the sensor fault the limits go to 0 and the contactor trips after: 200 ms.
     pub sensor_grace_ms: u32,
     /// Assumed module voltage spread (max - min): 0.05 V.
     pub module_voltage_spread_v: f64,
@@ -147,7 +205,9 @@ impl Default for BmsParams {
             modules_in_series: 25,
             capacity_ah: 15.0,
             initial_soc: None,
-            precharge_ms: 300,
+            precharge_min_ms: 100,
+            precharge_link_fraction: 0.95,
+            precharge_timeout_ms: 1000,
             dcl_soc_a: Table::new(&[(0.0, 0.0), (0.1, 0.0), (0.2, 75.0), (0.3, 150.0)]),
             ccl_soc_a: Table::new(&[(0.7, 100.0), (0.85, 20.0), (0.95, 0.0)]),
             dcl_temp_factor: Table::new(&[
@@ -181,6 +241,14 @@ impl Default for BmsParams {
             over_current_fault_ms: 500,
             over_temp_c: 60.0,
             over_temp_fault_ms: 1000,
+            over_current_open_ms: 500,
+            over_temp_open_c: 65.0,
+            over_temp_open_ms: 1000,
+            over_voltage_open_v: 425.0,
+            under_voltage_open_v: 225.0,
+            voltage_open_ms: 200,
+            break_current_a: 20.0,
+            open_emergency_ms: 300,
             sensor_timeout_ms: 100,
             sensor_grace_ms: 200,
             module_voltage_spread_v: 0.05,
@@ -288,6 +356,42 @@ impl BmsParams {
         if self.initial_soc.is_some_and(|s| !(0.0..=1.0).contains(&s)) {
             return bad("initial_soc must be in 0..1");
         }
+        let f = self.precharge_link_fraction;
+        if f.is_nan() || f <= 0.0 || f > 1.0 {
+            return bad(&format!(
+                "precharge_link_fraction must be in (0, 1], got {f}"
+            ));
+        }
+        if self.precharge_timeout_ms <= self.precharge_min_ms {
+            return bad(&format!(
+                "precharge_timeout_ms ({}) must be longer than precharge_min_ms ({})",
+                self.precharge_timeout_ms, self.precharge_min_ms
+            ));
+        }
+        if self.over_temp_open_c.is_nan() || self.over_temp_open_c < self.over_temp_c {
+            return bad(&format!(
+                "over_temp_open_c ({}) must be at or above over_temp_c ({})",
+                self.over_temp_open_c, self.over_temp_c
+            ));
+        }
+        if self.over_voltage_open_v.is_nan() || self.over_voltage_open_v < self.over_voltage_v {
+            return bad(&format!(
+                "over_voltage_open_v ({}) must be at or above over_voltage_v ({})",
+                self.over_voltage_open_v, self.over_voltage_v
+            ));
+        }
+        if !(0.0..=self.under_voltage_v).contains(&self.under_voltage_open_v) {
+            return bad(&format!(
+                "under_voltage_open_v ({}) must be in 0..=under_voltage_v ({})",
+                self.under_voltage_open_v, self.under_voltage_v
+            ));
+        }
+        if !self.break_current_a.is_finite() || self.break_current_a < 0.0 {
+            return bad(&format!(
+                "break_current_a must be finite and >= 0, got {}",
+                self.break_current_a
+            ));
+        }
         self.dcl_soc_a.validate("dcl_soc_a")?;
         self.ccl_soc_a.validate("ccl_soc_a")?;
         self.dcl_temp_factor.validate("dcl_temp_factor")?;
@@ -305,6 +409,42 @@ pub enum ContactorState {
     Precharge = 1,
     /// Closed.
     Closed = 2,
+    /// Opened by the BMS on a fault (precharge failure or a critical fault), latched for the
+    /// run. (`Welded`, 3 in the DBC's table, is not produced by the emulated BMS.)
+    Fault = 4,
+}
+
+/// What made the BMS open its contactor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TripCause {
+    /// The link did not reach [`BmsParams::precharge_link_fraction`] of the pack voltage within
+    /// [`BmsParams::precharge_timeout_ms`].
+    PrechargeTimeout,
+    /// Over-current still there [`BmsParams::over_current_open_ms`] after its fault was set.
+    OverCurrent,
+    /// Above [`BmsParams::over_temp_open_c`].
+    OverTemperature,
+    /// Above [`BmsParams::over_voltage_open_v`].
+    OverVoltage,
+    /// Below [`BmsParams::under_voltage_open_v`].
+    UnderVoltage,
+    /// No pack sensing beyond the sensor timeout and its grace time.
+    SensingLost,
+}
+
+/// A trip: the BMS decided to open its contactor.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Trip {
+    /// Why.
+    pub cause: TripCause,
+    /// When it was decided (the limits went to 0), ns.
+    pub tripped_ns: u64,
+    /// When the contactor was opened (state Fault); `None` while waiting for the current to fall
+    /// below [`BmsParams::break_current_a`].
+    pub opened_ns: Option<u64>,
+    /// The current was above the break current (or unknown) when it opened: it opened at
+    /// [`BmsParams::open_emergency_ms`].
+    pub opened_under_load: bool,
 }
 
 /// The fault flags of `BMS_State`.
@@ -320,6 +460,8 @@ pub struct BmsFaults {
     pub over_temperature: bool,
     /// No pack sensing.
     pub sensor: bool,
+    /// Precharge failure (latched).
+    pub precharge: bool,
 }
 
 /// A fault flag with set and clear persistence.
@@ -350,6 +492,7 @@ struct SenseSignals {
     voltage: SignalHandle,
     current: SignalHandle,
     temp: SignalHandle,
+    link_voltage: SignalHandle,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -361,6 +504,7 @@ struct StateSignals {
     f_oc: SignalHandle,
     f_ot: SignalHandle,
     f_sensor: SignalHandle,
+    f_precharge: SignalHandle,
     voltage: SignalHandle,
     current: SignalHandle,
 }
@@ -405,12 +549,21 @@ pub struct Bms {
     voltage_v: f64,
     current_a: f64,
     temp_c: f64,
+    link_voltage_v: f64,
     soc: Option<f64>,
     contactor: ContactorState,
+    /// The contactor state of the last `BMS_State` sent.
+    contactor_sent: Option<ContactorState>,
     ov: Debounced,
     uv: Debounced,
     oc: Debounced,
     ot: Debounced,
+    ov_open: Debounced,
+    uv_open: Debounced,
+    ot_open: Debounced,
+    /// Time the over-current condition has held since its fault was set, ns.
+    oc_open_ns: u64,
+    trip: Option<Trip>,
     faults: BmsFaults,
     dcl_a: f64,
     ccl_a: f64,
@@ -437,6 +590,7 @@ impl Bms {
                 voltage: sense.signal("PackVoltageSensed")?,
                 current: sense.signal("PackCurrentSensed")?,
                 temp: sense.signal("PackTempSensed")?,
+                link_voltage: sense.signal("LinkVoltageSensed")?,
             },
             limits: TxMessage::new(net, "BMS_Limits")?,
             dcl_sig: limits.signal("DischargeCurrentLimit")?,
@@ -450,6 +604,7 @@ impl Bms {
                 f_oc: state.signal("BmsFaultOverCurrent")?,
                 f_ot: state.signal("BmsFaultOverTemperature")?,
                 f_sensor: state.signal("BmsFaultSensor")?,
+                f_precharge: state.signal("BmsFaultPrecharge")?,
                 voltage: state.signal("PackVoltage")?,
                 current: state.signal("PackCurrent")?,
             },
@@ -467,12 +622,19 @@ impl Bms {
             voltage_v: 0.0,
             current_a: 0.0,
             temp_c: 25.0,
+            link_voltage_v: 0.0,
             soc: params.initial_soc,
             contactor: ContactorState::Open,
+            contactor_sent: None,
             ov: Debounced::default(),
             uv: Debounced::default(),
             oc: Debounced::default(),
             ot: Debounced::default(),
+            ov_open: Debounced::default(),
+            uv_open: Debounced::default(),
+            ot_open: Debounced::default(),
+            oc_open_ns: 0,
+            trip: None,
             faults: BmsFaults::default(),
             dcl_a: 0.0,
             ccl_a: 0.0,
@@ -522,6 +684,16 @@ impl Bms {
         (self.voltage_v, self.current_a, self.temp_c)
     }
 
+    /// Last sensed DC-link voltage.
+    pub fn sensed_link_voltage_v(&self) -> f64 {
+        self.link_voltage_v
+    }
+
+    /// The trip that opened (or is opening) the contactor; `None` while it has not tripped.
+    pub fn trip(&self) -> Option<Trip> {
+        self.trip
+    }
+
     /// One 10 ms step at `now_ns`: takes the `PLANT_PackSense` frames in `rx` (the last one
     /// wins), integrates the SOC, updates faults and limits, sends the messages due.
     pub fn step(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut impl FnMut(CanFrame)) {
@@ -547,6 +719,7 @@ impl Bms {
                 self.voltage_v = decode(d, self.sense_sig.voltage);
                 self.current_a = decode(d, self.sense_sig.current);
                 self.temp_c = decode(d, self.sense_sig.temp);
+                self.link_voltage_v = decode(d, self.sense_sig.link_voltage);
                 self.last_sense_ns = Some(now_ns);
                 if self.soc.is_none() {
                     self.soc = Some(p.soc_from_ocv(self.voltage_v));
@@ -554,19 +727,42 @@ impl Bms {
             }
         }
 
-        self.contactor = if now_ns.saturating_sub(start) >= ms(p.precharge_ms) {
-            ContactorState::Closed
-        } else {
-            ContactorState::Precharge
-        };
-
         let sensing = fresh(self.last_sense_ns);
-        let sensor_fault = !sensing && self.contactor == ContactorState::Closed;
+        let elapsed_ns = now_ns.saturating_sub(start);
+        let (v, i, t) = (self.voltage_v, self.current_a, self.temp_c);
+
+        // Precharge, judged on the link voltage.
+        if self.contactor == ContactorState::Open && self.trip.is_none() {
+            self.contactor = ContactorState::Precharge;
+        }
+        if self.contactor == ContactorState::Precharge {
+            let precharged = sensing
+                && elapsed_ns >= ms(p.precharge_min_ms)
+                && v > p.under_voltage_open_v
+                && self.link_voltage_v >= p.precharge_link_fraction * v;
+            if precharged {
+                self.contactor = ContactorState::Closed;
+            } else if elapsed_ns >= ms(p.precharge_timeout_ms) {
+                self.trip = Some(Trip {
+                    cause: TripCause::PrechargeTimeout,
+                    tripped_ns: now_ns,
+                    opened_ns: None,
+                    opened_under_load: false,
+                });
+            }
+        }
+
+        let sensor_fault = !sensing && self.contactor != ContactorState::Precharge;
         let since_sense = self
             .last_sense_ns
             .map_or(now_ns.saturating_sub(start), |t| now_ns.saturating_sub(t));
         let grace_over = since_sense > ms(p.sensor_timeout_ms) + ms(p.sensor_grace_ms);
-        let (v, i, t) = (self.voltage_v, self.current_a, self.temp_c);
+        let over_current =
+            i > self.dcl_a + p.over_current_margin_a || -i > self.ccl_a + p.over_current_margin_a;
+        let precharge_failed = self
+            .trip
+            .is_some_and(|t| t.cause == TripCause::PrechargeTimeout);
+        let over_current_was_set = self.faults.over_current;
         let faults = if sensing {
             BmsFaults {
                 over_voltage: self
@@ -575,28 +771,89 @@ impl Bms {
                 under_voltage: self
                     .uv
                     .update(v < p.under_voltage_v, dt_ns, ms(p.voltage_fault_ms)),
-                over_current: self.oc.update(
-                    i > self.dcl_a + p.over_current_margin_a
-                        || -i > self.ccl_a + p.over_current_margin_a,
-                    dt_ns,
-                    ms(p.over_current_fault_ms),
-                ),
+                over_current: self
+                    .oc
+                    .update(over_current, dt_ns, ms(p.over_current_fault_ms)),
                 over_temperature: self.ot.update(
                     t > p.over_temp_c,
                     dt_ns,
                     ms(p.over_temp_fault_ms),
                 ),
                 sensor: false,
+                precharge: precharge_failed,
             }
         } else {
             BmsFaults {
                 sensor: sensor_fault,
+                precharge: precharge_failed,
                 ..self.faults
             }
         };
         self.faults = faults;
 
-        if self.contactor != ContactorState::Closed || (faults.sensor && grace_over) {
+        // Critical faults: a trip opens the contactor.
+        let cause = if sensing {
+            let ov = self
+                .ov_open
+                .update(v > p.over_voltage_open_v, dt_ns, ms(p.voltage_open_ms));
+            let uv = self
+                .uv_open
+                .update(v < p.under_voltage_open_v, dt_ns, ms(p.voltage_open_ms));
+            let ot = self
+                .ot_open
+                .update(t > p.over_temp_open_c, dt_ns, ms(p.over_temp_open_ms));
+            // The time the over-current persists after the step that set its flag.
+            if over_current_was_set && faults.over_current && over_current {
+                self.oc_open_ns += dt_ns;
+            } else {
+                self.oc_open_ns = 0;
+            }
+            let oc = faults.over_current && self.oc_open_ns >= ms(p.over_current_open_ms);
+            [
+                (ov, TripCause::OverVoltage),
+                (uv, TripCause::UnderVoltage),
+                (ot, TripCause::OverTemperature),
+                (oc, TripCause::OverCurrent),
+            ]
+            .into_iter()
+            .find_map(|(hit, cause)| hit.then_some(cause))
+        } else {
+            (faults.sensor && grace_over).then_some(TripCause::SensingLost)
+        };
+        if let Some(cause) = cause {
+            if self.trip.is_none()
+                && matches!(
+                    self.contactor,
+                    ContactorState::Precharge | ContactorState::Closed
+                )
+            {
+                self.trip = Some(Trip {
+                    cause,
+                    tripped_ns: now_ns,
+                    opened_ns: None,
+                    opened_under_load: false,
+                });
+            }
+        }
+        // Opening: at once from the precharge (its resistor limits the current); from Closed
+        // once the current is below the break current, at the latest after the emergency time.
+        if let Some(trip) = self.trip.as_mut() {
+            if trip.opened_ns.is_none() {
+                let low_current = sensing && i.abs() <= p.break_current_a;
+                let emergency = now_ns.saturating_sub(trip.tripped_ns) >= ms(p.open_emergency_ms);
+                if self.contactor != ContactorState::Closed || low_current || emergency {
+                    trip.opened_ns = Some(now_ns);
+                    trip.opened_under_load =
+                        self.contactor == ContactorState::Closed && !low_current;
+                    self.contactor = ContactorState::Fault;
+                }
+            }
+        }
+
+        if self.contactor != ContactorState::Closed
+            || self.trip.is_some()
+            || (faults.sensor && grace_over)
+        {
             self.dcl_a = 0.0;
             self.ccl_a = 0.0;
         } else if sensing {
@@ -632,7 +889,10 @@ impl Bms {
             encode(&mut d, self.ccl_sig, self.ccl_a);
             tx(self.limits.frame(&mut d));
         }
-        if self.state_msg.due(step) {
+        // Cyclic, and at once when the contactor state changes: the plant's contactor follows
+        // this message (the bench has no coil wire).
+        if self.state_msg.due(step) || self.contactor_sent != Some(self.contactor) {
+            self.contactor_sent = Some(self.contactor);
             let s = &self.state_sig;
             let f = self.faults;
             let mut d = [0u8; 8];
@@ -644,6 +904,7 @@ impl Bms {
                 (s.f_oc, f.over_current),
                 (s.f_ot, f.over_temperature),
                 (s.f_sensor, f.sensor),
+                (s.f_precharge, f.precharge),
             ] {
                 encode_integer(&mut d, sig, u8::from(bit));
             }
@@ -674,7 +935,442 @@ impl CanDevice for Bms {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::device::STEP_PERIOD_NS;
     use plant_rt::test_rng::Xorshift64;
+
+    const MS: u64 = 1_000_000;
+
+    /// What the PLANT node would send: pack voltage, current, temperature and link voltage.
+    #[derive(Clone, Copy)]
+    struct Sense {
+        pack_v: f64,
+        current_a: f64,
+        temp_c: f64,
+        link_v: f64,
+    }
+
+    const HEALTHY: Sense = Sense {
+        pack_v: 330.0,
+        current_a: 10.0,
+        temp_c: 25.0,
+        link_v: 330.0,
+    };
+
+    struct Bench {
+        net: Network,
+        bms: Bms,
+        t_ns: u64,
+        frames: Vec<CanFrame>,
+    }
+
+    impl Bench {
+        fn new(params: BmsParams) -> Self {
+            let net = Network::minibus().unwrap();
+            let bms = Bms::new(params.with_initial_soc(0.5), &net).unwrap();
+            Bench {
+                net,
+                bms,
+                t_ns: 0,
+                frames: Vec::new(),
+            }
+        }
+
+        fn frame(&self, s: Sense) -> CanFrame {
+            let m = self.net.message("PLANT_PackSense").unwrap();
+            let mut d = [0u8; 8];
+            encode(&mut d, m.signal("PackVoltageSensed").unwrap(), s.pack_v);
+            encode(&mut d, m.signal("PackCurrentSensed").unwrap(), s.current_a);
+            encode(&mut d, m.signal("PackTempSensed").unwrap(), s.temp_c);
+            encode(&mut d, m.signal("LinkVoltageSensed").unwrap(), s.link_v);
+            m.handle.frame(&d)
+        }
+
+        /// One 10 ms step with `sense` (`None`: no frame).
+        fn step(&mut self, sense: Option<Sense>) {
+            let rx: Vec<CanFrame> = sense.map(|s| self.frame(s)).into_iter().collect();
+            let frames = &mut self.frames;
+            self.bms.step(self.t_ns, &rx, &mut |f| frames.push(f));
+            self.t_ns += STEP_PERIOD_NS;
+        }
+
+        /// Steps for `ms` with `sense`.
+        fn hold(&mut self, ms: u64, sense: Option<Sense>) {
+            let end = self.t_ns + ms * MS;
+            while self.t_ns < end {
+                self.step(sense);
+            }
+        }
+
+        /// `(ContactorState, BmsFaultPrecharge, BmsFaultOverCurrent)` of the last BMS_State sent.
+        fn last_state(&self) -> (f64, f64, f64) {
+            let m = self.net.message("BMS_State").unwrap();
+            let f = self
+                .frames
+                .iter()
+                .rev()
+                .find(|f| m.handle.matches(f))
+                .unwrap();
+            let d = f.payload();
+            (
+                decode(d, m.signal("ContactorState").unwrap()),
+                decode(d, m.signal("BmsFaultPrecharge").unwrap()),
+                decode(d, m.signal("BmsFaultOverCurrent").unwrap()),
+            )
+        }
+
+        /// Closed on a precharged link (100 ms minimum), then `ms` of healthy sensing.
+        fn closed(params: BmsParams, ms: u64) -> Self {
+            let mut b = Bench::new(params);
+            b.hold(100 + ms, Some(HEALTHY));
+            assert_eq!(b.bms.contactor(), ContactorState::Closed);
+            b
+        }
+    }
+
+    /// The link of the bench's precharge circuit, 50 ohm + 0.46 ohm into 1 mF, at `t_ns`.
+    fn rc_link_v(pack_v: f64, t_ns: u64) -> f64 {
+        pack_v * (1.0 - (-(t_ns as f64 * 1e-9) / (50.46 * 1e-3)).exp())
+    }
+
+    #[test]
+    fn the_contactor_closes_when_the_link_reaches_95_percent_of_the_pack() {
+        let mut b = Bench::new(BmsParams::default());
+        let mut closed_at = None;
+        let mut link_at_close = 0.0;
+        for _ in 0..100 {
+            let link_v = rc_link_v(330.0, b.t_ns);
+            let t = b.t_ns;
+            b.step(Some(Sense {
+                link_v,
+                current_a: 0.0,
+                ..HEALTHY
+            }));
+            match b.bms.contactor() {
+                ContactorState::Precharge => {
+                    assert!(closed_at.is_none());
+                    assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
+                }
+                ContactorState::Closed => {
+                    if closed_at.is_none() {
+                        closed_at = Some(t);
+                        link_at_close = link_v;
+                    }
+                }
+                other => panic!("{other:?} at {} ms", t / MS),
+            }
+        }
+        let at = closed_at.expect("closed");
+        // 95 % of the RC curve is 3 time constants, 151 ms: the first 10 ms step after it.
+        assert_eq!(at, 160 * MS, "closed at {} ms", at / MS);
+        assert!(link_at_close >= 0.95 * 330.0 - 0.01, "{link_at_close}");
+        assert!(b.bms.dcl_a() > 100.0);
+        // Sent at once when it closed, off the 100 ms cycle.
+        assert_eq!(b.last_state().0, 2.0);
+        let st = b.net.message("BMS_State").unwrap();
+        assert_eq!(
+            b.frames.iter().filter(|f| st.handle.matches(f)).count(),
+            10 + 1,
+            "one BMS_State per 100 ms and one at the close"
+        );
+        assert!(b.bms.trip().is_none());
+    }
+
+    #[test]
+    fn a_link_already_at_the_pack_voltage_waits_for_the_minimum_precharge_time() {
+        let mut b = Bench::new(BmsParams::default());
+        b.hold(100, Some(HEALTHY));
+        assert_eq!(b.bms.contactor(), ContactorState::Precharge);
+        b.step(Some(HEALTHY));
+        assert_eq!(b.bms.contactor(), ContactorState::Closed);
+    }
+
+    #[test]
+    fn a_precharge_that_cannot_complete_ends_in_fault_with_zero_limits() {
+        // The link stays at 80 % (a precharge resistor too large, a load on the link).
+        let low = Sense {
+            link_v: 0.8 * 330.0,
+            current_a: 1.0,
+            ..HEALTHY
+        };
+        let mut b = Bench::new(BmsParams::default());
+        b.hold(1000, Some(low));
+        assert_eq!(b.bms.contactor(), ContactorState::Precharge, "until 1 s");
+        b.step(Some(low));
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        let trip = b.bms.trip().unwrap();
+        assert_eq!(trip.cause, TripCause::PrechargeTimeout);
+        assert!(!trip.opened_under_load);
+        assert!(b.bms.faults().precharge);
+        assert_eq!(b.last_state().0, 4.0);
+        assert_eq!(b.last_state().1, 1.0);
+        // Latched: a link that comes up later does not close it.
+        b.hold(2000, Some(HEALTHY));
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
+        assert!(b.bms.faults().precharge);
+        // No link voltage at all (a PLANT that does not send it): the same end.
+        let mut b = Bench::new(BmsParams::default());
+        b.hold(
+            1100,
+            Some(Sense {
+                link_v: 0.0,
+                ..HEALTHY
+            }),
+        );
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        // A pack reading 0 V is not a precharged link, though the link is "within 95 %" of it.
+        let mut b = Bench::new(BmsParams::default());
+        b.hold(
+            1100,
+            Some(Sense {
+                pack_v: 0.0,
+                link_v: 0.0,
+                ..HEALTHY
+            }),
+        );
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+    }
+
+    #[test]
+    fn persistent_over_current_opens_once_the_current_falls_below_the_break_current() {
+        let mut b = Bench::closed(BmsParams::default(), 100);
+        let dcl = b.bms.dcl_a();
+        let over = Sense {
+            current_a: dcl + 40.0,
+            ..HEALTHY
+        };
+        // 500 ms sets the flag, 500 ms more trips (each 10 ms step counts its 10 ms).
+        b.hold(490, Some(over));
+        assert!(!b.bms.faults().over_current);
+        b.step(Some(over));
+        assert!(b.bms.faults().over_current);
+        b.hold(490, Some(over));
+        assert!(b.bms.trip().is_none(), "persists 500 ms after the flag");
+        assert!(
+            b.bms.dcl_a() > 100.0,
+            "over-current alone leaves the limits"
+        );
+        b.step(Some(over));
+        let trip = b.bms.trip().expect("tripped");
+        assert_eq!(trip.cause, TripCause::OverCurrent);
+        // Limits 0 at once; still closed while the current is above the break current.
+        assert_eq!(b.bms.contactor(), ContactorState::Closed);
+        assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
+        b.hold(100, Some(over));
+        assert_eq!(b.bms.contactor(), ContactorState::Closed);
+        // The HCU takes the current away: it opens at the first step below 20 A.
+        b.step(Some(Sense {
+            current_a: 15.0,
+            ..HEALTHY
+        }));
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        let trip = b.bms.trip().unwrap();
+        assert!(!trip.opened_under_load);
+        assert_eq!(trip.opened_ns.unwrap() - trip.tripped_ns, 110 * MS);
+        assert_eq!(b.last_state(), (4.0, 0.0, 1.0));
+        // Latched for the run.
+        b.hold(3000, Some(HEALTHY));
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
+    }
+
+    #[test]
+    fn a_current_that_never_falls_is_broken_at_the_emergency_time() {
+        let mut b = Bench::closed(BmsParams::default(), 100);
+        let over = Sense {
+            current_a: -200.0,
+            ..HEALTHY
+        };
+        b.hold(1000, Some(over));
+        let tripped = b.bms.trip().expect("tripped").tripped_ns;
+        b.hold(290, Some(over));
+        assert_eq!(b.bms.contactor(), ContactorState::Closed);
+        b.step(Some(over));
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        let trip = b.bms.trip().unwrap();
+        assert!(trip.opened_under_load);
+        assert_eq!(trip.opened_ns.unwrap() - tripped, 300 * MS);
+    }
+
+    #[test]
+    fn transients_shorter_than_their_persistence_do_not_open() {
+        let p = BmsParams::default();
+        let mut b = Bench::closed(p.clone(), 100);
+        let dcl = b.bms.dcl_a();
+        for _ in 0..3 {
+            // 900 ms over the limit: the flag sets (at 500 ms) but 400 ms later the current is
+            // back inside, short of the 500 ms more that open.
+            b.hold(
+                900,
+                Some(Sense {
+                    current_a: dcl + 40.0,
+                    ..HEALTHY
+                }),
+            );
+            assert!(b.bms.faults().over_current);
+            b.hold(600, Some(HEALTHY));
+            assert!(!b.bms.faults().over_current, "cleared after 500 ms inside");
+        }
+        // 900 ms at 70 degC (critical above 65 for 1 s), 190 ms at 430 V and at 220 V (200 ms).
+        b.hold(
+            900,
+            Some(Sense {
+                temp_c: 70.0,
+                ..HEALTHY
+            }),
+        );
+        b.hold(100, Some(HEALTHY));
+        for pack_v in [430.0, 220.0] {
+            b.hold(
+                190,
+                Some(Sense {
+                    pack_v,
+                    link_v: pack_v,
+                    current_a: 0.0,
+                    ..HEALTHY
+                }),
+            );
+            b.hold(100, Some(HEALTHY));
+        }
+        // A sensing gap inside the timeout and grace: 250 ms without frames.
+        b.hold(250, None);
+        b.hold(100, Some(HEALTHY));
+        assert!(b.bms.trip().is_none(), "{:?}", b.bms.trip());
+        assert_eq!(b.bms.contactor(), ContactorState::Closed);
+        assert!(b.bms.dcl_a() > 100.0);
+    }
+
+    #[test]
+    fn critical_temperature_and_voltages_open_after_their_persistence() {
+        let cases = [
+            (
+                Sense {
+                    temp_c: 70.0,
+                    current_a: 0.0,
+                    ..HEALTHY
+                },
+                1000,
+                TripCause::OverTemperature,
+            ),
+            (
+                Sense {
+                    pack_v: 430.0,
+                    link_v: 430.0,
+                    current_a: 0.0,
+                    ..HEALTHY
+                },
+                200,
+                TripCause::OverVoltage,
+            ),
+            (
+                Sense {
+                    pack_v: 220.0,
+                    link_v: 220.0,
+                    current_a: 0.0,
+                    ..HEALTHY
+                },
+                200,
+                TripCause::UnderVoltage,
+            ),
+        ];
+        for (sense, persistence_ms, cause) in cases {
+            let mut b = Bench::closed(BmsParams::default(), 100);
+            // Each 10 ms step at the condition counts its 10 ms.
+            b.hold(persistence_ms - 10, Some(sense));
+            assert!(b.bms.trip().is_none(), "{cause:?}");
+            b.step(Some(sense));
+            assert_eq!(b.bms.trip().map(|t| t.cause), Some(cause));
+            // No current: it opens on the trip's own step.
+            assert_eq!(b.bms.contactor(), ContactorState::Fault, "{cause:?}");
+        }
+    }
+
+    #[test]
+    fn lost_sensing_opens_after_the_grace_time_and_the_emergency_time() {
+        let mut b = Bench::closed(BmsParams::default(), 500);
+        let last_sense = b.t_ns - STEP_PERIOD_NS;
+        let mut tripped = None;
+        let mut opened = None;
+        while b.t_ns <= last_sense + 1000 * MS {
+            let t = b.t_ns;
+            b.step(None);
+            let age_ms = (t - last_sense) / MS;
+            if let Some(trip) = b.bms.trip() {
+                assert_eq!(trip.cause, TripCause::SensingLost);
+                tripped.get_or_insert(age_ms);
+                if b.bms.contactor() == ContactorState::Fault {
+                    opened.get_or_insert(age_ms);
+                    // It cannot see the current: opened as under load.
+                    assert!(trip.opened_under_load);
+                }
+            }
+            if age_ms <= 300 {
+                assert_eq!(b.bms.contactor(), ContactorState::Closed, "{age_ms} ms");
+            }
+        }
+        // Timeout 100 ms + grace 200 ms: the first step beyond, then the 300 ms emergency time.
+        assert_eq!(tripped, Some(310));
+        assert_eq!(opened, Some(610));
+        // Sensing back: the sensor flag clears, the contactor stays open.
+        b.hold(500, Some(HEALTHY));
+        assert!(!b.bms.faults().sensor);
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
+    }
+
+    #[test]
+    fn bad_protection_parameters_are_refused_naming_the_field() {
+        let net = Network::minibus().unwrap();
+        let cases: [(&str, BmsParams); 6] = [
+            (
+                "precharge_link_fraction",
+                BmsParams {
+                    precharge_link_fraction: 1.5,
+                    ..BmsParams::default()
+                },
+            ),
+            (
+                "precharge_link_fraction",
+                BmsParams {
+                    precharge_link_fraction: f64::NAN,
+                    ..BmsParams::default()
+                },
+            ),
+            (
+                "precharge_timeout_ms",
+                BmsParams {
+                    precharge_timeout_ms: 50,
+                    ..BmsParams::default()
+                },
+            ),
+            (
+                "over_temp_open_c",
+                BmsParams {
+                    over_temp_open_c: 50.0,
+                    ..BmsParams::default()
+                },
+            ),
+            (
+                "under_voltage_open_v",
+                BmsParams {
+                    under_voltage_open_v: 250.0,
+                    ..BmsParams::default()
+                },
+            ),
+            (
+                "break_current_a",
+                BmsParams {
+                    break_current_a: -1.0,
+                    ..BmsParams::default()
+                },
+            ),
+        ];
+        for (field, params) in cases {
+            let e = Bms::new(params, &net).unwrap_err().to_string();
+            assert!(e.contains(field), "{field}: {e}");
+        }
+        assert!(Bms::new(BmsParams::default(), &net).is_ok());
+    }
 
     /// `BmsParams::limits_a` as it was before its temperature terms were split out: the
     /// reference they must match.

@@ -19,6 +19,8 @@
 //!   coils by wire; the bench has no such wire, so it takes what the BMS reports it drives. It is
 //!   open at key-on, until the first accepted `BMS_State`; it holds its position when the frames
 //!   stop (the coils stay as the BMS left them) or carry a value outside the DBC's table.
+//! - **Link voltage**: `PLANT_PackSense.LinkVoltageSensed` is the DC-link voltage on the load side
+//!   of the contactor ([`HybridSensors::hv_link_voltage_v`]); the BMS judges its precharge on it.
 //! - **Sensor faults** ([`PlantNode::set_sensor_override`]): `PLANT_PackSense` carries what the
 //!   pack current and temperature sensors read; by default the plant's truth, under a plant-side
 //!   sensor fault (offset, stuck) the faulty reading the scenario runner computes. The BMS senses
@@ -69,6 +71,7 @@ struct Signals {
     pack_v: SignalHandle,
     pack_i: SignalHandle,
     pack_t: SignalHandle,
+    link_v: SignalHandle,
     c_gear: SignalHandle,
     c_clutch: SignalHandle,
     c_sun: SignalHandle,
@@ -117,6 +120,7 @@ impl PlantNode {
             pack_v: p.signal("PackVoltageSensed")?,
             pack_i: p.signal("PackCurrentSensed")?,
             pack_t: p.signal("PackTempSensed")?,
+            link_v: p.signal("LinkVoltageSensed")?,
             c_gear: c.signal("GearCmd")?,
             c_clutch: c.signal("ClutchEngageCmd")?,
             c_sun: c.signal("SunBrakeEngageCmd")?,
@@ -284,6 +288,7 @@ impl PlantNode {
                 s.pack_t,
                 o.pack_temp_c.unwrap_or(sensors.battery_temp_c),
             );
+            encode(&mut d, s.link_v, sensors.hv_link_voltage_v);
             tx(self.pack.frame(&mut d));
         }
         self.steps += 1;
