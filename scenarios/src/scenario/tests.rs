@@ -102,7 +102,7 @@ fn library_files_load() {
         load(&f).unwrap_or_else(|e| panic!("{e}"));
         n += 1;
     }
-    assert_eq!(n, 15);
+    assert_eq!(n, 16);
 }
 
 #[test]
