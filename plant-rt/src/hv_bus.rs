@@ -25,11 +25,12 @@
 //!   under load): the inverter keeps switching on what the link capacitor holds while its voltage
 //!   is inside the window `(V_min, V_max)` (the motor's cutoff voltages, 200 and 450 V); its
 //!   hardware protection gates it off outside. Within a step it can give at most what takes the
-//!   capacitor to the window's edge ([`link_power_window_w`]), so the motor's torque is cut to
+//!   capacitor [`PROTECTION_OVERSHOOT_V`] past the window's edge ([`link_power_window_w`]), so
+//!   the motor's torque is cut to
 //!   that DC power at once (an inverter's current limit acts within microseconds), and the link
 //!   moves by the energy it gave, `C V'^2 / 2 = C V^2 / 2 - P_dc dt` ([`drained_v`]). Motoring at
-//!   30 kW from 320 V empties the link to 200 V within 2 ms; regenerating holds it at 450 V
-//!   (the inverter regulates its DC link by cutting the generating torque). Precharging, the RC
+//!   30 kW from 320 V empties the link to 200 V within 2 ms; regenerating takes it to 450 V,
+//!   where the inverter's over-voltage protection gates it off. Precharging, the RC
 //!   step comes first, then the inverter's draw (one after the other within the step).
 //!
 //! The DC/DC converter of the 12 V net (and the starter that the 12 V net feeds) is on the pack
@@ -108,6 +109,12 @@ pub const LINK_SETTLED_V: f64 = 0.1;
 pub fn bled_v(p: &HvBusParams, link_v: f64, dt_s: f64) -> f64 {
     link_v * (-dt_s / (p.bleed_resistance_ohm * p.link_capacitance_f)).exp()
 }
+
+/// How far past a cutoff the inverter's hardware protection lets the link go within a step
+/// before its gates are off: 0.1 V. The power window is computed to the cutoff plus this, so
+/// that a link driven to the cutoff reaches it (the MCU's voltage faults are `V <= V_min` and
+/// `V >= V_max`) instead of approaching it step after step.
+pub const PROTECTION_OVERSHOOT_V: f64 = 0.1;
 
 /// The DC power the link capacitor alone can give the inverter, and take from it, in one step
 /// before its voltage leaves the inverter's window `(v_min, v_max)`: from the capacitor's energy

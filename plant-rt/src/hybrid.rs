@@ -552,8 +552,14 @@ impl HybridPlant {
             // Gated off (outside the window, or disabled) the inverter carries no current: no
             // torque at once, not through the torque response.
             let (motoring_nm, generating_nm) = if motor_enable {
-                let (give_w, take_w) =
-                    hv_bus::link_power_window_w(&p.hv_bus, link_v, v_min, v_max, dt);
+                let overshoot_v = hv_bus::PROTECTION_OVERSHOOT_V;
+                let (give_w, take_w) = hv_bus::link_power_window_w(
+                    &p.hv_bus,
+                    link_v,
+                    v_min - overshoot_v,
+                    v_max + overshoot_v,
+                    dt,
+                );
                 motor::torque_within_dc_power_nm(&p.motor, motor_speed, give_w, take_w)
             } else {
                 (0.0, 0.0)

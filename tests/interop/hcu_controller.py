@@ -9,7 +9,10 @@ id high byte, data bytes 0..6, result in byte 7).
 Strategy (electric drive only): Urban gear, sun brake engaged, clutch and ring brake released,
 engine stopped; motor torque = accelerator x 240 Nm, cut so that the DC power stays inside the
 BMS's discharge limit (DCL x pack voltage); the brake pedal goes to the friction brake. The MCU
-current limits sent are the BMS's DCL and CCL.
+current limits sent are the BMS's DCL and CCL. The motor enable waits for BMS_State's
+ContactorState Closed (or Welded), as a real HCU's high-voltage ready does: an inverter enabled
+during the precharge draws its controller loss through the precharge resistor, the link does not
+reach the BMS's 95 % and the BMS ends the precharge in Fault.
 
 Usage: hcu_controller.py HOST PORT DBC LOG_CSV [--duration S] [--stop-after S]
   --duration S    quit after S seconds (default 40) or 3 s after the bench went quiet
@@ -50,11 +53,15 @@ def seal(frame_id: int, data: bytearray) -> bytearray:
     return data
 
 
+CONTACTOR_CLOSED = (2, 3)
+
+
 def send_commands(bus, frame, torque: float, state: dict) -> None:
     """The three HCU commands of one 10 ms step."""
+    hv_ready = state["contactor"] in CONTACTOR_CLOSED
     bus.send(frame("HCU_MotorCmd", {
-        "MotorTorqueCmd": round(torque, 1),
-        "MotorEnableCmd": 1,
+        "MotorTorqueCmd": round(torque, 1) if hv_ready else 0.0,
+        "MotorEnableCmd": 1 if hv_ready else 0,
         "MotorDirectionCmd": 1,
         "McuDischargeCurrentLimit": min(state["dcl"], 400.0),
         "McuChargeCurrentLimit": min(state["ccl"], 400.0),
@@ -98,7 +105,7 @@ def main() -> int:
 
     state = {
         "accel": 0.0, "brake": 0.0, "speed": 0.0, "dcl": 0.0, "ccl": 0.0,
-        "volt": 300.0, "motor_rpm": 0.0,
+        "volt": 300.0, "motor_rpm": 0.0, "contactor": 0,
     }
     bus = can.Bus(interface="socketcand", host=a.host, port=a.port, channel="can0")
     log = open(a.log, "w")
@@ -141,6 +148,7 @@ def main() -> int:
                     state["ccl"] = d["ChargeCurrentLimit"]
                 elif m.name == "BMS_State":
                     state["volt"] = d["PackVoltage"]
+                    state["contactor"] = int(d["ContactorState"])
                 elif m.name == "MCU_Status":
                     state["motor_rpm"] = d["MotorSpeed"]
             if now < next_step:

@@ -36,11 +36,16 @@
 //!   accepted `BMS_State` does not report `ContactorState` Closed (or Welded), the motor command
 //!   goes out with enable 0 and torque 0: an inverter switching during the precharge would draw
 //!   its controller loss through the precharge resistor (300 W holds a 50 ohm precharge at about
-//!   262 V instead of the pack's 320 V, `plant_rt::hv_bus`). **High voltage lost**: with the
-//!   contactor reported Fault, or reported not closed after it had closed (the BMS opened it
-//!   under way), `StrategyInputs::limp_home` forces engine-only operation as in the safe state:
-//!   without the motor's reaction torque on the ring, hybrid operation cannot carry the engine's
-//!   torque to the wheels, and the engine would run away.
+//!   262 V instead of the pack's 320 V, `plant_rt::hv_bus`). Until then the strategy is given
+//!   zero current limits. **High voltage lost**: with the contactor reported Fault, or reported
+//!   not closed after it had closed (the BMS opened it under way), the HCU latches the loss:
+//!   `StrategyInputs::limp_home` forces engine-only operation as in the safe state (without the
+//!   motor's reaction torque on the ring, hybrid operation cannot carry the engine's torque to
+//!   the wheels, and the engine would run away), the limits given to the strategy are zero (so
+//!   its friction brake takes the whole braking demand at once: the brake blending's fallback
+//!   when regeneration is lost), and the motor stays disabled. Only a new precharge sequence,
+//!   `ContactorState` Precharge and then Closed, clears it: a contactor reported closed again
+//!   without one (closed onto a discharged link) does not re-enable the motor.
 
 use plant_rt::driver::Pedals;
 use plant_rt::motor::{torque_limit_nm, MotorParams};
@@ -56,6 +61,7 @@ use crate::device::{CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage, STEP_
 use crate::frame::CanFrame;
 
 /// `BMS_State.ContactorState` values (the DBC's value table).
+const CONTACTOR_PRECHARGE: u8 = 1;
 const CONTACTOR_CLOSED: u8 = 2;
 const CONTACTOR_WELDED: u8 = 3;
 const CONTACTOR_FAULT: u8 = 4;
@@ -166,6 +172,11 @@ pub struct HcuNode {
     contactor_fault: bool,
     /// Some accepted `BMS_State` reported the contactor Closed (or Welded).
     contactor_was_closed: bool,
+    /// `ContactorState` of the last accepted `BMS_State`.
+    last_contactor: u8,
+    /// High voltage lost, latched: the contactor reported Fault, or not closed after it had
+    /// closed; cleared only by a new precharge sequence (Precharge, then Closed).
+    hv_lost: bool,
     mcu_watchdog_fault: bool,
     state: StrategyState,
     outputs: StrategyOutputs,
@@ -277,6 +288,8 @@ impl HcuNode {
             contactor_closed: false,
             contactor_fault: false,
             contactor_was_closed: false,
+            last_contactor: 0,
+            hv_lost: false,
             mcu_watchdog_fault: false,
             state: StrategyState::default(),
             outputs: StrategyOutputs::default(),
@@ -415,7 +428,13 @@ impl HcuNode {
             let contactor = decode(d, s.contactor) as u8;
             self.contactor_closed = matches!(contactor, CONTACTOR_CLOSED | CONTACTOR_WELDED);
             self.contactor_fault = contactor == CONTACTOR_FAULT;
+            if self.contactor_fault || (self.contactor_was_closed && !self.contactor_closed) {
+                self.hv_lost = true;
+            } else if self.contactor_closed && self.last_contactor == CONTACTOR_PRECHARGE {
+                self.hv_lost = false;
+            }
             self.contactor_was_closed |= self.contactor_closed;
+            self.last_contactor = contactor;
             self.last_state_ns = Some(now_ns);
         }
     }
@@ -451,16 +470,18 @@ impl HcuNode {
         // controller while generating at the CCL (the engine then runs away to 4000 rpm).
         i.motor_torque_limit_nm =
             torque_limit_nm(&self.motor, motor_speed, i.dc_voltage_v, self.winding_c);
-        (i.discharge_limit_a, i.charge_limit_a) = if valid && self.switches.ignore_bms_limits {
-            (STATIC_LIMIT_A, STATIC_LIMIT_A)
-        } else if valid {
-            (self.bms_dcl_a, self.bms_ccl_a)
-        } else {
+        // Without high voltage (not yet closed, or lost) the motor can give or take nothing: the
+        // strategy plans with zero limits, so its friction brake carries the whole braking
+        // demand instead of counting on regeneration the MCU will not deliver.
+        let hv_ready = self.contactor_closed && !self.hv_lost;
+        (i.discharge_limit_a, i.charge_limit_a) = if !valid || !hv_ready {
             (0.0, 0.0)
+        } else if self.switches.ignore_bms_limits {
+            (STATIC_LIMIT_A, STATIC_LIMIT_A)
+        } else {
+            (self.bms_dcl_a, self.bms_ccl_a)
         };
-        // High voltage lost: the contactor reported Fault, or not closed after it had closed.
-        let hv_lost = self.contactor_fault || (self.contactor_was_closed && !self.contactor_closed);
-        i.limp_home = !valid || hv_lost;
+        i.limp_home = !valid || self.hv_lost;
         let dt = f64::from(STEP_PERIOD_MS) * 1e-3;
         let (state, outputs) = reference_strategy(
             &self.strategy_params,
@@ -478,7 +499,8 @@ impl HcuNode {
         let c = self.outputs.command;
         // Enable low while the MCU reports its watchdog latch: that clears it (module docs).
         let clearing = self.mcu_watchdog_fault && !self.switches.skip_mcu_fault_clear;
-        let enable = valid && self.contactor_closed && c.motor_enable && !clearing;
+        let hv_ready = self.contactor_closed && !self.hv_lost;
+        let enable = valid && hv_ready && c.motor_enable && !clearing;
         // The flags, states and the gear go through `encode` when they change: the same bytes as
         // `encode_integer` (its documentation).
         let mut d = self.motor_memo.payload([

@@ -34,7 +34,9 @@
 //! - **DC current limit**: |T w| / V <= I_limit in both directions, with I_limit the smaller of
 //!   the HCU's `McuDischargeCurrentLimit` / `McuChargeCurrentLimit` and the inverter's own
 //!   [`McuParams::hardware_current_limit_a`] (300 A). Before any command the limits are zero.
-//! - **Faults**: under-voltage at or below the 200 V shut-off, over-voltage at or above 450 V,
+//! - **Faults**: under-voltage at or below the 200 V shut-off, over-voltage at or above 450 V
+//!   (both judged only while enabled: a disabled inverter on a discharged link at key-on waits
+//!   for high voltage, it is not faulted),
 //!   over-current when |I_dc| exceeds [`McuParams::overcurrent_a`] (330 A), over-temperature at
 //!   [`McuParams::overtemp_winding_c`] (170 degC) winding or [`McuParams::overtemp_inverter_c`]
 //!   (125 degC) inverter, which also cuts torque. These bits follow the measurement (no latch).
@@ -444,8 +446,8 @@ impl Mcu {
             watchdog: self.watchdog_latched,
             checksum: self.cmd_guard.checksum_fault(),
             counter: self.cmd_guard.counter_fault(),
-            over_voltage: v >= m.cutoff_voltage_max_v,
-            under_voltage: v <= m.cutoff_voltage_min_v,
+            over_voltage: enabled && v >= m.cutoff_voltage_max_v,
+            under_voltage: enabled && v <= m.cutoff_voltage_min_v,
             over_current: me.dc_current_a.abs() > p.overcurrent_a,
             over_temperature: over_temp,
         };
