@@ -485,7 +485,8 @@ impl Engine {
                 } else {
                     self.fall_alpha
                 };
-                self.indicated_nm += (target_indicated - self.indicated_nm) * alpha;
+                self.indicated_nm =
+                    crate::lag::lag_step(self.indicated_nm, target_indicated, alpha);
                 self.indicated_nm = self.indicated_nm.clamp(0.0, max + loss);
                 let torque_nm = self.indicated_nm - loss;
                 EngineOutput {

@@ -30,7 +30,7 @@ impl FrictionBrake {
     /// the step.
     pub fn step(&mut self, command_nm: f64) -> f64 {
         let target = command_nm.clamp(0.0, self.max_nm);
-        self.applied_nm += (target - self.applied_nm) * self.alpha;
+        self.applied_nm = crate::lag::lag_step(self.applied_nm, target, self.alpha);
         self.applied_nm
     }
 

@@ -20,6 +20,7 @@ pub mod friction_brake;
 pub mod gearbox;
 pub mod hv_bus;
 pub mod hybrid;
+pub mod lag;
 pub mod motor;
 pub mod params;
 pub mod planetary;

@@ -337,7 +337,8 @@ impl Motor {
         if self.voltage_filtered_v.is_nan() {
             self.voltage_filtered_v = dc_voltage_v;
         }
-        self.voltage_filtered_v += (dc_voltage_v - self.voltage_filtered_v) * self.voltage_alpha;
+        self.voltage_filtered_v =
+            crate::lag::lag_step(self.voltage_filtered_v, dc_voltage_v, self.voltage_alpha);
         let limit = torque_limit_with_nm(
             &self.params,
             &self.envelope,
@@ -346,7 +347,7 @@ impl Motor {
             self.winding_c,
         );
         let target = command_nm.clamp(-limit, limit);
-        self.torque_nm += (target - self.torque_nm) * self.alpha;
+        self.torque_nm = crate::lag::lag_step(self.torque_nm, target, self.alpha);
         self.torque_nm = self.torque_nm.clamp(-limit, limit);
         MotorOutput {
             torque_nm: self.torque_nm,
