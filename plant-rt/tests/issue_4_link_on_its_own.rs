@@ -1,7 +1,7 @@
 //! The inverter on the DC link alone: a main contactor opened under load leaves the inverter
 //! switching on what the link capacitor holds (`plant_rt::hv_bus`), so the link collapses to the
-//! inverter's under-voltage cutoff within milliseconds when motoring and is held at its
-//! over-voltage cutoff when regenerating, with the energy bookkeeping closed.
+//! inverter's under-voltage cutoff within milliseconds when motoring and rises to its
+//! over-voltage cutoff (and no further) when regenerating, with the energy bookkeeping closed.
 
 use plant_rt::hv_bus::MainContactor;
 use plant_rt::hybrid::{Environment, HybridCommand, HybridInit, HybridPlant};
@@ -34,6 +34,15 @@ fn loaded_plant(torque_nm: f64) -> (HybridPlant, Environment) {
         plant.step(&electric(torque_nm, MainContactor::Closed), &env);
     }
     (plant, env)
+}
+
+fn assert_energy_closes(plant: &HybridPlant) {
+    let l = plant.ledger();
+    assert!(
+        l.closure_error() < 1e-9,
+        "energy closure {}",
+        l.closure_error()
+    );
 }
 
 #[test]
@@ -72,16 +81,11 @@ fn opened_while_motoring_the_link_empties_to_the_cutoff_within_milliseconds() {
         "the inverter is gated off below its window"
     );
     assert_eq!(s.motor_dc_power_w, 0.0);
-    let l = plant.ledger();
-    assert!(
-        l.closure_error() < 1e-9,
-        "energy closure {}",
-        l.closure_error()
-    );
+    assert_energy_closes(&plant);
 }
 
 #[test]
-fn opened_while_regenerating_the_link_is_held_at_the_over_voltage_cutoff() {
+fn opened_while_regenerating_the_link_reaches_the_over_voltage_cutoff_and_no_further() {
     let (mut plant, env) = loaded_plant(-150.0);
     assert!(plant.sensors().motor_dc_power_w < -10_000.0);
     let v_max = plant.params().motor.cutoff_voltage_max_v;
@@ -93,26 +97,24 @@ fn opened_while_regenerating_the_link_is_held_at_the_over_voltage_cutoff() {
         assert_eq!(s.battery_current_a, 0.0);
         v_peak = v_peak.max(s.hv_link_voltage_v);
     }
-    // The generating torque is cut to what the capacitor can take before 450 V, at the step's
-    // start speed; the DC power at the mid-step speed differs by the speed change of one step.
-    assert!(v_peak > v_max - 1.0, "the link rose to {v_peak} V only");
+    // The generating torque is cut to what the capacitor can take up to 0.1 V past 450 V
+    // (`hv_bus::PROTECTION_OVERSHOOT_V`), at the step's start speed: the link reaches the cutoff
+    // the MCU judges (`V >= V_max`), and passes it only by that and the DC power's change over
+    // one step.
+    assert!(v_peak >= v_max, "the link rose to {v_peak} V only");
     assert!(
         v_peak < v_max + 0.5,
         "the link rose to {v_peak} V, above the cutoff"
     );
-    // Held there, the inverter regenerates only its own losses' worth: almost no torque.
+    // Gated off at the cutoff, and switching again only while the bleeder takes the link below
+    // it: almost no generating torque.
     let s = plant.sensors();
     assert!(
         s.motor_torque_nm.abs() < 5.0,
         "generating torque {} Nm on an open contactor",
         s.motor_torque_nm
     );
-    let l = plant.ledger();
-    assert!(
-        l.closure_error() < 1e-9,
-        "energy closure {}",
-        l.closure_error()
-    );
+    assert_energy_closes(&plant);
 }
 
 #[test]
