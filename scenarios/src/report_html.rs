@@ -644,13 +644,29 @@ pub fn build(
         soc.into_iter().flatten().collect(),
         soc_note,
     );
-    let volts = p.series("battery_voltage_v", "terminal voltage", "#2ca02c", false);
-    p.line_plot(
-        "Battery voltage",
-        "voltage [V]",
-        volts.into_iter().collect(),
-        "",
-    );
+    let mut volts: Vec<Series> = p
+        .series("battery_voltage_v", "terminal voltage", "#2ca02c", false)
+        .into_iter()
+        .collect();
+    // The DC link is the pack's terminals while the main contactor is closed: drawn only where a
+    // run opened it (key-on, a BMS trip, a fault), so that its collapse is not hidden.
+    let link_differs = match (t.col("hv_link_voltage_v"), t.col("battery_voltage_v")) {
+        (Some(link), Some(pack)) => link.iter().zip(pack).any(|(a, b)| (a - b).abs() > 1e-9),
+        _ => false,
+    };
+    let volts_note = if link_differs {
+        volts.extend(p.series(
+            "hv_link_voltage_v",
+            "DC link (inverter side)",
+            "#d62728",
+            true,
+        ));
+        "The DC link is the pack's terminals while the main contactor is closed; apart, the pack \
+         is disconnected (docs/model.md, the main contactor)."
+    } else {
+        ""
+    };
+    p.line_plot("Battery voltage", "voltage [V]", volts, volts_note);
     let charge = t
         .col("charge_limit_a")
         .map(|c| c.iter().map(|v| -v).collect::<Vec<f64>>());
