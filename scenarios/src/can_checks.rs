@@ -11,16 +11,65 @@
 //! - `frame_rate`: frames of the message counted in every whole second of the check's window
 //!   (blocks from its start); the worst block against `min_hz` / `max_hz`.
 //! - `signal_range` on `Message.Signal`: the signal decoded from every frame of the message the
-//!   monitor sees (the last value holds between frames), sampled each tick.
+//!   monitor sees, sampled each tick while it is **fresh**: the last frame arrived at most
+//!   [`stale_after_s`] before the tick (3 cycle times of the message, [`STALE_CYCLES`], or
+//!   [`STALE_WITHOUT_CYCLE_S`] for a message without `GenMsgCycleTime`). A stale value is not
+//!   judged (a dead sender's last word is not a measurement, as in CANoe's signal checks); the
+//!   message says how long the signal was stale, and a window in which it was never fresh
+//!   judged nothing and fails.
 
-use io_adapters::dbc::{decode, MessageHandle, Network, SignalHandle};
+use io_adapters::dbc::{decode, MessageHandle, MessageInfo, Network, SignalHandle};
 use io_adapters::CanFrame;
 
-use crate::checks::CheckResult;
+use crate::checks::{window_text, CheckResult};
+use crate::direct::TICK_S;
 use crate::scenario::{Check, CheckSpec, Fault, SignalRef};
 
 /// Motor torque below which the MCU counts as in its safe state, Nm.
 pub const SAFE_TORQUE_NM: f64 = 0.5;
+
+/// A DBC signal's value is stale once its message has missed this many cycle times
+/// (`GenMsgCycleTime`): one late frame is jitter, three missing ones a sender gone.
+pub const STALE_CYCLES: f64 = 3.0;
+
+/// The staleness limit of a message without `GenMsgCycleTime` (event-only), s.
+pub const STALE_WITHOUT_CYCLE_S: f64 = 1.0;
+
+/// How old a value of message `m` may be and still be judged, s.
+pub fn stale_after_s(m: &MessageInfo) -> f64 {
+    m.cycle_time_ms.map_or(STALE_WITHOUT_CYCLE_S, |ms| {
+        STALE_CYCLES * f64::from(ms) * 1e-3
+    })
+}
+
+/// Where a `signal_range` check on a DBC signal stands: the value, when it arrived, what was
+/// judged and how long the value was stale inside the window.
+#[derive(Clone, Debug)]
+struct Fresh {
+    handle: MessageHandle,
+    signal: SignalHandle,
+    unit: String,
+    stale_after_s: f64,
+    /// The last decoded value (NaN before the first frame).
+    value: f64,
+    /// When the frame that carried it arrived (-inf before the first).
+    frame_t_s: f64,
+    /// Frames of the message that arrived inside the window.
+    frames: u64,
+    lo: (f64, f64),
+    hi: (f64, f64),
+    /// Ticks inside the window.
+    ticks: u64,
+    /// Ticks inside the window with a fresh value (the judged ones).
+    judged: u64,
+    stale_ticks: u64,
+    /// The current stale stretch: its first tick and its length in ticks.
+    stale_run: (f64, u64),
+    /// The longest stale stretch: its first tick and its length in ticks.
+    longest_stale: (f64, u64),
+    /// The window's last tick so far and whether its value was fresh (`at_end`).
+    last_tick: (f64, bool),
+}
 
 #[derive(Clone, Debug)]
 struct Opening {
@@ -45,15 +94,67 @@ enum State {
         hi: (f64, f64),
         blocks: u64,
     },
-    Dbc {
-        handle: MessageHandle,
-        signal: SignalHandle,
-        unit: String,
-        value: f64,
-        lo: (f64, f64),
-        hi: (f64, f64),
-        ticks: u64,
-    },
+    Dbc(Box<Fresh>),
+}
+
+impl Fresh {
+    /// The staleness limit in words: `60 ms`.
+    fn limit_text(&self) -> String {
+        format!("{} ms", seconds(self.stale_after_s * 1e3))
+    }
+
+    /// Why the check judged nothing (None when it judged a value).
+    fn why_nothing(&self, check: &Check, message: &str, end_t_s: f64) -> Option<String> {
+        let window = window_text(check.window);
+        let last = if self.frame_t_s.is_finite() {
+            format!("the last arrived at {:.3} s", self.frame_t_s)
+        } else {
+            "none arrived in the run".to_string()
+        };
+        if self.ticks == 0 {
+            return Some(if end_t_s < check.window.from_s {
+                format!(
+                    "the run ended at {end_t_s:.3} s, before the check's window ({window}) opens"
+                )
+            } else {
+                format!("the check's window ({window}) held no tick of the run")
+            });
+        }
+        if self.judged == 0 && self.frames == 0 {
+            return Some(format!(
+                "no {message} frame in the window ({window}); {last}, and a value older than {} is stale",
+                self.limit_text()
+            ));
+        }
+        if self.judged == 0 {
+            return Some(format!(
+                "no {message} value fresher than {} at any tick of the window ({window}); {last}",
+                self.limit_text()
+            ));
+        }
+        if check.at_end && !self.last_tick.1 {
+            return Some(format!(
+                "no {message} frame in the last {} of the window (its last tick {:.3} s); {last}",
+                self.limit_text(),
+                self.last_tick.0
+            ));
+        }
+        None
+    }
+
+    /// How long the judged signal was stale inside the window (empty when never).
+    fn stale_note(&self, message: &str) -> String {
+        if self.stale_ticks == 0 {
+            return String::new();
+        }
+        format!(
+            "; not judged with no fresh {message} value (none yet, or its last frame older than {}): {:.3} s, the longest {:.3} s from {:.3} s",
+            self.limit_text(),
+            self.stale_ticks as f64 * TICK_S,
+            self.longest_stale.1 as f64 * TICK_S,
+            self.longest_stale.0
+        )
+    }
 }
 
 /// The running state of one bus check.
@@ -96,15 +197,23 @@ impl CanEvaluator {
             } => {
                 let info = net.message(message).ok()?;
                 let sig = info.signal_info(signal).ok()?;
-                State::Dbc {
+                State::Dbc(Box::new(Fresh {
                     handle: info.handle,
-                    signal: info.signal(signal).ok()?,
+                    signal: sig.handle,
                     unit: sig.unit.clone(),
+                    stale_after_s: stale_after_s(info),
                     value: f64::NAN,
+                    frame_t_s: f64::NEG_INFINITY,
+                    frames: 0,
                     lo: (f64::INFINITY, f64::NAN),
                     hi: (f64::NEG_INFINITY, f64::NAN),
                     ticks: 0,
-                }
+                    judged: 0,
+                    stale_ticks: 0,
+                    stale_run: (f64::NAN, 0),
+                    longest_stale: (f64::NAN, 0),
+                    last_tick: (f64::NAN, false),
+                }))
             }
             _ => return None,
         };
@@ -134,14 +243,14 @@ impl CanEvaluator {
                 }
                 *count += 1;
             }
-            State::Dbc {
-                handle,
-                signal,
-                value,
-                ..
-            } => {
-                if handle.matches(frame) && frame.len >= handle.dlc {
-                    *value = decode(frame.payload(), *signal);
+            State::Dbc(f) => {
+                // The same frames `frame_rate` counts, when they are long enough to carry it.
+                if f.handle.matches(frame) && frame.len >= f.handle.dlc {
+                    f.value = decode(frame.payload(), f.signal);
+                    f.frame_t_s = t_s;
+                    if w.contains(t_s) {
+                        f.frames += 1;
+                    }
                 }
             }
             State::Safe { .. } => {}
@@ -187,26 +296,38 @@ impl CanEvaluator {
                     close_block(w.from_s, block_start_s, count, lo, hi, blocks);
                 }
             }
-            State::Dbc {
-                value,
-                lo,
-                hi,
-                ticks,
-                ..
-            } => {
-                if !w.contains(t_s) || value.is_nan() {
+            State::Dbc(f) => {
+                if !w.contains(t_s) {
                     return;
                 }
-                *ticks += 1;
-                if at_end {
-                    *lo = (*value, t_s);
-                    *hi = *lo;
-                } else {
-                    if *value < lo.0 {
-                        *lo = (*value, t_s);
+                f.ticks += 1;
+                // Frames are stamped inside the tick that ends at `t_s`; the margin absorbs
+                // the rounding of ns to s.
+                let fresh = t_s - f.frame_t_s <= f.stale_after_s + 1e-9;
+                f.last_tick = (t_s, fresh);
+                if !fresh {
+                    f.stale_ticks += 1;
+                    if f.stale_run.1 == 0 {
+                        f.stale_run.0 = t_s;
                     }
-                    if *value > hi.0 {
-                        *hi = (*value, t_s);
+                    f.stale_run.1 += 1;
+                    if f.stale_run.1 > f.longest_stale.1 {
+                        f.longest_stale = f.stale_run;
+                    }
+                    return;
+                }
+                f.stale_run.1 = 0;
+                f.judged += 1;
+                let v = f.value;
+                if at_end {
+                    f.lo = (v, t_s);
+                    f.hi = f.lo;
+                } else {
+                    if v < f.lo.0 {
+                        f.lo = (v, t_s);
+                    }
+                    if v > f.hi.0 {
+                        f.hi = (v, t_s);
                     }
                 }
             }
@@ -349,13 +470,7 @@ impl CanEvaluator {
                 )
             }
             (
-                State::Dbc {
-                    unit,
-                    lo,
-                    hi,
-                    ticks,
-                    ..
-                },
+                State::Dbc(f),
                 CheckSpec::SignalRange {
                     signal: SignalRef::Dbc { message, signal },
                     min,
@@ -363,22 +478,16 @@ impl CanEvaluator {
                 },
             ) => {
                 let limit = range_text(*min, *max);
-                if *ticks == 0 {
-                    return result(
-                        false,
-                        f64::NAN,
-                        unit,
-                        limit,
-                        None,
-                        format!("{name}: no {message} frame seen by the check's window"),
-                    );
+                let unit = f.unit.as_str();
+                if let Some(why) = f.why_nothing(&self.check, message, end_t_s) {
+                    return CheckResult::judged_nothing(&self.check, unit, limit, &why);
                 }
-                let lo_margin = min.map_or(f64::INFINITY, |m| lo.0 - m);
-                let hi_margin = max.map_or(f64::INFINITY, |m| m - hi.0);
+                let lo_margin = min.map_or(f64::INFINITY, |m| f.lo.0 - m);
+                let hi_margin = max.map_or(f64::INFINITY, |m| m - f.hi.0);
                 let (worst, margin) = if lo_margin <= hi_margin {
-                    (*lo, lo_margin)
+                    (f.lo, lo_margin)
                 } else {
-                    (*hi, hi_margin)
+                    (f.hi, hi_margin)
                 };
                 let pass = margin >= 0.0;
                 result(
@@ -388,12 +497,13 @@ impl CanEvaluator {
                     limit.clone(),
                     Some(worst.1),
                     format!(
-                        "{name}: {message}.{signal} {} {unit} at {:.3} s ({} {limit}; seen {} .. {})",
+                        "{name}: {message}.{signal} {} {unit} at {:.3} s ({} {limit}; seen {} .. {}){}",
                         worst.0,
                         worst.1,
                         if pass { "within" } else { "outside" },
-                        lo.0,
-                        hi.0
+                        f.lo.0,
+                        f.hi.0,
+                        f.stale_note(message)
                     ),
                 )
             }

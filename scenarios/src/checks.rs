@@ -195,6 +195,31 @@ pub struct CheckResult {
     pub message: String,
 }
 
+impl CheckResult {
+    /// The verdict of `check` when it judged nothing: it fails, measured null, and its message
+    /// reads `NAME: judged nothing: WHY` (the plant checks and the bus checks alike).
+    pub(crate) fn judged_nothing(check: &Check, unit: &str, limit: String, why: &str) -> Self {
+        CheckResult {
+            name: check.name.clone(),
+            kind: check.spec.kind().to_string(),
+            pass: false,
+            measured: f64::NAN,
+            unit: unit.to_string(),
+            limit,
+            at_s: None,
+            message: format!("{}: judged nothing: {why}", check.name),
+        }
+    }
+}
+
+/// A check's window in words: `10 .. 20 s`, `from 10 s`.
+pub(crate) fn window_text(w: Window) -> String {
+    match w.to_s {
+        Some(to) => format!("{} .. {to} s", w.from_s),
+        None => format!("from {} s", w.from_s),
+    }
+}
+
 #[derive(Clone, Copy, Debug)]
 struct Extreme {
     value: f64,
@@ -362,10 +387,7 @@ impl Evaluator {
     /// less of the run than the check needs (`needs`, e.g. "a tick (1 ms)").
     fn why_nothing(&self, end_t_s: f64, needs: &str) -> String {
         let w = self.window();
-        let window = match w.to_s {
-            Some(to) => format!("{} .. {to} s", w.from_s),
-            None => format!("from {} s", w.from_s),
-        };
+        let window = window_text(w);
         if self.ticks == 0 && end_t_s < w.from_s {
             format!("the run ended at {end_t_s:.3} s, before the check's window ({window}) opens")
         } else if self.ticks == 0 {
@@ -383,8 +405,7 @@ impl Evaluator {
 
     /// The verdict of a check that judged nothing: it fails, measured null.
     fn judged_nothing(&self, unit: &str, limit: String, why: String) -> CheckResult {
-        let message = format!("{}: judged nothing: {why}", self.check.name);
-        self.result(false, f64::NAN, unit, limit, None, message)
+        CheckResult::judged_nothing(&self.check, unit, limit, &why)
     }
 
     fn window(&self) -> Window {
