@@ -244,3 +244,39 @@ fn closed_stdout_or_stderr_does_not_cost_the_results() {
         assert!(result.is_file(), "{closed} closed: no {}", result.display());
     }
 }
+
+/// HIL review, finding B: a `signal_override` value off the signal's value table (sent as
+/// "Welded") and one of a protected message's checksum (overwritten by the re-sealing) ran.
+/// Both are refused before anything runs, with no output folder written.
+#[test]
+fn impossible_signal_overrides_are_refused_before_the_run() {
+    let d = dir("override");
+    for (name, signal, value, says) in [
+        (
+            "b1",
+            "BMS_State.ContactorState",
+            "2.5",
+            "b1.toml:7:9: `value` = 2.5 is not a value of `BMS_State.ContactorState`",
+        ),
+        (
+            "b2",
+            "BMS_Limits.Checksum",
+            "0",
+            "b2.toml:6:10: a `signal_override` cannot set `BMS_Limits.Checksum`",
+        ),
+    ] {
+        let p = d.join(format!("{name}.toml"));
+        std::fs::write(
+            &p,
+            format!(
+                "name = \"{name}\"\n[drive]\ncycle = \"ece15\"\n[[fault]]\n\
+                 kind = \"signal_override\"\nsignal = \"{signal}\"\nvalue = {value}\nfrom = 5.0\n"
+            ),
+        )
+        .unwrap();
+        let out = d.join(format!("out_{name}"));
+        let o = bench(&["run", p.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        assert_refused(&o, &[says, "nothing was run"]);
+        assert!(!out.join(name).exists(), "{name} ran");
+    }
+}

@@ -168,7 +168,7 @@ pub struct RawFault {
     #[serde(default)]
     pub mode: Option<S<String>>,
     #[serde(default)]
-    pub value: Option<S<f64>>,
+    pub value: Option<S<RawValue>>,
     #[serde(default)]
     pub temp_c: Option<S<f64>>,
     #[serde(default)]
@@ -225,4 +225,37 @@ pub struct RawCheck {
     pub min_hz: Option<S<f64>>,
     #[serde(default)]
     pub max_hz: Option<S<f64>>,
+}
+
+/// A fault's `value`: a number, or (for a `signal_override` of a signal with a DBC value table)
+/// the name of one of its values in quotes, `value = "Open"`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RawValue {
+    Number(f64),
+    Name(String),
+}
+
+impl<'de> Deserialize<'de> for RawValue {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = RawValue;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a number, or a value name in quotes")
+            }
+            fn visit_f64<E>(self, x: f64) -> Result<RawValue, E> {
+                Ok(RawValue::Number(x))
+            }
+            fn visit_i64<E>(self, x: i64) -> Result<RawValue, E> {
+                Ok(RawValue::Number(x as f64))
+            }
+            fn visit_u64<E>(self, x: u64) -> Result<RawValue, E> {
+                Ok(RawValue::Number(x as f64))
+            }
+            fn visit_str<E>(self, x: &str) -> Result<RawValue, E> {
+                Ok(RawValue::Name(x.to_string()))
+            }
+        }
+        d.deserialize_any(V)
+    }
 }

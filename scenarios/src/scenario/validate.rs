@@ -7,7 +7,7 @@ use io_adapters::dbc::Network;
 use plant_rt::params::{closest, ConventionalParams, HybridParams};
 use plant_rt::units::kmh_to_m_s;
 
-use super::raw::{RawCheck, RawFault, RawScenario, S};
+use super::raw::{RawCheck, RawFault, RawScenario, RawValue, S};
 use super::*;
 use crate::checks::{plant_signal, HYBRID_ONLY_SIGNALS, PLANT_SIGNALS, RENAMED_SIGNALS};
 use crate::cycles::{DriveCycle, NAMED_CYCLES};
@@ -45,10 +45,12 @@ impl Ctx<'_> {
     }
     /// A value that must lie in `range`.
     fn ranged(&mut self, key: &str, v: &S<f64>, lo: f64, hi: f64) -> f64 {
-        let x = *v.get_ref();
+        self.ranged_at(key, *v.get_ref(), v.span(), lo, hi)
+    }
+    fn ranged_at(&mut self, key: &str, x: f64, span: Range<usize>, lo: f64, hi: f64) -> f64 {
         if !(lo..=hi).contains(&x) {
             self.err(
-                v.span(),
+                span,
                 format!("`{key}` = {x} is outside {lo} ..= {hi}"),
                 format!("give a value between {lo} and {hi}"),
             );
@@ -57,10 +59,12 @@ impl Ctx<'_> {
     }
     /// A value that must be a finite number (TOML also reads `nan` and `inf`).
     fn finite(&mut self, key: &str, v: &S<f64>) -> f64 {
-        let x = *v.get_ref();
+        self.finite_at(key, *v.get_ref(), v.span())
+    }
+    fn finite_at(&mut self, key: &str, x: f64, span: Range<usize>) -> f64 {
         if !x.is_finite() {
             self.err(
-                v.span(),
+                span,
                 format!("`{key}` = {x} is not a finite number"),
                 "give a number (`nan` and `inf` are not values here)",
             );
@@ -487,12 +491,22 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
             FaultTarget::Message(m.name.clone())
         }
         "signal" => {
-            let (message, signal) = dbc_signal(c, net, f.signal.as_ref()?)?;
-            if let Some(v) = &f.value {
-                let info = net.message(&message).ok()?.signal_info(&signal).ok()?;
-                let (lo, hi) = (info.min_physical, info.max_physical);
-                if hi > lo && v.get_ref().is_finite() {
-                    c.ranged("value", v, lo, hi);
+            let sv = f.signal.as_ref()?;
+            let (message, signal) = dbc_signal(c, net, sv)?;
+            let m = net.message(&message).ok()?;
+            let info = m.signal_info(&signal).ok()?;
+            if let Some(pr) = m.protection {
+                if info.handle == pr.checksum || info.handle == pr.counter {
+                    c.err(
+                        sv.span(),
+                        format!(
+                            "a `signal_override` cannot set `{message}.{signal}`: the fault re-seals \
+                             the frame as the sender would (counter kept, checksum recomputed), \
+                             which overwrites it"
+                        ),
+                        "for a wrong checksum use kind = \"checksum\"; for a wrong rolling counter \
+                         kind = \"counter\" (mode freeze, skip, reverse or random)",
+                    );
                 }
             }
             FaultTarget::Signal { message, signal }
@@ -612,6 +626,13 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         let keep_valid = f.valid_checksum.as_ref().is_some_and(|v| *v.get_ref());
         corrupt_bits_fit(c, net, &target, n, keep_valid, v.span());
     }
+    let value = f.value.as_ref().and_then(|v| match &target {
+        FaultTarget::Signal { message, signal } => {
+            let info = net.message(message).ok()?.signal_info(signal).ok()?;
+            override_value(c, message, info, v)
+        }
+        _ => number_value(c, kind, v),
+    });
     Some(Fault {
         kind,
         window: win,
@@ -624,7 +645,7 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         id,
         period_ms,
         mode,
-        value: f.value.as_ref().map(|v| c.finite("value", v)),
+        value,
         temp_c,
         every,
         jitter_ms,
@@ -635,6 +656,139 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
         pos: c.pos(&sf.span()),
         target_pos,
     })
+}
+
+/// A fault's `value` that must be a number (a sensor fault's).
+fn number_value(c: &mut Ctx, kind: FaultKind, v: &S<RawValue>) -> Option<f64> {
+    match v.get_ref() {
+        RawValue::Number(x) => Some(c.finite_at("value", *x, v.span())),
+        RawValue::Name(n) => {
+            c.err(
+                v.span(),
+                format!(
+                    "`value` = \"{n}\": a `{}` fault's value is a number",
+                    kind.name()
+                ),
+                "give it without quotes; value names are for a `signal_override` of a signal with a DBC value table",
+            );
+            None
+        }
+    }
+}
+
+/// The physical value a `signal_override` puts on the wire: one the sender could send. Inside
+/// the DBC range; on a signal with a value table (`VAL_`) one of its values, by number or by
+/// name; otherwise on the signal's grid (`raw * factor + offset`, raw an integer): the codec
+/// would round anything else to a value the file did not ask for (2.5 on `ContactorState`
+/// became 3, "Welded").
+fn override_value(
+    c: &mut Ctx,
+    message: &str,
+    info: &io_adapters::dbc::SignalInfo,
+    v: &S<RawValue>,
+) -> Option<f64> {
+    let signal = format!("{message}.{}", info.name);
+    let physical = |raw: i64| raw as f64 * info.factor + info.offset;
+    let decimals = grid_decimals(info);
+    let show = |x: f64| format!("{x:.decimals$}");
+    let table = || -> String {
+        info.value_table
+            .iter()
+            .map(|e| format!("{} \"{}\"", show(physical(e.raw)), e.name))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let x = match v.get_ref() {
+        RawValue::Name(n) => {
+            if info.value_table.is_empty() {
+                c.err(
+                    v.span(),
+                    format!("`value` = \"{n}\": `{signal}` has no value table (VAL_) to name a value in"),
+                    format!(
+                        "give a number between {} and {}{}",
+                        info.min_physical,
+                        info.max_physical,
+                        if info.unit.is_empty() {
+                            String::new()
+                        } else {
+                            format!(" {}", info.unit)
+                        }
+                    ),
+                );
+                return None;
+            }
+            match info.value_of(n) {
+                Some(raw) => return Some(physical(raw)),
+                None => {
+                    let names: Vec<String> =
+                        info.value_table.iter().map(|e| e.name.clone()).collect();
+                    c.err(
+                        v.span(),
+                        format!(
+                            "`value` = \"{n}\" is not a value of `{signal}`; its DBC value table: {}",
+                            table()
+                        ),
+                        hint_for(n, &names),
+                    );
+                    return None;
+                }
+            }
+        }
+        RawValue::Number(x) => c.finite_at("value", *x, v.span()),
+    };
+    if !x.is_finite() {
+        return Some(x);
+    }
+    let raw = (x - info.offset) / info.factor;
+    let near = raw.round();
+    let on_grid = (raw - near).abs() <= 1e-6;
+    if !info.value_table.is_empty() {
+        let known = on_grid && info.value_table.iter().any(|e| e.raw as f64 == near);
+        if !known {
+            c.err(
+                v.span(),
+                format!(
+                    "`value` = {x} is not a value of `{signal}`; its DBC value table: {}",
+                    table()
+                ),
+                "give one of these numbers, or its name in quotes (`value = \"NAME\"`): the sender sends no other",
+            );
+        }
+        return Some(x);
+    }
+    let (lo, hi) = (info.min_physical, info.max_physical);
+    if hi > lo && !(lo..=hi).contains(&x) {
+        c.ranged_at("value", x, v.span(), lo, hi);
+        return Some(x);
+    }
+    if !on_grid {
+        let below = physical(raw.floor() as i64);
+        let above = physical(raw.ceil() as i64);
+        c.err(
+            v.span(),
+            format!(
+                "`value` = {x} is not a value `{signal}` can carry: the nearest are {} and {}",
+                show(below),
+                show(above)
+            ),
+            format!(
+                "the frame carries an integer raw value, physical = raw * {} + {}; give one of the two",
+                info.factor, info.offset
+            ),
+        );
+    }
+    Some(x)
+}
+
+/// The decimals that show every value on a signal's grid exactly (factor 0.1: 1, 0.01: 2).
+fn grid_decimals(info: &io_adapters::dbc::SignalInfo) -> usize {
+    let exact = |x: f64, d: i32| {
+        let s = x * 10f64.powi(d);
+        (s - s.round()).abs() < 1e-6
+    };
+    (0..=9)
+        .find(|&d| exact(info.factor, d) && exact(info.offset, d))
+        .unwrap_or(9) as usize
 }
 
 /// The payload bits `corrupt` may flip in frames of `m`: all of its DBC length, or with
