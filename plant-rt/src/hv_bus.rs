@@ -7,6 +7,9 @@
 //! position it is given (in the CAN loop, the `ContactorState` the BMS reports):
 //!
 //! - **Closed** (or welded): the link is the pack's terminals, `V_link = u`.
+//! - **Contact faults** ([`ContactFault`], [`contacts`]): contacts that stay open whatever they
+//!   are told (a contactor that drops out under load, or never closes), or welded contacts that
+//!   stay closed once closed. The plant is given the contacts' position, not the command.
 //! - **Precharge**: the pack charges the link capacitor `C` through the precharge resistor
 //!   `R_pre`; with the pack's EMF `e` and resistance `r` (section 4.3) this is the RC circuit
 //!   `C dV/dt = (e - V) / (R_pre + r)`, solved exactly over a step:
@@ -51,6 +54,50 @@ pub enum MainContactor {
     /// Closed: the pack feeds the loads. A plant without a BMS (the direct loop) runs closed.
     #[default]
     Closed,
+}
+
+/// A fault of the contactors' contacts: what they do instead of what their coils are told.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum ContactFault {
+    /// The main and precharge contactors are open whatever they are told (their coils' supply
+    /// lost, a broken contact): a closed contactor drops out, and a precharge does nothing.
+    Open,
+    /// The main contactor's contacts are welded: once closed, they stay closed whatever they are
+    /// told (a contactor that broke a large current, or closed onto an undischarged link, can
+    /// weld). Told to close, they close as usual.
+    Welded,
+}
+
+/// The contacts' position when the coils are told `told` under `fault`: `told` without a fault,
+/// open under `ContactFault::Open`, and under `ContactFault::Welded` `told` except that contacts
+/// closed under the fault stay closed.
+///
+/// `fused` is the weld's state, kept by the caller: set when the contacts are closed under the
+/// welded fault, cleared when the fault ends (the scenario's window: the bench's way of repairing
+/// the contactor). No allocation.
+pub fn contacts(
+    told: MainContactor,
+    fault: Option<ContactFault>,
+    fused: &mut bool,
+) -> MainContactor {
+    match fault {
+        None => {
+            *fused = false;
+            told
+        }
+        Some(ContactFault::Open) => {
+            *fused = false;
+            MainContactor::Open
+        }
+        Some(ContactFault::Welded) => {
+            *fused |= told == MainContactor::Closed;
+            if *fused {
+                MainContactor::Closed
+            } else {
+                told
+            }
+        }
+    }
 }
 
 /// Parameters of the high-voltage bus (the `[hv_bus]` section).
@@ -155,6 +202,26 @@ pub fn charging_current_a(p: &HvBusParams, from_v: f64, to_v: f64, dt_s: f64) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn welded_contacts_stay_closed_once_closed_and_open_contacts_never_close() {
+        use MainContactor::*;
+        let mut fused = false;
+        let welded = Some(ContactFault::Welded);
+        // Welded while open: the contacts follow until they close, then stay closed.
+        assert_eq!(contacts(Precharge, welded, &mut fused), Precharge);
+        assert_eq!(contacts(Open, welded, &mut fused), Open);
+        assert_eq!(contacts(Closed, welded, &mut fused), Closed);
+        assert_eq!(contacts(Open, welded, &mut fused), Closed);
+        assert_eq!(contacts(Precharge, welded, &mut fused), Closed);
+        // The fault's end repairs them.
+        assert_eq!(contacts(Open, None, &mut fused), Open);
+        assert!(!fused);
+        for told in [Open, Precharge, Closed] {
+            assert_eq!(contacts(told, Some(ContactFault::Open), &mut fused), Open);
+            assert_eq!(contacts(told, None, &mut fused), told);
+        }
+    }
 
     fn params() -> HvBusParams {
         HvBusParams {

@@ -1,7 +1,8 @@
 //! Runs a validated scenario on the CAN loop ([`CanLoop`]) in lockstep: the drive feeds the
 //! driver of the PLANT node, the scenario's CAN faults act on the frames crossing the virtual
 //! bus ([`FaultEngine`]), `over_temperature` acts on the plant, pack sensor faults
-//! ([`SensorFaults`]) change what the PLANT node sends in PLANT_PackSense, a listen-only
+//! ([`SensorFaults`]) change what the PLANT node sends in PLANT_PackSense, contactor faults
+//! ([`crate::runner::contact_fault`]) what the contacts do, a listen-only
 //! monitor node records every frame on the bus (`can.log`, candump format) and feeds the bus checks
 //! ([`CanEvaluator`]); the plant checks read the same [`Sample`] as on the direct loop, with
 //! the BMS's own DCL/CCL as the limits.
@@ -20,7 +21,7 @@ use crate::direct::TICK_S;
 use crate::faults::{FaultEngine, SensorFaults};
 use crate::report::ScenarioResult;
 use crate::run_logs::RunLogs;
-use crate::runner::held_temperatures;
+use crate::runner::{contact_fault, held_temperatures};
 use crate::runner::{RunOutput, RunRecord};
 use crate::scenario::{Clock, Pos, Scenario, ScenarioError, ScenarioErrors};
 use crate::tap::{FaultWindows, FrameOrigin, RunEvent, RunTap, TickTiming};
@@ -88,6 +89,8 @@ pub struct CanRun<'s> {
     logs: RunLogs,
     windows: FaultWindows,
     sensor_faults: SensorFaults,
+    /// The scenario has a `contactor_open` or `contactor_welded` fault.
+    contact_faults: bool,
     external: Vec<usize>,
 }
 
@@ -162,6 +165,7 @@ impl<'s> CanRun<'s> {
             logs,
             windows: FaultWindows::new(s.faults.len()),
             sensor_faults: SensorFaults::new(&s.faults),
+            contact_faults: s.faults.iter().any(|f| f.kind.is_contactor()),
             external: Vec::new(),
         })
     }
@@ -282,6 +286,10 @@ impl<'s> CanRun<'s> {
                 ov.faults,
             );
             sim.plant_node.set_sensor_override(o);
+        }
+        if self.contact_faults {
+            let fault = contact_fault(&s.faults, ov.faults, t);
+            sim.plant_node.set_contact_fault(fault);
         }
         sim.step(d.input, &self.env);
         // The state the step ends in is held when the fault is open at the step's end (a window

@@ -20,6 +20,7 @@
 use std::sync::atomic::AtomicBool;
 
 use io_adapters::hcu::strategy::StrategyParams;
+use plant_rt::hv_bus::ContactFault;
 use plant_rt::hybrid::{Environment, HybridInit};
 
 use crate::checks::{Evaluator, RunEnd, Sample, ViolationWatch, PLANT_SIGNALS};
@@ -46,11 +47,12 @@ pub struct RunOutput {
 }
 
 /// The scenario runs on the CAN loop: it has a CAN-level fault, a sensor fault (only the CAN
-/// loop has a BMS that reads the sensed values) or a check that needs the bus.
+/// loop has a BMS that reads the sensed values), a contactor fault (only the CAN loop has a BMS
+/// that drives the contactor; the direct loop's runs closed) or a check that needs the bus.
 pub fn uses_can_loop(s: &Scenario) -> bool {
     s.faults
         .iter()
-        .any(|f| f.kind.is_can() || f.kind.is_sensor())
+        .any(|f| f.kind.is_can() || f.kind.is_sensor() || f.kind.is_contactor())
         || s.checks.iter().any(|c| c.spec.needs_can())
 }
 
@@ -247,6 +249,24 @@ pub(crate) fn held_temperatures(
         }
     }
     (winding_c, battery_c)
+}
+
+/// The main contactor's contact fault at tick time `t`: the last open `contactor_open` or
+/// `contactor_welded` fault in the file's order, None without one. No allocation.
+pub(crate) fn contact_fault(
+    faults: &[Fault],
+    switches: crate::tap::FaultSwitches,
+    t: f64,
+) -> Option<ContactFault> {
+    faults
+        .iter()
+        .enumerate()
+        .rev()
+        .find(|(i, f)| f.kind.is_contactor() && switches.is_active(*i, &f.window, t))
+        .map(|(_, f)| match f.kind {
+            FaultKind::ContactorOpen => ContactFault::Open,
+            _ => ContactFault::Welded,
+        })
 }
 
 /// What a hybrid scenario on the direct loop reads that is NaN there throughout: the direct loop

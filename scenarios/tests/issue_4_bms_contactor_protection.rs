@@ -4,41 +4,9 @@
 //! Until stop 23 the BMS closed on a 300 ms timer and never opened: over-current was reported
 //! only, and a lost sensing only zeroed the limits.
 
-use scenarios::checks::CheckResult;
-use scenarios::runner::RunOutput;
+mod scenario_run;
 
-fn run(text: &str) -> RunOutput {
-    let s = scenarios::scenario::parse("s.toml", text, std::path::Path::new("."))
-        .unwrap_or_else(|e| panic!("{e}"));
-    scenarios::runner::run(&s, &|_| {}).unwrap_or_else(|e| panic!("{e}"))
-}
-
-fn check<'a>(out: &'a RunOutput, name: &str) -> &'a CheckResult {
-    out.result.checks.iter().find(|c| c.name == name).unwrap()
-}
-
-/// The columns `names` of the telemetry, one row per sample.
-fn columns(out: &RunOutput, names: &[&str]) -> Vec<Vec<f64>> {
-    let mut lines = out.telemetry_csv.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let idx: Vec<usize> = names
-        .iter()
-        .map(|n| {
-            header
-                .iter()
-                .position(|h| h.split(' ').next() == Some(*n))
-                .unwrap_or_else(|| panic!("no column {n}"))
-        })
-        .collect();
-    lines
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            idx.iter()
-                .map(|&i| f[i].parse().unwrap_or(f64::NAN))
-                .collect()
-        })
-        .collect()
-}
+use scenario_run::{check, columns, run};
 
 /// A 12 s launch with the accelerator floored; `fault` is what the HCU is made to believe.
 fn hard_acceleration(fault: &str) -> String {

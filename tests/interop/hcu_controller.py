@@ -10,9 +10,10 @@ Strategy (electric drive only): Urban gear, sun brake engaged, clutch and ring b
 engine stopped; motor torque = accelerator x 240 Nm, cut so that the DC power stays inside the
 BMS's discharge limit (DCL x pack voltage); the brake pedal goes to the friction brake. The MCU
 current limits sent are the BMS's DCL and CCL. The motor enable waits for BMS_State's
-ContactorState Closed (or Welded), as a real HCU's high-voltage ready does: an inverter enabled
-during the precharge draws its controller loss through the precharge resistor, the link does not
-reach the BMS's 95 % and the BMS ends the precharge in Fault.
+ContactorState Closed (not Welded: a contactor the BMS could not open), as a real HCU's
+high-voltage ready does: an inverter enabled during the precharge draws its controller loss
+through the precharge resistor, the link does not reach the BMS's 95 % and the BMS ends the
+precharge in Fault.
 
 Usage: hcu_controller.py HOST PORT DBC LOG_CSV [--duration S] [--stop-after S]
   --duration S    quit after S seconds (default 40) or 3 s after the bench went quiet
@@ -53,7 +54,7 @@ def seal(frame_id: int, data: bytearray) -> bytearray:
     return data
 
 
-CONTACTOR_CLOSED = (2, 3)
+CONTACTOR_CLOSED = (2,)
 
 
 def send_commands(bus, frame, torque: float, state: dict) -> None:

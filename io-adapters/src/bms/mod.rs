@@ -34,7 +34,21 @@
 //!   cannot be sensed). A trip in the precharge opens at once (the resistor limits the current).
 //!   The state is then Fault and stays latched for the run: the bench has no key cycle, and a
 //!   real BMS clears such a fault only at the next key-on. [`Bms::trip`] says what tripped it,
-//!   when, and whether it opened under load. Welded (3) is never reported.
+//!   when, and whether it opened under load.
+//! - **Contactor diagnosis** (stop 24): the BMS has no auxiliary contact on the contactor; it
+//!   judges the contacts by what it senses. **Dropout**: while Closed, the sensed link voltage
+//!   more than [`BmsParams::contactor_mismatch_v`] (15 V) from the sensed pack voltage for
+//!   [`BmsParams::contactor_mismatch_ms`] (50 ms): closed, both are one node, so the contacts
+//!   have opened (coil supply lost, a broken contact). It trips
+//!   ([`TripCause::ContactorDropout`]) and sets `BmsFaultContactor`. A dropout with no load on
+//!   the link is found only once the bleeder has taken the link 15 V down (about 0.5 s with
+//!   the bench's 10 kohm x 1 mF). **Weld**: after the BMS opened the contactor (from the step
+//!   after), more than [`BmsParams::weld_current_a`] (2 A) still flowing with the link within
+//!   [`BmsParams::weld_track_v`] (3 V) of the pack for [`BmsParams::weld_detect_ms`] (200 ms):
+//!   state Welded (3) and `BmsFaultContactor`, latched. An open contactor parts the two
+//!   voltages (the pack's `i r` step when the load goes, then the bleeder), so a current
+//!   sensor's offset alone is not taken for a weld; a weld with no load at all (the 12 V net's
+//!   DC/DC off) cannot be seen.
 //! - **BMS_State** is sent every 100 ms and also at once when the contactor state changes: the
 //!   plant's contactor follows this message, since the bench has no coil wire.
 //! - **Limits** (see [`BmsParams`] for the tables): `L_dis = dcl_soc(soc) x dcl_temp(T)`,
@@ -193,6 +207,21 @@ pub struct BmsParams {
     pub sensor_timeout_ms: u32,
     /// After the sensor fault the limits go to 0 and the contactor trips after: 200 ms.
     pub sensor_grace_ms: u32,
+    /// Contactor dropout: while Closed, the sensed link voltage differs from the sensed pack
+    /// voltage by more than this: 15 V (assumed, about 5 % of the pack; closed, both are
+    /// measured on one node, so they differ only by the sensing's resolution).
+    pub contactor_mismatch_v: f64,
+    /// ... for this long: 50 ms (five sensing frames).
+    pub contactor_mismatch_ms: u32,
+    /// Welded contactor: after the BMS opened it, the sensed current is above this (magnitude)
+    /// while the link stays at the pack voltage: 2 A (assumed: the 12 V net's DC/DC alone
+    /// draws about 3 A; an open contactor carries none).
+    pub weld_current_a: f64,
+    /// ... the link within this of the pack voltage: 3 V (an open contactor separates them: the
+    /// pack's `i r` step when its load goes, then the bleeder's decay of the link).
+    pub weld_track_v: f64,
+    /// ... for this long: 200 ms.
+    pub weld_detect_ms: u32,
     /// Assumed module voltage spread (max - min): 0.05 V.
     pub module_voltage_spread_v: f64,
     /// Assumed module temperature spread (max - min): 2 K.
@@ -251,6 +280,11 @@ impl Default for BmsParams {
             open_emergency_ms: 300,
             sensor_timeout_ms: 100,
             sensor_grace_ms: 200,
+            contactor_mismatch_v: 15.0,
+            contactor_mismatch_ms: 50,
+            weld_current_a: 2.0,
+            weld_track_v: 3.0,
+            weld_detect_ms: 200,
             module_voltage_spread_v: 0.05,
             module_temp_spread_c: 2.0,
         }
@@ -386,6 +420,15 @@ impl BmsParams {
                 self.under_voltage_open_v, self.under_voltage_v
             ));
         }
+        for (name, v) in [
+            ("contactor_mismatch_v", self.contactor_mismatch_v),
+            ("weld_current_a", self.weld_current_a),
+            ("weld_track_v", self.weld_track_v),
+        ] {
+            if !v.is_finite() || v <= 0.0 {
+                return bad(&format!("{name} must be finite and > 0, got {v}"));
+            }
+        }
         if !self.break_current_a.is_finite() || self.break_current_a < 0.0 {
             return bad(&format!(
                 "break_current_a must be finite and >= 0, got {}",
@@ -409,8 +452,11 @@ pub enum ContactorState {
     Precharge = 1,
     /// Closed.
     Closed = 2,
+    /// Opened by the BMS, but current still flows with the link at the pack's voltage: the
+    /// contacts are welded ([`BmsParams::weld_current_a`]). Latched for the run.
+    Welded = 3,
     /// Opened by the BMS on a fault (precharge failure or a critical fault), latched for the
-    /// run. (`Welded`, 3 in the DBC's table, is not produced by the emulated BMS.)
+    /// run.
     Fault = 4,
 }
 
@@ -430,6 +476,9 @@ pub enum TripCause {
     UnderVoltage,
     /// No pack sensing beyond the sensor timeout and its grace time.
     SensingLost,
+    /// The link left the pack's voltage while the contactor was Closed: it has dropped out
+    /// ([`BmsParams::contactor_mismatch_v`]).
+    ContactorDropout,
 }
 
 /// A trip: the BMS decided to open its contactor.
@@ -462,6 +511,9 @@ pub struct BmsFaults {
     pub sensor: bool,
     /// Precharge failure (latched).
     pub precharge: bool,
+    /// The contacts disagree with the contactor's command (latched): it dropped out while
+    /// Closed, or it is welded.
+    pub contactor: bool,
 }
 
 /// A fault flag with set and clear persistence.
@@ -505,6 +557,7 @@ struct StateSignals {
     f_ot: SignalHandle,
     f_sensor: SignalHandle,
     f_precharge: SignalHandle,
+    f_contactor: SignalHandle,
     voltage: SignalHandle,
     current: SignalHandle,
 }
@@ -563,6 +616,10 @@ pub struct Bms {
     ot_open: Debounced,
     /// Time the over-current condition has held since its fault was set, ns.
     oc_open_ns: u64,
+    /// Link and pack voltages apart while Closed.
+    dropout: Debounced,
+    /// Current with the link at the pack's voltage after opening.
+    weld: Debounced,
     trip: Option<Trip>,
     faults: BmsFaults,
     dcl_a: f64,
@@ -605,6 +662,7 @@ impl Bms {
                 f_ot: state.signal("BmsFaultOverTemperature")?,
                 f_sensor: state.signal("BmsFaultSensor")?,
                 f_precharge: state.signal("BmsFaultPrecharge")?,
+                f_contactor: state.signal("BmsFaultContactor")?,
                 voltage: state.signal("PackVoltage")?,
                 current: state.signal("PackCurrent")?,
             },
@@ -634,6 +692,8 @@ impl Bms {
             uv_open: Debounced::default(),
             ot_open: Debounced::default(),
             oc_open_ns: 0,
+            dropout: Debounced::default(),
+            weld: Debounced::default(),
             trip: None,
             faults: BmsFaults::default(),
             dcl_a: 0.0,
@@ -781,6 +841,7 @@ impl Bms {
                 ),
                 sensor: false,
                 precharge: precharge_failed,
+                contactor: self.faults.contactor,
             }
         } else {
             BmsFaults {
@@ -809,11 +870,18 @@ impl Bms {
                 self.oc_open_ns = 0;
             }
             let oc = faults.over_current && self.oc_open_ns >= ms(p.over_current_open_ms);
+            let apart = (v - self.link_voltage_v).abs() > p.contactor_mismatch_v;
+            let dropout = self.dropout.update(
+                self.contactor == ContactorState::Closed && apart,
+                dt_ns,
+                ms(p.contactor_mismatch_ms),
+            );
             [
                 (ov, TripCause::OverVoltage),
                 (uv, TripCause::UnderVoltage),
                 (ot, TripCause::OverTemperature),
                 (oc, TripCause::OverCurrent),
+                (dropout, TripCause::ContactorDropout),
             ]
             .into_iter()
             .find_map(|(hit, cause)| hit.then_some(cause))
@@ -847,6 +915,26 @@ impl Bms {
                         self.contactor == ContactorState::Closed && !low_current;
                     self.contactor = ContactorState::Fault;
                 }
+            }
+        }
+        if self
+            .trip
+            .is_some_and(|t| t.cause == TripCause::ContactorDropout)
+        {
+            self.faults.contactor = true;
+        }
+        // Welded: opened (before this step: this step's sensing predates the opening), yet
+        // current flows and the link stays at the pack's voltage.
+        let opened_before = self
+            .trip
+            .and_then(|t| t.opened_ns)
+            .is_some_and(|t| t < now_ns);
+        if self.contactor == ContactorState::Fault && opened_before && sensing {
+            let flows =
+                i.abs() > p.weld_current_a && (v - self.link_voltage_v).abs() <= p.weld_track_v;
+            if self.weld.update(flows, dt_ns, ms(p.weld_detect_ms)) {
+                self.contactor = ContactorState::Welded;
+                self.faults.contactor = true;
             }
         }
 
@@ -905,6 +993,7 @@ impl Bms {
                 (s.f_ot, f.over_temperature),
                 (s.f_sensor, f.sensor),
                 (s.f_precharge, f.precharge),
+                (s.f_contactor, f.contactor),
             ] {
                 encode_integer(&mut d, sig, u8::from(bit));
             }
@@ -954,6 +1043,13 @@ mod tests {
         current_a: 10.0,
         temp_c: 25.0,
         link_v: 330.0,
+    };
+
+    /// What an open contactor gives the sensors: no current, the link still charged (it bleeds
+    /// over seconds). Current with the link at the pack's voltage would be a weld.
+    const OPENED: Sense = Sense {
+        current_a: 0.0,
+        ..HEALTHY
     };
 
     struct Bench {
@@ -1104,7 +1200,7 @@ mod tests {
         assert_eq!(b.last_state().0, 4.0);
         assert_eq!(b.last_state().1, 1.0);
         // Latched: a link that comes up later does not close it.
-        b.hold(2000, Some(HEALTHY));
+        b.hold(2000, Some(OPENED));
         assert_eq!(b.bms.contactor(), ContactorState::Fault);
         assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
         assert!(b.bms.faults().precharge);
@@ -1125,7 +1221,7 @@ mod tests {
             Some(Sense {
                 pack_v: 0.0,
                 link_v: 0.0,
-                ..HEALTHY
+                ..OPENED
             }),
         );
         assert_eq!(b.bms.contactor(), ContactorState::Fault);
@@ -1169,7 +1265,7 @@ mod tests {
         assert_eq!(trip.opened_ns.unwrap() - trip.tripped_ns, 110 * MS);
         assert_eq!(b.last_state(), (4.0, 0.0, 1.0));
         // Latched for the run.
-        b.hold(3000, Some(HEALTHY));
+        b.hold(3000, Some(OPENED));
         assert_eq!(b.bms.contactor(), ContactorState::Fault);
         assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
     }
@@ -1312,7 +1408,7 @@ mod tests {
         assert_eq!(tripped, Some(310));
         assert_eq!(opened, Some(610));
         // Sensing back: the sensor flag clears, the contactor stays open.
-        b.hold(500, Some(HEALTHY));
+        b.hold(500, Some(OPENED));
         assert!(!b.bms.faults().sensor);
         assert_eq!(b.bms.contactor(), ContactorState::Fault);
         assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
@@ -1427,5 +1523,99 @@ mod tests {
             assert_eq!(c_dcl.to_bits(), b_dcl.to_bits(), "{soc} {temp_c}");
             assert_eq!(c_ccl.to_bits(), b_ccl.to_bits(), "{soc} {temp_c}");
         }
+    }
+
+    #[test]
+    fn a_link_apart_from_the_pack_while_closed_is_a_dropout_after_50_ms() {
+        let p = BmsParams::default();
+        // 14 V apart for a second: inside the 15 V margin, nothing.
+        let mut b = Bench::closed(p.clone(), 100);
+        let near = Sense {
+            link_v: HEALTHY.pack_v - 14.0,
+            ..HEALTHY
+        };
+        b.hold(1000, Some(near));
+        assert_eq!(b.bms.contactor(), ContactorState::Closed);
+        assert!(!b.bms.faults().contactor);
+        // 20 V apart: 40 ms is not yet a dropout; 50 ms is.
+        let apart = Sense {
+            link_v: HEALTHY.pack_v - 20.0,
+            current_a: 0.0,
+            ..HEALTHY
+        };
+        b.hold(40, Some(apart));
+        assert_eq!(b.bms.contactor(), ContactorState::Closed);
+        b.hold(10, Some(apart));
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        assert!(b.bms.faults().contactor);
+        let trip = b.bms.trip().unwrap();
+        assert_eq!(trip.cause, TripCause::ContactorDropout);
+        assert!(!trip.opened_under_load);
+        assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
+        let st = b.net.message("BMS_State").unwrap();
+        let last = b
+            .frames
+            .iter()
+            .rev()
+            .find(|f| st.handle.matches(f))
+            .unwrap();
+        assert_eq!(
+            decode(last.payload(), st.signal("BmsFaultContactor").unwrap()),
+            1.0
+        );
+        // Latched: the link back at the pack's voltage changes nothing.
+        b.hold(500, Some(OPENED));
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        assert!(b.bms.faults().contactor);
+    }
+
+    /// Tripped on over-temperature at a small current, the BMS opens at once; what it senses
+    /// next says whether the contacts opened.
+    #[test]
+    fn current_with_the_link_at_the_pack_voltage_after_opening_is_a_weld() {
+        let hot = Sense {
+            temp_c: 70.0,
+            ..HEALTHY
+        };
+        let opened = || {
+            let mut b = Bench::closed(BmsParams::default(), 100);
+            b.hold(990, Some(hot));
+            assert_eq!(b.bms.contactor(), ContactorState::Closed);
+            b.step(Some(hot));
+            assert_eq!(b.bms.contactor(), ContactorState::Fault);
+            assert_eq!(b.bms.trip().unwrap().cause, TripCause::OverTemperature);
+            b
+        };
+        let welded = Sense {
+            current_a: 3.1,
+            ..HEALTHY
+        };
+        let mut b = opened();
+        b.hold(190, Some(welded));
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        b.hold(10, Some(welded));
+        assert_eq!(b.bms.contactor(), ContactorState::Welded);
+        assert!(b.bms.faults().contactor);
+        assert_eq!(b.last_state().0, 3.0, "sent at once");
+        // Latched.
+        b.hold(500, Some(OPENED));
+        assert_eq!(b.bms.contactor(), ContactorState::Welded);
+
+        // Opened for real: no current.
+        let mut b = opened();
+        b.hold(1000, Some(OPENED));
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        assert!(!b.bms.faults().contactor);
+        // A current sensor reading 3.1 A of offset, while the link bleeds away from the pack
+        // (0.5 V per 10 ms): the voltages part within 60 ms, so no weld.
+        let mut b = opened();
+        for k in 0..100 {
+            b.step(Some(Sense {
+                link_v: HEALTHY.pack_v - 0.5 * f64::from(k),
+                ..welded
+            }));
+        }
+        assert_eq!(b.bms.contactor(), ContactorState::Fault);
+        assert!(!b.bms.faults().contactor);
     }
 }

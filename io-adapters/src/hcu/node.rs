@@ -33,11 +33,12 @@
 //!   therefore sends enable 0 and torque 0; once the MCU reports the latch clear, enable follows
 //!   the strategy again. Torque is back about two 10 ms steps after valid commands reach the MCU.
 //! - **High voltage ready**: the motor enable waits for the main contactor. While the last
-//!   accepted `BMS_State` does not report `ContactorState` Closed (or Welded), the motor command
+//!   accepted `BMS_State` does not report `ContactorState` Closed, the motor command
 //!   goes out with enable 0 and torque 0: an inverter switching during the precharge would draw
 //!   its controller loss through the precharge resistor (300 W holds a 50 ohm precharge at about
 //!   262 V instead of the pack's 320 V, `plant_rt::hv_bus`). Until then the strategy is given
-//!   zero current limits. **High voltage lost**: with the contactor reported Fault, or reported
+//!   zero current limits. **High voltage lost**: with the contactor reported Fault or Welded (the
+//!   BMS could not open it: the pack cannot be disconnected, so the HCU does not drive on it), or reported
 //!   not closed after it had closed (the BMS opened it under way), the HCU latches the loss:
 //!   `StrategyInputs::limp_home` forces engine-only operation as in the safe state (without the
 //!   motor's reaction torque on the ring, hybrid operation cannot carry the engine's torque to
@@ -166,15 +167,15 @@ pub struct HcuNode {
     last_limits_ns: Option<u64>,
     last_state_ns: Option<u64>,
     bms_valid: bool,
-    /// The last accepted `BMS_State` reported the main contactor Closed or Welded.
+    /// The last accepted `BMS_State` reported the main contactor Closed.
     contactor_closed: bool,
-    /// The last accepted `BMS_State` reported the contactor Fault.
+    /// The last accepted `BMS_State` reported the contactor Fault or Welded.
     contactor_fault: bool,
-    /// Some accepted `BMS_State` reported the contactor Closed (or Welded).
+    /// Some accepted `BMS_State` reported the contactor Closed.
     contactor_was_closed: bool,
     /// `ContactorState` of the last accepted `BMS_State`.
     last_contactor: u8,
-    /// High voltage lost, latched: the contactor reported Fault, or not closed after it had
+    /// High voltage lost, latched: the contactor reported Fault or Welded, or not closed after it had
     /// closed; cleared only by a new precharge sequence (Precharge, then Closed).
     hv_lost: bool,
     mcu_watchdog_fault: bool,
@@ -331,8 +332,8 @@ impl HcuNode {
         self.bms_valid
     }
 
-    /// The last accepted `BMS_State` reported the main contactor Closed or Welded: the motor may
-    /// be enabled.
+    /// The last accepted `BMS_State` reported the main contactor Closed: the motor may be
+    /// enabled.
     pub fn contactor_closed(&self) -> bool {
         self.contactor_closed
     }
@@ -426,8 +427,8 @@ impl HcuNode {
         } else if self.bms_state.accepts(frame) {
             self.inputs.soc = decode(d, s.soc) / 100.0;
             let contactor = decode(d, s.contactor) as u8;
-            self.contactor_closed = matches!(contactor, CONTACTOR_CLOSED | CONTACTOR_WELDED);
-            self.contactor_fault = contactor == CONTACTOR_FAULT;
+            self.contactor_closed = contactor == CONTACTOR_CLOSED;
+            self.contactor_fault = matches!(contactor, CONTACTOR_FAULT | CONTACTOR_WELDED);
             if self.contactor_fault || (self.contactor_was_closed && !self.contactor_closed) {
                 self.hv_lost = true;
             } else if self.contactor_closed && self.last_contactor == CONTACTOR_PRECHARGE {

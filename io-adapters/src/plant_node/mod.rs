@@ -13,12 +13,17 @@
 //! - The last accepted command holds when commands stop (the actuators stay where they are; the
 //!   MCU and ECU watchdogs take the torques away).
 //! - `GearActual` is the gear engaged and locked, 0 (Neutral) while shifting.
-//! - **Main contactor**: the plant's contactor follows `BMS_State.ContactorState` (0x1A0,
-//!   counter and checksum checked): Precharge precharges the DC link, Closed and Welded connect the
-//!   pack, Open and Fault disconnect it ([`plant_rt::hv_bus`]). A real BMS drives the contactor
-//!   coils by wire; the bench has no such wire, so it takes what the BMS reports it drives. It is
-//!   open at key-on, until the first accepted `BMS_State`; it holds its position when the frames
-//!   stop (the coils stay as the BMS left them) or carry a value outside the DBC's table.
+//! - **Main contactor**: the contactor's coils follow `BMS_State.ContactorState` (0x1A0,
+//!   counter and checksum checked): Precharge precharges the DC link, Closed connects the pack,
+//!   Open, Welded and Fault tell it to open ([`plant_rt::hv_bus`]; a BMS that reports Welded has
+//!   tried to open it). A real BMS drives the contactor coils by wire; the bench has no such
+//!   wire, so it takes what the BMS reports it drives. It is open at key-on, until the first
+//!   accepted `BMS_State`; it holds its position when the frames stop (the coils stay as the BMS
+//!   left them) or carry a value outside the DBC's table.
+//! - **Contact faults** ([`PlantNode::set_contact_fault`]): the contacts may not do what the
+//!   coils are told: open whatever they are told, or welded closed
+//!   ([`plant_rt::hv_bus::contacts`]). The plant gets the contacts' position
+//!   ([`PlantNode::main_contactor`]); the BMS learns of the fault only through what it senses.
 //! - **Link voltage**: `PLANT_PackSense.LinkVoltageSensed` is the DC-link voltage on the load side
 //!   of the contactor ([`HybridSensors::hv_link_voltage_v`]); the BMS judges its precharge on it.
 //! - **Sensor faults** ([`PlantNode::set_sensor_override`]): `PLANT_PackSense` carries what the
@@ -30,7 +35,7 @@
 use plant_rt::driveline::RowState;
 use plant_rt::driver::Pedals;
 use plant_rt::engine::EngineCommand;
-use plant_rt::hv_bus::MainContactor;
+use plant_rt::hv_bus::{contacts, ContactFault, MainContactor};
 use plant_rt::hybrid::{HybridCommand, HybridSensors};
 use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 
@@ -86,7 +91,13 @@ struct Signals {
 pub struct PlantNode {
     cmd_guard: RxGuard,
     bms_state_guard: RxGuard,
+    /// What the coils are told (from `BMS_State`).
+    told: MainContactor,
+    /// The contacts' position: `told` under [`PlantNode::set_contact_fault`]'s fault.
     contactor: MainContactor,
+    contact_fault: Option<ContactFault>,
+    /// The weld's state ([`plant_rt::hv_bus::contacts`]).
+    fused: bool,
     sig: Signals,
     vehicle: TxMessage,
     shafts: TxMessage,
@@ -132,7 +143,10 @@ impl PlantNode {
         Ok(PlantNode {
             cmd_guard: RxGuard::new(c)?,
             bms_state_guard: RxGuard::new(bms)?,
+            told: MainContactor::Open,
             contactor: MainContactor::Open,
+            contact_fault: None,
+            fused: false,
             sig,
             vehicle_memo: EncodeMemo::new([
                 v.signal("VehicleSpeed")?,
@@ -183,9 +197,20 @@ impl PlantNode {
         [self.cmd_guard.handle, self.bms_state_guard.handle]
     }
 
-    /// The main contactor position the plant follows.
+    /// The main contactor's position, the contacts' (what the plant follows).
     pub fn main_contactor(&self) -> MainContactor {
         self.contactor
+    }
+
+    /// What the contactor's coils are told (from `BMS_State.ContactorState`).
+    pub fn contactor_command(&self) -> MainContactor {
+        self.told
+    }
+
+    /// The contacts' fault from now on (`None`: they do what they are told). No allocation.
+    pub fn set_contact_fault(&mut self, fault: Option<ContactFault>) {
+        self.contact_fault = fault;
+        self.contactor = contacts(self.told, fault, &mut self.fused);
     }
 
     /// Counter/checksum statistics of the received driveline commands.
@@ -239,12 +264,13 @@ impl PlantNode {
                     friction_brake_nm: decode(d, s.c_friction),
                 };
             } else if self.bms_state_guard.accepts(frame) {
-                self.contactor = match decode(frame.payload(), s.contactor) as u8 {
-                    0 | 4 => MainContactor::Open,
+                self.told = match decode(frame.payload(), s.contactor) as u8 {
+                    0 | 3 | 4 => MainContactor::Open,
                     1 => MainContactor::Precharge,
-                    2 | 3 => MainContactor::Closed,
-                    _ => self.contactor,
+                    2 => MainContactor::Closed,
+                    _ => self.told,
                 };
+                self.contactor = contacts(self.told, self.contact_fault, &mut self.fused);
             }
         }
         let step = self.steps;

@@ -200,6 +200,10 @@ pub enum FaultKind {
     SensorStuck,
     /// The motor winding or the battery pack is held at `temp_c`.
     OverTemperature,
+    /// The main and precharge contactors stay open whatever the BMS tells them.
+    ContactorOpen,
+    /// The main contactor's contacts weld: once closed, they stay closed.
+    ContactorWelded,
 }
 
 impl FaultKind {
@@ -221,6 +225,8 @@ impl FaultKind {
         ("sensor_offset", FaultKind::SensorOffset),
         ("sensor_stuck", FaultKind::SensorStuck),
         ("over_temperature", FaultKind::OverTemperature),
+        ("contactor_open", FaultKind::ContactorOpen),
+        ("contactor_welded", FaultKind::ContactorWelded),
     ];
 
     /// The name in the file.
@@ -235,8 +241,17 @@ impl FaultKind {
     pub fn is_can(self) -> bool {
         !matches!(
             self,
-            FaultKind::SensorOffset | FaultKind::SensorStuck | FaultKind::OverTemperature
+            FaultKind::SensorOffset
+                | FaultKind::SensorStuck
+                | FaultKind::OverTemperature
+                | FaultKind::ContactorOpen
+                | FaultKind::ContactorWelded
         )
+    }
+
+    /// Acts on the main contactor's contacts (needs the CAN loop, whose BMS drives it).
+    pub fn is_contactor(self) -> bool {
+        matches!(self, FaultKind::ContactorOpen | FaultKind::ContactorWelded)
     }
 
     /// Changes a sensed value (what the PLANT node sends to the BMS).
@@ -263,6 +278,8 @@ pub enum Component {
     Motor,
     /// Battery pack.
     Battery,
+    /// The main contactor (with its precharge contactor).
+    MainContactor,
 }
 
 /// What a fault acts on.

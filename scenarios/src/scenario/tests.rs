@@ -102,7 +102,7 @@ fn library_files_load() {
         load(&f).unwrap_or_else(|e| panic!("{e}"));
         n += 1;
     }
-    assert_eq!(n, 16);
+    assert_eq!(n, 18);
 }
 
 #[test]
@@ -160,6 +160,52 @@ fn fault_options_load_and_are_checked() {
         e[3].message.contains("does not take `recovery`"),
         "{}",
         e[3]
+    );
+}
+
+#[test]
+fn contactor_faults_take_only_the_main_contactor_and_not_the_conventional_minibus() {
+    let s = parse(
+        "s.toml",
+        &format!(
+            "{BASE}[[fault]]\nkind = \"contactor_open\"\ncomponent = \"main_contactor\"\nfrom = 1\nto = 2\n\
+             [[fault]]\nkind = \"contactor_welded\"\ncomponent = \"main_contactor\"\nat = 1\n"
+        ),
+        Path::new("."),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(s.faults[0].kind, FaultKind::ContactorOpen);
+    assert_eq!(
+        s.faults[1].target,
+        FaultTarget::Component(Component::MainContactor)
+    );
+    // They need the CAN loop: the direct loop has no BMS to drive the contactor.
+    assert!(crate::runner::uses_can_loop(&s));
+    // A contactor fault on the motor, heat on the contactor, a key of another kind.
+    let e = errors(&format!(
+        "{BASE}[[fault]]\nkind = \"contactor_open\"\ncomponent = \"motor\"\nat = 1\n\
+         [[fault]]\nkind = \"over_temperature\"\ncomponent = \"main_contactor\"\ntemp_c = 90\nat = 1\n\
+         [[fault]]\nkind = \"contactor_welded\"\ncomponent = \"main_contactor\"\nvalue = 1\nat = 1\n"
+    ));
+    assert_eq!(e.len(), 3, "{e:?}");
+    assert_eq!((e[0].pos.line, e[0].pos.column), (6, 13), "{}", e[0]);
+    assert!(e[0].hint.contains("main_contactor"), "{}", e[0]);
+    assert_eq!(e[1].pos.line, 10, "{}", e[1]);
+    assert!(
+        e[1].hint.contains("motor") && e[1].hint.contains("battery"),
+        "{}",
+        e[1]
+    );
+    assert_eq!(e[2].pos.line, 16, "{}", e[2]);
+    assert!(e[2].message.contains("does not take `value`"), "{}", e[2]);
+    let conv = "name = \"c\"\nvehicle = \"minibus_conventional\"\n[drive]\ncycle = \"ece15\"\n";
+    let e = one(&format!(
+        "{conv}[[fault]]\nkind = \"contactor_open\"\ncomponent = \"main_contactor\"\nat = 1\n"
+    ));
+    assert!(
+        e.message
+            .contains("fault `contactor_open` cannot run on the conventional minibus"),
+        "{e}"
     );
 }
 

@@ -336,6 +336,7 @@ fn fault_rules(
         SensorOffset => (&["sensor"], &["value"], &["value"]),
         SensorStuck => (&["sensor"], &["value"], &[]),
         OverTemperature => (&["component"], &["temp_c"], &["temp_c"]),
+        ContactorOpen | ContactorWelded => (&["component"], &[], &[]),
     }
 }
 
@@ -546,11 +547,14 @@ fn fault(c: &mut Ctx, net: &Network, sf: &S<RawFault>) -> Option<Fault> {
                 ("pack_temp", Sensor::PackTemp),
             ],
         )?),
-        _ => FaultTarget::Component(c.choice(
-            "component",
-            f.component.as_ref()?,
-            &[("motor", Component::Motor), ("battery", Component::Battery)],
-        )?),
+        _ => {
+            let components: &[(&str, Component)] = if kind.is_contactor() {
+                &[("main_contactor", Component::MainContactor)]
+            } else {
+                &[("motor", Component::Motor), ("battery", Component::Battery)]
+            };
+            FaultTarget::Component(c.choice("component", f.component.as_ref()?, components)?)
+        }
     };
     let int = |c: &mut Ctx, key: &str, v: &Option<S<i64>>, lo: i64, hi: i64| -> Option<i64> {
         let v = v.as_ref()?;
@@ -1370,6 +1374,8 @@ fn conventional_limits(c: &mut Ctx, end: &End, end_pos: Pos, faults: &[Fault], c
             Some("pack sensor faults need the hybrid's battery")
         } else if f.kind == FaultKind::OverTemperature {
             Some("over_temperature heats the hybrid's motor or pack")
+        } else if f.kind.is_contactor() {
+            Some("contactor faults need the hybrid's main contactor")
         } else {
             None
         };
