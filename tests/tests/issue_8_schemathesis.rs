@@ -89,11 +89,17 @@ fn schemathesis_finds_no_5xx_and_no_response_outside_the_document() {
         "selected {selected:?}, tested {tested:?} of {operations} operations:\n{text}"
     );
 
-    // Still alive, the active run unharmed, and a clean stop.
+    // Still alive, the active run unharmed, and a clean stop. Unharmed: still running, or
+    // (on a quiet machine the 80,000 s crawl in lockstep can end within the fuzzing's 25 s)
+    // finished at its end time with every tick run and no error.
     assert_eq!(s.get("/health").status, 200);
     let v = s.get(&format!("/runs/{id}")).json();
+    let ran_to_its_end = v["state"] == "finished"
+        && v["error"].is_null()
+        && v["result"]["summary"]["end_reason"] == "time"
+        && v["result"]["summary"]["ticks"] == 80_000_000u64;
     assert!(
-        matches!(v["state"].as_str(), Some("running" | "stopped")),
+        matches!(v["state"].as_str(), Some("running" | "stopped")) || ran_to_its_end,
         "{v}"
     );
     let mut s = s;
