@@ -24,7 +24,7 @@
 //!   failure, the contactor state is Fault and `BmsFaultPrecharge` is set. While not Closed both
 //!   limits are 0.
 //! - **Contactor protection** (stop 23): a critical fault trips the BMS: over-current still there
-//!   [`BmsParams::over_current_open_ms`] (500 ms) after `BmsFaultOverCurrent` was set (1 s over
+//!   [`BmsParams::over_current_open_ms`] (500 ms, counted as the flag) after `BmsFaultOverCurrent` was set (1 s over
 //!   DCL/CCL + 20 A in all), the pack above 65 degC for 1 s, above 425 V or below 225 V for
 //!   200 ms, or the sensing lost beyond its timeout and grace time (300 ms: the BMS cannot watch
 //!   its cells). On the trip both limits go to 0 (the HCU is asked to take the current away);
@@ -65,7 +65,11 @@
 //!   long): over-voltage above 410 V for 100 ms (CCL = 0 while set), under-voltage below 240 V for
 //!   100 ms (DCL = 0), over-current when the discharge current exceeds DCL + 20 A or the charge
 //!   current exceeds CCL + 20 A for 500 ms (the limits unchanged; the contactor opens if it
-//!   persists, above), over-temperature above 60 degC for 1 s (both limits 0).
+//!   persists, above), over-temperature above 60 degC for 1 s (both limits 0). The over-current
+//!   is counted, not timed (stop 24): its count goes up while over and down at half the rate
+//!   while not, sets the flag at 500 ms and clears it at 0 (1 s after a full count), so an
+//!   over-current that flickers with more than a third of the time over is flagged and, counted
+//!   the same way after the flag, trips.
 //! - **Sensor fault**: no `PLANT_PackSense` for more than 100 ms (or none yet, after the
 //!   precharge) sets `BmsFaultSensor`; the limits keep their last values for a grace time of
 //!   200 ms more and are 0 after it, when the BMS trips (above); SOC is not integrated without
@@ -171,7 +175,9 @@ pub struct BmsParams {
     pub voltage_fault_ms: u32,
     /// Over-current when the current exceeds the published limit by this: 20 A.
     pub over_current_margin_a: f64,
-    /// Over-current persists: 500 ms.
+    /// Over-current persists: 500 ms, counted up while over and down at half that rate while
+    /// not (a counter-based debounce, [`OverCurrentCounter`]), so an over-current that flickers
+    /// is flagged once it has been over for more than a third of the time.
     pub over_current_fault_ms: u32,
     /// Over-temperature fault above: 60 degC.
     pub over_temp_c: f64,
@@ -516,6 +522,33 @@ pub struct BmsFaults {
     pub contactor: bool,
 }
 
+/// The over-current's counter-based debounce (the scheme of AUTOSAR's counter-based
+/// diagnostic debouncing, with time as the count): up by the step while the condition holds,
+/// down by half the step while it does not, within `0 ..= set`; the flag sets when the count
+/// reaches `set` and clears when it is back at 0. A plain persistence timer restarts at every
+/// gap: an HCU over the limit for 490 ms out of every 500 ms was never flagged.
+#[derive(Clone, Copy, Debug, Default)]
+struct OverCurrentCounter {
+    active: bool,
+    count_ns: u64,
+}
+
+impl OverCurrentCounter {
+    fn update(&mut self, condition: bool, dt_ns: u64, set_ns: u64) -> bool {
+        self.count_ns = if condition {
+            (self.count_ns + dt_ns).min(set_ns)
+        } else {
+            self.count_ns.saturating_sub(dt_ns / 2)
+        };
+        if self.count_ns >= set_ns {
+            self.active = true;
+        } else if self.count_ns == 0 {
+            self.active = false;
+        }
+        self.active
+    }
+}
+
 /// A fault flag with set and clear persistence.
 #[derive(Clone, Copy, Debug, Default)]
 struct Debounced {
@@ -609,12 +642,13 @@ pub struct Bms {
     contactor_sent: Option<ContactorState>,
     ov: Debounced,
     uv: Debounced,
-    oc: Debounced,
+    oc: OverCurrentCounter,
     ot: Debounced,
     ov_open: Debounced,
     uv_open: Debounced,
     ot_open: Debounced,
-    /// Time the over-current condition has held since its fault was set, ns.
+    /// The over-current's time since its fault was set, ns: up while over, down at half rate
+    /// while not (as [`OverCurrentCounter`]), 0 while the flag is clear.
     oc_open_ns: u64,
     /// Link and pack voltages apart while Closed.
     dropout: Debounced,
@@ -686,7 +720,7 @@ impl Bms {
             contactor_sent: None,
             ov: Debounced::default(),
             uv: Debounced::default(),
-            oc: Debounced::default(),
+            oc: OverCurrentCounter::default(),
             ot: Debounced::default(),
             ov_open: Debounced::default(),
             uv_open: Debounced::default(),
@@ -863,12 +897,12 @@ impl Bms {
             let ot = self
                 .ot_open
                 .update(t > p.over_temp_open_c, dt_ns, ms(p.over_temp_open_ms));
-            // The time the over-current persists after the step that set its flag.
-            if over_current_was_set && faults.over_current && over_current {
-                self.oc_open_ns += dt_ns;
-            } else {
-                self.oc_open_ns = 0;
-            }
+            // The over-current's time after the step that set its flag, counted as the flag's.
+            self.oc_open_ns = match (over_current_was_set && faults.over_current, over_current) {
+                (false, _) => 0,
+                (true, true) => self.oc_open_ns + dt_ns,
+                (true, false) => self.oc_open_ns.saturating_sub(dt_ns / 2),
+            };
             let oc = faults.over_current && self.oc_open_ns >= ms(p.over_current_open_ms);
             let apart = (v - self.link_voltage_v).abs() > p.contactor_mismatch_v;
             let dropout = self.dropout.update(
@@ -1270,6 +1304,45 @@ mod tests {
         assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
     }
 
+    /// Over the limit for 400 ms of every 500 ms: a persistence timer restarted at each 100 ms
+    /// gap and never flagged it. Counted, the flag sets at 650 ms (400 up, 50 down, 150 up) and
+    /// the trip follows when 500 ms more are counted after it. Over for a third of the time
+    /// (100 of every 300 ms) the count never rises: no flag.
+    #[test]
+    fn a_flickering_over_current_is_counted_and_trips() {
+        let mut b = Bench::closed(BmsParams::default(), 100);
+        let over = Sense {
+            current_a: b.bms.dcl_a() + 40.0,
+            ..HEALTHY
+        };
+        let flag_at = |b: &mut Bench, on_ms: u64, off_ms: u64, until_ms: u64| {
+            let start = b.t_ns;
+            while b.t_ns - start < until_ms * MS {
+                let phase_ms = (b.t_ns - start) / MS % (on_ms + off_ms);
+                b.step(Some(if phase_ms < on_ms { over } else { HEALTHY }));
+                if b.bms.faults().over_current {
+                    return Some((b.t_ns - start) / MS);
+                }
+            }
+            None
+        };
+        assert_eq!(flag_at(&mut b, 400, 100, 2000), Some(650));
+        let flagged = b.t_ns;
+        let mut tripped = None;
+        while b.t_ns - flagged < 2000 * MS && tripped.is_none() {
+            let phase_ms = (b.t_ns - flagged) / MS % 500;
+            b.step(Some(if phase_ms < 400 { over } else { HEALTHY }));
+            tripped = b.bms.trip().map(|t| (t.tripped_ns - flagged) / MS);
+        }
+        let t = tripped.expect("the flickering over-current trips");
+        assert!((500..=700).contains(&t), "tripped {t} ms after the flag");
+        assert_eq!(b.bms.trip().unwrap().cause, TripCause::OverCurrent);
+
+        let mut b = Bench::closed(BmsParams::default(), 100);
+        assert_eq!(flag_at(&mut b, 100, 200, 10_000), None);
+        assert!(b.bms.trip().is_none());
+    }
+
     #[test]
     fn a_current_that_never_falls_is_broken_at_the_emergency_time() {
         let mut b = Bench::closed(BmsParams::default(), 100);
@@ -1295,7 +1368,8 @@ mod tests {
         let dcl = b.bms.dcl_a();
         for _ in 0..3 {
             // 900 ms over the limit: the flag sets (at 500 ms) but 400 ms later the current is
-            // back inside, short of the 500 ms more that open.
+            // back inside, short of the 500 ms more that open; the count falls at half the rate
+            // while inside, so the flag clears 1 s later.
             b.hold(
                 900,
                 Some(Sense {
@@ -1304,8 +1378,10 @@ mod tests {
                 }),
             );
             assert!(b.bms.faults().over_current);
-            b.hold(600, Some(HEALTHY));
-            assert!(!b.bms.faults().over_current, "cleared after 500 ms inside");
+            b.hold(990, Some(HEALTHY));
+            assert!(b.bms.faults().over_current, "still counting down");
+            b.hold(10, Some(HEALTHY));
+            assert!(!b.bms.faults().over_current, "cleared after 1 s inside");
         }
         // 900 ms at 70 degC (critical above 65 for 1 s), 190 ms at 430 V and at 220 V (200 ms).
         b.hold(
