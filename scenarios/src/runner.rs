@@ -1,7 +1,8 @@
 //! Runs a validated scenario in lockstep: a conventional-minibus scenario on its own loop
 //! ([`crate::conventional_runner`]); a hybrid one on the CAN loop ([`crate::can_runner`]) when
-//! it has a CAN fault, a sensor fault or a check that needs the bus ([`uses_can_loop`]), on the
-//! direct loop ([`HybridDirectLoop`]) otherwise. The drive source feeds the driver, faults act
+//! it has a CAN fault, a sensor or contactor fault or a check that needs the bus
+//! ([`uses_can_loop`]), on the direct loop ([`HybridDirectLoop`]) otherwise. The drive source
+//! feeds the driver, faults act
 //! each tick, the checks observe each tick and judge at the end. [`refusals`] names what no loop
 //! runs in lockstep (real-time clock, external devices, port targets), [`refusals_for`] the same
 //! for a real-time run ([`crate::realtime_runner::run_realtime`]), and [`run`] refuses such a
@@ -16,6 +17,9 @@
 //! - `over_temperature` holds the motor winding or the battery pack at `temp_c` through
 //!   `HybridPlant::hold_temperatures` each tick of its window, before and after the step: the
 //!   motor derates, the strategy sees the lower torque limit and the reading is `temp_c`.
+//! - `contactor_open` / `contactor_welded` on the `main_contactor` act on its contacts
+//!   ([`contact_fault`], `plant_rt::hv_bus::contacts`): open whatever the BMS tells them, or
+//!   closed once closed. They put a scenario on the CAN loop, whose BMS drives the contactor.
 
 use std::sync::atomic::AtomicBool;
 

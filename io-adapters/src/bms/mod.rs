@@ -228,6 +228,13 @@ pub struct BmsParams {
     pub weld_track_v: f64,
     /// ... for this long: 200 ms.
     pub weld_detect_ms: u32,
+    /// Current-sensor plausibility: while Closed, the sensed pack voltage differs from what the
+    /// BMS's pack model gives for the sensed current, `E(soc) - I R`, by more than this: 25 V
+    /// (assumed: 54 A of sensor error through the pack's 0.46 ohm; the model's own error on a
+    /// healthy NEDC is under 1 V).
+    pub current_plausibility_v: f64,
+    /// ... for this long: 1000 ms.
+    pub current_plausibility_ms: u32,
     /// Assumed module voltage spread (max - min): 0.05 V.
     pub module_voltage_spread_v: f64,
     /// Assumed module temperature spread (max - min): 2 K.
@@ -291,6 +298,8 @@ impl Default for BmsParams {
             weld_current_a: 2.0,
             weld_track_v: 3.0,
             weld_detect_ms: 200,
+            current_plausibility_v: 25.0,
+            current_plausibility_ms: 1000,
             module_voltage_spread_v: 0.05,
             module_temp_spread_c: 2.0,
         }
@@ -430,6 +439,7 @@ impl BmsParams {
             ("contactor_mismatch_v", self.contactor_mismatch_v),
             ("weld_current_a", self.weld_current_a),
             ("weld_track_v", self.weld_track_v),
+            ("current_plausibility_v", self.current_plausibility_v),
         ] {
             if !v.is_finite() || v <= 0.0 {
                 return bad(&format!("{name} must be finite and > 0, got {v}"));
@@ -520,6 +530,8 @@ pub struct BmsFaults {
     /// The contacts disagree with the contactor's command (latched): it dropped out while
     /// Closed, or it is welded.
     pub contactor: bool,
+    /// The sensed current does not explain the sensed voltage (latched, limits 0).
+    pub current_implausible: bool,
 }
 
 /// The over-current's counter-based debounce (the scheme of AUTOSAR's counter-based
@@ -591,6 +603,7 @@ struct StateSignals {
     f_sensor: SignalHandle,
     f_precharge: SignalHandle,
     f_contactor: SignalHandle,
+    f_current_implausible: SignalHandle,
     voltage: SignalHandle,
     current: SignalHandle,
 }
@@ -654,6 +667,8 @@ pub struct Bms {
     dropout: Debounced,
     /// Current with the link at the pack's voltage after opening.
     weld: Debounced,
+    /// The sensed voltage away from the pack model's at the sensed current.
+    implausible: Debounced,
     trip: Option<Trip>,
     faults: BmsFaults,
     dcl_a: f64,
@@ -697,6 +712,7 @@ impl Bms {
                 f_sensor: state.signal("BmsFaultSensor")?,
                 f_precharge: state.signal("BmsFaultPrecharge")?,
                 f_contactor: state.signal("BmsFaultContactor")?,
+                f_current_implausible: state.signal("BmsFaultCurrentPlausibility")?,
                 voltage: state.signal("PackVoltage")?,
                 current: state.signal("PackCurrent")?,
             },
@@ -728,6 +744,7 @@ impl Bms {
             oc_open_ns: 0,
             dropout: Debounced::default(),
             weld: Debounced::default(),
+            implausible: Debounced::default(),
             trip: None,
             faults: BmsFaults::default(),
             dcl_a: 0.0,
@@ -876,6 +893,16 @@ impl Bms {
                 sensor: false,
                 precharge: precharge_failed,
                 contactor: self.faults.contactor,
+                current_implausible: self.faults.current_implausible
+                    || self.implausible.update(
+                        self.contactor == ContactorState::Closed
+                            && self.soc.is_some_and(|soc| {
+                                let (e, r) = p.pack_model(soc, t);
+                                (v - (e - i * r)).abs() > p.current_plausibility_v
+                            }),
+                        dt_ns,
+                        ms(p.current_plausibility_ms),
+                    ),
             }
         } else {
             BmsFaults {
@@ -991,7 +1018,7 @@ impl Bms {
             if faults.under_voltage {
                 dcl = 0.0;
             }
-            if faults.over_temperature {
+            if faults.over_temperature || faults.current_implausible {
                 dcl = 0.0;
                 ccl = 0.0;
             }
@@ -1028,6 +1055,7 @@ impl Bms {
                 (s.f_sensor, f.sensor),
                 (s.f_precharge, f.precharge),
                 (s.f_contactor, f.contactor),
+                (s.f_current_implausible, f.current_implausible),
             ] {
                 encode_integer(&mut d, sig, u8::from(bit));
             }
