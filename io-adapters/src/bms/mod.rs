@@ -49,6 +49,15 @@
 //!   voltages (the pack's `i r` step when the load goes, then the bleeder), so a current
 //!   sensor's offset alone is not taken for a weld; a weld with no load at all (the 12 V net's
 //!   DC/DC off) cannot be seen.
+//! - **Current-sensor plausibility** (stop 24): while Closed and with a SOC estimate, the sensed
+//!   pack voltage more than [`BmsParams::current_plausibility_v`] (25 V) from what the BMS's
+//!   pack model gives at the sensed current, `E(soc) - I R` (paper section 4.3), for
+//!   [`BmsParams::current_plausibility_ms`] (1 s): the current sensor does not explain the
+//!   voltage (stuck, lost offset, a broken shunt wire). `BmsFaultCurrentPlausibility` is set,
+//!   latched, and both limits ramp linearly to 0 over
+//!   [`BmsParams::current_plausibility_ramp_ms`] (1 s). No trip: nothing the BMS can see puts
+//!   the pack in danger, but it can no longer count its SOC or judge an over-current. A sensor
+//!   that is wrong by less than about 54 A (25 V through the pack's 0.46 ohm) is not found.
 //! - **BMS_State** is sent every 100 ms and also at once when the contactor state changes: the
 //!   plant's contactor follows this message, since the bench has no coil wire.
 //! - **Limits** (see [`BmsParams`] for the tables): `L_dis = dcl_soc(soc) x dcl_temp(T)`,
@@ -230,11 +239,16 @@ pub struct BmsParams {
     pub weld_detect_ms: u32,
     /// Current-sensor plausibility: while Closed, the sensed pack voltage differs from what the
     /// BMS's pack model gives for the sensed current, `E(soc) - I R`, by more than this: 25 V
-    /// (assumed: 54 A of sensor error through the pack's 0.46 ohm; the model's own error on a
-    /// healthy NEDC is under 1 V).
+    /// (assumed: 54 A of sensor error through the pack's 0.46 ohm). The bench's pack is the
+    /// BMS's model, so on a healthy NEDC the two differ by the sensing's resolution (at most
+    /// 0.05 V); a real pack's polarization and ageing would take more of the margin.
     pub current_plausibility_v: f64,
     /// ... for this long: 1000 ms.
     pub current_plausibility_ms: u32,
+    /// Once the current is implausible, both limits ramp down to 0 over this: 1000 ms (a
+    /// derating, not a trip: the pack is in no danger the BMS can see, and a limit that steps
+    /// to 0 under load is one no HCU can follow within a frame).
+    pub current_plausibility_ramp_ms: u32,
     /// Assumed module voltage spread (max - min): 0.05 V.
     pub module_voltage_spread_v: f64,
     /// Assumed module temperature spread (max - min): 2 K.
@@ -300,6 +314,7 @@ impl Default for BmsParams {
             weld_detect_ms: 200,
             current_plausibility_v: 25.0,
             current_plausibility_ms: 1000,
+            current_plausibility_ramp_ms: 1000,
             module_voltage_spread_v: 0.05,
             module_temp_spread_c: 2.0,
         }
@@ -669,6 +684,8 @@ pub struct Bms {
     weld: Debounced,
     /// The sensed voltage away from the pack model's at the sensed current.
     implausible: Debounced,
+    /// When the current was found implausible.
+    implausible_ns: Option<u64>,
     trip: Option<Trip>,
     faults: BmsFaults,
     dcl_a: f64,
@@ -745,6 +762,7 @@ impl Bms {
             dropout: Debounced::default(),
             weld: Debounced::default(),
             implausible: Debounced::default(),
+            implausible_ns: None,
             trip: None,
             faults: BmsFaults::default(),
             dcl_a: 0.0,
@@ -912,6 +930,9 @@ impl Bms {
             }
         };
         self.faults = faults;
+        if faults.current_implausible {
+            self.implausible_ns.get_or_insert(now_ns);
+        }
 
         // Critical faults: a trip opens the contactor.
         let cause = if sensing {
@@ -1018,9 +1039,15 @@ impl Bms {
             if faults.under_voltage {
                 dcl = 0.0;
             }
-            if faults.over_temperature || faults.current_implausible {
+            if faults.over_temperature {
                 dcl = 0.0;
                 ccl = 0.0;
+            }
+            if let Some(since) = self.implausible_ns {
+                let ramp_ns = ms(p.current_plausibility_ramp_ms).max(1) as f64;
+                let left = (1.0 - now_ns.saturating_sub(since) as f64 / ramp_ns).max(0.0);
+                dcl *= left;
+                ccl *= left;
             }
             self.dcl_a = dcl;
             self.ccl_a = ccl;
@@ -1721,5 +1748,52 @@ mod tests {
         }
         assert_eq!(b.bms.contactor(), ContactorState::Fault);
         assert!(!b.bms.faults().contactor);
+    }
+
+    /// A current sensor stuck at 0 A while the pack sags under 100 A: the voltage is 47 V below
+    /// what the BMS's model gives at 0 A. Flagged after 1 s, latched; the limits then ramp to 0
+    /// over 1 s. A current that explains the voltage is never flagged.
+    #[test]
+    fn a_current_that_does_not_explain_the_voltage_is_implausible() {
+        let p = BmsParams::default();
+        let (e, r) = p.pack_model(0.5, 25.0);
+        let sense = |current_a: f64, true_a: f64| Sense {
+            pack_v: e - true_a * r,
+            link_v: e - true_a * r,
+            current_a,
+            temp_c: 25.0,
+        };
+        let mut b = Bench::closed(p.clone(), 100);
+        b.hold(5000, Some(sense(100.0, 100.0)));
+        assert!(!b.bms.faults().current_implausible);
+
+        let mut b = Bench::closed(p, 100);
+        b.hold(990, Some(sense(0.0, 100.0)));
+        assert!(!b.bms.faults().current_implausible);
+        let dcl_before = b.bms.dcl_a();
+        b.step(Some(sense(0.0, 100.0)));
+        assert!(b.bms.faults().current_implausible);
+        b.hold(100, Some(sense(0.0, 100.0)));
+        let st = b.net.message("BMS_State").unwrap();
+        let last = b
+            .frames
+            .iter()
+            .rev()
+            .find(|f| st.handle.matches(f))
+            .unwrap();
+        let bit = st.signal("BmsFaultCurrentPlausibility").unwrap();
+        assert_eq!(decode(last.payload(), bit), 1.0);
+        // Half way down the ramp 500 ms after the flag, 0 after 1 s; latched.
+        b.hold(400, Some(sense(0.0, 0.0)));
+        let half = b.bms.dcl_a() / dcl_before;
+        assert!((0.45..=0.55).contains(&half), "{half}");
+        b.hold(500, Some(sense(0.0, 0.0)));
+        assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
+        assert!(b.bms.faults().current_implausible);
+        assert_eq!(
+            b.bms.contactor(),
+            ContactorState::Closed,
+            "a derating, not a trip"
+        );
     }
 }
