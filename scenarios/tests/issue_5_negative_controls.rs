@@ -66,6 +66,7 @@ const IGNORE_BMS_TIMEOUT: TestSwitches = TestSwitches {
         ignore_bms_timeout: true,
         ignore_bms_limits: false,
         skip_mcu_fault_clear: false,
+        drive_on_unusable_battery: false,
     },
     mcu_ignore_watchdog: false,
 };
@@ -75,6 +76,7 @@ const IGNORE_WATCHDOG: TestSwitches = TestSwitches {
         ignore_bms_timeout: false,
         ignore_bms_limits: false,
         skip_mcu_fault_clear: false,
+        drive_on_unusable_battery: false,
     },
     mcu_ignore_watchdog: true,
 };
@@ -145,6 +147,7 @@ fn bms_regen_ccl_limit_fails_when_the_hcu_ignores_the_bms_limits() {
                 ignore_bms_limits: true,
                 ignore_bms_timeout: false,
                 skip_mcu_fault_clear: false,
+                drive_on_unusable_battery: false,
             },
             mcu_ignore_watchdog: false,
         },
@@ -209,6 +212,32 @@ fn signal_override_pack_current_soc_check_fails_without_the_override() {
     let c = check(&r, "bms_soc_frozen");
     assert!(!c.pass, "{}", c.message);
     assert!(c.message.contains("outside 64 ..= 66"), "{}", c.message);
+    // A current that explains the voltage is not flagged, and the limits stay up.
+    let c = check(&r, "implausible_current_flagged");
+    assert!(!c.pass, "{}", c.message);
+    assert!(c.message.contains("outside >= 1"), "{}", c.message);
+    let c = check(&r, "limits_ramped_to_zero");
+    assert!(!c.pass, "{}", c.message);
+    assert!(c.message.contains("outside <= 0"), "{}", c.message);
+}
+
+#[test]
+fn signal_override_pack_current_fails_when_the_hcu_drives_on_an_unusable_battery() {
+    // With both limits at 0 and no limp home, the strategy waits for motor torque that never
+    // comes: the minibus stands still from its next stop on.
+    passes_then_fails(
+        "signal_override_pack_current",
+        TestSwitches {
+            hcu: HcuTestSwitches {
+                ignore_bms_limits: false,
+                ignore_bms_timeout: false,
+                skip_mcu_fault_clear: false,
+                drive_on_unusable_battery: true,
+            },
+            mcu_ignore_watchdog: false,
+        },
+        &[("engine_drives_on", "worst speed error")],
+    );
 }
 
 const SKIP_MCU_FAULT_CLEAR: TestSwitches = TestSwitches {
@@ -216,6 +245,7 @@ const SKIP_MCU_FAULT_CLEAR: TestSwitches = TestSwitches {
         ignore_bms_timeout: false,
         ignore_bms_limits: false,
         skip_mcu_fault_clear: true,
+        drive_on_unusable_battery: false,
     },
     mcu_ignore_watchdog: false,
 };

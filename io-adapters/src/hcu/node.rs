@@ -47,6 +47,13 @@
 //!   when regeneration is lost), and the motor stays disabled. Only a new precharge sequence,
 //!   `ContactorState` Precharge and then Closed, clears it: a contactor reported closed again
 //!   without one (closed onto a discharged link) does not re-enable the motor.
+//! - **Battery unusable** (stop 24): with the contactor Closed but both BMS limits at most
+//!   [`HcuParams::battery_unusable_a`] (1 A) for [`HcuParams::battery_unusable_ms`] (200 ms),
+//!   the pack can give and take nothing (the BMS has derated it to 0: an implausible current
+//!   sensor, or both temperature factors at 0), so `StrategyInputs::limp_home` forces
+//!   engine-only operation as above; without it the strategy's electric launch would wait for
+//!   motor torque that never comes. Not latched: it ends once either limit is back to
+//!   [`HcuParams::battery_usable_again_a`] (10 A).
 
 use plant_rt::driver::Pedals;
 use plant_rt::motor::{torque_limit_nm, MotorParams};
@@ -74,6 +81,16 @@ pub struct HcuParams {
     pub bms_limits_timeout_ms: u32,
     /// BMS data is invalid when the last accepted `BMS_State` is older: 300 ms (3 frames).
     pub bms_state_timeout_ms: u32,
+    /// The battery is unusable while both BMS limits are at most this: 1 A (the BMS derates to 0
+    /// when it can no longer judge its pack, e.g. an implausible current sensor). Engine-only
+    /// limp home then, without a latch.
+    pub battery_unusable_a: f64,
+    /// ... and usable again once either limit reaches this: 10 A (hysteresis, so a limit that
+    /// hovers near 0 does not flip the operating mode every frame).
+    pub battery_usable_again_a: f64,
+    /// ... for this long: 200 ms (10 BMS_Limits frames; the first `BMS_Limits` after the
+    /// contactor closes may still carry the 0 A of the precharge).
+    pub battery_unusable_ms: u32,
 }
 
 impl Default for HcuParams {
@@ -81,6 +98,9 @@ impl Default for HcuParams {
         HcuParams {
             bms_limits_timeout_ms: 100,
             bms_state_timeout_ms: 300,
+            battery_unusable_a: 1.0,
+            battery_usable_again_a: 10.0,
+            battery_unusable_ms: 200,
         }
     }
 }
@@ -97,6 +117,9 @@ pub struct HcuTestSwitches {
     /// Never clear the MCU's watchdog latch (enable stays as the strategy wants while the MCU
     /// reports `McuFaultWatchdog`): the MCU stays latched off after a watchdog trip.
     pub skip_mcu_fault_clear: bool,
+    /// Never take the battery for unusable (both BMS limits at 0 leave the strategy as it is):
+    /// no engine-only limp home on a battery the BMS has derated to nothing.
+    pub drive_on_unusable_battery: bool,
 }
 
 /// The static limits [`HcuTestSwitches::ignore_bms_limits`] uses: the MCU's hardware current.
@@ -178,6 +201,11 @@ pub struct HcuNode {
     /// High voltage lost, latched: the contactor reported Fault or Welded, or not closed after it had
     /// closed; cleared only by a new precharge sequence (Precharge, then Closed).
     hv_lost: bool,
+    /// Both BMS limits at (or near) 0 with the contactor closed: the battery can give and take
+    /// nothing, so the strategy runs engine-only ([`HcuParams::battery_unusable_a`]).
+    battery_unusable: bool,
+    /// Since when both limits have been at most [`HcuParams::battery_unusable_a`].
+    limits_near_zero_since_ns: Option<u64>,
     mcu_watchdog_fault: bool,
     state: StrategyState,
     outputs: StrategyOutputs,
@@ -196,6 +224,16 @@ impl HcuNode {
             return Err(DeviceError::InvalidParams(
                 "hcu: BMS timeouts must be positive".into(),
             ));
+        }
+        if !(params.battery_unusable_a >= 0.0
+            && params.battery_usable_again_a > params.battery_unusable_a
+            && params.battery_usable_again_a.is_finite())
+        {
+            return Err(DeviceError::InvalidParams(format!(
+                "hcu: battery_usable_again_a ({} A) must be finite and above battery_unusable_a \
+                 ({} A), which must be at least 0",
+                params.battery_usable_again_a, params.battery_unusable_a
+            )));
         }
         let v = net.message("PLANT_Vehicle")?;
         let sh = net.message("PLANT_Shafts")?;
@@ -291,6 +329,8 @@ impl HcuNode {
             contactor_was_closed: false,
             last_contactor: 0,
             hv_lost: false,
+            battery_unusable: false,
+            limits_near_zero_since_ns: None,
             mcu_watchdog_fault: false,
             state: StrategyState::default(),
             outputs: StrategyOutputs::default(),
@@ -482,7 +522,29 @@ impl HcuNode {
         } else {
             (self.bms_dcl_a, self.bms_ccl_a)
         };
-        i.limp_home = !valid || self.hv_lost;
+        let p = &self.params;
+        let near_zero = valid
+            && hv_ready
+            && !self.switches.ignore_bms_limits
+            && !self.switches.drive_on_unusable_battery
+            && self.bms_dcl_a <= p.battery_unusable_a
+            && self.bms_ccl_a <= p.battery_unusable_a;
+        if near_zero {
+            let since = *self.limits_near_zero_since_ns.get_or_insert(now_ns);
+            if now_ns.saturating_sub(since) >= ms(p.battery_unusable_ms) {
+                self.battery_unusable = true;
+            }
+        } else {
+            self.limits_near_zero_since_ns = None;
+            if !valid
+                || !hv_ready
+                || self.bms_dcl_a >= p.battery_usable_again_a
+                || self.bms_ccl_a >= p.battery_usable_again_a
+            {
+                self.battery_unusable = false;
+            }
+        }
+        i.limp_home = !valid || self.hv_lost || self.battery_unusable;
         let dt = f64::from(STEP_PERIOD_MS) * 1e-3;
         let (state, outputs) = reference_strategy(
             &self.strategy_params,

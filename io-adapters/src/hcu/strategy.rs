@@ -1060,11 +1060,21 @@ pub fn reference_strategy(
             // it: while the clutch slips at the launch speed it transmits what the engine gives,
             // so every torque is an equilibrium, and after an overshoot the minibus stayed on
             // the hill-hold brake on 10-15 % grades with the accelerator floored.
+            let pedal_nm = inputs.pedals.accelerator * engine_max(w_e);
+            let mut torque_nm = (2.0 * error + s.speed_integral_nm)
+                .max(pedal_nm)
+                .clamp(0.0, engine_max(w_e));
+            // A limp-home launch on the level follows the accelerator alone: the launch speed
+            // controller's equilibrium would otherwise keep the engine at full torque with the
+            // accelerator released, the friction brake fighting it (stop 24: 3 km/h over the
+            // cycle on NEDC's decelerations). The clutch controller still holds the launch speed.
+            if inputs.limp_home && !climbing {
+                torque_nm = torque_nm.min(pedal_nm);
+                s.speed_integral_nm = s.speed_integral_nm.min(pedal_nm);
+            }
             cmd.engine = EngineCommand {
                 run: true,
-                torque_nm: (2.0 * error + s.speed_integral_nm)
-                    .max(inputs.pedals.accelerator * engine_max(w_e))
-                    .clamp(0.0, engine_max(w_e)),
+                torque_nm,
             };
             // Hill hold: the friction brake holds the grade until the clutch takes it.
             let grade_nm = cal.mass_kg
