@@ -144,6 +144,16 @@ pub const RENAMED_SIGNALS: &[(&str, &str)] = &[
     ("brake", "brake_pedal"),
 ];
 
+/// `bms_current_limit`'s reaction time in ticks (1 ms each); 0 for every other check.
+fn reaction_ticks(spec: &CheckSpec) -> u64 {
+    match spec {
+        CheckSpec::BmsCurrentLimit { reaction_ms, .. } => {
+            (reaction_ms / (TICK_S * 1e3)).round() as u64
+        }
+        _ => 0,
+    }
+}
+
 /// Whether the speed trace may leave a sample unjudged: the accelerator floored and the vehicle
 /// still gaining speed, at its limit (the cycle regulations allow a vehicle at full load to fall
 /// behind the trace). A vehicle that stands or slows with the accelerator floored has lost its
@@ -297,6 +307,56 @@ pub struct Evaluator {
     /// precharge), and the largest current among them, reported beside the result.
     contactor_open_ticks: u64,
     contactor_open_worst: Extreme,
+    /// `bms_current_limit` with `reaction_ms`: the largest discharge and charge limits of the
+    /// last `reaction_ms` ticks, the limits a controller that reacts within that time obeys.
+    recent_discharge_limit: RecentMax,
+    recent_charge_limit: RecentMax,
+    /// The limits the worst excess was judged against.
+    worst_limits_a: (f64, f64),
+}
+
+/// The largest of the last `window` values pushed, one per tick (a monotone queue in a ring
+/// preallocated at set-up: a push does not allocate). `window` 0 or 1: the value just pushed.
+#[derive(Clone, Debug)]
+struct RecentMax {
+    /// (tick, value), values falling from the oldest to the newest; at most `window` entries.
+    ring: Vec<(u64, f64)>,
+    head: usize,
+    len: usize,
+    window: u64,
+    tick: u64,
+}
+
+impl RecentMax {
+    fn new(window: u64) -> Self {
+        let window = window.max(1);
+        RecentMax {
+            ring: vec![(0, 0.0); window as usize],
+            head: 0,
+            len: 0,
+            window,
+            tick: 0,
+        }
+    }
+
+    /// Pushes this tick's value and gives the largest of the last `window` (this one included).
+    fn push(&mut self, value: f64) -> f64 {
+        let cap = self.ring.len();
+        // Entries older than the window leave at the front...
+        while self.len > 0 && self.tick - self.ring[self.head].0 >= self.window {
+            self.head = (self.head + 1) % cap;
+            self.len -= 1;
+        }
+        // ... and those no larger than the new value at the back (they can never be the max).
+        while self.len > 0 && self.ring[(self.head + self.len - 1) % cap].1 <= value {
+            self.len -= 1;
+        }
+        let back = (self.head + self.len) % cap;
+        self.ring[back] = (self.tick, value);
+        self.len += 1;
+        self.tick += 1;
+        self.ring[self.head].1
+    }
 }
 
 /// Ticks averaged for one acceleration sample of `jerk_max` (100 ms).
@@ -348,6 +408,9 @@ impl Evaluator {
                 t_s: f64::NAN,
             },
             floored_worst: Extreme::MAX,
+            recent_discharge_limit: RecentMax::new(reaction_ticks(&check.spec)),
+            recent_charge_limit: RecentMax::new(reaction_ticks(&check.spec)),
+            worst_limits_a: (f64::NAN, f64::NAN),
         }
     }
 
@@ -422,6 +485,8 @@ impl Evaluator {
         match &self.check.spec {
             CheckSpec::BmsCurrentLimit { .. } => {
                 let i = x.s.battery_current_a;
+                let dcl = self.recent_discharge_limit.push(x.discharge_limit_a);
+                let ccl = self.recent_charge_limit.push(x.charge_limit_a);
                 if x.s.main_contactor != MainContactor::Closed {
                     self.contactor_open_ticks += 1;
                     if i.abs() > self.contactor_open_worst.value {
@@ -432,13 +497,14 @@ impl Evaluator {
                     }
                     return;
                 }
-                let excess = (i - x.discharge_limit_a).max(-x.charge_limit_a - i);
+                let excess = (i - dcl).max(-ccl - i);
                 if excess > self.hi.value {
                     self.hi = Extreme {
                         value: excess,
                         t_s: t,
                     };
                     self.last = i;
+                    self.worst_limits_a = (dcl, ccl);
                 }
             }
             CheckSpec::SpeedTrace {
@@ -504,7 +570,7 @@ impl Evaluator {
             return false;
         }
         match &self.check.spec {
-            CheckSpec::BmsCurrentLimit { margin_a } => self.hi.value > *margin_a,
+            CheckSpec::BmsCurrentLimit { margin_a, .. } => self.hi.value > *margin_a,
             CheckSpec::SpeedTrace { tolerance_kmh, .. } => self.hi.value > *tolerance_kmh,
             CheckSpec::JerkMax { max_m_s3 } => self.hi.value > *max_m_s3,
             CheckSpec::SignalRange {
@@ -614,10 +680,20 @@ impl Evaluator {
     pub fn finish(&self, end: &RunEnd) -> CheckResult {
         let name = &self.check.name;
         match &self.check.spec {
-            CheckSpec::BmsCurrentLimit { margin_a } => {
-                let limit = format!(
-                    "battery current inside -charge_limit .. discharge_limit + {margin_a} A"
-                );
+            CheckSpec::BmsCurrentLimit {
+                margin_a,
+                reaction_ms,
+            } => {
+                let limit = if *reaction_ms > 0.0 {
+                    format!(
+                        "battery current inside -charge_limit .. discharge_limit + {margin_a} A, \
+                         a falling limit followed within {reaction_ms} ms"
+                    )
+                } else {
+                    format!(
+                        "battery current inside -charge_limit .. discharge_limit + {margin_a} A"
+                    )
+                };
                 if self.ticks == 0 {
                     let why = self.why_nothing(end.last.s.t_s, "at least one tick (1 ms)");
                     return self.judged_nothing("A", limit, why);
@@ -638,9 +714,16 @@ impl Evaluator {
                     limit,
                     Some(self.hi.t_s),
                     format!(
-                        "{name}: worst excess over the limits {} A (current {} A) at {:.3} s, allowed {margin_a} A{}",
+                        "{name}: worst excess over the limits {} A (current {} A; discharge limit {} A, charge limit {} A{}) at {:.3} s, allowed {margin_a} A{}",
                         fmt_num(worst),
                         fmt_num(self.last),
+                        fmt_num(self.worst_limits_a.0),
+                        fmt_num(self.worst_limits_a.1),
+                        if *reaction_ms > 0.0 {
+                            format!(", the largest of the last {reaction_ms} ms")
+                        } else {
+                            String::new()
+                        },
                         self.hi.t_s,
                         self.contactor_open_note()
                     ),
@@ -821,6 +904,27 @@ fn range_text(min: Option<f64>, max: Option<f64>) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The monotone queue gives the largest of the last `window` values, as a scan of them does,
+    /// over random steps up and down (with repeats) for several windows.
+    #[test]
+    fn recent_max_is_the_largest_of_the_last_window_values() {
+        let mut rng = plant_rt::test_rng::Xorshift64::new(0x5EED_0F11_A1A1);
+        for window in [0u64, 1, 2, 3, 7, 100] {
+            let mut q = RecentMax::new(window);
+            let mut seen = Vec::new();
+            for _ in 0..5000 {
+                let v = f64::from((rng.next_u64() % 9) as u8) * 12.5;
+                seen.push(v);
+                let w = window.max(1) as usize;
+                let expect = seen[seen.len().saturating_sub(w)..]
+                    .iter()
+                    .copied()
+                    .fold(f64::NEG_INFINITY, f64::max);
+                assert_eq!(q.push(v), expect, "window {window}");
+            }
+        }
+    }
 
     #[test]
     fn zero_is_printed_without_a_sign() {

@@ -274,3 +274,24 @@ fn mcu_checksum_error_recovery_fails_when_the_hcu_does_not_clear_the_latch() {
         ],
     );
 }
+
+#[test]
+fn bms_limit_falls_hot_pack_fails_without_a_reaction_time() {
+    // The same run judged against the limit of the same millisecond: the current that was
+    // drawn before the limit fell is over it for the tens of ms the controllers take.
+    let s = scenario("bms_limit_falls_hot_pack");
+    let good = checks(&s, TestSwitches::default());
+    for c in &good {
+        assert!(c.pass, "as shipped: {}", c.message);
+    }
+    let s = variant("bms_limit_falls_hot_pack", "reaction_ms = 100\n", "");
+    let c = checks(&s, TestSwitches::default());
+    let c = check(&c, "limit_followed_within_100_ms");
+    assert!(!c.pass, "{}", c.message);
+    assert!(c.measured > 50.0, "{}", c.message);
+    assert!(
+        c.message.contains("discharge limit 30.000 A") && !c.message.contains("the largest of"),
+        "{}",
+        c.message
+    );
+}

@@ -379,6 +379,9 @@ pub enum CheckSpec {
     BmsCurrentLimit {
         /// Allowed excess.
         margin_a: f64,
+        /// Time the controller has to follow a falling limit: the current is judged against the
+        /// largest limit of the last `reaction_ms` (0: the limit of the same tick).
+        reaction_ms: f64,
     },
     /// The controller reaches its safe state within `within_ms` of each fault's start.
     SafeStateWithin {

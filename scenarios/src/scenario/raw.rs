@@ -208,6 +208,8 @@ pub struct RawCheck {
     #[serde(default)]
     pub margin_a: Option<S<f64>>,
     #[serde(default)]
+    pub reaction_ms: Option<S<f64>>,
+    #[serde(default)]
     pub within_ms: Option<S<f64>>,
     #[serde(default)]
     pub tolerance_kmh: Option<S<f64>>,

@@ -81,6 +81,38 @@ fn ranges_kinds_and_keys_per_kind() {
 }
 
 #[test]
+fn a_reaction_time_is_a_bms_current_limit_key_between_0_and_5_s() {
+    let e = one(&format!(
+        "{BASE}[[check]]\nname = \"x\"\nkind = \"bms_current_limit\"\nreaction_ms = -1\n"
+    ));
+    assert_eq!(e.pos.line, 7, "{e}");
+    assert!(
+        e.message
+            .contains("`reaction_ms` = -1 is outside 0 ..= 5000"),
+        "{e}"
+    );
+    let e = one(&format!(
+        "{BASE}[[check]]\nname = \"x\"\nkind = \"speed_trace\"\nreaction_ms = 100\n"
+    ));
+    assert!(e.message.contains("does not take `reaction_ms`"), "{e}");
+    let s = parse(
+        "s.toml",
+        &format!(
+            "{BASE}[[check]]\nname = \"x\"\nkind = \"bms_current_limit\"\nreaction_ms = 100\n"
+        ),
+        Path::new("."),
+    )
+    .unwrap();
+    assert_eq!(
+        s.checks[0].spec,
+        CheckSpec::BmsCurrentLimit {
+            margin_a: 0.0,
+            reaction_ms: 100.0
+        }
+    );
+}
+
+#[test]
 fn bad_csv_line_names_the_csv_file() {
     let dir = std::env::temp_dir().join(format!("scn_csv_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -102,7 +134,7 @@ fn library_files_load() {
         load(&f).unwrap_or_else(|e| panic!("{e}"));
         n += 1;
     }
-    assert_eq!(n, 18);
+    assert_eq!(n, 19);
 }
 
 #[test]

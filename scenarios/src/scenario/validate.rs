@@ -291,6 +291,7 @@ fn check_keys(f: &RawCheck) -> Vec<(&'static str, Range<usize>)> {
         min,
         max,
         margin_a,
+        reaction_ms,
         within_ms,
         tolerance_kmh,
         time_tolerance_s,
@@ -342,7 +343,7 @@ fn fault_rules(
 
 fn check_rules(kind: &str) -> (&'static [&'static str], &'static [&'static str]) {
     match kind {
-        "bms_current_limit" => (&["margin_a"], &[]),
+        "bms_current_limit" => (&["margin_a", "reaction_ms"], &[]),
         "safe_state_within" => (&["within_ms"], &["within_ms"]),
         "speed_trace" => (&["tolerance_kmh", "time_tolerance_s"], &[]),
         "signal_range" => (&["signal", "min", "max", "at_end"], &["signal"]),
@@ -966,6 +967,10 @@ fn check(c: &mut Ctx, net: &Network, sc: &S<RawCheck>, has_cycle: bool) -> Optio
                 .margin_a
                 .as_ref()
                 .map_or(0.0, |x| c.ranged("margin_a", x, 0.0, 1000.0)),
+            reaction_ms: r
+                .reaction_ms
+                .as_ref()
+                .map_or(0.0, |x| c.ranged("reaction_ms", x, 0.0, 5000.0)),
         },
         "safe_state_within" => CheckSpec::SafeStateWithin {
             within_ms: positive(c, "within_ms", &r.within_ms, 100.0),
