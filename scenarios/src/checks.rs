@@ -144,13 +144,15 @@ pub const RENAMED_SIGNALS: &[(&str, &str)] = &[
     ("brake", "brake_pedal"),
 ];
 
-/// `bms_current_limit`'s reaction time in ticks (1 ms each); 0 for every other check.
-fn reaction_ticks(spec: &CheckSpec) -> u64 {
+/// The ticks whose largest limit `bms_current_limit` judges a tick against: the tick itself
+/// and the `reaction_ms` (1 ms ticks) before it, so a limit that falls at tick k is judged in
+/// full from tick k + reaction_ms on; 1 (the tick alone) for every other check.
+fn reaction_window_ticks(spec: &CheckSpec) -> u64 {
     match spec {
         CheckSpec::BmsCurrentLimit { reaction_ms, .. } => {
-            (reaction_ms / (TICK_S * 1e3)).round() as u64
+            (reaction_ms / (TICK_S * 1e3)).round() as u64 + 1
         }
-        _ => 0,
+        _ => 1,
     }
 }
 
@@ -408,8 +410,8 @@ impl Evaluator {
                 t_s: f64::NAN,
             },
             floored_worst: Extreme::MAX,
-            recent_discharge_limit: RecentMax::new(reaction_ticks(&check.spec)),
-            recent_charge_limit: RecentMax::new(reaction_ticks(&check.spec)),
+            recent_discharge_limit: RecentMax::new(reaction_window_ticks(&check.spec)),
+            recent_charge_limit: RecentMax::new(reaction_window_ticks(&check.spec)),
             worst_limits_a: (f64::NAN, f64::NAN),
         }
     }
@@ -478,6 +480,16 @@ impl Evaluator {
     /// Observes one tick (the sample after the plant step). No allocation.
     pub fn observe(&mut self, x: &Sample, cycle: Option<&DriveCycle>) {
         let t = x.s.t_s;
+        // The limits' history runs from the start of the run, so a limit that fell just before
+        // the window opens still has its reaction time inside it.
+        let (dcl, ccl) = if matches!(self.check.spec, CheckSpec::BmsCurrentLimit { .. }) {
+            (
+                self.recent_discharge_limit.push(x.discharge_limit_a),
+                self.recent_charge_limit.push(x.charge_limit_a),
+            )
+        } else {
+            (f64::NAN, f64::NAN)
+        };
         if !self.window().contains(t) {
             return;
         }
@@ -485,8 +497,6 @@ impl Evaluator {
         match &self.check.spec {
             CheckSpec::BmsCurrentLimit { .. } => {
                 let i = x.s.battery_current_a;
-                let dcl = self.recent_discharge_limit.push(x.discharge_limit_a);
-                let ccl = self.recent_charge_limit.push(x.charge_limit_a);
                 if x.s.main_contactor != MainContactor::Closed {
                     self.contactor_open_ticks += 1;
                     if i.abs() > self.contactor_open_worst.value {
@@ -904,6 +914,40 @@ fn range_text(min: Option<f64>, max: Option<f64>) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A limit that falls from 100 to 30 A at 0.100 s with `reaction_ms = 10`: a current that is
+    /// down to 30 A at 0.110 s passes; one that is down only at 0.111 s exceeds by 70 A at
+    /// 0.110 s. Without a reaction time the first exceeds by 70 A at once.
+    #[test]
+    fn a_falling_limit_is_followed_within_reaction_ms_to_the_millisecond() {
+        let worst = |reaction_ms: f64, down_at_ms: u32| {
+            let check = Check {
+                name: "x".into(),
+                spec: CheckSpec::BmsCurrentLimit {
+                    margin_a: 0.0,
+                    reaction_ms,
+                },
+                window: Window::ALL,
+                at_end: false,
+                pos: Default::default(),
+            };
+            let mut e = Evaluator::new(&check);
+            for k in 1..=300u32 {
+                let mut x = Sample::default();
+                x.s.t_s = f64::from(k) * 1e-3;
+                x.s.main_contactor = MainContactor::Closed;
+                x.discharge_limit_a = if k < 100 { 100.0 } else { 30.0 };
+                x.charge_limit_a = 50.0;
+                x.s.battery_current_a = if k < down_at_ms { 100.0 } else { 30.0 };
+                e.observe(&x, None);
+            }
+            (e.hi.value, e.hi.t_s)
+        };
+        assert_eq!(worst(10.0, 110).0, 0.0);
+        assert_eq!(worst(10.0, 111), (70.0, 0.11));
+        assert_eq!(worst(0.0, 110), (70.0, 0.1));
+        assert_eq!(worst(0.0, 100).0, 0.0);
+    }
 
     /// The monotone queue gives the largest of the last `window` values, as a scan of them does,
     /// over random steps up and down (with repeats) for several windows.

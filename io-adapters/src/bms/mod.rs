@@ -42,7 +42,10 @@
 //!   have opened (coil supply lost, a broken contact). It trips
 //!   ([`TripCause::ContactorDropout`]) and sets `BmsFaultContactor`. A dropout with no load on
 //!   the link is found only once the bleeder has taken the link 15 V down (about 0.5 s with
-//!   the bench's 10 kohm x 1 mF). **Weld**: after the BMS opened the contactor (from the step
+//!   the bench's 10 kohm x 1 mF). The check runs from the step the BMS declares Closed, with the
+//!   link at 95 % of the pack (16.5 V apart at 330 V): the plant closes within a frame, but a
+//!   contactor that has not closed 50 ms after it was told to is taken for dropped out (it
+//!   failed to close). **Weld**: after the BMS opened the contactor (from the step
 //!   after), more than [`BmsParams::weld_current_a`] (2 A) still flowing with the link within
 //!   [`BmsParams::weld_track_v`] (3 V) of the pack for [`BmsParams::weld_detect_ms`] (200 ms):
 //!   state Welded (3) and `BmsFaultContactor`, latched. An open contactor parts the two
@@ -56,8 +59,13 @@
 //!   voltage (stuck, lost offset, a broken shunt wire). `BmsFaultCurrentPlausibility` is set,
 //!   latched, and both limits ramp linearly to 0 over
 //!   [`BmsParams::current_plausibility_ramp_ms`] (1 s). No trip: nothing the BMS can see puts
-//!   the pack in danger, but it can no longer count its SOC or judge an over-current. A sensor
-//!   that is wrong by less than about 54 A (25 V through the pack's 0.46 ohm) is not found.
+//!   the pack in danger, but it can no longer count its SOC or judge an over-current, so from
+//!   then on the SOC estimate holds and the sensed current counts no over-current (a sensor
+//!   stuck at 120 A would otherwise trip it against the ramped-down limits). A sensor that is
+//!   wrong by less than about 54 A (25 V through the pack's 0.46 ohm) is not found. The model's
+//!   resistance grows as the pack cools (`exp(0.02 (25 - T))`), so a *temperature* sensor that
+//!   reads 40 K low doubles it and can make a true 100 A look implausible: the check trusts
+//!   the temperature it senses.
 //! - **BMS_State** is sent every 100 ms and also at once when the contactor state changes: the
 //!   plant's contactor follows this message, since the bench has no coil wire.
 //! - **Limits** (see [`BmsParams`] for the tables): `L_dis = dcl_soc(soc) x dcl_temp(T)`,
@@ -545,7 +553,8 @@ pub struct BmsFaults {
     /// The contacts disagree with the contactor's command (latched): it dropped out while
     /// Closed, or it is welded.
     pub contactor: bool,
-    /// The sensed current does not explain the sensed voltage (latched, limits 0).
+    /// The sensed current does not explain the sensed voltage (latched; the limits ramp to 0, the
+    /// SOC holds and no over-current is judged from then on).
     pub current_implausible: bool,
 }
 
@@ -837,7 +846,9 @@ impl Bms {
         let fresh = |last: Option<u64>| {
             last.is_some_and(|t| now_ns.saturating_sub(t) <= ms(p.sensor_timeout_ms))
         };
-        if fresh(self.last_sense_ns) {
+        // A current the BMS has found implausible counts for nothing: the SOC holds.
+        let current_trusted = !self.faults.current_implausible;
+        if fresh(self.last_sense_ns) && current_trusted {
             if let Some(soc) = self.soc.as_mut() {
                 *soc = (*soc - self.current_a * dt / (3600.0 * p.capacity_ah)).clamp(0.0, 1.0);
             }
@@ -886,8 +897,11 @@ impl Bms {
             .last_sense_ns
             .map_or(now_ns.saturating_sub(start), |t| now_ns.saturating_sub(t));
         let grace_over = since_sense > ms(p.sensor_timeout_ms) + ms(p.sensor_grace_ms);
-        let over_current =
-            i > self.dcl_a + p.over_current_margin_a || -i > self.ccl_a + p.over_current_margin_a;
+        // Nor does it judge an over-current: an implausible sensor reading 120 A would otherwise
+        // count up against the ramped-down limits and trip the contactor open "under load".
+        let over_current = current_trusted
+            && (i > self.dcl_a + p.over_current_margin_a
+                || -i > self.ccl_a + p.over_current_margin_a);
         let precharge_failed = self
             .trip
             .is_some_and(|t| t.cause == TripCause::PrechargeTimeout);
@@ -1738,11 +1752,14 @@ mod tests {
         assert_eq!(b.bms.contactor(), ContactorState::Fault);
         assert!(!b.bms.faults().contactor);
         // A current sensor reading 3.1 A of offset, while the link bleeds away from the pack
-        // (0.5 V per 10 ms): the voltages part within 60 ms, so no weld.
+        // through the plant's 10 kohm x 1 mF (tau 10 s: about 0.32 V per 10 ms): the voltages
+        // part by 3 V within about 100 ms, so no weld.
+        let bleed_tau_s = 10e3 * 1e-3;
         let mut b = opened();
         for k in 0..100 {
+            let t_s = 0.01 * f64::from(k);
             b.step(Some(Sense {
-                link_v: HEALTHY.pack_v - 0.5 * f64::from(k),
+                link_v: HEALTHY.pack_v * (-t_s / bleed_tau_s).exp(),
                 ..welded
             }));
         }
@@ -1795,5 +1812,33 @@ mod tests {
             ContactorState::Closed,
             "a derating, not a trip"
         );
+    }
+
+    /// A current sensor stuck at 120 A while only the DC/DC's 3 A flows: implausible after 1 s.
+    /// From then on the reading counts neither into the SOC nor as an over-current, so the
+    /// limits' ramp to 0 does not turn 120 A "over the limit" into an over-current trip.
+    #[test]
+    fn an_implausible_current_neither_counts_the_soc_nor_trips_the_contactor() {
+        let p = BmsParams {
+            initial_soc: Some(0.5),
+            ..BmsParams::default()
+        };
+        let (e, r) = p.pack_model(0.5, 25.0);
+        let stuck = Sense {
+            pack_v: e - 3.0 * r,
+            link_v: e - 3.0 * r,
+            current_a: 120.0,
+            temp_c: 25.0,
+        };
+        let mut b = Bench::closed(p, 100);
+        b.hold(1100, Some(stuck));
+        assert!(b.bms.faults().current_implausible);
+        let soc = b.bms.soc_estimate().unwrap();
+        b.hold(5000, Some(stuck));
+        assert_eq!(b.bms.soc_estimate().unwrap(), soc, "the SOC holds");
+        assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
+        assert!(!b.bms.faults().over_current);
+        assert!(b.bms.trip().is_none(), "{:?}", b.bms.trip());
+        assert_eq!(b.bms.contactor(), ContactorState::Closed);
     }
 }

@@ -607,7 +607,102 @@ impl CanDevice for HcuNode {
 mod tests {
     use super::*;
     use crate::dbc::encode;
+    use crate::device::TxMessage;
     use plant_rt::test_rng::Xorshift64;
+
+    /// The HCU fed only the BMS's two protected messages, every 10 ms step.
+    struct BmsFeed {
+        net: Network,
+        node: HcuNode,
+        limits: TxMessage,
+        state: TxMessage,
+        t_ms: u64,
+    }
+
+    impl BmsFeed {
+        fn new() -> Self {
+            let net = Network::minibus().expect("minibus network");
+            let node = HcuNode::new(
+                HcuParams::default(),
+                StrategyParams::default(),
+                &HybridParams::minibus(),
+                &net,
+            )
+            .expect("hcu");
+            BmsFeed {
+                limits: TxMessage::new(&net, "BMS_Limits").unwrap(),
+                state: TxMessage::new(&net, "BMS_State").unwrap(),
+                net,
+                node,
+                t_ms: 0,
+            }
+        }
+
+        /// `ms` of 10 ms steps with the contactor state and the limits given.
+        fn hold(&mut self, ms: u64, contactor: u8, dcl_a: f64, ccl_a: f64) {
+            let end = self.t_ms + ms;
+            while self.t_ms < end {
+                let mut rx = Vec::new();
+                if self.t_ms.is_multiple_of(20) {
+                    let m = self.net.message("BMS_Limits").unwrap();
+                    let mut d = [0u8; 8];
+                    encode(&mut d, m.signal("DischargeCurrentLimit").unwrap(), dcl_a);
+                    encode(&mut d, m.signal("ChargeCurrentLimit").unwrap(), ccl_a);
+                    rx.push(self.limits.frame(&mut d));
+                }
+                if self.t_ms.is_multiple_of(100) {
+                    let m = self.net.message("BMS_State").unwrap();
+                    let mut d = [0u8; 8];
+                    encode(
+                        &mut d,
+                        m.signal("ContactorState").unwrap(),
+                        f64::from(contactor),
+                    );
+                    encode(&mut d, m.signal("Soc").unwrap(), 60.0);
+                    rx.push(self.state.frame(&mut d));
+                }
+                self.node.step(self.t_ms * 1_000_000, &rx, &mut |_| {});
+                self.t_ms += 10;
+            }
+        }
+
+        fn limp_home(&self) -> bool {
+            self.node.inputs.limp_home
+        }
+    }
+
+    /// Both limits at 0 with the contactor closed: engine-only limp home after 200 ms, not
+    /// before; it holds at 5 A (hysteresis) and ends at 10 A; it is not entered while the
+    /// contactor is precharging (limits 0 then too), and a contactor that opens clears it (high
+    /// voltage lost takes over).
+    #[test]
+    fn both_limits_at_zero_for_200_ms_mean_an_unusable_battery() {
+        let mut b = BmsFeed::new();
+        b.hold(500, CONTACTOR_PRECHARGE, 0.0, 0.0);
+        assert!(
+            !b.node.battery_unusable,
+            "precharging: limits 0, not unusable"
+        );
+        b.hold(300, CONTACTOR_CLOSED, 100.0, 50.0);
+        assert!(!b.limp_home());
+        b.hold(190, CONTACTOR_CLOSED, 0.0, 0.0);
+        assert!(!b.limp_home(), "190 ms");
+        b.hold(20, CONTACTOR_CLOSED, 0.0, 0.0);
+        assert!(b.limp_home(), "210 ms");
+        b.hold(500, CONTACTOR_CLOSED, 5.0, 5.0);
+        assert!(b.limp_home(), "5 A: still unusable");
+        b.hold(40, CONTACTOR_CLOSED, 10.0, 0.0);
+        assert!(!b.limp_home(), "10 A: usable again");
+        assert!(!b.node.hv_lost);
+        b.hold(300, CONTACTOR_CLOSED, 0.0, 0.0);
+        assert!(b.node.battery_unusable);
+        b.hold(200, 0, 0.0, 0.0);
+        assert!(!b.node.battery_unusable);
+        assert!(
+            b.node.hv_lost && b.limp_home(),
+            "opened under way: high voltage lost"
+        );
+    }
 
     /// Frames of the four messages whose repeated payloads `take` skips, their signals from three
     /// values each (so that payloads repeat, right after each other and later): the inputs are
