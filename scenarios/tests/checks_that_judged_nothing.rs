@@ -4,28 +4,9 @@
 //! current 0.000 A at NaN s" when no current flowed. A check that judged nothing fails and says
 //! why (docs/bad-input.md, "Fixed later (stop 22)").
 
-use std::path::Path;
+mod scenario_run;
 
-use scenarios::checks::CheckResult;
-use scenarios::runner::run;
-use scenarios::scenario::parse;
-
-fn checks(text: &str) -> Vec<CheckResult> {
-    let s = parse("s.toml", text, Path::new(".")).unwrap_or_else(|e| panic!("{e}"));
-    run(&s, &|_| {})
-        .unwrap_or_else(|e| panic!("{e}"))
-        .result
-        .checks
-}
-
-fn judged_nothing(c: &CheckResult, why: &str) {
-    assert!(!c.pass, "{}: {}", c.name, c.message);
-    assert!(c.measured.is_nan() && c.at_s.is_none(), "{c:?}");
-    let head = format!("{}: judged nothing: ", c.name);
-    assert!(c.message.starts_with(&head), "{}", c.message);
-    assert!(c.message.contains(why), "{}", c.message);
-    assert!(!c.message.contains("NaN"), "{}", c.message);
-}
+use scenario_run::{checks, judged_nothing};
 
 #[test]
 fn a_window_after_the_end_conditions_end_judges_nothing_and_fails() {

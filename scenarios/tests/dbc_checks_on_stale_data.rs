@@ -4,28 +4,9 @@
 //! A value older than 3 cycle times of its message is stale and not judged; a window with no
 //! fresh value judged nothing and fails (docs/bad-input.md, docs/scenarios.md "Checks").
 
-use std::path::Path;
+mod scenario_run;
 
-use scenarios::checks::CheckResult;
-use scenarios::runner::run;
-use scenarios::scenario::parse;
-
-fn checks(text: &str) -> Vec<CheckResult> {
-    let s = parse("s.toml", text, Path::new(".")).unwrap_or_else(|e| panic!("{e}"));
-    run(&s, &|_| {})
-        .unwrap_or_else(|e| panic!("{e}"))
-        .result
-        .checks
-}
-
-fn judged_nothing(c: &CheckResult, why: &str) {
-    assert!(!c.pass, "{}: {}", c.name, c.message);
-    assert!(c.measured.is_nan() && c.at_s.is_none(), "{c:?}");
-    let head = format!("{}: judged nothing: ", c.name);
-    assert!(c.message.starts_with(&head), "{}", c.message);
-    assert!(c.message.contains(why), "{}", c.message);
-    assert!(!c.message.contains("NaN"), "{}", c.message);
-}
+use scenario_run::{checks, judged_nothing};
 
 const BMS_SILENT_FROM_5: &str = "name = \"e1\"\n[drive]\ncycle = \"ece15\"\n[end]\ntime_s = 40.0\n\
      [[fault]]\nkind = \"silence\"\nnode = \"BMS\"\nfrom = 5.0\n";

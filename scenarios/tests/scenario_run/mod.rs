@@ -1,5 +1,6 @@
 //! What the scenario-file tests share: run a scenario's text, find a check's result, read
-//! telemetry columns.
+//! telemetry columns. Each test binary uses some of it.
+#![allow(dead_code)]
 
 use scenarios::checks::CheckResult;
 use scenarios::runner::RunOutput;
@@ -9,6 +10,21 @@ pub fn run(text: &str) -> RunOutput {
     let s = scenarios::scenario::parse("s.toml", text, std::path::Path::new("."))
         .unwrap_or_else(|e| panic!("{e}"));
     scenarios::runner::run(&s, &|_| {}).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Parses and runs the scenario `text`: its checks' results.
+pub fn checks(text: &str) -> Vec<CheckResult> {
+    run(text).result.checks
+}
+
+/// `c` failed because it judged nothing, and its message says `why`, with no NaN in it.
+pub fn judged_nothing(c: &CheckResult, why: &str) {
+    assert!(!c.pass, "{}: {}", c.name, c.message);
+    assert!(c.measured.is_nan() && c.at_s.is_none(), "{c:?}");
+    let head = format!("{}: judged nothing: ", c.name);
+    assert!(c.message.starts_with(&head), "{}", c.message);
+    assert!(c.message.contains(why), "{}", c.message);
+    assert!(!c.message.contains("NaN"), "{}", c.message);
 }
 
 /// The result of the check `name`.
