@@ -21,7 +21,7 @@
 use io_adapters::dbc::{decode, MessageHandle, MessageInfo, Network, SignalHandle};
 use io_adapters::CanFrame;
 
-use crate::checks::{window_text, CheckResult};
+use crate::checks::{why_nothing, window_text, CheckResult};
 use crate::direct::TICK_S;
 use crate::scenario::{Check, CheckSpec, Fault, SignalRef};
 
@@ -112,13 +112,8 @@ impl Fresh {
             "none arrived in the run".to_string()
         };
         if self.ticks == 0 {
-            return Some(if end_t_s < check.window.from_s {
-                format!(
-                    "the run ended at {end_t_s:.3} s, before the check's window ({window}) opens"
-                )
-            } else {
-                format!("the check's window ({window}) held no tick of the run")
-            });
+            let needs = format!("a fresh {message} value");
+            return Some(why_nothing(check.window, 0, end_t_s, &needs));
         }
         if self.judged == 0 && self.frames == 0 {
             return Some(format!(

@@ -285,6 +285,26 @@ impl ViolationWatch {
     }
 }
 
+/// Why a check with `ticks` ticks inside `window` judged nothing: the run ended (at `end_t_s`)
+/// before the window opened, or the window held less of the run than the check needs (`needs`,
+/// e.g. "a tick (1 ms)").
+pub(crate) fn why_nothing(window: Window, ticks: u64, end_t_s: f64, needs: &str) -> String {
+    let text = window_text(window);
+    if ticks == 0 && end_t_s < window.from_s {
+        format!("the run ended at {end_t_s:.3} s, before the check's window ({text}) opens")
+    } else if ticks == 0 {
+        format!(
+            "the check's window ({text}) held no tick of the run (ticks are 1 ms apart); it \
+             needs {needs}"
+        )
+    } else {
+        format!(
+            "the check's window ({text}) held {:.3} s of the run; it needs {needs}",
+            ticks as f64 * TICK_S
+        )
+    }
+}
+
 /// The running state of one check.
 #[derive(Clone, Debug)]
 pub struct Evaluator {
@@ -451,21 +471,7 @@ impl Evaluator {
     /// Why a check judged nothing: the run ended before its window opened, or the window held
     /// less of the run than the check needs (`needs`, e.g. "a tick (1 ms)").
     fn why_nothing(&self, end_t_s: f64, needs: &str) -> String {
-        let w = self.window();
-        let window = window_text(w);
-        if self.ticks == 0 && end_t_s < w.from_s {
-            format!("the run ended at {end_t_s:.3} s, before the check's window ({window}) opens")
-        } else if self.ticks == 0 {
-            format!(
-                "the check's window ({window}) held no tick of the run (ticks are 1 ms apart); \
-                 it needs {needs}"
-            )
-        } else {
-            format!(
-                "the check's window ({window}) held {:.3} s of the run; it needs {needs}",
-                self.ticks as f64 * TICK_S
-            )
-        }
+        why_nothing(self.window(), self.ticks, end_t_s, needs)
     }
 
     /// The verdict of a check that judged nothing: it fails, measured null.

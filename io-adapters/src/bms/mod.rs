@@ -499,6 +499,17 @@ pub enum ContactorState {
     Fault = 4,
 }
 
+impl ContactorState {
+    /// The state a `BMS_State.ContactorState` value stands for (the DBC's value table); `None`
+    /// for a value outside it.
+    pub fn from_dbc(value: u8) -> Option<Self> {
+        use ContactorState::*;
+        [Open, Precharge, Closed, Welded, Fault]
+            .into_iter()
+            .find(|s| *s as u8 == value)
+    }
+}
+
 /// What made the BMS open its contactor.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum TripCause {
@@ -684,9 +695,9 @@ pub struct Bms {
     ov_open: Debounced,
     uv_open: Debounced,
     ot_open: Debounced,
-    /// The over-current's time since its fault was set, ns: up while over, down at half rate
-    /// while not (as [`OverCurrentCounter`]), 0 while the flag is clear.
-    oc_open_ns: u64,
+    /// The over-current counted again from the step after its flag was set (the open stage);
+    /// cleared while the flag is clear.
+    oc_open: OverCurrentCounter,
     /// Link and pack voltages apart while Closed.
     dropout: Debounced,
     /// Current with the link at the pack's voltage after opening.
@@ -767,7 +778,7 @@ impl Bms {
             ov_open: Debounced::default(),
             uv_open: Debounced::default(),
             ot_open: Debounced::default(),
-            oc_open_ns: 0,
+            oc_open: OverCurrentCounter::default(),
             dropout: Debounced::default(),
             weld: Debounced::default(),
             implausible: Debounced::default(),
@@ -960,12 +971,13 @@ impl Bms {
                 .ot_open
                 .update(t > p.over_temp_open_c, dt_ns, ms(p.over_temp_open_ms));
             // The over-current's time after the step that set its flag, counted as the flag's.
-            self.oc_open_ns = match (over_current_was_set && faults.over_current, over_current) {
-                (false, _) => 0,
-                (true, true) => self.oc_open_ns + dt_ns,
-                (true, false) => self.oc_open_ns.saturating_sub(dt_ns / 2),
+            let oc = if over_current_was_set && faults.over_current {
+                self.oc_open
+                    .update(over_current, dt_ns, ms(p.over_current_open_ms))
+            } else {
+                self.oc_open = OverCurrentCounter::default();
+                false
             };
-            let oc = faults.over_current && self.oc_open_ns >= ms(p.over_current_open_ms);
             let apart = (v - self.link_voltage_v).abs() > p.contactor_mismatch_v;
             let dropout = self.dropout.update(
                 self.contactor == ContactorState::Closed && apart,
@@ -1200,8 +1212,8 @@ mod tests {
             }
         }
 
-        /// `(ContactorState, BmsFaultPrecharge, BmsFaultOverCurrent)` of the last BMS_State sent.
-        fn last_state(&self) -> (f64, f64, f64) {
+        /// The signal `name` of the last BMS_State sent.
+        fn last_state_signal(&self, name: &str) -> f64 {
             let m = self.net.message("BMS_State").unwrap();
             let f = self
                 .frames
@@ -1209,11 +1221,15 @@ mod tests {
                 .rev()
                 .find(|f| m.handle.matches(f))
                 .unwrap();
-            let d = f.payload();
+            decode(f.payload(), m.signal(name).unwrap())
+        }
+
+        /// `(ContactorState, BmsFaultPrecharge, BmsFaultOverCurrent)` of the last BMS_State sent.
+        fn last_state(&self) -> (f64, f64, f64) {
             (
-                decode(d, m.signal("ContactorState").unwrap()),
-                decode(d, m.signal("BmsFaultPrecharge").unwrap()),
-                decode(d, m.signal("BmsFaultOverCurrent").unwrap()),
+                self.last_state_signal("ContactorState"),
+                self.last_state_signal("BmsFaultPrecharge"),
+                self.last_state_signal("BmsFaultOverCurrent"),
             )
         }
 
@@ -1697,17 +1713,7 @@ mod tests {
         assert_eq!(trip.cause, TripCause::ContactorDropout);
         assert!(!trip.opened_under_load);
         assert_eq!((b.bms.dcl_a(), b.bms.ccl_a()), (0.0, 0.0));
-        let st = b.net.message("BMS_State").unwrap();
-        let last = b
-            .frames
-            .iter()
-            .rev()
-            .find(|f| st.handle.matches(f))
-            .unwrap();
-        assert_eq!(
-            decode(last.payload(), st.signal("BmsFaultContactor").unwrap()),
-            1.0
-        );
+        assert_eq!(b.last_state_signal("BmsFaultContactor"), 1.0);
         // Latched: the link back at the pack's voltage changes nothing.
         b.hold(500, Some(OPENED));
         assert_eq!(b.bms.contactor(), ContactorState::Fault);
@@ -1791,15 +1797,7 @@ mod tests {
         b.step(Some(sense(0.0, 100.0)));
         assert!(b.bms.faults().current_implausible);
         b.hold(100, Some(sense(0.0, 100.0)));
-        let st = b.net.message("BMS_State").unwrap();
-        let last = b
-            .frames
-            .iter()
-            .rev()
-            .find(|f| st.handle.matches(f))
-            .unwrap();
-        let bit = st.signal("BmsFaultCurrentPlausibility").unwrap();
-        assert_eq!(decode(last.payload(), bit), 1.0);
+        assert_eq!(b.last_state_signal("BmsFaultCurrentPlausibility"), 1.0);
         // Half way down the ramp 500 ms after the flag, 0 after 1 s; latched.
         b.hold(400, Some(sense(0.0, 0.0)));
         let half = b.bms.dcl_a() / dcl_before;

@@ -63,16 +63,11 @@ use plant_rt::units::{kmh_to_m_s, rpm_to_rad_s};
 use super::strategy::{
     reference_strategy, Calibration, StrategyInputs, StrategyOutputs, StrategyParams, StrategyState,
 };
+use crate::bms::ContactorState;
 use crate::dbc::EncodeMemo;
 use crate::dbc::{decode, MessageHandle, Network, SignalHandle};
 use crate::device::{CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage, STEP_PERIOD_MS};
 use crate::frame::CanFrame;
-
-/// `BMS_State.ContactorState` values (the DBC's value table).
-const CONTACTOR_PRECHARGE: u8 = 1;
-const CONTACTOR_CLOSED: u8 = 2;
-const CONTACTOR_WELDED: u8 = 3;
-const CONTACTOR_FAULT: u8 = 4;
 
 /// HCU node parameters with documented defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -192,12 +187,11 @@ pub struct HcuNode {
     bms_valid: bool,
     /// The last accepted `BMS_State` reported the main contactor Closed.
     contactor_closed: bool,
-    /// The last accepted `BMS_State` reported the contactor Fault or Welded.
-    contactor_fault: bool,
     /// Some accepted `BMS_State` reported the contactor Closed.
     contactor_was_closed: bool,
-    /// `ContactorState` of the last accepted `BMS_State`.
-    last_contactor: u8,
+    /// `ContactorState` of the last accepted `BMS_State` (`None`: none yet, or a value outside
+    /// the DBC's table).
+    last_contactor: Option<ContactorState>,
     /// High voltage lost, latched: the contactor reported Fault or Welded, or not closed after it had
     /// closed; cleared only by a new precharge sequence (Precharge, then Closed).
     hv_lost: bool,
@@ -325,9 +319,8 @@ impl HcuNode {
             last_state_ns: None,
             bms_valid: false,
             contactor_closed: false,
-            contactor_fault: false,
             contactor_was_closed: false,
-            last_contactor: 0,
+            last_contactor: None,
             hv_lost: false,
             battery_unusable: false,
             limits_near_zero_since_ns: None,
@@ -376,6 +369,11 @@ impl HcuNode {
     /// enabled.
     pub fn contactor_closed(&self) -> bool {
         self.contactor_closed
+    }
+
+    /// High voltage is there for the motor: the contactor reported Closed, and not lost since.
+    fn hv_ready(&self) -> bool {
+        self.contactor_closed && !self.hv_lost
     }
 
     /// The last accepted `MCU_Status` reported `McuFaultWatchdog`: the HCU sends enable 0 to
@@ -466,12 +464,17 @@ impl HcuNode {
             self.last_limits_ns = Some(now_ns);
         } else if self.bms_state.accepts(frame) {
             self.inputs.soc = decode(d, s.soc) / 100.0;
-            let contactor = decode(d, s.contactor) as u8;
-            self.contactor_closed = contactor == CONTACTOR_CLOSED;
-            self.contactor_fault = matches!(contactor, CONTACTOR_FAULT | CONTACTOR_WELDED);
-            if self.contactor_fault || (self.contactor_was_closed && !self.contactor_closed) {
+            let contactor = ContactorState::from_dbc(decode(d, s.contactor) as u8);
+            self.contactor_closed = contactor == Some(ContactorState::Closed);
+            let fault = matches!(
+                contactor,
+                Some(ContactorState::Fault | ContactorState::Welded)
+            );
+            if fault || (self.contactor_was_closed && !self.contactor_closed) {
                 self.hv_lost = true;
-            } else if self.contactor_closed && self.last_contactor == CONTACTOR_PRECHARGE {
+            } else if self.contactor_closed
+                && self.last_contactor == Some(ContactorState::Precharge)
+            {
                 self.hv_lost = false;
             }
             self.contactor_was_closed |= self.contactor_closed;
@@ -503,6 +506,7 @@ impl HcuNode {
             tracing::debug!(now_ns, valid, "HCU: BMS data validity changed");
         }
         self.bms_valid = valid;
+        let hv_ready = self.hv_ready();
         let i = &mut self.inputs;
         let motor_speed = self.calibration.motor_reducer_ratio * i.ring_speed_rad_s;
         // The envelope at the measured speed, DC voltage and winding temperature (the MCU's own
@@ -514,7 +518,6 @@ impl HcuNode {
         // Without high voltage (not yet closed, or lost) the motor can give or take nothing: the
         // strategy plans with zero limits, so its friction brake carries the whole braking
         // demand instead of counting on regeneration the MCU will not deliver.
-        let hv_ready = self.contactor_closed && !self.hv_lost;
         (i.discharge_limit_a, i.charge_limit_a) = if !valid || !hv_ready {
             (0.0, 0.0)
         } else if self.switches.ignore_bms_limits {
@@ -562,8 +565,7 @@ impl HcuNode {
         let c = self.outputs.command;
         // Enable low while the MCU reports its watchdog latch: that clears it (module docs).
         let clearing = self.mcu_watchdog_fault && !self.switches.skip_mcu_fault_clear;
-        let hv_ready = self.contactor_closed && !self.hv_lost;
-        let enable = valid && hv_ready && c.motor_enable && !clearing;
+        let enable = valid && self.hv_ready() && c.motor_enable && !clearing;
         // The flags, states and the gear go through `encode` when they change: the same bytes as
         // `encode_integer` (its documentation).
         let mut d = self.motor_memo.payload([
@@ -639,7 +641,7 @@ mod tests {
         }
 
         /// `ms` of 10 ms steps with the contactor state and the limits given.
-        fn hold(&mut self, ms: u64, contactor: u8, dcl_a: f64, ccl_a: f64) {
+        fn hold(&mut self, ms: u64, contactor: ContactorState, dcl_a: f64, ccl_a: f64) {
             let end = self.t_ms + ms;
             while self.t_ms < end {
                 let mut rx = Vec::new();
@@ -656,7 +658,7 @@ mod tests {
                     encode(
                         &mut d,
                         m.signal("ContactorState").unwrap(),
-                        f64::from(contactor),
+                        f64::from(contactor as u8),
                     );
                     encode(&mut d, m.signal("Soc").unwrap(), 60.0);
                     rx.push(self.state.frame(&mut d));
@@ -678,25 +680,25 @@ mod tests {
     #[test]
     fn both_limits_at_zero_for_200_ms_mean_an_unusable_battery() {
         let mut b = BmsFeed::new();
-        b.hold(500, CONTACTOR_PRECHARGE, 0.0, 0.0);
+        b.hold(500, ContactorState::Precharge, 0.0, 0.0);
         assert!(
             !b.node.battery_unusable,
             "precharging: limits 0, not unusable"
         );
-        b.hold(300, CONTACTOR_CLOSED, 100.0, 50.0);
+        b.hold(300, ContactorState::Closed, 100.0, 50.0);
         assert!(!b.limp_home());
-        b.hold(190, CONTACTOR_CLOSED, 0.0, 0.0);
+        b.hold(190, ContactorState::Closed, 0.0, 0.0);
         assert!(!b.limp_home(), "190 ms");
-        b.hold(20, CONTACTOR_CLOSED, 0.0, 0.0);
+        b.hold(20, ContactorState::Closed, 0.0, 0.0);
         assert!(b.limp_home(), "210 ms");
-        b.hold(500, CONTACTOR_CLOSED, 5.0, 5.0);
+        b.hold(500, ContactorState::Closed, 5.0, 5.0);
         assert!(b.limp_home(), "5 A: still unusable");
-        b.hold(40, CONTACTOR_CLOSED, 10.0, 0.0);
+        b.hold(40, ContactorState::Closed, 10.0, 0.0);
         assert!(!b.limp_home(), "10 A: usable again");
         assert!(!b.node.hv_lost);
-        b.hold(300, CONTACTOR_CLOSED, 0.0, 0.0);
+        b.hold(300, ContactorState::Closed, 0.0, 0.0);
         assert!(b.node.battery_unusable);
-        b.hold(200, 0, 0.0, 0.0);
+        b.hold(200, ContactorState::Open, 0.0, 0.0);
         assert!(!b.node.battery_unusable);
         assert!(
             b.node.hv_lost && b.limp_home(),

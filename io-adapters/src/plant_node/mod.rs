@@ -39,6 +39,7 @@ use plant_rt::hv_bus::{contacts, ContactFault, MainContactor};
 use plant_rt::hybrid::{HybridCommand, HybridSensors};
 use plant_rt::units::{m_s_to_kmh, rad_s_to_rpm};
 
+use crate::bms::ContactorState;
 use crate::dbc::{decode, encode, EncodeMemo, MessageHandle, Network, SignalHandle};
 use crate::device::{DeviceError, RxGuard, TxMessage};
 use crate::frame::CanFrame;
@@ -264,12 +265,14 @@ impl PlantNode {
                     friction_brake_nm: decode(d, s.c_friction),
                 };
             } else if self.bms_state_guard.accepts(frame) {
-                self.told = match decode(frame.payload(), s.contactor) as u8 {
-                    0 | 3 | 4 => MainContactor::Open,
-                    1 => MainContactor::Precharge,
-                    2 => MainContactor::Closed,
-                    _ => self.told,
-                };
+                use ContactorState::*;
+                self.told =
+                    match ContactorState::from_dbc(decode(frame.payload(), s.contactor) as u8) {
+                        Some(Open | Welded | Fault) => MainContactor::Open,
+                        Some(Precharge) => MainContactor::Precharge,
+                        Some(Closed) => MainContactor::Closed,
+                        None => self.told,
+                    };
                 self.contactor = contacts(self.told, self.contact_fault, &mut self.fused);
             }
         }
