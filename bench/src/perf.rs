@@ -1,6 +1,7 @@
 //! `bench perf`: executive timing figures. A lockstep run the length of the NEDC (1,180,000 ticks
 //! of 1 ms) for speed, then a real-time run of `--rt-seconds` for wake-up latency, execution
-//! time and overruns.
+//! time and overruns. `--rt-tasks none` runs the real-time part with no task registered: the
+//! control experiment (what cyclictest measures) that tells the host's stalls from the tick's.
 
 use std::process::ExitCode;
 use std::sync::{Arc, Mutex};
@@ -44,6 +45,11 @@ pub struct Args {
     rt_seconds: f64,
     #[command(flatten)]
     rt: RtArgs,
+    /// What the real-time run registers: `closed-loop` (the whole CAN loop on the NEDC, as the
+    /// lockstep run) or `none` (no task: the executive's wake-ups alone, what the host gives
+    /// any 1 kHz thread; the lockstep run is the closed loop either way).
+    #[arg(long, value_enum, value_name = "TASKS", default_value_t = RtTasks::ClosedLoop)]
+    rt_tasks: RtTasks,
     /// Publish the real-time run on the telemetry services (PREFIX/telemetry, /can, /events) as
     /// a real-time `bench run` does, and measure what publishing costs inside the tick.
     #[arg(long)]
@@ -51,6 +57,26 @@ pub struct Args {
     /// Service name prefix for `--publish`.
     #[arg(long, value_name = "P", default_value = "minibus")]
     prefix: String,
+}
+
+/// The tasks of `bench perf`'s real-time run (`--rt-tasks`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+enum RtTasks {
+    /// The closed loop, as in the lockstep run.
+    ClosedLoop,
+    /// No task: every tick wakes up, finds nothing to run and sleeps again.
+    None,
+}
+
+impl RtTasks {
+    /// The flag's value.
+    fn as_str(self) -> &'static str {
+        match self {
+            RtTasks::ClosedLoop => "closed-loop",
+            RtTasks::None => "none",
+        }
+    }
 }
 
 /// What the publishing task measured and sent (`--publish`).
@@ -179,6 +205,8 @@ struct PerfReport {
     tick_ns_p50: u64,
     tick_ns_p99: u64,
     rt_seconds: Option<f64>,
+    /// What the real-time run registered (`--rt-tasks`).
+    rt_tasks: RtTasks,
     rt_ticks: Option<u64>,
     rt_ticks_skipped: Option<u64>,
     rt_overruns: Option<u64>,
@@ -239,6 +267,9 @@ fn realtime_run(
     publish: &Arc<Mutex<Option<PublishFigures>>>,
 ) -> anyhow::Result<Result<RunSummary, ExecError>> {
     let (mut world, mut tasks) = closed_loop_tasks();
+    if args.rt_tasks == RtTasks::None {
+        tasks.clear();
+    }
     if args.publish {
         world
             .sim
@@ -269,12 +300,18 @@ fn realtime_run(
     tracing::info!(
         seconds = args.rt_seconds,
         policy = %args.rt.overrun,
+        tasks = args.rt_tasks.as_str(),
         "real-time run started"
     );
     Ok(exec.run())
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    if args.publish && args.rt_tasks == RtTasks::None {
+        anyhow::bail!(
+            "--publish needs the closed loop's samples; it cannot go with --rt-tasks none"
+        );
+    }
     let stop = stop_on_signals()?;
     let (lockstep, lockstep_wall_s) = lockstep_run(&stop)?;
     let mut rt_error = None;
@@ -309,6 +346,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         tick_ns_p50: lockstep.exec.p50_ns,
         tick_ns_p99: lockstep.exec.p99_ns,
         rt_seconds: realtime.as_ref().map(|s| s.sim_time_s),
+        rt_tasks: args.rt_tasks,
         rt_ticks: realtime.as_ref().map(|s| s.ticks_run),
         rt_ticks_skipped: realtime.as_ref().map(|s| s.ticks_skipped),
         rt_overruns: realtime.as_ref().map(|s| s.overruns),
@@ -371,7 +409,11 @@ fn print_table(r: &PerfReport) {
         None => outln!("  real-time                   not run"),
         Some(s) => {
             let rt = s.rt.clone().unwrap_or_default();
-            outln!("  real-time ({} policy)", s.policy);
+            outln!(
+                "  real-time ({} policy, tasks: {})",
+                s.policy,
+                r.rt_tasks.as_str()
+            );
             outln!(
                 "    duration                  {:>12.3} s ({})",
                 s.sim_time_s,
