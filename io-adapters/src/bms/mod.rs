@@ -42,20 +42,24 @@
 //!   have opened (coil supply lost, a broken contact). It trips
 //!   ([`TripCause::ContactorDropout`]) and sets `BmsFaultContactor`. A dropout with no load on
 //!   the link is found only once the bleeder has taken the link 15 V down (about 0.5 s with
-//!   the bench's 10 kohm x 1 mF). The check runs from the step the BMS declares Closed, with the
-//!   link at 95 % of the pack (16.5 V apart at 330 V): the plant closes within a frame, but a
-//!   contactor that has not closed 50 ms after it was told to is taken for dropped out (it
-//!   failed to close). **Weld**: after the BMS opened the contactor (from the step
+//!   the bench's 10 kohm x 1 mF, or at once when the inverter discharges the link). The check
+//!   counts from the step after the one that declares Closed (stop 26; before, that step's
+//!   precharge time counted too, and the trip came 40 ms after Closed), with the link at 95 %
+//!   of the pack (16.5 V apart at 330 V): the plant closes within a frame, but a contactor that
+//!   has not closed 50 ms after it was told to is taken for dropped out (it failed to close). **Weld**: after the BMS opened the contactor (from the step
 //!   after), more than [`BmsParams::weld_current_a`] (2 A) still flowing with the link within
 //!   [`BmsParams::weld_track_v`] (3 V) of the pack for [`BmsParams::weld_detect_ms`] (200 ms):
 //!   state Welded (3) and `BmsFaultContactor`, latched. An open contactor parts the two
 //!   voltages (the pack's `i r` step when the load goes, then the bleeder), so a current
 //!   sensor's offset alone is not taken for a weld; a weld with no load at all (the 12 V net's
-//!   DC/DC off) cannot be seen.
+//!   DC/DC off, no active discharge) cannot be seen. With a current it has found implausible
+//!   (below) the BMS judges the weld on the voltages alone, and a trip's opening waits for the
+//!   emergency time, as with no sensing: an untrusted current is not "at most 20 A".
 //! - **Current-sensor plausibility** (stop 24): while Closed and with a SOC estimate, the sensed
 //!   pack voltage more than [`BmsParams::current_plausibility_v`] (25 V) from what the BMS's
 //!   pack model gives at the sensed current, `E(soc) - I R` (paper section 4.3), for
-//!   [`BmsParams::current_plausibility_ms`] (1 s): the current sensor does not explain the
+//!   [`BmsParams::current_plausibility_ms`] (1 s, counted from the step after the one that
+//!   declares Closed): the current sensor does not explain the
 //!   voltage (stuck, lost offset, a broken shunt wire). `BmsFaultCurrentPlausibility` is set,
 //!   latched, and both limits ramp linearly to 0 over
 //!   [`BmsParams::current_plausibility_ramp_ms`] (1 s). No trip: nothing the BMS can see puts
@@ -466,6 +470,15 @@ impl BmsParams {
         ] {
             if !v.is_finite() || v <= 0.0 {
                 return bad(&format!("{name} must be finite and > 0, got {v}"));
+            }
+        }
+        for (name, v) in [
+            ("over_current_fault_ms", self.over_current_fault_ms),
+            ("over_current_open_ms", self.over_current_open_ms),
+        ] {
+            // A count of 0 would be "reached" with no over-current at all.
+            if v == 0 {
+                return bad(&format!("{name} must be at least 1 ms, got 0"));
             }
         }
         if !self.break_current_a.is_finite() || self.break_current_a < 0.0 {
@@ -882,6 +895,9 @@ impl Bms {
         let elapsed_ns = now_ns.saturating_sub(start);
         let (v, i, t) = (self.voltage_v, self.current_a, self.temp_c);
 
+        // The contactor checks (dropout, plausibility) count from the step after the one that
+        // declares Closed: that step's time was precharge.
+        let closed_before = self.contactor == ContactorState::Closed;
         // Precharge, judged on the link voltage.
         if self.contactor == ContactorState::Open && self.trip.is_none() {
             self.contactor = ContactorState::Precharge;
@@ -938,7 +954,8 @@ impl Bms {
                 contactor: self.faults.contactor,
                 current_implausible: self.faults.current_implausible
                     || self.implausible.update(
-                        self.contactor == ContactorState::Closed
+                        closed_before
+                            && self.contactor == ContactorState::Closed
                             && self.soc.is_some_and(|soc| {
                                 let (e, r) = p.pack_model(soc, t);
                                 (v - (e - i * r)).abs() > p.current_plausibility_v
@@ -980,7 +997,7 @@ impl Bms {
             };
             let apart = (v - self.link_voltage_v).abs() > p.contactor_mismatch_v;
             let dropout = self.dropout.update(
-                self.contactor == ContactorState::Closed && apart,
+                closed_before && self.contactor == ContactorState::Closed && apart,
                 dt_ns,
                 ms(p.contactor_mismatch_ms),
             );
@@ -1015,7 +1032,9 @@ impl Bms {
         // once the current is below the break current, at the latest after the emergency time.
         if let Some(trip) = self.trip.as_mut() {
             if trip.opened_ns.is_none() {
-                let low_current = sensing && i.abs() <= p.break_current_a;
+                // A current the BMS no longer trusts is one it cannot sense: it waits for the
+                // emergency time (found by review, stop 26).
+                let low_current = sensing && current_trusted && i.abs() <= p.break_current_a;
                 let emergency = now_ns.saturating_sub(trip.tripped_ns) >= ms(p.open_emergency_ms);
                 if self.contactor != ContactorState::Closed || low_current || emergency {
                     trip.opened_ns = Some(now_ns);
@@ -1038,8 +1057,10 @@ impl Bms {
             .and_then(|t| t.opened_ns)
             .is_some_and(|t| t < now_ns);
         if self.contactor == ContactorState::Fault && opened_before && sensing {
-            let flows =
-                i.abs() > p.weld_current_a && (v - self.link_voltage_v).abs() <= p.weld_track_v;
+            // With a current it no longer trusts, on the voltage alone: an open contactor parts
+            // the link from the pack within the 200 ms (the bleeder, the active discharge).
+            let flows = (!current_trusted || i.abs() > p.weld_current_a)
+                && (v - self.link_voltage_v).abs() <= p.weld_track_v;
             if self.weld.update(flows, dt_ns, ms(p.weld_detect_ms)) {
                 self.contactor = ContactorState::Welded;
                 self.faults.contactor = true;
@@ -1348,10 +1369,17 @@ mod tests {
 
     #[test]
     fn persistent_over_current_opens_once_the_current_falls_below_the_break_current() {
-        let mut b = Bench::closed(BmsParams::default(), 100);
+        let p = BmsParams::default();
+        let mut b = Bench::closed(p.clone(), 100);
         let dcl = b.bms.dcl_a();
+        // The pack's voltage at that current, so that the current is plausible (a 330 V pack at
+        // 170 A is not: the BMS would stop trusting the sensor, and wait for the emergency time
+        // to open).
+        let (e, r) = p.pack_model(b.bms.soc_estimate().unwrap(), HEALTHY.temp_c);
         let over = Sense {
             current_a: dcl + 40.0,
+            pack_v: e - (dcl + 40.0) * r,
+            link_v: e - (dcl + 40.0) * r,
             ..HEALTHY
         };
         // 500 ms sets the flag, 500 ms more trips (each 10 ms step counts its 10 ms).
@@ -1718,6 +1746,92 @@ mod tests {
         b.hold(500, Some(OPENED));
         assert_eq!(b.bms.contactor(), ContactorState::Fault);
         assert!(b.bms.faults().contactor);
+    }
+
+    /// A contactor that never closes (the link stuck at 95 % of the pack and a little more) is
+    /// taken for dropped out 50 ms after the BMS declared Closed, not 40 (the closing step's
+    /// precharge time counted; found by review, stop 26).
+    #[test]
+    fn a_contactor_that_never_closes_gets_its_50_ms() {
+        let mut b = Bench::new(BmsParams::default());
+        let stuck = Sense {
+            link_v: 0.95 * HEALTHY.pack_v + 0.5,
+            current_a: 0.0,
+            ..HEALTHY
+        };
+        let mut closed_at = None;
+        while b.bms.trip().is_none() && b.t_ns < 2000 * MS {
+            let t = b.t_ns;
+            b.step(Some(stuck));
+            if b.bms.contactor() == ContactorState::Closed {
+                closed_at.get_or_insert(t);
+            }
+        }
+        let trip = b.bms.trip().expect("tripped");
+        assert_eq!(trip.cause, TripCause::ContactorDropout);
+        let after_ms = (trip.tripped_ns - closed_at.expect("closed")) / MS;
+        assert_eq!(
+            after_ms, 50,
+            "tripped {after_ms} ms after the BMS declared Closed"
+        );
+    }
+
+    /// A sensor stuck at 0 A while the pack's voltage says about 100 A flow: flagged
+    /// implausible. A trip then (over-temperature) does not take the 0 A for "at most 20 A": the
+    /// BMS waits for the emergency time and records the opening as under load (it opened at
+    /// once, "not under load", found by review, stop 26).
+    #[test]
+    fn an_implausible_current_is_not_trusted_to_break_the_contactor() {
+        let p = BmsParams::default();
+        let (e, r) = p.pack_model(0.5, 25.0);
+        let stuck = |temp_c: f64| Sense {
+            pack_v: e - 100.0 * r,
+            link_v: e - 100.0 * r,
+            current_a: 0.0,
+            temp_c,
+        };
+        let mut b = Bench::closed(p.clone(), 100);
+        b.hold(1000, Some(stuck(25.0)));
+        assert!(b.bms.faults().current_implausible);
+        b.hold(1000, Some(stuck(70.0)));
+        assert_eq!(
+            b.bms.trip().expect("tripped").cause,
+            TripCause::OverTemperature
+        );
+        b.hold(300, Some(stuck(70.0)));
+        let trip = b.bms.trip().expect("tripped");
+        let opened = trip.opened_ns.expect("opened");
+        assert_eq!(
+            (opened - trip.tripped_ns) / MS,
+            u64::from(p.open_emergency_ms)
+        );
+        assert!(trip.opened_under_load);
+        // After the opening, the link at the pack's voltage is a weld on the voltages alone (the
+        // current reads 0 A).
+        b.hold(300, Some(stuck(70.0)));
+        assert_eq!(b.bms.contactor(), ContactorState::Welded);
+    }
+
+    /// An over-current persistence of 0 ms would flag (and trip) with no current at all: refused.
+    #[test]
+    fn a_zero_over_current_persistence_is_refused() {
+        let net = Network::minibus().expect("minibus network");
+        for p in [
+            BmsParams {
+                over_current_fault_ms: 0,
+                ..BmsParams::default()
+            },
+            BmsParams {
+                over_current_open_ms: 0,
+                ..BmsParams::default()
+            },
+        ] {
+            let err = Bms::new(p, &net).expect_err("0 ms refused").to_string();
+            assert!(
+                err.contains("over_current_") && err.contains("at least 1 ms"),
+                "{err}"
+            );
+        }
     }
 
     /// Tripped on over-temperature at a small current, the BMS opens at once; what it senses

@@ -53,7 +53,9 @@
 //!   sensor, or both temperature factors at 0), so `StrategyInputs::limp_home` forces
 //!   engine-only operation as above; without it the strategy's electric launch would wait for
 //!   motor torque that never comes. Not latched: it ends once either limit is back to
-//!   [`HcuParams::battery_usable_again_a`] (10 A).
+//!   [`HcuParams::battery_usable_again_a`] (10 A), or the contactor opens. BMS data gone
+//!   invalid meanwhile does not end it (it says nothing of the limits; the invalid data's own
+//!   safe state holds), and restarts the 200 ms of the entry.
 
 use plant_rt::driver::Pedals;
 use plant_rt::motor::{torque_limit_nm, MotorParams};
@@ -532,15 +534,19 @@ impl HcuNode {
             && !self.switches.drive_on_unusable_battery
             && self.bms_dcl_a <= p.battery_unusable_a
             && self.bms_ccl_a <= p.battery_unusable_a;
-        if near_zero {
+        if !valid {
+            // Invalid data says nothing about the limits: the flag stays as it is (only a limit
+            // seen back at 10 A, or the contactor opening, ends it), and the 200 ms start again
+            // with the next valid data.
+            self.limits_near_zero_since_ns = None;
+        } else if near_zero {
             let since = *self.limits_near_zero_since_ns.get_or_insert(now_ns);
             if now_ns.saturating_sub(since) >= ms(p.battery_unusable_ms) {
                 self.battery_unusable = true;
             }
         } else {
             self.limits_near_zero_since_ns = None;
-            if !valid
-                || !hv_ready
+            if !hv_ready
                 || self.bms_dcl_a >= p.battery_usable_again_a
                 || self.bms_ccl_a >= p.battery_usable_again_a
             {
@@ -704,6 +710,38 @@ mod tests {
             b.node.hv_lost && b.limp_home(),
             "opened under way: high voltage lost"
         );
+    }
+
+    /// A gap in the BMS's frames (data invalid for 150 ms) with both limits at 0 before and
+    /// after it: the battery stays unusable throughout, the HCU never leaves limp home (it left it
+    /// for 200 ms while the entry's timer ran again, found by review in stop 26).
+    #[test]
+    fn an_unusable_battery_stays_unusable_across_a_short_frame_gap() {
+        let mut b = BmsFeed::new();
+        b.hold(500, ContactorState::Precharge, 0.0, 0.0);
+        b.hold(300, ContactorState::Closed, 100.0, 50.0);
+        b.hold(300, ContactorState::Closed, 0.0, 0.0);
+        assert!(b.node.battery_unusable && b.limp_home());
+        for _ in 0..15 {
+            b.node.step(b.t_ms * 1_000_000, &[], &mut |_| {});
+            b.t_ms += 10;
+        }
+        assert!(!b.node.bms_valid() && b.limp_home());
+        let mut out_of_limp_ms = 0;
+        for _ in 0..30 {
+            b.hold(10, ContactorState::Closed, 0.0, 0.0);
+            if b.node.bms_valid() && !b.limp_home() {
+                out_of_limp_ms += 10;
+            }
+        }
+        assert!(b.node.bms_valid());
+        assert_eq!(
+            out_of_limp_ms, 0,
+            "valid data, both limits 0 A, yet out of limp home for {out_of_limp_ms} ms"
+        );
+        // And it still ends at 10 A.
+        b.hold(40, ContactorState::Closed, 10.0, 0.0);
+        assert!(!b.limp_home(), "10 A: usable again");
     }
 
     /// Frames of the four messages whose repeated payloads `take` skips, their signals from three
