@@ -447,3 +447,105 @@ fn sends_its_messages_at_their_rates_with_valid_protection() {
         55.0
     );
 }
+
+/// A sealed `BMS_State` with `ContactorState` = `state` and the rolling counter `counter`.
+fn bms_state(net: &Network, state: u8, counter: u8) -> CanFrame {
+    let m = net.message("BMS_State").unwrap();
+    let mut d = [0u8; 8];
+    encode(
+        &mut d,
+        m.signal("ContactorState").unwrap(),
+        f64::from(state),
+    );
+    m.protection.unwrap().seal(m.id(), &mut d, counter);
+    m.handle.frame(&d)
+}
+
+fn status_flag(net: &Network, frames: &[CanFrame], name: &str) -> f64 {
+    let st = net.message("MCU_Status").unwrap();
+    let f = frames.iter().find(|f| st.handle.matches(f)).unwrap();
+    decode(f.payload(), st.signal(name).unwrap())
+}
+
+/// Stop 26. The active discharge: nothing before the BMS has reported Closed (key-on, the
+/// precharge); after Closed, an Open (or Fault) report switches the resistor on and the torque
+/// off, until the link is at most 60 V; a link held up (welded contacts) ends it after 2 s with
+/// `McuFaultActiveDischarge`, which Closed clears. The flags go out in `MCU_Status`.
+#[test]
+fn the_link_is_discharged_once_the_pack_is_disconnected() {
+    const OPEN: u8 = 0;
+    const PRECHARGE: u8 = 1;
+    const CLOSED: u8 = 2;
+    const FAULT: u8 = 4;
+    let mut hcu = Hcu::new();
+    let net = Network::minibus().unwrap();
+    let mut m = mcu(&net);
+    let mut counter = 0u8;
+    let mut bms = |state: u8| {
+        let f = bms_state(&net, state, counter);
+        counter = checksum::next_counter(counter);
+        f
+    };
+    let mut t = 0;
+    // Open and precharging at key-on, a link of 320 V: no discharge.
+    for state in [OPEN, PRECHARGE] {
+        let out = step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(state)]);
+        t += STEP_PERIOD_NS;
+        assert!(!m.active_discharge(), "state {state}: not closed yet");
+        assert_eq!(status_flag(&net, &out, "McuActiveDischarge"), 0.0);
+    }
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(CLOSED)]);
+    t += STEP_PERIOD_NS;
+    assert!(!m.active_discharge());
+    assert_eq!(m.torque_output_nm(), 50.0);
+    // Opened: the resistor goes on, the torque off, at the step that reads it.
+    let out = step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(FAULT)]);
+    t += STEP_PERIOD_NS;
+    assert!(m.active_discharge());
+    assert_eq!(m.torque_output_nm(), 0.0, "no torque while discharging");
+    assert_eq!(status_flag(&net, &out, "McuActiveDischarge"), 1.0);
+    // Down to 60 V: it ends, without a fault.
+    m.set_measurements(100.0, 60.0, 0.0, 60.0, 60.0);
+    let out = step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0))]);
+    t += STEP_PERIOD_NS;
+    assert!(!m.active_discharge());
+    assert!(!m.faults().active_discharge);
+    assert_eq!(status_flag(&net, &out, "McuActiveDischarge"), 0.0);
+
+    // A new precharge and Closed; then Open with the link held at 320 V for good.
+    m.set_measurements(100.0, 320.0, 0.0, 60.0, 60.0);
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(PRECHARGE)]);
+    t += STEP_PERIOD_NS;
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(CLOSED)]);
+    t += STEP_PERIOD_NS;
+    assert_eq!(m.torque_output_nm(), 50.0, "closed again: torque again");
+    let opened_at = t;
+    let mut last = Vec::new();
+    while t < opened_at + 2000 * MS {
+        let rx = if t == opened_at {
+            vec![hcu.frame(&Cmd::fwd(50.0)), bms(OPEN)]
+        } else {
+            vec![hcu.frame(&Cmd::fwd(50.0))]
+        };
+        last = step(&mut m, t, &rx);
+        t += STEP_PERIOD_NS;
+        assert!(
+            m.active_discharge(),
+            "{} ms after opening",
+            (t - opened_at) / MS
+        );
+    }
+    assert_eq!(status_flag(&net, &last, "McuFaultActiveDischarge"), 0.0);
+    let out = step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0))]);
+    t += STEP_PERIOD_NS;
+    assert!(!m.active_discharge(), "2 s: the resistor goes off");
+    assert!(m.faults().active_discharge);
+    assert_eq!(status_flag(&net, &out, "McuFaultActiveDischarge"), 1.0);
+    // Latched while the pack is reported disconnected; Closed clears it.
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(OPEN)]);
+    t += STEP_PERIOD_NS;
+    assert!(m.faults().active_discharge && !m.active_discharge());
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(CLOSED)]);
+    assert!(!m.faults().active_discharge);
+    assert_eq!(m.torque_output_nm(), 50.0);
+}

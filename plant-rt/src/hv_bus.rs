@@ -36,6 +36,14 @@
 //!   where the inverter's over-voltage protection gates it off. Precharging, the RC
 //!   step comes first, then the inverter's draw (one after the other within the step).
 //!
+//! - **Active discharge** (stop 26): the inverter can switch its discharge resistor
+//!   `R_ad` across the link (its controller decides when: [`crate::hybrid::HybridCommand::active_discharge`]).
+//!   With the contactor open it empties the link with the bleeder in parallel,
+//!   `V(t + dt) = V(t) exp(-dt / (R_ad C))` on top of [`bled_v`] ([`discharged_v`]: the product of
+//!   the two exponentials is the parallel resistors' exact solution): 100 ohm x 1 mF = 0.1 s,
+//!   from 330 V to 60 V in 0.17 s. With the contacts closed (welded) the pack feeds the resistor,
+//!   `u^2 / R_ad` (about 1.1 kW, 3.3 A at 330 V), booked with the motor and controller losses.
+//!
 //! The DC/DC converter of the 12 V net (and the starter that the 12 V net feeds) is on the pack
 //! only with the contactor closed: its enable waits for it (an assumption; a real vehicle's
 //! sequence is the same in effect). While the contactor is open or precharging the 12 V battery
@@ -109,6 +117,8 @@ pub struct HvBusParams {
     pub precharge_resistance_ohm: f64,
     /// Bleeder resistor across the link.
     pub bleed_resistance_ohm: f64,
+    /// The inverter's active-discharge resistor, switched across the link by its controller.
+    pub active_discharge_resistance_ohm: f64,
 }
 
 impl HvBusParams {
@@ -122,6 +132,11 @@ impl HvBusParams {
                 1.0..=10_000.0,
             )?,
             bleed_resistance_ohm: r.f64("hv_bus", "bleed_resistance_ohm", 100.0..=1e7)?,
+            active_discharge_resistance_ohm: r.f64(
+                "hv_bus",
+                "active_discharge_resistance_ohm",
+                1.0..=10_000.0,
+            )?,
         })
     }
 }
@@ -155,6 +170,18 @@ pub const LINK_SETTLED_V: f64 = 0.1;
 /// One step of the bleeder: `V(t + dt) = V exp(-dt / (R_bleed C))` (module documentation).
 pub fn bled_v(p: &HvBusParams, link_v: f64, dt_s: f64) -> f64 {
     link_v * (-dt_s / (p.bleed_resistance_ohm * p.link_capacitance_f)).exp()
+}
+
+/// One step of the active discharge on an open link, on top of the bleeder's [`bled_v`]:
+/// `V(t + dt) = V exp(-dt / (R_ad C))` (module documentation).
+pub fn discharged_v(p: &HvBusParams, link_v: f64, dt_s: f64) -> f64 {
+    link_v * (-dt_s / (p.active_discharge_resistance_ohm * p.link_capacitance_f)).exp()
+}
+
+/// The power the active-discharge resistor takes from a link held at `link_v` (contacts
+/// closed): `V^2 / R_ad`.
+pub fn discharge_power_w(p: &HvBusParams, link_v: f64) -> f64 {
+    link_v * link_v / p.active_discharge_resistance_ohm
 }
 
 /// How far past a cutoff the inverter's hardware protection lets the link go within a step
@@ -228,7 +255,29 @@ mod tests {
             link_capacitance_f: 1.0e-3,
             precharge_resistance_ohm: 50.0,
             bleed_resistance_ohm: 10_000.0,
+            active_discharge_resistance_ohm: 100.0,
         }
+    }
+
+    #[test]
+    fn the_active_discharge_empties_an_open_link_below_60_v_in_0_17_s() {
+        let p = params();
+        let tau_s = 1.0
+            / (1.0 / (p.bleed_resistance_ohm * p.link_capacitance_f)
+                + 1.0 / (p.active_discharge_resistance_ohm * p.link_capacitance_f));
+        let mut v = 330.0;
+        let mut below_60_ms = None;
+        for k in 1..=1000 {
+            v = discharged_v(&p, bled_v(&p, v, 1e-3), 1e-3);
+            let exact = 330.0 * (-(k as f64) * 1e-3 / tau_s).exp();
+            assert!((v - exact).abs() < 1e-9, "{k} ms: {v} V, exact {exact} V");
+            if v < 60.0 && below_60_ms.is_none() {
+                below_60_ms = Some(k);
+            }
+        }
+        // tau = 1 / (1 / 10 s + 1 / 0.1 s) = 99 ms; ln(330 / 60) tau = 169 ms.
+        assert_eq!(below_60_ms, Some(169));
+        assert!((discharge_power_w(&p, 330.0) - 1089.0).abs() < 1e-9);
     }
 
     #[test]

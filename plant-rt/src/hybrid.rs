@@ -73,6 +73,9 @@ pub struct HybridCommand {
     pub friction_brake_nm: f64,
     /// Main contactor position ([`crate::hv_bus`]); closed by default (no BMS).
     pub main_contactor: MainContactor,
+    /// The inverter's active discharge is on: its resistor across the DC link
+    /// ([`crate::hv_bus`], "Active discharge"). Off by default.
+    pub active_discharge: bool,
 }
 
 /// Conditions outside the vehicle.
@@ -625,6 +628,13 @@ impl HybridPlant {
         // The 12 V net (auxiliaries, starter) is on the pack through the DC/DC converter only with
         // the contactor closed; otherwise the 12 V battery carries it.
         let low_voltage_w = engine_out.starter_power_w + p.auxiliary.power_w;
+        // The active-discharge resistor on a link the pack holds up (contacts closed: welded, or
+        // a controller that discharges a connected link), at the step's start voltage.
+        let motor_dc_w = if cmd.active_discharge && hv_closed {
+            motor_dc_w + hv_bus::discharge_power_w(&p.hv_bus, link_v)
+        } else {
+            motor_dc_w
+        };
         // The power asked of the pack, the part of it that charges the DC link, and the link's
         // voltage at the step's end (`None`: the terminal voltage).
         let loads_w = motor_dc_w + low_voltage_w;
@@ -657,6 +667,11 @@ impl HybridPlant {
         let (link_to_v, link_gave_j) = match link_to_v {
             Some(v) if !hv_closed => {
                 let (v, gave_j) = hv_bus::drained_v(&p.hv_bus, v, motor_dc_w, dt);
+                let v = if cmd.active_discharge {
+                    hv_bus::discharged_v(&p.hv_bus, v, dt)
+                } else {
+                    v
+                };
                 (Some(v), gave_j)
             }
             v => (v, 0.0),

@@ -266,7 +266,7 @@ proptest! {
         motor in -400.0f64..400.0,
         engine in -50.0f64..400.0,
         gear in 0u8..4,
-        clutch: bool, sun: bool, ring: bool, run: bool, enable: bool,
+        clutch: bool, sun: bool, ring: bool, run: bool, enable: bool, active_discharge: bool,
         brake in 0.0f64..30_000.0,
         grade in -40.0f64..40.0,
         ambient in -30.0f64..50.0,
@@ -283,6 +283,7 @@ proptest! {
             engine: EngineCommand { run, torque_nm: engine },
             gear, clutch_engage: clutch, sun_brake_engage: sun, ring_brake_engage: ring,
             friction_brake_nm: brake, clutch_torque_limit_nm: 0.0, main_contactor,
+            active_discharge,
         };
         let env = Environment { grade_pct: grade, ambient_c: ambient };
         for _ in 0..2000 {

@@ -169,6 +169,7 @@ struct ExternalDecode {
     mcu_status: MessageHandle,
     motor_torque: SignalHandle,
     mcu_state: SignalHandle,
+    mcu_discharge: SignalHandle,
     ecu_status: MessageHandle,
     engine_torque: SignalHandle,
     engine_state: SignalHandle,
@@ -223,6 +224,8 @@ pub struct CanLoop {
     ext_motor_torque_nm: f64,
     /// Whether the external MCU's inverter switches, from its last `MCU_Status`.
     ext_inverter_switching: bool,
+    /// An external MCU's `McuActiveDischarge`: its resistor across the plant's link.
+    ext_active_discharge: bool,
     ext_engine: EngineCommand,
     /// [`VirtualBus::frames_delivered`] when `frames_in` last emptied the nodes' and the
     /// monitor's receive queues.
@@ -255,6 +258,7 @@ impl CanLoop {
             mcu_status: st.handle,
             motor_torque: st.signal("MotorTorqueActual")?,
             mcu_state: st.signal("McuState")?,
+            mcu_discharge: st.signal("McuActiveDischarge")?,
             ecu_status: ecu_st.handle,
             engine_torque: ecu_st.signal("EngineTorqueActual")?,
             engine_state: ecu_st.signal("EngineState")?,
@@ -311,6 +315,7 @@ impl CanLoop {
             replay: None,
             ext_motor_torque_nm: 0.0,
             ext_inverter_switching: false,
+            ext_active_discharge: false,
             ext_engine: EngineCommand::default(),
             delivered_when_drained: 0,
         };
@@ -335,7 +340,7 @@ impl CanLoop {
         let filters: [(usize, &[MessageHandle]); 5] = [
             (PLANT, &plant),
             (HCU, &self.hcu.received_messages()),
-            (MCU, &[self.mcu.command_message()]),
+            (MCU, &self.mcu.received_messages()),
             (ECU, &[self.ecu.command_message()]),
             (BMS, &[self.bms.sense_message()]),
         ];
@@ -532,6 +537,7 @@ impl CanLoop {
             let state = McuState::from_raw(decode(d, x.mcu_state).round() as u8);
             self.ext_inverter_switching =
                 inverter_switching(state.unwrap_or(McuState::Off), self.ext_motor_torque_nm);
+            self.ext_active_discharge = decode(d, x.mcu_discharge) >= 0.5;
         } else if self.external[ECU] && x.ecu_status.matches(f) && f.len >= x.ecu_status.dlc {
             let state = decode(d, x.engine_state).round() as u8;
             self.ext_engine = EngineCommand {
@@ -628,18 +634,28 @@ impl CanLoop {
     /// loss is paid only while the inverter switches), the ECU's engine command and the HCU's
     /// driveline command.
     pub fn step_plant(&mut self, env: &Environment) {
-        let (torque, switching) = if self.external[MCU] {
-            (self.ext_motor_torque_nm, self.ext_inverter_switching)
+        let (torque, switching, discharge) = if self.external[MCU] {
+            (
+                self.ext_motor_torque_nm,
+                self.ext_inverter_switching,
+                self.ext_active_discharge,
+            )
         } else {
             let t = self.mcu.torque_output_nm();
-            (t, inverter_switching(self.mcu.state(), t))
+            (
+                t,
+                inverter_switching(self.mcu.state(), t),
+                self.mcu.active_discharge(),
+            )
         };
         let engine = if self.external[ECU] {
             self.ext_engine
         } else {
             self.ecu.engine_command()
         };
-        let cmd = self.plant_node.command(torque, switching, engine);
+        let cmd = self
+            .plant_node
+            .command(torque, switching, discharge, engine);
         self.plant.step(&cmd, env);
     }
 

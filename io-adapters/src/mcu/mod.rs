@@ -43,6 +43,17 @@
 //! - **State**: Off before the first accepted command; Fault while the watchdog latch, a voltage
 //!   shut-off or an over-temperature holds; Ready when disabled or in Neutral; Derating when
 //!   running with `LimitedTorquePct` below 99.5 %; Running otherwise.
+//! - **Active discharge** (stop 26): the MCU also reads `BMS_State` (counter and checksum
+//!   checked). Once the BMS has reported the contactor Closed, a report of Open, Welded or Fault
+//!   means the pack is (or should be) disconnected: the inverter switches its discharge resistor
+//!   across the DC link ([`Mcu::active_discharge`]; the plant's [`plant_rt::hv_bus`], 100 ohm)
+//!   and produces no torque, until the link is at most [`McuParams::discharged_v`] (60 V, the
+//!   limit below which a DC voltage counts as touch-safe) and for at most
+//!   [`McuParams::active_discharge_max_ms`] (2 s: a resistor rated for pulses). A link still above
+//!   60 V then is held up by something (welded contacts): `McuFaultActiveDischarge` latches, the
+//!   resistor is switched off. Both clear when `BMS_State` reports Closed again. Before any
+//!   Closed (key-on, precharge) nothing is discharged. `MCU_Status.McuActiveDischarge` says
+//!   when it is on.
 //! - **LimitedTorquePct**: the torque available now (envelope, voltage, temperature, current
 //!   limit, in the direction of the present command, motoring when there is none) over the
 //!   undegraded envelope at this speed (full-power voltage, cold winding), in percent.
@@ -50,6 +61,7 @@
 use plant_rt::motor::{torque_limit_nm, MotorParams};
 use plant_rt::units::rad_s_to_rpm;
 
+use crate::bms::ContactorState;
 use crate::dbc::EncodeMemo;
 use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
 use crate::device::{dt_s, ramp_toward, CanDevice, DeviceError, RxGuard, TxMessage};
@@ -76,6 +88,12 @@ pub struct McuParams {
     pub overtemp_winding_c: f64,
     /// `McuFaultOverTemperature` (and torque off) at this inverter temperature: 125 degC.
     pub overtemp_inverter_c: f64,
+    /// The active discharge ends when the DC link is at most this: 60 V (a touch-safe DC
+    /// voltage).
+    pub discharged_v: f64,
+    /// The active discharge runs at most this long: 2 s; the link still above
+    /// [`McuParams::discharged_v`] then sets `McuFaultActiveDischarge`.
+    pub active_discharge_max_ms: u32,
 }
 
 impl Default for McuParams {
@@ -89,6 +107,8 @@ impl Default for McuParams {
             overcurrent_a: 330.0,
             overtemp_winding_c: 170.0,
             overtemp_inverter_c: 125.0,
+            discharged_v: 60.0,
+            active_discharge_max_ms: 2000,
         }
     }
 }
@@ -149,6 +169,9 @@ pub struct McuFaults {
     pub over_current: bool,
     /// Winding or inverter over its temperature limit.
     pub over_temperature: bool,
+    /// The active discharge ran its maximum time and the link is still above
+    /// [`McuParams::discharged_v`] (latched until `BMS_State` reports Closed).
+    pub active_discharge: bool,
 }
 
 /// Commanded direction (`MotorDirectionCmd`).
@@ -209,10 +232,20 @@ pub struct Mcu {
     params: McuParams,
     cmd_guard: RxGuard,
     cmd_sig: CmdSignals,
+    bms_state_guard: RxGuard,
+    contactor_sig: SignalHandle,
+    /// `BMS_State` has reported Closed (since the run's start or the last discharge).
+    hv_was_closed: bool,
+    /// `BMS_State` reported Open, Welded or Fault after Closed: the link is to be discharged.
+    hv_disconnected: bool,
+    /// When the active discharge began (`None`: not begun since the last Closed).
+    discharge_since_ns: Option<u64>,
+    discharging: bool,
     status: TxMessage,
-    /// `MCU_Status`'s signals (torque, speed, state, the seven fault flags), encoded only when
-    /// changed: the state and the flags rarely change, the torque and speed not at standstill.
-    status_memo: EncodeMemo<10>,
+    /// `MCU_Status`'s signals (torque, speed, state, the seven fault flags, the active discharge
+    /// and its fault), encoded only when changed: the state and the flags rarely change, the
+    /// torque and speed not at standstill.
+    status_memo: EncodeMemo<12>,
     electrical: TxMessage,
     /// `MCU_Electrical`'s (DC voltage, DC current, limited torque): the last mostly 100 %.
     electrical_memo: EncodeMemo<3>,
@@ -251,6 +284,7 @@ impl Mcu {
             ));
         }
         let cmd = net.message("HCU_MotorCmd")?;
+        let bms = net.message("BMS_State")?;
         let st = net.message("MCU_Status")?;
         let el = net.message("MCU_Electrical")?;
         let th = net.message("MCU_Thermal")?;
@@ -267,6 +301,12 @@ impl Mcu {
                 discharge_limit: cmd.signal("McuDischargeCurrentLimit")?,
                 charge_limit: cmd.signal("McuChargeCurrentLimit")?,
             },
+            bms_state_guard: RxGuard::new(bms)?,
+            contactor_sig: bms.signal("ContactorState")?,
+            hv_was_closed: false,
+            hv_disconnected: false,
+            discharge_since_ns: None,
+            discharging: false,
             status,
             status_memo: EncodeMemo::new([
                 st.signal("MotorTorqueActual")?,
@@ -279,6 +319,8 @@ impl Mcu {
                 st.signal("McuFaultUnderVoltage")?,
                 st.signal("McuFaultOverCurrent")?,
                 st.signal("McuFaultOverTemperature")?,
+                st.signal("McuActiveDischarge")?,
+                st.signal("McuFaultActiveDischarge")?,
             ]),
             electrical: TxMessage::new(net, "MCU_Electrical")?,
             electrical_memo: EncodeMemo::new([
@@ -319,9 +361,16 @@ impl Mcu {
         &self.params
     }
 
-    /// The received command message (to route frames to this device).
-    pub fn command_message(&self) -> MessageHandle {
-        self.cmd_guard.handle
+    /// The messages the MCU reads (to route frames to this device): `HCU_MotorCmd` and
+    /// `BMS_State`.
+    pub fn received_messages(&self) -> [MessageHandle; 2] {
+        [self.cmd_guard.handle, self.bms_state_guard.handle]
+    }
+
+    /// Whether the discharge resistor is across the DC link now (module documentation; what
+    /// the plant must be given).
+    pub fn active_discharge(&self) -> bool {
+        self.discharging
     }
 
     /// What the plant measures for the controller: motor shaft speed, DC-link voltage and current
@@ -384,8 +433,11 @@ impl Mcu {
         for frame in rx {
             if self.cmd_guard.accepts(frame) {
                 self.accept(now_ns, frame);
+            } else if self.bms_state_guard.accepts(frame) {
+                self.accept_bms_state(frame);
             }
         }
+        self.update_discharge(now_ns);
         if let Some(t) = self.last_accepted_ns {
             if now_ns.saturating_sub(t) > self.watchdog_ns
                 && !self.watchdog_latched
@@ -433,6 +485,45 @@ impl Mcu {
         }
     }
 
+    /// `BMS_State.ContactorState`: whether the pack is connected (module documentation, "Active
+    /// discharge"). A value outside the DBC's table changes nothing.
+    fn accept_bms_state(&mut self, frame: &CanFrame) {
+        use ContactorState::*;
+        match ContactorState::from_dbc(decode(frame.payload(), self.contactor_sig) as u8) {
+            Some(Closed) => {
+                self.hv_was_closed = true;
+                self.hv_disconnected = false;
+                self.discharge_since_ns = None;
+                self.faults.active_discharge = false;
+            }
+            Some(Open | Welded | Fault) if self.hv_was_closed => self.hv_disconnected = true,
+            _ => {}
+        }
+    }
+
+    /// The active discharge from the link voltage measured and the time it has run.
+    fn update_discharge(&mut self, now_ns: u64) {
+        let p = &self.params;
+        self.discharging = false;
+        if !self.hv_disconnected || self.faults.active_discharge {
+            return;
+        }
+        let since = *self.discharge_since_ns.get_or_insert(now_ns);
+        if self.meas.dc_voltage_v <= p.discharged_v {
+            return;
+        }
+        if now_ns.saturating_sub(since) >= u64::from(p.active_discharge_max_ms) * 1_000_000 {
+            tracing::debug!(
+                now_ns,
+                link_v = self.meas.dc_voltage_v,
+                "MCU active discharge failed"
+            );
+            self.faults.active_discharge = true;
+            return;
+        }
+        self.discharging = true;
+    }
+
     /// `enabled`: the enable bit has been high for the enable time.
     fn update_torque(&mut self, dt: f64, enabled: bool) {
         let p = &self.params;
@@ -450,13 +541,15 @@ impl Mcu {
             under_voltage: enabled && v <= m.cutoff_voltage_min_v,
             over_current: me.dc_current_a.abs() > p.overcurrent_a,
             over_temperature: over_temp,
+            active_discharge: self.faults.active_discharge,
         };
         let commanded = self.last_accepted_ns.is_some();
         let running = commanded
             && enabled
             && self.cmd.direction != Direction::Neutral
             && !self.watchdog_latched
-            && !over_temp;
+            && !over_temp
+            && !self.discharging;
         let request = if running {
             match self.cmd.direction {
                 Direction::Reverse => -self.cmd.torque_nm,
@@ -548,6 +641,8 @@ impl Mcu {
                 flag(f.under_voltage),
                 flag(f.over_current),
                 flag(f.over_temperature),
+                flag(self.discharging),
+                flag(f.active_discharge),
             ]);
             tx(self.status.frame(&mut d));
         }

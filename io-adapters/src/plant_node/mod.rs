@@ -220,12 +220,14 @@ impl PlantNode {
     }
 
     /// The plant's whole command: the driveline command from the HCU, the motor torque the MCU
-    /// applies, whether its inverter switches (see [`crate::mcu::inverter_switching`]) and the
+    /// applies, whether its inverter switches (see [`crate::mcu::inverter_switching`]) and
+    /// whether its discharge resistor is on ([`crate::mcu::Mcu::active_discharge`]), and the
     /// engine command of the ECU.
     pub fn command(
         &self,
         motor_torque_nm: f64,
         inverter_switching: bool,
+        active_discharge: bool,
         engine: EngineCommand,
     ) -> HybridCommand {
         let c = self.cmd;
@@ -240,6 +242,7 @@ impl PlantNode {
             ring_brake_engage: c.ring_brake_engage,
             friction_brake_nm: c.friction_brake_nm,
             main_contactor: self.contactor,
+            active_discharge,
         }
     }
 
