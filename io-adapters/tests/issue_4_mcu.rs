@@ -512,10 +512,19 @@ fn the_link_is_discharged_once_the_pack_is_disconnected() {
     assert!(!m.faults().active_discharge);
     assert_eq!(status_flag(&net, &out, "McuActiveDischarge"), 0.0);
 
+    // Discharged once: the link rising again (a new precharge) does not start it again.
+    m.set_measurements(100.0, 100.0, 0.0, 60.0, 60.0);
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0))]);
+    t += STEP_PERIOD_NS;
+    assert!(
+        !m.active_discharge(),
+        "discharged once; the link rises again"
+    );
     // A new precharge and Closed; then Open with the link held at 320 V for good.
     m.set_measurements(100.0, 320.0, 0.0, 60.0, 60.0);
     step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(PRECHARGE)]);
     t += STEP_PERIOD_NS;
+    assert!(!m.active_discharge(), "precharging: the resistor is off");
     step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(CLOSED)]);
     t += STEP_PERIOD_NS;
     assert_eq!(m.torque_output_nm(), 50.0, "closed again: torque again");
@@ -541,11 +550,58 @@ fn the_link_is_discharged_once_the_pack_is_disconnected() {
     assert!(!m.active_discharge(), "2 s: the resistor goes off");
     assert!(m.faults().active_discharge);
     assert_eq!(status_flag(&net, &out, "McuFaultActiveDischarge"), 1.0);
-    // Latched while the pack is reported disconnected; Closed clears it.
+    // Latched while the pack is reported disconnected, and no torque; Closed clears it.
     step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(OPEN)]);
     t += STEP_PERIOD_NS;
     assert!(m.faults().active_discharge && !m.active_discharge());
+    assert_eq!(
+        m.torque_output_nm(),
+        0.0,
+        "no torque on a pack reported disconnected (it was 50 Nm after the fault, found by review)"
+    );
     step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(CLOSED)]);
     assert!(!m.faults().active_discharge);
     assert_eq!(m.torque_output_nm(), 50.0);
+}
+
+/// Stop 26, found by review: a precharge after a discharge, within its 2 s and after them. The
+/// resistor stayed on against the precharge (the link stalled at 2/3 of the pack) and, later, the
+/// 2 s timer latched `McuFaultActiveDischarge` during a normal precharge.
+#[test]
+fn a_precharge_after_a_discharge_is_not_discharged() {
+    const PRECHARGE: u8 = 1;
+    const CLOSED: u8 = 2;
+    const FAULT: u8 = 4;
+    let mut hcu = Hcu::new();
+    let net = Network::minibus().unwrap();
+    let mut m = mcu(&net);
+    let mut counter = 0u8;
+    let mut bms = |state: u8| {
+        let f = bms_state(&net, state, counter);
+        counter = checksum::next_counter(counter);
+        f
+    };
+    let mut t = 0;
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(CLOSED)]);
+    t += STEP_PERIOD_NS;
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(FAULT)]);
+    t += STEP_PERIOD_NS;
+    assert!(m.active_discharge());
+    m.set_measurements(0.0, 30.0, 0.0, 60.0, 60.0);
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(0.0))]);
+    t += STEP_PERIOD_NS;
+    assert!(!m.active_discharge() && !m.faults().active_discharge);
+    // 0.5 s later, a precharge: the link at 100 V and rising.
+    t += 500 * MS;
+    m.set_measurements(0.0, 100.0, 0.0, 60.0, 60.0);
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(0.0)), bms(PRECHARGE)]);
+    t += STEP_PERIOD_NS;
+    assert!(!m.active_discharge(), "the resistor on during a precharge");
+    // 3 s after the discharge began, still precharging.
+    t += 3000 * MS;
+    step(&mut m, t, &[hcu.frame(&Cmd::fwd(0.0)), bms(PRECHARGE)]);
+    assert!(
+        !m.faults().active_discharge,
+        "McuFaultActiveDischarge latched during a precharge"
+    );
 }

@@ -47,13 +47,14 @@
 //!   checked). Once the BMS has reported the contactor Closed, a report of Open, Welded or Fault
 //!   means the pack is (or should be) disconnected: the inverter switches its discharge resistor
 //!   across the DC link ([`Mcu::active_discharge`]; the plant's [`plant_rt::hv_bus`], 100 ohm)
-//!   and produces no torque, until the link is at most [`McuParams::discharged_v`] (60 V, the
-//!   limit below which a DC voltage counts as touch-safe) and for at most
-//!   [`McuParams::active_discharge_max_ms`] (2 s: a resistor rated for pulses). A link still above
-//!   60 V then is held up by something (welded contacts): `McuFaultActiveDischarge` latches, the
-//!   resistor is switched off. Both clear when `BMS_State` reports Closed again. Before any
-//!   Closed (key-on, precharge) nothing is discharged. `MCU_Status.McuActiveDischarge` says
-//!   when it is on.
+//!   until the link is at most [`McuParams::discharged_v`] (60 V, the limit below which a DC
+//!   voltage counts as touch-safe), once, and for at most [`McuParams::active_discharge_max_ms`]
+//!   (2 s: a resistor rated for pulses). A link still above 60 V then is held up by something
+//!   (welded contacts): `McuFaultActiveDischarge` latches, the resistor is switched off. The
+//!   inverter gives no torque from the disconnection on. A Precharge or Closed report ends all
+//!   of it (the resistor must not fight a precharge); only Closed clears the fault. Before any
+//!   Closed (key-on, the first precharge) nothing is discharged. `MCU_Status.McuActiveDischarge`
+//!   says when it is on.
 //! - **LimitedTorquePct**: the torque available now (envelope, voltage, temperature, current
 //!   limit, in the direction of the present command, motoring when there is none) over the
 //!   undegraded envelope at this speed (full-power voltage, cold winding), in percent.
@@ -236,8 +237,12 @@ pub struct Mcu {
     contactor_sig: SignalHandle,
     /// `BMS_State` has reported Closed (since the run's start or the last discharge).
     hv_was_closed: bool,
-    /// `BMS_State` reported Open, Welded or Fault after Closed: the link is to be discharged.
+    /// `BMS_State` reported Open, Welded or Fault after Closed, and no Precharge or Closed
+    /// since: the pack is disconnected, no torque.
     hv_disconnected: bool,
+    /// The link reached [`McuParams::discharged_v`] since the pack was disconnected: nothing
+    /// more to discharge until the next Precharge or Closed.
+    discharge_done: bool,
     /// When the active discharge began (`None`: not begun since the last Closed).
     discharge_since_ns: Option<u64>,
     discharging: bool,
@@ -283,6 +288,15 @@ impl Mcu {
                 "mcu: watchdog_ms and ramp_to_zero_s must be positive".into(),
             ));
         }
+        if !(params.discharged_v.is_finite() && params.discharged_v >= 0.0)
+            || params.active_discharge_max_ms == 0
+        {
+            return Err(DeviceError::InvalidParams(format!(
+                "mcu: discharged_v must be finite and >= 0 (got {}) and active_discharge_max_ms \
+                 at least 1 ms (got {})",
+                params.discharged_v, params.active_discharge_max_ms
+            )));
+        }
         let cmd = net.message("HCU_MotorCmd")?;
         let bms = net.message("BMS_State")?;
         let st = net.message("MCU_Status")?;
@@ -305,6 +319,7 @@ impl Mcu {
             contactor_sig: bms.signal("ContactorState")?,
             hv_was_closed: false,
             hv_disconnected: false,
+            discharge_done: false,
             discharge_since_ns: None,
             discharging: false,
             status,
@@ -490,11 +505,16 @@ impl Mcu {
     fn accept_bms_state(&mut self, frame: &CanFrame) {
         use ContactorState::*;
         match ContactorState::from_dbc(decode(frame.payload(), self.contactor_sig) as u8) {
-            Some(Closed) => {
-                self.hv_was_closed = true;
+            Some(state @ (Closed | Precharge)) => {
+                // A new connection, or an attempt at one: the resistor must not fight the
+                // precharge (found by review, stop 26). Only Closed clears the fault.
+                self.hv_was_closed |= state == Closed;
                 self.hv_disconnected = false;
+                self.discharge_done = false;
                 self.discharge_since_ns = None;
-                self.faults.active_discharge = false;
+                if state == Closed {
+                    self.faults.active_discharge = false;
+                }
             }
             Some(Open | Welded | Fault) if self.hv_was_closed => self.hv_disconnected = true,
             _ => {}
@@ -505,11 +525,12 @@ impl Mcu {
     fn update_discharge(&mut self, now_ns: u64) {
         let p = &self.params;
         self.discharging = false;
-        if !self.hv_disconnected || self.faults.active_discharge {
+        if !self.hv_disconnected || self.discharge_done || self.faults.active_discharge {
             return;
         }
         let since = *self.discharge_since_ns.get_or_insert(now_ns);
         if self.meas.dc_voltage_v <= p.discharged_v {
+            self.discharge_done = true;
             return;
         }
         if now_ns.saturating_sub(since) >= u64::from(p.active_discharge_max_ms) * 1_000_000 {
@@ -549,7 +570,7 @@ impl Mcu {
             && self.cmd.direction != Direction::Neutral
             && !self.watchdog_latched
             && !over_temp
-            && !self.discharging;
+            && !self.hv_disconnected;
         let request = if running {
             match self.cmd.direction {
                 Direction::Reverse => -self.cmd.torque_nm,
