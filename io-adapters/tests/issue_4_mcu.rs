@@ -30,9 +30,12 @@ impl Cmd {
     }
 }
 
+/// The MCU's peers on the bus: the HCU's commands and the BMS's `BMS_State`, each sealed with
+/// its next rolling counter.
 struct Hcu {
     net: Network,
     counter: u8,
+    bms_counter: u8,
 }
 
 impl Hcu {
@@ -40,7 +43,22 @@ impl Hcu {
         Hcu {
             net: Network::minibus().unwrap(),
             counter: 0,
+            bms_counter: 0,
         }
+    }
+
+    /// A `BMS_State` with `ContactorState` = `state`.
+    fn bms_state(&mut self, state: u8) -> CanFrame {
+        let m = self.net.message("BMS_State").unwrap();
+        let mut d = [0u8; 8];
+        encode(
+            &mut d,
+            m.signal("ContactorState").unwrap(),
+            f64::from(state),
+        );
+        m.protection.unwrap().seal(m.id(), &mut d, self.bms_counter);
+        self.bms_counter = checksum::next_counter(self.bms_counter);
+        m.handle.frame(&d)
     }
 
     /// A sealed HCU_MotorCmd with the next counter.
@@ -448,18 +466,11 @@ fn sends_its_messages_at_their_rates_with_valid_protection() {
     );
 }
 
-/// A sealed `BMS_State` with `ContactorState` = `state` and the rolling counter `counter`.
-fn bms_state(net: &Network, state: u8, counter: u8) -> CanFrame {
-    let m = net.message("BMS_State").unwrap();
-    let mut d = [0u8; 8];
-    encode(
-        &mut d,
-        m.signal("ContactorState").unwrap(),
-        f64::from(state),
-    );
-    m.protection.unwrap().seal(m.id(), &mut d, counter);
-    m.handle.frame(&d)
-}
+/// `ContactorState` values of `BMS_State`.
+const OPEN: u8 = 0;
+const PRECHARGE: u8 = 1;
+const CLOSED: u8 = 2;
+const FAULT: u8 = 4;
 
 fn status_flag(net: &Network, frames: &[CanFrame], name: &str) -> f64 {
     let st = net.message("MCU_Status").unwrap();
@@ -473,33 +484,35 @@ fn status_flag(net: &Network, frames: &[CanFrame], name: &str) -> f64 {
 /// `McuFaultActiveDischarge`, which Closed clears. The flags go out in `MCU_Status`.
 #[test]
 fn the_link_is_discharged_once_the_pack_is_disconnected() {
-    const OPEN: u8 = 0;
-    const PRECHARGE: u8 = 1;
-    const CLOSED: u8 = 2;
-    const FAULT: u8 = 4;
     let mut hcu = Hcu::new();
     let net = Network::minibus().unwrap();
     let mut m = mcu(&net);
-    let mut counter = 0u8;
-    let mut bms = |state: u8| {
-        let f = bms_state(&net, state, counter);
-        counter = checksum::next_counter(counter);
-        f
-    };
     let mut t = 0;
     // Open and precharging at key-on, a link of 320 V: no discharge.
     for state in [OPEN, PRECHARGE] {
-        let out = step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(state)]);
+        let out = step(
+            &mut m,
+            t,
+            &[hcu.frame(&Cmd::fwd(50.0)), hcu.bms_state(state)],
+        );
         t += STEP_PERIOD_NS;
         assert!(!m.active_discharge(), "state {state}: not closed yet");
         assert_eq!(status_flag(&net, &out, "McuActiveDischarge"), 0.0);
     }
-    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(CLOSED)]);
+    step(
+        &mut m,
+        t,
+        &[hcu.frame(&Cmd::fwd(50.0)), hcu.bms_state(CLOSED)],
+    );
     t += STEP_PERIOD_NS;
     assert!(!m.active_discharge());
     assert_eq!(m.torque_output_nm(), 50.0);
     // Opened: the resistor goes on, the torque off, at the step that reads it.
-    let out = step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(FAULT)]);
+    let out = step(
+        &mut m,
+        t,
+        &[hcu.frame(&Cmd::fwd(50.0)), hcu.bms_state(FAULT)],
+    );
     t += STEP_PERIOD_NS;
     assert!(m.active_discharge());
     assert_eq!(m.torque_output_nm(), 0.0, "no torque while discharging");
@@ -522,17 +535,25 @@ fn the_link_is_discharged_once_the_pack_is_disconnected() {
     );
     // A new precharge and Closed; then Open with the link held at 320 V for good.
     m.set_measurements(100.0, 320.0, 0.0, 60.0, 60.0);
-    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(PRECHARGE)]);
+    step(
+        &mut m,
+        t,
+        &[hcu.frame(&Cmd::fwd(50.0)), hcu.bms_state(PRECHARGE)],
+    );
     t += STEP_PERIOD_NS;
     assert!(!m.active_discharge(), "precharging: the resistor is off");
-    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(CLOSED)]);
+    step(
+        &mut m,
+        t,
+        &[hcu.frame(&Cmd::fwd(50.0)), hcu.bms_state(CLOSED)],
+    );
     t += STEP_PERIOD_NS;
     assert_eq!(m.torque_output_nm(), 50.0, "closed again: torque again");
     let opened_at = t;
     let mut last = Vec::new();
     while t < opened_at + 2000 * MS {
         let rx = if t == opened_at {
-            vec![hcu.frame(&Cmd::fwd(50.0)), bms(OPEN)]
+            vec![hcu.frame(&Cmd::fwd(50.0)), hcu.bms_state(OPEN)]
         } else {
             vec![hcu.frame(&Cmd::fwd(50.0))]
         };
@@ -551,7 +572,11 @@ fn the_link_is_discharged_once_the_pack_is_disconnected() {
     assert!(m.faults().active_discharge);
     assert_eq!(status_flag(&net, &out, "McuFaultActiveDischarge"), 1.0);
     // Latched while the pack is reported disconnected, and no torque; Closed clears it.
-    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(OPEN)]);
+    step(
+        &mut m,
+        t,
+        &[hcu.frame(&Cmd::fwd(50.0)), hcu.bms_state(OPEN)],
+    );
     t += STEP_PERIOD_NS;
     assert!(m.faults().active_discharge && !m.active_discharge());
     assert_eq!(
@@ -559,7 +584,11 @@ fn the_link_is_discharged_once_the_pack_is_disconnected() {
         0.0,
         "no torque on a pack reported disconnected (it was 50 Nm after the fault, found by review)"
     );
-    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(CLOSED)]);
+    step(
+        &mut m,
+        t,
+        &[hcu.frame(&Cmd::fwd(50.0)), hcu.bms_state(CLOSED)],
+    );
     assert!(!m.faults().active_discharge);
     assert_eq!(m.torque_output_nm(), 50.0);
 }
@@ -569,22 +598,21 @@ fn the_link_is_discharged_once_the_pack_is_disconnected() {
 /// 2 s timer latched `McuFaultActiveDischarge` during a normal precharge.
 #[test]
 fn a_precharge_after_a_discharge_is_not_discharged() {
-    const PRECHARGE: u8 = 1;
-    const CLOSED: u8 = 2;
-    const FAULT: u8 = 4;
     let mut hcu = Hcu::new();
     let net = Network::minibus().unwrap();
     let mut m = mcu(&net);
-    let mut counter = 0u8;
-    let mut bms = |state: u8| {
-        let f = bms_state(&net, state, counter);
-        counter = checksum::next_counter(counter);
-        f
-    };
     let mut t = 0;
-    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(CLOSED)]);
+    step(
+        &mut m,
+        t,
+        &[hcu.frame(&Cmd::fwd(50.0)), hcu.bms_state(CLOSED)],
+    );
     t += STEP_PERIOD_NS;
-    step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0)), bms(FAULT)]);
+    step(
+        &mut m,
+        t,
+        &[hcu.frame(&Cmd::fwd(50.0)), hcu.bms_state(FAULT)],
+    );
     t += STEP_PERIOD_NS;
     assert!(m.active_discharge());
     m.set_measurements(0.0, 30.0, 0.0, 60.0, 60.0);
@@ -594,12 +622,20 @@ fn a_precharge_after_a_discharge_is_not_discharged() {
     // 0.5 s later, a precharge: the link at 100 V and rising.
     t += 500 * MS;
     m.set_measurements(0.0, 100.0, 0.0, 60.0, 60.0);
-    step(&mut m, t, &[hcu.frame(&Cmd::fwd(0.0)), bms(PRECHARGE)]);
+    step(
+        &mut m,
+        t,
+        &[hcu.frame(&Cmd::fwd(0.0)), hcu.bms_state(PRECHARGE)],
+    );
     t += STEP_PERIOD_NS;
     assert!(!m.active_discharge(), "the resistor on during a precharge");
     // 3 s after the discharge began, still precharging.
     t += 3000 * MS;
-    step(&mut m, t, &[hcu.frame(&Cmd::fwd(0.0)), bms(PRECHARGE)]);
+    step(
+        &mut m,
+        t,
+        &[hcu.frame(&Cmd::fwd(0.0)), hcu.bms_state(PRECHARGE)],
+    );
     assert!(
         !m.faults().active_discharge,
         "McuFaultActiveDischarge latched during a precharge"
