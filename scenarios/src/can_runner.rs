@@ -34,6 +34,8 @@ pub struct TestSwitches {
     pub hcu: HcuTestSwitches,
     /// The MCU's watchdog never trips.
     pub mcu_ignore_watchdog: bool,
+    /// The MCU never discharges the DC link.
+    pub mcu_no_active_discharge: bool,
 }
 
 /// The interface name in `can.log`.
@@ -113,6 +115,8 @@ impl<'s> CanRun<'s> {
         sim.hcu.set_test_switches(switches.hcu);
         sim.mcu
             .set_ignore_watchdog_for_test(switches.mcu_ignore_watchdog);
+        sim.mcu
+            .set_no_active_discharge_for_test(switches.mcu_no_active_discharge);
 
         let env = Environment {
             grade_pct: 0.0,

@@ -69,6 +69,7 @@ const IGNORE_BMS_TIMEOUT: TestSwitches = TestSwitches {
         drive_on_unusable_battery: false,
     },
     mcu_ignore_watchdog: false,
+    mcu_no_active_discharge: false,
 };
 
 const IGNORE_WATCHDOG: TestSwitches = TestSwitches {
@@ -79,6 +80,7 @@ const IGNORE_WATCHDOG: TestSwitches = TestSwitches {
         drive_on_unusable_battery: false,
     },
     mcu_ignore_watchdog: true,
+    mcu_no_active_discharge: false,
 };
 
 #[test]
@@ -150,6 +152,7 @@ fn bms_regen_ccl_limit_fails_when_the_hcu_ignores_the_bms_limits() {
                 drive_on_unusable_battery: false,
             },
             mcu_ignore_watchdog: false,
+            mcu_no_active_discharge: false,
         },
         &[
             ("bms_limits", "worst excess over the limits"),
@@ -235,6 +238,7 @@ fn signal_override_pack_current_fails_when_the_hcu_drives_on_an_unusable_battery
                 drive_on_unusable_battery: true,
             },
             mcu_ignore_watchdog: false,
+            mcu_no_active_discharge: false,
         },
         &[("engine_drives_on", "worst speed error")],
     );
@@ -248,6 +252,7 @@ const SKIP_MCU_FAULT_CLEAR: TestSwitches = TestSwitches {
         drive_on_unusable_battery: false,
     },
     mcu_ignore_watchdog: false,
+    mcu_no_active_discharge: false,
 };
 
 #[test]
@@ -293,5 +298,41 @@ fn bms_limit_falls_hot_pack_fails_without_a_reaction_time() {
         c.message.contains("discharge limit 30.000 A") && !c.message.contains("the largest of"),
         "{}",
         c.message
+    );
+}
+
+const NO_ACTIVE_DISCHARGE: TestSwitches = TestSwitches {
+    hcu: HcuTestSwitches {
+        ignore_bms_timeout: false,
+        ignore_bms_limits: false,
+        skip_mcu_fault_clear: false,
+        drive_on_unusable_battery: false,
+    },
+    mcu_ignore_watchdog: false,
+    mcu_no_active_discharge: true,
+};
+
+/// Stop 26: the three scenarios in which the BMS opens the contactor judge the MCU's active
+/// discharge. With an MCU that never discharges, the links keep their charge (near 300 V, the
+/// bleeder's 10 s) and the welded pack feeds only the DC/DC, with no discharge fault.
+#[test]
+fn the_active_discharge_checks_fail_without_the_discharge() {
+    passes_then_fails(
+        "bms_overcurrent_opens_contactor",
+        NO_ACTIVE_DISCHARGE,
+        &[("link_discharged", "outside <= 60")],
+    );
+    passes_then_fails(
+        "contactor_dropout_under_load",
+        NO_ACTIVE_DISCHARGE,
+        &[("link_discharged", "outside <= 60")],
+    );
+    passes_then_fails(
+        "contactor_welded_after_trip",
+        NO_ACTIVE_DISCHARGE,
+        &[
+            ("pack_feeds_the_discharge_resistor", "outside 5.5 ..= 7"),
+            ("discharge_fails_on_the_weld", "outside >= 1"),
+        ],
     );
 }

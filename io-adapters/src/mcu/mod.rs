@@ -272,6 +272,7 @@ pub struct Mcu {
     state: McuState,
     faults: McuFaults,
     ignore_watchdog: bool,
+    no_active_discharge: bool,
 }
 
 impl Mcu {
@@ -279,6 +280,12 @@ impl Mcu {
     /// accepted command is held for ever). Off by default.
     pub fn set_ignore_watchdog_for_test(&mut self, ignore: bool) {
         self.ignore_watchdog = ignore;
+    }
+
+    /// Deliberate defect for negative-control tests only: the active discharge never starts
+    /// (the link keeps its charge). Off by default.
+    pub fn set_no_active_discharge_for_test(&mut self, off: bool) {
+        self.no_active_discharge = off;
     }
 
     /// Resolves every handle the MCU needs and checks the parameters (set-up; may allocate).
@@ -367,6 +374,7 @@ impl Mcu {
             state: McuState::Off,
             faults: McuFaults::default(),
             ignore_watchdog: false,
+            no_active_discharge: false,
             params,
         })
     }
@@ -525,7 +533,11 @@ impl Mcu {
     fn update_discharge(&mut self, now_ns: u64) {
         let p = &self.params;
         self.discharging = false;
-        if !self.hv_disconnected || self.discharge_done || self.faults.active_discharge {
+        if !self.hv_disconnected
+            || self.discharge_done
+            || self.faults.active_discharge
+            || self.no_active_discharge
+        {
             return;
         }
         let since = *self.discharge_since_ns.get_or_insert(now_ns);
