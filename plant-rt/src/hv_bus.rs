@@ -37,7 +37,8 @@
 //!   step comes first, then the inverter's draw (one after the other within the step).
 //!
 //! - **Active discharge** (stop 26): the inverter can switch its discharge resistor
-//!   `R_ad` across the link (its controller decides when: [`crate::hybrid::HybridCommand::active_discharge`]).
+//!   `R_ad` across the link (its controller decides when:
+//!   [`crate::hybrid::HybridCommand::active_discharge`]).
 //!   With the contactor open it empties the link with the bleeder in parallel,
 //!   `V(t + dt) = V(t) exp(-dt / (R_ad C))` on top of [`bled_v`] ([`discharged_v`]: the product of
 //!   the two exponentials is the parallel resistors' exact solution): 100 ohm x 1 mF = 0.1 s,

@@ -61,9 +61,10 @@ fn passes_then_fails(name: &str, broken: TestSwitches, failing: &[(&str, &str)])
     }
 }
 
-const IGNORE_BMS_TIMEOUT: TestSwitches = TestSwitches {
+/// The reference controllers as shipped: no test switch on.
+const SHIPPED: TestSwitches = TestSwitches {
     hcu: HcuTestSwitches {
-        ignore_bms_timeout: true,
+        ignore_bms_timeout: false,
         ignore_bms_limits: false,
         skip_mcu_fault_clear: false,
         drive_on_unusable_battery: false,
@@ -72,15 +73,17 @@ const IGNORE_BMS_TIMEOUT: TestSwitches = TestSwitches {
     mcu_no_active_discharge: false,
 };
 
-const IGNORE_WATCHDOG: TestSwitches = TestSwitches {
+const IGNORE_BMS_TIMEOUT: TestSwitches = TestSwitches {
     hcu: HcuTestSwitches {
-        ignore_bms_timeout: false,
-        ignore_bms_limits: false,
-        skip_mcu_fault_clear: false,
-        drive_on_unusable_battery: false,
+        ignore_bms_timeout: true,
+        ..SHIPPED.hcu
     },
+    ..SHIPPED
+};
+
+const IGNORE_WATCHDOG: TestSwitches = TestSwitches {
     mcu_ignore_watchdog: true,
-    mcu_no_active_discharge: false,
+    ..SHIPPED
 };
 
 #[test]
@@ -147,12 +150,9 @@ fn bms_regen_ccl_limit_fails_when_the_hcu_ignores_the_bms_limits() {
         TestSwitches {
             hcu: HcuTestSwitches {
                 ignore_bms_limits: true,
-                ignore_bms_timeout: false,
-                skip_mcu_fault_clear: false,
-                drive_on_unusable_battery: false,
+                ..SHIPPED.hcu
             },
-            mcu_ignore_watchdog: false,
-            mcu_no_active_discharge: false,
+            ..SHIPPED
         },
         &[
             ("bms_limits", "worst excess over the limits"),
@@ -232,13 +232,10 @@ fn signal_override_pack_current_fails_when_the_hcu_drives_on_an_unusable_battery
         "signal_override_pack_current",
         TestSwitches {
             hcu: HcuTestSwitches {
-                ignore_bms_limits: false,
-                ignore_bms_timeout: false,
-                skip_mcu_fault_clear: false,
                 drive_on_unusable_battery: true,
+                ..SHIPPED.hcu
             },
-            mcu_ignore_watchdog: false,
-            mcu_no_active_discharge: false,
+            ..SHIPPED
         },
         &[("engine_drives_on", "worst speed error")],
     );
@@ -246,13 +243,10 @@ fn signal_override_pack_current_fails_when_the_hcu_drives_on_an_unusable_battery
 
 const SKIP_MCU_FAULT_CLEAR: TestSwitches = TestSwitches {
     hcu: HcuTestSwitches {
-        ignore_bms_timeout: false,
-        ignore_bms_limits: false,
         skip_mcu_fault_clear: true,
-        drive_on_unusable_battery: false,
+        ..SHIPPED.hcu
     },
-    mcu_ignore_watchdog: false,
-    mcu_no_active_discharge: false,
+    ..SHIPPED
 };
 
 #[test]
@@ -302,14 +296,8 @@ fn bms_limit_falls_hot_pack_fails_without_a_reaction_time() {
 }
 
 const NO_ACTIVE_DISCHARGE: TestSwitches = TestSwitches {
-    hcu: HcuTestSwitches {
-        ignore_bms_timeout: false,
-        ignore_bms_limits: false,
-        skip_mcu_fault_clear: false,
-        drive_on_unusable_battery: false,
-    },
-    mcu_ignore_watchdog: false,
     mcu_no_active_discharge: true,
+    ..SHIPPED
 };
 
 /// Stop 26: the three scenarios in which the BMS opens the contactor judge the MCU's active

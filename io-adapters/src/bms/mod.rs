@@ -24,8 +24,8 @@
 //!   failure, the contactor state is Fault and `BmsFaultPrecharge` is set. While not Closed both
 //!   limits are 0.
 //! - **Contactor protection** (stop 23): a critical fault trips the BMS: over-current still there
-//!   [`BmsParams::over_current_open_ms`] (500 ms, counted as the flag) after `BmsFaultOverCurrent` was set (1 s over
-//!   DCL/CCL + 20 A in all), the pack above 65 degC for 1 s, above 425 V or below 225 V for
+//!   [`BmsParams::over_current_open_ms`] (500 ms, counted as the flag) after
+//!   `BmsFaultOverCurrent` was set (1 s over DCL/CCL + 20 A in all), the pack above 65 degC for 1 s, above 425 V or below 225 V for
 //!   200 ms, or the sensing lost beyond its timeout and grace time (300 ms: the BMS cannot watch
 //!   its cells). On the trip both limits go to 0 (the HCU is asked to take the current away);
 //!   the contactor opens once the sensed current is at most [`BmsParams::break_current_a`]
@@ -46,8 +46,9 @@
 //!   counts from the step after the one that declares Closed (stop 26; before, that step's
 //!   precharge time counted too, and the trip came 40 ms after Closed), with the link at 95 %
 //!   of the pack (16.5 V apart at 330 V): the plant closes within a frame, but a contactor that
-//!   has not closed 50 ms after it was told to is taken for dropped out (it failed to close). **Weld**: after the BMS opened the contactor (from the step
-//!   after), more than [`BmsParams::weld_current_a`] (2 A) still flowing with the link within
+//!   has not closed 50 ms after it was told to is taken for dropped out (it failed to close).
+//!   **Weld**: after the BMS opened the contactor (from the step after), more than
+//!   [`BmsParams::weld_current_a`] (2 A) still flowing with the link within
 //!   [`BmsParams::weld_track_v`] (3 V) of the pack for [`BmsParams::weld_detect_ms`] (200 ms):
 //!   state Welded (3) and `BmsFaultContactor`, latched. An open contactor parts the two
 //!   voltages (the pack's `i r` step when the load goes, then the bleeder), so a current

@@ -175,6 +175,21 @@ pub struct McuFaults {
     pub active_discharge: bool,
 }
 
+/// Where the active discharge is, since the pack was last reported connected (module
+/// documentation, "Active discharge").
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Discharge {
+    /// Not begun.
+    Idle,
+    /// The resistor is across the link, since `since_ns`.
+    Running { since_ns: u64 },
+    /// The link reached [`McuParams::discharged_v`]: nothing more until the next Precharge or
+    /// Closed.
+    Done,
+    /// The maximum time ran out above it: `McuFaultActiveDischarge`, until the next Closed.
+    Failed,
+}
+
 /// Commanded direction (`MotorDirectionCmd`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Direction {
@@ -235,17 +250,12 @@ pub struct Mcu {
     cmd_sig: CmdSignals,
     bms_state_guard: RxGuard,
     contactor_sig: SignalHandle,
-    /// `BMS_State` has reported Closed (since the run's start or the last discharge).
+    /// `BMS_State` has reported Closed since the run's start.
     hv_was_closed: bool,
     /// `BMS_State` reported Open, Welded or Fault after Closed, and no Precharge or Closed
     /// since: the pack is disconnected, no torque.
     hv_disconnected: bool,
-    /// The link reached [`McuParams::discharged_v`] since the pack was disconnected: nothing
-    /// more to discharge until the next Precharge or Closed.
-    discharge_done: bool,
-    /// When the active discharge began (`None`: not begun since the last Closed).
-    discharge_since_ns: Option<u64>,
-    discharging: bool,
+    discharge: Discharge,
     status: TxMessage,
     /// `MCU_Status`'s signals (torque, speed, state, the seven fault flags, the active discharge
     /// and its fault), encoded only when changed: the state and the flags rarely change, the
@@ -326,9 +336,7 @@ impl Mcu {
             contactor_sig: bms.signal("ContactorState")?,
             hv_was_closed: false,
             hv_disconnected: false,
-            discharge_done: false,
-            discharge_since_ns: None,
-            discharging: false,
+            discharge: Discharge::Idle,
             status,
             status_memo: EncodeMemo::new([
                 st.signal("MotorTorqueActual")?,
@@ -393,7 +401,7 @@ impl Mcu {
     /// Whether the discharge resistor is across the DC link now (module documentation; what
     /// the plant must be given).
     pub fn active_discharge(&self) -> bool {
-        self.discharging
+        matches!(self.discharge, Discharge::Running { .. })
     }
 
     /// What the plant measures for the controller: motor shaft speed, DC-link voltage and current
@@ -518,10 +526,8 @@ impl Mcu {
                 // precharge (found by review, stop 26). Only Closed clears the fault.
                 self.hv_was_closed |= state == Closed;
                 self.hv_disconnected = false;
-                self.discharge_done = false;
-                self.discharge_since_ns = None;
-                if state == Closed {
-                    self.faults.active_discharge = false;
+                if state == Closed || self.discharge != Discharge::Failed {
+                    self.discharge = Discharge::Idle;
                 }
             }
             Some(Open | Welded | Fault) if self.hv_was_closed => self.hv_disconnected = true,
@@ -532,29 +538,23 @@ impl Mcu {
     /// The active discharge from the link voltage measured and the time it has run.
     fn update_discharge(&mut self, now_ns: u64) {
         let p = &self.params;
-        self.discharging = false;
-        if !self.hv_disconnected
-            || self.discharge_done
-            || self.faults.active_discharge
-            || self.no_active_discharge
+        let since_ns = match self.discharge {
+            _ if !self.hv_disconnected || self.no_active_discharge => return,
+            Discharge::Idle => now_ns,
+            Discharge::Running { since_ns } => since_ns,
+            Discharge::Done | Discharge::Failed => return,
+        };
+        let v = self.meas.dc_voltage_v;
+        self.discharge = if v <= p.discharged_v {
+            Discharge::Done
+        } else if now_ns.saturating_sub(since_ns)
+            >= u64::from(p.active_discharge_max_ms) * 1_000_000
         {
-            return;
-        }
-        let since = *self.discharge_since_ns.get_or_insert(now_ns);
-        if self.meas.dc_voltage_v <= p.discharged_v {
-            self.discharge_done = true;
-            return;
-        }
-        if now_ns.saturating_sub(since) >= u64::from(p.active_discharge_max_ms) * 1_000_000 {
-            tracing::debug!(
-                now_ns,
-                link_v = self.meas.dc_voltage_v,
-                "MCU active discharge failed"
-            );
-            self.faults.active_discharge = true;
-            return;
-        }
-        self.discharging = true;
+            tracing::debug!(now_ns, link_v = v, "MCU active discharge failed");
+            Discharge::Failed
+        } else {
+            Discharge::Running { since_ns }
+        };
     }
 
     /// `enabled`: the enable bit has been high for the enable time.
@@ -574,7 +574,7 @@ impl Mcu {
             under_voltage: enabled && v <= m.cutoff_voltage_min_v,
             over_current: me.dc_current_a.abs() > p.overcurrent_a,
             over_temperature: over_temp,
-            active_discharge: self.faults.active_discharge,
+            active_discharge: self.discharge == Discharge::Failed,
         };
         let commanded = self.last_accepted_ns.is_some();
         let running = commanded
@@ -674,7 +674,7 @@ impl Mcu {
                 flag(f.under_voltage),
                 flag(f.over_current),
                 flag(f.over_temperature),
-                flag(self.discharging),
+                flag(self.active_discharge()),
                 flag(f.active_discharge),
             ]);
             tx(self.status.frame(&mut d));
