@@ -215,6 +215,58 @@ impl RxGuard {
     pub fn accepted(&self) -> u64 {
         self.accepted
     }
+
+    /// Forgets the last counter: the sender was powered up again (a key-on) and counts from 0,
+    /// so its next frame is taken as the first. The statistics and fault bits stay.
+    pub fn resync(&mut self) {
+        self.last_counter = None;
+    }
+}
+
+/// Terminal 15, the ignition line, as a device's wire sees it: on, or off since the first step
+/// that saw it off. A device keyed off runs its shutdown (its after-run) and then sleeps: it
+/// sends nothing more until it is powered up again (a key-on restarts it from its power-on
+/// state: the bench's `CanLoop`). On by default.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Ignition {
+    off: bool,
+    off_since_ns: Option<u64>,
+    asleep: bool,
+}
+
+impl Ignition {
+    /// Sets the line (between two steps, as the wire is read).
+    pub fn set(&mut self, on: bool) {
+        self.off = !on;
+        if on {
+            self.off_since_ns = None;
+        }
+    }
+
+    /// The line is on.
+    pub fn is_on(&self) -> bool {
+        !self.off
+    }
+
+    /// At a step at `now_ns`: `None` with the line on, or how long it has been off (0 at the
+    /// first step that sees it off), ns.
+    pub fn off_for_ns(&mut self, now_ns: u64) -> Option<u64> {
+        if !self.off {
+            return None;
+        }
+        let since = *self.off_since_ns.get_or_insert(now_ns);
+        Some(now_ns.saturating_sub(since))
+    }
+
+    /// The device's after-run is over: it sends nothing until it is powered up again.
+    pub fn sleep(&mut self) {
+        self.asleep = true;
+    }
+
+    /// The device has gone to sleep (keyed off, after-run over).
+    pub fn asleep(&self) -> bool {
+        self.asleep
+    }
 }
 
 /// An emulated CAN device, object-safe: what a gateway or an executive task drives.

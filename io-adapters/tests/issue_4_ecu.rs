@@ -118,3 +118,34 @@ fn reports_the_engine_measurements_every_10_ms() {
         1.0
     );
 }
+
+/// Stop 27. Keyed off, the ECU stops the engine at once, even with the HCU still asking for it
+/// to run with torque, reports for its 500 ms after-run and then sleeps (sends nothing).
+#[test]
+fn keyed_off_the_engine_stops_and_the_ecu_sleeps_after_its_after_run() {
+    let net = Network::minibus().unwrap();
+    let mut ecu = Ecu::new(EcuParams::default(), &net).unwrap();
+    ecu.step(0, &[cmd(&net, 120.0, START, 0)], &mut |_| {});
+    assert!(ecu.engine_command().run);
+    ecu.set_ignition(false);
+    let mut counter = 1;
+    let mut t = STEP_PERIOD_NS;
+    let mut last_sent = None;
+    while t <= 800 * MS {
+        let mut sent = 0;
+        ecu.step(t, &[cmd(&net, 120.0, START, counter)], &mut |_| sent += 1);
+        counter = checksum::next_counter(counter);
+        let c = ecu.engine_command();
+        assert!(!c.run && c.torque_nm == 0.0, "{} ms: no injection", t / MS);
+        if sent > 0 {
+            last_sent = Some(t);
+        }
+        t += STEP_PERIOD_NS;
+    }
+    assert!(ecu.asleep());
+    assert_eq!(
+        last_sent.map(|t| t / MS),
+        Some(500),
+        "the last ECU_Status 490 ms after the first step that saw the key off (10 ms)"
+    );
+}

@@ -641,3 +641,64 @@ fn a_precharge_after_a_discharge_is_not_discharged() {
         "McuFaultActiveDischarge latched during a precharge"
     );
 }
+
+/// Stop 27. Keyed off, the inverter gives no torque at once (whatever the HCU still asks), judges
+/// no watchdog when the HCU falls silent, discharges the link when the BMS reports the contactor
+/// open, and sleeps (sends nothing more) once 500 ms have passed and no discharge runs: with the
+/// link held up, only after its 2 s.
+#[test]
+fn keyed_off_the_inverter_stops_discharges_and_then_sleeps() {
+    for held_up in [false, true] {
+        let mut hcu = Hcu::new();
+        let net = Network::minibus().unwrap();
+        let mut m = mcu(&net);
+        let mut t = 0;
+        for state in [PRECHARGE, CLOSED] {
+            step(
+                &mut m,
+                t,
+                &[hcu.frame(&Cmd::fwd(50.0)), hcu.bms_state(state)],
+            );
+            t += STEP_PERIOD_NS;
+        }
+        assert_eq!(m.torque_output_nm(), 50.0);
+        m.set_ignition(false);
+        let off_at = t;
+        step(&mut m, t, &[hcu.frame(&Cmd::fwd(50.0))]);
+        t += STEP_PERIOD_NS;
+        assert_eq!(m.torque_output_nm(), 0.0, "keyed off: no torque");
+        // The HCU falls silent; the BMS opens 50 ms after the key-off.
+        while t < off_at + 50 * MS {
+            step(&mut m, t, &[]);
+            t += STEP_PERIOD_NS;
+        }
+        step(&mut m, t, &[hcu.bms_state(OPEN)]);
+        t += STEP_PERIOD_NS;
+        assert!(m.active_discharge(), "told Open: the discharge runs");
+        if !held_up {
+            m.set_measurements(0.0, 55.0, 0.0, 60.0, 60.0);
+        }
+        let mut slept_at = None;
+        while t < off_at + 3000 * MS && slept_at.is_none() {
+            let out = step(&mut m, t, &[]);
+            assert!(!out.is_empty(), "awake: it reports");
+            if m.asleep() {
+                slept_at = Some(t - off_at);
+            }
+            t += STEP_PERIOD_NS;
+        }
+        assert!(!m.faults().watchdog, "no watchdog while keyed off");
+        let slept_ms = slept_at.expect("it sleeps") / MS;
+        if held_up {
+            assert!(m.faults().active_discharge, "the held-up link faults it");
+            assert_eq!(
+                slept_ms, 2050,
+                "at the end of its 2 s discharge, from 50 ms"
+            );
+        } else {
+            assert!(!m.faults().active_discharge);
+            assert_eq!(slept_ms, 500, "after its 500 ms after-run");
+        }
+        assert_eq!(m.torque_output_nm(), 0.0);
+    }
+}

@@ -32,8 +32,8 @@
 //!   (20 A: a contactor broken under load arcs, wears and may weld) and at the latest
 //!   [`BmsParams::open_emergency_ms`] (300 ms) after the trip, whatever the current (also when it
 //!   cannot be sensed). A trip in the precharge opens at once (the resistor limits the current).
-//!   The state is then Fault and stays latched for the run: the bench has no key cycle, and a
-//!   real BMS clears such a fault only at the next key-on. [`Bms::trip`] says what tripped it,
+//!   The state is then Fault and stays latched until the next key-on (below), when a real BMS
+//!   clears such a fault. [`Bms::trip`] says what tripped it,
 //!   when, and whether it opened under load.
 //! - **Contactor diagnosis** (stop 24): the BMS has no auxiliary contact on the contactor; it
 //!   judges the contacts by what it senses. **Dropout**: while Closed, the sensed link voltage
@@ -71,6 +71,17 @@
 //!   resistance grows as the pack cools (`exp(0.02 (25 - T))`), so a *temperature* sensor that
 //!   reads 40 K low doubles it and can make a true 100 A look implausible: the check trusts
 //!   the temperature it senses.
+//! - **Ignition** (terminal 15, [`Bms::set_ignition`]; stop 27): keyed off, both limits go to 0
+//!   and the BMS opens its contactor as after a trip, but to Open and with no fault: at the
+//!   first step with the sensed current at most the 20 A break current, at the latest
+//!   [`BmsParams::open_emergency_ms`] (300 ms) after the key-off ([`Bms::shutdown`] records it).
+//!   A precharge stops at once. The weld check runs after this opening too (the inverter's
+//!   active discharge and the DC/DC load the link). It reports for
+//!   [`BmsParams::after_run_ms`] (1 s) after the opening and then sleeps (sends nothing). What
+//!   it keeps over the key cycle is its non-volatile memory ([`BmsMemory`]): its SOC estimate
+//!   and a weld. Powered up with a weld ([`Bms::power_up_with`]) it reports Welded with
+//!   `BmsFaultContactor` from its first frame and neither precharges nor gives current; every
+//!   other fault and trip is cleared by the key-on.
 //! - **BMS_State** is sent every 100 ms and also at once when the contactor state changes: the
 //!   plant's contactor follows this message, since the bench has no coil wire.
 //! - **Limits** (see [`BmsParams`] for the tables): `L_dis = dcl_soc(soc) x dcl_temp(T)`,
@@ -104,7 +115,7 @@ use plant_rt::battery::{module_emf_v, module_resistance_ohm};
 use plant_rt::engine::interpolate;
 
 use crate::dbc::{decode, encode, encode_integer, MessageHandle, Network, SignalHandle};
-use crate::device::{dt_s, CanDevice, DeviceError, TxMessage};
+use crate::device::{dt_s, CanDevice, DeviceError, Ignition, TxMessage};
 use crate::frame::CanFrame;
 
 /// A piecewise-linear table, clamped at both ends.
@@ -266,6 +277,10 @@ pub struct BmsParams {
     pub module_voltage_spread_v: f64,
     /// Assumed module temperature spread (max - min): 2 K.
     pub module_temp_spread_c: f64,
+    /// Keyed off, the BMS reports this long after its contactor is open (the weld check's
+    /// 200 ms with margin, and the inverter's discharge seen) before it sleeps: 1000 ms
+    /// (assumed).
+    pub after_run_ms: u32,
 }
 
 impl Default for BmsParams {
@@ -330,6 +345,7 @@ impl Default for BmsParams {
             current_plausibility_ramp_ms: 1000,
             module_voltage_spread_v: 0.05,
             module_temp_spread_c: 2.0,
+            after_run_ms: 1000,
         }
     }
 }
@@ -506,10 +522,11 @@ pub enum ContactorState {
     /// Closed.
     Closed = 2,
     /// Opened by the BMS, but current still flows with the link at the pack's voltage: the
-    /// contacts are welded ([`BmsParams::weld_current_a`]). Latched for the run.
+    /// contacts are welded ([`BmsParams::weld_current_a`]). Latched, and kept over the key cycle
+    /// ([`BmsMemory`]).
     Welded = 3,
-    /// Opened by the BMS on a fault (precharge failure or a critical fault), latched for the
-    /// run.
+    /// Opened by the BMS on a fault (precharge failure or a critical fault), latched until the
+    /// next key-on.
     Fault = 4,
 }
 
@@ -558,6 +575,32 @@ pub struct Trip {
     /// The current was above the break current (or unknown) when it opened: it opened at
     /// [`BmsParams::open_emergency_ms`].
     pub opened_under_load: bool,
+}
+
+/// A shutdown at key-off ([`Bms::set_ignition`]): the BMS opens its contactor as after a
+/// trip, but to Open and with no fault.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Shutdown {
+    /// The first step that saw the ignition off, ns.
+    pub keyed_off_ns: u64,
+    /// When the contactor was opened; `None` while waiting for the current to fall below
+    /// [`BmsParams::break_current_a`] (or while it was not closed: nothing to open).
+    pub opened_ns: Option<u64>,
+    /// The current was above the break current (or unknown) when it opened: it opened at
+    /// [`BmsParams::open_emergency_ms`] after the key-off.
+    pub opened_under_load: bool,
+}
+
+/// What the BMS keeps over key-off in its non-volatile memory ([`Bms::memory`],
+/// [`Bms::power_up_with`]).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct BmsMemory {
+    /// Its SOC estimate (`None`: it had none, and takes one from the open-circuit voltage).
+    pub soc_estimate: Option<f64>,
+    /// It found its contactor welded: it reports Welded from its power-up on and does not
+    /// precharge (it cannot open the contacts, and a pack it cannot disconnect is not to be
+    /// used).
+    pub contactor_welded: bool,
 }
 
 /// The fault flags of `BMS_State`.
@@ -726,6 +769,9 @@ pub struct Bms {
     ccl_a: f64,
     /// The limits' temperature terms at the last temperature they were formed at.
     temperature_terms: Option<TemperatureTerms>,
+    ignition: Ignition,
+    shutdown: Option<Shutdown>,
+    forget_weld: bool,
 }
 
 impl Bms {
@@ -802,6 +848,9 @@ impl Bms {
             dcl_a: 0.0,
             ccl_a: 0.0,
             temperature_terms: None,
+            ignition: Ignition::default(),
+            shutdown: None,
+            forget_weld: false,
             params,
         })
     }
@@ -857,9 +906,52 @@ impl Bms {
         self.trip
     }
 
+    /// Terminal 15, read by wire before a step (module documentation, "Ignition").
+    pub fn set_ignition(&mut self, on: bool) {
+        self.ignition.set(on);
+    }
+
+    /// Keyed off and its after-run over: it is not to be stepped until it is powered up again.
+    pub fn asleep(&self) -> bool {
+        self.ignition.asleep()
+    }
+
+    /// The key-off shutdown, once the ignition went off.
+    pub fn shutdown(&self) -> Option<Shutdown> {
+        self.shutdown
+    }
+
+    /// Deliberate defect for negative-control tests only: a weld is not kept over the key cycle
+    /// ([`Bms::power_up_with`] ignores it). Off by default.
+    pub fn set_forget_weld_for_test(&mut self, forget: bool) {
+        self.forget_weld = forget;
+    }
+
+    /// What it would keep over key-off in its non-volatile memory now.
+    pub fn memory(&self) -> BmsMemory {
+        BmsMemory {
+            soc_estimate: self.soc,
+            contactor_welded: self.contactor == ContactorState::Welded,
+        }
+    }
+
+    /// At its power-up (before its first step): takes back what its non-volatile memory kept
+    /// (module documentation, "Ignition").
+    pub fn power_up_with(&mut self, memory: BmsMemory) {
+        self.soc = memory.soc_estimate;
+        if memory.contactor_welded && !self.forget_weld {
+            self.contactor = ContactorState::Welded;
+            self.faults.contactor = true;
+        }
+    }
+
     /// One 10 ms step at `now_ns`: takes the `PLANT_PackSense` frames in `rx` (the last one
     /// wins), integrates the SOC, updates faults and limits, sends the messages due.
     pub fn step(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut impl FnMut(CanFrame)) {
+        if self.ignition.asleep() {
+            // Keyed off and asleep: nothing runs until it is powered up again.
+            return;
+        }
         let p = &self.params;
         let ms = |v: u32| u64::from(v) * 1_000_000;
         let dt = dt_s(self.last_step_ns, now_ns);
@@ -899,9 +991,21 @@ impl Bms {
         // The contactor checks (dropout, plausibility) count from the step after the one that
         // declares Closed: that step's time was precharge.
         let closed_before = self.contactor == ContactorState::Closed;
-        // Precharge, judged on the link voltage.
-        if self.contactor == ContactorState::Open && self.trip.is_none() {
+        let keyed_off = self.ignition.off_for_ns(now_ns).is_some();
+        if keyed_off && self.shutdown.is_none() {
+            self.shutdown = Some(Shutdown {
+                keyed_off_ns: now_ns,
+                opened_ns: None,
+                opened_under_load: false,
+            });
+        }
+        // Precharge, judged on the link voltage; keyed off, a precharge stops at once (its
+        // resistor limits the current).
+        if self.contactor == ContactorState::Open && self.trip.is_none() && !keyed_off {
             self.contactor = ContactorState::Precharge;
+        }
+        if keyed_off && self.contactor == ContactorState::Precharge {
+            self.contactor = ContactorState::Open;
         }
         if self.contactor == ContactorState::Precharge {
             let precharged = sensing
@@ -1045,6 +1149,19 @@ impl Bms {
                 }
             }
         }
+        // Key-off: opened as after a trip (below the break current, or at the emergency time),
+        // to Open with no fault.
+        if let Some(sd) = self.shutdown.as_mut() {
+            if sd.opened_ns.is_none() && self.contactor == ContactorState::Closed {
+                let low_current = sensing && current_trusted && i.abs() <= p.break_current_a;
+                let emergency = now_ns.saturating_sub(sd.keyed_off_ns) >= ms(p.open_emergency_ms);
+                if low_current || emergency {
+                    sd.opened_ns = Some(now_ns);
+                    sd.opened_under_load = !low_current;
+                    self.contactor = ContactorState::Open;
+                }
+            }
+        }
         if self
             .trip
             .is_some_and(|t| t.cause == TripCause::ContactorDropout)
@@ -1053,11 +1170,13 @@ impl Bms {
         }
         // Welded: opened (before this step: this step's sensing predates the opening), yet
         // current flows and the link stays at the pack's voltage.
-        let opened_before = self
+        let opened_ns = self
             .trip
             .and_then(|t| t.opened_ns)
-            .is_some_and(|t| t < now_ns);
-        if self.contactor == ContactorState::Fault && opened_before && sensing {
+            .or(self.shutdown.and_then(|sd| sd.opened_ns));
+        let opened_before = opened_ns.is_some_and(|t| t < now_ns);
+        let opened_state = matches!(self.contactor, ContactorState::Fault | ContactorState::Open);
+        if opened_state && opened_before && sensing {
             // With a current it no longer trusts, on the voltage alone: an open contactor parts
             // the link from the pack within the 200 ms (the bleeder, the active discharge).
             let flows = (!current_trusted || i.abs() > p.weld_current_a)
@@ -1070,6 +1189,7 @@ impl Bms {
 
         if self.contactor != ContactorState::Closed
             || self.trip.is_some()
+            || keyed_off
             || (faults.sensor && grace_over)
         {
             self.dcl_a = 0.0;
@@ -1103,6 +1223,15 @@ impl Bms {
 
         self.transmit(tx);
         self.steps += 1;
+        // Keyed off: asleep once the contactor has been out of Closed for the after-run.
+        if let Some(sd) = self.shutdown {
+            let quiet_since = sd.opened_ns.unwrap_or(sd.keyed_off_ns);
+            if self.contactor != ContactorState::Closed
+                && now_ns.saturating_sub(quiet_since) >= ms(self.params.after_run_ms)
+            {
+                self.ignition.sleep();
+            }
+        }
     }
 
     fn transmit(&mut self, tx: &mut impl FnMut(CanFrame)) {
@@ -1886,6 +2015,135 @@ mod tests {
         }
         assert_eq!(b.bms.contactor(), ContactorState::Fault);
         assert!(!b.bms.faults().contactor);
+    }
+
+    /// Stop 27. Keyed off, the BMS takes its limits to 0 at once and opens its contactor to Open
+    /// (no fault) once the current is below the 20 A break current, at the latest 300 ms after
+    /// the key-off; it reports for 1 s after the opening and then sleeps. A precharge stops at
+    /// once.
+    #[test]
+    fn keyed_off_the_contactor_opens_to_open_and_the_bms_sleeps_after_its_after_run() {
+        let loaded = Sense {
+            current_a: 100.0,
+            link_v: 300.0,
+            pack_v: 300.0,
+            ..HEALTHY
+        };
+        for falls in [true, false] {
+            let mut b = Bench::closed(BmsParams::default(), 200);
+            b.hold(100, Some(loaded));
+            assert!(b.bms.dcl_a() > 100.0);
+            b.bms.set_ignition(false);
+            let off_at = b.t_ns;
+            b.step(Some(loaded));
+            assert_eq!(b.bms.dcl_a(), 0.0, "keyed off: no current");
+            assert_eq!(b.bms.ccl_a(), 0.0);
+            assert_eq!(
+                b.bms.contactor(),
+                ContactorState::Closed,
+                "100 A: not broken"
+            );
+            let after = if falls { OPENED } else { loaded };
+            while b.bms.contactor() == ContactorState::Closed {
+                b.step(Some(after));
+            }
+            let sd = b.bms.shutdown().unwrap();
+            let opened = sd.opened_ns.unwrap() - off_at;
+            assert_eq!(b.bms.contactor(), ContactorState::Open);
+            assert_eq!(
+                b.bms.faults(),
+                BmsFaults::default(),
+                "a shutdown is no fault"
+            );
+            assert_eq!(b.bms.trip(), None);
+            if falls {
+                assert_eq!(opened, 10 * MS, "at the first step below 20 A");
+                assert!(!sd.opened_under_load);
+            } else {
+                assert_eq!(opened, 300 * MS, "at the emergency time");
+                assert!(sd.opened_under_load);
+            }
+            assert_eq!(b.last_state().0, 0.0, "Open, sent at once");
+            // Awake and reporting for 1 s after the opening, then asleep.
+            let opened_at = sd.opened_ns.unwrap();
+            let mut last_sent = 0;
+            while !b.bms.asleep() {
+                b.frames.clear();
+                b.step(Some(OPENED));
+                if !b.frames.is_empty() {
+                    last_sent = b.t_ns - STEP_PERIOD_NS - opened_at;
+                }
+                assert!(b.t_ns - opened_at <= 1010 * MS, "it sleeps");
+            }
+            assert_eq!(b.t_ns - STEP_PERIOD_NS - opened_at, 1000 * MS);
+            assert!(
+                last_sent >= 980 * MS,
+                "BMS_Limits to the end of the after-run"
+            );
+            b.frames.clear();
+            b.hold(500, Some(OPENED));
+            assert!(b.frames.is_empty(), "asleep: nothing sent");
+        }
+        // Precharging when keyed off: Open at once.
+        let mut b = Bench::new(BmsParams::default());
+        b.step(Some(Sense {
+            link_v: 50.0,
+            ..OPENED
+        }));
+        assert_eq!(b.bms.contactor(), ContactorState::Precharge);
+        b.bms.set_ignition(false);
+        b.step(Some(Sense {
+            link_v: 80.0,
+            ..OPENED
+        }));
+        assert_eq!(b.bms.contactor(), ContactorState::Open);
+    }
+
+    /// Stop 27. A weld found after the key-off's opening (the DC/DC and the inverter's
+    /// discharge resistor still fed, the link at the pack's voltage) is kept in the BMS's
+    /// non-volatile memory: powered up again, it reports Welded with `BmsFaultContactor` from
+    /// its first frame, does not precharge and gives no current; the SOC estimate is kept too.
+    #[test]
+    fn a_weld_found_at_key_off_is_kept_over_the_key_cycle() {
+        let mut b = Bench::closed(BmsParams::default(), 200);
+        b.bms.set_ignition(false);
+        b.step(Some(OPENED));
+        assert_eq!(b.bms.contactor(), ContactorState::Open);
+        let fed = Sense {
+            current_a: 6.3,
+            ..HEALTHY
+        };
+        b.hold(200, Some(fed));
+        assert_eq!(b.bms.contactor(), ContactorState::Welded);
+        assert!(b.bms.faults().contactor);
+        let memory = b.bms.memory();
+        assert!(memory.contactor_welded);
+        assert_eq!(memory.soc_estimate, b.bms.soc_estimate());
+
+        let mut up = Bench::new(BmsParams::default());
+        up.bms.power_up_with(memory);
+        up.hold(1000, Some(fed));
+        assert_eq!(up.bms.contactor(), ContactorState::Welded, "no precharge");
+        assert_eq!((up.bms.dcl_a(), up.bms.ccl_a()), (0.0, 0.0));
+        assert_eq!(up.last_state().0, 3.0);
+        assert_eq!(up.last_state_signal("BmsFaultContactor"), 1.0);
+        assert!(up.bms.soc_estimate().is_some());
+
+        // Without a weld, the SOC estimate alone carries over and it precharges as at any key-on.
+        let mut b = Bench::closed(BmsParams::default(), 200);
+        b.bms.set_ignition(false);
+        b.hold(1100, Some(OPENED));
+        let memory = b.bms.memory();
+        assert!(!memory.contactor_welded);
+        let mut up = Bench::new(BmsParams::default().with_initial_soc(0.9));
+        up.bms.power_up_with(memory);
+        up.hold(200, Some(HEALTHY));
+        assert_eq!(up.bms.contactor(), ContactorState::Closed);
+        let kept = memory.soc_estimate.unwrap();
+        assert!(
+            (up.bms.soc_estimate().unwrap() - kept).abs() < 1e-4,
+            "not 0.9"
+        );
     }
 
     /// A current sensor stuck at 0 A while the pack sags under 100 A: the voltage is 47 V below

@@ -17,6 +17,9 @@
 //!   used at once. [`Ecu::command_timed_out`] tells it (`ECU_Status` has no bit for it).
 //! - **Torque request** is clamped to 0..[`EcuParams::max_torque_request_nm`] (300 Nm, the
 //!   signal range); the plant's full-load curve limits it further.
+//! - **Ignition** (terminal 15, [`Ecu::set_ignition`]; stop 27): keyed off, the ECU stops the
+//!   engine at once (no injection: run request off, torque 0, whatever the HCU asks), reports
+//!   for its after-run ([`EcuParams::after_run_ms`], 500 ms) and then sleeps (sends nothing).
 //! - **ECU_Status** reports the measured engine speed (rpm), torque, fuel rate (g/s) and the
 //!   plant's engine state (Stopped, Cranking, Running; Fault is not produced by this emulation).
 
@@ -25,7 +28,7 @@ use plant_rt::units::rad_s_to_rpm;
 
 use crate::dbc::EncodeMemo;
 use crate::dbc::{decode, MessageHandle, Network, SignalHandle};
-use crate::device::{CanDevice, DeviceError, RxGuard, TxMessage};
+use crate::device::{CanDevice, DeviceError, Ignition, RxGuard, TxMessage};
 use crate::frame::CanFrame;
 
 /// ECU parameters with documented defaults.
@@ -35,6 +38,8 @@ pub struct EcuParams {
     pub watchdog_ms: u32,
     /// Largest torque request passed on: 300 Nm.
     pub max_torque_request_nm: f64,
+    /// Keyed off, the ECU reports this long before it sleeps: 500 ms (assumed).
+    pub after_run_ms: u32,
 }
 
 impl Default for EcuParams {
@@ -42,6 +47,7 @@ impl Default for EcuParams {
         EcuParams {
             watchdog_ms: 50,
             max_torque_request_nm: 300.0,
+            after_run_ms: 500,
         }
     }
 }
@@ -67,6 +73,7 @@ pub struct Ecu {
     torque_nm: f64,
     fuel_rate_kg_s: f64,
     state: EngineState,
+    ignition: Ignition,
 }
 
 impl Ecu {
@@ -100,6 +107,7 @@ impl Ecu {
             torque_nm: 0.0,
             fuel_rate_kg_s: 0.0,
             state: EngineState::Stopped,
+            ignition: Ignition::default(),
             params,
         })
     }
@@ -140,6 +148,16 @@ impl Ecu {
         }
     }
 
+    /// Terminal 15, read by wire before a step (module documentation).
+    pub fn set_ignition(&mut self, on: bool) {
+        self.ignition.set(on);
+    }
+
+    /// Keyed off and its after-run over: it is not to be stepped until it is powered up again.
+    pub fn asleep(&self) -> bool {
+        self.ignition.asleep()
+    }
+
     /// No accepted command for longer than the watchdog time (or none yet).
     pub fn command_timed_out(&self) -> bool {
         self.timed_out
@@ -153,6 +171,10 @@ impl Ecu {
     /// One 10 ms step at `now_ns`: takes the `HCU_EngineCmd` frames in `rx`, runs the watchdog
     /// and sends `ECU_Status`.
     pub fn step(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut impl FnMut(CanFrame)) {
+        if self.ignition.asleep() {
+            // Keyed off and asleep: nothing runs until it is powered up again.
+            return;
+        }
         for frame in rx {
             if self.cmd_guard.accepts(frame) {
                 let d = frame.payload();
@@ -169,6 +191,15 @@ impl Ecu {
         self.timed_out = self
             .last_accepted_ns
             .is_none_or(|t| now_ns.saturating_sub(t) > self.watchdog_ns);
+        if let Some(off_ns) = self.ignition.off_for_ns(now_ns) {
+            // Keyed off: no injection, whatever the HCU asks.
+            self.run = false;
+            self.requested_torque_nm = 0.0;
+            if off_ns >= u64::from(self.params.after_run_ms) * 1_000_000 {
+                self.ignition.sleep();
+                return;
+            }
+        }
         if self.status.due(self.steps) {
             let state: u8 = match self.state {
                 EngineState::Stopped => 0,

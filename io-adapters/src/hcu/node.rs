@@ -56,6 +56,12 @@
 //!   [`HcuParams::battery_usable_again_a`] (10 A), or the contactor opens. BMS data gone
 //!   invalid meanwhile does not end it (it says nothing of the limits; the invalid data's own
 //!   safe state holds), and restarts the 200 ms of the entry.
+//! - **Ignition** (terminal 15, [`HcuNode::set_ignition`]; stop 27): keyed off, the HCU shuts
+//!   the drive down: the motor command goes out with torque 0 and enable 0, the engine command
+//!   with Stop and 0 Nm, the driveline command as the strategy decides (the friction brake
+//!   follows the brake pedal). It sends them for its after-run ([`HcuParams::after_run_ms`],
+//!   500 ms) and then sleeps (sends nothing; the PLANT node's actuators hold the last
+//!   command). The BMS opens its contactor on the same wire.
 
 use plant_rt::driver::Pedals;
 use plant_rt::motor::{torque_limit_nm, MotorParams};
@@ -68,7 +74,9 @@ use super::strategy::{
 use crate::bms::ContactorState;
 use crate::dbc::EncodeMemo;
 use crate::dbc::{decode, MessageHandle, Network, SignalHandle};
-use crate::device::{CanDevice, DeviceError, RxGuard, RxVerdict, TxMessage, STEP_PERIOD_MS};
+use crate::device::{
+    CanDevice, DeviceError, Ignition, RxGuard, RxVerdict, TxMessage, STEP_PERIOD_MS,
+};
 use crate::frame::CanFrame;
 
 /// HCU node parameters with documented defaults.
@@ -88,6 +96,9 @@ pub struct HcuParams {
     /// ... for this long: 200 ms (10 BMS_Limits frames; the first `BMS_Limits` after the
     /// contactor closes may still carry the 0 A of the precharge).
     pub battery_unusable_ms: u32,
+    /// Keyed off, the HCU sends its shutdown commands this long before it sleeps: 500 ms
+    /// (assumed).
+    pub after_run_ms: u32,
 }
 
 impl Default for HcuParams {
@@ -98,6 +109,7 @@ impl Default for HcuParams {
             battery_unusable_a: 1.0,
             battery_usable_again_a: 10.0,
             battery_unusable_ms: 200,
+            after_run_ms: 500,
         }
     }
 }
@@ -206,6 +218,7 @@ pub struct HcuNode {
     state: StrategyState,
     outputs: StrategyOutputs,
     switches: HcuTestSwitches,
+    ignition: Ignition,
 }
 
 impl HcuNode {
@@ -330,6 +343,7 @@ impl HcuNode {
             state: StrategyState::default(),
             outputs: StrategyOutputs::default(),
             switches: HcuTestSwitches::default(),
+            ignition: Ignition::default(),
             calibration: Calibration::from_params(vehicle),
             motor: vehicle.motor.clone(),
             strategy_params,
@@ -487,6 +501,10 @@ impl HcuNode {
 
     /// One 10 ms step at `now_ns`: takes the frames in `rx`, decides, sends the three commands.
     pub fn step(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut impl FnMut(CanFrame)) {
+        if self.ignition.asleep() {
+            // Keyed off and asleep: nothing runs until it is powered up again.
+            return;
+        }
         for frame in rx {
             self.take(now_ns, frame);
         }
@@ -564,7 +582,29 @@ impl HcuNode {
         );
         self.state = state;
         self.outputs = outputs;
+        if let Some(off_ns) = self.ignition.off_for_ns(now_ns) {
+            if off_ns >= u64::from(self.params.after_run_ms) * 1_000_000 {
+                self.ignition.sleep();
+                return;
+            }
+            // Keyed off: the drive shut down (module documentation).
+            let c = &mut self.outputs.command;
+            c.motor_enable = false;
+            c.motor_torque_nm = 0.0;
+            c.engine.run = false;
+            c.engine.torque_nm = 0.0;
+        }
         self.transmit(valid, tx);
+    }
+
+    /// Terminal 15, read by wire before a step (module documentation).
+    pub fn set_ignition(&mut self, on: bool) {
+        self.ignition.set(on);
+    }
+
+    /// Keyed off and its after-run over: it is not to be stepped until it is powered up again.
+    pub fn asleep(&self) -> bool {
+        self.ignition.asleep()
     }
 
     fn transmit(&mut self, valid: bool, tx: &mut impl FnMut(CanFrame)) {
@@ -677,6 +717,68 @@ mod tests {
         fn limp_home(&self) -> bool {
             self.node.inputs.limp_home
         }
+    }
+
+    /// Stop 27. Keyed off, the HCU shuts the drive down: with no BMS data and the accelerator
+    /// pressed it runs limp home and asks the engine to run; keyed off, it sends Stop with 0 Nm and the motor disabled, for
+    /// its 500 ms after-run, and then nothing.
+    #[test]
+    fn keyed_off_the_hcu_stops_the_engine_and_sleeps_after_its_after_run() {
+        let mut b = BmsFeed::new();
+        let net = Network::minibus().unwrap();
+        let engine = net.message("HCU_EngineCmd").unwrap();
+        let motor = net.message("HCU_MotorCmd").unwrap();
+        let (start_stop, enable) = (
+            engine.signal("EngineStartStopReq").unwrap(),
+            motor.signal("MotorEnableCmd").unwrap(),
+        );
+        // The driver on the accelerator, at rest.
+        let vehicle = net.message("PLANT_Vehicle").unwrap();
+        let mut d = [0u8; 8];
+        encode(&mut d, vehicle.signal("AccelPedalPos").unwrap(), 50.0);
+        encode(&mut d, vehicle.signal("GearActual").unwrap(), 2.0);
+        let pedal = vehicle.handle.frame(&d);
+        let step = |b: &mut BmsFeed| {
+            let mut out = Vec::new();
+            b.node
+                .step(b.t_ms * 1_000_000, &[pedal], &mut |f| out.push(f));
+            b.t_ms += 10;
+            let find = |m: &crate::dbc::MessageInfo| {
+                out.iter()
+                    .find(|f| m.handle.matches(f))
+                    .map(|f| f.payload_bytes())
+            };
+            (find(engine), find(motor))
+        };
+        for _ in 0..50 {
+            step(&mut b);
+        }
+        let (e, _) = step(&mut b);
+        assert!(b.limp_home(), "no BMS data: limp home");
+        assert_eq!(
+            decode(&e.unwrap(), start_stop),
+            1.0,
+            "the engine asked to run"
+        );
+        b.node.set_ignition(false);
+        let off_ms = b.t_ms;
+        loop {
+            let (e, m) = step(&mut b);
+            if b.node.asleep() {
+                assert!(e.is_none() && m.is_none(), "asleep: nothing sent");
+                break;
+            }
+            assert_eq!(decode(&e.unwrap(), start_stop), 2.0, "keyed off: Stop");
+            assert_eq!(
+                decode(&m.unwrap(), enable),
+                0.0,
+                "keyed off: motor disabled"
+            );
+            assert!(b.t_ms - off_ms <= 510, "it sleeps");
+        }
+        assert_eq!(b.t_ms - 10 - off_ms, 500, "after its 500 ms after-run");
+        let (e, m) = step(&mut b);
+        assert!(e.is_none() && m.is_none());
     }
 
     /// Both limits at 0 with the contactor closed: engine-only limp home after 200 ms, not

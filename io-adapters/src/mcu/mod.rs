@@ -55,6 +55,10 @@
 //!   of it (the resistor must not fight a precharge); only Closed clears the fault. Before any
 //!   Closed (key-on, the first precharge) nothing is discharged. `MCU_Status.McuActiveDischarge`
 //!   says when it is on.
+//! - **Ignition** (terminal 15, [`Mcu::set_ignition`]; stop 27): keyed off, the inverter gives no
+//!   torque (as disabled) and judges no command watchdog (the HCU shuts down too); its active
+//!   discharge runs as above when the BMS reports the contactor open. It sleeps (sends nothing)
+//!   once it has been off for [`McuParams::after_run_ms`] (500 ms) and no discharge is running.
 //! - **LimitedTorquePct**: the torque available now (envelope, voltage, temperature, current
 //!   limit, in the direction of the present command, motoring when there is none) over the
 //!   undegraded envelope at this speed (full-power voltage, cold winding), in percent.
@@ -65,7 +69,7 @@ use plant_rt::units::rad_s_to_rpm;
 use crate::bms::ContactorState;
 use crate::dbc::EncodeMemo;
 use crate::dbc::{decode, encode, MessageHandle, Network, SignalHandle};
-use crate::device::{dt_s, ramp_toward, CanDevice, DeviceError, RxGuard, TxMessage};
+use crate::device::{dt_s, ramp_toward, CanDevice, DeviceError, Ignition, RxGuard, TxMessage};
 use crate::frame::CanFrame;
 
 /// MCU parameters. [`Default`] is the paper's motor (from the embedded minibus parameter file)
@@ -95,6 +99,9 @@ pub struct McuParams {
     /// The active discharge runs at most this long: 2 s; the link still above
     /// [`McuParams::discharged_v`] then sets `McuFaultActiveDischarge`.
     pub active_discharge_max_ms: u32,
+    /// Keyed off, the MCU reports at least this long (and to the end of a running discharge)
+    /// before it sleeps: 500 ms (assumed).
+    pub after_run_ms: u32,
 }
 
 impl Default for McuParams {
@@ -110,6 +117,7 @@ impl Default for McuParams {
             overtemp_inverter_c: 125.0,
             discharged_v: 60.0,
             active_discharge_max_ms: 2000,
+            after_run_ms: 500,
         }
     }
 }
@@ -283,6 +291,7 @@ pub struct Mcu {
     faults: McuFaults,
     ignore_watchdog: bool,
     no_active_discharge: bool,
+    ignition: Ignition,
 }
 
 impl Mcu {
@@ -383,6 +392,7 @@ impl Mcu {
             faults: McuFaults::default(),
             ignore_watchdog: false,
             no_active_discharge: false,
+            ignition: Ignition::default(),
             params,
         })
     }
@@ -396,6 +406,16 @@ impl Mcu {
     /// `BMS_State`.
     pub fn received_messages(&self) -> [MessageHandle; 2] {
         [self.cmd_guard.handle, self.bms_state_guard.handle]
+    }
+
+    /// Terminal 15, read by wire before a step (module documentation).
+    pub fn set_ignition(&mut self, on: bool) {
+        self.ignition.set(on);
+    }
+
+    /// Keyed off and its after-run over: it is not to be stepped until it is powered up again.
+    pub fn asleep(&self) -> bool {
+        self.ignition.asleep()
     }
 
     /// Whether the discharge resistor is across the DC link now (module documentation; what
@@ -461,6 +481,10 @@ impl Mcu {
     /// One 10 ms step at `now_ns`: takes the `HCU_MotorCmd` frames in `rx` (others are ignored),
     /// runs the watchdog and the limits, updates the output torque and sends the messages due.
     pub fn step(&mut self, now_ns: u64, rx: &[CanFrame], tx: &mut impl FnMut(CanFrame)) {
+        if self.ignition.asleep() {
+            // Keyed off and asleep: nothing runs until it is powered up again.
+            return;
+        }
         for frame in rx {
             if self.cmd_guard.accepts(frame) {
                 self.accept(now_ns, frame);
@@ -469,10 +493,12 @@ impl Mcu {
             }
         }
         self.update_discharge(now_ns);
+        let off_ns = self.ignition.off_for_ns(now_ns);
         if let Some(t) = self.last_accepted_ns {
             if now_ns.saturating_sub(t) > self.watchdog_ns
                 && !self.watchdog_latched
                 && !self.ignore_watchdog
+                && off_ns.is_none()
             {
                 tracing::debug!(now_ns, "MCU command watchdog tripped");
                 self.watchdog_latched = true;
@@ -484,9 +510,13 @@ impl Mcu {
         let enabled = self
             .enabled_since_ns
             .is_some_and(|t| now_ns.saturating_sub(t) >= enable_ns);
-        self.update_torque(dt, enabled);
+        self.update_torque(dt, enabled && off_ns.is_none());
         self.transmit(tx);
         self.steps += 1;
+        let after_run_ns = u64::from(self.params.after_run_ms) * 1_000_000;
+        if off_ns.is_some_and(|t| t >= after_run_ns) && !self.active_discharge() {
+            self.ignition.sleep();
+        }
     }
 
     fn accept(&mut self, now_ns: u64, frame: &CanFrame) {

@@ -214,6 +214,15 @@ impl PlantNode {
         self.contactor = contacts(self.told, fault, &mut self.fused);
     }
 
+    /// The HCU and the BMS were powered up again (a key-on): their rolling counters start
+    /// again, so the next `HCU_DrivelineCmd` and `BMS_State` are taken as the first (without
+    /// it the key-on's Precharge report, out of sequence, would be rejected). The bench knows
+    /// the key-on: it holds the ignition.
+    pub fn devices_powered_up(&mut self) {
+        self.cmd_guard.resync();
+        self.bms_state_guard.resync();
+    }
+
     /// Counter/checksum statistics of the received driveline commands.
     pub fn command_guard(&self) -> &RxGuard {
         &self.cmd_guard
