@@ -160,6 +160,7 @@ impl Task<CanCycleWorld> for PublishTask {
             bms_soc_estimate: sim.bms.soc_estimate().unwrap_or(f64::NAN),
             strategy: *sim.hcu.outputs(),
             external_silent_ms: 0.0,
+            ignition_off: false,
         };
         tap.tick(tick, &sample);
     }

@@ -175,6 +175,16 @@ struct ExternalDecode {
     engine_state: SignalHandle,
 }
 
+/// The emulated devices as they power up: what a key-on restarts them from (their code from
+/// flash; the BMS's SOC estimate comes from its non-volatile memory).
+#[derive(Clone, Debug)]
+struct PowerOnImage {
+    hcu: HcuNode,
+    mcu: Mcu,
+    ecu: Ecu,
+    bms: Bms,
+}
+
 /// The hybrid minibus with its driver and the five nodes on one virtual bus.
 pub struct CanLoop {
     /// The plant.
@@ -230,6 +240,9 @@ pub struct CanLoop {
     /// [`VirtualBus::frames_delivered`] when `frames_in` last emptied the nodes' and the
     /// monitor's receive queues.
     delivered_when_drained: u64,
+    /// Terminal 15 (the ignition line to the four emulated devices).
+    ignition_on: bool,
+    power_on: Box<PowerOnImage>,
 }
 
 impl CanLoop {
@@ -275,12 +288,12 @@ impl CanLoop {
             motor: params.motor.clone(),
             ..McuParams::default()
         };
+        let hcu = HcuNode::new(HcuParams::default(), strategy, &params, &net)?;
+        let mcu = Mcu::new(mcu_params, &net)?;
+        let ecu = Ecu::new(EcuParams::default(), &net)?;
+        let bms = Bms::new(BmsParams::default().with_initial_soc(init.soc), &net)?;
         let mut sim = CanLoop {
             plant_node: PlantNode::new(init.gear, &net)?,
-            hcu: HcuNode::new(HcuParams::default(), strategy, &params, &net)?,
-            mcu: Mcu::new(mcu_params, &net)?,
-            ecu: Ecu::new(EcuParams::default(), &net)?,
-            bms: Bms::new(BmsParams::default().with_initial_soc(init.soc), &net)?,
             // Key-on: the contactor open and the DC link discharged; the BMS precharges and
             // closes it (`PlantNode`'s module documentation).
             plant: HybridPlant::new(
@@ -318,6 +331,17 @@ impl CanLoop {
             ext_active_discharge: false,
             ext_engine: EngineCommand::default(),
             delivered_when_drained: 0,
+            ignition_on: true,
+            power_on: Box::new(PowerOnImage {
+                hcu: hcu.clone(),
+                mcu: mcu.clone(),
+                ecu: ecu.clone(),
+                bms: bms.clone(),
+            }),
+            hcu,
+            mcu,
+            ecu,
+            bms,
         };
         sim.filter_rx()?;
         Ok(sim)
@@ -359,6 +383,69 @@ impl CanLoop {
     pub fn set_external(&mut self, node: usize, external: bool) {
         if node != PLANT && node < self.external.len() {
             self.external[node] = external;
+        }
+    }
+
+    /// Takes the emulated devices as they are now for what a key-on restarts them from: call
+    /// after changing their set-up (test switches) before the run starts. [`CanLoop::new`]
+    /// takes them as built. Set-up; allocates.
+    pub fn keep_power_on_image(&mut self) {
+        *self.power_on = PowerOnImage {
+            hcu: self.hcu.clone(),
+            mcu: self.mcu.clone(),
+            ecu: self.ecu.clone(),
+            bms: self.bms.clone(),
+        };
+    }
+
+    /// Terminal 15, the ignition line to the emulated HCU, MCU, ECU and BMS (read before the
+    /// next tick's steps). Off, each runs its shutdown and then sleeps (is not stepped, sends
+    /// nothing; what it would receive is discarded). Back on, each is restarted from its
+    /// power-on state ([`keep_power_on_image`](Self::keep_power_on_image)), the BMS with what
+    /// its non-volatile memory kept ([`Bms::memory`]: its SOC estimate, a weld), and the PLANT node takes their counters as starting again. The PLANT
+    /// node (the bench) and the plant are not switched. A key-on clones the image (allocates
+    /// once per key-on, not per tick).
+    pub fn set_ignition(&mut self, on: bool) {
+        if on == self.ignition_on {
+            return;
+        }
+        self.ignition_on = on;
+        if on {
+            let memory = self.bms.memory();
+            let img = &*self.power_on;
+            self.hcu.clone_from(&img.hcu);
+            self.mcu.clone_from(&img.mcu);
+            self.ecu.clone_from(&img.ecu);
+            self.bms.clone_from(&img.bms);
+            self.bms.power_up_with(memory);
+            for node in [HCU, MCU, ECU, BMS] {
+                self.inbox[node].len = 0;
+            }
+            self.plant_node.devices_powered_up();
+            tracing::debug!(tick = self.tick, "key-on: the emulated devices power up");
+        } else {
+            self.hcu.set_ignition(false);
+            self.mcu.set_ignition(false);
+            self.ecu.set_ignition(false);
+            self.bms.set_ignition(false);
+            tracing::debug!(tick = self.tick, "key-off");
+        }
+    }
+
+    /// The ignition line is on.
+    pub fn ignition_on(&self) -> bool {
+        self.ignition_on
+    }
+
+    /// Node `node` is asleep (keyed off, its after-run over): not stepped, and what it would
+    /// receive is discarded.
+    fn asleep(&self, node: usize) -> bool {
+        match node {
+            HCU => self.hcu.asleep(),
+            MCU => self.mcu.asleep(),
+            ECU => self.ecu.asleep(),
+            BMS => self.bms.asleep(),
+            _ => false,
         }
     }
 
@@ -506,8 +593,9 @@ impl CanLoop {
                     self.inbox[i].push(f.frame);
                     self.take_external_status(&f.frame);
                 }
-            } else if self.external[i] {
-                // A real device plays the node: what its emulation would read is discarded.
+            } else if self.external[i] || (!self.ignition_on && self.asleep(i)) {
+                // A real device plays the node, or it sleeps: what its emulation would read is
+                // discarded.
                 let _ = self.bus.drain_rx(self.ids[i], |_| {});
             } else {
                 let inbox = &mut self.inbox[i];
@@ -573,8 +661,11 @@ impl CanLoop {
         self.inbox[PLANT].len = 0;
     }
 
-    /// Tick order 2, HCU.
+    /// Tick order 2, HCU (not while it sleeps).
     pub fn step_hcu(&mut self, tick: u64) {
+        if self.hcu.asleep() {
+            return;
+        }
         let out = &mut self.outbox;
         self.hcu
             .step(tick * TICK_NS, self.inbox[HCU].slice(), &mut |f| {
@@ -583,8 +674,11 @@ impl CanLoop {
         self.inbox[HCU].len = 0;
     }
 
-    /// Tick order 2, MCU (measurements from the plant first).
+    /// Tick order 2, MCU (measurements from the plant first; not while it sleeps).
     pub fn step_mcu(&mut self, tick: u64) {
+        if self.mcu.asleep() {
+            return;
+        }
         let s = self.plant.sensors();
         let v = s.hv_link_voltage_v;
         let i_dc = if v > 1.0 { s.motor_dc_power_w / v } else { 0.0 };
@@ -603,8 +697,11 @@ impl CanLoop {
         self.inbox[MCU].len = 0;
     }
 
-    /// Tick order 2, ECU (measurements from the plant first).
+    /// Tick order 2, ECU (measurements from the plant first; not while it sleeps).
     pub fn step_ecu(&mut self, tick: u64) {
+        if self.ecu.asleep() {
+            return;
+        }
         let s = self.plant.sensors();
         self.ecu.set_measurements(
             s.engine_speed_rad_s,
@@ -620,8 +717,11 @@ impl CanLoop {
         self.inbox[ECU].len = 0;
     }
 
-    /// Tick order 2, BMS.
+    /// Tick order 2, BMS (not while it sleeps).
     pub fn step_bms(&mut self, tick: u64) {
+        if self.bms.asleep() {
+            return;
+        }
         let out = &mut self.outbox;
         self.bms
             .step(tick * TICK_NS, self.inbox[BMS].slice(), &mut |f| {

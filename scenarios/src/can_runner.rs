@@ -36,6 +36,10 @@ pub struct TestSwitches {
     pub mcu_ignore_watchdog: bool,
     /// The MCU never discharges the DC link.
     pub mcu_no_active_discharge: bool,
+    /// The ignition never reaches the devices: a `key_off` segment changes nothing.
+    pub ignition_unwired: bool,
+    /// The BMS forgets a weld over the key cycle (it precharges and closes again).
+    pub bms_forgets_weld: bool,
 }
 
 /// The interface name in `can.log`.
@@ -94,6 +98,8 @@ pub struct CanRun<'s> {
     /// The scenario has a `contactor_open` or `contactor_welded` fault.
     contact_faults: bool,
     external: Vec<usize>,
+    /// Test switch: the ignition never reaches the devices.
+    ignition_unwired: bool,
 }
 
 impl<'s> CanRun<'s> {
@@ -117,6 +123,9 @@ impl<'s> CanRun<'s> {
             .set_ignore_watchdog_for_test(switches.mcu_ignore_watchdog);
         sim.mcu
             .set_no_active_discharge_for_test(switches.mcu_no_active_discharge);
+        sim.bms.set_forget_weld_for_test(switches.bms_forgets_weld);
+        // A key-on restarts the devices as set up here, test switches included.
+        sim.keep_power_on_image();
 
         let env = Environment {
             grade_pct: 0.0,
@@ -171,6 +180,7 @@ impl<'s> CanRun<'s> {
             sensor_faults: SensorFaults::new(&s.faults),
             contact_faults: s.faults.iter().any(|f| f.kind.is_contactor()),
             external: Vec::new(),
+            ignition_unwired: switches.ignition_unwired,
         })
     }
 
@@ -295,6 +305,7 @@ impl<'s> CanRun<'s> {
             let fault = contact_fault(&s.faults, ov.faults, t);
             sim.plant_node.set_contact_fault(fault);
         }
+        sim.set_ignition(d.ignition || self.ignition_unwired);
         sim.step(d.input, &self.env);
         // The state the step ends in is held when the fault is open at the step's end (a window
         // from 10 s holds the state at 10.000 s, the sample the check window from 10 s sees).
@@ -363,6 +374,7 @@ impl<'s> CanRun<'s> {
             bms_soc_estimate: sim.bms.soc_estimate().unwrap_or(f64::NAN),
             strategy: *sim.hcu.outputs(),
             external_silent_ms: silent_ms,
+            ignition_off: !sim.ignition_on(),
         };
         let torque = sim.mcu.torque_output_nm();
         for (i, e) in self.evals.iter_mut().enumerate() {

@@ -41,6 +41,8 @@ pub struct Sample {
     /// Real-time runs with external devices: the longest any external device has been silent
     /// (no frame from it on the bench's ports), ms; 0 without external devices.
     pub external_silent_ms: f64,
+    /// The ignition is off (a `key_off` segment; CAN loop only).
+    pub ignition_off: bool,
 }
 
 /// A signal by name, with its unit and how to read it from a [`Sample`].
@@ -113,6 +115,7 @@ pub const PLANT_SIGNALS: &[PlantSignal] = &[
     )),
     sig!("bms_soc_estimate", "1", |x| x.bms_soc_estimate),
     sig!("external_silent_ms", "ms", |x| x.external_silent_ms),
+    sig!("ignition", "", |x| if x.ignition_off { 0.0 } else { 1.0 }),
 ];
 
 /// Plant signals only the hybrid has (motor, battery, BMS, planetary): a conventional scenario

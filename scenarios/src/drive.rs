@@ -35,6 +35,12 @@ pub enum Segment {
         /// Length.
         duration_s: f64,
     },
+    /// The ignition off for `duration_s` (the driver stands still, as in `Idle`), then on
+    /// again: the emulated devices shut down, sleep and power up (`CanLoop::set_ignition`).
+    KeyOff {
+        /// Length.
+        duration_s: f64,
+    },
 }
 
 /// The speed below which a braking segment counts as stopped.
@@ -48,7 +54,9 @@ impl Segment {
     fn bound_s(&self) -> Option<f64> {
         match *self {
             Segment::FullAccelerator { duration_s, .. } => duration_s,
-            Segment::Hold { duration_s, .. } | Segment::Idle { duration_s } => Some(duration_s),
+            Segment::Hold { duration_s, .. }
+            | Segment::Idle { duration_s }
+            | Segment::KeyOff { duration_s } => Some(duration_s),
             Segment::Brake { decel_m_s2 } => {
                 Some(BRAKE_BOUND_FROM_M_S / decel_m_s2 + BRAKE_SETTLE_S)
             }
@@ -95,6 +103,8 @@ pub struct Drive {
     pub kind: DriveKind,
     /// Road grade (None: flat).
     pub grade: Option<Grade>,
+    /// Where the file's first `key_off` segment is (what refusals name); `None` without one.
+    pub key_off_pos: Option<crate::scenario::Pos>,
 }
 
 impl Drive {
@@ -135,6 +145,8 @@ pub struct DriveTick {
     pub target_m_s: f64,
     /// The drive is over (every segment done, or the cycle's end passed).
     pub finished: bool,
+    /// The ignition is on (off in a `key_off` segment).
+    pub ignition: bool,
 }
 
 /// Stateful reader of a [`Drive`]; no allocation per tick.
@@ -160,6 +172,7 @@ impl DriveSource<'_> {
                     },
                     target_m_s: target,
                     finished: t_s >= c.duration_s(),
+                    ignition: true,
                 }
             }
             DriveKind::Segments(segs) => {
@@ -176,6 +189,7 @@ impl DriveSource<'_> {
                         input: track(0.0, 0.0),
                         target_m_s: 0.0,
                         finished: true,
+                        ignition: true,
                     };
                 };
                 let elapsed = t_s - self.segment_start_s;
@@ -188,7 +202,7 @@ impl DriveSource<'_> {
                         f64::NAN,
                     ),
                     Segment::Hold { speed_m_s: v, .. } => (track(v, v), v),
-                    Segment::Idle { .. } => (track(0.0, 0.0), 0.0),
+                    Segment::Idle { .. } | Segment::KeyOff { .. } => (track(0.0, 0.0), 0.0),
                     Segment::Brake { decel_m_s2 } => {
                         let v = (self.segment_v0_m_s - decel_m_s2 * elapsed).max(0.0);
                         let ahead = (v - decel_m_s2 * self.preview_s).max(0.0);
@@ -199,6 +213,7 @@ impl DriveSource<'_> {
                     input,
                     target_m_s: target,
                     finished: false,
+                    ignition: !matches!(seg, Segment::KeyOff { .. }),
                 }
             }
         }
@@ -214,9 +229,9 @@ impl DriveSource<'_> {
                 until_m_s.is_some_and(|v| speed_m_s >= v)
                     || duration_s.is_some_and(|d| elapsed >= d)
             }
-            Segment::Hold { duration_s, .. } | Segment::Idle { duration_s } => {
-                elapsed >= duration_s
-            }
+            Segment::Hold { duration_s, .. }
+            | Segment::Idle { duration_s }
+            | Segment::KeyOff { duration_s } => elapsed >= duration_s,
             Segment::Brake { decel_m_s2 } => {
                 let ramp_done = elapsed >= self.segment_v0_m_s / decel_m_s2;
                 (ramp_done && speed_m_s.abs() < STOPPED_M_S)
@@ -260,6 +275,7 @@ mod tests {
                 x: vec![0.0, 100.0],
                 grade_pct: vec![0.0, 10.0],
             }),
+            key_off_pos: None,
         }
     }
 

@@ -52,12 +52,14 @@ pub struct RunOutput {
 
 /// The scenario runs on the CAN loop: it has a CAN-level fault, a sensor fault (only the CAN
 /// loop has a BMS that reads the sensed values), a contactor fault (only the CAN loop has a BMS
-/// that drives the contactor; the direct loop's runs closed) or a check that needs the bus.
+/// that drives the contactor; the direct loop's runs closed), a check that needs the bus, or a
+/// `key_off` segment (the ignition switches the CAN loop's devices).
 pub fn uses_can_loop(s: &Scenario) -> bool {
     s.faults
         .iter()
         .any(|f| f.kind.is_can() || f.kind.is_sensor() || f.kind.is_contactor())
         || s.checks.iter().any(|c| c.spec.needs_can())
+        || s.drive.key_off_pos.is_some()
 }
 
 fn refuse(s: &Scenario, pos: Pos, what: String, hint: &str) -> ScenarioError {
@@ -125,6 +127,18 @@ pub fn refusals_for(s: &Scenario, clock: RunClock, extra_external: &[usize]) -> 
                 "give the port with --socketcand ADDR:PORT or --port URI",
             )),
             RunClock::Realtime { .. } => {}
+        }
+        if let Some(pos) = s.drive.key_off_pos {
+            out.push(refuse(
+                s,
+                pos,
+                format!(
+                    "a `key_off` segment with external device(s) {names}: the ignition reaches \
+                     only the emulated devices (the bench has no ignition output for a real one)"
+                ),
+                "emulate every device for a key cycle, or switch the real device's supply \
+                 yourself and leave the key_off segment out",
+            ));
         }
     }
     if s.conventional.is_some() && clock != RunClock::Lockstep {
@@ -581,6 +595,7 @@ pub fn run_tapped(
             bms_soc_estimate: f64::NAN,
             strategy: *sim.outputs(),
             external_silent_ms: 0.0,
+            ignition_off: false,
         };
         for (i, e) in evals.iter_mut().enumerate() {
             e.observe(&sample, cycle);

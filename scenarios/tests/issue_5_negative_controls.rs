@@ -71,6 +71,8 @@ const SHIPPED: TestSwitches = TestSwitches {
     },
     mcu_ignore_watchdog: false,
     mcu_no_active_discharge: false,
+    ignition_unwired: false,
+    bms_forgets_weld: false,
 };
 
 const IGNORE_BMS_TIMEOUT: TestSwitches = TestSwitches {
@@ -321,6 +323,42 @@ fn the_active_discharge_checks_fail_without_the_discharge() {
         &[
             ("pack_feeds_the_discharge_resistor", "outside 5.5 ..= 7"),
             ("discharge_fails_on_the_weld", "outside >= 1"),
+        ],
+    );
+}
+
+/// Stop 27: the key cycle's checks fail on a bench whose ignition reaches no device (a
+/// `key_off` segment then changes nothing: the contactor stays closed, the link charged, every
+/// device awake), and the weld's checks after the key-on fail with a BMS that forgets the weld
+/// (it precharges onto the welded contacts, closes and gives current again).
+#[test]
+fn the_key_cycle_checks_fail_without_the_ignition_or_the_weld_memory() {
+    passes_then_fails(
+        "key_cycle",
+        TestSwitches {
+            ignition_unwired: true,
+            ..SHIPPED
+        },
+        &[
+            ("contactor_opens_at_key_off", "outside <= 0"),
+            ("bms_reports_open", "outside <= 0"),
+            ("link_discharged", "outside <= 60"),
+            ("hcu_asleep", "outside <= 0 Hz"),
+            ("mcu_asleep", "outside <= 0 Hz"),
+            ("ecu_asleep", "outside <= 0 Hz"),
+            ("bms_asleep", "outside <= 0 Hz"),
+        ],
+    );
+    passes_then_fails(
+        "contactor_welded_at_key_off",
+        TestSwitches {
+            bms_forgets_weld: true,
+            ..SHIPPED
+        },
+        &[
+            ("bms_reports_welded", "outside 3 ..= 3"),
+            ("no_current_after_key_on", "outside <= 0"),
+            ("motor_off_after_key_on", "outside 0 ..= 0"),
         ],
     );
 }

@@ -134,7 +134,7 @@ fn library_files_load() {
         load(&f).unwrap_or_else(|e| panic!("{e}"));
         n += 1;
     }
-    assert_eq!(n, 19);
+    assert_eq!(n, 21);
 }
 
 #[test]
@@ -657,5 +657,58 @@ fn fuel_max_on_the_conventional_claims_no_soc_correction() {
         ),
         "{:?}",
         s.checks[0].spec
+    );
+}
+
+/// Stop 27. A `key_off` segment takes `duration_s` only and needs it; it runs on the CAN loop
+/// (the ignition switches its devices), is refused on the conventional minibus at its position,
+/// and with an external device (the bench has no ignition output for a real one).
+#[test]
+fn a_key_off_segment_needs_the_can_loop_and_emulated_devices() {
+    let segs = "[[drive.segment]]\nkind = \"idle\"\nduration_s = 1\n\
+                [[drive.segment]]\nkind = \"key_off\"\nduration_s = 2\n";
+    let s = parse(
+        "s.toml",
+        &format!("name = \"t\"\n[drive]\n{segs}"),
+        Path::new("."),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(s.drive.key_off_pos.map(|p| p.line), Some(6));
+    assert!(crate::runner::uses_can_loop(&s));
+    assert_eq!(s.max_duration_s(), Some(3.0));
+    let lockstep = crate::runner::refusals_for(&s, crate::runner::RunClock::Lockstep, &[]);
+    assert!(lockstep.is_empty(), "{lockstep:?}");
+    let ext = crate::runner::refusals_for(
+        &s,
+        crate::runner::RunClock::Realtime { ports: 1 },
+        &[crate::can_loop::BMS],
+    );
+    assert_eq!(ext.len(), 1, "{ext:?}");
+    assert_eq!(ext[0].pos.line, 6, "{}", ext[0]);
+    assert!(
+        ext[0]
+            .message
+            .contains("`key_off` segment with external device(s) bms"),
+        "{}",
+        ext[0]
+    );
+
+    let e = one("name = \"t\"\n[drive]\n[[drive.segment]]\nkind = \"key_off\"\n");
+    assert!(
+        e.message.contains("a `key_off` segment needs `duration_s`"),
+        "{e}"
+    );
+    let e = one(
+        "name = \"t\"\n[drive]\n[[drive.segment]]\nkind = \"key_off\"\nduration_s = 1\nspeed_kmh = 3\n",
+    );
+    assert!(e.message.contains("does not take `speed_kmh`"), "{e}");
+    let e = one(&format!(
+        "name = \"c\"\nvehicle = \"minibus_conventional\"\n[drive]\n{segs}"
+    ));
+    assert_eq!(e.pos.line, 7, "{e}");
+    assert!(
+        e.message
+            .contains("a `key_off` segment cannot run on the conventional minibus"),
+        "{e}"
     );
 }

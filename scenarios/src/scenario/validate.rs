@@ -1133,6 +1133,7 @@ fn drive(c: &mut Ctx, raw: &S<super::raw::RawDrive>, dir: &Path) -> Option<Drive
             grade_pct: pts.iter().map(|p| p[1]).collect(),
         })
     });
+    let mut key_off_pos = None;
     let (name, kind) = if let Some(n) = &d.cycle {
         let names: Vec<String> = NAMED_CYCLES.iter().map(|s| s.to_string()).collect();
         match DriveCycle::named(n.get_ref()) {
@@ -1175,6 +1176,7 @@ fn drive(c: &mut Ctx, raw: &S<super::raw::RawDrive>, dir: &Path) -> Option<Drive
                 ("hold", 1),
                 ("brake", 2),
                 ("idle", 3),
+                ("key_off", 4),
             ];
             let Some(k) = c.choice("kind", &r.kind, &kinds) else {
                 continue;
@@ -1249,14 +1251,25 @@ fn drive(c: &mut Ctx, raw: &S<super::raw::RawDrive>, dir: &Path) -> Option<Drive
                         .as_ref()
                         .map_or(1.5, |v| c.ranged("decel_m_s2", v, 0.1, 10.0)),
                 },
-                _ => Segment::Idle {
+                3 => Segment::Idle {
                     duration_s: need(c, "duration_s", dur),
                 },
+                _ => {
+                    key_off_pos.get_or_insert(c.pos(&s.span()));
+                    Segment::KeyOff {
+                        duration_s: need(c, "duration_s", dur),
+                    }
+                }
             });
         }
         ("segments".to_string(), DriveKind::Segments(segs))
     };
-    Some(Drive { name, kind, grade })
+    Some(Drive {
+        name,
+        kind,
+        grade,
+        key_off_pos,
+    })
 }
 
 /// `vehicle` and `powertrain`: the embedded hybrid (default) or conventional minibus, or a
@@ -1634,6 +1647,14 @@ pub(super) fn parse(file: &str, text: &str, dir: &Path) -> Result<Scenario, Scen
         let end_pos = raw.end.as_ref().map_or(Pos::START, |e| c.pos(&e.span()));
         conventional_limits(&mut c, &end, end_pos, &faults, &checks);
         no_soc_correction(&mut checks);
+        if let Some(pos) = drive.as_ref().and_then(|d| d.key_off_pos) {
+            c.err_at(
+                pos,
+                "a `key_off` segment cannot run on the conventional minibus: its loop has no \
+                 devices for the ignition to switch off",
+                "use the hybrid minibus (the CAN loop's HCU, MCU, ECU and BMS)",
+            );
+        }
     }
     let Some(drive) = drive else {
         return Err(ScenarioErrors(c.errors));
