@@ -329,7 +329,7 @@ fn the_active_discharge_checks_fail_without_the_discharge() {
 
 /// Stop 27: the key cycle's checks fail on a bench whose ignition reaches no device (a
 /// `key_off` segment then changes nothing: the contactor stays closed, the link charged, every
-/// device awake), and the weld's checks after the key-on fail with a BMS that forgets the weld
+/// device awake, a BMS trip latched), and the weld's checks after the key-on fail with a BMS that forgets the weld
 /// (it precharges onto the welded contacts, closes and gives current again).
 #[test]
 fn the_key_cycle_checks_fail_without_the_ignition_or_the_weld_memory() {
@@ -347,6 +347,18 @@ fn the_key_cycle_checks_fail_without_the_ignition_or_the_weld_memory() {
             ("mcu_asleep", "outside <= 0 Hz"),
             ("ecu_asleep", "outside <= 0 Hz"),
             ("bms_asleep", "outside <= 0 Hz"),
+        ],
+    );
+    passes_then_fails(
+        "key_cycle_clears_bms_trip",
+        TestSwitches {
+            ignition_unwired: true,
+            ..SHIPPED
+        },
+        &[
+            ("engine_stops_at_key_off", "outside <= 0"),
+            ("closed_after_key_on", "outside 2 ..= 2"),
+            ("motor_drives_again", "outside >= 100"),
         ],
     );
     passes_then_fails(

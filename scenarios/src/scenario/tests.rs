@@ -134,7 +134,7 @@ fn library_files_load() {
         load(&f).unwrap_or_else(|e| panic!("{e}"));
         n += 1;
     }
-    assert_eq!(n, 21);
+    assert_eq!(n, 22);
 }
 
 #[test]
