@@ -127,6 +127,18 @@ impl FrameBox {
     fn slice(&self) -> &[CanFrame] {
         &self.frames[..self.len]
     }
+
+    /// Keeps only the frames `keep` says, in order.
+    fn retain(&mut self, keep: impl Fn(&CanFrame) -> bool) {
+        let mut n = 0;
+        for i in 0..self.len {
+            if keep(&self.frames[i]) {
+                self.frames[n] = self.frames[i];
+                n += 1;
+            }
+        }
+        self.len = n;
+    }
 }
 
 /// The five nodes' outboxes and which of them hold frames, so that `frames_out` visits only
@@ -243,6 +255,9 @@ pub struct CanLoop {
     /// Terminal 15 (the ignition line to the four emulated devices).
     ignition_on: bool,
     power_on: Box<PowerOnImage>,
+    /// A key-on happened before this tick's `frames_in`: what the bus delivers in it was sent
+    /// by the devices before their power-up.
+    powered_up: bool,
 }
 
 impl CanLoop {
@@ -332,6 +347,7 @@ impl CanLoop {
             ext_engine: EngineCommand::default(),
             delivered_when_drained: 0,
             ignition_on: true,
+            powered_up: false,
             power_on: Box::new(PowerOnImage {
                 hcu: hcu.clone(),
                 mcu: mcu.clone(),
@@ -418,10 +434,19 @@ impl CanLoop {
             self.ecu.clone_from(&img.ecu);
             self.bms.clone_from(&img.bms);
             self.bms.power_up_with(memory);
-            for node in [HCU, MCU, ECU, BMS] {
-                self.inbox[node].len = 0;
+            // Their transmit queues go with their power; what they sent before it and no node
+            // has read yet is dropped too (here and, for the frame still on the wire, after the
+            // next delivery: `frames_in`), so that the PLANT node's guards and the new devices'
+            // take the new devices' first frames as the first (found by review: a key-on within
+            // an after-run had the PLANT node reject the new HCU's first command).
+            let senders = &self.senders;
+            for b in &mut self.inbox {
+                b.retain(|f| sender_of_frame(senders, f) == Some(DbcSender::Its(PLANT)));
             }
-            self.plant_node.devices_powered_up();
+            for node in [HCU, MCU, ECU, BMS] {
+                let _ = self.bus.drop_tx(self.ids[node]);
+            }
+            self.powered_up = true;
             tracing::debug!(tick = self.tick, "key-on: the emulated devices power up");
         } else {
             self.hcu.set_ignition(false);
@@ -575,6 +600,15 @@ impl CanLoop {
         if self.bus.frames_delivered() != self.delivered_when_drained {
             self.drain_nodes();
             self.delivered_when_drained = self.bus.frames_delivered();
+        }
+        if std::mem::take(&mut self.powered_up) {
+            // Delivered now and sent before the key-on (the frame that was on the wire): only
+            // the PLANT node's frames are kept, it was not powered down.
+            let senders = &self.senders;
+            for b in &mut self.inbox {
+                b.retain(|f| sender_of_frame(senders, f) == Some(DbcSender::Its(PLANT)));
+            }
+            self.plant_node.devices_powered_up();
         }
         if let Some(gw) = self.gateway.as_mut() {
             gw.bus_to_ports(&mut self.bus, plant_rt::executive::monotonic_ns());

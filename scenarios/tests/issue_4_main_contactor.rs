@@ -238,3 +238,56 @@ fn closing_onto_an_empty_link_draws_the_inrush_through_the_pack() {
     );
     assert!(by_name("settled").pass, "{}", by_name("settled").message);
 }
+
+/// Stop 27, found by review: a key-on within the devices' after-runs (a key-off of 20 ms to
+/// 1.3 s) must not leave a frame the old devices sent to be taken after it: the PLANT node then
+/// rejected the new HCU's or BMS's first frame for its counter, and the contactor closed up to
+/// 274 ms after the key-on instead of about 170 ms. Every such key-on now closes within 200 ms,
+/// and the PLANT node rejects no driveline command.
+#[test]
+fn a_key_on_within_the_after_run_takes_the_new_devices_first_frames() {
+    let env = Environment::default();
+    let stand = DriverInput::Pedals(Pedals {
+        accelerator: 0.0,
+        brake: 0.3,
+    });
+    let mut worst_close_ms = 0;
+    for key_off_ms in (20..1300u64).step_by(13) {
+        let mut sim = key_on();
+        for _ in 0..1000 {
+            sim.step(stand, &env);
+        }
+        assert_eq!(sim.plant.sensors().main_contactor, MainContactor::Closed);
+        sim.set_ignition(false);
+        for _ in 0..key_off_ms {
+            sim.step(stand, &env);
+        }
+        sim.set_ignition(true);
+        // Closed again after the new precharge (the old BMS's Open may not have reached the
+        // contactor before a key-on this quick).
+        let (mut closed_ms, mut reopened) = (None, false);
+        for ms in 1..=400u64 {
+            sim.step(stand, &env);
+            if sim.plant.sensors().main_contactor != MainContactor::Closed {
+                reopened = true;
+            } else if reopened {
+                closed_ms.get_or_insert(ms);
+            }
+        }
+        let closed_ms = closed_ms.unwrap_or(u64::MAX);
+        worst_close_ms = worst_close_ms.max(closed_ms);
+        assert!(
+            closed_ms <= 200,
+            "key-off {key_off_ms} ms: closed {closed_ms} ms after the key-on"
+        );
+        assert_eq!(
+            sim.plant_node.command_guard().rejected_counter(),
+            0,
+            "key-off {key_off_ms} ms: a driveline command rejected"
+        );
+    }
+    assert!(
+        worst_close_ms >= 100,
+        "the precharge takes its 100 ms at least"
+    );
+}

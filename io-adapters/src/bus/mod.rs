@@ -525,6 +525,18 @@ impl VirtualBus {
         Ok(self.get(node)?.tx.len())
     }
 
+    /// Drops the frames waiting in `node`'s transmit queue, as a CAN controller that loses its
+    /// power does (a frame already on the wire completes). Counted as aborted. Returns how many.
+    /// Allocation free.
+    pub fn drop_tx(&mut self, node: NodeId) -> Result<usize, BusError> {
+        let n = self.get_mut(node)?;
+        let dropped = n.tx.len();
+        n.stats.tx_aborted += dropped as u64;
+        n.tx.clear();
+        self.tx_pending_total -= dropped;
+        Ok(dropped)
+    }
+
     /// Gives `node` an acceptance filter (set-up only: allocates): from now on only frames whose
     /// identifier is one of `ids` (identifier, extended) go into its receive queue and count in
     /// its `rx_frames`. Other frames still count for its receive error counter, as on a CAN
