@@ -702,3 +702,31 @@ fn keyed_off_the_inverter_stops_discharges_and_then_sleeps() {
         assert_eq!(m.torque_output_nm(), 0.0);
     }
 }
+
+/// Stop 27, found by review: keyed off in the precharge, before any Closed, the inverter still
+/// discharges the link once the BMS reports it open (the link stayed at 150 V for seconds). Not
+/// keyed off, an Open before any Closed still discharges nothing (the key-on's precharge).
+#[test]
+fn keyed_off_in_the_precharge_the_link_is_discharged_too() {
+    let mut hcu = Hcu::new();
+    let net = Network::minibus().unwrap();
+    let mut m = mcu(&net);
+    step(&mut m, 0, &[hcu.frame(&Cmd::fwd(0.0)), hcu.bms_state(OPEN)]);
+    step(
+        &mut m,
+        STEP_PERIOD_NS,
+        &[hcu.frame(&Cmd::fwd(0.0)), hcu.bms_state(PRECHARGE)],
+    );
+    step(
+        &mut m,
+        2 * STEP_PERIOD_NS,
+        &[hcu.frame(&Cmd::fwd(0.0)), hcu.bms_state(OPEN)],
+    );
+    assert!(
+        !m.active_discharge(),
+        "keyed on: not before the first Closed"
+    );
+    m.set_ignition(false);
+    step(&mut m, 3 * STEP_PERIOD_NS, &[hcu.bms_state(OPEN)]);
+    assert!(m.active_discharge(), "keyed off: told Open, it discharges");
+}

@@ -601,6 +601,10 @@ pub struct BmsMemory {
     /// precharge (it cannot open the contacts, and a pack it cannot disconnect is not to be
     /// used).
     pub contactor_welded: bool,
+    /// It opened its contactor less than [`BmsParams::weld_detect_ms`] before (a key-on within
+    /// the after-run): its weld check had not had its time, so it checks again at its power-up,
+    /// before it precharges.
+    pub weld_check_pending: bool,
 }
 
 /// The fault flags of `BMS_State`.
@@ -772,6 +776,9 @@ pub struct Bms {
     ignition: Ignition,
     shutdown: Option<Shutdown>,
     forget_weld: bool,
+    /// Powered up with a weld check pending ([`BmsMemory::weld_check_pending`]): it runs before
+    /// the precharge.
+    weld_check_at_power_up: bool,
 }
 
 impl Bms {
@@ -851,6 +858,7 @@ impl Bms {
             ignition: Ignition::default(),
             shutdown: None,
             forget_weld: false,
+            weld_check_at_power_up: false,
             params,
         })
     }
@@ -929,9 +937,20 @@ impl Bms {
 
     /// What it would keep over key-off in its non-volatile memory now.
     pub fn memory(&self) -> BmsMemory {
+        let welded = self.contactor == ContactorState::Welded;
+        let opened_ns = self
+            .trip
+            .and_then(|t| t.opened_ns)
+            .or(self.shutdown.and_then(|sd| sd.opened_ns));
+        let check_ns = u64::from(self.params.weld_detect_ms) * 1_000_000;
+        let recent = |t: u64| {
+            self.last_step_ns
+                .is_some_and(|now| now.saturating_sub(t) < check_ns)
+        };
         BmsMemory {
             soc_estimate: self.soc,
-            contactor_welded: self.contactor == ContactorState::Welded,
+            contactor_welded: welded,
+            weld_check_pending: !welded && opened_ns.is_some_and(recent),
         }
     }
 
@@ -943,6 +962,7 @@ impl Bms {
             self.contactor = ContactorState::Welded;
             self.faults.contactor = true;
         }
+        self.weld_check_at_power_up = memory.weld_check_pending && !self.forget_weld;
     }
 
     /// One 10 ms step at `now_ns`: takes the `PLANT_PackSense` frames in `rx` (the last one
@@ -999,9 +1019,30 @@ impl Bms {
                 opened_under_load: false,
             });
         }
+        // The weld check a key-on cut short (`BmsMemory::weld_check_pending`), before the
+        // precharge: current flowing with the link at the pack's voltage, as after an opening.
+        // It ends at the first sensing without (the contacts are open), or in Welded.
+        if self.weld_check_at_power_up && self.contactor == ContactorState::Open {
+            let fresh_now = self.last_sense_ns == Some(now_ns);
+            if fresh_now {
+                let flows =
+                    i.abs() > p.weld_current_a && (v - self.link_voltage_v).abs() <= p.weld_track_v;
+                if !flows {
+                    self.weld_check_at_power_up = false;
+                } else if self.weld.update(true, dt_ns, ms(p.weld_detect_ms)) {
+                    self.contactor = ContactorState::Welded;
+                    self.faults.contactor = true;
+                    self.weld_check_at_power_up = false;
+                }
+            }
+        }
         // Precharge, judged on the link voltage; keyed off, a precharge stops at once (its
         // resistor limits the current).
-        if self.contactor == ContactorState::Open && self.trip.is_none() && !keyed_off {
+        if self.contactor == ContactorState::Open
+            && self.trip.is_none()
+            && !keyed_off
+            && !self.weld_check_at_power_up
+        {
             self.contactor = ContactorState::Precharge;
         }
         if keyed_off && self.contactor == ContactorState::Precharge {
@@ -2144,6 +2185,53 @@ mod tests {
             (up.bms.soc_estimate().unwrap() - kept).abs() < 1e-4,
             "not 0.9"
         );
+    }
+
+    /// Stop 27, found by review: a key-on within 200 ms of the key-off's opening cut the weld
+    /// check short, and the new BMS precharged onto welded contacts and closed. The check is now
+    /// pending in its memory and runs again at the power-up, before the precharge: current with
+    /// the link at the pack's voltage for 200 ms is Welded; contacts that are open (no current)
+    /// end it at the first sensing, and the precharge goes on as at any key-on.
+    #[test]
+    fn a_weld_check_cut_short_by_a_key_on_runs_again_at_the_power_up() {
+        let fed = Sense {
+            current_a: 6.3,
+            ..HEALTHY
+        };
+        for welded in [true, false] {
+            let mut b = Bench::closed(BmsParams::default(), 200);
+            b.bms.set_ignition(false);
+            b.step(Some(OPENED));
+            assert_eq!(b.bms.contactor(), ContactorState::Open);
+            let after = if welded { fed } else { OPENED };
+            b.hold(100, Some(after));
+            let memory = b.bms.memory();
+            assert!(memory.weld_check_pending && !memory.contactor_welded);
+
+            let mut up = Bench::new(BmsParams::default());
+            up.bms.power_up_with(memory);
+            let mut precharged = false;
+            for _ in 0..40 {
+                up.step(Some(after));
+                precharged |= up.bms.contactor() == ContactorState::Precharge;
+            }
+            if welded {
+                assert_eq!(up.bms.contactor(), ContactorState::Welded);
+                assert!(up.bms.faults().contactor && !precharged);
+            } else {
+                assert_eq!(
+                    up.bms.contactor(),
+                    ContactorState::Closed,
+                    "precharged, closed"
+                );
+                assert!(!up.bms.faults().contactor);
+            }
+        }
+        // Long enough after the opening, nothing is pending.
+        let mut b = Bench::closed(BmsParams::default(), 200);
+        b.bms.set_ignition(false);
+        b.hold(300, Some(OPENED));
+        assert!(!b.bms.memory().weld_check_pending);
     }
 
     /// A current sensor stuck at 0 A while the pack sags under 100 A: the voltage is 47 V below

@@ -57,7 +57,8 @@
 //!   says when it is on.
 //! - **Ignition** (terminal 15, [`Mcu::set_ignition`]; stop 27): keyed off, the inverter gives no
 //!   torque (as disabled) and judges no command watchdog (the HCU shuts down too); its active
-//!   discharge runs as above when the BMS reports the contactor open. It sleeps (sends nothing)
+//!   discharge runs as above when the BMS reports the contactor open, also when it has not
+//!   reported Closed since the power-up (a key-off in the precharge). It sleeps (sends nothing)
 //!   once it has been off for [`McuParams::after_run_ms`] (500 ms) and no discharge is running.
 //! - **LimitedTorquePct**: the torque available now (envelope, voltage, temperature, current
 //!   limit, in the direction of the present command, motoring when there is none) over the
@@ -560,7 +561,11 @@ impl Mcu {
                     self.discharge = Discharge::Idle;
                 }
             }
-            Some(Open | Welded | Fault) if self.hv_was_closed => self.hv_disconnected = true,
+            // Keyed off, whatever it saw before: an inverter discharges at terminal 15 off (a
+            // key-off in the precharge left the link charged, found by review in stop 27).
+            Some(Open | Welded | Fault) if self.hv_was_closed || !self.ignition.is_on() => {
+                self.hv_disconnected = true
+            }
             _ => {}
         }
     }
