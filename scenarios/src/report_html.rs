@@ -149,6 +149,38 @@ fn fault_bands(result: &Value, end_t_s: f64) -> Vec<Band> {
         .collect()
 }
 
+/// The key-offs of the run (the telemetry's `ignition` at 0, stop 27) as shaded bands, each from
+/// its first row at 0 to its first row back at 1 (the run's end when it never is).
+fn key_off_bands(t: &Telemetry, time: &[f64]) -> Vec<Band> {
+    let Some(ignition) = t.col("ignition") else {
+        return Vec::new();
+    };
+    let mut bands = Vec::new();
+    let mut from = None;
+    for (&t_s, &on) in time.iter().zip(ignition) {
+        match (from, on < 0.5) {
+            (None, true) => from = Some(t_s),
+            (Some(f), false) => {
+                bands.push(Band {
+                    from: f,
+                    to: t_s,
+                    label: "key off".into(),
+                });
+                from = None;
+            }
+            _ => {}
+        }
+    }
+    if let (Some(f), Some(&end)) = (from, time.last()) {
+        bands.push(Band {
+            from: f,
+            to: end,
+            label: "key off".into(),
+        });
+    }
+    bands
+}
+
 struct Page<'a> {
     t: &'a Telemetry,
     time: &'a [f64],
@@ -573,9 +605,19 @@ pub fn build(
     }
     o.push_str("</table>");
 
-    let bands = fault_bands(&result, t_end);
+    let mut bands = fault_bands(&result, t_end);
+    let key_offs = key_off_bands(&t, time);
+    let heading = if key_offs.is_empty() {
+        "Faults"
+    } else {
+        "Faults and key-offs"
+    };
+    bands.extend(key_offs);
     if !bands.is_empty() {
-        o.push_str("<h2>Faults</h2><table><tr><th>kind</th><th>from</th><th>to</th></tr>");
+        let _ = write!(
+            o,
+            "<h2>{heading}</h2><table><tr><th>kind</th><th>from</th><th>to</th></tr>"
+        );
         for b in &bands {
             let _ = write!(
                 o,
@@ -801,6 +843,20 @@ mod tests {
             ]
         );
         assert!(notes(&serde_json::json!({"summary": {}})).is_empty());
+    }
+
+    /// Stop 27: each run of `ignition` at 0 is one band, from its first row at 0 to the first
+    /// row back at 1, or to the run's last row; none without the column.
+    #[test]
+    fn the_key_offs_are_bands_from_the_ignition_column() {
+        let t = Telemetry::parse("t_s [s],ignition\n0,1\n1,0\n2,0\n3,1\n4,1\n5,0\n6,0\n").unwrap();
+        let time = t.col("t_s").unwrap();
+        let b = key_off_bands(&t, time);
+        let spans: Vec<(f64, f64)> = b.iter().map(|b| (b.from, b.to)).collect();
+        assert_eq!(spans, [(1.0, 3.0), (5.0, 6.0)]);
+        assert!(b.iter().all(|b| b.label == "key off"));
+        let none = Telemetry::parse("t_s [s],gear\n0,1\n1,0\n").unwrap();
+        assert!(key_off_bands(&none, none.col("t_s").unwrap()).is_empty());
     }
 
     #[test]

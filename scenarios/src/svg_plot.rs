@@ -294,7 +294,14 @@ impl LinePlot {
         }
         o.push_str("</g>");
         if !self.bands.is_empty() {
-            items.push(("fault window", "#f4a6a6", false));
+            // Bands are fault windows, or the key-offs (`report_html`, label "key off").
+            let key_offs = self.bands.iter().filter(|b| b.label == "key off").count();
+            let name = match key_offs {
+                0 => "fault window",
+                n if n == self.bands.len() => "key off",
+                _ => "fault window or key off",
+            };
+            items.push((name, "#f4a6a6", false));
         }
         legend(&mut o, &items);
         o.push_str("</svg>");
