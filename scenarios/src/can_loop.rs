@@ -255,6 +255,10 @@ pub struct CanLoop {
     /// Terminal 15 (the ignition line to the four emulated devices).
     ignition_on: bool,
     power_on: Box<PowerOnImage>,
+    /// Copies of `power_on` for the run's key-ons, each swapped in at one (no allocation in
+    /// the tick); the devices they replace stay here until the loop is dropped.
+    spare_images: Vec<PowerOnImage>,
+    spares_used: usize,
     /// A key-on happened before this tick's `frames_in`: what the bus delivers in it was sent
     /// by the devices before their power-up.
     powered_up: bool,
@@ -348,6 +352,8 @@ impl CanLoop {
             delivered_when_drained: 0,
             ignition_on: true,
             powered_up: false,
+            spare_images: Vec::new(),
+            spares_used: 0,
             power_on: Box::new(PowerOnImage {
                 hcu: hcu.clone(),
                 mcu: mcu.clone(),
@@ -403,15 +409,18 @@ impl CanLoop {
     }
 
     /// Takes the emulated devices as they are now for what a key-on restarts them from: call
-    /// after changing their set-up (test switches) before the run starts. [`CanLoop::new`]
-    /// takes them as built. Set-up; allocates.
-    pub fn keep_power_on_image(&mut self) {
+    /// after changing their set-up (test switches) before the run starts, with the number of
+    /// key-ons the run will have, so that each swaps in a copy made now instead of cloning in
+    /// the tick. [`CanLoop::new`] takes them as built, with no copy. Set-up; allocates.
+    pub fn keep_power_on_image(&mut self, key_ons: usize) {
         *self.power_on = PowerOnImage {
             hcu: self.hcu.clone(),
             mcu: self.mcu.clone(),
             ecu: self.ecu.clone(),
             bms: self.bms.clone(),
         };
+        self.spare_images = vec![(*self.power_on).clone(); key_ons];
+        self.spares_used = 0;
     }
 
     /// Terminal 15, the ignition line to the emulated HCU, MCU, ECU and BMS (read before the
@@ -419,8 +428,8 @@ impl CanLoop {
     /// nothing; what it would receive is discarded). Back on, each is restarted from its
     /// power-on state ([`keep_power_on_image`](Self::keep_power_on_image)), the BMS with what
     /// its non-volatile memory kept ([`Bms::memory`]: its SOC estimate, a weld), and the PLANT node takes their counters as starting again. The PLANT
-    /// node (the bench) and the plant are not switched. A key-on clones the image (allocates
-    /// once per key-on, not per tick).
+    /// node (the bench) and the plant are not switched. A key-on swaps in a copy of the image
+    /// made at set-up; beyond the key-ons set up for, it clones the image (allocates).
     pub fn set_ignition(&mut self, on: bool) {
         if on == self.ignition_on {
             return;
@@ -428,11 +437,20 @@ impl CanLoop {
         self.ignition_on = on;
         if on {
             let memory = self.bms.memory();
-            let img = &*self.power_on;
-            self.hcu.clone_from(&img.hcu);
-            self.mcu.clone_from(&img.mcu);
-            self.ecu.clone_from(&img.ecu);
-            self.bms.clone_from(&img.bms);
+            if let Some(img) = self.spare_images.get_mut(self.spares_used) {
+                std::mem::swap(&mut self.hcu, &mut img.hcu);
+                std::mem::swap(&mut self.mcu, &mut img.mcu);
+                std::mem::swap(&mut self.ecu, &mut img.ecu);
+                std::mem::swap(&mut self.bms, &mut img.bms);
+                self.spares_used += 1;
+            } else {
+                // More key-ons than set up for: cloned here (allocates).
+                let img = &*self.power_on;
+                self.hcu.clone_from(&img.hcu);
+                self.mcu.clone_from(&img.mcu);
+                self.ecu.clone_from(&img.ecu);
+                self.bms.clone_from(&img.bms);
+            }
             self.bms.power_up_with(memory);
             // Their transmit queues go with their power; what they sent before it and no node
             // has read yet is dropped too (here and, for the frame still on the wire, after the

@@ -125,7 +125,7 @@ impl<'s> CanRun<'s> {
             .set_no_active_discharge_for_test(switches.mcu_no_active_discharge);
         sim.bms.set_forget_weld_for_test(switches.bms_forgets_weld);
         // A key-on restarts the devices as set up here, test switches included.
-        sim.keep_power_on_image();
+        sim.keep_power_on_image(s.drive.key_off_count());
 
         let env = Environment {
             grade_pct: 0.0,

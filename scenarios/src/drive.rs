@@ -116,6 +116,17 @@ impl Drive {
         }
     }
 
+    /// The number of `key_off` segments (each ends in a key-on).
+    pub fn key_off_count(&self) -> usize {
+        match &self.kind {
+            DriveKind::Cycle(_) => 0,
+            DriveKind::Segments(segs) => segs
+                .iter()
+                .filter(|s| matches!(s, Segment::KeyOff { .. }))
+                .count(),
+        }
+    }
+
     /// The cycle, when the drive is one.
     pub fn cycle(&self) -> Option<&DriveCycle> {
         match &self.kind {
