@@ -424,11 +424,12 @@ impl CanLoop {
     }
 
     /// Terminal 15, the ignition line to the emulated HCU, MCU, ECU and BMS (read before the
-    /// next tick's steps). Off, each runs its shutdown and then sleeps (is not stepped, sends
-    /// nothing; what it would receive is discarded). Back on, each is restarted from its
+    /// next tick's steps). Off, each runs its shutdown and then sleeps (its step does nothing
+    /// and sends nothing; what it received goes with its inbox). Back on, each is restarted from its
     /// power-on state ([`keep_power_on_image`](Self::keep_power_on_image)), the BMS with what
-    /// its non-volatile memory kept ([`Bms::memory`]: its SOC estimate, a weld), and the PLANT node takes their counters as starting again. The PLANT
-    /// node (the bench) and the plant are not switched. A key-on swaps in a copy of the image
+    /// its non-volatile memory kept ([`Bms::memory`]: its SOC estimate, a weld), and the PLANT
+    /// node takes their counters as starting again. The PLANT node (the bench) and the plant
+    /// are not switched. A key-on swaps in a copy of the image
     /// made at set-up; beyond the key-ons set up for, it clones the image (allocates).
     pub fn set_ignition(&mut self, on: bool) {
         if on == self.ignition_on {
@@ -452,16 +453,14 @@ impl CanLoop {
                 self.bms.clone_from(&img.bms);
             }
             self.bms.power_up_with(memory);
-            // Their transmit queues go with their power; what they sent before it and no node
-            // has read yet is dropped too (here and, for the frame still on the wire, after the
-            // next delivery: `frames_in`), so that the PLANT node's guards and the new devices'
-            // take the new devices' first frames as the first (found by review: a key-on within
-            // an after-run had the PLANT node reject the new HCU's first command).
-            let senders = &self.senders;
-            for b in &mut self.inbox {
-                b.retain(|f| sender_of_frame(senders, f) == Some(DbcSender::Its(PLANT)));
-            }
+            // What they received before their power-up, and their transmit queues, go with
+            // their power. What they sent before it and no node has read yet is dropped too,
+            // with the frame still on the wire (`frames_in`, after the next delivery), so that
+            // the PLANT node's guards and the new devices' take the new devices' first frames as
+            // the first (found by review: a key-on within an after-run had the PLANT node reject
+            // the new HCU's first command).
             for node in [HCU, MCU, ECU, BMS] {
+                self.inbox[node].len = 0;
                 let _ = self.bus.drop_tx(self.ids[node]);
             }
             self.powered_up = true;
@@ -478,18 +477,6 @@ impl CanLoop {
     /// The ignition line is on.
     pub fn ignition_on(&self) -> bool {
         self.ignition_on
-    }
-
-    /// Node `node` is asleep (keyed off, its after-run over): not stepped, and what it would
-    /// receive is discarded.
-    fn asleep(&self, node: usize) -> bool {
-        match node {
-            HCU => self.hcu.asleep(),
-            MCU => self.mcu.asleep(),
-            ECU => self.ecu.asleep(),
-            BMS => self.bms.asleep(),
-            _ => false,
-        }
     }
 
     /// Attaches a `REPLAY` node that queues `frames` (bus time ns from the start of the run,
@@ -620,8 +607,8 @@ impl CanLoop {
             self.delivered_when_drained = self.bus.frames_delivered();
         }
         if std::mem::take(&mut self.powered_up) {
-            // Delivered now and sent before the key-on (the frame that was on the wire): only
-            // the PLANT node's frames are kept, it was not powered down.
+            // Sent before the key-on, read by no node yet (and the frame that was on the wire,
+            // delivered now): only the PLANT node's frames are kept, it was not powered down.
             let senders = &self.senders;
             for b in &mut self.inbox {
                 b.retain(|f| sender_of_frame(senders, f) == Some(DbcSender::Its(PLANT)));
@@ -645,9 +632,8 @@ impl CanLoop {
                     self.inbox[i].push(f.frame);
                     self.take_external_status(&f.frame);
                 }
-            } else if self.external[i] || (!self.ignition_on && self.asleep(i)) {
-                // A real device plays the node, or it sleeps: what its emulation would read is
-                // discarded.
+            } else if self.external[i] {
+                // A real device plays the node: what its emulation would read is discarded.
                 let _ = self.bus.drain_rx(self.ids[i], |_| {});
             } else {
                 let inbox = &mut self.inbox[i];
@@ -713,11 +699,8 @@ impl CanLoop {
         self.inbox[PLANT].len = 0;
     }
 
-    /// Tick order 2, HCU (not while it sleeps).
+    /// Tick order 2, HCU.
     pub fn step_hcu(&mut self, tick: u64) {
-        if self.hcu.asleep() {
-            return;
-        }
         let out = &mut self.outbox;
         self.hcu
             .step(tick * TICK_NS, self.inbox[HCU].slice(), &mut |f| {
@@ -726,11 +709,8 @@ impl CanLoop {
         self.inbox[HCU].len = 0;
     }
 
-    /// Tick order 2, MCU (measurements from the plant first; not while it sleeps).
+    /// Tick order 2, MCU (measurements from the plant first).
     pub fn step_mcu(&mut self, tick: u64) {
-        if self.mcu.asleep() {
-            return;
-        }
         let s = self.plant.sensors();
         let v = s.hv_link_voltage_v;
         let i_dc = if v > 1.0 { s.motor_dc_power_w / v } else { 0.0 };
@@ -749,11 +729,8 @@ impl CanLoop {
         self.inbox[MCU].len = 0;
     }
 
-    /// Tick order 2, ECU (measurements from the plant first; not while it sleeps).
+    /// Tick order 2, ECU (measurements from the plant first).
     pub fn step_ecu(&mut self, tick: u64) {
-        if self.ecu.asleep() {
-            return;
-        }
         let s = self.plant.sensors();
         self.ecu.set_measurements(
             s.engine_speed_rad_s,
@@ -769,11 +746,8 @@ impl CanLoop {
         self.inbox[ECU].len = 0;
     }
 
-    /// Tick order 2, BMS (not while it sleeps).
+    /// Tick order 2, BMS.
     pub fn step_bms(&mut self, tick: u64) {
-        if self.bms.asleep() {
-            return;
-        }
         let out = &mut self.outbox;
         self.bms
             .step(tick * TICK_NS, self.inbox[BMS].slice(), &mut |f| {

@@ -919,7 +919,7 @@ impl Bms {
         self.ignition.set(on);
     }
 
-    /// Keyed off and its after-run over: it is not to be stepped until it is powered up again.
+    /// Keyed off and its after-run over: its step does nothing until it is powered up again.
     pub fn asleep(&self) -> bool {
         self.ignition.asleep()
     }
@@ -938,10 +938,6 @@ impl Bms {
     /// What it would keep over key-off in its non-volatile memory now.
     pub fn memory(&self) -> BmsMemory {
         let welded = self.contactor == ContactorState::Welded;
-        let opened_ns = self
-            .trip
-            .and_then(|t| t.opened_ns)
-            .or(self.shutdown.and_then(|sd| sd.opened_ns));
         let check_ns = u64::from(self.params.weld_detect_ms) * 1_000_000;
         let recent = |t: u64| {
             self.last_step_ns
@@ -950,8 +946,15 @@ impl Bms {
         BmsMemory {
             soc_estimate: self.soc,
             contactor_welded: welded,
-            weld_check_pending: !welded && opened_ns.is_some_and(recent),
+            weld_check_pending: !welded && self.opened_ns().is_some_and(recent),
         }
+    }
+
+    /// When it opened its contactor, on a trip or at the key-off.
+    fn opened_ns(&self) -> Option<u64> {
+        self.trip
+            .and_then(|t| t.opened_ns)
+            .or(self.shutdown.and_then(|sd| sd.opened_ns))
     }
 
     /// At its power-up (before its first step): takes back what its non-volatile memory kept
@@ -1007,6 +1010,15 @@ impl Bms {
         let sensing = fresh(self.last_sense_ns);
         let elapsed_ns = now_ns.saturating_sub(start);
         let (v, i, t) = (self.voltage_v, self.current_a, self.temp_c);
+        // What opening the contactor and judging it afterwards take (a trip's, a key-off's, the
+        // power-up's weld check). A current the BMS no longer trusts is one it cannot sense: an
+        // opening waits for the emergency time, and the weld is judged on the voltages alone
+        // (found by review, stop 26).
+        let low_current = sensing && current_trusted && i.abs() <= p.break_current_a;
+        let emergency_since =
+            |since_ns: u64| now_ns.saturating_sub(since_ns) >= ms(p.open_emergency_ms);
+        let weld_flow = (!current_trusted || i.abs() > p.weld_current_a)
+            && (v - self.link_voltage_v).abs() <= p.weld_track_v;
 
         // The contactor checks (dropout, plausibility) count from the step after the one that
         // declares Closed: that step's time was precharge.
@@ -1025,9 +1037,7 @@ impl Bms {
         if self.weld_check_at_power_up && self.contactor == ContactorState::Open {
             let fresh_now = self.last_sense_ns == Some(now_ns);
             if fresh_now {
-                let flows =
-                    i.abs() > p.weld_current_a && (v - self.link_voltage_v).abs() <= p.weld_track_v;
-                if !flows {
+                if !weld_flow {
                     self.weld_check_at_power_up = false;
                 } else if self.weld.update(true, dt_ns, ms(p.weld_detect_ms)) {
                     self.contactor = ContactorState::Welded;
@@ -1178,10 +1188,7 @@ impl Bms {
         // once the current is below the break current, at the latest after the emergency time.
         if let Some(trip) = self.trip.as_mut() {
             if trip.opened_ns.is_none() {
-                // A current the BMS no longer trusts is one it cannot sense: it waits for the
-                // emergency time (found by review, stop 26).
-                let low_current = sensing && current_trusted && i.abs() <= p.break_current_a;
-                let emergency = now_ns.saturating_sub(trip.tripped_ns) >= ms(p.open_emergency_ms);
+                let emergency = emergency_since(trip.tripped_ns);
                 if self.contactor != ContactorState::Closed || low_current || emergency {
                     trip.opened_ns = Some(now_ns);
                     trip.opened_under_load =
@@ -1193,14 +1200,13 @@ impl Bms {
         // Key-off: opened as after a trip (below the break current, or at the emergency time),
         // to Open with no fault.
         if let Some(sd) = self.shutdown.as_mut() {
-            if sd.opened_ns.is_none() && self.contactor == ContactorState::Closed {
-                let low_current = sensing && current_trusted && i.abs() <= p.break_current_a;
-                let emergency = now_ns.saturating_sub(sd.keyed_off_ns) >= ms(p.open_emergency_ms);
-                if low_current || emergency {
-                    sd.opened_ns = Some(now_ns);
-                    sd.opened_under_load = !low_current;
-                    self.contactor = ContactorState::Open;
-                }
+            if sd.opened_ns.is_none()
+                && self.contactor == ContactorState::Closed
+                && (low_current || emergency_since(sd.keyed_off_ns))
+            {
+                sd.opened_ns = Some(now_ns);
+                sd.opened_under_load = !low_current;
+                self.contactor = ContactorState::Open;
             }
         }
         if self
@@ -1211,18 +1217,12 @@ impl Bms {
         }
         // Welded: opened (before this step: this step's sensing predates the opening), yet
         // current flows and the link stays at the pack's voltage.
-        let opened_ns = self
-            .trip
-            .and_then(|t| t.opened_ns)
-            .or(self.shutdown.and_then(|sd| sd.opened_ns));
-        let opened_before = opened_ns.is_some_and(|t| t < now_ns);
+        let opened_before = self.opened_ns().is_some_and(|t| t < now_ns);
         let opened_state = matches!(self.contactor, ContactorState::Fault | ContactorState::Open);
         if opened_state && opened_before && sensing {
             // With a current it no longer trusts, on the voltage alone: an open contactor parts
             // the link from the pack within the 200 ms (the bleeder, the active discharge).
-            let flows = (!current_trusted || i.abs() > p.weld_current_a)
-                && (v - self.link_voltage_v).abs() <= p.weld_track_v;
-            if self.weld.update(flows, dt_ns, ms(p.weld_detect_ms)) {
+            if self.weld.update(weld_flow, dt_ns, ms(p.weld_detect_ms)) {
                 self.contactor = ContactorState::Welded;
                 self.faults.contactor = true;
             }

@@ -602,7 +602,7 @@ impl HcuNode {
         self.ignition.set(on);
     }
 
-    /// Keyed off and its after-run over: it is not to be stepped until it is powered up again.
+    /// Keyed off and its after-run over: its step does nothing until it is powered up again.
     pub fn asleep(&self) -> bool {
         self.ignition.asleep()
     }
